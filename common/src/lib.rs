@@ -3,11 +3,12 @@
 //!
 //! * [`geometry`] — grid spec, robot cell, frames and transforms
 //! * [`grid`] — observation {visible, occupied} and occupancy grids
-//! * [`msg`] — the iceoryx2 payload types; [`ipc`] — nodes, services, naming
+//! * [`msg`] — the iceoryx2 payload types; [`ipc`] — nodes, services, naming, QoS
 //! * [`clock`] — the monotonic clock of every stamp
 //! * [`net`] — the network: parameters, reference and fast forward step
 pub mod clock;
 pub mod geometry;
 pub mod grid;
+pub mod ipc;
 pub mod msg;
 pub mod net;

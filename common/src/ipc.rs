@@ -1,0 +1,346 @@
+//! Nodes, services and their naming: the one place that decides how a
+//! deeptrack process talks to iceoryx2.
+//!
+//! * Service names are `deeptrack/<instance>/<topic>`; `<instance>` defaults
+//!   to `default` and lets several pipelines (or parallel tests) share one
+//!   machine without seeing each other.
+//! * The iceoryx2 *prefix* (the name prefix of every shared-memory file)
+//!   isolates even further; tests set a unique one and remove
+//!   `/dev/shm/<prefix>*` afterwards ([`remove_shm_files`]).
+//! * Each topic has one QoS ([`TopicPayload`]), used by whoever opens it
+//!   first or later: iceoryx2 rejects an opener asking for more than the
+//!   creator fixed, so nobody may choose their own.
+//! * Each pub/sub topic has an event service of the same name: publishers
+//!   notify after `send()` so subscribers can block on a WaitSet instead of
+//!   spinning.
+
+use core::fmt::Debug;
+
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::{event, publish_subscribe};
+use thiserror::Error;
+
+use crate::msg::{OccupancyMsg, ScanMsg, TruthMsg, WeightsMsg};
+
+/// Every topic of the pipeline (DESIGN.md, "Messages and services").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, clap::ValueEnum)]
+pub enum Topic {
+    Scan,
+    Truth,
+    Occupancy,
+    Weights,
+}
+
+impl Topic {
+    pub const ALL: [Topic; 4] = [Topic::Scan, Topic::Truth, Topic::Occupancy, Topic::Weights];
+
+    /// The last component of the service name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Topic::Scan => "scan",
+            Topic::Truth => "truth",
+            Topic::Occupancy => "occupancy",
+            Topic::Weights => "weights",
+        }
+    }
+}
+
+/// Quality of service of one topic, fixed per payload type.
+#[derive(Debug, Clone, Copy)]
+pub struct Qos {
+    /// Samples a subscriber can hold before the oldest is dropped: large
+    /// enough to ride out a descheduled subscriber for tens of ms at 1 kHz.
+    pub buffer: usize,
+    /// Samples a late subscriber receives on connecting.
+    pub history: usize,
+    pub max_subscribers: usize,
+    pub max_publishers: usize,
+}
+
+/// A payload type and the topic it travels on: the type decides the topic,
+/// so a publisher cannot put a scan on the weights service.
+pub trait TopicPayload: Debug + ZeroCopySend + 'static {
+    const TOPIC: Topic;
+    const QOS: Qos;
+}
+
+impl TopicPayload for ScanMsg {
+    const TOPIC: Topic = Topic::Scan;
+    const QOS: Qos = Qos {
+        buffer: 64,
+        history: 0,
+        max_subscribers: 8,
+        max_publishers: 2,
+    };
+}
+
+impl TopicPayload for TruthMsg {
+    const TOPIC: Topic = Topic::Truth;
+    const QOS: Qos = Qos {
+        buffer: 64,
+        history: 0,
+        max_subscribers: 8,
+        max_publishers: 2,
+    };
+}
+
+impl TopicPayload for OccupancyMsg {
+    const TOPIC: Topic = Topic::Occupancy;
+    const QOS: Qos = Qos {
+        buffer: 32,
+        history: 0,
+        max_subscribers: 8,
+        max_publishers: 2,
+    };
+}
+
+/// Weights: a late-starting filter must still get the latest snapshot, hence
+/// a history of one; snapshots are ~1 MB, so buffers stay small.
+impl TopicPayload for WeightsMsg {
+    const TOPIC: Topic = Topic::Weights;
+    const QOS: Qos = Qos {
+        buffer: 2,
+        history: 1,
+        max_subscribers: 4,
+        max_publishers: 2,
+    };
+}
+
+/// Everything that decides which pipeline a process joins.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct IpcConfig {
+    /// The `<instance>` of `deeptrack/<instance>/<topic>`.
+    pub instance: String,
+    /// iceoryx2 file prefix; `None` keeps iceoryx2's default (`iox2_`).
+    pub prefix: Option<String>,
+}
+
+impl Default for IpcConfig {
+    fn default() -> Self {
+        Self {
+            instance: "default".into(),
+            prefix: None,
+        }
+    }
+}
+
+/// The command-line flags every process shares for [`IpcConfig`].
+#[derive(Debug, Clone, clap::Args)]
+pub struct IpcArgs {
+    /// Pipeline instance: services are named deeptrack/<INSTANCE>/<topic>.
+    #[arg(long, default_value = "default", env = "DEEPTRACK_INSTANCE")]
+    pub instance: String,
+    /// iceoryx2 shared-memory file prefix (isolates whole test runs; default: iceoryx2's own).
+    #[arg(long, env = "DEEPTRACK_IOX2_PREFIX")]
+    pub iox2_prefix: Option<String>,
+}
+
+impl From<&IpcArgs> for IpcConfig {
+    fn from(a: &IpcArgs) -> Self {
+        Self {
+            instance: a.instance.clone(),
+            prefix: a.iox2_prefix.clone(),
+        }
+    }
+}
+
+/// Why talking to iceoryx2 failed.
+#[derive(Debug, Error)]
+pub enum IpcError {
+    /// The instance, topic or node name does not form a valid iceoryx2 name.
+    #[error("Unable to use the name {name:?} since it is not a valid iceoryx2 {what} name")]
+    InvalidName { what: &'static str, name: String },
+    /// The prefix is not a valid file name.
+    #[error("Unable to use the iceoryx2 prefix {0:?} since it is not a valid file name")]
+    InvalidPrefix(String),
+    /// iceoryx2 refused to create the node.
+    #[error("Unable to create the iceoryx2 node {name:?} since {source}")]
+    Node {
+        name: String,
+        #[source]
+        source: iceoryx2::node::NodeCreationFailure,
+    },
+    /// The publish-subscribe service exists with an incompatible type or QoS,
+    /// or could not be created.
+    #[error("Unable to open the service {service} since {source}")]
+    PubSub {
+        service: String,
+        #[source]
+        source: iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError,
+    },
+    /// The event service could not be opened or created.
+    #[error("Unable to open the event service {service} since {source}")]
+    Event {
+        service: String,
+        #[source]
+        source: iceoryx2::service::builder::event::EventOpenOrCreateError,
+    },
+}
+
+impl IpcConfig {
+    /// `deeptrack/<instance>/<topic>`.
+    pub fn service_path(&self, topic: Topic) -> String {
+        format!("deeptrack/{}/{}", self.instance, topic.name())
+    }
+
+    fn service_name(&self, topic: Topic) -> Result<ServiceName, IpcError> {
+        let path = self.service_path(topic);
+        ServiceName::new(&path).map_err(|_| IpcError::InvalidName {
+            what: "service",
+            name: path,
+        })
+    }
+
+    /// The iceoryx2 configuration: the defaults plus the prefix. Built from
+    /// `Config::default()` rather than the global config so that no config
+    /// file is searched for (and no warning printed).
+    pub fn iceoryx_config(&self) -> Result<Config, IpcError> {
+        let mut cfg = Config::default();
+        if let Some(prefix) = &self.prefix {
+            cfg.global.prefix = FileName::new(prefix.as_bytes())
+                .map_err(|_| IpcError::InvalidPrefix(prefix.clone()))?;
+        }
+        Ok(cfg)
+    }
+
+    /// A node named `name` in this configuration.
+    pub fn node(&self, name: &str) -> Result<Node<ipc::Service>, IpcError> {
+        set_log_level_from_env_or(LogLevel::Warn);
+        let node_name: NodeName = name.try_into().map_err(|_| IpcError::InvalidName {
+            what: "node",
+            name: name.into(),
+        })?;
+        NodeBuilder::new()
+            .name(&node_name)
+            .config(&self.iceoryx_config()?)
+            .create::<ipc::Service>()
+            .map_err(|source| IpcError::Node {
+                name: name.into(),
+                source,
+            })
+    }
+
+    /// The pub/sub service of `T`'s topic, with the topic's QoS.
+    pub fn open<T: TopicPayload>(
+        &self,
+        node: &Node<ipc::Service>,
+    ) -> Result<publish_subscribe::PortFactory<ipc::Service, T, ()>, IpcError> {
+        let q = T::QOS;
+        node.service_builder(&self.service_name(T::TOPIC)?)
+            .publish_subscribe::<T>()
+            .subscriber_max_buffer_size(q.buffer)
+            .history_size(q.history)
+            .max_subscribers(q.max_subscribers)
+            .max_publishers(q.max_publishers)
+            .enable_safe_overflow(true)
+            .open_or_create()
+            .map_err(|source| IpcError::PubSub {
+                service: self.service_path(T::TOPIC),
+                source,
+            })
+    }
+
+    /// The wake-up event service that goes with `topic`.
+    pub fn open_event(
+        &self,
+        node: &Node<ipc::Service>,
+        topic: Topic,
+    ) -> Result<event::PortFactory<ipc::Service>, IpcError> {
+        node.service_builder(&self.service_name(topic)?)
+            .event()
+            .open_or_create()
+            .map_err(|source| IpcError::Event {
+                service: self.service_path(topic),
+                source,
+            })
+    }
+}
+
+/// Removes every `/dev/shm` file that starts with `prefix`; returns how many.
+/// For tests and the launcher after all processes of a prefix have exited.
+pub fn remove_shm_files(prefix: &str) -> std::io::Result<usize> {
+    let mut removed = 0;
+    for entry in std::fs::read_dir("/dev/shm")? {
+        let entry = entry?;
+        if entry.file_name().to_string_lossy().starts_with(prefix) {
+            std::fs::remove_file(entry.path())?;
+            removed += 1;
+        }
+    }
+    Ok(removed)
+}
+
+/// Lists the `/dev/shm` files that start with `prefix`.
+pub fn shm_files(prefix: &str) -> std::io::Result<Vec<String>> {
+    let mut out = Vec::new();
+    for entry in std::fs::read_dir("/dev/shm")? {
+        let name = entry?.file_name().to_string_lossy().into_owned();
+        if name.starts_with(prefix) {
+            out.push(name);
+        }
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::msg::ScanMsg;
+
+    fn unique_config(tag: &str) -> IpcConfig {
+        IpcConfig {
+            instance: format!("{tag}_{}", std::process::id()),
+            prefix: Some(format!("dtu_{tag}_{}_", std::process::id())),
+        }
+    }
+
+    #[test]
+    fn service_names_follow_the_scheme() {
+        let c = IpcConfig {
+            instance: "robot7".into(),
+            prefix: None,
+        };
+        assert_eq!(
+            c.service_path(Topic::Occupancy),
+            "deeptrack/robot7/occupancy"
+        );
+    }
+
+    #[test]
+    fn pubsub_round_trip_in_place() {
+        let cfg = unique_config("ipc_rt");
+        {
+            let node = cfg.node("ipc_test").unwrap();
+            let svc = cfg.open::<ScanMsg>(&node).unwrap();
+            let publisher = svc.publisher_builder().create().unwrap();
+            let subscriber = svc.subscriber_builder().create().unwrap();
+            let mut sample = publisher.loan_uninit().unwrap();
+            let p = sample.payload_mut().as_mut_ptr();
+            // SAFETY: every field the subscriber reads is written before send.
+            unsafe {
+                (*p).seq = 42;
+                (*p).beam_count = 3;
+                (&mut (*p).ranges)[..3].copy_from_slice(&[1.0, 2.0, f32::INFINITY]);
+                sample.assume_init().send().unwrap();
+            }
+            let got = subscriber.receive().unwrap().expect("one sample");
+            assert_eq!(got.seq, 42);
+            assert_eq!(got.ranges(), &[1.0, 2.0, f32::INFINITY]);
+        }
+        let prefix = cfg.prefix.unwrap();
+        remove_shm_files(&prefix).unwrap();
+        assert!(shm_files(&prefix).unwrap().is_empty());
+    }
+
+    #[test]
+    fn bad_names_are_reported() {
+        let cfg = IpcConfig {
+            instance: "x".into(),
+            prefix: Some("a/b".into()),
+        };
+        assert!(matches!(
+            cfg.iceoryx_config(),
+            Err(IpcError::InvalidPrefix(_))
+        ));
+    }
+}
