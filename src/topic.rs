@@ -1,0 +1,259 @@
+//! `deeptrack topic list|echo|hz`: the pipeline's topics as robotics users
+//! know them from `ros2 topic`. Plain subscribers: they never disturb the
+//! filter (a slow reader only loses its own oldest samples).
+
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use clap::{Args, Subcommand};
+use common::clock::now_ns;
+use common::ipc::{IpcArgs, IpcConfig, Topic, TopicPayload};
+use common::msg::{OccupancyMsg, ScanMsg, TruthMsg, WeightsMsg};
+use iceoryx2::prelude::*;
+use serde_json::{Value, json};
+
+#[derive(Debug, Subcommand)]
+pub enum TopicCommand {
+    /// List the deeptrack services that exist, with their instance and users.
+    List {
+        #[command(flatten)]
+        ipc: IpcArgs,
+        /// Show every instance, not only --instance.
+        #[arg(long)]
+        all: bool,
+    },
+    /// Print one JSON line per message: its header fields, not the arrays.
+    Echo(EchoArgs),
+    /// Measure a topic's rate, sequence gaps and end-to-end age.
+    Hz(HzArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct EchoArgs {
+    pub topic: Topic,
+    #[command(flatten)]
+    pub ipc: IpcArgs,
+    /// Stop after this many messages (0 = until Ctrl-C).
+    #[arg(long, default_value_t = 0)]
+    pub count: u64,
+}
+
+#[derive(Debug, Args)]
+pub struct HzArgs {
+    pub topic: Topic,
+    #[command(flatten)]
+    pub ipc: IpcArgs,
+    /// How long to measure, seconds.
+    #[arg(long, default_value_t = 5.0)]
+    pub seconds: f64,
+}
+
+/// What the topic tools know how to say about a message.
+trait Header {
+    /// Sequence number (the version, for weights).
+    fn seq(&self) -> u64;
+    /// When the data was taken, if the message says.
+    fn stamp_ns(&self) -> Option<u64>;
+    fn header(&self) -> Value;
+}
+
+impl Header for ScanMsg {
+    fn seq(&self) -> u64 {
+        self.seq
+    }
+    fn stamp_ns(&self) -> Option<u64> {
+        Some(self.stamp_ns)
+    }
+    fn header(&self) -> Value {
+        json!({
+            "seq": self.seq, "stamp_ns": self.stamp_ns, "episode": self.episode,
+            "reset": self.is_reset(), "beam_count": self.beam_count,
+            "angle_min": self.angle_min, "angle_increment": self.angle_increment,
+            "range_min": self.range_min, "range_max": self.range_max,
+            "scan_time": self.scan_time,
+        })
+    }
+}
+
+impl Header for TruthMsg {
+    fn seq(&self) -> u64 {
+        self.seq
+    }
+    fn stamp_ns(&self) -> Option<u64> {
+        Some(self.stamp_ns)
+    }
+    fn header(&self) -> Value {
+        let g = self.geometry;
+        json!({
+            "seq": self.seq, "stamp_ns": self.stamp_ns, "episode": self.episode,
+            "width": g.width, "height": g.height, "resolution": g.resolution,
+            "objects": self.object_count,
+        })
+    }
+}
+
+impl Header for OccupancyMsg {
+    fn seq(&self) -> u64 {
+        self.seq
+    }
+    fn stamp_ns(&self) -> Option<u64> {
+        Some(self.scan_stamp_ns)
+    }
+    fn header(&self) -> Value {
+        let g = self.geometry;
+        json!({
+            "seq": self.seq, "scan_stamp_ns": self.scan_stamp_ns,
+            "publish_stamp_ns": self.publish_stamp_ns, "episode": self.episode,
+            "weights_version": self.weights_version, "compute_us": self.compute_ns as f64 / 1e3,
+            "width": g.width, "height": g.height, "predict_ahead": self.predict_ahead,
+        })
+    }
+}
+
+impl Header for WeightsMsg {
+    fn seq(&self) -> u64 {
+        self.version
+    }
+    fn stamp_ns(&self) -> Option<u64> {
+        None
+    }
+    fn header(&self) -> Value {
+        let g = self.geometry;
+        json!({
+            "version": self.version, "iteration": self.iteration, "loss": self.loss,
+            "checksum": self.checksum, "parameter_count": self.parameter_count,
+            "width": g.width, "height": g.height,
+        })
+    }
+}
+
+pub fn run(cmd: TopicCommand) -> Result<()> {
+    match cmd {
+        TopicCommand::List { ipc, all } => list(&IpcConfig::from(&ipc), all),
+        TopicCommand::Echo(a) => match a.topic {
+            Topic::Scan => echo::<ScanMsg>(&a),
+            Topic::Truth => echo::<TruthMsg>(&a),
+            Topic::Occupancy => echo::<OccupancyMsg>(&a),
+            Topic::Weights => echo::<WeightsMsg>(&a),
+        },
+        TopicCommand::Hz(a) => match a.topic {
+            Topic::Scan => hz::<ScanMsg>(&a),
+            Topic::Truth => hz::<TruthMsg>(&a),
+            Topic::Occupancy => hz::<OccupancyMsg>(&a),
+            Topic::Weights => hz::<WeightsMsg>(&a),
+        },
+    }
+}
+
+fn list(cfg: &IpcConfig, all: bool) -> Result<()> {
+    let icfg = cfg.iceoryx_config()?;
+    let wanted = format!("deeptrack/{}/", cfg.instance);
+    let mut rows = Vec::new();
+    ipc::Service::list(&icfg, |s| {
+        let name = s.static_details.name().to_string();
+        let matches = if all {
+            name.starts_with("deeptrack/")
+        } else {
+            name.starts_with(&wanted)
+        };
+        if matches {
+            let pattern = format!("{:?}", s.static_details.messaging_pattern());
+            let nodes = s.dynamic_details.as_ref().map_or(0, |d| d.nodes.len());
+            rows.push((name, pattern, nodes));
+        }
+        CallbackProgression::Continue
+    })
+    .context("Unable to list the iceoryx2 services")?;
+    rows.sort();
+    for (name, pattern, nodes) in rows {
+        println!("{name:<40} {pattern:<18} nodes={nodes}");
+    }
+    Ok(())
+}
+
+/// Subscribes to `T`'s topic and calls `on_message` for every sample until it
+/// returns false, the deadline passes or the process is told to stop.
+fn subscribe<T: TopicPayload + Header>(
+    ipc: &IpcArgs,
+    deadline: Option<Instant>,
+    mut on_message: impl FnMut(&T) -> bool,
+) -> Result<()> {
+    let cfg = IpcConfig::from(ipc);
+    let node = cfg.node("deeptrack_topic")?;
+    let svc = cfg.open::<T>(&node)?;
+    let subscriber = svc
+        .subscriber_builder()
+        .create()
+        .context("Unable to create a subscriber")?;
+    let event = cfg.open_event(&node, T::TOPIC)?;
+    let listener = event
+        .listener_builder()
+        .create()
+        .context("Unable to create a listener")?;
+    loop {
+        while let Some(sample) = subscriber.receive().context("Unable to receive a sample")? {
+            if !on_message(&sample) {
+                return Ok(());
+            }
+        }
+        if deadline.is_some_and(|d| Instant::now() >= d) || node.wait(Duration::ZERO).is_err() {
+            return Ok(());
+        }
+        // Wakes on the publisher's notification; the timeout also covers
+        // publishers that don't notify.
+        listener
+            .timed_wait(|_| {}, Duration::from_millis(50))
+            .context("Unable to wait for a notification")?;
+    }
+}
+
+fn echo<T: TopicPayload + Header>(a: &EchoArgs) -> Result<()> {
+    let mut n = 0;
+    subscribe::<T>(&a.ipc, None, |m| {
+        println!("{}", m.header());
+        n += 1;
+        a.count == 0 || n < a.count
+    })
+}
+
+fn hz<T: TopicPayload + Header>(a: &HzArgs) -> Result<()> {
+    anyhow::ensure!(
+        a.seconds.is_finite() && a.seconds > 0.0,
+        "Unable to measure for --seconds {} since it must be a positive number",
+        a.seconds
+    );
+    let start = Instant::now();
+    let deadline = start + Duration::from_secs_f64(a.seconds);
+    let (mut count, mut gaps, mut last_seq, mut first_at) = (0u64, 0u64, None::<u64>, None);
+    let mut ages = hdrhistogram::Histogram::<u64>::new(3)?;
+    subscribe::<T>(&a.ipc, Some(deadline), |m| {
+        let now = now_ns();
+        first_at.get_or_insert_with(Instant::now);
+        if let Some(prev) = last_seq
+            && m.seq() > prev + 1
+        {
+            gaps += m.seq() - prev - 1;
+        }
+        last_seq = Some(m.seq());
+        if let Some(stamp) = m.stamp_ns() {
+            ages.record(now.saturating_sub(stamp) / 1000).ok();
+        }
+        count += 1;
+        true
+    })?;
+    let span = first_at.map_or(0.0, |t| t.elapsed().as_secs_f64());
+    let rate = if span > 0.0 {
+        (count.saturating_sub(1)) as f64 / span
+    } else {
+        0.0
+    };
+    println!(
+        "{}: {count} messages in {:.1} s, rate {rate:.1} Hz, seq gaps {gaps}, age p50 {} us p99 {} us max {} us",
+        T::TOPIC.name(),
+        start.elapsed().as_secs_f64(),
+        ages.value_at_quantile(0.5),
+        ages.value_at_quantile(0.99),
+        ages.max(),
+    );
+    Ok(())
+}
