@@ -10,5 +10,7 @@ pub mod clock;
 pub mod geometry;
 pub mod grid;
 pub mod ipc;
+pub mod latency;
 pub mod msg;
 pub mod net;
+pub mod rt;

@@ -1,0 +1,117 @@
+//! Real-time setup of the calling thread: pin to a core, try SCHED_FIFO and
+//! mlockall. Each process that runs a hot loop (the filter's step thread,
+//! the trainer, the benchmarks) calls [`prepare_current_thread`] once; what
+//! the system refuses is reported once and the process carries on, because
+//! a deployment without the privilege still works, only with worse tails.
+
+/// What [`prepare_current_thread`] managed to do.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RtReport {
+    /// The core the thread is pinned to, if pinning worked.
+    pub pinned_core: Option<usize>,
+    /// SCHED_FIFO priority, if granted.
+    pub fifo_priority: Option<i32>,
+    /// Whether all current and future pages are locked in memory.
+    pub memory_locked: bool,
+    /// One line per refusal, for the caller to log once.
+    pub refusals: Vec<String>,
+}
+
+/// Options for [`prepare_current_thread`].
+#[derive(Debug, Clone, Copy, Default)]
+pub struct RtRequest {
+    /// Core to pin to (`None` = leave the affinity alone).
+    pub core: Option<usize>,
+    /// SCHED_FIFO priority to ask for (`None` = stay SCHED_OTHER).
+    pub fifo_priority: Option<i32>,
+    /// Lock all pages (mlockall) so the loop never page-faults.
+    pub lock_memory: bool,
+}
+
+/// Applies `req` to the calling thread.
+pub fn prepare_current_thread(req: RtRequest) -> RtReport {
+    let mut report = RtReport {
+        pinned_core: None,
+        fifo_priority: None,
+        memory_locked: false,
+        refusals: Vec::new(),
+    };
+    if let Some(core) = req.core {
+        let ids = core_affinity::get_core_ids().unwrap_or_default();
+        match ids.iter().find(|c| c.id == core) {
+            Some(id) if core_affinity::set_for_current(*id) => report.pinned_core = Some(core),
+            Some(_) => report.refusals.push(format!(
+                "Unable to pin to core {core} since the system refused"
+            )),
+            None => report.refusals.push(format!(
+                "Unable to pin to core {core} since this machine has cores {:?}",
+                ids.iter().map(|c| c.id).collect::<Vec<_>>()
+            )),
+        }
+    }
+    if let Some(prio) = req.fifo_priority {
+        let param = libc::sched_param {
+            sched_priority: prio,
+        };
+        // SAFETY: plain syscall on the calling thread with a valid parameter struct.
+        let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
+        if rc == 0 {
+            report.fifo_priority = Some(prio);
+        } else {
+            report.refusals.push(format!(
+                "Unable to use SCHED_FIFO priority {prio} since {}",
+                std::io::Error::last_os_error()
+            ));
+        }
+    }
+    if req.lock_memory {
+        // SAFETY: plain syscall without pointers.
+        let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
+        if rc == 0 {
+            report.memory_locked = true;
+        } else {
+            report.refusals.push(format!(
+                "Unable to lock memory (mlockall) since {}",
+                std::io::Error::last_os_error()
+            ));
+        }
+    }
+    report
+}
+
+/// Number of cores this process may run on.
+pub fn core_count() -> usize {
+    core_affinity::get_core_ids().map_or(1, |v| v.len().max(1))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pinning_to_a_missing_core_is_refused_not_fatal() {
+        let r = std::thread::spawn(|| {
+            prepare_current_thread(RtRequest {
+                core: Some(10_000),
+                ..Default::default()
+            })
+        })
+        .join()
+        .unwrap();
+        assert_eq!(r.pinned_core, None);
+        assert!(r.refusals[0].contains("core 10000"), "{:?}", r.refusals);
+    }
+
+    #[test]
+    fn pinning_to_core_zero_works() {
+        let r = std::thread::spawn(|| {
+            prepare_current_thread(RtRequest {
+                core: Some(0),
+                ..Default::default()
+            })
+        })
+        .join()
+        .unwrap();
+        assert_eq!(r.pinned_core, Some(0), "{:?}", r.refusals);
+    }
+}
