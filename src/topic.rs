@@ -9,6 +9,7 @@ use clap::{Args, Subcommand};
 use common::clock::now_ns;
 use common::ipc::{IpcArgs, IpcConfig, Topic, TopicPayload};
 use common::msg::{OccupancyMsg, ScanMsg, TruthMsg, WeightsMsg};
+use common::shutdown::Shutdown;
 use iceoryx2::prelude::*;
 use serde_json::{Value, json};
 
@@ -178,6 +179,7 @@ fn subscribe<T: TopicPayload + Header>(
     deadline: Option<Instant>,
     mut on_message: impl FnMut(&T) -> bool,
 ) -> Result<()> {
+    let shutdown = Shutdown::install()?;
     let cfg = IpcConfig::from(ipc);
     let node = cfg.node("deeptrack_topic")?;
     let svc = cfg.open::<T>(&node)?;
@@ -196,7 +198,7 @@ fn subscribe<T: TopicPayload + Header>(
                 return Ok(());
             }
         }
-        if deadline.is_some_and(|d| Instant::now() >= d) || node.wait(Duration::ZERO).is_err() {
+        if deadline.is_some_and(|d| Instant::now() >= d) || shutdown.requested() {
             return Ok(());
         }
         // Wakes on the publisher's notification; the timeout also covers

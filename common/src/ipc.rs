@@ -13,6 +13,9 @@
 //! * Each pub/sub topic has an event service of the same name: publishers
 //!   notify after `send()` so subscribers can block on a WaitSet instead of
 //!   spinning.
+//! * Nodes are created with iceoryx2's signal handling **disabled**; every
+//!   process stops on [`crate::shutdown::Shutdown`] instead (don't poll
+//!   `node.wait()` for termination: it never reports it).
 
 use core::fmt::Debug;
 
@@ -212,6 +215,7 @@ impl IpcConfig {
         })?;
         NodeBuilder::new()
             .name(&node_name)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
             .config(&self.iceoryx_config()?)
             .create::<ipc::Service>()
             .map_err(|source| IpcError::Node {

@@ -14,3 +14,4 @@ pub mod latency;
 pub mod msg;
 pub mod net;
 pub mod rt;
+pub mod shutdown;
