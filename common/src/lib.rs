@@ -6,6 +6,7 @@
 //! * [`msg`] — the iceoryx2 payload types; [`ipc`] — nodes, services, naming, QoS
 //! * [`clock`] — the monotonic clock of every stamp
 //! * [`net`] — the network: parameters, reference and fast forward step
+pub mod cli;
 pub mod clock;
 pub mod geometry;
 pub mod grid;

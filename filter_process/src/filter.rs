@@ -1,0 +1,150 @@
+//! The filter proper, free of IPC: one scan in, one occupancy answer out.
+//! [`Filter::answer`] is what the step thread runs for every scan; it does
+//! not allocate, lock or do I/O, and its cost does not depend on the scene.
+
+use common::geometry::GridSpec;
+use common::grid::{Observation, Occupancy};
+use common::msg::{GridGeometry, OccupancyMsg, ScanMsg};
+use common::net::forward::{Belief, Network, Workspace};
+use common::net::kernels::KernelPath;
+use common::net::model::Params;
+use common::scan::{ScanDecoder, ScanError, ScanGeometry};
+
+/// What happened to the stream at this scan.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct StreamEvents {
+    /// Scans missing between the previous one and this one.
+    pub gap: u64,
+    /// The belief was reset (reset flag, new episode or seq went backwards).
+    pub reset: bool,
+}
+
+/// A validated weight snapshot travelling from the monitor to the step thread.
+pub struct Snapshot {
+    pub params: Params,
+    pub version: u64,
+}
+
+pub struct Filter {
+    grid: GridSpec,
+    decoder: ScanDecoder,
+    network: Network,
+    workspace: Workspace,
+    belief: Belief,
+    observation: Observation,
+    occupancy: Occupancy,
+    forecast: Occupancy,
+    predict_ahead: u32,
+    weights_version: u64,
+    last: Option<(u64, u64)>,
+}
+
+impl Filter {
+    /// A filter for `grid` running `params`; the decoder starts with the
+    /// default scanner geometry and adapts to whatever the scans say.
+    pub fn new(grid: GridSpec, params: &Params, path: KernelPath, predict_ahead: u32) -> Result<Self, ScanError> {
+        let decoder = ScanDecoder::new(&grid, &ScanGeometry::full_circle(720, 0.05, grid.max_corner_distance()))?;
+        let network = Network::new(params, path);
+        let workspace = Workspace::new(&grid);
+        let mut belief = Belief::new(&grid);
+        belief.reset_to_initial(&network);
+        Ok(Self {
+            grid,
+            decoder,
+            network,
+            workspace,
+            belief,
+            observation: Observation::empty(&grid),
+            occupancy: Occupancy::zeros(&grid),
+            forecast: Occupancy::zeros(&grid),
+            predict_ahead,
+            weights_version: 0,
+            last: None,
+        })
+    }
+
+    pub fn grid(&self) -> &GridSpec {
+        &self.grid
+    }
+
+    pub fn weights_version(&self) -> u64 {
+        self.weights_version
+    }
+
+    pub fn kernel_path(&self) -> KernelPath {
+        self.network.path()
+    }
+
+    /// Swaps in new weights between two steps (repacks in place, no
+    /// allocation). The belief carries over: live snapshots change the
+    /// weights slowly, and a reset would blank the output for the warm-up.
+    pub fn swap_weights(&mut self, snapshot: &Snapshot) {
+        self.network.set_params(&snapshot.params);
+        self.weights_version = snapshot.version;
+    }
+
+    /// Bookkeeping of seq/episode: gaps and belief resets.
+    fn track_stream(&mut self, scan: &ScanMsg) -> StreamEvents {
+        let mut ev = StreamEvents::default();
+        match self.last {
+            Some((episode, seq)) if episode == scan.episode && !scan.is_reset() && scan.seq > seq => {
+                ev.gap = scan.seq - seq - 1;
+            }
+            Some(_) => ev.reset = true,
+            None => {}
+        }
+        if scan.is_reset() {
+            ev.reset = true;
+        }
+        if ev.reset {
+            self.belief.reset_to_initial(&self.network);
+        }
+        self.last = Some((scan.episode, scan.seq));
+        ev
+    }
+
+    /// Decodes `scan`, runs one step (and the forecast, if configured) and
+    /// returns the stream events. A scan that cannot be decoded leaves the
+    /// belief untouched and is reported, never a panic.
+    pub fn step(&mut self, scan: &ScanMsg) -> Result<StreamEvents, ScanError> {
+        self.decoder.decode_msg(scan, &mut self.observation)?;
+        let ev = self.track_stream(scan);
+        self.network.step(&mut self.workspace, &mut self.belief, &self.observation, &mut self.occupancy);
+        if self.predict_ahead > 0 {
+            self.network
+                .predict(&mut self.workspace, &self.belief, self.predict_ahead as usize, &mut self.forecast);
+        }
+        Ok(ev)
+    }
+
+    pub fn occupancy(&self) -> &Occupancy {
+        &self.occupancy
+    }
+
+    /// Writes the answer to the last stepped scan into a loaned sample.
+    ///
+    /// # Safety
+    /// `out` must point to writable memory for one `OccupancyMsg` (a loaned,
+    /// possibly uninitialised sample).
+    pub unsafe fn write_answer(&self, scan: &ScanMsg, compute_ns: u64, out: *mut OccupancyMsg) {
+        let n = self.grid.cells();
+        // SAFETY: the caller guarantees `out` is valid for writes; fields are
+        // written through raw pointers so no reference to uninitialised memory exists.
+        unsafe {
+            (*out).seq = scan.seq;
+            (*out).scan_stamp_ns = scan.stamp_ns;
+            (*out).episode = scan.episode;
+            (*out).weights_version = self.weights_version;
+            (*out).compute_ns = compute_ns;
+            (*out).geometry = GridGeometry::from(&self.grid);
+            (*out).predict_ahead = self.predict_ahead;
+            let probs = core::ptr::addr_of_mut!((*out).probabilities) as *mut f32;
+            core::ptr::copy_nonoverlapping(self.occupancy.as_slice().as_ptr(), probs, n);
+            if self.predict_ahead > 0 {
+                let fc = core::ptr::addr_of_mut!((*out).forecast) as *mut f32;
+                core::ptr::copy_nonoverlapping(self.forecast.as_slice().as_ptr(), fc, n);
+            }
+            (*out).publish_stamp_ns = common::clock::now_ns();
+        }
+    }
+}
