@@ -3,6 +3,7 @@
 //!
 //! * [`geometry`] — grid spec, robot cell, frames and transforms
 //! * [`grid`] — observation {visible, occupied} and occupancy grids
+//! * [`scan`] — scan geometry and scan → observation decoding (REP 117)
 //! * [`msg`] — the iceoryx2 payload types; [`ipc`] — nodes, services, naming
 //! * [`clock`] — the monotonic clock of every stamp
 //! * [`net`] — the network: parameters, reference and fast forward step
@@ -11,3 +12,4 @@ pub mod geometry;
 pub mod grid;
 pub mod msg;
 pub mod net;
+pub mod scan;
