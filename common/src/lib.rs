@@ -3,9 +3,11 @@
 //!
 //! * [`geometry`] — grid spec, robot cell, frames and transforms
 //! * [`grid`] — observation {visible, occupied} and occupancy grids
+//! * [`scan`] — scan geometry and scan → observation decoding (REP 117)
 //! * [`msg`] — the iceoryx2 payload types; [`ipc`] — nodes, services, naming, QoS
 //! * [`clock`] — the monotonic clock of every stamp
 //! * [`net`] — the network: parameters, reference and fast forward step
+//! * [`rt`], [`shutdown`], [`latency`], [`cli`] — what every process's main loop shares
 pub mod cli;
 pub mod clock;
 pub mod geometry;
@@ -15,4 +17,5 @@ pub mod latency;
 pub mod msg;
 pub mod net;
 pub mod rt;
+pub mod scan;
 pub mod shutdown;
