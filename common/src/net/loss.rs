@@ -1,0 +1,243 @@
+//! The training objective: per-cell weighted binary cross-entropy between the
+//! decoder's output `p_t = σ(z_t)` and a target grid, shared by the trainer
+//! (which needs its gradient) and the evaluation (which only needs its value).
+//!
+//! * **Unsupervised** (the paper's method): the target is the *un-dropped*
+//!   occupied channel of the observation and the weight its *un-dropped*
+//!   visible channel, so only cells the scanner actually observed count.
+//!   Dropping a frame blanks the network's input, never its target.
+//! * **Supervised**: the target is the ground-truth occupancy, every cell
+//!   weighs 1.
+//!
+//! Normalisation: a sequence of `T` steps on an `H×W` grid has the loss
+//!
+//! ```text
+//! L = Σ_t Σ_cells w · BCE(p, y) / (T · H · W)
+//! ```
+//!
+//! i.e. the mean over steps of the per-step mean over *all* cells (weighted
+//! cells contribute, unweighted ones count as zero), which is what Torch's
+//! `BCECriterion` with per-element weights and `sizeAverage` computes. It keeps
+//! the loss scale, and so the learning rate, independent of how much of the
+//! grid happens to be visible. Its gradient with respect to the decoder's
+//! pre-activation `z` is `w · (p − y) / (T · H · W)`.
+
+use crate::grid::{Observation, Occupancy};
+
+/// Probabilities are clamped to `[PROBABILITY_EPSILON, 1 − PROBABILITY_EPSILON]`
+/// when the loss is computed from probabilities, so that a saturated output
+/// costs a large finite amount rather than infinity.
+pub const PROBABILITY_EPSILON: f32 = 1e-7;
+
+/// What one step's output is compared with: two `H·W` row-major slices.
+#[derive(Debug, Clone, Copy)]
+pub struct StepTarget<'a> {
+    /// `y` per cell, 0 or 1 (any value in 0..1 is accepted).
+    pub target: &'a [f32],
+    /// `w` per cell; `None` weighs every cell 1 (supervised training).
+    pub weight: Option<&'a [f32]>,
+}
+
+impl<'a> StepTarget<'a> {
+    /// The paper's unsupervised target: the occupied channel of the
+    /// *un-dropped* observation, weighted by its visible channel.
+    pub fn unsupervised(observation: &'a Observation) -> Self {
+        let cells = observation.height() * observation.width();
+        let (visible, occupied) = observation.as_slice().split_at(cells);
+        Self {
+            target: occupied,
+            weight: Some(visible),
+        }
+    }
+
+    /// Supervised training: the ground-truth occupancy, every cell weighs 1.
+    pub fn supervised(truth: &'a Occupancy) -> Self {
+        Self {
+            target: truth.as_slice(),
+            weight: None,
+        }
+    }
+
+    /// Number of cells the target covers.
+    pub fn cells(&self) -> usize {
+        self.target.len()
+    }
+
+    #[inline]
+    fn weight_at(&self, cell: usize) -> f32 {
+        self.weight.map_or(1.0, |w| w[cell])
+    }
+
+    fn assert_cells(&self, cells: usize) {
+        assert_eq!(
+            self.target.len(),
+            cells,
+            "target has the wrong number of cells"
+        );
+        if let Some(w) = self.weight {
+            assert_eq!(w.len(), cells, "weight has the wrong number of cells");
+        }
+    }
+}
+
+/// `BCE(σ(z), y) = −y·ln σ(z) − (1−y)·ln(1−σ(z))`, computed from the logit
+/// as `max(z, 0) − z·y + ln(1 + e^{−|z|})`, exact for any finite `z` (no
+/// clamping needed, no overflow).
+#[inline]
+pub fn bce_from_logit(logit: f32, target: f32) -> f32 {
+    logit.max(0.0) - logit * target + (-logit.abs()).exp().ln_1p()
+}
+
+/// `BCE(p, y)` from a probability, clamped by [`PROBABILITY_EPSILON`]; for
+/// consumers that only have `p_t` (the evaluation, the published occupancy).
+#[inline]
+pub fn bce_from_probability(probability: f32, target: f32) -> f32 {
+    let p = probability.clamp(PROBABILITY_EPSILON, 1.0 - PROBABILITY_EPSILON);
+    -(target * p.ln() + (1.0 - target) * (1.0 - p).ln())
+}
+
+/// One step of the objective, from the decoder's logits: returns
+/// `scale · Σ_cells w·BCE(σ(z), y)` and writes `dlogits = scale · w · (σ(z) − y)`,
+/// the gradient of that value with respect to each logit. With
+/// `scale = 1 / (T·H·W)` ([`sequence_scale`]) the step values add up to the
+/// sequence loss. Allocation-free; the sum is accumulated in `f64`.
+pub fn step_loss_from_logits(
+    logits: &[f32],
+    target: &StepTarget,
+    scale: f32,
+    dlogits: &mut [f32],
+) -> f32 {
+    target.assert_cells(logits.len());
+    assert_eq!(dlogits.len(), logits.len(), "dlogits has the wrong length");
+    let mut sum = 0.0f64;
+    for (cell, (&z, dz)) in logits.iter().zip(dlogits.iter_mut()).enumerate() {
+        let y = target.target[cell];
+        let w = target.weight_at(cell);
+        sum += f64::from(w * bce_from_logit(z, y));
+        let p = 1.0 / (1.0 + (-z).exp());
+        *dz = scale * w * (p - y);
+    }
+    (sum * f64::from(scale)) as f32
+}
+
+/// `Σ_cells w·BCE(p, y)` of one step from probabilities (unnormalised, in
+/// `f64`), for the evaluation; divide by `T·H·W` for the training loss.
+pub fn step_loss_from_probabilities(probabilities: &[f32], target: &StepTarget) -> f64 {
+    target.assert_cells(probabilities.len());
+    probabilities
+        .iter()
+        .enumerate()
+        .map(|(cell, &p)| {
+            f64::from(target.weight_at(cell) * bce_from_probability(p, target.target[cell]))
+        })
+        .sum()
+}
+
+/// The per-cell scale `1 / (T·H·W)` of a `steps`-long sequence on a grid of
+/// `cells` cells (see the module docs).
+pub fn sequence_scale(steps: usize, cells: usize) -> f32 {
+    1.0 / (steps * cells) as f32
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::GridSpec;
+    use crate::grid::{OCCUPIED, VISIBLE};
+
+    fn sigmoid(z: f32) -> f32 {
+        1.0 / (1.0 + (-z).exp())
+    }
+
+    #[test]
+    fn logit_and_probability_forms_agree() {
+        for &z in &[-12.0f32, -3.0, -0.5, 0.0, 0.7, 4.0, 11.0] {
+            for &y in &[0.0f32, 1.0, 0.3] {
+                let a = bce_from_logit(z, y);
+                let b = bce_from_probability(sigmoid(z), y);
+                assert!(
+                    (a - b).abs() < 1e-4 * (1.0 + a.abs()),
+                    "z {z} y {y}: {a} vs {b}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn logit_form_is_finite_where_probabilities_saturate() {
+        // σ(40) rounds to 1 in f32; the logit form still gives the exact 40.
+        assert!((bce_from_logit(40.0, 0.0) - 40.0).abs() < 1e-5);
+        assert!((bce_from_logit(-40.0, 1.0) - 40.0).abs() < 1e-5);
+        assert!(bce_from_probability(1.0, 0.0).is_finite());
+    }
+
+    #[test]
+    fn gradient_is_weighted_residual() {
+        let logits = [0.3f32, -1.2, 2.0];
+        let target = [1.0f32, 0.0, 1.0];
+        let weight = [1.0f32, 0.5, 0.0];
+        let t = StepTarget {
+            target: &target,
+            weight: Some(&weight),
+        };
+        let mut d = [0.0f32; 3];
+        let scale = 0.25;
+        let loss = step_loss_from_logits(&logits, &t, scale, &mut d);
+        let expected: f32 = (0..3)
+            .map(|i| weight[i] * bce_from_logit(logits[i], target[i]))
+            .sum::<f32>()
+            * scale;
+        assert!((loss - expected).abs() < 1e-6);
+        for i in 0..3 {
+            let g = scale * weight[i] * (sigmoid(logits[i]) - target[i]);
+            assert!((d[i] - g).abs() < 1e-7);
+        }
+        assert_eq!(d[2], 0.0, "a zero-weight cell has no gradient");
+    }
+
+    #[test]
+    fn unobserved_cells_change_neither_loss_nor_gradient() {
+        let grid = GridSpec {
+            width: 4,
+            height: 3,
+            ..GridSpec::default()
+        };
+        let mut obs = Observation::empty(&grid);
+        // Cells 0..6 visible, cell 2 occupied; the rest unobserved.
+        for c in 0..6 {
+            obs.as_slice_mut()[VISIBLE * 12 + c] = 1.0;
+        }
+        obs.as_slice_mut()[OCCUPIED * 12 + 2] = 1.0;
+        let logits: Vec<f32> = (0..12).map(|i| i as f32 * 0.37 - 2.0).collect();
+        let mut d1 = vec![0.0; 12];
+        let l1 = step_loss_from_logits(&logits, &StepTarget::unsupervised(&obs), 0.1, &mut d1);
+        // Changing the target of an unobserved cell changes nothing.
+        let mut changed = obs.clone();
+        changed.as_slice_mut()[OCCUPIED * 12 + 9] = 1.0;
+        let mut d2 = vec![0.0; 12];
+        let l2 = step_loss_from_logits(&logits, &StepTarget::unsupervised(&changed), 0.1, &mut d2);
+        assert_eq!(l1, l2);
+        assert_eq!(d1, d2);
+        assert!(d1[6..].iter().all(|&g| g == 0.0));
+        // ... while changing an observed one does.
+        changed.as_slice_mut()[OCCUPIED * 12 + 3] = 1.0;
+        let l3 = step_loss_from_logits(&logits, &StepTarget::unsupervised(&changed), 0.1, &mut d2);
+        assert_ne!(l1, l3);
+    }
+
+    #[test]
+    fn supervised_weighs_every_cell() {
+        let grid = GridSpec {
+            width: 2,
+            height: 2,
+            ..GridSpec::default()
+        };
+        let mut truth = Occupancy::zeros(&grid);
+        truth.as_slice_mut()[1] = 1.0;
+        let p = [0.2f32, 0.6, 0.1, 0.9];
+        let sum = step_loss_from_probabilities(&p, &StepTarget::supervised(&truth));
+        let expected = -(0.8f64.ln() + 0.6f64.ln() + 0.9f64.ln() + 0.1f64.ln());
+        assert!((sum - expected).abs() < 1e-5, "{sum} vs {expected}");
+        assert_eq!(sequence_scale(4, 2500), 1.0 / 10_000.0);
+    }
+}

@@ -1,0 +1,9 @@
+//! The trainer: learns the network's weights asynchronously, beside the
+//! filter, from raw observation sequences.
+//!
+//! * [`dropout`] — the unsupervised training signal: which frames and cells
+//!   of a sequence the network is shown.
+//! * [`optim`] — SGD, Adagrad, Adam over every parameter tensor, with
+//!   optional global gradient-norm clipping.
+pub mod dropout;
+pub mod optim;
