@@ -7,9 +7,13 @@
 //! * [`msg`] — the iceoryx2 payload types; [`ipc`] — nodes, services, naming
 //! * [`clock`] — the monotonic clock of every stamp
 //! * [`net`] — the network: parameters, reference and fast forward step
+//! * [`weights`] — weight files (safetensors) and weight snapshot validation
+//! * [`atomic_file`] — crash-safe file replacement (temp file, fsync, rename)
+pub mod atomic_file;
 pub mod clock;
 pub mod geometry;
 pub mod grid;
 pub mod msg;
 pub mod net;
 pub mod scan;
+pub mod weights;

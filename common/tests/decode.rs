@@ -2,8 +2,6 @@
 //! reference that applies DESIGN.md's rule literally (nearest beam found by
 //! trying every beam, angles wrapped with `rem_euclid`).
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::f64::consts::PI;
 
 use common::geometry::GridSpec;
@@ -11,34 +9,9 @@ use common::grid::Observation;
 use common::msg::{MAX_BEAMS, ScanMsg};
 use common::scan::{HALF_DIAGONAL, ScanDecoder, ScanError, ScanGeometry};
 
-// ---- allocation counting (per thread, so parallel tests don't interfere) ----
+mod support;
 
-struct CountingAlloc;
-
-thread_local! {
-    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
-}
-
-// SAFETY: forwards to the system allocator; the counter is a const-initialised
-// thread-local, so touching it never allocates.
-unsafe impl GlobalAlloc for CountingAlloc {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: CountingAlloc = CountingAlloc;
-
-fn allocations_during(f: impl FnOnce()) -> usize {
-    let before = ALLOCATIONS.with(Cell::get);
-    f();
-    ALLOCATIONS.with(Cell::get) - before
-}
+use support::{allocations_during, boxed_filled};
 
 // ---- helpers ----
 
@@ -53,11 +26,16 @@ fn cell(obs: &Observation, row: usize, col: usize) -> (f32, f32) {
     (obs.visible()[[row, col]], obs.occupied()[[row, col]])
 }
 
+/// Decodes through both passes (dispatching and portable), which must agree.
 fn decode(grid: &GridSpec, geometry: &ScanGeometry, ranges: &[f32]) -> Observation {
     let decoder = ScanDecoder::new(grid, geometry).unwrap();
     let mut obs = Observation::empty(grid);
     obs.data.fill(7.0); // every cell must be overwritten
     decoder.decode(ranges, &mut obs).unwrap();
+    let mut portable = Observation::empty(grid);
+    portable.data.fill(7.0);
+    decoder.decode_portable(ranges, &mut portable).unwrap();
+    assert_eq!(obs, portable, "SIMD and portable passes differ");
     obs
 }
 
@@ -503,17 +481,8 @@ fn other_grids_match_the_reference() {
 // ---- scan messages and changing geometry ----
 
 fn scan_msg(geometry: &ScanGeometry, ranges: &[f32]) -> Box<ScanMsg> {
-    let layout = Layout::new::<ScanMsg>();
-    // SAFETY: the layout is not zero-sized; ScanMsg is plain integers and
-    // floats, for which all-zero bytes are a valid value; Box::from_raw gets
-    // memory from the global allocator with ScanMsg's layout.
-    let mut msg: Box<ScanMsg> = unsafe {
-        let ptr = std::alloc::alloc_zeroed(layout).cast::<ScanMsg>();
-        if ptr.is_null() {
-            std::alloc::handle_alloc_error(layout);
-        }
-        Box::from_raw(ptr)
-    };
+    // SAFETY: ScanMsg is plain integers and floats: all-zero is valid.
+    let mut msg: Box<ScanMsg> = unsafe { boxed_filled(0) };
     msg.beam_count = geometry.beam_count as u32;
     msg.angle_min = geometry.angle_min;
     msg.angle_increment = geometry.angle_increment;
@@ -539,7 +508,7 @@ fn messages_rebuild_the_table_only_when_the_geometry_changes() {
                  obs: &mut Observation,
                  msg: &ScanMsg,
                  geometry: &ScanGeometry| {
-        let allocs = allocations_during(|| decoder.decode_msg(msg, obs).unwrap());
+        let (allocs, ()) = allocations_during(|| decoder.decode_msg(msg, obs).unwrap());
         assert_eq!(allocs, 0);
         assert_eq!(decoder.geometry(), geometry);
         assert_eq!(*obs, decode(&grid, geometry, msg.ranges()));
@@ -567,7 +536,7 @@ fn decoding_allocates_nothing() {
     let decoder = ScanDecoder::new(&grid, &geometry).unwrap();
     let ranges = mixed_ranges(&geometry, 9);
     let mut obs = Observation::empty(&grid);
-    let allocs = allocations_during(|| {
+    let (allocs, ()) = allocations_during(|| {
         for _ in 0..10 {
             decoder.decode(&ranges, &mut obs).unwrap();
         }
