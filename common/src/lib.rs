@@ -7,7 +7,10 @@
 //! * [`msg`] — the iceoryx2 payload types; [`ipc`] — nodes, services, naming, QoS
 //! * [`clock`] — the monotonic clock of every stamp
 //! * [`net`] — the network: parameters, reference and fast forward step
+//! * [`weights`] — weight files (safetensors) and weight snapshot validation
+//! * [`atomic_file`] — crash-safe file replacement (temp file, fsync, rename)
 //! * [`rt`], [`shutdown`], [`latency`], [`cli`] — what every process's main loop shares
+pub mod atomic_file;
 pub mod cli;
 pub mod clock;
 pub mod geometry;
@@ -19,3 +22,4 @@ pub mod net;
 pub mod rt;
 pub mod scan;
 pub mod shutdown;
+pub mod weights;
