@@ -1,0 +1,249 @@
+//! The AVX2 + FMA path: 256-bit vectors, 16 registers.
+//!
+//! A 16-channel output block is two ymm per pixel, so a strip holds at most
+//! 6 pixels (12 accumulators + 2 weight vectors + 1 broadcast = 15
+//! registers); each broadcast feeds two FMAs. An 8-channel block (the
+//! encoder) uses [`super::x86::strip8`] with up to 14 pixels.
+
+use std::arch::x86_64::*;
+
+use super::x86::{activate256, strip8};
+use super::{Activation, ConvWeights, PAD, PaddedHwc, portable, strip_width, with_strip_width};
+
+/// Strip widths compiled for 16-channel blocks.
+const WIDTHS_16: [usize; 6] = [1, 2, 3, 4, 5, 6];
+/// Strip widths compiled for 8-channel blocks.
+const WIDTHS_8: [usize; 9] = [1, 2, 3, 4, 6, 8, 10, 12, 14];
+
+/// See [`super::Kernels::conv`].
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA; shapes as checked by `Kernels::conv`.
+#[target_feature(enable = "avx2,fma")]
+pub(super) unsafe fn conv(
+    weights: &ConvWeights,
+    inputs: &[&PaddedHwc],
+    out: &mut PaddedHwc,
+    activation: Activation,
+) {
+    let (height, width, oc) = out.dim();
+    let mut ob = 0;
+    while ob < oc {
+        let wide = oc - ob >= 16;
+        let n = if wide {
+            strip_width(width, &WIDTHS_16)
+        } else {
+            strip_width(width, &WIDTHS_8)
+        };
+        for y in 0..height {
+            for x0 in (0..width).step_by(n) {
+                let valid = (width - x0).min(n);
+                // SAFETY: forwarded from the caller.
+                unsafe {
+                    if wide {
+                        with_strip_width!(
+                            n,
+                            [1, 2, 3, 4, 5, 6],
+                            strip16(weights, inputs, out, activation, y, x0, valid, ob)
+                        );
+                    } else {
+                        with_strip_width!(
+                            n,
+                            [1, 2, 3, 4, 6, 8, 10, 12, 14],
+                            strip8_avx2(weights, inputs, out, activation, y, x0, valid, ob)
+                        );
+                    }
+                }
+            }
+        }
+        ob += if wide { 16 } else { 8 };
+    }
+}
+
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn strip8_avx2<const N: usize>(
+    weights: &ConvWeights,
+    inputs: &[&PaddedHwc],
+    out: &mut PaddedHwc,
+    activation: Activation,
+    y: usize,
+    x0: usize,
+    valid: usize,
+    ob: usize,
+) {
+    // SAFETY: forwarded from the caller.
+    unsafe { strip8::<N>(weights, inputs, out, activation, y, x0, valid, ob) }
+}
+
+/// [`super::x86::strip8`]'s 16-channel twin with two ymm per pixel.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+unsafe fn acc16<const C: usize, const N: usize>(
+    acc: &mut [[__m256; 2]; N],
+    base: *const f32,
+    row_stride: usize,
+    w: *const f32,
+    k: usize,
+    oc: usize,
+    c: usize,
+) {
+    let c = if C == 0 { c } else { C };
+    let kc = k * c;
+    unsafe {
+        for ky in 0..k {
+            let row = base.add(ky * row_stride);
+            let w_row = w.add(ky * kc * oc);
+            for j in 0..kc {
+                let w0 = _mm256_loadu_ps(w_row.add(j * oc));
+                let w1 = _mm256_loadu_ps(w_row.add(j * oc + 8));
+                let x = row.add(j);
+                for (n, a) in acc.iter_mut().enumerate() {
+                    let b = _mm256_set1_ps(*x.add(n * c));
+                    a[0] = _mm256_fmadd_ps(w0, b, a[0]);
+                    a[1] = _mm256_fmadd_ps(w1, b, a[1]);
+                }
+            }
+        }
+    }
+}
+
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn strip16<const N: usize>(
+    weights: &ConvWeights,
+    inputs: &[&PaddedHwc],
+    out: &mut PaddedHwc,
+    activation: Activation,
+    y: usize,
+    x0: usize,
+    valid: usize,
+    ob: usize,
+) {
+    let k = weights.kernel();
+    let oc = weights.out_channels();
+    let off = PAD - k / 2;
+    // SAFETY: the caller guarantees the shapes, so every pointer below stays
+    // inside its buffer (surplus pixels read the next row or the slack).
+    unsafe {
+        let bias = weights.padded_bias().as_ptr().add(ob);
+        let mut acc = [[_mm256_loadu_ps(bias), _mm256_loadu_ps(bias.add(8))]; N];
+        for (input, seg) in inputs.iter().zip(weights.segments()) {
+            let base = input
+                .as_slice()
+                .as_ptr()
+                .add(input.padded_offset(y + off, x0 + off));
+            let w = weights.segment_weights(seg).as_ptr().add(ob);
+            let rs = input.row_stride();
+            match seg.channels {
+                1 => acc16::<1, N>(&mut acc, base, rs, w, k, oc, 1),
+                2 => acc16::<2, N>(&mut acc, base, rs, w, k, oc, 2),
+                8 => acc16::<8, N>(&mut acc, base, rs, w, k, oc, 8),
+                16 => acc16::<16, N>(&mut acc, base, rs, w, k, oc, 16),
+                c => acc16::<0, N>(&mut acc, base, rs, w, k, oc, c),
+            }
+        }
+        let dst = out.as_mut_slice().as_mut_ptr().add(out.offset(y, x0) + ob);
+        for (n, a) in acc.iter().enumerate() {
+            if n < valid {
+                _mm256_storeu_ps(dst.add(n * oc), activate256(a[0], activation));
+                _mm256_storeu_ps(dst.add(n * oc + 8), activate256(a[1], activation));
+            }
+        }
+    }
+}
+
+/// Sums the lanes of 8 accumulators into one vector, lane `i` = pixel `i`,
+/// with the same addition tree for every pixel (so a pixel's value does not
+/// depend on its position in the strip).
+#[inline(always)]
+unsafe fn reduce8(a: &[__m256; 8]) -> __m256 {
+    // The tree leaves its sums in the order of the inputs' bit-rotated
+    // indices; feeding pixel 4(j % 2) + j / 2 as input j undoes it.
+    unsafe {
+        let fed = |j: usize| a[4 * (j % 2) + j / 2];
+        let halves = |p: __m256, q: __m256| {
+            _mm256_add_ps(
+                _mm256_permute2f128_ps::<0x20>(p, q),
+                _mm256_permute2f128_ps::<0x31>(p, q),
+            )
+        };
+        let lo_hi = |p: __m256, q: __m256| {
+            _mm256_add_ps(
+                _mm256_shuffle_ps::<0x44>(p, q),
+                _mm256_shuffle_ps::<0xEE>(p, q),
+            )
+        };
+        let even_odd = |p: __m256, q: __m256| {
+            _mm256_add_ps(
+                _mm256_shuffle_ps::<0x88>(p, q),
+                _mm256_shuffle_ps::<0xDD>(p, q),
+            )
+        };
+        let c = [
+            halves(fed(0), fed(1)),
+            halves(fed(2), fed(3)),
+            halves(fed(4), fed(5)),
+            halves(fed(6), fed(7)),
+        ];
+        let e = [lo_hi(c[0], c[1]), lo_hi(c[2], c[3])];
+        even_odd(e[0], e[1])
+    }
+}
+
+/// See [`super::Kernels::conv_to_plane`]: strips of 8 pixels, each pixel's
+/// accumulator summing `pixel vector ⊙ weight vector` over the taps.
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA; shapes as checked by
+/// `Kernels::conv_to_plane`.
+#[target_feature(enable = "avx2,fma")]
+pub(super) unsafe fn conv_to_plane(
+    weights: &ConvWeights,
+    input: &PaddedHwc,
+    out: &mut [f32],
+    activation: Activation,
+) {
+    const C: usize = 16;
+    const STRIP: usize = 8;
+    if input.channels() != C {
+        return portable::conv_to_plane(weights, input, out, activation);
+    }
+    let (height, width, _) = input.dim();
+    let k = weights.kernel();
+    let off = PAD - k / 2;
+    // SAFETY: shapes checked by the caller; surplus pixels of the last strip
+    // read at most STRIP − 1 pixels past a row, inside the slack.
+    unsafe {
+        let w = weights.segment_weights(&weights.segments()[0]).as_ptr();
+        let bias = _mm256_set1_ps(weights.padded_bias()[0]);
+        let data = input.as_slice().as_ptr();
+        let lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+        for y in 0..height {
+            for x0 in (0..width).step_by(STRIP) {
+                let valid = (width - x0).min(STRIP);
+                let mut acc = [_mm256_setzero_ps(); STRIP];
+                for ky in 0..k {
+                    let row = data.add(input.padded_offset(y + off + ky, x0 + off));
+                    for kx in 0..k {
+                        let w0 = _mm256_loadu_ps(w.add((ky * k + kx) * C));
+                        let w1 = _mm256_loadu_ps(w.add((ky * k + kx) * C + 8));
+                        let p = row.add(kx * C);
+                        for (n, a) in acc.iter_mut().enumerate() {
+                            *a = _mm256_fmadd_ps(_mm256_loadu_ps(p.add(n * C)), w0, *a);
+                            *a = _mm256_fmadd_ps(_mm256_loadu_ps(p.add(n * C + 8)), w1, *a);
+                        }
+                    }
+                }
+                let v = activate256(_mm256_add_ps(bias, reduce8(&acc)), activation);
+                let dst = out.as_mut_ptr().add(y * width + x0);
+                if valid == STRIP {
+                    _mm256_storeu_ps(dst, v);
+                } else {
+                    let mask = _mm256_cmpgt_epi32(_mm256_set1_epi32(valid as i32), lane);
+                    _mm256_maskstore_ps(dst, mask, v);
+                }
+            }
+        }
+    }
+}

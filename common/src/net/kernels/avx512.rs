@@ -1,0 +1,275 @@
+//! The AVX-512 path (F + VL): 512-bit vectors, 32 registers.
+//!
+//! A 16-channel output block is one zmm per pixel, so a strip holds up to 25
+//! pixels (25 accumulators + 1 weight vector; the input broadcasts are folded
+//! into the FMAs as `{1to16}` memory operands) — two strips cover the
+//! 50-wide grid exactly. 8-channel blocks use [`super::x86::strip8`]
+//! compiled with EVEX encodings, whose 32 ymm registers allow the same
+//! widths.
+//!
+//! Zen 4 executes each zmm FMA as two 256-bit halves, so this path has the
+//! same peak FLOP rate as AVX2 there; it wins by needing half the
+//! instructions and loads per FLOP and by longer register blocks.
+
+use std::arch::x86_64::*;
+
+use super::exp_consts::*;
+use super::x86::strip8;
+use super::{Activation, ConvWeights, PAD, PaddedHwc, portable, strip_width, with_strip_width};
+
+/// Strip widths compiled for both block sizes.
+const WIDTHS: [usize; 10] = [1, 2, 3, 4, 6, 8, 12, 16, 20, 25];
+
+/// Logistic sigmoid of 16 lanes (see [`super::exp_consts`]); `vscalefps`
+/// applies the `2^n` without integer tricks.
+#[inline(always)]
+unsafe fn sigmoid512(x: __m512) -> __m512 {
+    unsafe {
+        let one = _mm512_set1_ps(1.0);
+        let t = _mm512_sub_ps(_mm512_setzero_ps(), x);
+        let t = _mm512_min_ps(
+            _mm512_max_ps(t, _mm512_set1_ps(-CLAMP)),
+            _mm512_set1_ps(CLAMP),
+        );
+        let n = _mm512_roundscale_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(
+            _mm512_mul_ps(t, _mm512_set1_ps(LOG2E)),
+        );
+        let r = _mm512_fnmadd_ps(n, _mm512_set1_ps(LN2_HI), t);
+        let r = _mm512_fnmadd_ps(n, _mm512_set1_ps(LN2_LO), r);
+        let mut p = _mm512_set1_ps(P0);
+        for c in [P1, P2, P3, P4, P5] {
+            p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(c));
+        }
+        let e = _mm512_fmadd_ps(p, _mm512_mul_ps(r, r), _mm512_add_ps(r, one));
+        _mm512_div_ps(one, _mm512_add_ps(one, _mm512_scalef_ps(e, n)))
+    }
+}
+
+#[inline(always)]
+unsafe fn activate512(v: __m512, activation: Activation) -> __m512 {
+    match activation {
+        Activation::Identity => v,
+        Activation::Sigmoid => unsafe { sigmoid512(v) },
+    }
+}
+
+/// See [`super::Kernels::conv`].
+///
+/// # Safety
+/// The CPU must support AVX-512F/VL, AVX2 and FMA; shapes as checked by
+/// `Kernels::conv`.
+#[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
+pub(super) unsafe fn conv(
+    weights: &ConvWeights,
+    inputs: &[&PaddedHwc],
+    out: &mut PaddedHwc,
+    activation: Activation,
+) {
+    let (height, width, oc) = out.dim();
+    let n = strip_width(width, &WIDTHS);
+    let mut ob = 0;
+    while ob < oc {
+        let wide = oc - ob >= 16;
+        for y in 0..height {
+            for x0 in (0..width).step_by(n) {
+                let valid = (width - x0).min(n);
+                // SAFETY: forwarded from the caller.
+                unsafe {
+                    if wide {
+                        with_strip_width!(
+                            n,
+                            [1, 2, 3, 4, 6, 8, 12, 16, 20, 25],
+                            strip16(weights, inputs, out, activation, y, x0, valid, ob)
+                        );
+                    } else {
+                        with_strip_width!(
+                            n,
+                            [1, 2, 3, 4, 6, 8, 12, 16, 20, 25],
+                            strip8_avx512(weights, inputs, out, activation, y, x0, valid, ob)
+                        );
+                    }
+                }
+            }
+        }
+        ob += if wide { 16 } else { 8 };
+    }
+}
+
+#[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn strip8_avx512<const N: usize>(
+    weights: &ConvWeights,
+    inputs: &[&PaddedHwc],
+    out: &mut PaddedHwc,
+    activation: Activation,
+    y: usize,
+    x0: usize,
+    valid: usize,
+    ob: usize,
+) {
+    // SAFETY: forwarded from the caller.
+    unsafe { strip8::<N>(weights, inputs, out, activation, y, x0, valid, ob) }
+}
+
+/// Adds one input segment's contribution to a strip of `N` pixels × 16
+/// output channels (`C` as in [`super::x86`]'s `acc8`).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+unsafe fn acc16<const C: usize, const N: usize>(
+    acc: &mut [__m512; N],
+    base: *const f32,
+    row_stride: usize,
+    w: *const f32,
+    k: usize,
+    oc: usize,
+    c: usize,
+) {
+    let c = if C == 0 { c } else { C };
+    let kc = k * c;
+    unsafe {
+        for ky in 0..k {
+            let row = base.add(ky * row_stride);
+            let w_row = w.add(ky * kc * oc);
+            for j in 0..kc {
+                let wv = _mm512_loadu_ps(w_row.add(j * oc));
+                let x = row.add(j);
+                for (n, a) in acc.iter_mut().enumerate() {
+                    *a = _mm512_fmadd_ps(wv, _mm512_set1_ps(*x.add(n * c)), *a);
+                }
+            }
+        }
+    }
+}
+
+/// One strip of `N` output pixels starting at `(y, x0)` for the 16 output
+/// channels `ob..ob + 16`, storing the first `valid` pixels.
+#[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn strip16<const N: usize>(
+    weights: &ConvWeights,
+    inputs: &[&PaddedHwc],
+    out: &mut PaddedHwc,
+    activation: Activation,
+    y: usize,
+    x0: usize,
+    valid: usize,
+    ob: usize,
+) {
+    let k = weights.kernel();
+    let oc = weights.out_channels();
+    let off = PAD - k / 2;
+    // SAFETY: the caller guarantees the shapes, so every pointer below stays
+    // inside its buffer (surplus pixels read the next row or the slack).
+    unsafe {
+        let mut acc = [_mm512_loadu_ps(weights.padded_bias().as_ptr().add(ob)); N];
+        for (input, seg) in inputs.iter().zip(weights.segments()) {
+            let base = input
+                .as_slice()
+                .as_ptr()
+                .add(input.padded_offset(y + off, x0 + off));
+            let w = weights.segment_weights(seg).as_ptr().add(ob);
+            let rs = input.row_stride();
+            match seg.channels {
+                1 => acc16::<1, N>(&mut acc, base, rs, w, k, oc, 1),
+                2 => acc16::<2, N>(&mut acc, base, rs, w, k, oc, 2),
+                8 => acc16::<8, N>(&mut acc, base, rs, w, k, oc, 8),
+                16 => acc16::<16, N>(&mut acc, base, rs, w, k, oc, 16),
+                c => acc16::<0, N>(&mut acc, base, rs, w, k, oc, c),
+            }
+        }
+        let dst = out.as_mut_slice().as_mut_ptr().add(out.offset(y, x0) + ob);
+        for (n, a) in acc.iter().enumerate() {
+            if n < valid {
+                _mm512_storeu_ps(dst.add(n * oc), activate512(*a, activation));
+            }
+        }
+    }
+}
+
+/// Sums the lanes of 16 accumulators into one vector, lane `i` = pixel `i`,
+/// with the same addition tree for every pixel.
+#[inline(always)]
+unsafe fn reduce16(a: &[__m512; 16]) -> __m512 {
+    // The tree leaves its sums transposed (as a 4×4 grid of input indices);
+    // feeding pixel 4(j % 4) + j / 4 as input j undoes it.
+    unsafe {
+        let fed = |j: usize| a[4 * (j % 4) + j / 4];
+        let halves = |p: __m512, q: __m512| {
+            _mm512_add_ps(
+                _mm512_shuffle_f32x4::<0x44>(p, q),
+                _mm512_shuffle_f32x4::<0xEE>(p, q),
+            )
+        };
+        let quarters = |p: __m512, q: __m512| {
+            _mm512_add_ps(
+                _mm512_shuffle_f32x4::<0x88>(p, q),
+                _mm512_shuffle_f32x4::<0xDD>(p, q),
+            )
+        };
+        let lo_hi = |p: __m512, q: __m512| {
+            _mm512_add_ps(
+                _mm512_shuffle_ps::<0x44>(p, q),
+                _mm512_shuffle_ps::<0xEE>(p, q),
+            )
+        };
+        let even_odd = |p: __m512, q: __m512| {
+            _mm512_add_ps(
+                _mm512_shuffle_ps::<0x88>(p, q),
+                _mm512_shuffle_ps::<0xDD>(p, q),
+            )
+        };
+        let c: [__m512; 8] = std::array::from_fn(|i| halves(fed(2 * i), fed(2 * i + 1)));
+        let e: [__m512; 4] = std::array::from_fn(|i| quarters(c[2 * i], c[2 * i + 1]));
+        even_odd(lo_hi(e[0], e[1]), lo_hi(e[2], e[3]))
+    }
+}
+
+/// See [`super::Kernels::conv_to_plane`]: strips of 16 pixels, each pixel's
+/// accumulator summing `pixel vector ⊙ weight vector` over the 49 taps
+/// (one zmm load per FMA, the weight vector reused across the strip).
+///
+/// # Safety
+/// The CPU must support AVX-512F/VL, AVX2 and FMA; shapes as checked by
+/// `Kernels::conv_to_plane`.
+#[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
+pub(super) unsafe fn conv_to_plane(
+    weights: &ConvWeights,
+    input: &PaddedHwc,
+    out: &mut [f32],
+    activation: Activation,
+) {
+    const C: usize = 16;
+    const STRIP: usize = 16;
+    if input.channels() != C {
+        return portable::conv_to_plane(weights, input, out, activation);
+    }
+    let (height, width, _) = input.dim();
+    let k = weights.kernel();
+    let off = PAD - k / 2;
+    // SAFETY: shapes checked by the caller; surplus pixels of the last strip
+    // read at most STRIP − 1 pixels past a row, inside the slack.
+    unsafe {
+        let w = weights.segment_weights(&weights.segments()[0]).as_ptr();
+        let bias = _mm512_set1_ps(weights.padded_bias()[0]);
+        let data = input.as_slice().as_ptr();
+        for y in 0..height {
+            for x0 in (0..width).step_by(STRIP) {
+                let valid = (width - x0).min(STRIP);
+                let mut acc = [_mm512_setzero_ps(); STRIP];
+                for ky in 0..k {
+                    let row = data.add(input.padded_offset(y + off + ky, x0 + off));
+                    for kx in 0..k {
+                        let wv = _mm512_loadu_ps(w.add((ky * k + kx) * C));
+                        let p = row.add(kx * C);
+                        for (n, a) in acc.iter_mut().enumerate() {
+                            *a = _mm512_fmadd_ps(_mm512_loadu_ps(p.add(n * C)), wv, *a);
+                        }
+                    }
+                }
+                let v = activate512(_mm512_add_ps(bias, reduce16(&acc)), activation);
+                let mask = ((1u32 << valid) - 1) as __mmask16;
+                _mm512_mask_storeu_ps(out.as_mut_ptr().add(y * width + x0), mask, v);
+            }
+        }
+    }
+}

@@ -1,0 +1,166 @@
+//! The portable path: plain Rust, no intrinsics, correct on any CPU.
+//!
+//! Written in the same strip-and-vector shape as the SIMD paths, with the
+//! vectors as `[f32; 8]` arrays so that LLVM vectorises the lane loops for
+//! whatever the compilation target offers (SSE2 on baseline x86-64). It uses
+//! separate multiplies and adds: `f32::mul_add` without a hardware FMA
+//! target feature is a slow library call.
+
+use super::exp_consts::*;
+use super::{Activation, ConvWeights, PAD, PaddedHwc};
+
+/// Output channels per vector.
+const LANES: usize = 8;
+/// Output pixels per strip (4 × 8 accumulators fit SSE2's 16 registers).
+const STRIP: usize = 4;
+
+/// Logistic sigmoid with the same clamped Cephes `exp` as the SIMD paths,
+/// branch-free so that it vectorises inside lane loops.
+#[inline(always)]
+pub(crate) fn sigmoid(x: f32) -> f32 {
+    /// `1.5 · 2^23`: adding and subtracting it rounds to the nearest integer
+    /// without SSE4.1's `roundps`.
+    const ROUND: f32 = 12_582_912.0;
+    let t = (-x).clamp(-CLAMP, CLAMP);
+    let n = (t * LOG2E + ROUND) - ROUND;
+    let r = t - n * LN2_HI - n * LN2_LO;
+    let p = ((((P0 * r + P1) * r + P2) * r + P3) * r + P4) * r + P5;
+    let e = p * (r * r) + r + 1.0;
+    // 2^n by building the exponent field; n = −127 gives 0.0, which is
+    // exact enough (σ is then 1 − 6e−39).
+    let scale = f32::from_bits(((n as i32 + 127) as u32) << 23);
+    1.0 / (1.0 + e * scale)
+}
+
+#[inline(always)]
+fn activate(v: f32, activation: Activation) -> f32 {
+    match activation {
+        Activation::Identity => v,
+        Activation::Sigmoid => sigmoid(v),
+    }
+}
+
+/// See [`super::Kernels::conv`].
+pub(super) fn conv(
+    weights: &ConvWeights,
+    inputs: &[&PaddedHwc],
+    out: &mut PaddedHwc,
+    activation: Activation,
+) {
+    let (height, width, oc) = out.dim();
+    let k = weights.kernel();
+    let off = PAD - k / 2;
+    let bias = weights.padded_bias();
+    for ob in (0..oc).step_by(LANES) {
+        for y in 0..height {
+            for x0 in (0..width).step_by(STRIP) {
+                let valid = (width - x0).min(STRIP);
+                let mut acc = [[0.0f32; LANES]; STRIP];
+                for a in &mut acc {
+                    a.copy_from_slice(&bias[ob..ob + LANES]);
+                }
+                for (input, seg) in inputs.iter().zip(weights.segments()) {
+                    let c = seg.channels;
+                    let kc = k * c;
+                    let w = weights.segment_weights(seg);
+                    let data = input.as_slice();
+                    for ky in 0..k {
+                        let start = input.padded_offset(y + off + ky, x0 + off);
+                        // Surplus pixels of a strip past the right edge read
+                        // the next row or the zero slack; never stored.
+                        let row = &data[start..start + (STRIP - 1) * c + kc];
+                        let w_row = &w[ky * kc * oc..(ky + 1) * kc * oc];
+                        for j in 0..kc {
+                            let wv: &[f32; LANES] = w_row[j * oc + ob..j * oc + ob + LANES]
+                                .try_into()
+                                .expect("LANES floats");
+                            for (n, a) in acc.iter_mut().enumerate() {
+                                let xv = row[n * c + j];
+                                for (a, &wv) in a.iter_mut().zip(wv) {
+                                    *a += wv * xv;
+                                }
+                            }
+                        }
+                    }
+                }
+                let o = out.offset(y, x0);
+                let dst = out.as_mut_slice();
+                for (n, a) in acc.iter().enumerate().take(valid) {
+                    let p = &mut dst[o + n * oc + ob..o + n * oc + ob + LANES];
+                    for (d, &v) in p.iter_mut().zip(a) {
+                        *d = activate(v, activation);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// See [`super::Kernels::conv_to_plane`]. Any input channel count: each tap
+/// row `(ky, 0..k·C)` is one contiguous dot product, summed in 8 lanes.
+pub(super) fn conv_to_plane(
+    weights: &ConvWeights,
+    input: &PaddedHwc,
+    out: &mut [f32],
+    activation: Activation,
+) {
+    let (height, width, c) = input.dim();
+    let k = weights.kernel();
+    let off = PAD - k / 2;
+    let kc = k * c;
+    let w = weights.segment_weights(&weights.segments()[0]);
+    let bias = weights.padded_bias()[0];
+    let data = input.as_slice();
+    for y in 0..height {
+        for x in 0..width {
+            let mut lanes = [0.0f32; LANES];
+            let mut tail = 0.0f32;
+            for ky in 0..k {
+                let start = input.padded_offset(y + off + ky, x + off);
+                let row = &data[start..start + kc];
+                let w_row = &w[ky * kc..(ky + 1) * kc];
+                let mut rc = row.chunks_exact(LANES);
+                let mut wc = w_row.chunks_exact(LANES);
+                for (r, w) in (&mut rc).zip(&mut wc) {
+                    for ((l, &r), &w) in lanes.iter_mut().zip(r).zip(w) {
+                        *l += r * w;
+                    }
+                }
+                for (&r, &w) in rc.remainder().iter().zip(wc.remainder()) {
+                    tail += r * w;
+                }
+            }
+            let sum = ((lanes[0] + lanes[4]) + (lanes[1] + lanes[5]))
+                + ((lanes[2] + lanes[6]) + (lanes[3] + lanes[7]));
+            out[y * width + x] = activate(bias + sum + tail, activation);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sigmoid_is_accurate_and_finite_everywhere() {
+        let mut worst = 0.0f64;
+        let mut x = -120.0f32;
+        while x < 120.0 {
+            let exact = 1.0 / (1.0 + (-(x as f64)).exp());
+            worst = worst.max((sigmoid(x) as f64 - exact).abs());
+            x += 0.001_3;
+        }
+        assert!(worst < 2e-7, "worst abs error {worst}");
+        for x in [
+            f32::MAX,
+            f32::MIN,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            0.0,
+            -0.0,
+        ] {
+            let s = sigmoid(x);
+            assert!((0.0..=1.0).contains(&s), "σ({x}) = {s}");
+        }
+    }
+}
