@@ -11,9 +11,9 @@ use common::net::kernels::{Activation, ConvWeights, KernelPath, Kernels, PaddedH
 use common::net::model::Params;
 use common::net::reference::{self, conv2d_same, sigmoid};
 use ndarray::{Array1, Array2, Array3, Array4, Axis};
+use net_support::*;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
-use net_support::*;
 
 const GRIDS: [(usize, usize); 5] = [(50, 50), (7, 5), (13, 31), (1, 1), (64, 64)];
 

@@ -5,10 +5,34 @@
 use common::geometry::GridSpec;
 use common::grid::{Observation, Occupancy};
 use common::msg::{GridGeometry, OccupancyMsg, ScanMsg};
-use common::net::forward::{Belief, Network, Workspace};
+use common::net::forward::{Belief, Network, ParamsError, ShapeError, Workspace};
 use common::net::kernels::KernelPath;
 use common::net::model::Params;
 use common::scan::{ScanDecoder, ScanError, ScanGeometry};
+use thiserror::Error;
+
+/// Why one scan got no answer. The step thread keeps the first one for the
+/// monitor's log.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum StepError {
+    /// The scan's geometry or ranges are unusable.
+    #[error(transparent)]
+    Scan(#[from] ScanError),
+    /// A buffer does not fit the network (a bug, reported rather than a panic).
+    #[error(transparent)]
+    Shape(#[from] ShapeError),
+}
+
+/// Why a filter could not be built.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum FilterBuildError {
+    #[error(transparent)]
+    Scan(#[from] ScanError),
+    #[error(transparent)]
+    Params(#[from] ParamsError),
+    #[error(transparent)]
+    Shape(#[from] ShapeError),
+}
 
 /// What happened to the stream at this scan.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -42,12 +66,20 @@ pub struct Filter {
 impl Filter {
     /// A filter for `grid` running `params`; the decoder starts with the
     /// default scanner geometry and adapts to whatever the scans say.
-    pub fn new(grid: GridSpec, params: &Params, path: KernelPath, predict_ahead: u32) -> Result<Self, ScanError> {
-        let decoder = ScanDecoder::new(&grid, &ScanGeometry::full_circle(720, 0.05, grid.max_corner_distance()))?;
-        let network = Network::new(params, path);
-        let workspace = Workspace::new(&grid);
-        let mut belief = Belief::new(&grid);
-        belief.reset_to_initial(&network);
+    pub fn new(
+        grid: GridSpec,
+        params: &Params,
+        path: KernelPath,
+        predict_ahead: u32,
+    ) -> Result<Self, FilterBuildError> {
+        let decoder = ScanDecoder::new(
+            &grid,
+            &ScanGeometry::full_circle(720, 0.05, grid.max_corner_distance()),
+        )?;
+        let network = Network::new(params, path)?;
+        let workspace = Workspace::new(&network);
+        let mut belief = Belief::new(&network);
+        belief.reset_to_initial(&network)?;
         Ok(Self {
             grid,
             decoder,
@@ -78,16 +110,20 @@ impl Filter {
     /// Swaps in new weights between two steps (repacks in place, no
     /// allocation). The belief carries over: live snapshots change the
     /// weights slowly, and a reset would blank the output for the warm-up.
-    pub fn swap_weights(&mut self, snapshot: &Snapshot) {
-        self.network.set_params(&snapshot.params);
+    /// On error the running weights stay.
+    pub fn swap_weights(&mut self, snapshot: &Snapshot) -> Result<(), ParamsError> {
+        self.network.set_params(&snapshot.params)?;
         self.weights_version = snapshot.version;
+        Ok(())
     }
 
     /// Bookkeeping of seq/episode: gaps and belief resets.
-    fn track_stream(&mut self, scan: &ScanMsg) -> StreamEvents {
+    fn track_stream(&mut self, scan: &ScanMsg) -> Result<StreamEvents, ShapeError> {
         let mut ev = StreamEvents::default();
         match self.last {
-            Some((episode, seq)) if episode == scan.episode && !scan.is_reset() && scan.seq > seq => {
+            Some((episode, seq))
+                if episode == scan.episode && !scan.is_reset() && scan.seq > seq =>
+            {
                 ev.gap = scan.seq - seq - 1;
             }
             Some(_) => ev.reset = true,
@@ -97,22 +133,31 @@ impl Filter {
             ev.reset = true;
         }
         if ev.reset {
-            self.belief.reset_to_initial(&self.network);
+            self.belief.reset_to_initial(&self.network)?;
         }
         self.last = Some((scan.episode, scan.seq));
-        ev
+        Ok(ev)
     }
 
     /// Decodes `scan`, runs one step (and the forecast, if configured) and
     /// returns the stream events. A scan that cannot be decoded leaves the
     /// belief untouched and is reported, never a panic.
-    pub fn step(&mut self, scan: &ScanMsg) -> Result<StreamEvents, ScanError> {
+    pub fn step(&mut self, scan: &ScanMsg) -> Result<StreamEvents, StepError> {
         self.decoder.decode_msg(scan, &mut self.observation)?;
-        let ev = self.track_stream(scan);
-        self.network.step(&mut self.workspace, &mut self.belief, &self.observation, &mut self.occupancy);
+        let ev = self.track_stream(scan)?;
+        self.network.step(
+            &mut self.workspace,
+            &mut self.belief,
+            &self.observation,
+            &mut self.occupancy,
+        )?;
         if self.predict_ahead > 0 {
-            self.network
-                .predict(&mut self.workspace, &self.belief, self.predict_ahead as usize, &mut self.forecast);
+            self.network.predict(
+                &mut self.workspace,
+                &self.belief,
+                self.predict_ahead as usize,
+                &mut self.forecast,
+            )?;
         }
         Ok(ev)
     }

@@ -1,3 +1,24 @@
-fn main() -> anyhow::Result<()> {
-    Ok(())
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+
+/// The real-time Deep Tracking filter: subscribes to `scan`, runs one RNN
+/// step per scan on a pinned core, publishes `occupancy`, and swaps in live
+/// `weights` snapshots between steps.
+#[derive(Debug, Parser)]
+#[command(version, about, args_conflicts_with_subcommands = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Option<Command>,
+    #[command(flatten)]
+    run: filter_process::RunArgs,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {}
+
+fn main() -> Result<()> {
+    let cli = Cli::parse();
+    match cli.command {
+        None => filter_process::run(cli.run),
+    }
 }

@@ -1,0 +1,268 @@
+//! `filter_process`: the real-time Deep Tracking filter.
+//!
+//! Two threads:
+//! * the **step thread**, pinned to `--core`, owns the `scan` subscriber and
+//!   the `occupancy` publisher and runs [`filter::Filter`] once per scan. It
+//!   never allocates, locks or does I/O inside its loop; between two steps it
+//!   swaps in a new weight snapshot if one is waiting in the [`mailbox`].
+//! * the **monitor thread** (the main thread) subscribes to `weights`,
+//!   validates each snapshot off the critical path, posts good ones to the
+//!   mailbox, rejects bad ones with one log line and a counter, and prints
+//!   the status line.
+
+pub mod filter;
+pub mod mailbox;
+pub mod status;
+mod step_loop;
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use common::cli::GridArgs;
+use common::ipc::{IpcArgs, IpcConfig};
+use common::msg::WeightsMsg;
+use common::net::kernels::KernelPath;
+use common::net::model::Params;
+use common::shutdown::Shutdown;
+use common::weights;
+
+use filter::Snapshot;
+use mailbox::Mailbox;
+use status::StatusBoard;
+
+/// How the step thread waits for the next scan.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum WaitMode {
+    /// Sleep on the scan topic's iceoryx2 event until the publisher notifies:
+    /// frees the core between scans, costs a wake-up (tens of µs).
+    Block,
+    /// Busy-poll the subscriber: lowest latency, burns the whole core.
+    Spin,
+}
+
+/// Flags of the filter's main job.
+#[derive(Debug, Clone, clap::Args)]
+pub struct RunArgs {
+    #[command(flatten)]
+    pub ipc: IpcArgs,
+    #[command(flatten)]
+    pub grid: GridArgs,
+    /// Weight file (safetensors). Default: the shipped default weights.
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    /// Start from the deterministic untrained initialisation instead of weights.
+    #[arg(long, conflicts_with = "weights")]
+    pub untrained: bool,
+    /// Core to pin the step thread to.
+    #[arg(long)]
+    pub core: Option<usize>,
+    /// Real-time budget per scan, milliseconds: an answer published later
+    /// than this after the scan's stamp is a deadline miss.
+    #[arg(long, default_value_t = 100.0)]
+    pub budget_ms: f64,
+    /// Also publish the forecast this many steps ahead (0 = none).
+    #[arg(long, default_value_t = 0)]
+    pub predict_ahead: u32,
+    /// How the step thread waits for scans.
+    #[arg(long, value_enum, default_value_t = WaitMode::Block)]
+    pub wait: WaitMode,
+    /// SCHED_FIFO priority to request for the step thread (0 = don't ask).
+    #[arg(long, default_value_t = 50)]
+    pub fifo_priority: i32,
+    /// Seconds between status lines.
+    #[arg(long, default_value_t = 2.0)]
+    pub status_every: f64,
+    /// Stop after answering this many scans (0 = run until SIGINT/SIGTERM).
+    #[arg(long, default_value_t = 0)]
+    pub steps: u64,
+    /// Kernel path to use (default: the best this CPU supports).
+    #[arg(long)]
+    pub simd: Option<KernelPath>,
+}
+
+/// Loads the starting weights and says where they came from.
+pub fn initial_params(
+    args: &RunArgs,
+    grid: &common::geometry::GridSpec,
+) -> Result<(Params, String)> {
+    let untrained = || {
+        (
+            Params::init(grid, 0),
+            "UNTRAINED deterministic initialisation (seed 0): outputs are meaningless".to_string(),
+        )
+    };
+    if args.untrained {
+        return Ok(untrained());
+    }
+    let Some(path) = &args.weights else {
+        return Ok(untrained());
+    };
+    let (params, meta) = weights::load(path)?;
+    let from = path.display().to_string();
+    anyhow::ensure!(
+        meta.grid == *grid,
+        "Unable to run the weights from {from} since they were trained for {:?} and the filter runs {:?}",
+        meta.grid,
+        grid
+    );
+    Ok((
+        params,
+        format!(
+            "{from} (iteration {}, loss {:.4})",
+            meta.iteration, meta.loss
+        ),
+    ))
+}
+
+/// Picks the kernel path: `--simd` if this CPU supports it, else the best.
+pub fn kernel_path(requested: Option<KernelPath>) -> Result<KernelPath> {
+    match requested {
+        None => Ok(KernelPath::detect()),
+        Some(p) if KernelPath::available().contains(&p) => Ok(p),
+        Some(p) => anyhow::bail!(
+            "Unable to use --simd {p} since this CPU supports only {:?}",
+            KernelPath::available()
+        ),
+    }
+}
+
+/// Runs the filter until SIGINT/SIGTERM or `--steps`.
+pub fn run(args: RunArgs) -> Result<()> {
+    anyhow::ensure!(
+        args.budget_ms.is_finite() && args.budget_ms > 0.0,
+        "Unable to use --budget-ms {} since it must be a positive number",
+        args.budget_ms
+    );
+    anyhow::ensure!(
+        args.status_every.is_finite() && args.status_every > 0.0,
+        "Unable to use --status-every {} since it must be a positive number",
+        args.status_every
+    );
+    let grid = args.grid.spec()?;
+    let path = kernel_path(args.simd)?;
+    let (params, source) = initial_params(&args, &grid)?;
+    eprintln!(
+        "filter: weights: {source}; kernels: {path}; grid {}x{}",
+        grid.width, grid.height
+    );
+    let shutdown = Shutdown::install().context("Unable to install the signal handlers")?;
+    let ipc = IpcConfig::from(&args.ipc);
+    let board = Arc::new(StatusBoard::default());
+    let mailbox = Arc::new(Mailbox::<Snapshot>::default());
+
+    let step_thread = step_loop::spawn(step_loop::StepConfig {
+        ipc: ipc.clone(),
+        grid,
+        params,
+        path,
+        predict_ahead: args.predict_ahead,
+        budget_ns: (args.budget_ms * 1e6) as u64,
+        wait: args.wait,
+        core: args.core,
+        fifo_priority: (args.fifo_priority > 0).then_some(args.fifo_priority),
+        max_steps: args.steps,
+        board: Arc::clone(&board),
+        mailbox: Arc::clone(&mailbox),
+        shutdown: shutdown.clone(),
+    })?;
+
+    let monitor = monitor(
+        &ipc,
+        &grid,
+        &args,
+        &board,
+        &mailbox,
+        &shutdown,
+        &step_thread,
+    );
+    shutdown.request();
+    let summary = step_thread
+        .join()
+        .map_err(|_| anyhow::anyhow!("Unable to finish since the step thread panicked"))??;
+    monitor?;
+    println!("{summary}");
+    eprintln!("filter: stopped: {summary}");
+    Ok(())
+}
+
+/// The main thread's work: weight snapshots and status lines.
+fn monitor(
+    ipc: &IpcConfig,
+    grid: &common::geometry::GridSpec,
+    args: &RunArgs,
+    board: &StatusBoard,
+    mailbox: &Mailbox<Snapshot>,
+    shutdown: &Shutdown,
+    step_thread: &std::thread::JoinHandle<Result<String>>,
+) -> Result<()> {
+    let node = ipc.node("filter_monitor")?;
+    let weights_svc = ipc.open::<WeightsMsg>(&node)?;
+    let weights_sub = weights_svc
+        .subscriber_builder()
+        .create()
+        .context("Unable to subscribe to weights")?;
+    let weights_event = ipc.open_event(&node, common::ipc::Topic::Weights)?;
+    let weights_listener = weights_event
+        .listener_builder()
+        .create()
+        .context("Unable to listen for weights")?;
+    let status_every = Duration::from_secs_f64(args.status_every);
+    let mut next_status = Instant::now() + status_every;
+    let mut previous = board.snapshot();
+    let mut previous_at = Instant::now();
+    let mut spare: Option<Box<Snapshot>> = None;
+    let mut last_version_seen = 0u64;
+    while !shutdown.requested() && !step_thread.is_finished() {
+        // Free (or keep for reuse) snapshots the step thread is done with.
+        if let Some(back) = mailbox.reclaim() {
+            spare = Some(back);
+        }
+        while let Some(sample) = weights_sub.receive().context("Unable to receive weights")? {
+            if sample.version == last_version_seen {
+                continue; // the history sample we already handled
+            }
+            last_version_seen = sample.version;
+            let mut slot = spare.take().unwrap_or_else(|| {
+                Box::new(Snapshot {
+                    params: Params::zeros(grid),
+                    version: 0,
+                })
+            });
+            match weights::read_snapshot(&sample, grid, &mut slot.params) {
+                Ok(_) => {
+                    slot.version = sample.version;
+                    if let Some(stale) = mailbox.post(slot) {
+                        spare = Some(stale);
+                    }
+                }
+                Err(e) => {
+                    StatusBoard::add(&board.rejected_snapshots, 1);
+                    eprintln!(
+                        "filter: rejected weights snapshot: {e}; keeping weights v{}",
+                        board.snapshot().weights_version
+                    );
+                    spare = Some(slot);
+                }
+            }
+        }
+        if Instant::now() >= next_status {
+            let now = board.snapshot();
+            eprintln!(
+                "{}",
+                now.line(&previous, previous_at.elapsed().as_secs_f64())
+            );
+            if let Some(e) = step_loop::first_scan_error() {
+                eprintln!("filter: {} bad scans so far; first: {e}", now.bad_scans);
+            }
+            previous = now;
+            previous_at = Instant::now();
+            next_status += status_every;
+        }
+        weights_listener
+            .timed_wait(|_| {}, Duration::from_millis(50))
+            .context("Unable to wait for weights")?;
+    }
+    Ok(())
+}

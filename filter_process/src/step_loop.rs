@@ -1,0 +1,197 @@
+//! The pinned step thread: scan in, occupancy out, nothing else.
+
+use std::sync::{Arc, OnceLock};
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use common::clock::now_ns;
+use common::geometry::GridSpec;
+use common::ipc::{IpcConfig, Topic};
+use common::latency::LatencyHistogram;
+use common::msg::{OccupancyMsg, ScanMsg};
+use common::net::kernels::KernelPath;
+use common::net::model::Params;
+use common::rt::{RtRequest, prepare_current_thread};
+use common::shutdown::Shutdown;
+
+use crate::WaitMode;
+use crate::filter::{Filter, Snapshot, StepError};
+use crate::mailbox::Mailbox;
+use crate::status::StatusBoard;
+
+pub struct StepConfig {
+    pub ipc: IpcConfig,
+    pub grid: GridSpec,
+    pub params: Params,
+    pub path: KernelPath,
+    pub predict_ahead: u32,
+    pub budget_ns: u64,
+    pub wait: WaitMode,
+    pub core: Option<usize>,
+    pub fifo_priority: Option<i32>,
+    pub max_steps: u64,
+    pub board: Arc<StatusBoard>,
+    pub mailbox: Arc<Mailbox<Snapshot>>,
+    pub shutdown: Shutdown,
+}
+
+/// The first scan that could not be answered, kept for the monitor's log
+/// (set once, from the step thread; decoding errors of real scans hold only
+/// numbers, so keeping one does not allocate).
+static FIRST_SCAN_ERROR: OnceLock<StepError> = OnceLock::new();
+
+pub fn first_scan_error() -> Option<&'static StepError> {
+    FIRST_SCAN_ERROR.get()
+}
+
+/// How often the step thread refreshes the status board's percentiles.
+const STATUS_WINDOW_NS: u64 = 1_000_000_000;
+
+/// Starts the step thread; it returns the run's summary line (JSON).
+pub fn spawn(cfg: StepConfig) -> Result<std::thread::JoinHandle<Result<String>>> {
+    std::thread::Builder::new()
+        .name("filter-step".into())
+        .spawn(move || run(cfg))
+        .context("Unable to start the step thread")
+}
+
+fn run(cfg: StepConfig) -> Result<String> {
+    let rt = prepare_current_thread(RtRequest {
+        core: cfg.core,
+        fifo_priority: cfg.fifo_priority,
+        lock_memory: true,
+    });
+    for refusal in &rt.refusals {
+        eprintln!("filter: {refusal}; continuing without it");
+    }
+    let mut filter = Filter::new(cfg.grid, &cfg.params, cfg.path, cfg.predict_ahead)?;
+    drop(cfg.params);
+
+    let node = cfg.ipc.node("filter_step")?;
+    let scan_svc = cfg.ipc.open::<ScanMsg>(&node)?;
+    let scans = scan_svc
+        .subscriber_builder()
+        .create()
+        .context("Unable to subscribe to scans")?;
+    let scan_event = cfg.ipc.open_event(&node, Topic::Scan)?;
+    let scan_listener = scan_event
+        .listener_builder()
+        .create()
+        .context("Unable to listen for scans")?;
+    let occ_svc = cfg.ipc.open::<OccupancyMsg>(&node)?;
+    let publisher = occ_svc
+        .publisher_builder()
+        .create()
+        .context("Unable to publish occupancy")?;
+    let occ_event = cfg.ipc.open_event(&node, Topic::Occupancy)?;
+    let notifier = occ_event
+        .notifier_builder()
+        .create()
+        .context("Unable to notify occupancy")?;
+
+    let board = &cfg.board;
+    let mut window = LatencyHistogram::new();
+    let mut step_hist = LatencyHistogram::new();
+    let mut e2e_hist = LatencyHistogram::new();
+    let mut window_end = now_ns() + STATUS_WINDOW_NS;
+    let mut held_back: Option<Box<Snapshot>> = None;
+    let mut answered = 0u64;
+    eprintln!(
+        "filter: ready (wait {:?}, budget {:.1} ms)",
+        cfg.wait,
+        cfg.budget_ns as f64 / 1e6
+    );
+
+    'outer: while !cfg.shutdown.requested() {
+        // Between two steps: take a waiting snapshot; hand the replaced one
+        // back to the monitor (never freed here).
+        if let Some(snapshot) = cfg.mailbox.take() {
+            match filter.swap_weights(&snapshot) {
+                Ok(()) => board
+                    .weights_version
+                    .store(snapshot.version, std::sync::atomic::Ordering::Relaxed),
+                Err(_) => StatusBoard::add(&board.rejected_snapshots, 1),
+            }
+            if let Some(stale) = cfg.mailbox.give_back(snapshot) {
+                held_back = Some(stale);
+            }
+        } else if let Some(stale) = held_back.take() {
+            held_back = cfg.mailbox.give_back(stale);
+        }
+
+        let Some(sample) = scans.receive().context("Unable to receive a scan")? else {
+            match cfg.wait {
+                WaitMode::Spin => core::hint::spin_loop(),
+                // The timeout bounds how late a stop request or a weight
+                // snapshot is noticed when no scans come.
+                WaitMode::Block => {
+                    scan_listener
+                        .timed_wait(|_| {}, Duration::from_millis(20))
+                        .context("Unable to wait for scans")?;
+                }
+            }
+            continue;
+        };
+        let t0 = now_ns();
+        match filter.step(&sample) {
+            Ok(ev) => {
+                StatusBoard::add(&board.gaps, ev.gap);
+                StatusBoard::add(&board.resets, ev.reset as u64);
+            }
+            Err(e) => {
+                StatusBoard::add(&board.bad_scans, 1);
+                let _ = FIRST_SCAN_ERROR.set(e);
+                continue;
+            }
+        }
+        let compute_ns = now_ns() - t0;
+        let mut out = publisher
+            .loan_uninit()
+            .context("Unable to loan an occupancy sample")?;
+        // SAFETY: the loaned sample is valid for writes of one OccupancyMsg;
+        // shared memory is zero-initialised, so the unused tail of the arrays
+        // holds old or zero values, never uninitialised bytes.
+        let out = unsafe {
+            filter.write_answer(&sample, compute_ns, out.payload_mut().as_mut_ptr());
+            out.assume_init()
+        };
+        let publish_ns = out.publish_stamp_ns;
+        out.send().context("Unable to send occupancy")?;
+        notifier
+            .notify()
+            .context("Unable to notify occupancy subscribers")?;
+        let e2e_ns = publish_ns.saturating_sub(sample.stamp_ns);
+        drop(sample);
+
+        window.record_ns(compute_ns);
+        step_hist.record_ns(compute_ns);
+        e2e_hist.record_ns(e2e_ns);
+        if e2e_ns > cfg.budget_ns {
+            StatusBoard::add(&board.misses, 1);
+        }
+        StatusBoard::add(&board.steps, 1);
+        answered += 1;
+        if publish_ns >= window_end {
+            board.set_step_percentiles(&window.percentiles());
+            window.reset();
+            window_end = publish_ns + STATUS_WINDOW_NS;
+        }
+        if cfg.max_steps > 0 && answered >= cfg.max_steps {
+            break 'outer;
+        }
+    }
+    let s = board.snapshot();
+    Ok(format!(
+        "{{\"steps\":{},\"misses\":{},\"gaps\":{},\"resets\":{},\"bad_scans\":{},\"rejected_snapshots\":{},\"weights_version\":{},\"simd\":\"{}\",\"step_us\":{},\"e2e_us\":{}}}",
+        s.steps,
+        s.misses,
+        s.gaps,
+        s.resets,
+        s.bad_scans,
+        s.rejected_snapshots,
+        s.weights_version,
+        filter.kernel_path(),
+        step_hist.percentiles().to_json(),
+        e2e_hist.percentiles().to_json()
+    ))
+}

@@ -1,0 +1,301 @@
+//! The real filter binary against a scan publisher and an occupancy
+//! subscriber in this test: every scan gets exactly one answer with its seq,
+//! weight snapshots are swapped in live, corrupt ones are rejected, and the
+//! belief resets on a new episode.
+
+use std::io::{BufRead, BufReader};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use common::clock::now_ns;
+use common::geometry::GridSpec;
+use common::ipc::{IpcConfig, Topic, remove_shm_files};
+use common::msg::{OccupancyMsg, SCAN_FLAG_RESET, ScanMsg, WeightsMsg};
+use common::net::model::Params;
+use common::weights::write_snapshot;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+
+/// Kills the filter and removes the test's shared memory, even on failure.
+struct Harness {
+    child: Child,
+    lines: mpsc::Receiver<String>,
+    prefix: String,
+}
+
+impl Drop for Harness {
+    fn drop(&mut self) {
+        // SAFETY: signalling our own child.
+        unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
+        let _ = self.child.wait();
+        let _ = remove_shm_files(&self.prefix);
+    }
+}
+
+impl Harness {
+    fn start(tag: &str, extra: &[&str]) -> (Self, IpcConfig) {
+        let ipc = IpcConfig {
+            instance: format!("{tag}_{}", std::process::id()),
+            prefix: Some(format!("dt_{tag}_{}_", std::process::id())),
+        };
+        let mut child = Command::new(env!("CARGO_BIN_EXE_filter_process"))
+            .args([
+                "--instance",
+                &ipc.instance,
+                "--iox2-prefix",
+                ipc.prefix.as_deref().unwrap(),
+            ])
+            .args([
+                "--untrained",
+                "--budget-ms",
+                "1000",
+                "--status-every",
+                "0.2",
+            ])
+            .args(extra)
+            .stderr(Stdio::piped())
+            .stdout(Stdio::null())
+            .spawn()
+            .expect("filter_process starts");
+        let (tx, lines) = mpsc::channel();
+        let stderr = child.stderr.take().unwrap();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+                if tx.send(line).is_err() {
+                    break;
+                }
+            }
+        });
+        let h = Self {
+            child,
+            lines,
+            prefix: ipc.prefix.clone().unwrap(),
+        };
+        h.wait_for_line("filter: ready");
+        (h, ipc)
+    }
+
+    /// A line containing `needle` among those printed so far, if any.
+    fn try_line(&self, needle: &str) -> Option<String> {
+        self.lines.try_iter().find(|l| l.contains(needle))
+    }
+
+    /// Blocks until the filter prints a line containing `needle`.
+    fn wait_for_line(&self, needle: &str) -> String {
+        loop {
+            let line = self
+                .lines
+                .recv_timeout(Duration::from_secs(30))
+                .unwrap_or_else(|_| panic!("filter never printed {needle:?}"));
+            if line.contains(needle) {
+                return line;
+            }
+        }
+    }
+}
+
+fn publish_scan(
+    p: &Publisher<ipc::Service, ScanMsg, ()>,
+    seq: u64,
+    episode: u64,
+    flags: u32,
+    hit: f32,
+) {
+    let mut s = p.loan_uninit().unwrap();
+    let m = s.payload_mut().as_mut_ptr();
+    // SAFETY: every field is written before the sample is sent.
+    unsafe {
+        (*m).seq = seq;
+        (*m).stamp_ns = now_ns();
+        (*m).episode = episode;
+        (*m).flags = flags;
+        (*m).beam_count = 720;
+        (*m).angle_min = -std::f32::consts::PI;
+        (*m).angle_increment = std::f32::consts::PI / 360.0;
+        (*m).range_min = 0.05;
+        (*m).range_max = 80.0;
+        (*m).scan_time = 0.01;
+        (*m).time_increment = 0.0;
+        let ranges = &mut *core::ptr::addr_of_mut!((*m).ranges);
+        ranges.fill(f32::INFINITY);
+        ranges[..100].fill(hit);
+        s.assume_init().send().unwrap();
+    }
+}
+
+/// Waits for the answer to `seq`; fails on any other seq.
+fn answer(sub: &Subscriber<ipc::Service, OccupancyMsg, ()>, seq: u64) -> (u64, Vec<f32>) {
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        if let Some(s) = sub.receive().unwrap() {
+            assert_eq!(s.seq, seq, "answers come in order, one per scan");
+            let n = (s.geometry.width * s.geometry.height) as usize;
+            return (s.weights_version, s.probabilities[..n].to_vec());
+        }
+        assert!(Instant::now() < deadline, "no answer to scan {seq}");
+        std::hint::spin_loop();
+    }
+}
+
+struct Ports {
+    _node: Node<ipc::Service>,
+    scans: Publisher<ipc::Service, ScanMsg, ()>,
+    answers: Subscriber<ipc::Service, OccupancyMsg, ()>,
+    weights: Publisher<ipc::Service, WeightsMsg, ()>,
+}
+
+fn ports(ipc: &IpcConfig) -> Ports {
+    let node = ipc.node("filter_test").unwrap();
+    let scans = ipc
+        .open::<ScanMsg>(&node)
+        .unwrap()
+        .publisher_builder()
+        .create()
+        .unwrap();
+    let answers = ipc
+        .open::<OccupancyMsg>(&node)
+        .unwrap()
+        .subscriber_builder()
+        .create()
+        .unwrap();
+    let weights = ipc
+        .open::<WeightsMsg>(&node)
+        .unwrap()
+        .publisher_builder()
+        .create()
+        .unwrap();
+    // The filter blocks on the scan event: keep a notifier alive and notify.
+    let _ = ipc.open_event(&node, Topic::Scan).unwrap();
+    Ports {
+        _node: node,
+        scans,
+        answers,
+        weights,
+    }
+}
+
+fn send_weights(
+    p: &Publisher<ipc::Service, WeightsMsg, ()>,
+    params: &Params,
+    version: u64,
+    corrupt: bool,
+) {
+    let mut s = p.loan_uninit().unwrap();
+    let msg = write_snapshot(
+        s.payload_mut(),
+        params,
+        &GridSpec::default(),
+        version,
+        1,
+        0.5,
+    )
+    .unwrap();
+    if corrupt {
+        msg.parameters[17] += 1.0; // checksum no longer matches
+    }
+    // SAFETY: write_snapshot initialised the whole message.
+    unsafe { s.assume_init() }.send().unwrap();
+}
+
+#[test]
+fn every_scan_gets_one_answer_and_weights_swap_live() {
+    let (h, ipc) = Harness::start("filt_swap", &["--wait", "spin"]);
+    let p = ports(&ipc);
+    let mut seq = 0;
+    for _ in 0..50 {
+        seq += 1;
+        publish_scan(&p.scans, seq, 1, 0, 5.0);
+        assert_eq!(
+            answer(&p.answers, seq).0,
+            0,
+            "starts on the initial weights"
+        );
+    }
+    send_weights(
+        &p.weights,
+        &Params::init(&GridSpec::default(), 99),
+        7,
+        false,
+    );
+    let mut switched_at = None;
+    for _ in 0..5_000 {
+        seq += 1;
+        publish_scan(&p.scans, seq, 1, 0, 5.0);
+        let (version, _) = answer(&p.answers, seq);
+        if version == 7 {
+            switched_at = Some(seq);
+            break;
+        }
+        assert_eq!(version, 0);
+    }
+    assert!(switched_at.is_some(), "the snapshot was never swapped in");
+
+    send_weights(&p.weights, &Params::init(&GridSpec::default(), 5), 8, true);
+    // Keep the stream going until the monitor has said why it rejected it.
+    let rejected = loop {
+        if let Some(line) = h.try_line("rejected weights snapshot") {
+            break line;
+        }
+        seq += 1;
+        publish_scan(&p.scans, seq, 1, 0, 5.0);
+        assert_eq!(
+            answer(&p.answers, seq).0,
+            7,
+            "the corrupt snapshot must not be used"
+        );
+        assert!(seq < 1_000_000, "the corrupt snapshot was never reported");
+    };
+    assert!(
+        rejected.contains("v8") && rejected.contains("checksum"),
+        "{rejected}"
+    );
+    for _ in 0..20 {
+        seq += 1;
+        publish_scan(&p.scans, seq, 1, 0, 5.0);
+        assert_eq!(answer(&p.answers, seq).0, 7);
+    }
+}
+
+#[test]
+fn belief_resets_on_a_new_episode_and_a_backwards_seq() {
+    let (_h, ipc) = Harness::start("filt_reset", &["--wait", "block"]);
+    let p = ports(&ipc);
+    let notifier = ipc
+        .open_event(&p._node, Topic::Scan)
+        .unwrap()
+        .notifier_builder()
+        .create()
+        .unwrap();
+    let run = |seq: u64, episode: u64, flags: u32, hit: f32| {
+        publish_scan(&p.scans, seq, episode, flags, hit);
+        notifier.notify().unwrap();
+        answer(&p.answers, seq).1
+    };
+    // The same stream from a fresh belief gives the same outputs; after a
+    // history of different scans it does not, unless the belief was reset.
+    let first = run(1, 1, 0, 5.0);
+    for s in 2..30 {
+        run(s, 1, 0, 12.0);
+    }
+    let continued = run(30, 1, 0, 5.0);
+    assert_ne!(first, continued, "the belief carries history");
+    assert_eq!(run(31, 2, 0, 5.0), first, "a new episode resets the belief");
+    for s in 32..40 {
+        run(s, 2, 0, 12.0);
+    }
+    assert_eq!(
+        run(3, 2, 0, 5.0),
+        first,
+        "a backwards seq resets the belief"
+    );
+    for s in 4..10 {
+        run(s, 2, 0, 12.0);
+    }
+    assert_eq!(
+        run(10, 2, SCAN_FLAG_RESET, 5.0),
+        first,
+        "the reset flag resets the belief"
+    );
+}
