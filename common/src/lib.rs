@@ -3,13 +3,21 @@
 //!
 //! * [`geometry`] — grid spec, robot cell, frames and transforms
 //! * [`grid`] — observation {visible, occupied} and occupancy grids
-//! * [`msg`] — the iceoryx2 payload types; [`ipc`] — nodes, services, naming
+//! * [`scan`] — scan geometry and scan → observation decoding (REP 117)
+//! * [`msg`] — the iceoryx2 payload types; [`ipc`] — nodes, services, naming, QoS
 //! * [`clock`] — the monotonic clock of every stamp
 //! * [`net`] — the network: parameters, reference and fast forward step
 //! * [`sim`] — the simulated world, laser scanner and ground truth
+//! * [`rt`], [`shutdown`], [`latency`], [`cli`] — what every process's main loop shares
+pub mod cli;
 pub mod clock;
 pub mod geometry;
 pub mod grid;
+pub mod ipc;
+pub mod latency;
 pub mod msg;
 pub mod net;
+pub mod rt;
+pub mod scan;
+pub mod shutdown;
 pub mod sim;

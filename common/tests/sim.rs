@@ -7,6 +7,7 @@ use std::collections::{HashMap, HashSet};
 
 use common::geometry::GridSpec;
 use common::msg::{MAX_BEAMS, MAX_OBJECTS, ObjectState};
+use common::scan::ScanError;
 use common::sim::{
     BufferTooSmall, Object, Scanner, ScannerConfig, ScannerConfigError, Shape, ShapeMode,
     SimConfig, SimConfigError, Simulator,
@@ -812,7 +813,12 @@ fn invalid_configs_are_rejected_with_their_reason() {
                 },
                 ..ok.clone()
             },
-            |e| matches!(e, SimConfigError::Scanner(ScannerConfigError::BeamCount(_))),
+            |e| {
+                matches!(
+                    e,
+                    SimConfigError::Scanner(ScannerConfigError::Geometry(ScanError::BeamCount(_)))
+                )
+            },
         ),
         (
             SimConfig {
@@ -822,7 +828,12 @@ fn invalid_configs_are_rejected_with_their_reason() {
                 },
                 ..ok.clone()
             },
-            |e| matches!(e, SimConfigError::Scanner(ScannerConfigError::BeamCount(0))),
+            |e| {
+                matches!(
+                    e,
+                    SimConfigError::Scanner(ScannerConfigError::Geometry(ScanError::BeamCount(0)))
+                )
+            },
         ),
         (
             SimConfig {
@@ -835,7 +846,9 @@ fn invalid_configs_are_rejected_with_their_reason() {
             |e| {
                 matches!(
                     e,
-                    SimConfigError::Scanner(ScannerConfigError::AngleIncrement(_))
+                    SimConfigError::Scanner(ScannerConfigError::Geometry(
+                        ScanError::AngleIncrement(_)
+                    ))
                 )
             },
         ),
@@ -847,7 +860,12 @@ fn invalid_configs_are_rejected_with_their_reason() {
                 },
                 ..ok.clone()
             },
-            |e| matches!(e, SimConfigError::Scanner(ScannerConfigError::AngleMin(_))),
+            |e| {
+                matches!(
+                    e,
+                    SimConfigError::Scanner(ScannerConfigError::Geometry(ScanError::AngleMin(_)))
+                )
+            },
         ),
         (
             SimConfig {
@@ -861,7 +879,9 @@ fn invalid_configs_are_rejected_with_their_reason() {
             |e| {
                 matches!(
                     e,
-                    SimConfigError::Scanner(ScannerConfigError::RangeLimits { .. })
+                    SimConfigError::Scanner(ScannerConfigError::Geometry(
+                        ScanError::RangeLimits { .. }
+                    ))
                 )
             },
         ),

@@ -32,8 +32,9 @@ use thiserror::Error;
 
 use crate::geometry::{GridSpec, GridSpecError};
 use crate::msg::{MAX_OBJECTS, ObjectState};
+use crate::scan::ScanGeometry;
 
-pub use scanner::{ScanGeometry, Scanner, ScannerConfig, ScannerConfigError};
+pub use scanner::{Scanner, ScannerConfig, ScannerConfigError};
 pub use world::{Object, Shape};
 
 /// Which shapes the simulator creates.

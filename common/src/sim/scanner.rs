@@ -22,13 +22,13 @@ use thiserror::Error;
 use super::BufferTooSmall;
 use super::world::{Object, Shape};
 use crate::geometry::GridSpec;
-use crate::msg::MAX_BEAMS;
+use crate::scan::{ScanError, ScanGeometry};
 
 /// The scanner's configuration. `Default` is the paper's: 360° at 0.5°
 /// (720 beams), `range_max` covering the grid, no noise.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ScannerConfig {
-    /// Number of beams, `1..=MAX_BEAMS`.
+    /// Number of beams, `1..=`[`crate::msg::MAX_BEAMS`].
     pub beam_count: usize,
     /// Bearing of beam 0, radians, counter-clockwise from `+x`.
     pub angle_min: f32,
@@ -71,81 +71,41 @@ impl ScannerConfig {
         }
     }
 
-    /// Checks the configuration and resolves `range_max` for `grid`.
+    /// Checks the configuration and resolves `range_max` for `grid`. The
+    /// beam layout is checked by the decoder's own rules
+    /// ([`ScanGeometry::validate`]), so the simulator never publishes a scan
+    /// that a filter would refuse.
     pub fn resolve(&self, grid: &GridSpec) -> Result<ScanGeometry, ScannerConfigError> {
-        if self.beam_count == 0 || self.beam_count > MAX_BEAMS {
-            return Err(ScannerConfigError::BeamCount(self.beam_count));
-        }
-        if !self.angle_min.is_finite() {
-            return Err(ScannerConfigError::AngleMin(self.angle_min));
-        }
-        if !(self.angle_increment.is_finite() && self.angle_increment != 0.0) {
-            return Err(ScannerConfigError::AngleIncrement(self.angle_increment));
-        }
-        let range_max = self.range_max.unwrap_or_else(|| grid.max_corner_distance());
-        if !(self.range_min.is_finite()
-            && range_max.is_finite()
-            && self.range_min >= 0.0
-            && self.range_min < range_max)
-        {
-            return Err(ScannerConfigError::RangeLimits {
-                range_min: self.range_min,
-                range_max,
-            });
-        }
-        if !(0.0..=1.0).contains(&self.noise) {
-            return Err(ScannerConfigError::Noise(self.noise));
-        }
-        Ok(ScanGeometry {
+        let geometry = ScanGeometry {
             beam_count: self.beam_count,
             angle_min: self.angle_min,
             angle_increment: self.angle_increment,
             range_min: self.range_min,
-            range_max,
-        })
+            range_max: self.range_max.unwrap_or_else(|| grid.max_corner_distance()),
+        };
+        geometry.validate()?;
+        if !(0.0..=1.0).contains(&self.noise) {
+            return Err(ScannerConfigError::Noise(self.noise));
+        }
+        Ok(geometry)
     }
 }
 
 /// Why a [`ScannerConfig`] is unusable.
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum ScannerConfigError {
-    /// The beam count is zero or exceeds what a `scan` message carries.
-    #[error("Unable to simulate {0} beams since the beam count must be within 1..={MAX_BEAMS}")]
-    BeamCount(usize),
-    /// The first bearing is not finite.
-    #[error("Unable to start the scan at angle_min = {0} rad since it must be finite")]
-    AngleMin(f32),
-    /// The bearing step is zero or not finite.
-    #[error(
-        "Unable to step beams by angle_increment = {0} rad since it must be finite and non-zero"
-    )]
-    AngleIncrement(f32),
-    /// The range limits are not finite, negative or not increasing.
-    #[error(
-        "Unable to measure ranges in [{range_min}, {range_max}] m since they must be finite with 0 <= range_min < range_max"
-    )]
-    RangeLimits { range_min: f32, range_max: f32 },
+    /// The beam layout or range limits are invalid.
+    #[error(transparent)]
+    Geometry(#[from] ScanError),
     /// The noise probability is outside `[0, 1]` (or NaN).
     #[error("Unable to use a scan noise of {0} since it is a probability in [0, 1]")]
     Noise(f32),
 }
 
-/// The resolved, validated beam layout: exactly the scanner fields of a `scan`.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ScanGeometry {
-    pub beam_count: usize,
-    pub angle_min: f32,
-    pub angle_increment: f32,
-    pub range_min: f32,
-    pub range_max: f32,
-}
-
-impl ScanGeometry {
-    /// Bearing of beam `i`, radians (computed in `f64` so that the last beam
-    /// of a long scan is as exact as the first).
-    pub fn bearing(&self, i: usize) -> f64 {
-        f64::from(self.angle_min) + i as f64 * f64::from(self.angle_increment)
-    }
+/// Bearing of beam `i`, radians (in `f64` so that the last beam of a long
+/// scan is as exact as the first).
+fn bearing(g: &ScanGeometry, i: usize) -> f64 {
+    f64::from(g.angle_min) + i as f64 * f64::from(g.angle_increment)
 }
 
 /// A scanner with its beam directions precomputed.
@@ -162,7 +122,7 @@ impl Scanner {
         let geometry = config.resolve(grid)?;
         let directions = (0..geometry.beam_count)
             .map(|i| {
-                let (sin, cos) = geometry.bearing(i).sin_cos();
+                let (sin, cos) = bearing(&geometry, i).sin_cos();
                 Vec2::new(cos as f32, sin as f32)
             })
             .collect();
@@ -348,7 +308,7 @@ mod tests {
     /// The beams whose bearing (mod 2π) lies in the arc, by brute force.
     fn brute_force(g: &ScanGeometry, start: f64, width: f64) -> Vec<usize> {
         (0..g.beam_count)
-            .filter(|&i| (g.bearing(i) - start).rem_euclid(TAU) <= width)
+            .filter(|&i| (bearing(g, i) - start).rem_euclid(TAU) <= width)
             .collect()
     }
 
