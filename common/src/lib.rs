@@ -9,6 +9,7 @@
 //! * [`net`] — the network: parameters, reference and fast forward step
 //! * [`weights`] — weight files (safetensors) and weight snapshot validation
 //! * [`atomic_file`] — crash-safe file replacement (temp file, fsync, rename)
+//! * [`sim`] — the simulated world, laser scanner and ground truth
 //! * [`rt`], [`shutdown`], [`latency`], [`cli`] — what every process's main loop shares
 pub mod atomic_file;
 pub mod cli;
@@ -22,4 +23,5 @@ pub mod net;
 pub mod rt;
 pub mod scan;
 pub mod shutdown;
+pub mod sim;
 pub mod weights;
