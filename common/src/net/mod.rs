@@ -1,7 +1,11 @@
 //! The Deep Tracking network: shapes and parameters ([`model`]), the plain
-//! reference implementation ([`reference`]), the training objective
-//! ([`loss`]) and back-propagation through time ([`backward`]).
+//! reference implementation ([`reference`]), the SIMD layer kernels
+//! ([`kernels`]) and the fast, allocation-free forward step ([`forward`]),
+//! the training objective ([`loss`]) and back-propagation through time
+//! ([`backward`]).
 pub mod backward;
+pub mod forward;
+pub mod kernels;
 pub mod loss;
 pub mod model;
 pub mod reference;
