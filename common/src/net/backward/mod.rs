@@ -3,8 +3,14 @@
 //! including the learned initial belief.
 //!
 //! * [`reference`] — plain loops over `ndarray` tensors, the oracle.
+//! * [`fast`] — the kernels' layout and SIMD paths, preallocated
+//!   ([`fast::SequenceWorkspace`]); what the trainer runs.
+//! * `wgrad` — the weight-gradient kernels the fast path adds to
+//!   [`crate::net::kernels`].
 
+pub mod fast;
 pub mod reference;
+mod wgrad;
 
 use super::model::Params;
 

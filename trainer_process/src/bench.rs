@@ -1,0 +1,96 @@
+//! The training-speed benchmark behind the `bench` subcommand: whole
+//! iterations (dropout, forward, BPTT, optimiser step) on random binary
+//! observations at the paper's 50×50, timed one by one after a warm-up.
+
+use std::time::Instant;
+
+use common::geometry::GridSpec;
+use common::grid::{OCCUPIED, Observation, VISIBLE};
+use common::net::model::Params;
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64Mcg;
+use serde::Serialize;
+
+use crate::train::{Sequence, Trainer, TrainerConfig, TrainerError};
+
+/// What [`bench_iterations`] measured (printed as JSON by the CLI).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct BenchResult {
+    /// Median wall time of one iteration, milliseconds.
+    pub iteration_ms_median: f64,
+    /// Fastest iteration, milliseconds.
+    pub iteration_ms_min: f64,
+    /// Sequences per iteration.
+    pub batch: usize,
+    /// Steps per sequence.
+    pub seq_len: usize,
+    /// `iteration_ms_median / batch`.
+    pub per_sequence_ms: f64,
+    /// The kernel path that ran (`portable`, `avx2`, `avx512`).
+    pub simd: &'static str,
+}
+
+/// A sequence of random binary observations on `grid`: each cell visible
+/// with probability 0.6 and, if visible, occupied with probability 0.1.
+/// Speed does not depend on the content; this stands in for simulator data.
+pub fn random_sequence(grid: &GridSpec, steps: usize, rng: &mut impl Rng) -> Sequence {
+    let cells = grid.cells();
+    let observations = (0..steps)
+        .map(|_| {
+            let mut x = Observation::empty(grid);
+            let data = x.as_slice_mut();
+            for c in 0..cells {
+                if rng.random_bool(0.6) {
+                    data[VISIBLE * cells + c] = 1.0;
+                    data[OCCUPIED * cells + c] = f32::from(u8::from(rng.random_bool(0.1)));
+                }
+            }
+            x
+        })
+        .collect();
+    Sequence {
+        observations,
+        truth: None,
+    }
+}
+
+/// Times `iterations` training iterations of `batch` sequences of
+/// `seq_len` steps on a 50×50 grid with the official configuration on the
+/// fastest kernel path, after one untimed warm-up iteration.
+pub fn bench_iterations(
+    batch: usize,
+    seq_len: usize,
+    iterations: usize,
+) -> Result<BenchResult, TrainerError> {
+    let grid = GridSpec::default();
+    let mut rng = Pcg64Mcg::seed_from_u64(1);
+    let sequences: Vec<Sequence> = (0..batch)
+        .map(|_| random_sequence(&grid, seq_len, &mut rng))
+        .collect();
+    let config = TrainerConfig {
+        max_sequence_len: seq_len,
+        ..TrainerConfig::official(1)
+    };
+    let mut trainer = Trainer::new(Params::init(&grid, 1), config)?;
+    trainer.train_iteration(&sequences)?;
+    let mut times = Vec::with_capacity(iterations);
+    for _ in 0..iterations.max(1) {
+        let start = Instant::now();
+        trainer.train_iteration(&sequences)?;
+        times.push(start.elapsed().as_secs_f64() * 1e3);
+    }
+    times.sort_by(f64::total_cmp);
+    let median = if times.len() % 2 == 1 {
+        times[times.len() / 2]
+    } else {
+        (times[times.len() / 2 - 1] + times[times.len() / 2]) / 2.0
+    };
+    Ok(BenchResult {
+        iteration_ms_median: median,
+        iteration_ms_min: times[0],
+        batch,
+        seq_len,
+        per_sequence_ms: median / batch as f64,
+        simd: trainer.path().name(),
+    })
+}

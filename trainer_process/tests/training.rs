@@ -1,0 +1,219 @@
+//! End-to-end training: the trainer's gradient equals the reference
+//! back-propagation of the dropped-out sequence, and a short run on a tiny
+//! synthetic tracking task lowers the loss clearly.
+
+use common::geometry::GridSpec;
+use common::grid::{OCCUPIED, Observation, VISIBLE};
+use common::net::backward::{BackwardOptions, reference};
+use common::net::kernels::KernelPath;
+use common::net::loss::StepTarget;
+use common::net::model::{Params, TENSOR_NAMES};
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64Mcg;
+use trainer_process::bench::random_sequence;
+use trainer_process::dropout::DropoutSchedule;
+use trainer_process::optim::OptimiserConfig;
+use trainer_process::train::{Sequence, Supervision, Trainer, TrainerConfig, TrainerError};
+
+fn grid(h: usize, w: usize) -> GridSpec {
+    GridSpec {
+        width: w,
+        height: h,
+        robot_row: h - 1,
+        robot_col: w / 2,
+        ..GridSpec::default()
+    }
+}
+
+/// A 2×2 blob bouncing around an `h × w` grid at one cell per step in each
+/// axis; the left third of the grid is never visible (an occluder), so the
+/// blob must be carried through it as well as through blanked frames.
+fn blob_sequence(grid: &GridSpec, steps: usize, rng: &mut Pcg64Mcg) -> Sequence {
+    let (h, w) = (grid.height as i32, grid.width as i32);
+    let (mut y, mut x) = (rng.random_range(0..h - 1), rng.random_range(0..w - 1));
+    let (mut vy, mut vx) = (
+        if rng.random_bool(0.5) { 1 } else { -1 },
+        if rng.random_bool(0.5) { 1 } else { -1 },
+    );
+    let cells = grid.cells();
+    let observations = (0..steps)
+        .map(|_| {
+            let mut obs = Observation::empty(grid);
+            let d = obs.as_slice_mut();
+            for r in 0..h {
+                for c in w / 3..w {
+                    d[VISIBLE * cells + (r * w + c) as usize] = 1.0;
+                }
+            }
+            for r in y..y + 2 {
+                for c in x..x + 2 {
+                    if c >= w / 3 {
+                        d[OCCUPIED * cells + (r * w + c) as usize] = 1.0;
+                    }
+                }
+            }
+            if !(0..h - 2).contains(&(y + vy)) {
+                vy = -vy;
+            }
+            if !(0..w - 2).contains(&(x + vx)) {
+                vx = -vx;
+            }
+            y += vy;
+            x += vx;
+            obs
+        })
+        .collect();
+    Sequence {
+        observations,
+        truth: None,
+    }
+}
+
+#[test]
+fn trainer_gradient_is_the_reference_gradient_of_the_dropped_sequence() {
+    let g = grid(9, 11);
+    let mut rng = Pcg64Mcg::seed_from_u64(2);
+    let sequence = random_sequence(&g, 7, &mut rng);
+    let mut params = Params::init(&g, 2);
+    params.initial_belief.fill(0.3);
+    let schedule = DropoutSchedule::Periodic {
+        shown: 2,
+        blanked: 3,
+        phase: 1,
+    };
+    for path in KernelPath::available() {
+        let config = TrainerConfig {
+            dropout: schedule,
+            max_sequence_len: 7,
+            path,
+            ..TrainerConfig::official(0)
+        };
+        let mut trainer = Trainer::new(params.clone(), config).unwrap();
+        let loss = trainer
+            .batch_gradient(std::slice::from_ref(&sequence))
+            .unwrap();
+        // The same dropout by hand: cycle position (t + 1) mod 5 < 2 is shown.
+        let inputs: Vec<Observation> = sequence
+            .observations
+            .iter()
+            .enumerate()
+            .map(|(t, x)| {
+                if (t + 1) % 5 < 2 {
+                    x.clone()
+                } else {
+                    Observation::empty(&g)
+                }
+            })
+            .collect();
+        let targets: Vec<StepTarget> = sequence
+            .observations
+            .iter()
+            .map(StepTarget::unsupervised)
+            .collect();
+        let expected =
+            reference::sequence_gradient(&params, &inputs, &targets, &BackwardOptions::default());
+        assert!((loss - expected.loss).abs() < 1e-5 * expected.loss);
+        for (i, (a, b)) in trainer
+            .gradient()
+            .tensors()
+            .iter()
+            .zip(expected.gradient.tensors())
+            .enumerate()
+        {
+            let scale = b.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+            let diff = a
+                .iter()
+                .zip(b)
+                .fold(0.0f32, |m, (p, q)| m.max((p - q).abs()));
+            assert!(
+                diff <= 1e-4 * scale,
+                "{path} {}: {diff} vs scale {scale}",
+                TENSOR_NAMES[i]
+            );
+        }
+    }
+}
+
+#[test]
+fn a_short_run_on_a_moving_blob_lowers_the_loss_clearly() {
+    let g = grid(12, 12);
+    let steps = 16;
+    let config = TrainerConfig {
+        optimiser: OptimiserConfig::adam(0.01),
+        dropout: DropoutSchedule::Periodic {
+            shown: 4,
+            blanked: 4,
+            phase: 0,
+        },
+        max_sequence_len: steps,
+        ..TrainerConfig::official(3)
+    };
+    let mut trainer = Trainer::new(Params::init(&g, 3), config).unwrap();
+    let mut data_rng = Pcg64Mcg::seed_from_u64(4);
+    let held_out: Vec<Sequence> = (0..8)
+        .map(|_| blob_sequence(&g, steps, &mut data_rng))
+        .collect();
+    let evaluate = |trainer: &mut Trainer| trainer.batch_gradient(&held_out).unwrap();
+    let initial = evaluate(&mut trainer);
+    let mut last = Vec::new();
+    for i in 0..150 {
+        let batch: Vec<Sequence> = (0..4)
+            .map(|_| blob_sequence(&g, steps, &mut data_rng))
+            .collect();
+        let stats = trainer.train_iteration(&batch).unwrap();
+        assert!(stats.loss.is_finite() && stats.grad_norm.is_finite());
+        if i >= 140 {
+            last.push(stats.loss);
+        }
+    }
+    let trained = evaluate(&mut trainer);
+    // From the untrained start (p ≈ 0.5 everywhere, BCE ≈ ln 2 on the
+    // visible cells; measured ≈ 0.36) the loss must fall by 4×: predicting
+    // the blob's mean occupancy alone is about 0.09, and the run reaches
+    // ≈ 0.08, so a broken gradient or update (no learning, divergence)
+    // fails while the bound leaves room for other seeds.
+    println!("held-out loss {initial:.4} -> {trained:.4}; last iterations {last:?}");
+    assert!(trained < 0.25 * initial, "loss {initial} -> {trained}");
+    assert!(trainer.params().all_finite());
+    assert_eq!(trainer.iterations(), 150);
+}
+
+#[test]
+fn same_seed_same_training_and_bad_batches_are_refused() {
+    let g = grid(7, 8);
+    let mut rng = Pcg64Mcg::seed_from_u64(5);
+    let batch: Vec<Sequence> = (0..2).map(|_| random_sequence(&g, 6, &mut rng)).collect();
+    let config = TrainerConfig {
+        dropout: DropoutSchedule::Random(Default::default()),
+        max_sequence_len: 6,
+        ..TrainerConfig::official(9)
+    };
+    let run = || {
+        let mut t = Trainer::new(Params::init(&g, 1), config).unwrap();
+        for _ in 0..3 {
+            t.train_iteration(&batch).unwrap();
+        }
+        t.params().clone()
+    };
+    assert_eq!(run(), run());
+    let mut t = Trainer::new(Params::init(&g, 1), config).unwrap();
+    assert_eq!(t.train_iteration(&[]), Err(TrainerError::EmptyBatch));
+    let long = random_sequence(&g, 7, &mut rng);
+    assert!(matches!(
+        t.train_iteration(&[long]),
+        Err(TrainerError::Sequence(_))
+    ));
+    let supervised = TrainerConfig {
+        supervision: Supervision::Supervised,
+        ..config
+    };
+    let mut t = Trainer::new(Params::init(&g, 1), supervised).unwrap();
+    assert_eq!(
+        t.train_iteration(&batch),
+        Err(TrainerError::MissingTruth {
+            index: 0,
+            steps: 6,
+            found: 0
+        })
+    );
+}
