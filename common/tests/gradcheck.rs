@@ -11,7 +11,8 @@
 
 use common::geometry::GridSpec;
 use common::grid::{OCCUPIED, Observation, VISIBLE};
-use common::net::backward::{BackwardOptions, reference::sequence_gradient};
+use common::net::backward::BackwardOptions;
+use common::net::backward::reference::{sequence_gradient, sequence_loss};
 use common::net::loss::StepTarget;
 use common::net::model::{
     BELIEF_CHANNELS, DECODER_KERNEL, ENCODER_KERNEL, INPUT_CHANNELS, Params, TENSOR_NAMES,
@@ -167,6 +168,9 @@ fn check(
         "f32 loss {} vs f64 loss {loss}",
         analytic.loss
     );
+    // The loss through the plain forward step (from probabilities) agrees.
+    let from_probabilities = sequence_loss(&problem.params, &problem.inputs, &targets);
+    assert!((from_probabilities - loss).abs() < 1e-5 * loss);
     let mut rng = Pcg64Mcg::seed_from_u64(99);
     let h = 1e-5;
     let mut out = Vec::new();

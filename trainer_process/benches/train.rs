@@ -23,7 +23,9 @@ fn iteration(c: &mut Criterion) {
 
 criterion_group! {
     name = benches;
-    config = Criterion::default().sample_size(20);
+    config = Criterion::default()
+        .sample_size(20)
+        .measurement_time(std::time::Duration::from_secs(12));
     targets = iteration
 }
 criterion_main!(benches);
