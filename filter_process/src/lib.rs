@@ -10,6 +10,7 @@
 //!   mailbox, rejects bad ones with one log line and a counter, and prints
 //!   the status line.
 
+pub mod bench;
 pub mod filter;
 pub mod mailbox;
 pub mod status;
@@ -83,21 +84,22 @@ pub struct RunArgs {
 }
 
 /// Loads the starting weights and says where they came from.
-pub fn initial_params(
-    args: &RunArgs,
+pub fn load_params(
+    weights: Option<&std::path::Path>,
+    untrained: bool,
     grid: &common::geometry::GridSpec,
 ) -> Result<(Params, String)> {
-    let untrained = || {
+    let untrained_params = || {
         (
             Params::init(grid, 0),
             "UNTRAINED deterministic initialisation (seed 0): outputs are meaningless".to_string(),
         )
     };
-    if args.untrained {
-        return Ok(untrained());
+    if untrained {
+        return Ok(untrained_params());
     }
-    let Some(path) = &args.weights else {
-        return Ok(untrained());
+    let Some(path) = weights else {
+        return Ok(untrained_params());
     };
     let (params, meta) = weights::load(path)?;
     let from = path.display().to_string();
@@ -142,7 +144,7 @@ pub fn run(args: RunArgs) -> Result<()> {
     );
     let grid = args.grid.spec()?;
     let path = kernel_path(args.simd)?;
-    let (params, source) = initial_params(&args, &grid)?;
+    let (params, source) = load_params(args.weights.as_deref(), args.untrained, &grid)?;
     eprintln!(
         "filter: weights: {source}; kernels: {path}; grid {}x{}",
         grid.width, grid.height

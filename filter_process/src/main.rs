@@ -14,11 +14,15 @@ struct Cli {
 }
 
 #[derive(Debug, Subcommand)]
-enum Command {}
+enum Command {
+    /// Time whole steps (decode + network) on a pinned core with simulator input.
+    Bench(filter_process::bench::BenchArgs),
+}
 
 fn main() -> Result<()> {
     let cli = Cli::parse();
     match cli.command {
+        Some(Command::Bench(args)) => filter_process::bench::run(args),
         None => filter_process::run(cli.run),
     }
 }

@@ -155,22 +155,13 @@ impl Outputs {
             sample.payload_mut().as_mut_ptr().write_bytes(0, 1);
             sample.payload_mut().assume_init_mut()
         };
-        let g = sim.scan_geometry();
         msg.seq = header.seq;
         msg.episode = header.episode;
         msg.flags = header.flags;
-        msg.beam_count = g.beam_count as u32;
-        msg.angle_min = g.angle_min;
-        msg.angle_increment = g.angle_increment;
-        msg.range_min = g.range_min;
-        msg.range_max = g.range_max;
         msg.scan_time = self.scan_time_s;
-        // The simulated scanner takes all beams at one instant.
-        msg.time_increment = 0.0;
         header.stamp_ns = now_ns();
         msg.stamp_ns = header.stamp_ns;
-        sim.scan_into(&mut msg.ranges)
-            .context("Unable to scan into the sample")?;
+        sim.scan_into_msg(msg);
         // SAFETY: fully initialised above (zeroed, then written).
         let sample = unsafe { sample.assume_init() };
         let receivers = sample.send().context("Unable to send a scan")?;

@@ -31,7 +31,7 @@ use rand_pcg::Pcg64Mcg;
 use thiserror::Error;
 
 use crate::geometry::{GridSpec, GridSpecError};
-use crate::msg::{MAX_OBJECTS, ObjectState};
+use crate::msg::{MAX_OBJECTS, ObjectState, ScanMsg};
 use crate::scan::ScanGeometry;
 
 pub use scanner::{Scanner, ScannerConfig, ScannerConfigError};
@@ -279,6 +279,24 @@ impl Simulator {
         self.scanner.cast_into(self.world.objects(), ranges)?;
         self.scanner.add_noise(&mut self.sensor_rng, ranges);
         Ok(())
+    }
+
+    /// Scans the current step into a scan message: the scanner's geometry
+    /// fields and the ranges (a `ScanMsg` always has room for every beam).
+    /// The stream fields (`seq`, `stamp_ns`, `episode`, `flags`,
+    /// `scan_time`) are the publisher's to set.
+    pub fn scan_into_msg(&mut self, msg: &mut ScanMsg) {
+        let g = *self.scanner.geometry();
+        msg.beam_count = g.beam_count as u32;
+        msg.angle_min = g.angle_min;
+        msg.angle_increment = g.angle_increment;
+        msg.range_min = g.range_min;
+        msg.range_max = g.range_max;
+        // The simulated scanner takes all beams at one instant.
+        msg.time_increment = 0.0;
+        self.scan_into(&mut msg.ranges).expect(
+            "a ScanMsg holds MAX_BEAMS ranges and the scanner config is validated against it",
+        );
     }
 
     /// The ground-truth raster of the current step into the first
