@@ -1,0 +1,694 @@
+//! Checkpoints: everything a run needs to continue exactly where it
+//! stopped, as one safetensors file per checkpoint, written atomically.
+//!
+//! # Format
+//!
+//! `<dir>/checkpoint-<iteration, 10 digits>.safetensors`, f32 tensors:
+//!
+//! | tensor | what |
+//! |---|---|
+//! | `params.<name>` | the parameters, one per weight-file tensor name (`params.encoder.weight`, …, `params.initial_belief`) |
+//! | `optim.<slot>.<name>` | optimiser state, same shapes, for each slot of the optimiser (`optim.sum_of_squares.*` for Adagrad, `optim.first_moment.*` and `optim.second_moment.*` for Adam, none for plain SGD) |
+//!
+//! and `__metadata__` strings:
+//!
+//! | key | value |
+//! |---|---|
+//! | `format` | [`FORMAT_VERSION`] |
+//! | `grid.width`, `grid.height`, `grid.robot_row`, `grid.robot_col`, `grid.resolution` | the grid |
+//! | `iteration` | iterations done |
+//! | `snapshot_version` | version of the last weights snapshot published (0 = none) |
+//! | `running_loss` | the running mean of the loss shown in the progress |
+//! | `optimiser.steps` | optimiser updates done (Adam's bias correction needs it) |
+//! | `optimiser.slots` | the slot names, comma-separated, in the optimiser's order |
+//! | `recipe.<flag>` | every setting that decides the training trajectory, by command-line flag (e.g. `recipe.lr`) |
+//! | `note` | the command line of the run that wrote it |
+//!
+//! No RNG state is stored: every random draw of iteration `i` comes from a
+//! fresh RNG seeded by (seed, `i`) (see [`crate::run`]), so the iteration
+//! counter is all a resumed run needs to draw what the uninterrupted run
+//! would have drawn.
+//!
+//! The newest [`KEEP`] checkpoints are kept, older ones removed, so that a
+//! checkpoint damaged after it was written still leaves an earlier one.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+use std::str::FromStr;
+
+use common::atomic_file::write_atomically;
+use common::geometry::{GridSpec, GridSpecError};
+use common::net::model::{Params, TENSOR_NAMES};
+use common::weights::{ParamsError, validate_params};
+use safetensors::tensor::{Dtype, SafeTensorError, SafeTensors, TensorView};
+use thiserror::Error;
+
+use crate::optim::Optimiser;
+
+/// The `format` metadata value this module writes and accepts.
+pub const FORMAT_VERSION: &str = "deeptrack-checkpoint/1";
+/// Checkpoints kept in the directory.
+pub const KEEP: usize = 3;
+
+const FILE_PREFIX: &str = "checkpoint-";
+const FILE_SUFFIX: &str = ".safetensors";
+const RECIPE_PREFIX: &str = "recipe.";
+
+mod key {
+    pub const FORMAT: &str = "format";
+    pub const WIDTH: &str = "grid.width";
+    pub const HEIGHT: &str = "grid.height";
+    pub const RESOLUTION: &str = "grid.resolution";
+    pub const ROBOT_ROW: &str = "grid.robot_row";
+    pub const ROBOT_COL: &str = "grid.robot_col";
+    pub const ITERATION: &str = "iteration";
+    pub const SNAPSHOT_VERSION: &str = "snapshot_version";
+    pub const RUNNING_LOSS: &str = "running_loss";
+    pub const OPTIMISER_STEPS: &str = "optimiser.steps";
+    pub const OPTIMISER_SLOTS: &str = "optimiser.slots";
+    pub const NOTE: &str = "note";
+}
+
+/// Where a run stands, besides its tensors.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RunState {
+    /// Iterations done.
+    pub iteration: u64,
+    /// Version of the last weights snapshot published (0 = none yet): the
+    /// next one is strictly greater, across resumes too.
+    pub snapshot_version: u64,
+    /// Running mean of the loss.
+    pub running_loss: f32,
+}
+
+/// What a checkpoint is written from.
+#[derive(Debug, Clone, Copy)]
+pub struct CheckpointRef<'a> {
+    pub grid: &'a GridSpec,
+    pub params: &'a Params,
+    pub optimiser: &'a Optimiser,
+    pub state: RunState,
+    /// `(flag, value)` of every setting that decides the trajectory.
+    pub recipe: &'a [(String, String)],
+    pub note: &'a str,
+}
+
+/// A loaded checkpoint.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Checkpoint {
+    pub path: PathBuf,
+    pub grid: GridSpec,
+    pub params: Params,
+    pub optimiser_steps: u64,
+    /// Optimiser slots, in the saved order.
+    pub slots: Vec<(String, Params)>,
+    pub state: RunState,
+    /// Flag (without dashes) → value.
+    pub recipe: BTreeMap<String, String>,
+    pub note: String,
+}
+
+/// Why the checkpoint directory cannot be used.
+#[derive(Debug, Error)]
+pub enum DirError {
+    /// The directory does not exist and cannot be created.
+    #[error("Unable to create the checkpoint directory {} since {source}", dir.display())]
+    Create {
+        dir: PathBuf,
+        source: std::io::Error,
+    },
+    /// A file cannot be written into it.
+    #[error("Unable to write into the checkpoint directory {} since {source}", dir.display())]
+    NotWritable {
+        dir: PathBuf,
+        source: std::io::Error,
+    },
+    /// It cannot be listed.
+    #[error("Unable to list the checkpoint directory {} since {source}", dir.display())]
+    List {
+        dir: PathBuf,
+        source: std::io::Error,
+    },
+}
+
+/// Why a checkpoint cannot be written.
+#[derive(Debug, Error)]
+pub enum SaveError {
+    /// The parameters or an optimiser slot are not the model on the grid (e.g. NaN).
+    #[error("Unable to write a checkpoint since {0}")]
+    Params(#[from] ParamsError),
+    /// safetensors refused the tensors.
+    #[error("Unable to serialise the checkpoint since {0}")]
+    Serialize(#[source] SafeTensorError),
+    /// The file cannot be written (an older checkpoint stays as it was).
+    #[error("Unable to write the checkpoint {} since {source}", path.display())]
+    Write {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+}
+
+/// Why a checkpoint cannot be loaded. Every variant names the file.
+#[derive(Debug, Error)]
+pub enum LoadError {
+    /// The file cannot be read.
+    #[error("Unable to read the checkpoint {} since {source}", path.display())]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    /// The bytes are not a complete safetensors file (truncated or corrupt).
+    #[error("Unable to load the checkpoint {} since it is not a valid safetensors file: {source}", path.display())]
+    Format {
+        path: PathBuf,
+        source: SafeTensorError,
+    },
+    /// Another file format (e.g. a weight file) or format version.
+    #[error("Unable to load the checkpoint {} since its format is {found:?}, expected {FORMAT_VERSION:?}", path.display())]
+    WrongFormat { path: PathBuf, found: String },
+    /// A metadata entry is absent.
+    #[error("Unable to load the checkpoint {} since the metadata entry `{key}` is missing", path.display())]
+    MissingMetadata { path: PathBuf, key: String },
+    /// A metadata entry does not parse.
+    #[error("Unable to load the checkpoint {} since the metadata entry `{key}` = {value:?} is not valid", path.display())]
+    BadMetadata {
+        path: PathBuf,
+        key: &'static str,
+        value: String,
+    },
+    /// The grid in the metadata is invalid.
+    #[error("Unable to load the checkpoint {} since its grid is invalid: {source}", path.display())]
+    Grid {
+        path: PathBuf,
+        source: GridSpecError,
+    },
+    /// A tensor is absent.
+    #[error("Unable to load the checkpoint {} since tensor `{name}` is missing", path.display())]
+    MissingTensor { path: PathBuf, name: String },
+    /// A tensor nobody wrote (another optimiser's state, another model).
+    #[error("Unable to load the checkpoint {} since it holds tensor `{name}`, which its optimiser slots and the model do not have", path.display())]
+    UnexpectedTensor { path: PathBuf, name: String },
+    /// A tensor is not f32.
+    #[error("Unable to load the checkpoint {} since tensor `{name}` is {dtype:?}, not F32", path.display())]
+    WrongDtype {
+        path: PathBuf,
+        name: String,
+        dtype: Dtype,
+    },
+    /// A tensor has the wrong shape.
+    #[error("Unable to load the checkpoint {} since tensor `{name}` has shape {found:?}, expected {expected:?}", path.display())]
+    WrongShape {
+        path: PathBuf,
+        name: String,
+        expected: Vec<usize>,
+        found: Vec<usize>,
+    },
+    /// The parameters are not usable (NaN or infinite values).
+    #[error("Unable to load the checkpoint {} since {source}", path.display())]
+    Params { path: PathBuf, source: ParamsError },
+}
+
+/// The file name of the checkpoint after `iteration` iterations.
+pub fn file_name(iteration: u64) -> String {
+    format!("{FILE_PREFIX}{iteration:010}{FILE_SUFFIX}")
+}
+
+/// The iteration of a checkpoint file name, if it is one.
+fn iteration_of(name: &str) -> Option<u64> {
+    name.strip_prefix(FILE_PREFIX)?
+        .strip_suffix(FILE_SUFFIX)?
+        .parse()
+        .ok()
+}
+
+/// Creates `dir` if needed and checks that files can be written into it,
+/// so that a run fails at the start rather than at its first checkpoint.
+pub fn check_writable(dir: &Path) -> Result<(), DirError> {
+    std::fs::create_dir_all(dir).map_err(|source| DirError::Create {
+        dir: dir.to_path_buf(),
+        source,
+    })?;
+    let probe = dir.join(format!(".write-probe-{}", std::process::id()));
+    write_atomically(&probe, b"")
+        .and_then(|()| std::fs::remove_file(&probe))
+        .map_err(|source| DirError::NotWritable {
+            dir: dir.to_path_buf(),
+            source,
+        })
+}
+
+/// The checkpoints in `dir`, oldest first, as (iteration, path).
+fn list(dir: &Path) -> Result<Vec<(u64, PathBuf)>, DirError> {
+    let list_error = |source| DirError::List {
+        dir: dir.to_path_buf(),
+        source,
+    };
+    let mut found = Vec::new();
+    for entry in std::fs::read_dir(dir).map_err(list_error)? {
+        let entry = entry.map_err(list_error)?;
+        if let Some(i) = entry.file_name().to_str().and_then(iteration_of) {
+            found.push((i, entry.path()));
+        }
+    }
+    found.sort();
+    Ok(found)
+}
+
+/// The newest checkpoint in `dir`, if any.
+pub fn latest(dir: &Path) -> Result<Option<PathBuf>, DirError> {
+    Ok(list(dir)?.pop().map(|(_, p)| p))
+}
+
+/// Removes all but the newest `keep` checkpoints; returns how many were removed.
+pub fn prune(dir: &Path, keep: usize) -> Result<usize, DirError> {
+    let all = list(dir)?;
+    let old = all.len().saturating_sub(keep);
+    for (_, path) in &all[..old] {
+        std::fs::remove_file(path).map_err(|source| DirError::NotWritable {
+            dir: dir.to_path_buf(),
+            source,
+        })?;
+    }
+    Ok(old)
+}
+
+fn le_bytes(values: &[f32]) -> Vec<u8> {
+    values.iter().flat_map(|v| v.to_le_bytes()).collect()
+}
+
+/// Serialises a checkpoint to the bytes of its file.
+pub fn to_bytes(c: &CheckpointRef) -> Result<Vec<u8>, SaveError> {
+    validate_params(c.params, c.grid)?;
+    let mut sets: Vec<(String, &Params)> = vec![("params".to_string(), c.params)];
+    for (name, slot) in c.optimiser.slot_names().iter().zip(c.optimiser.slots()) {
+        validate_params(slot, c.grid)?;
+        sets.push((format!("optim.{name}"), slot));
+    }
+    let mut tensors = Vec::new();
+    for (prefix, params) in &sets {
+        let shapes = shapes(params);
+        for ((name, values), shape) in TENSOR_NAMES.iter().zip(params.tensors()).zip(shapes) {
+            tensors.push((format!("{prefix}.{name}"), shape, le_bytes(values)));
+        }
+    }
+    let views = tensors
+        .iter()
+        .map(|(name, shape, bytes)| {
+            TensorView::new(Dtype::F32, shape.clone(), bytes).map(|v| (name.as_str(), v))
+        })
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(SaveError::Serialize)?;
+    let g = c.grid;
+    let mut metadata: HashMap<String, String> = [
+        (key::FORMAT, FORMAT_VERSION.to_string()),
+        (key::WIDTH, g.width.to_string()),
+        (key::HEIGHT, g.height.to_string()),
+        (key::RESOLUTION, g.resolution.to_string()),
+        (key::ROBOT_ROW, g.robot_row.to_string()),
+        (key::ROBOT_COL, g.robot_col.to_string()),
+        (key::ITERATION, c.state.iteration.to_string()),
+        (key::SNAPSHOT_VERSION, c.state.snapshot_version.to_string()),
+        (key::RUNNING_LOSS, c.state.running_loss.to_string()),
+        (key::OPTIMISER_STEPS, c.optimiser.steps().to_string()),
+        (key::OPTIMISER_SLOTS, c.optimiser.slot_names().join(",")),
+        (key::NOTE, c.note.to_string()),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_string(), v))
+    .collect();
+    for (flag, value) in c.recipe {
+        metadata.insert(format!("{RECIPE_PREFIX}{flag}"), value.clone());
+    }
+    safetensors::serialize(views, Some(metadata)).map_err(SaveError::Serialize)
+}
+
+/// Writes the checkpoint into `dir` atomically and returns its path.
+pub fn save(dir: &Path, c: &CheckpointRef) -> Result<PathBuf, SaveError> {
+    let bytes = to_bytes(c)?;
+    let path = dir.join(file_name(c.state.iteration));
+    write_atomically(&path, &bytes).map_err(|source| SaveError::Write {
+        path: path.clone(),
+        source,
+    })?;
+    Ok(path)
+}
+
+/// The shape of every tensor of `params`, in [`TENSOR_NAMES`] order.
+fn shapes(params: &Params) -> Vec<Vec<usize>> {
+    vec![
+        params.encoder_weight.shape().to_vec(),
+        params.encoder_bias.shape().to_vec(),
+        params.tracker_weight.shape().to_vec(),
+        params.tracker_bias.shape().to_vec(),
+        params.decoder_weight.shape().to_vec(),
+        params.decoder_bias.shape().to_vec(),
+        params.initial_belief.shape().to_vec(),
+    ]
+}
+
+/// Reads and validates a checkpoint.
+pub fn load(path: &Path) -> Result<Checkpoint, LoadError> {
+    let bytes = std::fs::read(path).map_err(|source| LoadError::Read {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    Loader { path }.load(&bytes)
+}
+
+/// Decodes one file, naming it in every error.
+struct Loader<'a> {
+    path: &'a Path,
+}
+
+impl Loader<'_> {
+    fn path(&self) -> PathBuf {
+        self.path.to_path_buf()
+    }
+
+    fn load(&self, bytes: &[u8]) -> Result<Checkpoint, LoadError> {
+        let format_error = |source| LoadError::Format {
+            path: self.path(),
+            source,
+        };
+        let (_, header) = SafeTensors::read_metadata(bytes).map_err(format_error)?;
+        let tensors = SafeTensors::deserialize(bytes).map_err(format_error)?;
+        let empty = HashMap::new();
+        let m = header.metadata().as_ref().unwrap_or(&empty);
+        let format = self.text(m, key::FORMAT)?;
+        if format != FORMAT_VERSION {
+            return Err(LoadError::WrongFormat {
+                path: self.path(),
+                found: format.to_string(),
+            });
+        }
+        let grid = GridSpec {
+            width: self.value(m, key::WIDTH)?,
+            height: self.value(m, key::HEIGHT)?,
+            resolution: self.value(m, key::RESOLUTION)?,
+            robot_row: self.value(m, key::ROBOT_ROW)?,
+            robot_col: self.value(m, key::ROBOT_COL)?,
+        };
+        grid.validate().map_err(|source| LoadError::Grid {
+            path: self.path(),
+            source,
+        })?;
+        let slot_list = self.text(m, key::OPTIMISER_SLOTS)?;
+        let slot_names: Vec<&str> = slot_list.split(',').filter(|s| !s.is_empty()).collect();
+        let mut expected: Vec<String> = Vec::new();
+        let params = self.params(&tensors, "params", &grid, &mut expected)?;
+        let mut slots = Vec::new();
+        for name in &slot_names {
+            let slot = self.params(&tensors, &format!("optim.{name}"), &grid, &mut expected)?;
+            slots.push((name.to_string(), slot));
+        }
+        let mut extra: Vec<&str> = tensors
+            .names()
+            .into_iter()
+            .filter(|n| !expected.iter().any(|e| e == n))
+            .collect();
+        extra.sort_unstable();
+        if let Some(name) = extra.first() {
+            return Err(LoadError::UnexpectedTensor {
+                path: self.path(),
+                name: name.to_string(),
+            });
+        }
+        let recipe = m
+            .iter()
+            .filter_map(|(k, v)| Some((k.strip_prefix(RECIPE_PREFIX)?.to_string(), v.clone())))
+            .collect();
+        Ok(Checkpoint {
+            path: self.path(),
+            grid,
+            params,
+            optimiser_steps: self.value(m, key::OPTIMISER_STEPS)?,
+            slots,
+            state: RunState {
+                iteration: self.value(m, key::ITERATION)?,
+                snapshot_version: self.value(m, key::SNAPSHOT_VERSION)?,
+                running_loss: self.value(m, key::RUNNING_LOSS)?,
+            },
+            recipe,
+            note: m.get(key::NOTE).cloned().unwrap_or_default(),
+        })
+    }
+
+    fn text<'m>(&self, m: &'m HashMap<String, String>, key: &str) -> Result<&'m str, LoadError> {
+        m.get(key)
+            .map(String::as_str)
+            .ok_or_else(|| LoadError::MissingMetadata {
+                path: self.path(),
+                key: key.to_string(),
+            })
+    }
+
+    fn value<T: FromStr>(
+        &self,
+        m: &HashMap<String, String>,
+        key: &'static str,
+    ) -> Result<T, LoadError> {
+        let text = self.text(m, key)?;
+        text.parse().map_err(|_| LoadError::BadMetadata {
+            path: self.path(),
+            key,
+            value: text.to_string(),
+        })
+    }
+
+    /// The tensor set `<prefix>.<name>`, checked against the model on `grid`;
+    /// the names read are added to `expected`.
+    fn params(
+        &self,
+        tensors: &SafeTensors,
+        prefix: &str,
+        grid: &GridSpec,
+        expected: &mut Vec<String>,
+    ) -> Result<Params, LoadError> {
+        let mut params = Params::zeros(grid);
+        let shapes = shapes(&params);
+        for ((name, dst), shape) in TENSOR_NAMES.iter().zip(params.tensors_mut()).zip(shapes) {
+            let full = format!("{prefix}.{name}");
+            let view = tensors
+                .tensor(&full)
+                .map_err(|_| LoadError::MissingTensor {
+                    path: self.path(),
+                    name: full.clone(),
+                })?;
+            if view.dtype() != Dtype::F32 {
+                return Err(LoadError::WrongDtype {
+                    path: self.path(),
+                    name: full,
+                    dtype: view.dtype(),
+                });
+            }
+            if view.shape() != shape.as_slice() {
+                return Err(LoadError::WrongShape {
+                    path: self.path(),
+                    name: full,
+                    expected: shape,
+                    found: view.shape().to_vec(),
+                });
+            }
+            // safetensors checked that the byte length matches shape × dtype.
+            for (v, b) in dst.iter_mut().zip(view.data().chunks_exact(4)) {
+                *v = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
+            }
+            expected.push(full);
+        }
+        validate_params(&params, grid).map_err(|source| LoadError::Params {
+            path: self.path(),
+            source,
+        })?;
+        Ok(params)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::optim::OptimiserConfig;
+
+    fn grid() -> GridSpec {
+        GridSpec {
+            width: 6,
+            height: 5,
+            resolution: 0.5,
+            robot_row: 4,
+            robot_col: 3,
+        }
+    }
+
+    fn scratch(name: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("dt-ckpt-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        dir
+    }
+
+    /// An Adam optimiser with non-trivial state.
+    fn trained(params: &mut Params) -> Optimiser {
+        let mut o = Optimiser::new(OptimiserConfig::adam(1e-2), Some(5.0), params).unwrap();
+        for k in 0..3 {
+            let mut g = Params::init(&grid(), 100 + k);
+            o.step(params, &mut g);
+        }
+        o
+    }
+
+    fn recipe() -> Vec<(String, String)> {
+        vec![
+            ("lr".into(), "0.01".into()),
+            ("optimizer".into(), "adam".into()),
+        ]
+    }
+
+    fn write(dir: &Path, iteration: u64) -> (PathBuf, Params, Optimiser) {
+        let mut params = Params::init(&grid(), 1);
+        params.initial_belief.fill(0.25);
+        let optimiser = trained(&mut params);
+        let r = recipe();
+        let path = save(
+            dir,
+            &CheckpointRef {
+                grid: &grid(),
+                params: &params,
+                optimiser: &optimiser,
+                state: RunState {
+                    iteration,
+                    snapshot_version: 7,
+                    running_loss: 0.123_456_79,
+                },
+                recipe: &r,
+                note: "trainer_process --lr 0.01",
+            },
+        )
+        .unwrap();
+        (path, params, optimiser)
+    }
+
+    #[test]
+    fn round_trip_is_exact() {
+        let dir = scratch("rt");
+        let (path, params, optimiser) = write(&dir, 42);
+        assert_eq!(path, dir.join("checkpoint-0000000042.safetensors"));
+        let c = load(&path).unwrap();
+        assert_eq!(c.grid, grid());
+        assert_eq!(c.params, params);
+        assert_eq!(c.optimiser_steps, 3);
+        let names: Vec<&str> = c.slots.iter().map(|(n, _)| n.as_str()).collect();
+        assert_eq!(names, optimiser.slot_names());
+        for ((_, loaded), saved) in c.slots.iter().zip(optimiser.slots()) {
+            assert_eq!(loaded, saved);
+        }
+        assert_eq!(
+            c.state,
+            RunState {
+                iteration: 42,
+                snapshot_version: 7,
+                running_loss: 0.123_456_79
+            }
+        );
+        assert_eq!(c.recipe.get("lr").map(String::as_str), Some("0.01"));
+        assert_eq!(c.recipe.len(), 2);
+        assert_eq!(c.note, "trainer_process --lr 0.01");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn latest_and_prune_go_by_iteration() {
+        let dir = scratch("latest");
+        assert_eq!(latest(&dir).unwrap(), None);
+        for i in [5, 100, 20, 3] {
+            write(&dir, i);
+        }
+        std::fs::write(dir.join("notes.txt"), b"x").unwrap();
+        assert_eq!(latest(&dir).unwrap(), Some(dir.join(file_name(100))));
+        assert_eq!(prune(&dir, 2).unwrap(), 2);
+        let left: Vec<u64> = list(&dir).unwrap().into_iter().map(|(i, _)| i).collect();
+        assert_eq!(left, vec![20, 100]);
+        assert!(dir.join("notes.txt").exists());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn damaged_files_are_refused_with_their_name() {
+        let dir = scratch("bad");
+        let (path, _, _) = write(&dir, 1);
+        let bytes = std::fs::read(&path).unwrap();
+        let cases: Vec<(&str, Vec<u8>)> = vec![
+            ("truncated", bytes[..bytes.len() / 2].to_vec()),
+            ("garbage", b"definitely not safetensors".to_vec()),
+            ("empty", Vec::new()),
+        ];
+        for (what, data) in cases {
+            let p = dir.join(format!("{what}.safetensors"));
+            std::fs::write(&p, data).unwrap();
+            let e = load(&p).unwrap_err();
+            assert!(matches!(e, LoadError::Format { .. }), "{what}: {e}");
+            assert!(e.to_string().contains(&*p.to_string_lossy()), "{e}");
+        }
+        // A weight file is not a checkpoint.
+        let weights = dir.join("w.safetensors");
+        common::weights::save(
+            &weights,
+            &Params::init(&grid(), 1),
+            &common::weights::WeightFileMeta {
+                iteration: 0,
+                loss: 0.0,
+                seed: 0,
+                grid: grid(),
+                note: String::new(),
+            },
+        )
+        .unwrap();
+        assert!(matches!(
+            load(&weights).unwrap_err(),
+            LoadError::WrongFormat { .. }
+        ));
+        assert!(matches!(
+            load(&dir.join("missing.safetensors")).unwrap_err(),
+            LoadError::Read { .. }
+        ));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn non_finite_parameters_are_not_saved() {
+        let dir = scratch("nan");
+        let mut params = Params::init(&grid(), 1);
+        let optimiser = Optimiser::new(OptimiserConfig::OFFICIAL_ADAGRAD, None, &params).unwrap();
+        params.decoder_bias[0] = f32::NAN;
+        let e = save(
+            &dir,
+            &CheckpointRef {
+                grid: &grid(),
+                params: &params,
+                optimiser: &optimiser,
+                state: RunState {
+                    iteration: 1,
+                    snapshot_version: 0,
+                    running_loss: 0.0,
+                },
+                recipe: &[],
+                note: "",
+            },
+        )
+        .unwrap_err();
+        assert!(matches!(e, SaveError::Params(_)), "{e}");
+        assert_eq!(latest(&dir).unwrap(), None);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn unwritable_directories_are_reported() {
+        let dir = scratch("ro");
+        let file = dir.join("a-file");
+        std::fs::write(&file, b"x").unwrap();
+        // A directory below a regular file can be neither created nor written.
+        let e = check_writable(&file.join("sub")).unwrap_err();
+        assert!(matches!(e, DirError::Create { .. }), "{e}");
+        check_writable(&dir.join("new/nested")).unwrap();
+        assert!(dir.join("new/nested").is_dir());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

@@ -1,0 +1,615 @@
+//! The command line and its validation into a [`Plan`].
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{Result, anyhow};
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use common::cli::GridArgs;
+use common::geometry::{GridSpec, GridSpecError};
+use common::ipc::{IpcArgs, IpcConfig};
+use common::net::backward::BackwardOptions;
+use common::net::kernels::KernelPath;
+use common::sim::{
+    EVAL_SEED_BASE, ScannerConfig, ScannerConfigError, ShapeMode, SimConfig, SimConfigError,
+};
+
+use crate::dropout::{DropoutSchedule, RandomDropout};
+use crate::optim::OptimiserConfig;
+use crate::train::{Supervision, TrainerConfig};
+
+/// deeptrack's trainer: learns the Deep Tracking network (Ondruska & Posner,
+/// AAAI 2016) from raw laser scans — from the simulator in-process or from
+/// the live `scan` topic — and publishes weight snapshots on
+/// deeptrack/<INSTANCE>/weights for the filter, writing checkpoints as it goes.
+///
+/// Units: iterations are optimiser steps on one batch; sequence lengths are
+/// scan steps; distances are metres; times are seconds.
+#[derive(Debug, Parser)]
+#[command(version, args_conflicts_with_subcommands = true)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Option<Command>,
+
+    #[command(flatten)]
+    pub train: TrainArgs,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Times whole training iterations (dropout, forward, BPTT, optimiser
+    /// step) on a 50x50 grid, and the simulator's sequence generation.
+    Bench(BenchArgs),
+}
+
+/// Where the training sequences come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum SourceKind {
+    /// Generated in-process by the simulator, from the seeds of a finite data set.
+    Sim,
+    /// The live scan (and truth) topics of the pipeline.
+    Live,
+}
+
+/// What the network is trained to predict.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Mode {
+    /// The paper's method: the un-dropped raw scans, weighted by visibility.
+    Unsupervised,
+    /// The ground-truth occupancy (simulator truth or the truth topic).
+    Supervised,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum OptimizerKind {
+    /// Plain SGD (the paper; default lr 0.9).
+    Sgd,
+    /// Adagrad (the official code; default lr 0.01).
+    Adagrad,
+    /// Adam, beta 0.9/0.999 (default lr 0.001).
+    Adam,
+}
+
+impl OptimizerKind {
+    fn default_lr(self) -> f32 {
+        match self {
+            Self::Sgd => 0.9,
+            Self::Adagrad => 0.01,
+            Self::Adam => 1e-3,
+        }
+    }
+
+    fn config(self, lr: f32) -> OptimiserConfig {
+        match self {
+            Self::Sgd => OptimiserConfig::Sgd {
+                learning_rate: lr,
+                momentum: 0.0,
+            },
+            Self::Adagrad => match OptimiserConfig::OFFICIAL_ADAGRAD {
+                OptimiserConfig::Adagrad { epsilon, .. } => OptimiserConfig::Adagrad {
+                    learning_rate: lr,
+                    epsilon,
+                },
+                other => other,
+            },
+            Self::Adam => OptimiserConfig::adam(lr),
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum DropoutKind {
+    /// The official schedule: 10 frames shown, 10 blanked, repeating.
+    Official,
+    /// The paper's: random blanked blocks (half the frames, 5-15 long) and
+    /// random 3x3 patches (10% of the cells of shown frames).
+    Random,
+    /// Every frame shown (e.g. a supervised baseline).
+    None,
+}
+
+impl DropoutKind {
+    fn schedule(self) -> DropoutSchedule {
+        match self {
+            Self::Official => DropoutSchedule::OFFICIAL,
+            Self::Random => DropoutSchedule::Random(RandomDropout::default()),
+            Self::None => DropoutSchedule::None,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum InitialBelief {
+    /// b_0 is a learned tensor (the paper).
+    Learned,
+    /// b_0 stays as initialised, zeros for a new run (the official code).
+    Fixed,
+}
+
+/// The training run's flags.
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    #[command(flatten)]
+    pub ipc: IpcArgs,
+
+    #[command(flatten)]
+    pub grid: GridArgs,
+
+    /// Where training sequences come from.
+    #[arg(long, value_enum, default_value_t = SourceKind::Sim)]
+    pub source: SourceKind,
+
+    /// Training target.
+    #[arg(long, value_enum, default_value_t = Mode::Unsupervised)]
+    pub mode: Mode,
+
+    /// Iterations to reach (counted from the start of the run, so a resumed
+    /// run stops at the same point as an uninterrupted one); 0 = until
+    /// SIGINT/SIGTERM. The paper trained 50,000.
+    #[arg(long, default_value_t = 50_000)]
+    pub iterations: u64,
+
+    /// Steps per training sequence (back-propagation through time spans all of them).
+    #[arg(long, default_value_t = 100)]
+    pub seq_len: usize,
+
+    /// Sequences per iteration; the gradient is their mean.
+    #[arg(long, default_value_t = 1)]
+    pub batch: usize,
+
+    /// Optimiser.
+    #[arg(long, value_enum, default_value_t = OptimizerKind::Adagrad)]
+    pub optimizer: OptimizerKind,
+
+    /// Learning rate [default: sgd 0.9, adagrad 0.01, adam 0.001].
+    #[arg(long)]
+    pub lr: Option<f32>,
+
+    /// Clip the gradient to this global L2 norm [default: no clipping].
+    #[arg(long)]
+    pub clip_norm: Option<f32>,
+
+    /// Input dropout schedule (both modes).
+    #[arg(long, value_enum, default_value_t = DropoutKind::Official)]
+    pub dropout: DropoutKind,
+
+    /// Whether the initial belief b_0 is learned.
+    #[arg(long, value_enum, default_value_t = InitialBelief::Learned)]
+    pub initial_belief: InitialBelief,
+
+    /// Seed of everything random: the initial weights and, per iteration,
+    /// the sequences drawn, their burn-in and the dropout masks.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+
+    /// Publish a weights snapshot every N iterations; 0 = never (and no IPC at all with --source sim).
+    #[arg(long, default_value_t = 100)]
+    pub publish_every: u64,
+
+    /// Directory for checkpoints (created if missing; the newest 3 are kept).
+    #[arg(long)]
+    pub checkpoint_dir: Option<PathBuf>,
+
+    /// Write a checkpoint every N iterations (and always at the end); 0 = only at the end.
+    #[arg(long, default_value_t = 1000, requires = "checkpoint_dir")]
+    pub checkpoint_every: u64,
+
+    /// Continue from the newest checkpoint in --checkpoint-dir (a new run if
+    /// there is none). The run continues exactly: the training flags must be
+    /// the checkpoint's.
+    #[arg(long, requires = "checkpoint_dir", conflicts_with = "init_weights")]
+    pub resume: bool,
+
+    /// Start from these weights (a weight file of the same grid) instead of a random initialisation.
+    #[arg(long)]
+    pub init_weights: Option<PathBuf>,
+
+    /// Write the final weights to this weight file (with the command line in its metadata).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+
+    /// Pin the training thread to this CPU core.
+    #[arg(long)]
+    pub core: Option<usize>,
+
+    /// Simulator: object shapes.
+    #[arg(long, value_enum, default_value_t = ShapeMode::Circle)]
+    pub shape: ShapeMode,
+
+    /// Simulator: probability in [0, 1] that a beam returns a random range (paper: 0.01).
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    pub noise: f32,
+
+    /// Simulator: fewest objects in the world.
+    #[arg(long, default_value_t = 2)]
+    pub min_objects: usize,
+
+    /// Simulator: most objects in the world (at most 32).
+    #[arg(long, default_value_t = 12)]
+    pub max_objects: usize,
+
+    /// Simulator: sequences in the training data set (episode seeds 0..N;
+    /// held-out evaluation uses seeds from 1,000,000,000 on). The paper's: 10,000.
+    #[arg(long, default_value_t = 10_000)]
+    pub dataset_size: u64,
+
+    /// Live: most recent scan steps kept to draw training windows from (oldest dropped).
+    #[arg(long, default_value_t = 4096)]
+    pub live_capacity: usize,
+
+    /// Seconds between progress lines when stderr is not a terminal.
+    #[arg(long, default_value_t = 5.0, allow_negative_numbers = true)]
+    pub status_interval: f64,
+}
+
+/// The `bench` subcommand's flags.
+#[derive(Debug, Args)]
+pub struct BenchArgs {
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    pub json: bool,
+
+    /// Sequences per iteration.
+    #[arg(long, default_value_t = 1)]
+    pub batch: usize,
+
+    /// Steps per sequence.
+    #[arg(long, default_value_t = 100)]
+    pub seq_len: usize,
+
+    /// Timed iterations (after one warm-up iteration).
+    #[arg(long, default_value_t = 20)]
+    pub iterations: usize,
+
+    /// Pin to this CPU core first.
+    #[arg(long)]
+    pub core: Option<usize>,
+}
+
+/// Where the sequences come from, validated.
+#[derive(Debug, Clone)]
+pub enum SourcePlan {
+    Sim {
+        config: SimConfig,
+        dataset_size: u64,
+    },
+    Live {
+        capacity: usize,
+    },
+}
+
+/// A validated training run.
+#[derive(Debug, Clone)]
+pub struct Plan {
+    pub ipc: IpcConfig,
+    pub grid: GridSpec,
+    pub source: SourcePlan,
+    pub trainer: TrainerConfig,
+    pub seq_len: usize,
+    pub batch: usize,
+    /// Target iteration count (0 = until stopped).
+    pub iterations: u64,
+    pub seed: u64,
+    pub publish_every: u64,
+    pub checkpoint_dir: Option<PathBuf>,
+    pub checkpoint_every: u64,
+    pub resume: bool,
+    pub init_weights: Option<PathBuf>,
+    pub out: Option<PathBuf>,
+    pub core: Option<usize>,
+    pub status_interval: Duration,
+    /// `(flag, value)` of every setting that decides the training
+    /// trajectory: stored in checkpoints, compared on resume.
+    pub recipe: Vec<(String, String)>,
+    /// The command line, for the metadata of what the run writes.
+    pub command_line: String,
+}
+
+/// "Unable to start since --FLAG is invalid: WHY": every error names the flag.
+fn invalid(flag: &str, why: impl std::fmt::Display) -> anyhow::Error {
+    anyhow!("Unable to start since {flag} is invalid: {why}")
+}
+
+/// The name clap shows for a value.
+fn value_name(v: impl ValueEnum) -> String {
+    v.to_possible_value()
+        .expect("no skipped values")
+        .get_name()
+        .to_string()
+}
+
+/// The grid flags, validated; the error names the flags at fault.
+pub fn grid_spec(grid: &GridArgs) -> Result<GridSpec> {
+    grid.spec().map_err(|e| {
+        let flag = match e {
+            GridSpecError::BadSize { .. } => "--grid-width/--grid-height",
+            GridSpecError::BadResolution(_) => "--resolution",
+            GridSpecError::RobotOutside { .. } => "--robot-row/--robot-col",
+        };
+        invalid(flag, e)
+    })
+}
+
+/// The command-line flag behind a simulator config error.
+fn sim_flag(e: &SimConfigError) -> &'static str {
+    match e {
+        SimConfigError::ObjectCounts { .. } => "--min-objects/--max-objects",
+        SimConfigError::TooManyObjects(_) => "--max-objects",
+        SimConfigError::Scanner(ScannerConfigError::Noise(_)) => "--noise",
+        SimConfigError::Grid(_) | SimConfigError::Scanner(_) => {
+            "--grid-width/--grid-height/--resolution"
+        }
+        // Not on the command line: defaults that cannot fail.
+        _ => "--shape",
+    }
+}
+
+/// Quotes a command-line argument for a POSIX shell if it needs it.
+fn shell_quote(arg: &str) -> String {
+    let plain = !arg.is_empty()
+        && arg
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || "-_./=:,+@%".contains(c));
+    if plain {
+        arg.to_string()
+    } else {
+        format!("'{}'", arg.replace('\'', r"'\''"))
+    }
+}
+
+/// The command line as one shell-quoted string.
+pub fn command_line(args: impl IntoIterator<Item = String>) -> String {
+    args.into_iter()
+        .map(|a| shell_quote(&a))
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+impl TrainArgs {
+    /// Checks every argument; the error names the flag at fault.
+    pub fn plan(&self, command_line: String) -> Result<Plan> {
+        let grid = grid_spec(&self.grid)?;
+        if self.seq_len == 0 {
+            return Err(invalid("--seq-len", "a sequence needs at least 1 step"));
+        }
+        if self.batch == 0 {
+            return Err(invalid("--batch", "a batch needs at least 1 sequence"));
+        }
+        let lr = self.lr.unwrap_or(self.optimizer.default_lr());
+        if !(lr.is_finite() && lr > 0.0) {
+            return Err(invalid(
+                "--lr",
+                format!("{lr} is not a positive, finite number"),
+            ));
+        }
+        if let Some(c) = self.clip_norm
+            && !(c.is_finite() && c > 0.0)
+        {
+            return Err(invalid(
+                "--clip-norm",
+                format!("{c} is not a positive, finite norm"),
+            ));
+        }
+        if !(self.status_interval.is_finite() && self.status_interval > 0.0) {
+            return Err(invalid(
+                "--status-interval",
+                format!(
+                    "{} is not a positive, finite number of seconds",
+                    self.status_interval
+                ),
+            ));
+        }
+        let mut recipe: Vec<(&str, String)> = vec![
+            ("source", value_name(self.source)),
+            ("mode", value_name(self.mode)),
+            ("seq-len", self.seq_len.to_string()),
+            ("batch", self.batch.to_string()),
+            ("optimizer", value_name(self.optimizer)),
+            ("lr", lr.to_string()),
+            (
+                "clip-norm",
+                self.clip_norm.map_or("none".into(), |c| c.to_string()),
+            ),
+            ("dropout", value_name(self.dropout)),
+            ("initial-belief", value_name(self.initial_belief)),
+            ("seed", self.seed.to_string()),
+        ];
+        let source = match self.source {
+            SourceKind::Sim => {
+                if self.dataset_size == 0 || self.dataset_size > EVAL_SEED_BASE {
+                    return Err(invalid(
+                        "--dataset-size",
+                        format!(
+                            "{} is not within 1..={EVAL_SEED_BASE} (evaluation uses the seeds from {EVAL_SEED_BASE} on)",
+                            self.dataset_size
+                        ),
+                    ));
+                }
+                let config = SimConfig {
+                    grid,
+                    shape: self.shape,
+                    min_objects: self.min_objects,
+                    max_objects: self.max_objects,
+                    scanner: ScannerConfig {
+                        noise: self.noise,
+                        ..ScannerConfig::default()
+                    },
+                    ..SimConfig::default()
+                };
+                config.validate().map_err(|e| invalid(sim_flag(&e), e))?;
+                recipe.extend([
+                    ("dataset-size", self.dataset_size.to_string()),
+                    ("shape", value_name(self.shape)),
+                    ("noise", self.noise.to_string()),
+                    ("min-objects", self.min_objects.to_string()),
+                    ("max-objects", self.max_objects.to_string()),
+                ]);
+                SourcePlan::Sim {
+                    config,
+                    dataset_size: self.dataset_size,
+                }
+            }
+            SourceKind::Live => {
+                if self.live_capacity < self.seq_len {
+                    return Err(invalid(
+                        "--live-capacity",
+                        format!(
+                            "{} steps cannot hold one sequence of --seq-len {}",
+                            self.live_capacity, self.seq_len
+                        ),
+                    ));
+                }
+                recipe.push(("live-capacity", self.live_capacity.to_string()));
+                SourcePlan::Live {
+                    capacity: self.live_capacity,
+                }
+            }
+        };
+        let trainer = TrainerConfig {
+            optimiser: self.optimizer.config(lr),
+            clip_norm: self.clip_norm,
+            dropout: self.dropout.schedule(),
+            supervision: match self.mode {
+                Mode::Unsupervised => Supervision::Unsupervised,
+                Mode::Supervised => Supervision::Supervised,
+            },
+            backward: BackwardOptions {
+                learn_initial_belief: self.initial_belief == InitialBelief::Learned,
+            },
+            max_sequence_len: self.seq_len,
+            seed: self.seed,
+            path: KernelPath::detect(),
+        };
+        Ok(Plan {
+            ipc: IpcConfig::from(&self.ipc),
+            grid,
+            source,
+            trainer,
+            seq_len: self.seq_len,
+            batch: self.batch,
+            iterations: self.iterations,
+            seed: self.seed,
+            publish_every: self.publish_every,
+            checkpoint_dir: self.checkpoint_dir.clone(),
+            checkpoint_every: self.checkpoint_every,
+            resume: self.resume,
+            init_weights: self.init_weights.clone(),
+            out: self.out.clone(),
+            core: self.core,
+            status_interval: Duration::from_secs_f64(self.status_interval),
+            recipe: recipe
+                .into_iter()
+                .map(|(k, v)| (k.to_string(), v))
+                .collect(),
+            command_line,
+        })
+    }
+}
+
+impl Plan {
+    pub fn supervised(&self) -> bool {
+        self.trainer.supervision == Supervision::Supervised
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(extra: &[&str]) -> Result<Plan> {
+        let cli =
+            Cli::try_parse_from(std::iter::once("trainer_process").chain(extra.iter().copied()))
+                .map_err(|e| anyhow!(e.to_string()))?;
+        cli.train.plan(String::new())
+    }
+
+    #[test]
+    fn defaults_are_the_official_setup() {
+        let p = parse(&[]).unwrap();
+        assert_eq!(p.trainer.optimiser, OptimiserConfig::OFFICIAL_ADAGRAD);
+        assert_eq!(p.trainer.dropout, DropoutSchedule::OFFICIAL);
+        assert_eq!(p.trainer.supervision, Supervision::Unsupervised);
+        assert!(p.trainer.backward.learn_initial_belief);
+        assert_eq!((p.seq_len, p.batch, p.iterations), (100, 1, 50_000));
+        assert_eq!(p.grid, GridSpec::default());
+        match p.source {
+            SourcePlan::Sim {
+                config,
+                dataset_size,
+            } => {
+                assert_eq!(config, SimConfig::default());
+                assert_eq!(dataset_size, 10_000);
+            }
+            SourcePlan::Live { .. } => panic!("default source is sim"),
+        }
+    }
+
+    #[test]
+    fn learning_rates_default_per_optimiser() {
+        let lr = |args: &[&str]| match parse(args).unwrap().trainer.optimiser {
+            OptimiserConfig::Sgd { learning_rate, .. }
+            | OptimiserConfig::Adagrad { learning_rate, .. }
+            | OptimiserConfig::Adam { learning_rate, .. } => learning_rate,
+        };
+        assert_eq!(lr(&["--optimizer", "sgd"]), 0.9);
+        assert_eq!(lr(&["--optimizer", "adagrad"]), 0.01);
+        assert_eq!(lr(&["--optimizer", "adam"]), 1e-3);
+        assert_eq!(lr(&["--optimizer", "adam", "--lr", "0.5"]), 0.5);
+    }
+
+    #[test]
+    fn every_bad_value_names_its_flag() {
+        let cases: &[(&[&str], &str)] = &[
+            (&["--seq-len", "0"], "--seq-len"),
+            (&["--batch", "0"], "--batch"),
+            (&["--lr", "0"], "--lr"),
+            (&["--lr=-1"], "--lr"),
+            (&["--lr", "NaN"], "--lr"),
+            (&["--clip-norm", "0"], "--clip-norm"),
+            (&["--dataset-size", "0"], "--dataset-size"),
+            (&["--dataset-size", "1000000001"], "--dataset-size"),
+            (&["--noise", "2"], "--noise"),
+            (
+                &["--min-objects", "9", "--max-objects", "3"],
+                "--min-objects",
+            ),
+            (&["--max-objects", "40"], "--max-objects"),
+            (&["--grid-width", "0"], "--grid-width"),
+            (&["--robot-row", "99"], "--robot-row"),
+            (&["--status-interval", "0"], "--status-interval"),
+            (
+                &["--source", "live", "--live-capacity", "10"],
+                "--live-capacity",
+            ),
+            (&["--optimizer", "rmsprop"], "--optimizer"),
+            (&["--resume"], "--checkpoint-dir"),
+            (
+                &["--resume", "--checkpoint-dir", "d", "--init-weights", "w"],
+                "--init-weights",
+            ),
+            (&["--checkpoint-every", "5"], "--checkpoint-dir"),
+        ];
+        for (args, flag) in cases {
+            let e = parse(args).unwrap_err().to_string();
+            assert!(e.contains(flag), "{args:?}: {e}");
+        }
+    }
+
+    #[test]
+    fn the_recipe_names_sim_settings_only_for_the_sim() {
+        let sim = parse(&["--lr", "0.02"]).unwrap();
+        let keys: Vec<&str> = sim.recipe.iter().map(|(k, _)| k.as_str()).collect();
+        assert!(keys.contains(&"dataset-size") && !keys.contains(&"live-capacity"));
+        assert!(sim.recipe.contains(&("lr".into(), "0.02".into())));
+        let live = parse(&["--source", "live"]).unwrap();
+        let keys: Vec<&str> = live.recipe.iter().map(|(k, _)| k.as_str()).collect();
+        assert!(!keys.contains(&"dataset-size") && keys.contains(&"live-capacity"));
+    }
+
+    #[test]
+    fn command_lines_are_shell_quoted() {
+        let line =
+            command_line(["trainer_process", "--out", "my weights.st", "it's"].map(String::from));
+        assert_eq!(line, r"trainer_process --out 'my weights.st' 'it'\''s'");
+    }
+}

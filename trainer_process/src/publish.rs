@@ -1,0 +1,110 @@
+//! Publishing weight snapshots on the `weights` topic for the filter.
+//!
+//! A snapshot is ~1 MB, so it is written in place into a loaned
+//! shared-memory sample ([`weights::write_snapshot`]), never built on the
+//! stack, then sent, then the topic's event is notified so a filter blocked
+//! on it wakes up. Versions increase strictly, across resumes too: the last
+//! published version is part of every checkpoint.
+//!
+//! The topic keeps a history of one sample, so a filter that starts (or
+//! restarts) late still gets the latest snapshot. iceoryx2 delivers history
+//! when the *publisher* updates its connections, so [`SnapshotPublisher::
+//! update_connections`] is called after every iteration and while waiting
+//! for live data: a late filter gets the latest snapshot within one
+//! iteration, not one publishing period.
+
+use anyhow::{Context, Result};
+use common::geometry::GridSpec;
+use common::ipc::{IpcConfig, Topic};
+use common::msg::WeightsMsg;
+use common::net::model::Params;
+use common::weights;
+use iceoryx2::node::Node;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::ipc;
+
+/// The `weights` publisher of a training run.
+pub struct SnapshotPublisher {
+    _node: Node<ipc::Service>,
+    publisher: Publisher<ipc::Service, WeightsMsg, ()>,
+    notifier: Notifier<ipc::Service>,
+    grid: GridSpec,
+    version: u64,
+}
+
+impl std::fmt::Debug for SnapshotPublisher {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SnapshotPublisher")
+            .field("grid", &self.grid)
+            .field("version", &self.version)
+            .finish_non_exhaustive()
+    }
+}
+
+impl SnapshotPublisher {
+    /// Opens the topic of `ipc`; the first snapshot gets version
+    /// `last_version + 1`.
+    pub fn open(ipc: &IpcConfig, grid: GridSpec, last_version: u64) -> Result<Self> {
+        let node = ipc.node("trainer")?;
+        let publisher = ipc
+            .open::<WeightsMsg>(&node)?
+            .publisher_builder()
+            .create()
+            .context("Unable to create the weights publisher")?;
+        let notifier = ipc
+            .open_event(&node, Topic::Weights)?
+            .notifier_builder()
+            .create()
+            .context("Unable to create the weights notifier")?;
+        Ok(Self {
+            _node: node,
+            publisher,
+            notifier,
+            grid,
+            version: last_version,
+        })
+    }
+
+    /// Version of the last snapshot published (0 = none).
+    pub fn version(&self) -> u64 {
+        self.version
+    }
+
+    /// Publishes `params` as the next version; returns it.
+    pub fn publish(&mut self, params: &Params, iteration: u64, loss: f32) -> Result<u64> {
+        let version = self.version + 1;
+        let mut sample = self
+            .publisher
+            .loan_uninit()
+            .context("Unable to loan a weights sample")?;
+        weights::write_snapshot(
+            sample.payload_mut(),
+            params,
+            &self.grid,
+            version,
+            iteration,
+            loss,
+        )
+        .with_context(|| format!("Unable to write weights snapshot v{version}"))?;
+        // SAFETY: write_snapshot initialised every byte of the payload.
+        let sample = unsafe { sample.assume_init() };
+        sample
+            .send()
+            .with_context(|| format!("Unable to send weights snapshot v{version}"))?;
+        self.version = version;
+        self.notifier
+            .notify()
+            .context("Unable to notify the weights listeners")?;
+        Ok(version)
+    }
+
+    /// Connects subscribers that appeared since the last call and hands
+    /// them the latest snapshot (the topic's history).
+    pub fn update_connections(&self) -> Result<()> {
+        self.publisher
+            .update_connections()
+            .context("Unable to update the weights publisher's connections")
+    }
+}

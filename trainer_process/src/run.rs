@@ -1,0 +1,526 @@
+//! A training run: where it starts (new, `--init-weights` or a
+//! checkpoint), the iteration loop, snapshots, checkpoints and the end.
+//!
+//! **Exact resumption.** Every random draw of iteration `i` — which
+//! sequences, their burn-in, the dropout masks, the live windows — comes
+//! from a fresh RNG seeded by `(seed, i)` ([`iteration_rng`]), and the
+//! trainer's dropout RNG is reseeded from it before the iteration. So
+//! iteration `i` does the same thing whether the run was interrupted before
+//! it or not, and a checkpoint needs no RNG state: weights, optimiser state
+//! and the iteration counter are enough for a resumed run to produce
+//! bit-identical weights (with the simulator source; live data depends on
+//! timing).
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, anyhow, bail};
+use common::atomic_file::write_atomically;
+use common::geometry::GridSpec;
+use common::grid::{Observation, Occupancy};
+use common::net::model::Params;
+use common::rt::{RtRequest, prepare_current_thread};
+use common::shutdown::Shutdown;
+use common::weights::{self, WeightFileMeta};
+use rand::{RngCore, SeedableRng};
+use rand_pcg::Pcg64Mcg;
+
+use crate::checkpoint::{self, Checkpoint, CheckpointRef, RunState};
+use crate::cli::{Plan, SourcePlan};
+use crate::progress::{Log, Progress, Status};
+use crate::publish::SnapshotPublisher;
+use crate::source::live::{Filled, LiveConfig, LiveSource};
+use crate::source::sim::SimSource;
+use crate::train::{Sequence, Trainer};
+
+/// SplitMix64's finaliser: a bijective mix of all 64 bits.
+fn mix(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// The RNG of iteration `iteration` (0-based) of a run seeded `seed`.
+pub fn iteration_rng(seed: u64, iteration: u64) -> Pcg64Mcg {
+    Pcg64Mcg::seed_from_u64(mix(seed ^ mix(iteration)))
+}
+
+/// The loss shown and saved: the mean of all losses for the first
+/// [`RunningLoss::WINDOW`] iterations, then an exponential moving average
+/// over about as many.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RunningLoss {
+    pub value: f32,
+    pub count: u64,
+}
+
+impl RunningLoss {
+    pub const WINDOW: u64 = 100;
+
+    pub fn update(&mut self, loss: f32) {
+        self.count += 1;
+        let weight = 1.0 / self.count.min(Self::WINDOW) as f32;
+        self.value += weight * (loss - self.value);
+    }
+}
+
+/// Why the run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StopReason {
+    /// `--iterations` reached.
+    Iterations,
+    /// SIGINT or SIGTERM.
+    Signal,
+}
+
+/// What a run did, for the last line.
+#[derive(Debug, Clone)]
+pub struct Summary {
+    pub start_iteration: u64,
+    pub iteration: u64,
+    pub loss: f32,
+    pub snapshot_version: u64,
+    pub seconds: f64,
+    pub reason: StopReason,
+}
+
+impl std::fmt::Display for Summary {
+    /// One `key=value` line for scripts.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let done = self.iteration - self.start_iteration;
+        write!(
+            f,
+            "done iteration={} iterations_this_run={done} loss={:.6} snapshot_version={} seconds={:.3} it_per_s={:.3} reason={}",
+            self.iteration,
+            self.loss,
+            self.snapshot_version,
+            self.seconds,
+            done as f64 / self.seconds.max(1e-9),
+            match self.reason {
+                StopReason::Iterations => "iterations",
+                StopReason::Signal => "signal",
+            }
+        )
+    }
+}
+
+/// The data source of a run.
+enum Source {
+    Sim(Box<SimSource>),
+    Live(LiveSource),
+}
+
+/// Checks that a file can be created next to `path` (the directory is
+/// created if missing), so a run fails before training rather than after.
+fn check_out_path(path: &Path) -> Result<()> {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    let probe = dir.join(format!(".write-probe-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)
+        .and_then(|()| write_atomically(&probe, b""))
+        .and_then(|()| std::fs::remove_file(&probe))
+        .with_context(|| {
+            format!(
+                "Unable to write --out {} since its directory {} is not writable",
+                path.display(),
+                dir.display()
+            )
+        })
+}
+
+/// Fails unless `found` (from `what`) is the grid the flags give.
+fn check_grid(found: &GridSpec, expected: &GridSpec, what: &str) -> Result<()> {
+    if found == expected {
+        return Ok(());
+    }
+    bail!(
+        "Unable to use {what} since it is for a {}x{} grid of {} m cells with the robot at row {}, col {}, \
+         but --grid-width/--grid-height/--resolution/--robot-row/--robot-col give {}x{} of {} m at row {}, col {}",
+        found.width,
+        found.height,
+        found.resolution,
+        found.robot_row,
+        found.robot_col,
+        expected.width,
+        expected.height,
+        expected.resolution,
+        expected.robot_row,
+        expected.robot_col
+    )
+}
+
+/// Fails unless the checkpoint was trained with the plan's recipe.
+fn check_recipe(c: &Checkpoint, plan: &Plan) -> Result<()> {
+    for (flag, value) in &plan.recipe {
+        match c.recipe.get(flag) {
+            Some(saved) if saved == value => {}
+            Some(saved) => bail!(
+                "Unable to resume from {} since it was trained with --{flag} {saved}, not {value} \
+                 (a resumed run continues exactly; to change the recipe, start a new run with --init-weights)",
+                c.path.display()
+            ),
+            None => bail!(
+                "Unable to resume from {} since it does not record --{flag}",
+                c.path.display()
+            ),
+        }
+    }
+    Ok(())
+}
+
+/// The trainer and the run state at the start of the run.
+fn start(plan: &Plan, log: &Log) -> Result<(Trainer, RunState)> {
+    let fresh = RunState {
+        iteration: 0,
+        snapshot_version: 0,
+        running_loss: 0.0,
+    };
+    if plan.resume {
+        let dir = plan.checkpoint_dir.as_deref().expect("clap requires it");
+        match checkpoint::latest(dir)? {
+            Some(path) => {
+                let c = checkpoint::load(&path)?;
+                check_grid(
+                    &c.grid,
+                    &plan.grid,
+                    &format!("the checkpoint {}", path.display()),
+                )?;
+                check_recipe(&c, plan)?;
+                let names = plan.trainer.optimiser.slot_names();
+                let saved: Vec<&str> = c.slots.iter().map(|(n, _)| n.as_str()).collect();
+                if saved != names {
+                    bail!(
+                        "Unable to resume from {} since it holds optimiser slots {saved:?}, not {names:?}",
+                        path.display()
+                    );
+                }
+                let slots = c.slots.into_iter().map(|(_, s)| s).collect();
+                let trainer = Trainer::resume(
+                    c.params,
+                    plan.trainer,
+                    c.optimiser_steps,
+                    slots,
+                    c.state.iteration,
+                )
+                .with_context(|| format!("Unable to resume from {}", path.display()))?;
+                log.line(format_args!(
+                    "resuming from {} at iteration {}",
+                    path.display(),
+                    c.state.iteration
+                ));
+                return Ok((trainer, c.state));
+            }
+            None => log.line(format_args!(
+                "no checkpoint in {}: starting a new run",
+                dir.display()
+            )),
+        }
+    }
+    let params = match &plan.init_weights {
+        Some(path) => {
+            let (params, meta) = weights::load(path).with_context(|| {
+                format!("Unable to start from --init-weights {}", path.display())
+            })?;
+            check_grid(
+                &meta.grid,
+                &plan.grid,
+                &format!("--init-weights {}", path.display()),
+            )?;
+            params
+        }
+        None => Params::init(&plan.grid, plan.seed),
+    };
+    let trainer = Trainer::new(params, plan.trainer).context("Unable to set up the trainer")?;
+    Ok((trainer, fresh))
+}
+
+/// The batch buffers: `batch` sequences of `seq_len` steps, with truth grids
+/// when supervised. Filled in place every iteration.
+fn batch_buffers(plan: &Plan) -> Vec<Sequence> {
+    (0..plan.batch)
+        .map(|_| Sequence {
+            observations: vec![Observation::empty(&plan.grid); plan.seq_len],
+            truth: plan
+                .supervised()
+                .then(|| vec![Occupancy::zeros(&plan.grid); plan.seq_len]),
+        })
+        .collect()
+}
+
+/// The run's outputs: checkpoints and the final weight file.
+struct Outputs<'a> {
+    plan: &'a Plan,
+    log: Log,
+    /// Iteration of the newest checkpoint written by this run.
+    checkpointed: Option<u64>,
+}
+
+impl Outputs<'_> {
+    fn checkpoint(&mut self, trainer: &Trainer, state: RunState) -> Result<()> {
+        let Some(dir) = &self.plan.checkpoint_dir else {
+            return Ok(());
+        };
+        if self.checkpointed == Some(state.iteration) {
+            return Ok(());
+        }
+        let path = checkpoint::save(
+            dir,
+            &CheckpointRef {
+                grid: &self.plan.grid,
+                params: trainer.params(),
+                optimiser: trainer.optimiser(),
+                state,
+                recipe: &self.plan.recipe,
+                note: &self.plan.command_line,
+            },
+        )?;
+        self.checkpointed = Some(state.iteration);
+        self.log.line(format_args!(
+            "checkpoint iteration {} written to {}",
+            state.iteration,
+            path.display()
+        ));
+        if let Err(e) = checkpoint::prune(dir, checkpoint::KEEP) {
+            self.log
+                .line(format_args!("keeping old checkpoints since {e}"));
+        }
+        Ok(())
+    }
+
+    fn final_weights(&self, trainer: &Trainer, state: RunState) -> Result<()> {
+        let Some(path) = &self.plan.out else {
+            return Ok(());
+        };
+        let meta = WeightFileMeta {
+            iteration: state.iteration,
+            loss: state.running_loss,
+            seed: self.plan.seed,
+            grid: self.plan.grid,
+            note: self.plan.command_line.clone(),
+        };
+        weights::save(path, trainer.params(), &meta)?;
+        self.log.line(format_args!(
+            "weights of iteration {} written to {}",
+            state.iteration,
+            path.display()
+        ));
+        Ok(())
+    }
+}
+
+/// Runs the training plan until `--iterations` or `shutdown`.
+pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
+    let started = Instant::now();
+    let boot_log = Log::plain();
+    if let Some(core) = plan.core {
+        let report = prepare_current_thread(RtRequest {
+            core: Some(core),
+            ..RtRequest::default()
+        });
+        for refusal in &report.refusals {
+            boot_log.line(refusal);
+        }
+    }
+    if let Some(dir) = &plan.checkpoint_dir {
+        checkpoint::check_writable(dir)?;
+    }
+    if let Some(out) = &plan.out {
+        check_out_path(out)?;
+    }
+    let (mut trainer, mut state) = start(plan, &boot_log)?;
+    let mut progress = Progress::new(state.iteration, plan.iterations, plan.status_interval);
+    let log = progress.log();
+    let mut outputs = Outputs {
+        plan,
+        log: log.clone(),
+        checkpointed: None,
+    };
+    let mut publisher = match plan.publish_every {
+        0 => None,
+        _ => Some(SnapshotPublisher::open(
+            &plan.ipc,
+            plan.grid,
+            state.snapshot_version,
+        )?),
+    };
+    let mut source = match &plan.source {
+        SourcePlan::Sim {
+            config,
+            dataset_size,
+        } => Source::Sim(Box::new(SimSource::new(config.clone(), *dataset_size)?)),
+        SourcePlan::Live { capacity } => Source::Live(LiveSource::start(
+            LiveConfig {
+                ipc: plan.ipc.clone(),
+                grid: plan.grid,
+                capacity: *capacity,
+                supervised: plan.supervised(),
+            },
+            plan.seq_len,
+            log.clone(),
+        )?),
+    };
+    let recipe: Vec<String> = plan
+        .recipe
+        .iter()
+        .map(|(k, v)| format!("{k}={v}"))
+        .collect();
+    log.line(format_args!(
+        "training from iteration {} to {} on {} kernels: {}",
+        state.iteration,
+        if plan.iterations == 0 {
+            "SIGINT/SIGTERM".to_string()
+        } else {
+            plan.iterations.to_string()
+        },
+        trainer.path().name(),
+        recipe.join(" ")
+    ));
+    let mut batch = batch_buffers(plan);
+    let start_iteration = state.iteration;
+    let mut loss = RunningLoss {
+        value: state.running_loss,
+        count: state.iteration,
+    };
+    let reason = loop {
+        if plan.iterations != 0 && state.iteration >= plan.iterations {
+            break StopReason::Iterations;
+        }
+        if shutdown.requested() {
+            break StopReason::Signal;
+        }
+        let mut rng = iteration_rng(plan.seed, state.iteration);
+        trainer.reseed(rng.next_u64());
+        let data_started = Instant::now();
+        match &mut source {
+            Source::Sim(sim) => {
+                for sequence in &mut batch {
+                    let draw = sim.draw(&mut rng);
+                    sim.generate(
+                        draw,
+                        &mut sequence.observations,
+                        sequence.truth.as_deref_mut(),
+                    );
+                }
+            }
+            Source::Live(live) => {
+                let filled = live.fill_batch(&mut rng, &mut batch, shutdown, |stats| {
+                    progress.waiting(state.iteration, format_args!("live data: {stats}"));
+                    if let Some(p) = &publisher
+                        && let Err(e) = p.update_connections()
+                    {
+                        log.line(format_args!("{e:#}"));
+                    }
+                })?;
+                if filled == Filled::Stopped {
+                    break StopReason::Signal;
+                }
+            }
+        }
+        let data = data_started.elapsed();
+        let train_started = Instant::now();
+        let stats = trainer
+            .train_iteration(&batch)
+            .with_context(|| format!("Unable to run iteration {}", state.iteration + 1))?;
+        let train = train_started.elapsed();
+        if !stats.loss.is_finite() {
+            return Err(anyhow!(
+                "Unable to continue since the loss of iteration {} is {} (try a smaller --lr or --clip-norm)",
+                state.iteration + 1,
+                stats.loss
+            ));
+        }
+        state.iteration += 1;
+        loss.update(stats.loss);
+        state.running_loss = loss.value;
+        if let Some(p) = &mut publisher {
+            if state.iteration % plan.publish_every == 0 {
+                state.snapshot_version =
+                    p.publish(trainer.params(), state.iteration, loss.value)?;
+            } else {
+                p.update_connections()?;
+            }
+        }
+        if plan.checkpoint_every != 0 && state.iteration % plan.checkpoint_every == 0 {
+            outputs.checkpoint(&trainer, state)?;
+        }
+        progress.iteration(&Status {
+            iteration: state.iteration,
+            loss: loss.value,
+            snapshot_version: state.snapshot_version,
+            data,
+            train,
+        });
+    };
+    progress.finish();
+    outputs.checkpoint(&trainer, state)?;
+    outputs.final_weights(&trainer, state)?;
+    if let Source::Live(live) = &source {
+        log.line(format_args!("live data: {}", live.stats()));
+    }
+    Ok(Summary {
+        start_iteration,
+        iteration: state.iteration,
+        loss: loss.value,
+        snapshot_version: state.snapshot_version,
+        seconds: started.elapsed().as_secs_f64(),
+        reason,
+    })
+}
+
+/// Median time to generate one `steps`-step sequence with the default
+/// scenario on `grid`, over `count` sequences of random draws.
+pub fn sim_sequence_time(grid: GridSpec, steps: usize, count: usize) -> Result<Duration> {
+    let config = common::sim::SimConfig {
+        grid,
+        ..common::sim::SimConfig::default()
+    };
+    let mut source = SimSource::new(config, 10_000)?;
+    let mut observations = vec![Observation::empty(&grid); steps];
+    let mut rng = iteration_rng(0, 0);
+    let mut times: Vec<Duration> = (0..count.max(1))
+        .map(|_| {
+            let draw = source.draw(&mut rng);
+            let t = Instant::now();
+            source.generate(draw, &mut observations, None);
+            t.elapsed()
+        })
+        .collect();
+    times.sort();
+    Ok(times[times.len() / 2])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::Rng;
+
+    #[test]
+    fn iteration_rngs_differ_by_seed_and_iteration_and_repeat() {
+        let first = |s, i| iteration_rng(s, i).random::<u64>();
+        assert_eq!(first(3, 7), first(3, 7));
+        assert_ne!(first(3, 7), first(3, 8));
+        assert_ne!(first(3, 7), first(4, 7));
+        assert_ne!(first(0, 1), first(1, 0));
+    }
+
+    #[test]
+    fn running_loss_is_the_mean_then_an_average_over_the_window() {
+        let mut l = RunningLoss {
+            value: 0.0,
+            count: 0,
+        };
+        for v in [1.0, 2.0, 3.0] {
+            l.update(v);
+        }
+        assert!((l.value - 2.0).abs() < 1e-6);
+        for _ in 0..2000 {
+            l.update(5.0);
+        }
+        assert!((l.value - 5.0).abs() < 1e-4);
+        l.update(105.0);
+        assert!((l.value - 6.0).abs() < 1e-3, "{}", l.value);
+    }
+}

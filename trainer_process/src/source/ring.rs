@@ -1,0 +1,444 @@
+//! The live source's memory: the most recent steps of the stream, cut into
+//! segments of consecutive steps, from which training windows are drawn.
+//!
+//! A step is stored as bytes (one per cell and channel, 0 or 1: decoded
+//! observations and truth rasters are binary), a quarter of its `f32` size,
+//! in one preallocated buffer: pushing never allocates. When the ring is
+//! full the oldest step is dropped.
+//!
+//! A *segment* is a run of steps the network may see as one sequence: a new
+//! one starts at the first step, whenever the episode id changes, at a scan
+//! flagged as a reset, at a gap in `seq` (lost scans), and after a step that
+//! could not be used ([`Ring::break_segment`]). Windows never cross a
+//! segment boundary.
+
+use std::collections::VecDeque;
+
+use common::grid::{Observation, Occupancy};
+use rand::Rng;
+
+/// Where a step sits in the stream.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct StepId {
+    pub seq: u64,
+    pub episode: u64,
+    /// The publisher flagged this step as the start of a new sequence.
+    pub reset: bool,
+}
+
+impl StepId {
+    /// True if `self` continues the stream right after `previous`.
+    fn follows(&self, previous: &StepId) -> bool {
+        !self.reset && self.episode == previous.episode && self.seq == previous.seq.wrapping_add(1)
+    }
+}
+
+/// The byte form of a binary observation the ring stores: one byte per
+/// cell and channel, 1 where the value is non-zero.
+pub fn observation_bytes(observation: &Observation, bytes: &mut [u8]) {
+    for (b, &v) in bytes.iter_mut().zip(observation.as_slice()) {
+        *b = u8::from(v != 0.0);
+    }
+}
+
+/// A bounded FIFO of fixed-size byte records with a key each, preallocated:
+/// pushing onto a full queue drops the oldest record.
+#[derive(Debug, Clone)]
+pub struct RecordQueue<K> {
+    record_len: usize,
+    capacity: usize,
+    data: Vec<u8>,
+    keys: VecDeque<K>,
+    /// Slot of the front record.
+    head: usize,
+}
+
+impl<K> RecordQueue<K> {
+    pub fn new(capacity: usize, record_len: usize) -> Self {
+        assert!(capacity > 0, "a record queue holds at least one record");
+        Self {
+            record_len,
+            capacity,
+            data: vec![0; capacity * record_len],
+            keys: VecDeque::with_capacity(capacity),
+            head: 0,
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.keys.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.keys.is_empty()
+    }
+
+    fn slot(&self, index: usize) -> std::ops::Range<usize> {
+        let s = (self.head + index) % self.capacity;
+        s * self.record_len..(s + 1) * self.record_len
+    }
+
+    /// Appends a record and returns its bytes to fill (they hold stale data).
+    /// If the queue was full, the oldest record is dropped first and its key
+    /// returned.
+    pub fn push_back(&mut self, key: K) -> (&mut [u8], Option<K>) {
+        let dropped = if self.keys.len() == self.capacity {
+            self.pop_front()
+        } else {
+            None
+        };
+        self.keys.push_back(key);
+        let range = self.slot(self.keys.len() - 1);
+        (&mut self.data[range], dropped)
+    }
+
+    pub fn front(&self) -> Option<(&K, &[u8])> {
+        self.get(0)
+    }
+
+    /// The record `index` places behind the front.
+    pub fn get(&self, index: usize) -> Option<(&K, &[u8])> {
+        let key = self.keys.get(index)?;
+        Some((key, &self.data[self.slot(index)]))
+    }
+
+    pub fn pop_front(&mut self) -> Option<K> {
+        let key = self.keys.pop_front()?;
+        self.head = (self.head + 1) % self.capacity;
+        Some(key)
+    }
+
+    pub fn clear(&mut self) {
+        self.keys.clear();
+        self.head = 0;
+    }
+}
+
+/// A run of consecutive steps: `len` steps from absolute index `first`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Segment {
+    first: u64,
+    len: u64,
+}
+
+/// The most recent steps of the stream and their segments.
+#[derive(Debug, Clone)]
+pub struct Ring {
+    cells: usize,
+    supervised: bool,
+    steps: RecordQueue<StepId>,
+    segments: VecDeque<Segment>,
+    /// Absolute index of the front step (steps dropped so far).
+    dropped: u64,
+    /// The next push starts a new segment regardless of its id.
+    broken: bool,
+    /// Steps pushed since the last [`Ring::take_fresh`].
+    fresh: u64,
+}
+
+impl Ring {
+    /// A ring of `capacity` steps of `cells` cells; supervised rings keep the
+    /// ground truth of every step too.
+    pub fn new(capacity: usize, cells: usize, supervised: bool) -> Self {
+        let record = (2 + usize::from(supervised)) * cells;
+        Self {
+            cells,
+            supervised,
+            steps: RecordQueue::new(capacity, record),
+            segments: VecDeque::new(),
+            dropped: 0,
+            broken: false,
+            fresh: 0,
+        }
+    }
+
+    /// Steps stored.
+    pub fn len(&self) -> usize {
+        self.steps.len()
+    }
+
+    /// Segments with at least one stored step.
+    pub fn segment_count(&self) -> usize {
+        self.segments.len()
+    }
+
+    /// Makes the next step start a new segment (the step before it was
+    /// lost or unusable).
+    pub fn break_segment(&mut self) {
+        self.broken = true;
+    }
+
+    /// Stores one step: its observation as bytes ([`observation_bytes`])
+    /// and, in a supervised ring, its ground truth (0/1 per cell, row-major).
+    pub fn push(&mut self, id: StepId, observation: &[u8], truth: Option<&[u8]>) {
+        assert_eq!(observation.len(), 2 * self.cells, "observation grid");
+        assert_eq!(truth.is_some(), self.supervised, "truth iff supervised");
+        let continues = !self.broken && !self.steps.is_empty() && {
+            let (last, _) = self.steps.get(self.steps.len() - 1).expect("not empty");
+            id.follows(last)
+        };
+        let absolute = self.dropped + self.steps.len() as u64;
+        let (record, dropped) = self.steps.push_back(id);
+        let (obs_bytes, truth_bytes) = record.split_at_mut(2 * self.cells);
+        obs_bytes.copy_from_slice(observation);
+        if let Some(truth) = truth {
+            truth_bytes.copy_from_slice(&truth[..self.cells]);
+        }
+        if dropped.is_some() {
+            self.dropped += 1;
+            let front = self
+                .segments
+                .front_mut()
+                .expect("a stored step has a segment");
+            front.first += 1;
+            front.len -= 1;
+            if front.len == 0 {
+                self.segments.pop_front();
+            }
+        }
+        match self.segments.back_mut() {
+            Some(last) if continues => last.len += 1,
+            _ => self.segments.push_back(Segment {
+                first: absolute,
+                len: 1,
+            }),
+        }
+        self.broken = false;
+        self.fresh += 1;
+    }
+
+    /// Number of distinct windows of `steps` consecutive steps.
+    pub fn window_count(&self, steps: usize) -> u64 {
+        let steps = steps as u64;
+        self.segments
+            .iter()
+            .filter(|s| s.len >= steps)
+            .map(|s| s.len - steps + 1)
+            .sum()
+    }
+
+    /// Steps pushed since the previous call.
+    pub fn take_fresh(&mut self) -> u64 {
+        std::mem::take(&mut self.fresh)
+    }
+
+    /// Steps pushed since the previous [`Ring::take_fresh`], without resetting.
+    pub fn fresh(&self) -> u64 {
+        self.fresh
+    }
+
+    /// Draws a window of `steps` consecutive steps uniformly among all
+    /// windows and copies it out; false (and nothing written) if there is
+    /// none. `truth` is filled in a supervised ring only.
+    pub fn draw_window<R: Rng>(
+        &self,
+        rng: &mut R,
+        observations: &mut [Observation],
+        truth: Option<&mut [Occupancy]>,
+    ) -> bool {
+        let steps = observations.len();
+        let total = self.window_count(steps);
+        if steps == 0 || total == 0 {
+            return false;
+        }
+        let mut pick = rng.random_range(0..total);
+        let mut start = None;
+        for s in &self.segments {
+            let windows = (s.len + 1).saturating_sub(steps as u64);
+            if pick < windows {
+                start = Some(s.first + pick);
+                break;
+            }
+            pick -= windows;
+        }
+        let start = (start.expect("pick < total") - self.dropped) as usize;
+        self.copy_out(start, observations, truth);
+        true
+    }
+
+    /// Copies the steps from position `start` (0 = oldest stored) out.
+    fn copy_out(
+        &self,
+        start: usize,
+        observations: &mut [Observation],
+        mut truth: Option<&mut [Occupancy]>,
+    ) {
+        for (t, observation) in observations.iter_mut().enumerate() {
+            let (_, record) = self.steps.get(start + t).expect("window inside the ring");
+            let (obs_bytes, truth_bytes) = record.split_at(2 * self.cells);
+            for (v, &b) in observation.as_slice_mut().iter_mut().zip(obs_bytes) {
+                *v = f32::from(b);
+            }
+            if self.supervised
+                && let Some(truth) = truth.as_deref_mut()
+            {
+                for (v, &b) in truth[t].as_slice_mut().iter_mut().zip(truth_bytes) {
+                    *v = f32::from(b);
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use common::geometry::GridSpec;
+    use rand::SeedableRng;
+    use rand_pcg::Pcg64Mcg;
+
+    fn grid() -> GridSpec {
+        GridSpec {
+            width: 3,
+            height: 2,
+            resolution: 1.0,
+            robot_row: 1,
+            robot_col: 1,
+        }
+    }
+
+    /// The bytes of an observation that encodes `tag` in its visible cells.
+    fn obs(tag: u64) -> Vec<u8> {
+        let mut o = Observation::empty(&grid());
+        for bit in 0..6 {
+            o.as_slice_mut()[bit] = ((tag >> bit) & 1) as f32;
+        }
+        let mut bytes = vec![0; 12];
+        observation_bytes(&o, &mut bytes);
+        bytes
+    }
+
+    fn tag_of(o: &Observation) -> u64 {
+        (0..6).map(|b| (o.as_slice()[b] as u64) << b).sum()
+    }
+
+    fn id(seq: u64) -> StepId {
+        StepId {
+            seq,
+            episode: 0,
+            reset: false,
+        }
+    }
+
+    fn draw_all(ring: &Ring, steps: usize, draws: usize) -> Vec<Vec<u64>> {
+        let mut rng = Pcg64Mcg::seed_from_u64(3);
+        let mut out = vec![Observation::empty(&grid()); steps];
+        let mut windows = Vec::new();
+        for _ in 0..draws {
+            assert!(ring.draw_window(&mut rng, &mut out, None));
+            windows.push(out.iter().map(tag_of).collect());
+        }
+        windows
+    }
+
+    #[test]
+    fn record_queue_drops_the_oldest() {
+        let mut q = RecordQueue::new(2, 1);
+        q.push_back(1).0[0] = 10;
+        q.push_back(2).0[0] = 20;
+        let (slot, dropped) = q.push_back(3);
+        slot[0] = 30;
+        assert_eq!(dropped, Some(1));
+        assert_eq!(q.front(), Some((&2, &[20u8][..])));
+        assert_eq!(q.get(1), Some((&3, &[30u8][..])));
+        assert_eq!(q.pop_front(), Some(2));
+        assert_eq!(q.len(), 1);
+    }
+
+    #[test]
+    fn windows_stay_inside_segments() {
+        let mut ring = Ring::new(100, grid().cells(), false);
+        // Segment A: seq 0..5; a gap; segment B: seq 10..13; episode change; C: 13..16.
+        for s in 0..5 {
+            ring.push(id(s), &obs(s), None);
+        }
+        for s in 10..13 {
+            ring.push(id(s), &obs(s), None);
+        }
+        for s in 13..16 {
+            let i = StepId {
+                episode: 1,
+                ..id(s)
+            };
+            ring.push(i, &obs(s), None);
+        }
+        assert_eq!(ring.segment_count(), 3);
+        // Windows of 3: A has 3, B 1, C 1.
+        assert_eq!(ring.window_count(3), 5);
+        assert_eq!(ring.window_count(6), 0);
+        for w in draw_all(&ring, 3, 200) {
+            assert!(w.windows(2).all(|p| p[1] == p[0] + 1), "{w:?}");
+            assert!(
+                [0, 1, 2, 10, 13].contains(&w[0]),
+                "window {w:?} crosses a segment boundary"
+            );
+        }
+    }
+
+    #[test]
+    fn resets_and_breaks_start_segments() {
+        let mut ring = Ring::new(100, grid().cells(), false);
+        ring.push(id(0), &obs(0), None);
+        ring.push(id(1), &obs(1), None);
+        ring.push(
+            StepId {
+                reset: true,
+                ..id(2)
+            },
+            &obs(2),
+            None,
+        );
+        ring.push(id(3), &obs(3), None);
+        ring.break_segment();
+        ring.push(id(4), &obs(4), None);
+        assert_eq!(ring.segment_count(), 3);
+        assert_eq!(ring.window_count(2), 2);
+    }
+
+    #[test]
+    fn a_full_ring_forgets_the_oldest_steps() {
+        let mut ring = Ring::new(4, grid().cells(), false);
+        for s in 0..10 {
+            ring.push(id(s), &obs(s), None);
+        }
+        assert_eq!(ring.len(), 4);
+        assert_eq!(ring.segment_count(), 1);
+        assert_eq!(ring.window_count(4), 1);
+        assert_eq!(draw_all(&ring, 4, 1), vec![vec![6, 7, 8, 9]]);
+        assert_eq!(ring.take_fresh(), 10);
+        assert_eq!(ring.take_fresh(), 0);
+        // Dropping a whole segment from the front.
+        let mut ring = Ring::new(3, grid().cells(), false);
+        ring.push(id(0), &obs(0), None);
+        ring.push(id(5), &obs(5), None);
+        ring.push(id(6), &obs(6), None);
+        ring.push(id(7), &obs(7), None);
+        assert_eq!(ring.segment_count(), 1);
+        assert_eq!(draw_all(&ring, 3, 1), vec![vec![5, 6, 7]]);
+    }
+
+    #[test]
+    fn supervised_rings_return_the_truth_of_each_step() {
+        let cells = grid().cells();
+        let mut ring = Ring::new(8, cells, true);
+        for s in 0..3u8 {
+            let truth: Vec<u8> = (0..cells).map(|c| u8::from(c == usize::from(s))).collect();
+            ring.push(id(u64::from(s)), &obs(u64::from(s)), Some(&truth));
+        }
+        let mut o = vec![Observation::empty(&grid()); 3];
+        let mut t = vec![Occupancy::zeros(&grid()); 3];
+        assert!(ring.draw_window(&mut Pcg64Mcg::seed_from_u64(0), &mut o, Some(&mut t)));
+        for s in 0..3 {
+            assert_eq!(tag_of(&o[s]), s as u64);
+            let hot: Vec<usize> = (0..cells).filter(|&c| t[s].as_slice()[c] == 1.0).collect();
+            assert_eq!(hot, vec![s]);
+        }
+    }
+
+    #[test]
+    fn no_window_no_draw() {
+        let ring = Ring::new(8, grid().cells(), false);
+        let mut o = vec![Observation::empty(&grid()); 2];
+        assert!(!ring.draw_window(&mut Pcg64Mcg::seed_from_u64(0), &mut o, None));
+    }
+}
