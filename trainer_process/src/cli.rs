@@ -162,11 +162,11 @@ pub struct TrainArgs {
     pub optimizer: OptimizerKind,
 
     /// Learning rate [default: sgd 0.9, adagrad 0.01, adam 0.001].
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub lr: Option<f32>,
 
     /// Clip the gradient to this global L2 norm [default: no clipping].
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub clip_norm: Option<f32>,
 
     /// Input dropout schedule (both modes).

@@ -120,7 +120,7 @@ impl Progress {
             .rate
             .map_or_else(|| "-".to_string(), |r| format!("{r:.2}"));
         let fields = format!(
-            "loss {:.5} it/s {rate} snapshot v{} data_ms {:.1} train_ms {:.1}",
+            "loss {:.5} it/s {rate} snapshot v{} data_ms {:.2} train_ms {:.1}",
             s.loss,
             s.snapshot_version,
             s.data.as_secs_f64() * 1e3,

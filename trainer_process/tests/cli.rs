@@ -1,0 +1,189 @@
+//! The trainer's command line against the real binary: bad flags, unusable
+//! directories and files are refused before training with one clear line,
+//! and SIGTERM stops a run cleanly with a final checkpoint.
+
+mod support;
+
+use common::geometry::GridSpec;
+use common::net::model::Params;
+use common::weights::{self, WeightFileMeta};
+use support::*;
+
+#[test]
+fn bad_flags_are_named() {
+    // clap's own checks (exit code 2, usage on stderr).
+    for (args, flag) in [
+        (vec!["--optimizer", "rmsprop"], "--optimizer"),
+        (vec!["--seq-len", "ten"], "--seq-len"),
+        (vec!["--resume"], "--checkpoint-dir"),
+        (vec!["--no-such-flag"], "--no-such-flag"),
+    ] {
+        let (status, lines) = run(&args.iter().map(|s| s.to_string()).collect::<Vec<_>>());
+        assert_eq!(status.code(), Some(2), "{args:?}: {lines:#?}");
+        assert!(
+            lines.iter().any(|l| l.contains(flag)),
+            "{args:?} should name {flag}: {lines:#?}"
+        );
+    }
+    // The trainer's own checks: one line naming the flag.
+    for (args, flag) in [
+        (vec!["--batch", "0"], "--batch"),
+        (vec!["--lr", "-0.5"], "--lr"),
+        (vec!["--dataset-size", "2000000000"], "--dataset-size"),
+        (vec!["--noise", "1.5"], "--noise"),
+        (vec!["--max-objects", "40"], "--max-objects"),
+    ] {
+        let line = run_err(&tiny_with(&args));
+        assert!(line.contains(flag), "{args:?}: {line}");
+    }
+}
+
+#[test]
+fn an_unwritable_checkpoint_dir_is_refused_before_training() {
+    let scratch = Scratch::new("unwritable");
+    std::fs::write(scratch.join("plain-file"), b"x").unwrap();
+    // A directory below a regular file can be neither created nor written,
+    // whoever runs the test (root included).
+    let dir = scratch.arg("plain-file/checkpoints");
+    let line = run_err(&tiny_with(&["--checkpoint-dir", &dir, "--iterations", "3"]));
+    assert!(line.contains("checkpoint directory"), "{line}");
+    assert!(line.contains(&dir), "{line}");
+    // The same for --out.
+    let out = scratch.arg("plain-file/w.safetensors");
+    let line = run_err(&tiny_with(&["--out", &out, "--iterations", "3"]));
+    assert!(line.contains("--out"), "{line}");
+}
+
+#[test]
+fn a_corrupt_checkpoint_is_rejected_with_its_name() {
+    let scratch = Scratch::new("corrupt");
+    let dir = scratch.arg("ckpt");
+    run_ok(&tiny_with(&["--iterations", "2", "--checkpoint-dir", &dir]));
+    let written = scratch.join("ckpt/checkpoint-0000000002.safetensors");
+    let bytes = std::fs::read(&written).unwrap();
+    // A newer checkpoint that was cut short.
+    let corrupt = scratch.join("ckpt/checkpoint-0000000004.safetensors");
+    std::fs::write(&corrupt, &bytes[..bytes.len() / 3]).unwrap();
+    let resume = tiny_with(&["--iterations", "6", "--checkpoint-dir", &dir, "--resume"]);
+    let line = run_err(&resume);
+    assert!(line.contains(&*corrupt.to_string_lossy()), "{line}");
+    assert!(line.contains("not a valid safetensors file"), "{line}");
+    // Garbage is refused the same way.
+    std::fs::write(&corrupt, b"not a checkpoint at all").unwrap();
+    let line = run_err(&resume);
+    assert!(line.contains("not a valid safetensors file"), "{line}");
+    // Removing the damaged file resumes from the good one.
+    std::fs::remove_file(&corrupt).unwrap();
+    let lines = run_ok(&resume);
+    assert!(
+        lines
+            .iter()
+            .any(|l| l.contains("resuming from") && l.contains("at iteration 2")),
+        "{lines:#?}"
+    );
+    assert_eq!(latest_checkpoint(&scratch.join("ckpt")).state.iteration, 6);
+}
+
+#[test]
+fn weights_and_checkpoints_of_another_grid_are_refused() {
+    let scratch = Scratch::new("geometry");
+    let other = GridSpec {
+        width: 12,
+        height: 12,
+        resolution: 1.0,
+        robot_row: 10,
+        robot_col: 6,
+    };
+    let path = scratch.join("other.safetensors");
+    let meta = WeightFileMeta {
+        iteration: 0,
+        loss: 0.0,
+        seed: 0,
+        grid: other,
+        note: String::new(),
+    };
+    weights::save(&path, &Params::init(&other, 1), &meta).unwrap();
+    let line = run_err(&tiny_with(&[
+        "--init-weights",
+        &path.to_string_lossy(),
+        "--iterations",
+        "2",
+    ]));
+    assert!(line.contains("12x12") && line.contains("16x16"), "{line}");
+    assert!(line.contains("--grid-width"), "{line}");
+    // A checkpoint of the 16x16 grid, resumed with other grid flags.
+    let dir = scratch.arg("ckpt");
+    run_ok(&tiny_with(&["--iterations", "1", "--checkpoint-dir", &dir]));
+    let mut args = tiny_with(&["--iterations", "2", "--checkpoint-dir", &dir, "--resume"]);
+    let col = args.iter().position(|a| a == "--robot-col").unwrap();
+    args[col + 1] = "7".into();
+    let line = run_err(&args);
+    assert!(
+        line.contains("checkpoint") && line.contains("--robot-col"),
+        "{line}"
+    );
+}
+
+#[test]
+fn resuming_with_another_recipe_names_the_flag() {
+    let scratch = Scratch::new("recipe");
+    let dir = scratch.arg("ckpt");
+    run_ok(&tiny_with(&["--iterations", "1", "--checkpoint-dir", &dir]));
+    let line = run_err(&tiny_with(&[
+        "--iterations",
+        "2",
+        "--checkpoint-dir",
+        &dir,
+        "--resume",
+        "--lr",
+        "0.02",
+    ]));
+    assert!(line.contains("--lr 0.01, not 0.02"), "{line}");
+    let line = run_err(&tiny_with(&[
+        "--iterations",
+        "2",
+        "--checkpoint-dir",
+        &dir,
+        "--resume",
+        "--optimizer",
+        "adam",
+    ]));
+    assert!(line.contains("--optimizer adagrad, not adam"), "{line}");
+}
+
+#[test]
+fn sigterm_stops_after_the_iteration_with_a_final_checkpoint() {
+    let scratch = Scratch::new("sigterm");
+    let dir = scratch.arg("ckpt");
+    let out = scratch.arg("final.safetensors");
+    let mut trainer = Running::spawn(&tiny_with(&[
+        "--iterations",
+        "0",
+        "--checkpoint-dir",
+        &dir,
+        "--checkpoint-every",
+        "0",
+        "--out",
+        &out,
+    ]));
+    trainer.wait_line("iteration 1 ");
+    trainer.signal(libc::SIGTERM);
+    let (status, lines) = trainer.finish();
+    assert!(status.success(), "{status}: {lines:#?}");
+    let done = lines
+        .iter()
+        .find(|l| l.contains("done iteration="))
+        .expect("a summary line");
+    assert!(done.contains("reason=signal"), "{done}");
+    let c = latest_checkpoint(&scratch.join("ckpt"));
+    assert!(c.state.iteration >= 1);
+    assert!(
+        done.contains(&format!("done iteration={} ", c.state.iteration)),
+        "{done}"
+    );
+    // The final weights are the checkpoint's.
+    let (params, meta) = weights::load(&scratch.join("final.safetensors")).unwrap();
+    assert_bit_identical(&params, &c.params, "final weights vs final checkpoint");
+    assert_eq!(meta.iteration, c.state.iteration);
+    assert!(meta.note.contains("--iterations 0"), "{}", meta.note);
+}

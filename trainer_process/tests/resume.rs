@@ -1,0 +1,162 @@
+//! Exact resumption with the real binary: a run interrupted — stopped
+//! cleanly or SIGKILLed — and resumed from its checkpoint ends with weights
+//! and optimiser state bit-identical to a run that was never interrupted.
+
+mod support;
+
+use common::weights;
+use support::*;
+use trainer_process::checkpoint::Checkpoint;
+
+/// Asserts two checkpoints hold bit-identical training state.
+fn assert_same_state(a: &Checkpoint, b: &Checkpoint) {
+    assert_eq!(a.state, b.state);
+    assert_eq!(a.optimiser_steps, b.optimiser_steps);
+    assert_bit_identical(&a.params, &b.params, "parameters");
+    assert_eq!(a.slots.len(), b.slots.len());
+    for ((name, x), (_, y)) in a.slots.iter().zip(&b.slots) {
+        assert_bit_identical(x, y, name);
+    }
+}
+
+/// A straight run of `recipe` to `iterations`; returns its final checkpoint.
+fn straight(scratch: &Scratch, recipe: &[&str], iterations: u64) -> Checkpoint {
+    let dir = scratch.arg("straight");
+    let mut args = tiny_with(recipe);
+    args.extend(
+        [
+            "--iterations",
+            &iterations.to_string(),
+            "--checkpoint-dir",
+            &dir,
+            "--checkpoint-every",
+            "0",
+            "--out",
+            &scratch.arg("straight.safetensors"),
+        ]
+        .map(String::from),
+    );
+    run_ok(&args);
+    latest_checkpoint(&scratch.join("straight"))
+}
+
+/// Runs `recipe` to `k` (clean stop), resumes it to `n`, compares with a
+/// straight run to `n`.
+fn stop_and_resume(tag: &str, recipe: &[&str], k: u64, n: u64) {
+    let scratch = Scratch::new(tag);
+    let dir = scratch.arg("interrupted");
+    let with = |iterations: u64, resume: bool| {
+        let mut args = tiny_with(recipe);
+        args.extend(
+            [
+                "--iterations",
+                &iterations.to_string(),
+                "--checkpoint-dir",
+                &dir,
+                "--checkpoint-every",
+                "2",
+                "--out",
+                &scratch.arg("resumed.safetensors"),
+            ]
+            .map(String::from),
+        );
+        if resume {
+            args.push("--resume".into());
+        }
+        args
+    };
+    run_ok(&with(k, false));
+    assert_eq!(
+        latest_checkpoint(&scratch.join("interrupted"))
+            .state
+            .iteration,
+        k
+    );
+    let lines = run_ok(&with(n, true));
+    assert!(
+        lines
+            .iter()
+            .any(|l| l.contains(&format!("at iteration {k}"))),
+        "{lines:#?}"
+    );
+    let resumed = latest_checkpoint(&scratch.join("interrupted"));
+    let reference = straight(&scratch, recipe, n);
+    assert_eq!(resumed.state.iteration, n);
+    assert_same_state(&resumed, &reference);
+    // The weight files agree too (their notes differ: the command lines).
+    let (a, ma) = weights::load(&scratch.join("resumed.safetensors")).unwrap();
+    let (b, mb) = weights::load(&scratch.join("straight.safetensors")).unwrap();
+    assert_bit_identical(&a, &b, "--out weights");
+    assert_eq!((ma.iteration, ma.loss), (mb.iteration, mb.loss));
+    assert!(ma.note.contains("--resume") && !mb.note.contains("--resume"));
+}
+
+#[test]
+fn a_stopped_and_resumed_run_matches_a_straight_one() {
+    stop_and_resume("adagrad", &[], 5, 11);
+}
+
+#[test]
+fn resumption_is_exact_for_adam_supervised_batches_and_random_dropout() {
+    stop_and_resume(
+        "adam",
+        &[
+            "--optimizer",
+            "adam",
+            "--mode",
+            "supervised",
+            "--batch",
+            "2",
+            "--dropout",
+            "random",
+            "--clip-norm",
+            "0.5",
+            "--seed",
+            "9",
+        ],
+        3,
+        8,
+    );
+}
+
+#[test]
+fn a_killed_run_resumes_from_its_last_checkpoint_exactly() {
+    let scratch = Scratch::new("sigkill");
+    let dir = scratch.arg("killed");
+    let recipe = ["--optimizer", "sgd", "--lr", "0.5"];
+    let mut args = tiny_with(&recipe);
+    args.extend(
+        [
+            "--iterations",
+            "0",
+            "--checkpoint-dir",
+            &dir,
+            "--checkpoint-every",
+            "3",
+        ]
+        .map(String::from),
+    );
+    let mut trainer = Running::spawn(&args);
+    trainer.wait_line("checkpoint iteration 6 ");
+    trainer.child.kill().expect("SIGKILL");
+    let (status, _) = trainer.finish();
+    assert!(!status.success(), "killed, not finished: {status}");
+    let k = latest_checkpoint(&scratch.join("killed")).state.iteration;
+    assert!(k >= 6 && k % 3 == 0, "{k}");
+    let n = k + 4;
+    let mut resume = tiny_with(&recipe);
+    resume.extend(
+        [
+            "--iterations",
+            &n.to_string(),
+            "--checkpoint-dir",
+            &dir,
+            "--resume",
+        ]
+        .map(String::from),
+    );
+    run_ok(&resume);
+    let resumed = latest_checkpoint(&scratch.join("killed"));
+    assert_eq!(resumed.state.iteration, n);
+    assert_same_state(&resumed, &straight(&scratch, &recipe, n));
+}
