@@ -203,8 +203,7 @@ fn subscribe<T: TopicPayload + Header>(
         }
         // Wakes on the publisher's notification; the timeout also covers
         // publishers that don't notify.
-        listener
-            .timed_wait(|_| {}, Duration::from_millis(50))
+        common::ipc::wait_for_notification(&listener, Duration::from_millis(50))
             .context("Unable to wait for a notification")?;
     }
 }

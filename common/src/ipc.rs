@@ -260,6 +260,20 @@ impl IpcConfig {
     }
 }
 
+/// Waits at most `timeout` for a notification on `listener`. A signal that
+/// interrupts the wait (SIGINT/SIGTERM for [`crate::shutdown::Shutdown`])
+/// counts as a wake-up: the caller checks its stop flag next.
+pub fn wait_for_notification(
+    listener: &iceoryx2::port::listener::Listener<ipc::Service>,
+    timeout: core::time::Duration,
+) -> Result<(), iceoryx2::port::listener::ListenerWaitError> {
+    use iceoryx2::port::listener::ListenerWaitError;
+    match listener.timed_wait(|_| {}, timeout) {
+        Ok(_) | Err(ListenerWaitError::InterruptSignal) => Ok(()),
+        Err(e) => Err(e),
+    }
+}
+
 /// Removes every `/dev/shm` file that starts with `prefix`; returns how many.
 /// For tests and the launcher after all processes of a prefix have exited.
 pub fn remove_shm_files(prefix: &str) -> std::io::Result<usize> {

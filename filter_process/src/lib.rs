@@ -262,8 +262,7 @@ fn monitor(
             previous_at = Instant::now();
             next_status += status_every;
         }
-        weights_listener
-            .timed_wait(|_| {}, Duration::from_millis(50))
+        common::ipc::wait_for_notification(&weights_listener, Duration::from_millis(50))
             .context("Unable to wait for weights")?;
     }
     Ok(())

@@ -125,8 +125,7 @@ fn run(cfg: StepConfig) -> Result<String> {
                 // The timeout bounds how late a stop request or a weight
                 // snapshot is noticed when no scans come.
                 WaitMode::Block => {
-                    scan_listener
-                        .timed_wait(|_| {}, Duration::from_millis(20))
+                    common::ipc::wait_for_notification(&scan_listener, Duration::from_millis(20))
                         .context("Unable to wait for scans")?;
                 }
             }

@@ -342,9 +342,7 @@ impl Receiver {
 
     fn run(&mut self, ports: &Ports, shared: &Shared, stop: &Shutdown) -> Result<()> {
         while !stop.requested() {
-            ports
-                .wake
-                .timed_wait(|_| {}, RECEIVE_TIMEOUT)
+            common::ipc::wait_for_notification(&ports.wake, RECEIVE_TIMEOUT)
                 .context("Unable to wait for the scan event")?;
             while let Some(sample) = ports.scans.receive().context("Unable to receive a scan")? {
                 self.scan(&sample, shared);
