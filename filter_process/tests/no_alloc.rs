@@ -1,0 +1,77 @@
+//! The filter's per-scan work — decode, network step, forecast, writing the
+//! answer, and a weight swap between steps — allocates nothing once built.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicUsize, Ordering::Relaxed};
+
+use common::geometry::GridSpec;
+use common::msg::{OccupancyMsg, ScanMsg};
+use common::net::kernels::KernelPath;
+use common::net::model::Params;
+use common::sim::{SimConfig, Simulator};
+use filter_process::filter::{Filter, Snapshot};
+
+struct Counting;
+
+static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+
+// SAFETY: forwards to the system allocator and only counts.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Relaxed);
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Relaxed);
+        unsafe { System.alloc_zeroed(layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Relaxed);
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+#[test]
+fn the_step_loop_body_allocates_nothing() {
+    let grid = GridSpec::default();
+    for path in KernelPath::available() {
+        let mut filter = Filter::new(grid, &Params::init(&grid, 1), path, 5).unwrap();
+        let snapshot = Snapshot {
+            params: Params::init(&grid, 2),
+            version: 3,
+        };
+        let mut sim = Simulator::new(SimConfig::default(), 4).unwrap();
+        // SAFETY: all-zero bytes are valid messages (integers and floats only).
+        let mut scan: Box<ScanMsg> = unsafe { Box::new_zeroed().assume_init() };
+        let mut answer: Box<OccupancyMsg> = unsafe { Box::new_zeroed().assume_init() };
+        let mut run = |steps: u64, swap: bool| {
+            for i in 0..steps {
+                sim.step();
+                sim.scan_into_msg(&mut scan);
+                scan.seq = i;
+                scan.episode = i / 10; // new episodes reset the belief too
+                if swap && i == steps / 2 {
+                    filter.swap_weights(&snapshot).unwrap();
+                }
+                filter.step(&scan).unwrap();
+                // SAFETY: `answer` is a valid, writable OccupancyMsg.
+                unsafe { filter.write_answer(&scan, 1, &mut *answer) };
+            }
+        };
+        run(5, true); // warm-up
+        let before = ALLOCATIONS.load(Relaxed);
+        run(30, true);
+        let allocations = ALLOCATIONS.load(Relaxed) - before;
+        assert_eq!(
+            allocations, 0,
+            "{path}: the step loop allocated {allocations} times"
+        );
+        assert_eq!(filter.weights_version(), 3);
+    }
+}
