@@ -2,6 +2,12 @@
 //! decoder alone and the whole step, for every kernel path this CPU runs
 //! (`<layer>/<simd>`, simd = `KernelPath`'s name) and the plain reference.
 //!
+//! Measured in this thread's CPU time (`CLOCK_THREAD_CPUTIME_ID`), not wall
+//! time: the development machine has 2 cores shared by several busy
+//! processes, and wall-clock batches absorb every preemption (often doubling
+//! the figures), while CPU time counts only the step's own execution.
+//! Wall-clock latency under load is what the latency tests measure.
+//!
 //! `taskset -c 1 cargo bench -p common --bench net`
 
 use std::hint::black_box;
@@ -12,7 +18,8 @@ use common::net::forward::{Belief, Network, Workspace};
 use common::net::kernels::{KernelPath, PaddedHwc};
 use common::net::model::Params;
 use common::net::reference::{self, conv2d_same, sigmoid};
-use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
+use criterion::measurement::{Measurement, ValueFormatter};
+use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use ndarray::{Axis, concatenate};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
@@ -31,7 +38,75 @@ fn observation(grid: &GridSpec) -> Observation {
     obs
 }
 
-fn bench(c: &mut Criterion) {
+/// Criterion measurement: this thread's CPU time, nanoseconds.
+struct ThreadCpuTime;
+
+impl Measurement for ThreadCpuTime {
+    type Intermediate = u64;
+    type Value = u64;
+
+    fn start(&self) -> u64 {
+        thread_cpu_ns()
+    }
+    fn end(&self, start: u64) -> u64 {
+        thread_cpu_ns() - start
+    }
+    fn add(&self, a: &u64, b: &u64) -> u64 {
+        a + b
+    }
+    fn zero(&self) -> u64 {
+        0
+    }
+    fn to_f64(&self, v: &u64) -> f64 {
+        *v as f64
+    }
+    fn formatter(&self) -> &dyn ValueFormatter {
+        &Nanoseconds
+    }
+}
+
+fn thread_cpu_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid timespec to write to.
+    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// Formats nanosecond values like criterion's wall-time formatter.
+struct Nanoseconds;
+
+impl ValueFormatter for Nanoseconds {
+    fn scale_values(&self, typical_ns: f64, values: &mut [f64]) -> &'static str {
+        let (factor, unit) = if typical_ns < 1e3 {
+            (1.0, "ns")
+        } else if typical_ns < 1e6 {
+            (1e-3, "µs")
+        } else if typical_ns < 1e9 {
+            (1e-6, "ms")
+        } else {
+            (1e-9, "s")
+        };
+        values.iter_mut().for_each(|v| *v *= factor);
+        unit
+    }
+    fn scale_throughputs(
+        &self,
+        _typical: f64,
+        _t: &Throughput,
+        _values: &mut [f64],
+    ) -> &'static str {
+        // No benchmark here declares a throughput.
+        "ns"
+    }
+    fn scale_for_machines(&self, _values: &mut [f64]) -> &'static str {
+        "ns"
+    }
+}
+
+fn bench(c: &mut Criterion<ThreadCpuTime>) {
     let grid = GridSpec::default();
     let mut params = Params::init(&grid, 1);
     let mut rng = Pcg64Mcg::seed_from_u64(2);
@@ -52,7 +127,10 @@ fn bench(c: &mut Criterion) {
             b.iter(|| net.encode(&mut ws, black_box(&obs), &mut encoded).unwrap())
         });
         g.bench_function(BenchmarkId::new("tracker", path), |b| {
-            b.iter(|| net.track(black_box(&encoded), &belief, &mut next).unwrap())
+            b.iter(|| {
+                net.track(&mut ws, black_box(&encoded), &belief, &mut next)
+                    .unwrap()
+            })
         });
         g.bench_function(BenchmarkId::new("decoder", path), |b| {
             b.iter(|| net.decode(black_box(&belief), &mut occ).unwrap())
@@ -104,5 +182,9 @@ fn bench(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench);
+criterion_group! {
+    name = benches;
+    config = Criterion::default().with_measurement(ThreadCpuTime);
+    targets = bench
+}
 criterion_main!(benches);

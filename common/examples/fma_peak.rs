@@ -7,8 +7,10 @@
 //! on a core that retires one vector FMA per cycle per pipe this is the
 //! clock times the number of pipes) and GFLOP/s (2 FLOP per lane per FMA).
 //!
+//! Time is this thread's CPU time (`CLOCK_THREAD_CPUTIME_ID`), so the
+//! figures stay meaningful on a machine shared with other busy processes.
+//!
 //! `taskset -c 1 cargo run --release -p common --example fma_peak`
-use std::time::Instant;
 
 #[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::*;
@@ -54,11 +56,22 @@ fn zmm_chain(iters: u64, seed: f32) -> f32 {
     _mm512_reduce_add_ps(s)
 }
 
+/// This thread's CPU time, nanoseconds.
+fn thread_cpu_ns() -> f64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid timespec to write to.
+    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    ts.tv_sec as f64 * 1e9 + ts.tv_nsec as f64
+}
+
 fn report(name: &str, lanes: u64, f: impl Fn(u64) -> f32) {
     f(ITERS / 20); // warm up the clock
-    let t = Instant::now();
+    let t = thread_cpu_ns();
     let r = f(ITERS);
-    let ns = t.elapsed().as_nanos() as f64;
+    let ns = thread_cpu_ns() - t;
     let fmas = (ITERS * 12) as f64;
     println!(
         "{name}: {:.2} vector FMA/ns, {:.1} GFLOP/s (checksum {r:.3})",

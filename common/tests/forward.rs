@@ -7,7 +7,9 @@ mod support;
 
 use common::grid::{Observation, Occupancy};
 use common::net::forward::{Belief, Network, ParamsError, Workspace};
-use common::net::kernels::{Activation, ConvWeights, KernelPath, Kernels, PaddedHwc};
+use common::net::kernels::{
+    Activation, ConvWeights, KernelPath, Kernels, PaddedHwc, WinogradScratch, WinogradWeights,
+};
 use common::net::model::Params;
 use common::net::reference::{self, conv2d_same, sigmoid};
 use ndarray::{Array1, Array2, Array3, Array4, Axis};
@@ -55,7 +57,7 @@ fn each_layer_and_the_whole_step_match_the_reference() {
                 let ref_e = PaddedHwc::from_chw(want.encoded.view());
                 let prev_b = Belief::from_chw(prev.view()).unwrap();
                 let mut next = Belief::zeros(h, w);
-                net.track(&ref_e, &prev_b, &mut next).unwrap();
+                net.track(ws, &ref_e, &prev_b, &mut next).unwrap();
                 assert_close(
                     "tracker",
                     path,
@@ -353,6 +355,76 @@ fn the_generic_conv_handles_the_shapes_a_backward_pass_needs() {
                     &format!("conv {segments:?}→{oc} k{k} on {h}x{w}"),
                     path,
                     max_abs_diff3(out.to_chw().view(), want.view()),
+                );
+                assert!(border_is_zero(&out), "{path}: the border was written");
+            }
+        }
+    }
+}
+
+/// Splits `[C, H, W]` into padded buffers of `segments[i]` channels.
+fn split(x: &Array3<f32>, segments: &[usize]) -> Vec<PaddedHwc> {
+    let mut first = 0;
+    segments
+        .iter()
+        .map(|&c| {
+            let part = x.slice_axis(Axis(0), (first..first + c).into());
+            first += c;
+            PaddedHwc::from_chw(part)
+        })
+        .collect()
+}
+
+#[test]
+fn the_winograd_conv_matches_the_reference_for_every_width() {
+    // The tracker's shape (8 + 16 → 16), the transposed tracker (16 → 24:
+    // a 16- and an 8-channel block), and an odd channel count; weights up to
+    // 16× init scale; every width from 1 to 70 (tile counts and partial
+    // tiles and strips).
+    let cases: [(&[usize], usize, f32, Activation); 4] = [
+        (&[8, 16], 16, 1.0, Activation::Sigmoid),
+        (&[8, 16], 16, 16.0, Activation::Identity),
+        (&[16], 24, 4.0, Activation::Identity),
+        (&[3], 8, 1.0, Activation::Sigmoid),
+    ];
+    for (i, &(segments, oc, scale, act)) in cases.iter().enumerate() {
+        let ic: usize = segments.iter().sum();
+        let (mut wt, mut b) = random_conv(oc, ic, 5, 70 + i as u64);
+        wt *= scale;
+        b *= scale;
+        let packed = WinogradWeights::new(wt.view(), Some(b.view()), segments);
+        for w in (1..=70).chain([128]) {
+            let h = if w == 128 { 6 } else { 3 };
+            let mut rng = Pcg64Mcg::seed_from_u64(w as u64);
+            // Activation-like inputs in 0..1, as the tracker sees.
+            let x = Array3::from_shape_simple_fn((ic, h, w), || rng.random_range(0.0..1.0));
+            let mut want = conv2d_same(x.view(), wt.view(), b.view());
+            if act == Activation::Sigmoid {
+                want.mapv_inplace(sigmoid);
+            }
+            let bufs = split(&x, segments);
+            let inputs: Vec<&PaddedHwc> = bufs.iter().collect();
+            for path in KernelPath::available() {
+                let mut out = PaddedHwc::zeros(h, w, oc);
+                let mut scratch = WinogradScratch::new(&packed, w);
+                Kernels::new(path).unwrap().conv5x5_winograd(
+                    &packed,
+                    &inputs,
+                    &mut out,
+                    act,
+                    &mut scratch,
+                );
+                // Pre-activations (Identity) get the slope-free bound 4e-5;
+                // sigmoid outputs the 1e-5 one.
+                let tol = if act == Activation::Identity {
+                    4.0 * TOLERANCE
+                } else {
+                    TOLERANCE
+                };
+                let diff = max_abs_diff3(out.to_chw().view(), want.view());
+                assert!(
+                    diff <= tol,
+                    "{path}: winograd {segments:?}→{oc} ×{scale} width {w}: {diff}"
                 );
                 assert!(border_is_zero(&out), "{path}: the border was written");
             }

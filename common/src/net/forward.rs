@@ -7,6 +7,12 @@
 //! p_t = σ(conv7x7(b_t, 16→1))                     Network::decode
 //! ```
 //!
+//! The encoder and decoder are direct convolutions ([`Kernels::conv`],
+//! [`Kernels::conv_to_plane`]); the tracker, 86% of the FLOPs, uses
+//! Winograd F(4, 5) ([`Kernels::conv5x5_winograd`]) on every path, because
+//! the direct tracker alone already needs ~0.43 ms at the measured FMA peak
+//! of the target core (see `kernels/winograd.rs` for the accuracy).
+//!
 //! Nothing here allocates after construction: [`Network::step`],
 //! [`Network::step_into`], [`Network::predict`] and [`Network::set_params`]
 //! only touch buffers made by [`Network::new`], [`Workspace::new`] and
@@ -21,7 +27,10 @@
 use ndarray::{ArrayView3, ArrayViewMut3};
 use thiserror::Error;
 
-use super::kernels::{Activation, ConvWeights, KernelPath, Kernels, PaddedHwc, PathUnavailable};
+use super::kernels::{
+    Activation, ConvWeights, KernelPath, Kernels, PaddedHwc, PathUnavailable, WinogradScratch,
+    WinogradWeights,
+};
 use super::model::{
     BELIEF_CHANNELS, DECODER_WEIGHT_SHAPE, ENCODER_CHANNELS, ENCODER_WEIGHT_SHAPE, INPUT_CHANNELS,
     Params, TRACKER_WEIGHT_SHAPE,
@@ -169,6 +178,8 @@ pub struct Workspace {
     spare: PaddedHwc,
     /// The running belief of a prediction.
     predicted: PaddedHwc,
+    /// The tracker's transformed input rows and products.
+    winograd: WinogradScratch,
 }
 
 impl Workspace {
@@ -180,6 +191,7 @@ impl Workspace {
             encoded: PaddedHwc::zeros(h, w, ENCODER_CHANNELS),
             spare: PaddedHwc::zeros(h, w, BELIEF_CHANNELS),
             predicted: PaddedHwc::zeros(h, w, BELIEF_CHANNELS),
+            winograd: WinogradScratch::new(&network.tracker, w),
         }
     }
 }
@@ -192,7 +204,7 @@ pub struct Network {
     height: usize,
     width: usize,
     encoder: ConvWeights,
-    tracker: ConvWeights,
+    tracker: WinogradWeights,
     decoder: ConvWeights,
     initial_belief: PaddedHwc,
     /// `e` of an all-unobserved frame (the encoder run on zeros, by the same
@@ -218,7 +230,7 @@ impl Network {
                 Some(params.encoder_bias.view()),
                 &[INPUT_CHANNELS],
             ),
-            tracker: ConvWeights::new(
+            tracker: WinogradWeights::new(
                 params.tracker_weight.view(),
                 Some(params.tracker_bias.view()),
                 &[ENCODER_CHANNELS, BELIEF_CHANNELS],
@@ -307,8 +319,8 @@ impl Network {
         &self.encoder
     }
 
-    /// The repacked tracker (segments of 8 and 16 channels, 16 outputs, 5×5).
-    pub fn tracker_weights(&self) -> &ConvWeights {
+    /// The transformed tracker (segments of 8 and 16 channels, 16 outputs, 5×5).
+    pub fn tracker_weights(&self) -> &WinogradWeights {
         &self.tracker
     }
 
@@ -342,7 +354,7 @@ impl Network {
         self.check_occupancy(occupancy)?;
         self.pack_observation(ws, observation)?;
         self.encode_packed(&ws.observation, &mut ws.encoded);
-        self.track_unchecked(&ws.encoded, &belief.state, &mut ws.spare);
+        self.track_unchecked(&ws.encoded, &belief.state, &mut ws.spare, &mut ws.winograd);
         std::mem::swap(&mut belief.state, &mut ws.spare);
         self.decode_unchecked(&belief.state, occupancy);
         Ok(())
@@ -367,7 +379,7 @@ impl Network {
         self.check_hwc("encoded", encoded, ENCODER_CHANNELS)?;
         self.pack_observation(ws, observation)?;
         self.encode_packed(&ws.observation, encoded);
-        self.track_unchecked(encoded, &prev.state, &mut next.state);
+        self.track_unchecked(encoded, &prev.state, &mut next.state, &mut ws.winograd);
         self.decode_unchecked(&next.state, occupancy);
         Ok(())
     }
@@ -389,9 +401,19 @@ impl Network {
             self.decode_unchecked(&belief.state, occupancy);
             return Ok(());
         }
-        self.track_unchecked(&self.empty_encoded, &belief.state, &mut ws.predicted);
+        self.track_unchecked(
+            &self.empty_encoded,
+            &belief.state,
+            &mut ws.predicted,
+            &mut ws.winograd,
+        );
         for _ in 1..steps {
-            self.track_unchecked(&self.empty_encoded, &ws.predicted, &mut ws.spare);
+            self.track_unchecked(
+                &self.empty_encoded,
+                &ws.predicted,
+                &mut ws.spare,
+                &mut ws.winograd,
+            );
             std::mem::swap(&mut ws.predicted, &mut ws.spare);
         }
         self.decode_unchecked(&ws.predicted, occupancy);
@@ -415,14 +437,16 @@ impl Network {
     /// The tracker alone: `next = σ(conv5x5(concat[encoded, prev]))`.
     pub fn track(
         &self,
+        ws: &mut Workspace,
         encoded: &PaddedHwc,
         prev: &Belief,
         next: &mut Belief,
     ) -> Result<(), ShapeError> {
+        self.check_workspace(ws)?;
         self.check_hwc("encoded", encoded, ENCODER_CHANNELS)?;
         self.check_belief(prev)?;
         self.check_belief(next)?;
-        self.track_unchecked(encoded, &prev.state, &mut next.state);
+        self.track_unchecked(encoded, &prev.state, &mut next.state, &mut ws.winograd);
         Ok(())
     }
 
@@ -454,9 +478,20 @@ impl Network {
             .conv(&self.encoder, &[observation], encoded, Activation::Sigmoid);
     }
 
-    fn track_unchecked(&self, encoded: &PaddedHwc, prev: &PaddedHwc, next: &mut PaddedHwc) {
-        self.kernels
-            .conv(&self.tracker, &[encoded, prev], next, Activation::Sigmoid);
+    fn track_unchecked(
+        &self,
+        encoded: &PaddedHwc,
+        prev: &PaddedHwc,
+        next: &mut PaddedHwc,
+        scratch: &mut WinogradScratch,
+    ) {
+        self.kernels.conv5x5_winograd(
+            &self.tracker,
+            &[encoded, prev],
+            next,
+            Activation::Sigmoid,
+            scratch,
+        );
     }
 
     fn decode_unchecked(&self, belief: &PaddedHwc, occupancy: &mut Occupancy) {

@@ -7,7 +7,10 @@
 
 use std::arch::x86_64::*;
 
-use super::x86::{activate256, strip8};
+use super::winograd::{self, ALPHA, MRow, WinogradScratch, WinogradWeights};
+use super::x86::{
+    activate_contiguous256, activate_stored256, activate256, strip8, winograd_strip8,
+};
 use super::{Activation, ConvWeights, PAD, PaddedHwc, portable, strip_width, with_strip_width};
 
 /// Strip widths compiled for 16-channel blocks.
@@ -146,10 +149,12 @@ unsafe fn strip16<const N: usize>(
         let dst = out.as_mut_slice().as_mut_ptr().add(out.offset(y, x0) + ob);
         for (n, a) in acc.iter().enumerate() {
             if n < valid {
-                _mm256_storeu_ps(dst.add(n * oc), activate256(a[0], activation));
-                _mm256_storeu_ps(dst.add(n * oc + 8), activate256(a[1], activation));
+                _mm256_storeu_ps(dst.add(n * oc), a[0]);
+                _mm256_storeu_ps(dst.add(n * oc + 8), a[1]);
             }
         }
+        activate_stored256(dst, valid, oc, activation);
+        activate_stored256(dst.add(8), valid, oc, activation);
     }
 }
 
@@ -242,6 +247,63 @@ pub(super) unsafe fn conv_to_plane(
                 } else {
                     let mask = _mm256_cmpgt_epi32(_mm256_set1_epi32(valid as i32), lane);
                     _mm256_maskstore_ps(dst, mask, v);
+                }
+            }
+        }
+    }
+}
+
+/// Tile-strip widths compiled for the Winograd M step (13 tiles = 52
+/// pixels cover the 50-wide grid in one strip).
+const WINOGRAD_WIDTHS: [usize; 10] = [1, 2, 3, 4, 6, 8, 10, 12, 13, 14];
+
+/// See [`super::Kernels::conv5x5_winograd`]. The M step works on 8-channel
+/// blocks (13 accumulators + weight + broadcast fit the 16 registers).
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA; shapes as checked by the caller.
+#[target_feature(enable = "avx2,fma")]
+pub(super) unsafe fn conv5x5_winograd(
+    weights: &WinogradWeights,
+    inputs: &[&PaddedHwc],
+    out: &mut PaddedHwc,
+    activation: Activation,
+    scratch: &mut WinogradScratch,
+) {
+    // SAFETY: forwarded from the caller; the closures call functions
+    // compiled for the same features.
+    unsafe {
+        winograd::drive(
+            weights,
+            inputs,
+            out,
+            scratch,
+            |row| winograd_m_row(row),
+            |p, len| activate_row(p, len, activation),
+        )
+    }
+}
+
+#[target_feature(enable = "avx2,fma")]
+unsafe fn activate_row(p: *mut f32, len: usize, activation: Activation) {
+    // SAFETY: forwarded from `drive`.
+    unsafe { activate_contiguous256(p, len, activation) }
+}
+
+#[target_feature(enable = "avx2,fma")]
+unsafe fn winograd_m_row(row: &MRow) {
+    let n = strip_width(row.tiles, &WINOGRAD_WIDTHS);
+    for ob in (0..row.out_channels).step_by(8) {
+        for xi in 0..ALPHA {
+            for t0 in (0..row.tiles).step_by(n) {
+                let valid = (row.tiles - t0).min(n);
+                // SAFETY: `drive`'s pointers cover every tile plus the ring's slack.
+                unsafe {
+                    with_strip_width!(
+                        n,
+                        [1, 2, 3, 4, 6, 8, 10, 12, 13, 14],
+                        winograd_strip8(row, xi, ob, t0, valid)
+                    );
                 }
             }
         }

@@ -14,7 +14,10 @@
 use std::arch::x86_64::*;
 
 use super::exp_consts::*;
-use super::x86::strip8;
+use super::winograd::{
+    self, ALPHA, MRow, MSegment, WINOGRAD_KERNEL, WinogradScratch, WinogradWeights,
+};
+use super::x86::{activate_contiguous256, strip8, winograd_strip8};
 use super::{Activation, ConvWeights, PAD, PaddedHwc, portable, strip_width, with_strip_width};
 
 /// Strip widths compiled for both block sizes.
@@ -180,7 +183,14 @@ unsafe fn strip16<const N: usize>(
         let dst = out.as_mut_slice().as_mut_ptr().add(out.offset(y, x0) + ob);
         for (n, a) in acc.iter().enumerate() {
             if n < valid {
-                _mm512_storeu_ps(dst.add(n * oc), activate512(*a, activation));
+                _mm512_storeu_ps(dst.add(n * oc), *a);
+            }
+        }
+        // In memory, for the reason given at `x86::activate_stored256`.
+        if activation == Activation::Sigmoid {
+            for n in 0..valid {
+                let p = dst.add(n * oc);
+                _mm512_storeu_ps(p, sigmoid512(_mm512_loadu_ps(p)));
             }
         }
     }
@@ -269,6 +279,140 @@ pub(super) unsafe fn conv_to_plane(
                 let v = activate512(_mm512_add_ps(bias, reduce16(&acc)), activation);
                 let mask = ((1u32 << valid) - 1) as __mmask16;
                 _mm512_mask_storeu_ps(out.as_mut_ptr().add(y * width + x0), mask, v);
+            }
+        }
+    }
+}
+
+/// Tile-strip widths compiled for the Winograd M step.
+const WINOGRAD_WIDTHS: [usize; 12] = [1, 2, 3, 4, 6, 8, 10, 12, 13, 16, 20, 25];
+
+/// See [`super::Kernels::conv5x5_winograd`]. The M step works on 16-channel
+/// blocks (one zmm per tile, broadcasts folded into the FMAs) and an
+/// 8-channel block for a remainder.
+///
+/// # Safety
+/// The CPU must support AVX-512F/VL, AVX2 and FMA; shapes as checked by the
+/// caller.
+#[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
+pub(super) unsafe fn conv5x5_winograd(
+    weights: &WinogradWeights,
+    inputs: &[&PaddedHwc],
+    out: &mut PaddedHwc,
+    activation: Activation,
+    scratch: &mut WinogradScratch,
+) {
+    // SAFETY: forwarded from the caller; the closures call functions
+    // compiled for the same features.
+    unsafe {
+        winograd::drive(
+            weights,
+            inputs,
+            out,
+            scratch,
+            |row| winograd_m_row(row),
+            |p, len| activate_row(p, len, activation),
+        )
+    }
+}
+
+/// Applies the activation to `len` contiguous floats (a multiple of 8).
+#[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
+unsafe fn activate_row(p: *mut f32, len: usize, activation: Activation) {
+    if activation == Activation::Identity {
+        return;
+    }
+    let full = len / 16 * 16;
+    // SAFETY: `p` holds `len` floats.
+    unsafe {
+        for i in (0..full).step_by(16) {
+            _mm512_storeu_ps(p.add(i), sigmoid512(_mm512_loadu_ps(p.add(i))));
+        }
+        activate_contiguous256(p.add(full), len - full, activation);
+    }
+}
+
+#[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
+unsafe fn winograd_m_row(row: &MRow) {
+    let n = strip_width(row.tiles, &WINOGRAD_WIDTHS);
+    let mut ob = 0;
+    while ob < row.out_channels {
+        let wide = row.out_channels - ob >= 16;
+        for xi in 0..ALPHA {
+            for t0 in (0..row.tiles).step_by(n) {
+                let valid = (row.tiles - t0).min(n);
+                // SAFETY: `drive`'s pointers cover every tile plus the ring's slack.
+                unsafe {
+                    if wide {
+                        with_strip_width!(
+                            n,
+                            [1, 2, 3, 4, 6, 8, 10, 12, 13, 16, 20, 25],
+                            winograd_strip16(row, xi, ob, t0, valid)
+                        );
+                    } else {
+                        with_strip_width!(
+                            n,
+                            [1, 2, 3, 4, 6, 8, 10, 12, 13, 16, 20, 25],
+                            winograd_strip8(row, xi, ob, t0, valid)
+                        );
+                    }
+                }
+            }
+        }
+        ob += if wide { 16 } else { 8 };
+    }
+}
+
+/// [`super::x86::winograd_strip8`] with one zmm (16 channels) per tile.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+unsafe fn winograd_acc16<const C: usize, const N: usize>(
+    acc: &mut [__m512; N],
+    seg: &MSegment,
+    xi: usize,
+    ob: usize,
+    t0: usize,
+    oc: usize,
+    c: usize,
+) {
+    let c = if C == 0 { c } else { C };
+    unsafe {
+        let u = seg.weights.add(xi * WINOGRAD_KERNEL * c * oc + ob);
+        for ky in 0..WINOGRAD_KERNEL {
+            let v = seg.rows[ky].add((t0 * ALPHA + xi) * c);
+            let u = u.add(ky * c * oc);
+            for ic in 0..c {
+                let wv = _mm512_loadu_ps(u.add(ic * oc));
+                for (n, a) in acc.iter_mut().enumerate() {
+                    *a = _mm512_fmadd_ps(wv, _mm512_set1_ps(*v.add(n * ALPHA * c + ic)), *a);
+                }
+            }
+        }
+    }
+}
+
+#[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
+unsafe fn winograd_strip16<const N: usize>(
+    row: &MRow,
+    xi: usize,
+    ob: usize,
+    t0: usize,
+    valid: usize,
+) {
+    let oc = row.out_channels;
+    // SAFETY: `drive`'s pointers cover every tile plus the ring's slack.
+    unsafe {
+        let mut acc = [_mm512_setzero_ps(); N];
+        for seg in row.segments {
+            match seg.channels {
+                8 => winograd_acc16::<8, N>(&mut acc, seg, xi, ob, t0, oc, 8),
+                16 => winograd_acc16::<16, N>(&mut acc, seg, xi, ob, t0, oc, 16),
+                c => winograd_acc16::<0, N>(&mut acc, seg, xi, ob, t0, oc, c),
+            }
+        }
+        for (n, a) in acc.iter().enumerate() {
+            if n < valid {
+                _mm512_storeu_ps(row.m.add(((t0 + n) * ALPHA + xi) * oc + ob), *a);
             }
         }
     }

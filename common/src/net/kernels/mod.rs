@@ -53,6 +53,7 @@ mod avx512;
 mod buffer;
 mod portable;
 mod weights;
+mod winograd;
 #[cfg(target_arch = "x86_64")]
 mod x86;
 
@@ -63,6 +64,7 @@ use thiserror::Error;
 
 pub use buffer::{MAX_KERNEL, PAD, PaddedHwc};
 pub use weights::{ConvWeights, Segment};
+pub use winograd::{WINOGRAD_KERNEL, WinogradScratch, WinogradWeights};
 
 /// One implementation of every kernel.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -286,6 +288,71 @@ impl Kernels {
             KernelPath::Avx2 => unsafe { avx2::conv_to_plane(weights, input, out, activation) },
             #[cfg(target_arch = "x86_64")]
             KernelPath::Avx512 => unsafe { avx512::conv_to_plane(weights, input, out, activation) },
+            #[cfg(not(target_arch = "x86_64"))]
+            KernelPath::Avx2 | KernelPath::Avx512 => {
+                unreachable!("Kernels::new refuses x86 paths elsewhere")
+            }
+        }
+    }
+}
+
+impl Kernels {
+    /// The same convolution as [`Kernels::conv`] for a 5×5 kernel, computed
+    /// by Winograd F(4, 5) along rows (see [`WinogradWeights`]'s module for
+    /// the reasons and the accuracy): 40% of the direct method's
+    /// multiplications. `scratch` must come from
+    /// [`WinogradScratch::new`] for these weights and `out`'s width.
+    ///
+    /// # Panics
+    /// On the shape mismatches [`Kernels::conv`] rejects, or a scratch made
+    /// for other weights or another width.
+    pub fn conv5x5_winograd(
+        &self,
+        weights: &WinogradWeights,
+        inputs: &[&PaddedHwc],
+        out: &mut PaddedHwc,
+        activation: Activation,
+        scratch: &mut WinogradScratch,
+    ) {
+        assert_eq!(
+            out.channels(),
+            weights.out_channels(),
+            "conv5x5_winograd output buffer channels"
+        );
+        assert_eq!(
+            inputs.len(),
+            weights.segments().len(),
+            "conv5x5_winograd needs one input buffer per weight segment"
+        );
+        for (input, seg) in inputs.iter().zip(weights.segments()) {
+            assert_eq!(
+                input.channels(),
+                seg.channels,
+                "conv5x5_winograd input channels"
+            );
+            assert_eq!(
+                (input.height(), input.width()),
+                (out.height(), out.width()),
+                "conv5x5_winograd input and output grids differ"
+            );
+        }
+        assert!(
+            scratch.fits(weights, out.width()),
+            "conv5x5_winograd scratch made for other weights or another width"
+        );
+        match self.path {
+            KernelPath::Portable => {
+                portable::conv5x5_winograd(weights, inputs, out, activation, scratch)
+            }
+            // SAFETY: as in `conv`.
+            #[cfg(target_arch = "x86_64")]
+            KernelPath::Avx2 => unsafe {
+                avx2::conv5x5_winograd(weights, inputs, out, activation, scratch)
+            },
+            #[cfg(target_arch = "x86_64")]
+            KernelPath::Avx512 => unsafe {
+                avx512::conv5x5_winograd(weights, inputs, out, activation, scratch)
+            },
             #[cfg(not(target_arch = "x86_64"))]
             KernelPath::Avx2 | KernelPath::Avx512 => {
                 unreachable!("Kernels::new refuses x86 paths elsewhere")

@@ -7,6 +7,7 @@
 //! target feature is a slow library call.
 
 use super::exp_consts::*;
+use super::winograd::{self, ALPHA, MRow, WINOGRAD_KERNEL, WinogradScratch, WinogradWeights};
 use super::{Activation, ConvWeights, PAD, PaddedHwc};
 
 /// Output channels per vector.
@@ -133,6 +134,77 @@ pub(super) fn conv_to_plane(
             let sum = ((lanes[0] + lanes[4]) + (lanes[1] + lanes[5]))
                 + ((lanes[2] + lanes[6]) + (lanes[3] + lanes[7]));
             out[y * width + x] = activate(bias + sum + tail, activation);
+        }
+    }
+}
+
+/// See [`super::Kernels::conv5x5_winograd`].
+pub(super) fn conv5x5_winograd(
+    weights: &WinogradWeights,
+    inputs: &[&PaddedHwc],
+    out: &mut PaddedHwc,
+    activation: Activation,
+    scratch: &mut WinogradScratch,
+) {
+    // SAFETY: shapes checked by the caller; plain Rust needs no CPU features.
+    unsafe {
+        winograd::drive(weights, inputs, out, scratch, winograd_m_row, |row, len| {
+            if activation == Activation::Sigmoid {
+                std::slice::from_raw_parts_mut(row, len)
+                    .iter_mut()
+                    .for_each(|v| *v = sigmoid(*v));
+            }
+        })
+    }
+}
+
+/// The M step of one output row in strips of [`STRIP`] tiles × 8 channels.
+fn winograd_m_row(row: &MRow) {
+    let oc = row.out_channels;
+    for ob in (0..oc).step_by(LANES) {
+        for xi in 0..ALPHA {
+            for t0 in (0..row.tiles).step_by(STRIP) {
+                let valid = (row.tiles - t0).min(STRIP);
+                let mut acc = [[0.0f32; LANES]; STRIP];
+                for seg in row.segments {
+                    let c = seg.channels;
+                    for ky in 0..WINOGRAD_KERNEL {
+                        // SAFETY: `drive` hands out pointers to its ring rows
+                        // ([tile][ξ][ic], `row.tiles` tiles) and to the
+                        // packed weights ([ξ][ky][ic][oc]).
+                        let (v, u) = unsafe {
+                            (
+                                std::slice::from_raw_parts(seg.rows[ky], row.tiles * ALPHA * c),
+                                std::slice::from_raw_parts(
+                                    seg.weights.add((xi * WINOGRAD_KERNEL + ky) * c * oc),
+                                    c * oc,
+                                ),
+                            )
+                        };
+                        for ic in 0..c {
+                            let wv: &[f32; LANES] = u[ic * oc + ob..ic * oc + ob + LANES]
+                                .try_into()
+                                .expect("LANES floats");
+                            for (n, a) in acc.iter_mut().enumerate().take(valid) {
+                                let xv = v[((t0 + n) * ALPHA + xi) * c + ic];
+                                for (a, &wv) in a.iter_mut().zip(wv) {
+                                    *a += wv * xv;
+                                }
+                            }
+                        }
+                    }
+                }
+                for (n, a) in acc.iter().enumerate().take(valid) {
+                    // SAFETY: `m` holds tiles × ALPHA × oc values.
+                    let m = unsafe {
+                        std::slice::from_raw_parts_mut(
+                            row.m.add(((t0 + n) * ALPHA + xi) * oc + ob),
+                            LANES,
+                        )
+                    };
+                    m.copy_from_slice(a);
+                }
+            }
         }
     }
 }

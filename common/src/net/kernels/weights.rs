@@ -19,6 +19,32 @@ pub struct Segment {
     offset: usize,
 }
 
+impl Segment {
+    /// The segments for inputs of `channels[i]` channels whose packed
+    /// weights take `floats_per_channel` floats per input channel, each
+    /// starting on a cache line; and the total packed length.
+    pub(crate) fn layout(channels: &[usize], floats_per_channel: usize) -> (Vec<Segment>, usize) {
+        let mut layout = Vec::with_capacity(channels.len());
+        let (mut offset, mut first_channel) = (0, 0);
+        for &c in channels {
+            layout.push(Segment {
+                channels: c,
+                first_channel,
+                offset,
+            });
+            first_channel += c;
+            offset += (c * floats_per_channel).next_multiple_of(LINE_FLOATS);
+        }
+        (layout, offset)
+    }
+
+    /// Index of this segment's first float in the packed weights.
+    #[inline]
+    pub(crate) fn offset(&self) -> usize {
+        self.offset
+    }
+}
+
 /// The weights and bias of one `k × k` convolution, repacked from PyTorch's
 /// `[out, in, k, k]` into the layout the kernels stream through.
 ///
@@ -65,17 +91,7 @@ impl ConvWeights {
             segments.iter().all(|&c| c > 0),
             "input segments must have at least one channel"
         );
-        let mut layout = Vec::with_capacity(segments.len());
-        let (mut offset, mut first_channel) = (0, 0);
-        for &channels in segments {
-            layout.push(Segment {
-                channels,
-                first_channel,
-                offset,
-            });
-            first_channel += channels;
-            offset += (kh * kh * channels * out_channels).next_multiple_of(LINE_FLOATS);
-        }
+        let (layout, offset) = Segment::layout(segments, kh * kh * out_channels);
         let mut out = Self {
             kernel: kh,
             out_channels,
@@ -111,7 +127,7 @@ impl ConvWeights {
             for ky in 0..k {
                 for kx in 0..k {
                     for ic in 0..c {
-                        let dst = seg.offset + ((ky * k + kx) * c + ic) * oc;
+                        let dst = seg.offset() + ((ky * k + kx) * c + ic) * oc;
                         for o in 0..oc {
                             packed[dst + o] = weight[[o, seg.first_channel + ic, ky, kx]];
                         }
@@ -157,7 +173,7 @@ impl ConvWeights {
     #[inline]
     pub fn segment_weights(&self, segment: &Segment) -> &[f32] {
         let len = self.kernel * self.kernel * segment.channels * self.out_channels;
-        &self.packed.as_slice()[segment.offset..segment.offset + len]
+        &self.packed.as_slice()[segment.offset()..segment.offset() + len]
     }
 
     /// The biases, zero-padded to a multiple of 16 (so a vector load of the

@@ -12,6 +12,7 @@
 use std::arch::x86_64::*;
 
 use super::exp_consts::*;
+use super::winograd::{ALPHA, MRow, MSegment, WINOGRAD_KERNEL};
 use super::{Activation, ConvWeights, PAD, PaddedHwc};
 
 /// Logistic sigmoid of 8 lanes (see [`super::exp_consts`]).
@@ -120,7 +121,97 @@ pub(super) unsafe fn strip8<const N: usize>(
         let dst = out.as_mut_slice().as_mut_ptr().add(o);
         for (n, a) in acc.iter().enumerate() {
             if n < valid {
-                _mm256_storeu_ps(dst.add(n * oc), activate256(*a, activation));
+                _mm256_storeu_ps(dst.add(n * oc), *a);
+            }
+        }
+        activate_stored256(dst, valid, oc, activation);
+    }
+}
+
+/// Applies the activation to `pixels` stored 8-lane vectors `stride` floats
+/// apart.
+///
+/// Why in memory rather than on the accumulators: a loop over the
+/// accumulators with the sigmoid's large body is not unrolled for long
+/// strips, and an accumulator array indexed by a loop variable cannot live
+/// in registers — LLVM then keeps all of them on the stack through the hot
+/// loop. Storing first (a tiny, fully unrolled loop) keeps them in registers.
+#[inline(always)]
+pub(super) unsafe fn activate_stored256(
+    dst: *mut f32,
+    pixels: usize,
+    stride: usize,
+    activation: Activation,
+) {
+    if activation == Activation::Identity {
+        return;
+    }
+    for n in 0..pixels {
+        unsafe {
+            let p = dst.add(n * stride);
+            _mm256_storeu_ps(p, activate256(_mm256_loadu_ps(p), activation));
+        }
+    }
+}
+
+/// Applies the activation to `len` contiguous floats (a multiple of 8).
+#[inline(always)]
+pub(super) unsafe fn activate_contiguous256(dst: *mut f32, len: usize, activation: Activation) {
+    unsafe { activate_stored256(dst, len / 8, 8, activation) }
+}
+
+/// Adds one segment's contribution to the M values of `N` tiles at one `ξ`
+/// for 8 output channels (`C` as in [`acc8`]).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+unsafe fn winograd_acc8<const C: usize, const N: usize>(
+    acc: &mut [__m256; N],
+    seg: &MSegment,
+    xi: usize,
+    ob: usize,
+    t0: usize,
+    oc: usize,
+    c: usize,
+) {
+    let c = if C == 0 { c } else { C };
+    unsafe {
+        let u = seg.weights.add(xi * WINOGRAD_KERNEL * c * oc + ob);
+        for ky in 0..WINOGRAD_KERNEL {
+            let v = seg.rows[ky].add((t0 * ALPHA + xi) * c);
+            let u = u.add(ky * c * oc);
+            for ic in 0..c {
+                let wv = _mm256_loadu_ps(u.add(ic * oc));
+                for (n, a) in acc.iter_mut().enumerate() {
+                    *a = _mm256_fmadd_ps(wv, _mm256_set1_ps(*v.add(n * ALPHA * c + ic)), *a);
+                }
+            }
+        }
+    }
+}
+
+/// The M values of `N` tiles starting at tile `t0`, at one `ξ`, for output
+/// channels `ob..ob + 8`; stores the first `valid` tiles.
+#[inline(always)]
+pub(super) unsafe fn winograd_strip8<const N: usize>(
+    row: &MRow,
+    xi: usize,
+    ob: usize,
+    t0: usize,
+    valid: usize,
+) {
+    let oc = row.out_channels;
+    unsafe {
+        let mut acc = [_mm256_setzero_ps(); N];
+        for seg in row.segments {
+            match seg.channels {
+                8 => winograd_acc8::<8, N>(&mut acc, seg, xi, ob, t0, oc, 8),
+                16 => winograd_acc8::<16, N>(&mut acc, seg, xi, ob, t0, oc, 16),
+                c => winograd_acc8::<0, N>(&mut acc, seg, xi, ob, t0, oc, c),
+            }
+        }
+        for (n, a) in acc.iter().enumerate() {
+            if n < valid {
+                _mm256_storeu_ps(row.m.add(((t0 + n) * ALPHA + xi) * oc + ob), *a);
             }
         }
     }
