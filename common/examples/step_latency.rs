@@ -4,7 +4,8 @@
 //! On a machine shared with other busy processes the wall-clock tail shows
 //! the preemptions; the CPU-time figures show the step itself.
 //!
-//! `taskset -c 1 cargo run --release -p common --example step_latency [steps]`
+//! `taskset -c 1 cargo run --release -p common --example step_latency [steps] [path]`
+//! (`path` = portable, avx2 or avx512; default every available one)
 
 use std::time::Instant;
 
@@ -30,7 +31,8 @@ fn percentiles(mut ns: Vec<u64>) -> String {
     ns.sort_unstable();
     let at = |q: f64| ns[((ns.len() - 1) as f64 * q).round() as usize] as f64 / 1e3;
     format!(
-        "p50 {:7.1} µs  p99 {:7.1} µs  p99.9 {:7.1} µs  max {:7.1} µs",
+        "min {:7.1} µs  p50 {:7.1} µs  p99 {:7.1} µs  p99.9 {:7.1} µs  max {:7.1} µs",
+        at(0.0),
         at(0.5),
         at(0.99),
         at(0.999),
@@ -43,6 +45,9 @@ fn main() {
         .nth(1)
         .map(|s| s.parse().expect("steps must be a number"))
         .unwrap_or(5000);
+    let only: Option<KernelPath> = std::env::args()
+        .nth(2)
+        .map(|s| s.parse().expect("path must be portable, avx2 or avx512"));
     let grid = GridSpec::default();
     let params = Params::init(&grid, 1);
     let mut rng = Pcg64Mcg::seed_from_u64(3);
@@ -60,7 +65,10 @@ fn main() {
             obs
         })
         .collect();
-    for path in KernelPath::available() {
+    for path in KernelPath::available()
+        .into_iter()
+        .filter(|p| only.is_none_or(|o| o == *p))
+    {
         let net = Network::new(&params, path).expect("valid params");
         let mut ws = Workspace::new(&net);
         let mut belief = Belief::new(&net);

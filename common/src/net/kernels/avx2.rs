@@ -7,9 +7,10 @@
 
 use std::arch::x86_64::*;
 
-use super::winograd::{self, ALPHA, MRow, WinogradScratch, WinogradWeights};
+use super::winograd::{self, ALPHA, MRow, WinogradPath, WinogradScratch, WinogradWeights};
 use super::x86::{
-    activate_contiguous256, activate_stored256, activate256, strip8, winograd_strip8,
+    activate_contiguous256, activate_stored256, activate256, strip8, winograd_input_tile,
+    winograd_output_tile, winograd_strip8,
 };
 use super::{Activation, ConvWeights, PAD, PaddedHwc, portable, strip_width, with_strip_width};
 
@@ -270,17 +271,36 @@ pub(super) unsafe fn conv5x5_winograd(
     activation: Activation,
     scratch: &mut WinogradScratch,
 ) {
-    // SAFETY: forwarded from the caller; the closures call functions
-    // compiled for the same features.
-    unsafe {
-        winograd::drive(
-            weights,
-            inputs,
-            out,
-            scratch,
-            |row| winograd_m_row(row),
-            |p, len| activate_row(p, len, activation),
-        )
+    // SAFETY: forwarded from the caller.
+    unsafe { winograd::drive::<Avx2Winograd>(weights, inputs, out, scratch, activation) }
+}
+
+/// This path's [`WinogradPath`]: 8-channel transforms, its own M step and
+/// activation.
+struct Avx2Winograd;
+
+impl WinogradPath for Avx2Winograd {
+    #[inline(always)]
+    unsafe fn input_tile(src: *const f32, dst: *mut f32, c: usize) {
+        unsafe { winograd_input_tile(src, dst, c) }
+    }
+    #[inline(always)]
+    unsafe fn output_tile(
+        m: *const f32,
+        bias: *const f32,
+        dst: *mut f32,
+        oc: usize,
+        pixels: usize,
+    ) {
+        unsafe { winograd_output_tile(m, bias, dst, oc, pixels) }
+    }
+    #[inline(always)]
+    unsafe fn m_row(row: &MRow) {
+        unsafe { winograd_m_row(row) }
+    }
+    #[inline(always)]
+    unsafe fn activate(p: *mut f32, len: usize, activation: Activation) {
+        unsafe { activate_row(p, len, activation) }
     }
 }
 

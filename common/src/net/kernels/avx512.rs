@@ -15,9 +15,11 @@ use std::arch::x86_64::*;
 
 use super::exp_consts::*;
 use super::winograd::{
-    self, ALPHA, MRow, MSegment, WINOGRAD_KERNEL, WinogradScratch, WinogradWeights,
+    self, ALPHA, MRow, MSegment, WINOGRAD_KERNEL, WinogradPath, WinogradScratch, WinogradWeights,
 };
-use super::x86::{activate_contiguous256, strip8, winograd_strip8};
+use super::x86::{
+    activate_contiguous256, strip8, winograd_input_tile, winograd_output_tile, winograd_strip8,
+};
 use super::{Activation, ConvWeights, PAD, PaddedHwc, portable, strip_width, with_strip_width};
 
 /// Strip widths compiled for both block sizes.
@@ -44,7 +46,11 @@ unsafe fn sigmoid512(x: __m512) -> __m512 {
             p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(c));
         }
         let e = _mm512_fmadd_ps(p, _mm512_mul_ps(r, r), _mm512_add_ps(r, one));
-        _mm512_div_ps(one, _mm512_add_ps(one, _mm512_scalef_ps(e, n)))
+        // 1 / d by the 14-bit reciprocal and one Newton step (≈ 1 ulp,
+        // several times cheaper than vdivps).
+        let d = _mm512_add_ps(one, _mm512_scalef_ps(e, n));
+        let r = _mm512_rcp14_ps(d);
+        _mm512_mul_ps(r, _mm512_fnmadd_ps(d, r, _mm512_set1_ps(2.0)))
     }
 }
 
@@ -248,38 +254,88 @@ pub(super) unsafe fn conv_to_plane(
     out: &mut [f32],
     activation: Activation,
 ) {
-    const C: usize = 16;
-    const STRIP: usize = 16;
-    if input.channels() != C {
+    if input.channels() != PLANE_CHANNELS {
         return portable::conv_to_plane(weights, input, out, activation);
     }
     let (height, width, _) = input.dim();
+    let n = strip_width(width, &PLANE_WIDTHS);
+    for y in 0..height {
+        for x0 in (0..width).step_by(n) {
+            let valid = (width - x0).min(n);
+            // SAFETY: forwarded from the caller.
+            unsafe {
+                with_strip_width!(
+                    n,
+                    [16, 25],
+                    plane_strip(weights, input, out, activation, y, x0, valid)
+                );
+            }
+        }
+    }
+}
+
+/// The input channels [`conv_to_plane`] is specialised for (the belief).
+const PLANE_CHANNELS: usize = 16;
+/// Strip widths compiled for [`conv_to_plane`] (two strips of 25 cover the
+/// 50-wide grid exactly; 25 accumulators + 1 weight vector fit the
+/// registers).
+const PLANE_WIDTHS: [usize; 2] = [16, 25];
+
+/// One strip of `N ≤ 32` output pixels of [`conv_to_plane`], reduced in
+/// groups of 16 and stored (first `valid` pixels).
+#[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn plane_strip<const N: usize>(
+    weights: &ConvWeights,
+    input: &PaddedHwc,
+    out: &mut [f32],
+    activation: Activation,
+    y: usize,
+    x0: usize,
+    valid: usize,
+) {
+    const C: usize = PLANE_CHANNELS;
     let k = weights.kernel();
     let off = PAD - k / 2;
+    let width = input.width();
     // SAFETY: shapes checked by the caller; surplus pixels of the last strip
-    // read at most STRIP − 1 pixels past a row, inside the slack.
+    // read at most N − 1 pixels past a row, inside the slack.
     unsafe {
         let w = weights.segment_weights(&weights.segments()[0]).as_ptr();
-        let bias = _mm512_set1_ps(weights.padded_bias()[0]);
         let data = input.as_slice().as_ptr();
-        for y in 0..height {
-            for x0 in (0..width).step_by(STRIP) {
-                let valid = (width - x0).min(STRIP);
-                let mut acc = [_mm512_setzero_ps(); STRIP];
-                for ky in 0..k {
-                    let row = data.add(input.padded_offset(y + off + ky, x0 + off));
-                    for kx in 0..k {
-                        let wv = _mm512_loadu_ps(w.add((ky * k + kx) * C));
-                        let p = row.add(kx * C);
-                        for (n, a) in acc.iter_mut().enumerate() {
-                            *a = _mm512_fmadd_ps(_mm512_loadu_ps(p.add(n * C)), wv, *a);
-                        }
-                    }
+        let mut acc = [_mm512_setzero_ps(); N];
+        for ky in 0..k {
+            let row = data.add(input.padded_offset(y + off + ky, x0 + off));
+            for kx in 0..k {
+                let wv = _mm512_loadu_ps(w.add((ky * k + kx) * C));
+                let p = row.add(kx * C);
+                for (n, a) in acc.iter_mut().enumerate() {
+                    *a = _mm512_fmadd_ps(_mm512_loadu_ps(p.add(n * C)), wv, *a);
                 }
-                let v = activate512(_mm512_add_ps(bias, reduce16(&acc)), activation);
-                let mask = ((1u32 << valid) - 1) as __mmask16;
-                _mm512_mask_storeu_ps(out.as_mut_ptr().add(y * width + x0), mask, v);
             }
+        }
+        // Constant indices only, so the accumulators stay in registers.
+        let zero = _mm512_setzero_ps();
+        let group = |g: usize| -> [__m512; 16] {
+            std::array::from_fn(|i| {
+                if g * 16 + i < N {
+                    acc[g * 16 + i]
+                } else {
+                    zero
+                }
+            })
+        };
+        let bias = _mm512_set1_ps(weights.padded_bias()[0]);
+        let sums = [reduce16(&group(0)), reduce16(&group(1))];
+        let dst = out.as_mut_ptr().add(y * width + x0);
+        for (g, s) in sums.into_iter().enumerate().take(N.div_ceil(16)) {
+            let lanes = valid.saturating_sub(g * 16).min(16);
+            let mask = ((1u32 << lanes) - 1) as __mmask16;
+            _mm512_mask_storeu_ps(
+                dst.add(g * 16),
+                mask,
+                activate512(_mm512_add_ps(bias, s), activation),
+            );
         }
     }
 }
@@ -302,17 +358,36 @@ pub(super) unsafe fn conv5x5_winograd(
     activation: Activation,
     scratch: &mut WinogradScratch,
 ) {
-    // SAFETY: forwarded from the caller; the closures call functions
-    // compiled for the same features.
-    unsafe {
-        winograd::drive(
-            weights,
-            inputs,
-            out,
-            scratch,
-            |row| winograd_m_row(row),
-            |p, len| activate_row(p, len, activation),
-        )
+    // SAFETY: forwarded from the caller.
+    unsafe { winograd::drive::<Avx512Winograd>(weights, inputs, out, scratch, activation) }
+}
+
+/// This path's [`WinogradPath`]: 8-channel transforms, its own M step and
+/// activation.
+struct Avx512Winograd;
+
+impl WinogradPath for Avx512Winograd {
+    #[inline(always)]
+    unsafe fn input_tile(src: *const f32, dst: *mut f32, c: usize) {
+        unsafe { winograd_input_tile(src, dst, c) }
+    }
+    #[inline(always)]
+    unsafe fn output_tile(
+        m: *const f32,
+        bias: *const f32,
+        dst: *mut f32,
+        oc: usize,
+        pixels: usize,
+    ) {
+        unsafe { winograd_output_tile(m, bias, dst, oc, pixels) }
+    }
+    #[inline(always)]
+    unsafe fn m_row(row: &MRow) {
+        unsafe { winograd_m_row(row) }
+    }
+    #[inline(always)]
+    unsafe fn activate(p: *mut f32, len: usize, activation: Activation) {
+        unsafe { activate_row(p, len, activation) }
     }
 }
 

@@ -7,7 +7,9 @@
 //! target feature is a slow library call.
 
 use super::exp_consts::*;
-use super::winograd::{self, ALPHA, MRow, WINOGRAD_KERNEL, WinogradScratch, WinogradWeights};
+use super::winograd::{
+    self, ALPHA, MRow, WINOGRAD_KERNEL, WinogradPath, WinogradScratch, WinogradWeights,
+};
 use super::{Activation, ConvWeights, PAD, PaddedHwc};
 
 /// Output channels per vector.
@@ -147,14 +149,39 @@ pub(super) fn conv5x5_winograd(
     scratch: &mut WinogradScratch,
 ) {
     // SAFETY: shapes checked by the caller; plain Rust needs no CPU features.
-    unsafe {
-        winograd::drive(weights, inputs, out, scratch, winograd_m_row, |row, len| {
-            if activation == Activation::Sigmoid {
-                std::slice::from_raw_parts_mut(row, len)
-                    .iter_mut()
-                    .for_each(|v| *v = sigmoid(*v));
-            }
-        })
+    unsafe { winograd::drive::<Portable>(weights, inputs, out, scratch, activation) }
+}
+
+/// The portable [`WinogradPath`].
+struct Portable;
+
+impl WinogradPath for Portable {
+    #[inline(always)]
+    unsafe fn input_tile(src: *const f32, dst: *mut f32, c: usize) {
+        unsafe { winograd::input_tile_scalar(src, dst, c) }
+    }
+    #[inline(always)]
+    unsafe fn output_tile(
+        m: *const f32,
+        bias: *const f32,
+        dst: *mut f32,
+        oc: usize,
+        pixels: usize,
+    ) {
+        unsafe { winograd::output_tile_scalar(m, bias, dst, oc, pixels) }
+    }
+    #[inline(always)]
+    unsafe fn m_row(row: &MRow) {
+        winograd_m_row(row)
+    }
+    #[inline(always)]
+    unsafe fn activate(p: *mut f32, len: usize, activation: Activation) {
+        if activation == Activation::Sigmoid {
+            // SAFETY: `drive` passes one output row of `len` floats.
+            unsafe { std::slice::from_raw_parts_mut(p, len) }
+                .iter_mut()
+                .for_each(|v| *v = sigmoid(*v));
+        }
     }
 }
 

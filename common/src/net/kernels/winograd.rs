@@ -37,7 +37,7 @@
 use ndarray::{ArrayView1, ArrayView4};
 
 use super::buffer::{AlignedVec, SLACK_PIXELS};
-use super::{PAD, PaddedHwc, Segment};
+use super::{Activation, PAD, PaddedHwc, Segment};
 
 /// Outputs per tile (`m` of F(m, r)).
 pub(crate) const TILE: usize = 4;
@@ -140,15 +140,14 @@ impl WinogradWeights {
         let packed = self.packed.as_mut_slice();
         for seg in &self.segments {
             let c = seg.channels;
-            for xi in 0..ALPHA {
+            for (xi, g) in G.iter().enumerate() {
                 for ky in 0..WINOGRAD_KERNEL {
                     for ic in 0..c {
                         let dst = seg.offset() + ((xi * WINOGRAD_KERNEL + ky) * c + ic) * oc;
                         for o in 0..oc {
                             let u: f64 = (0..WINOGRAD_KERNEL)
                                 .map(|kx| {
-                                    G[xi][kx]
-                                        * f64::from(weight[[o, seg.first_channel + ic, ky, kx]])
+                                    g[kx] * f64::from(weight[[o, seg.first_channel + ic, ky, kx]])
                                 })
                                 .sum();
                             packed[dst + o] = u as f32;
@@ -268,12 +267,28 @@ pub(crate) struct MRow<'a> {
     pub m: *mut f32,
 }
 
-/// `V = Bᵀ d` for one tile: `src` points at its 8 input pixels of `C`
-/// channels (contiguous), `dst` at its `[ξ][ic]` block. `C` as in the
-/// direct kernels (0 = read `c` at run time).
+/// What a kernel path supplies to [`drive`]: the two transforms for one
+/// tile, the M step of one output row and the activation. The methods are
+/// `#[inline(always)]` wrappers, so the path's `#[target_feature]` function
+/// that calls [`drive`] compiles them with its features.
+pub(crate) trait WinogradPath {
+    /// `V = Bᵀ d` for one tile: `src` holds its 8 input pixels of `c`
+    /// channels (contiguous), `dst` receives `[ξ][c]`.
+    unsafe fn input_tile(src: *const f32, dst: *mut f32, c: usize);
+    /// `y = bias + Aᵀ M` for one tile: `m` holds `[ξ][oc]`; the first
+    /// `pixels` of the 4 outputs go to `dst`, `oc` floats apart.
+    unsafe fn output_tile(m: *const f32, bias: *const f32, dst: *mut f32, oc: usize, pixels: usize);
+    /// The M step of one output row.
+    unsafe fn m_row(row: &MRow);
+    /// Applies `activation` to `len` contiguous floats (a multiple of 8).
+    unsafe fn activate(p: *mut f32, len: usize, activation: Activation);
+}
+
+/// [`WinogradPath::input_tile`] in plain Rust, for any channel count (the
+/// portable path, and the SIMD paths' fallback for channel counts that are
+/// not a multiple of their vector).
 #[inline(always)]
-unsafe fn input_transform_tile<const C: usize>(src: *const f32, dst: *mut f32, c: usize) {
-    let c = if C == 0 { c } else { C };
+pub(crate) unsafe fn input_tile_scalar(src: *const f32, dst: *mut f32, c: usize) {
     for i in 0..c {
         // SAFETY: the caller guarantees 8 pixels of `c` channels at `src`
         // and 8 × `c` floats at `dst`.
@@ -303,9 +318,45 @@ unsafe fn input_transform_tile<const C: usize>(src: *const f32, dst: *mut f32, c
     }
 }
 
+/// [`WinogradPath::output_tile`] in plain Rust (the portable path).
+#[inline(always)]
+pub(crate) unsafe fn output_tile_scalar(
+    m: *const f32,
+    bias: *const f32,
+    dst: *mut f32,
+    oc: usize,
+    pixels: usize,
+) {
+    for o in 0..oc {
+        // SAFETY: the caller guarantees `m` holds ALPHA × oc values, `bias`
+        // oc values and `dst` `pixels` pixels of oc channels.
+        unsafe {
+            let mm = |xi: usize| *m.add(xi * oc + o);
+            let (s12, d12) = (mm(1) + mm(2), mm(1) - mm(2));
+            let (s34, d34) = (mm(3) + mm(4), mm(3) - mm(4));
+            let (s56, d56) = (mm(5) + mm(6), mm(5) - mm(6));
+            let b = *bias.add(o);
+            let y = [
+                b + ((mm(0) + s12) + (s34 + s56)),
+                b + (d12 + 2.0 * d34 + 0.5 * d56),
+                b + (s12 + 4.0 * s34 + 0.25 * s56),
+                b + ((d12 + 8.0 * d34 + 0.125 * d56) + mm(7)),
+            ];
+            for (j, v) in y.into_iter().enumerate().take(pixels) {
+                *dst.add(j * oc + o) = v;
+            }
+        }
+    }
+}
+
 /// Transforms padded row `py` of `input` into ring slot `py % 5`.
 #[inline(always)]
-unsafe fn input_transform_row(input: &PaddedHwc, py: usize, ring: &mut AlignedVec, tiles: usize) {
+unsafe fn input_transform_row<P: WinogradPath>(
+    input: &PaddedHwc,
+    py: usize,
+    ring: &mut AlignedVec,
+    tiles: usize,
+) {
     let c = input.channels();
     let slot_len = tiles * ALPHA * c;
     // Tile t's first input pixel is output pixel 4t − 2, padded column 4t + PAD − 2.
@@ -316,72 +367,25 @@ unsafe fn input_transform_row(input: &PaddedHwc, py: usize, ring: &mut AlignedVe
         let src = input.as_slice().as_ptr().add(row);
         let dst = ring.as_mut_slice().as_mut_ptr().add((py % RING) * slot_len);
         for t in 0..tiles {
-            let s = src.add(t * TILE * c);
-            let d = dst.add(t * ALPHA * c);
-            match c {
-                8 => input_transform_tile::<8>(s, d, c),
-                16 => input_transform_tile::<16>(s, d, c),
-                _ => input_transform_tile::<0>(s, d, c),
-            }
-        }
-    }
-}
-
-/// `out[4t + j] = bias + (Aᵀ M[t])[j]` for the in-grid pixels of row `y`.
-#[inline(always)]
-unsafe fn output_transform_row(
-    m: *const f32,
-    bias: &[f32],
-    out: &mut PaddedHwc,
-    y: usize,
-    tiles: usize,
-) {
-    let (_, width, oc) = out.dim();
-    let base = out.offset(y, 0);
-    // SAFETY: `m` holds tiles × ALPHA × oc values; only pixels < width of
-    // row `y` are written.
-    unsafe {
-        let dst = out.as_mut_slice().as_mut_ptr().add(base);
-        for t in 0..tiles {
-            let mt = m.add(t * ALPHA * oc);
-            let pixels = (width - t * TILE).min(TILE);
-            let px = dst.add(t * TILE * oc);
-            for o in 0..oc {
-                let mm = |xi: usize| *mt.add(xi * oc + o);
-                let (s12, d12) = (mm(1) + mm(2), mm(1) - mm(2));
-                let (s34, d34) = (mm(3) + mm(4), mm(3) - mm(4));
-                let (s56, d56) = (mm(5) + mm(6), mm(5) - mm(6));
-                let b = bias[o];
-                let y = [
-                    b + ((mm(0) + s12) + (s34 + s56)),
-                    b + (d12 + 2.0 * d34 + 0.5 * d56),
-                    b + (s12 + 4.0 * s34 + 0.25 * s56),
-                    b + ((d12 + 8.0 * d34 + 0.125 * d56) + mm(7)),
-                ];
-                for (j, v) in y.into_iter().enumerate().take(pixels) {
-                    *px.add(j * oc + o) = v;
-                }
-            }
+            P::input_tile(src.add(t * TILE * c), dst.add(t * ALPHA * c), c);
         }
     }
 }
 
 /// The whole convolution: per output row, transform the input rows that
-/// entered the window, run the path's M step, transform back, and let the
-/// path activate the row in place. Inlined into each path's
-/// `#[target_feature]` function so the transforms vectorise for its ISA.
+/// entered the window, run the path's M step, transform back and activate.
+/// Inlined into each path's `#[target_feature]` function.
 ///
 /// # Safety
-/// Shapes as checked by [`super::Kernels::conv5x5_winograd`]; `m_step` and
-/// `activate_row` must be safe to run on this CPU.
+/// Shapes as checked by [`super::Kernels::conv5x5_winograd`]; `P`'s
+/// functions must be safe to run on this CPU.
 #[inline(always)]
-pub(crate) unsafe fn drive(
+pub(crate) unsafe fn drive<P: WinogradPath>(
     weights: &WinogradWeights,
     inputs: &[&PaddedHwc],
     out: &mut PaddedHwc,
     scratch: &mut WinogradScratch,
-    mut m_step: impl FnMut(&MRow),
-    mut activate_row: impl FnMut(*mut f32, usize),
+    activation: Activation,
 ) {
     let (height, width, oc) = out.dim();
     let tiles = tiles(width);
@@ -398,6 +402,7 @@ pub(crate) unsafe fn drive(
         weights: std::ptr::null(),
     }; MAX_SEGMENTS];
     let m = scratch.m.as_mut_slice().as_mut_ptr();
+    let bias = weights.padded_bias().as_ptr();
     for y in 0..height {
         // Output row y reads input rows y − 2 ..= y + 2, i.e. padded rows
         // y + 1 ..= y + 5; the first row fills the whole ring.
@@ -405,7 +410,7 @@ pub(crate) unsafe fn drive(
         for py in first..=y + RING {
             for (input, ring) in inputs.iter().zip(scratch.v.iter_mut()) {
                 // SAFETY: shapes checked by the caller.
-                unsafe { input_transform_row(input, py, ring, tiles) };
+                unsafe { input_transform_row::<P>(input, py, ring, tiles) };
             }
         }
         for ((ms, seg), ring) in m_segments.iter_mut().zip(segs).zip(&scratch.v) {
@@ -418,17 +423,27 @@ pub(crate) unsafe fn drive(
                 *r = unsafe { base.add(((y + 1 + ky) % RING) * slot_len) };
             }
         }
-        m_step(&MRow {
-            segments: &m_segments[..segs.len()],
-            tiles,
-            out_channels: oc,
-            m,
-        });
-        // SAFETY: as above.
+        // SAFETY: as above; `m` holds tiles × ALPHA × oc values and only
+        // the in-grid pixels of row `y` are written.
         unsafe {
-            output_transform_row(m, weights.padded_bias(), out, y, tiles);
+            P::m_row(&MRow {
+                segments: &m_segments[..segs.len()],
+                tiles,
+                out_channels: oc,
+                m,
+            });
             let row = out.as_mut_slice().as_mut_ptr().add(out.offset(y, 0));
-            activate_row(row, width * oc);
+            for t in 0..tiles {
+                let pixels = (width - t * TILE).min(TILE);
+                P::output_tile(
+                    m.add(t * ALPHA * oc),
+                    bias,
+                    row.add(t * TILE * oc),
+                    oc,
+                    pixels,
+                );
+            }
+            P::activate(row, width * oc, activation);
         }
     }
 }

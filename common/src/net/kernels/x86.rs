@@ -12,7 +12,7 @@
 use std::arch::x86_64::*;
 
 use super::exp_consts::*;
-use super::winograd::{ALPHA, MRow, MSegment, WINOGRAD_KERNEL};
+use super::winograd::{self, ALPHA, MRow, MSegment, WINOGRAD_KERNEL};
 use super::{Activation, ConvWeights, PAD, PaddedHwc};
 
 /// Logistic sigmoid of 8 lanes (see [`super::exp_consts`]).
@@ -39,7 +39,11 @@ pub(super) unsafe fn sigmoid256(x: __m256) -> __m256 {
             _mm256_cvtps_epi32(n),
             _mm256_set1_epi32(127),
         )));
-        _mm256_div_ps(one, _mm256_add_ps(one, _mm256_mul_ps(e, scale)))
+        // 1 / d by the 12-bit reciprocal and one Newton step (relative
+        // error ≈ 2e-7, several times cheaper than vdivps).
+        let d = _mm256_add_ps(one, _mm256_mul_ps(e, scale));
+        let r = _mm256_rcp_ps(d);
+        _mm256_mul_ps(r, _mm256_fnmadd_ps(d, r, _mm256_set1_ps(2.0)))
     }
 }
 
@@ -212,6 +216,97 @@ pub(super) unsafe fn winograd_strip8<const N: usize>(
         for (n, a) in acc.iter().enumerate() {
             if n < valid {
                 _mm256_storeu_ps(row.m.add(((t0 + n) * ALPHA + xi) * oc + ob), *a);
+            }
+        }
+    }
+}
+
+/// Winograd `V = Bᵀ d` for one tile, 8 channels at a time (see
+/// [`winograd::input_tile_scalar`] for the formulas); other channel counts
+/// take the scalar version.
+#[inline(always)]
+pub(super) unsafe fn winograd_input_tile(src: *const f32, dst: *mut f32, c: usize) {
+    if !c.is_multiple_of(8) {
+        return unsafe { winograd::input_tile_scalar(src, dst, c) };
+    }
+    unsafe {
+        let k = |v: f32| _mm256_set1_ps(v);
+        for i in (0..c).step_by(8) {
+            let d = |l: usize| _mm256_loadu_ps(src.add(l * c + i));
+            let (d0, d1, d2, d3, d4, d5, d6, d7) = (d(0), d(1), d(2), d(3), d(4), d(5), d(6), d(7));
+            let a12 = _mm256_fnmadd_ps(k(4.25), d4, _mm256_add_ps(d2, d6));
+            let b12 = _mm256_fnmadd_ps(k(4.25), d3, _mm256_add_ps(d1, d5));
+            let a34 = _mm256_fnmadd_ps(k(1.25), d4, _mm256_fmadd_ps(k(0.25), d2, d6));
+            let b34 = _mm256_fmadd_ps(
+                k(2.0),
+                d5,
+                _mm256_fnmadd_ps(k(2.5), d3, _mm256_mul_ps(k(0.5), d1)),
+            );
+            let a56 = _mm256_fnmadd_ps(k(5.0), d4, _mm256_fmadd_ps(k(4.0), d2, d6));
+            let b56 = _mm256_fmadd_ps(
+                k(0.5),
+                d5,
+                _mm256_fnmadd_ps(k(2.5), d3, _mm256_mul_ps(k(2.0), d1)),
+            );
+            let v = [
+                _mm256_fmadd_ps(k(5.25), _mm256_sub_ps(d2, d4), _mm256_sub_ps(d6, d0)),
+                _mm256_add_ps(a12, b12),
+                _mm256_sub_ps(a12, b12),
+                _mm256_add_ps(a34, b34),
+                _mm256_sub_ps(a34, b34),
+                _mm256_add_ps(a56, b56),
+                _mm256_sub_ps(a56, b56),
+                _mm256_fmadd_ps(k(5.25), _mm256_sub_ps(d3, d5), _mm256_sub_ps(d7, d1)),
+            ];
+            for (xi, v) in v.into_iter().enumerate() {
+                _mm256_storeu_ps(dst.add(xi * c + i), v);
+            }
+        }
+    }
+}
+
+/// Winograd `y = bias + Aᵀ M` for one tile, 8 output channels at a time
+/// (`oc` is a multiple of 8).
+#[inline(always)]
+pub(super) unsafe fn winograd_output_tile(
+    m: *const f32,
+    bias: *const f32,
+    dst: *mut f32,
+    oc: usize,
+    pixels: usize,
+) {
+    unsafe {
+        let k = |v: f32| _mm256_set1_ps(v);
+        for o in (0..oc).step_by(8) {
+            let mm = |xi: usize| _mm256_loadu_ps(m.add(xi * oc + o));
+            let (m1, m2, m3, m4, m5, m6) = (mm(1), mm(2), mm(3), mm(4), mm(5), mm(6));
+            let (s12, d12) = (_mm256_add_ps(m1, m2), _mm256_sub_ps(m1, m2));
+            let (s34, d34) = (_mm256_add_ps(m3, m4), _mm256_sub_ps(m3, m4));
+            let (s56, d56) = (_mm256_add_ps(m5, m6), _mm256_sub_ps(m5, m6));
+            let b = _mm256_loadu_ps(bias.add(o));
+            let y = [
+                _mm256_add_ps(
+                    b,
+                    _mm256_add_ps(_mm256_add_ps(mm(0), s12), _mm256_add_ps(s34, s56)),
+                ),
+                _mm256_add_ps(
+                    b,
+                    _mm256_fmadd_ps(k(0.5), d56, _mm256_fmadd_ps(k(2.0), d34, d12)),
+                ),
+                _mm256_add_ps(
+                    b,
+                    _mm256_fmadd_ps(k(0.25), s56, _mm256_fmadd_ps(k(4.0), s34, s12)),
+                ),
+                _mm256_add_ps(
+                    b,
+                    _mm256_add_ps(
+                        _mm256_fmadd_ps(k(0.125), d56, _mm256_fmadd_ps(k(8.0), d34, d12)),
+                        mm(7),
+                    ),
+                ),
+            ];
+            for (j, y) in y.into_iter().enumerate().take(pixels) {
+                _mm256_storeu_ps(dst.add(j * oc + o), y);
             }
         }
     }
