@@ -43,6 +43,51 @@ fn activate(v: f32, activation: Activation) -> f32 {
     }
 }
 
+/// `acc[n] += w · x[n]` lane-wise: the one inner operation of the portable
+/// kernels, on fixed-size arrays so that LLVM keeps it in vector registers.
+#[inline(always)]
+fn multiply_add(acc: &mut [[f32; LANES]; STRIP], w: &[f32; LANES], x: [f32; STRIP]) {
+    for (a, x) in acc.iter_mut().zip(x) {
+        for (a, &w) in a.iter_mut().zip(w) {
+            *a += w * x;
+        }
+    }
+}
+
+/// Stores the first `valid` of a strip's accumulators, `stride` floats
+/// apart, then activates them in memory. (A loop over the accumulators
+/// containing the sigmoid is not unrolled, and an accumulator array indexed
+/// by a loop variable is kept on the stack through the whole hot loop.)
+///
+/// # Safety
+/// `dst` must hold `valid` vectors of `LANES` floats, `stride` apart.
+#[inline(always)]
+unsafe fn store_strip(
+    acc: &[[f32; LANES]; STRIP],
+    dst: *mut f32,
+    stride: usize,
+    valid: usize,
+    activation: Activation,
+) {
+    for (n, a) in acc.iter().enumerate() {
+        if n < valid {
+            // SAFETY: as documented.
+            unsafe {
+                dst.add(n * stride)
+                    .cast::<[f32; LANES]>()
+                    .write_unaligned(*a)
+            };
+        }
+    }
+    if activation == Activation::Sigmoid {
+        for n in 0..valid {
+            // SAFETY: as documented.
+            let v = unsafe { std::slice::from_raw_parts_mut(dst.add(n * stride), LANES) };
+            v.iter_mut().for_each(|v| *v = sigmoid(*v));
+        }
+    }
+}
+
 /// See [`super::Kernels::conv`].
 pub(super) fn conv(
     weights: &ConvWeights,
@@ -55,45 +100,42 @@ pub(super) fn conv(
     let off = PAD - k / 2;
     let bias = weights.padded_bias();
     for ob in (0..oc).step_by(LANES) {
+        let b: [f32; LANES] = bias[ob..ob + LANES].try_into().expect("LANES floats");
         for y in 0..height {
             for x0 in (0..width).step_by(STRIP) {
                 let valid = (width - x0).min(STRIP);
-                let mut acc = [[0.0f32; LANES]; STRIP];
-                for a in &mut acc {
-                    a.copy_from_slice(&bias[ob..ob + LANES]);
-                }
+                let mut acc = [b; STRIP];
                 for (input, seg) in inputs.iter().zip(weights.segments()) {
                     let c = seg.channels;
                     let kc = k * c;
-                    let w = weights.segment_weights(seg);
-                    let data = input.as_slice();
+                    let w = weights.segment_weights(seg).as_ptr();
                     for ky in 0..k {
                         let start = input.padded_offset(y + off + ky, x0 + off);
-                        // Surplus pixels of a strip past the right edge read
-                        // the next row or the zero slack; never stored.
-                        let row = &data[start..start + (STRIP - 1) * c + kc];
-                        let w_row = &w[ky * kc * oc..(ky + 1) * kc * oc];
-                        for j in 0..kc {
-                            let wv: &[f32; LANES] = w_row[j * oc + ob..j * oc + ob + LANES]
-                                .try_into()
-                                .expect("LANES floats");
-                            for (n, a) in acc.iter_mut().enumerate() {
-                                let xv = row[n * c + j];
-                                for (a, &wv) in a.iter_mut().zip(wv) {
-                                    *a += wv * xv;
-                                }
+                        // SAFETY: the checked shapes keep every tap of an
+                        // in-grid pixel inside the buffer; a strip's surplus
+                        // pixels read the next row or the zero slack.
+                        unsafe {
+                            let row = input.as_slice().as_ptr().add(start);
+                            let w_row = w.add(ky * kc * oc + ob);
+                            for j in 0..kc {
+                                let wv = w_row.add(j * oc).cast::<[f32; LANES]>().read_unaligned();
+                                let x = std::array::from_fn(|n| *row.add(n * c + j));
+                                multiply_add(&mut acc, &wv, x);
                             }
                         }
                     }
                 }
-                let o = out.offset(y, x0);
-                let dst = out.as_mut_slice();
-                for (n, a) in acc.iter().enumerate().take(valid) {
-                    let p = &mut dst[o + n * oc + ob..o + n * oc + ob + LANES];
-                    for (d, &v) in p.iter_mut().zip(a) {
-                        *d = activate(v, activation);
-                    }
-                }
+                let o = out.offset(y, x0) + ob;
+                // SAFETY: pixels x0 .. x0 + valid of row y are in the grid.
+                unsafe {
+                    store_strip(
+                        &acc,
+                        out.as_mut_slice().as_mut_ptr().add(o),
+                        oc,
+                        valid,
+                        activation,
+                    )
+                };
             }
         }
     }
@@ -196,41 +238,31 @@ fn winograd_m_row(row: &MRow) {
                 for seg in row.segments {
                     let c = seg.channels;
                     for ky in 0..WINOGRAD_KERNEL {
-                        // SAFETY: `drive` hands out pointers to its ring rows
-                        // ([tile][ξ][ic], `row.tiles` tiles) and to the
-                        // packed weights ([ξ][ky][ic][oc]).
-                        let (v, u) = unsafe {
-                            (
-                                std::slice::from_raw_parts(seg.rows[ky], row.tiles * ALPHA * c),
-                                std::slice::from_raw_parts(
-                                    seg.weights.add((xi * WINOGRAD_KERNEL + ky) * c * oc),
-                                    c * oc,
-                                ),
-                            )
-                        };
-                        for ic in 0..c {
-                            let wv: &[f32; LANES] = u[ic * oc + ob..ic * oc + ob + LANES]
-                                .try_into()
-                                .expect("LANES floats");
-                            for (n, a) in acc.iter_mut().enumerate().take(valid) {
-                                let xv = v[((t0 + n) * ALPHA + xi) * c + ic];
-                                for (a, &wv) in a.iter_mut().zip(wv) {
-                                    *a += wv * xv;
-                                }
+                        // SAFETY: `drive` hands out its ring rows
+                        // ([tile][ξ][ic], with slack past the last tile for
+                        // a strip's surplus tiles) and the packed weights
+                        // ([ξ][ky][ic][oc]).
+                        unsafe {
+                            let v = seg.rows[ky].add((t0 * ALPHA + xi) * c);
+                            let u = seg.weights.add((xi * WINOGRAD_KERNEL + ky) * c * oc + ob);
+                            for ic in 0..c {
+                                let wv = u.add(ic * oc).cast::<[f32; LANES]>().read_unaligned();
+                                let x = std::array::from_fn(|n| *v.add(n * ALPHA * c + ic));
+                                multiply_add(&mut acc, &wv, x);
                             }
                         }
                     }
                 }
-                for (n, a) in acc.iter().enumerate().take(valid) {
-                    // SAFETY: `m` holds tiles × ALPHA × oc values.
-                    let m = unsafe {
-                        std::slice::from_raw_parts_mut(
-                            row.m.add(((t0 + n) * ALPHA + xi) * oc + ob),
-                            LANES,
-                        )
-                    };
-                    m.copy_from_slice(a);
-                }
+                // SAFETY: `m` holds tiles × ALPHA × oc values.
+                unsafe {
+                    store_strip(
+                        &acc,
+                        row.m.add((t0 * ALPHA + xi) * oc + ob),
+                        ALPHA * oc,
+                        valid,
+                        Activation::Identity,
+                    )
+                };
             }
         }
     }
