@@ -7,7 +7,9 @@
 
 use std::arch::x86_64::*;
 
-use super::winograd::{self, ALPHA, MRow, WinogradPath, WinogradScratch, WinogradWeights};
+use super::winograd::{
+    self, ALPHA, MRow, MSegment, WINOGRAD_KERNEL, WinogradPath, WinogradScratch, WinogradWeights,
+};
 use super::x86::{
     activate_contiguous256, activate_stored256, activate256, strip8, winograd_input_tile,
     winograd_output_tile, winograd_strip8,
@@ -310,22 +312,129 @@ unsafe fn activate_row(p: *mut f32, len: usize, activation: Activation) {
     unsafe { activate_contiguous256(p, len, activation) }
 }
 
+/// Most tiles per strip of a 16-channel block (12 accumulators + 2 weight
+/// vectors + 1 broadcast of the 16 registers).
+const WINOGRAD_TILES_16: usize = 6;
+
+/// The M step of one row: 16-channel blocks in strips of at most
+/// [`WINOGRAD_TILES_16`] tiles, balanced so they cover the row exactly
+/// (13 tiles = 5 + 4 + 4); an 8-channel remainder block in one strip of the
+/// 8-channel kernel.
 #[target_feature(enable = "avx2,fma")]
 unsafe fn winograd_m_row(row: &MRow) {
-    let n = strip_width(row.tiles, &WINOGRAD_WIDTHS);
-    for ob in (0..row.out_channels).step_by(8) {
+    let oc = row.out_channels;
+    let mut ob = 0;
+    while ob < oc {
+        let wide = oc - ob >= 16;
         for xi in 0..ALPHA {
-            for t0 in (0..row.tiles).step_by(n) {
-                let valid = (row.tiles - t0).min(n);
-                // SAFETY: `drive`'s pointers cover every tile plus the ring's slack.
-                unsafe {
-                    with_strip_width!(
-                        n,
-                        [1, 2, 3, 4, 6, 8, 10, 12, 13, 14],
-                        winograd_strip8(row, xi, ob, t0, valid)
-                    );
+            if wide {
+                for (t0, n) in balanced_strips(row.tiles, WINOGRAD_TILES_16) {
+                    // SAFETY: `drive`'s pointers cover every tile.
+                    unsafe {
+                        with_strip_width!(n, [1, 2, 3, 4, 5, 6], winograd_strip16(row, xi, ob, t0));
+                    }
+                }
+            } else {
+                let n = strip_width(row.tiles, &WINOGRAD_WIDTHS);
+                for t0 in (0..row.tiles).step_by(n) {
+                    let valid = (row.tiles - t0).min(n);
+                    // SAFETY: `drive`'s pointers cover every tile plus the ring's slack.
+                    unsafe {
+                        with_strip_width!(
+                            n,
+                            [1, 2, 3, 4, 6, 8, 10, 12, 13, 14],
+                            winograd_strip8(row, xi, ob, t0, valid)
+                        );
+                    }
                 }
             }
+        }
+        ob += if wide { 16 } else { 8 };
+    }
+}
+
+/// `(start, length)` of the fewest strips of at most `most` items that
+/// cover `total` items, their lengths differing by at most one.
+fn balanced_strips(total: usize, most: usize) -> impl Iterator<Item = (usize, usize)> {
+    let strips = total.div_ceil(most);
+    let (base, longer) = (total / strips.max(1), total % strips.max(1));
+    (0..strips).map(move |i| (i * base + i.min(longer), base + usize::from(i < longer)))
+}
+
+/// The M values of `N` tiles from `t0` at one `ξ` for 16 output channels
+/// `ob..ob + 16`: two ymm per tile, so each broadcast feeds two FMAs.
+#[target_feature(enable = "avx2,fma")]
+unsafe fn winograd_strip16<const N: usize>(row: &MRow, xi: usize, ob: usize, t0: usize) {
+    let oc = row.out_channels;
+    // SAFETY: `drive`'s pointers cover every tile; `t0 + N ≤ tiles`.
+    unsafe {
+        let mut acc = [[_mm256_setzero_ps(); 2]; N];
+        for seg in row.segments {
+            match seg.channels {
+                8 => winograd_acc16::<8, N>(&mut acc, seg, xi, ob, t0, oc, 8),
+                16 => winograd_acc16::<16, N>(&mut acc, seg, xi, ob, t0, oc, 16),
+                c => winograd_acc16::<0, N>(&mut acc, seg, xi, ob, t0, oc, c),
+            }
+        }
+        for (n, a) in acc.iter().enumerate() {
+            let m = row.m.add(((t0 + n) * ALPHA + xi) * oc + ob);
+            _mm256_storeu_ps(m, a[0]);
+            _mm256_storeu_ps(m.add(8), a[1]);
+        }
+    }
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+unsafe fn winograd_acc16<const C: usize, const N: usize>(
+    acc: &mut [[__m256; 2]; N],
+    seg: &MSegment,
+    xi: usize,
+    ob: usize,
+    t0: usize,
+    oc: usize,
+    c: usize,
+) {
+    let c = if C == 0 { c } else { C };
+    // Kept opaque so that LLVM does not unroll the channel loop completely:
+    // the unrolled loop hoists weight loads, runs out of the 16 registers
+    // and spills an accumulator on every iteration.
+    let channels = std::hint::black_box(c);
+    unsafe {
+        let u = seg.weights.add(xi * WINOGRAD_KERNEL * c * oc + ob);
+        for ky in 0..WINOGRAD_KERNEL {
+            let v = seg.rows[ky].add((t0 * ALPHA + xi) * c);
+            let u = u.add(ky * c * oc);
+            for ic in 0..channels {
+                let w0 = _mm256_loadu_ps(u.add(ic * oc));
+                let w1 = _mm256_loadu_ps(u.add(ic * oc + 8));
+                for (n, a) in acc.iter_mut().enumerate() {
+                    let b = _mm256_set1_ps(*v.add(n * ALPHA * c + ic));
+                    a[0] = _mm256_fmadd_ps(w0, b, a[0]);
+                    a[1] = _mm256_fmadd_ps(w1, b, a[1]);
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::balanced_strips;
+
+    #[test]
+    fn balanced_strips_cover_exactly() {
+        assert_eq!(
+            balanced_strips(13, 6).collect::<Vec<_>>(),
+            [(0, 5), (5, 4), (9, 4)]
+        );
+        assert_eq!(balanced_strips(6, 6).collect::<Vec<_>>(), [(0, 6)]);
+        assert_eq!(balanced_strips(1, 6).collect::<Vec<_>>(), [(0, 1)]);
+        for total in 1..100 {
+            let strips: Vec<_> = balanced_strips(total, 6).collect();
+            assert_eq!(strips.iter().map(|s| s.1).sum::<usize>(), total);
+            assert!(strips.iter().all(|s| (1..=6).contains(&s.1)));
+            assert!(strips.windows(2).all(|w| w[0].0 + w[0].1 == w[1].0));
         }
     }
 }
