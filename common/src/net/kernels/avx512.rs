@@ -492,3 +492,50 @@ unsafe fn winograd_strip16<const N: usize>(
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::super::KernelPath;
+    use super::*;
+
+    #[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
+    fn sigmoid_lanes(x: [f32; 16]) -> [f32; 16] {
+        let mut out = [0.0f32; 16];
+        // SAFETY: 16 floats each; the caller checked the features.
+        unsafe { _mm512_storeu_ps(out.as_mut_ptr(), sigmoid512(_mm512_loadu_ps(x.as_ptr()))) };
+        out
+    }
+
+    #[test]
+    fn sigmoid512_is_accurate_and_finite_everywhere() {
+        if !KernelPath::Avx512.is_available() {
+            return;
+        }
+        let mut worst = 0.0f64;
+        for i in 0..15_000 {
+            let x: [f32; 16] = std::array::from_fn(|l| -120.0 + (i * 16 + l) as f32 * 0.001);
+            // SAFETY: features detected above.
+            let s = unsafe { sigmoid_lanes(x) };
+            for (x, s) in x.iter().zip(s) {
+                let exact = 1.0 / (1.0 + (-f64::from(*x)).exp());
+                worst = worst.max((f64::from(s) - exact).abs());
+            }
+        }
+        assert!(worst < 2e-7, "worst abs error {worst}");
+        let mut extremes = [0.5f32; 16];
+        extremes[..8].copy_from_slice(&[
+            f32::MAX,
+            f32::MIN,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            0.0,
+            -0.0,
+            88.5,
+            -88.5,
+        ]);
+        // SAFETY: features detected above.
+        for (x, s) in extremes.iter().zip(unsafe { sigmoid_lanes(extremes) }) {
+            assert!((0.0..=1.0).contains(&s), "σ({x}) = {s}");
+        }
+    }
+}

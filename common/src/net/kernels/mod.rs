@@ -28,6 +28,16 @@
 //!   what a backward pass needs for transposed convolutions (e.g. 16→24).
 //! * [`Kernels::conv_to_plane`]: the same with one output channel, written to
 //!   a plain row-major `H × W` plane: the decoder (16→1, 7×7).
+//! * [`Kernels::conv5x5_winograd`]: a 5×5 convolution by Winograd F(4, 5)
+//!   along rows ([`WinogradWeights`], [`WinogradScratch`]), output channels
+//!   a multiple of 8: the tracker. It needs 40% of the direct method's
+//!   multiplications, which is the only way below the direct method's
+//!   floor: on the Zen 4 this was tuned on, one core peaks at 114 GFLOP/s
+//!   (3.57 G zmm FMA/s, `examples/fma_peak.rs`), so the step's 55.8 MFLOP
+//!   take ≥ 0.49 ms directly, and the direct tracker already ran at ~97% of
+//!   that peak. Its rounding error is 2–3× the direct method's, far inside
+//!   the bound (see `winograd.rs`). A backward pass can use it for the
+//!   transposed tracker convolution too (16 → 24 channels is tested).
 //!
 //! # How the fast paths are built
 //! The output vector is a block of output channels of one pixel (16 = one
@@ -42,9 +52,19 @@
 //! stores only the pixels inside the grid. The one-channel decoder instead
 //! multiplies whole 16-channel pixel vectors by weight vectors and reduces
 //! 16 pixels' accumulators together with a shuffle tree. The sigmoid is a
-//! vectorised Cephes-style `exp` (range reduction + degree-5 polynomial,
-//! about 1 ulp) fused into each kernel's epilogue, with its input clamped so
-//! that no value produces NaN or infinity.
+//! vectorised Cephes-style `exp` (range reduction + degree-5 polynomial)
+//! and a reciprocal refined by one Newton step (SIMD paths), applied in
+//! each kernel's epilogue, with its input clamped so that no value produces
+//! NaN or infinity; its largest absolute error is below 2e-7 on every path
+//! (unit-tested against f64).
+//!
+//! Two code-generation traps shaped the epilogues and loops, and are worth
+//! keeping in mind when editing them: an accumulator array indexed by a
+//! loop variable that LLVM does not unroll (e.g. a loop containing the
+//! sigmoid) is kept on the stack through the whole hot loop, so accumulators
+//! are stored first and activated in memory; and with only 16 registers
+//! (AVX2) a fully unrolled channel loop hoists loads and spills an
+//! accumulator, so that loop's trip count is kept opaque.
 
 #[cfg(target_arch = "x86_64")]
 mod avx2;

@@ -311,3 +311,48 @@ pub(super) unsafe fn winograd_output_tile(
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[target_feature(enable = "avx2,fma")]
+    fn sigmoid_lanes(x: [f32; 8]) -> [f32; 8] {
+        let mut out = [0.0f32; 8];
+        // SAFETY: 8 floats each; the caller checked the features.
+        unsafe { _mm256_storeu_ps(out.as_mut_ptr(), sigmoid256(_mm256_loadu_ps(x.as_ptr()))) };
+        out
+    }
+
+    #[test]
+    fn sigmoid256_is_accurate_and_finite_everywhere() {
+        if !(is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma")) {
+            return;
+        }
+        let mut worst = 0.0f64;
+        for i in 0..30_000 {
+            let x: [f32; 8] = std::array::from_fn(|l| -120.0 + (i * 8 + l) as f32 * 0.001);
+            // SAFETY: features detected above.
+            let s = unsafe { sigmoid_lanes(x) };
+            for (x, s) in x.iter().zip(s) {
+                let exact = 1.0 / (1.0 + (-f64::from(*x)).exp());
+                worst = worst.max((f64::from(s) - exact).abs());
+            }
+        }
+        assert!(worst < 3e-7, "worst abs error {worst}");
+        let extremes = [
+            f32::MAX,
+            f32::MIN,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            0.0,
+            -0.0,
+            88.5,
+            -88.5,
+        ];
+        // SAFETY: features detected above.
+        for (x, s) in extremes.iter().zip(unsafe { sigmoid_lanes(extremes) }) {
+            assert!((0.0..=1.0).contains(&s), "σ({x}) = {s}");
+        }
+    }
+}
