@@ -1,5 +1,5 @@
 //! The Deep Tracking network: shapes and parameters ([`model`]), the plain
-//! reference implementation ([`reference`]), the SIMD layer kernels
+//! reference implementation ([`mod@reference`]), the SIMD layer kernels
 //! ([`kernels`]) and the fast, allocation-free forward step ([`forward`]).
 pub mod forward;
 pub mod kernels;

@@ -17,7 +17,7 @@ pub const MAX_KERNEL: usize = 2 * PAD + 1;
 /// the next row, or at the bottom into this slack — so the slack must cover
 /// the widest strip any kernel uses (plus nothing else: the rows below the
 /// grid are already the border).
-pub(crate) const SLACK_PIXELS: usize = 32;
+pub const SLACK_PIXELS: usize = 32;
 
 /// Floats per 64-byte cache line: buffers start on a line so that a 16-float
 /// vector at any pixel of a 16-channel buffer never straddles two lines.

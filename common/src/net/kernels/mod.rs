@@ -46,7 +46,7 @@
 //! kernel loads one weight vector and does `N` FMAs, each with a broadcast of
 //! one input value at a constant offset from a moving pointer (AVX-512 folds
 //! the broadcast into the FMA). The number of pixels per strip is a compile-
-//! time constant chosen per grid width from a short list ([`strip_width`]);
+//! time constant chosen per grid width from a short list (`strip_width`);
 //! a strip that runs past the right edge computes its surplus pixels from
 //! whatever follows in memory (the next row, or the buffer's zero slack) and
 //! stores only the pixels inside the grid. The one-channel decoder instead
@@ -82,7 +82,7 @@ use std::str::FromStr;
 
 use thiserror::Error;
 
-pub use buffer::{MAX_KERNEL, PAD, PaddedHwc};
+pub use buffer::{MAX_KERNEL, PAD, PaddedHwc, SLACK_PIXELS};
 pub use weights::{ConvWeights, Segment};
 pub use winograd::{WINOGRAD_KERNEL, WinogradScratch, WinogradWeights};
 
@@ -411,9 +411,12 @@ pub(crate) use with_strip_width;
 /// `expf`): `exp(t) = 2^n · exp(r)`, `n = round(t · log2 e)`, `r = t − n·ln 2`
 /// in two parts for precision, `exp(r) ≈ 1 + r + r²·P(r)`.
 pub(crate) mod exp_consts {
-    /// |t| is clamped to this: `exp(88)` = 1.65e38 is still finite, and
-    /// σ(±88) already equals 0 or 1 to far better than 1e-5.
-    pub const CLAMP: f32 = 88.0;
+    /// |t| is clamped to this: `exp(80)` = 5.5e34 is finite, σ(±80)
+    /// equals 0 or 1 to far better than 1e-5, and the smallest output,
+    /// σ(−80) = 1.8e−35, is still a normal float — no activation is ever
+    /// subnormal, which would cost microcode assists on some CPUs and make
+    /// the step's time depend on the scene.
+    pub const CLAMP: f32 = 80.0;
     pub const LOG2E: f32 = std::f32::consts::LOG2_E;
     pub const LN2_HI: f32 = 0.693_359_4;
     pub const LN2_LO: f32 = -2.121_944_4e-4;

@@ -29,8 +29,7 @@ pub(crate) fn sigmoid(x: f32) -> f32 {
     let r = t - n * LN2_HI - n * LN2_LO;
     let p = ((((P0 * r + P1) * r + P2) * r + P3) * r + P4) * r + P5;
     let e = p * (r * r) + r + 1.0;
-    // 2^n by building the exponent field; n = −127 gives 0.0, which is
-    // exact enough (σ is then 1 − 6e−39).
+    // 2^n by building the exponent field (|n| ≤ 116 after the clamp).
     let scale = f32::from_bits(((n as i32 + 127) as u32) << 23);
     1.0 / (1.0 + e * scale)
 }
@@ -292,6 +291,7 @@ mod tests {
         ] {
             let s = sigmoid(x);
             assert!((0.0..=1.0).contains(&s), "σ({x}) = {s}");
+            assert!(s == 0.0 || s.is_normal(), "σ({x}) = {s} is subnormal");
         }
     }
 }

@@ -353,6 +353,7 @@ mod tests {
         // SAFETY: features detected above.
         for (x, s) in extremes.iter().zip(unsafe { sigmoid_lanes(extremes) }) {
             assert!((0.0..=1.0).contains(&s), "σ({x}) = {s}");
+            assert!(s.is_normal(), "σ({x}) = {s} is subnormal");
         }
     }
 }
