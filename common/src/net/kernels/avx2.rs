@@ -2,8 +2,12 @@
 //!
 //! A 16-channel output block is two ymm per pixel, so a strip holds at most
 //! 6 pixels (12 accumulators + 2 weight vectors + 1 broadcast = 15
-//! registers); each broadcast feeds two FMAs. An 8-channel block (the
-//! encoder) uses [`super::x86::strip8`] with up to 14 pixels.
+//! registers); each broadcast feeds two FMAs (VEX FMAs cannot take a
+//! broadcast memory operand, so broadcasts are separate loads here). An
+//! 8-channel block (the encoder) uses [`super::x86::strip8`] with up to 14
+//! pixels. The Winograd M step uses the same 16-channel shape with tiles in
+//! place of pixels, in balanced strips of at most 6 tiles; its transforms
+//! are the shared 8-lane ones of [`super::x86`].
 
 use std::arch::x86_64::*;
 

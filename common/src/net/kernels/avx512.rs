@@ -5,7 +5,8 @@
 //! into the FMAs as `{1to16}` memory operands) — two strips cover the
 //! 50-wide grid exactly. 8-channel blocks use [`super::x86::strip8`]
 //! compiled with EVEX encodings, whose 32 ymm registers allow the same
-//! widths.
+//! widths. The Winograd M step holds one zmm per tile, so the 13 tiles of a
+//! 50-wide row are one strip; the decoder reduces strips of 25 pixels.
 //!
 //! Zen 4 executes each zmm FMA as two 256-bit halves, so this path has the
 //! same peak FLOP rate as AVX2 there; it wins by needing half the
