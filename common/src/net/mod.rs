@@ -1,5 +1,5 @@
 //! The Deep Tracking network: shapes and parameters ([`model`]), the plain
-//! reference implementation ([`reference`]), the SIMD layer kernels
+//! reference implementation ([`mod@reference`]), the SIMD layer kernels
 //! ([`kernels`]), the fast, allocation-free forward step ([`forward`]), the
 //! training objective ([`loss`]) and back-propagation through time
 //! ([`backward`]).

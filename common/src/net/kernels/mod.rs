@@ -28,6 +28,16 @@
 //!   what a backward pass needs for transposed convolutions (e.g. 16→24).
 //! * [`Kernels::conv_to_plane`]: the same with one output channel, written to
 //!   a plain row-major `H × W` plane: the decoder (16→1, 7×7).
+//! * [`Kernels::conv5x5_winograd`]: a 5×5 convolution by Winograd F(4, 5)
+//!   along rows ([`WinogradWeights`], [`WinogradScratch`]), output channels
+//!   a multiple of 8: the tracker. It needs 40% of the direct method's
+//!   multiplications, which is the only way below the direct method's
+//!   floor: on the Zen 4 this was tuned on, one core peaks at 114 GFLOP/s
+//!   (3.57 G zmm FMA/s, `examples/fma_peak.rs`), so the step's 55.8 MFLOP
+//!   take ≥ 0.49 ms directly, and the direct tracker already ran at ~97% of
+//!   that peak. Its rounding error is 2–3× the direct method's, far inside
+//!   the bound (see `winograd.rs`). A backward pass can use it for the
+//!   transposed tracker convolution too (16 → 24 channels is tested).
 //!
 //! # How the fast paths are built
 //! The output vector is a block of output channels of one pixel (16 = one
@@ -36,15 +46,25 @@
 //! kernel loads one weight vector and does `N` FMAs, each with a broadcast of
 //! one input value at a constant offset from a moving pointer (AVX-512 folds
 //! the broadcast into the FMA). The number of pixels per strip is a compile-
-//! time constant chosen per grid width from a short list ([`strip_width`]);
+//! time constant chosen per grid width from a short list (`strip_width`);
 //! a strip that runs past the right edge computes its surplus pixels from
 //! whatever follows in memory (the next row, or the buffer's zero slack) and
 //! stores only the pixels inside the grid. The one-channel decoder instead
 //! multiplies whole 16-channel pixel vectors by weight vectors and reduces
 //! 16 pixels' accumulators together with a shuffle tree. The sigmoid is a
-//! vectorised Cephes-style `exp` (range reduction + degree-5 polynomial,
-//! about 1 ulp) fused into each kernel's epilogue, with its input clamped so
-//! that no value produces NaN or infinity.
+//! vectorised Cephes-style `exp` (range reduction + degree-5 polynomial)
+//! and a reciprocal refined by one Newton step (SIMD paths), applied in
+//! each kernel's epilogue, with its input clamped so that no value produces
+//! NaN or infinity; its largest absolute error is below 2e-7 on every path
+//! (unit-tested against f64).
+//!
+//! Two code-generation traps shaped the epilogues and loops, and are worth
+//! keeping in mind when editing them: an accumulator array indexed by a
+//! loop variable that LLVM does not unroll (e.g. a loop containing the
+//! sigmoid) is kept on the stack through the whole hot loop, so accumulators
+//! are stored first and activated in memory; and with only 16 registers
+//! (AVX2) a fully unrolled channel loop hoists loads and spills an
+//! accumulator, so that loop's trip count is kept opaque.
 
 #[cfg(target_arch = "x86_64")]
 mod avx2;
@@ -53,6 +73,7 @@ mod avx512;
 mod buffer;
 mod portable;
 mod weights;
+mod winograd;
 #[cfg(target_arch = "x86_64")]
 mod x86;
 
@@ -61,8 +82,9 @@ use std::str::FromStr;
 
 use thiserror::Error;
 
-pub use buffer::{MAX_KERNEL, PAD, PaddedHwc};
+pub use buffer::{MAX_KERNEL, PAD, PaddedHwc, SLACK_PIXELS};
 pub use weights::{ConvWeights, Segment};
+pub use winograd::{WINOGRAD_KERNEL, WinogradScratch, WinogradWeights};
 
 /// One implementation of every kernel.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -294,6 +316,71 @@ impl Kernels {
     }
 }
 
+impl Kernels {
+    /// The same convolution as [`Kernels::conv`] for a 5×5 kernel, computed
+    /// by Winograd F(4, 5) along rows (see [`WinogradWeights`]'s module for
+    /// the reasons and the accuracy): 40% of the direct method's
+    /// multiplications. `scratch` must come from
+    /// [`WinogradScratch::new`] for these weights and `out`'s width.
+    ///
+    /// # Panics
+    /// On the shape mismatches [`Kernels::conv`] rejects, or a scratch made
+    /// for other weights or another width.
+    pub fn conv5x5_winograd(
+        &self,
+        weights: &WinogradWeights,
+        inputs: &[&PaddedHwc],
+        out: &mut PaddedHwc,
+        activation: Activation,
+        scratch: &mut WinogradScratch,
+    ) {
+        assert_eq!(
+            out.channels(),
+            weights.out_channels(),
+            "conv5x5_winograd output buffer channels"
+        );
+        assert_eq!(
+            inputs.len(),
+            weights.segments().len(),
+            "conv5x5_winograd needs one input buffer per weight segment"
+        );
+        for (input, seg) in inputs.iter().zip(weights.segments()) {
+            assert_eq!(
+                input.channels(),
+                seg.channels,
+                "conv5x5_winograd input channels"
+            );
+            assert_eq!(
+                (input.height(), input.width()),
+                (out.height(), out.width()),
+                "conv5x5_winograd input and output grids differ"
+            );
+        }
+        assert!(
+            scratch.fits(weights, out.width()),
+            "conv5x5_winograd scratch made for other weights or another width"
+        );
+        match self.path {
+            KernelPath::Portable => {
+                portable::conv5x5_winograd(weights, inputs, out, activation, scratch)
+            }
+            // SAFETY: as in `conv`.
+            #[cfg(target_arch = "x86_64")]
+            KernelPath::Avx2 => unsafe {
+                avx2::conv5x5_winograd(weights, inputs, out, activation, scratch)
+            },
+            #[cfg(target_arch = "x86_64")]
+            KernelPath::Avx512 => unsafe {
+                avx512::conv5x5_winograd(weights, inputs, out, activation, scratch)
+            },
+            #[cfg(not(target_arch = "x86_64"))]
+            KernelPath::Avx2 | KernelPath::Avx512 => {
+                unreachable!("Kernels::new refuses x86 paths elsewhere")
+            }
+        }
+    }
+}
+
 /// Pixels per strip for a row of `width` pixels: the candidate (each one a
 /// compiled register-blocking width) that minimises the strips' cost,
 /// modelled as `strips · (N + 2)` — computed pixels plus a fixed per-strip
@@ -324,9 +411,12 @@ pub(crate) use with_strip_width;
 /// `expf`): `exp(t) = 2^n · exp(r)`, `n = round(t · log2 e)`, `r = t − n·ln 2`
 /// in two parts for precision, `exp(r) ≈ 1 + r + r²·P(r)`.
 pub(crate) mod exp_consts {
-    /// |t| is clamped to this: `exp(88)` = 1.65e38 is still finite, and
-    /// σ(±88) already equals 0 or 1 to far better than 1e-5.
-    pub const CLAMP: f32 = 88.0;
+    /// |t| is clamped to this: `exp(80)` = 5.5e34 is finite, σ(±80)
+    /// equals 0 or 1 to far better than 1e-5, and the smallest output,
+    /// σ(−80) = 1.8e−35, is still a normal float — no activation is ever
+    /// subnormal, which would cost microcode assists on some CPUs and make
+    /// the step's time depend on the scene.
+    pub const CLAMP: f32 = 80.0;
     pub const LOG2E: f32 = std::f32::consts::LOG2_E;
     pub const LN2_HI: f32 = 0.693_359_4;
     pub const LN2_LO: f32 = -2.121_944_4e-4;

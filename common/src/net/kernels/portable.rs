@@ -7,6 +7,9 @@
 //! target feature is a slow library call.
 
 use super::exp_consts::*;
+use super::winograd::{
+    self, ALPHA, MRow, WINOGRAD_KERNEL, WinogradPath, WinogradScratch, WinogradWeights,
+};
 use super::{Activation, ConvWeights, PAD, PaddedHwc};
 
 /// Output channels per vector.
@@ -26,8 +29,7 @@ pub(crate) fn sigmoid(x: f32) -> f32 {
     let r = t - n * LN2_HI - n * LN2_LO;
     let p = ((((P0 * r + P1) * r + P2) * r + P3) * r + P4) * r + P5;
     let e = p * (r * r) + r + 1.0;
-    // 2^n by building the exponent field; n = −127 gives 0.0, which is
-    // exact enough (σ is then 1 − 6e−39).
+    // 2^n by building the exponent field (|n| ≤ 116 after the clamp).
     let scale = f32::from_bits(((n as i32 + 127) as u32) << 23);
     1.0 / (1.0 + e * scale)
 }
@@ -37,6 +39,51 @@ fn activate(v: f32, activation: Activation) -> f32 {
     match activation {
         Activation::Identity => v,
         Activation::Sigmoid => sigmoid(v),
+    }
+}
+
+/// `acc[n] += w · x[n]` lane-wise: the one inner operation of the portable
+/// kernels, on fixed-size arrays so that LLVM keeps it in vector registers.
+#[inline(always)]
+fn multiply_add(acc: &mut [[f32; LANES]; STRIP], w: &[f32; LANES], x: [f32; STRIP]) {
+    for (a, x) in acc.iter_mut().zip(x) {
+        for (a, &w) in a.iter_mut().zip(w) {
+            *a += w * x;
+        }
+    }
+}
+
+/// Stores the first `valid` of a strip's accumulators, `stride` floats
+/// apart, then activates them in memory. (A loop over the accumulators
+/// containing the sigmoid is not unrolled, and an accumulator array indexed
+/// by a loop variable is kept on the stack through the whole hot loop.)
+///
+/// # Safety
+/// `dst` must hold `valid` vectors of `LANES` floats, `stride` apart.
+#[inline(always)]
+unsafe fn store_strip(
+    acc: &[[f32; LANES]; STRIP],
+    dst: *mut f32,
+    stride: usize,
+    valid: usize,
+    activation: Activation,
+) {
+    for (n, a) in acc.iter().enumerate() {
+        if n < valid {
+            // SAFETY: as documented.
+            unsafe {
+                dst.add(n * stride)
+                    .cast::<[f32; LANES]>()
+                    .write_unaligned(*a)
+            };
+        }
+    }
+    if activation == Activation::Sigmoid {
+        for n in 0..valid {
+            // SAFETY: as documented.
+            let v = unsafe { std::slice::from_raw_parts_mut(dst.add(n * stride), LANES) };
+            v.iter_mut().for_each(|v| *v = sigmoid(*v));
+        }
     }
 }
 
@@ -52,45 +99,42 @@ pub(super) fn conv(
     let off = PAD - k / 2;
     let bias = weights.padded_bias();
     for ob in (0..oc).step_by(LANES) {
+        let b: [f32; LANES] = bias[ob..ob + LANES].try_into().expect("LANES floats");
         for y in 0..height {
             for x0 in (0..width).step_by(STRIP) {
                 let valid = (width - x0).min(STRIP);
-                let mut acc = [[0.0f32; LANES]; STRIP];
-                for a in &mut acc {
-                    a.copy_from_slice(&bias[ob..ob + LANES]);
-                }
+                let mut acc = [b; STRIP];
                 for (input, seg) in inputs.iter().zip(weights.segments()) {
                     let c = seg.channels;
                     let kc = k * c;
-                    let w = weights.segment_weights(seg);
-                    let data = input.as_slice();
+                    let w = weights.segment_weights(seg).as_ptr();
                     for ky in 0..k {
                         let start = input.padded_offset(y + off + ky, x0 + off);
-                        // Surplus pixels of a strip past the right edge read
-                        // the next row or the zero slack; never stored.
-                        let row = &data[start..start + (STRIP - 1) * c + kc];
-                        let w_row = &w[ky * kc * oc..(ky + 1) * kc * oc];
-                        for j in 0..kc {
-                            let wv: &[f32; LANES] = w_row[j * oc + ob..j * oc + ob + LANES]
-                                .try_into()
-                                .expect("LANES floats");
-                            for (n, a) in acc.iter_mut().enumerate() {
-                                let xv = row[n * c + j];
-                                for (a, &wv) in a.iter_mut().zip(wv) {
-                                    *a += wv * xv;
-                                }
+                        // SAFETY: the checked shapes keep every tap of an
+                        // in-grid pixel inside the buffer; a strip's surplus
+                        // pixels read the next row or the zero slack.
+                        unsafe {
+                            let row = input.as_slice().as_ptr().add(start);
+                            let w_row = w.add(ky * kc * oc + ob);
+                            for j in 0..kc {
+                                let wv = w_row.add(j * oc).cast::<[f32; LANES]>().read_unaligned();
+                                let x = std::array::from_fn(|n| *row.add(n * c + j));
+                                multiply_add(&mut acc, &wv, x);
                             }
                         }
                     }
                 }
-                let o = out.offset(y, x0);
-                let dst = out.as_mut_slice();
-                for (n, a) in acc.iter().enumerate().take(valid) {
-                    let p = &mut dst[o + n * oc + ob..o + n * oc + ob + LANES];
-                    for (d, &v) in p.iter_mut().zip(a) {
-                        *d = activate(v, activation);
-                    }
-                }
+                let o = out.offset(y, x0) + ob;
+                // SAFETY: pixels x0 .. x0 + valid of row y are in the grid.
+                unsafe {
+                    store_strip(
+                        &acc,
+                        out.as_mut_slice().as_mut_ptr().add(o),
+                        oc,
+                        valid,
+                        activation,
+                    )
+                };
             }
         }
     }
@@ -137,6 +181,92 @@ pub(super) fn conv_to_plane(
     }
 }
 
+/// See [`super::Kernels::conv5x5_winograd`].
+pub(super) fn conv5x5_winograd(
+    weights: &WinogradWeights,
+    inputs: &[&PaddedHwc],
+    out: &mut PaddedHwc,
+    activation: Activation,
+    scratch: &mut WinogradScratch,
+) {
+    // SAFETY: shapes checked by the caller; plain Rust needs no CPU features.
+    unsafe { winograd::drive::<Portable>(weights, inputs, out, scratch, activation) }
+}
+
+/// The portable [`WinogradPath`].
+struct Portable;
+
+impl WinogradPath for Portable {
+    #[inline(always)]
+    unsafe fn input_tile(src: *const f32, dst: *mut f32, c: usize) {
+        unsafe { winograd::input_tile_scalar(src, dst, c) }
+    }
+    #[inline(always)]
+    unsafe fn output_tile(
+        m: *const f32,
+        bias: *const f32,
+        dst: *mut f32,
+        oc: usize,
+        pixels: usize,
+    ) {
+        unsafe { winograd::output_tile_scalar(m, bias, dst, oc, pixels) }
+    }
+    #[inline(always)]
+    unsafe fn m_row(row: &MRow) {
+        winograd_m_row(row)
+    }
+    #[inline(always)]
+    unsafe fn activate(p: *mut f32, len: usize, activation: Activation) {
+        if activation == Activation::Sigmoid {
+            // SAFETY: `drive` passes one output row of `len` floats.
+            unsafe { std::slice::from_raw_parts_mut(p, len) }
+                .iter_mut()
+                .for_each(|v| *v = sigmoid(*v));
+        }
+    }
+}
+
+/// The M step of one output row in strips of [`STRIP`] tiles × 8 channels.
+fn winograd_m_row(row: &MRow) {
+    let oc = row.out_channels;
+    for ob in (0..oc).step_by(LANES) {
+        for xi in 0..ALPHA {
+            for t0 in (0..row.tiles).step_by(STRIP) {
+                let valid = (row.tiles - t0).min(STRIP);
+                let mut acc = [[0.0f32; LANES]; STRIP];
+                for seg in row.segments {
+                    let c = seg.channels;
+                    for ky in 0..WINOGRAD_KERNEL {
+                        // SAFETY: `drive` hands out its ring rows
+                        // ([tile][ξ][ic], with slack past the last tile for
+                        // a strip's surplus tiles) and the packed weights
+                        // ([ξ][ky][ic][oc]).
+                        unsafe {
+                            let v = seg.rows[ky].add((t0 * ALPHA + xi) * c);
+                            let u = seg.weights.add((xi * WINOGRAD_KERNEL + ky) * c * oc + ob);
+                            for ic in 0..c {
+                                let wv = u.add(ic * oc).cast::<[f32; LANES]>().read_unaligned();
+                                let x = std::array::from_fn(|n| *v.add(n * ALPHA * c + ic));
+                                multiply_add(&mut acc, &wv, x);
+                            }
+                        }
+                    }
+                }
+                // SAFETY: `m` holds tiles × ALPHA × oc values.
+                unsafe {
+                    store_strip(
+                        &acc,
+                        row.m.add((t0 * ALPHA + xi) * oc + ob),
+                        ALPHA * oc,
+                        valid,
+                        Activation::Identity,
+                    )
+                };
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -161,6 +291,7 @@ mod tests {
         ] {
             let s = sigmoid(x);
             assert!((0.0..=1.0).contains(&s), "σ({x}) = {s}");
+            assert!(s == 0.0 || s.is_normal(), "σ({x}) = {s} is subnormal");
         }
     }
 }
