@@ -6,6 +6,7 @@ use std::time::Instant;
 
 use common::geometry::GridSpec;
 use common::grid::{OCCUPIED, Observation, VISIBLE};
+use common::net::kernels::KernelPath;
 use common::net::model::Params;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
@@ -62,6 +63,16 @@ pub fn bench_iterations(
     seq_len: usize,
     iterations: usize,
 ) -> Result<BenchResult, TrainerError> {
+    bench_iterations_on(KernelPath::detect(), batch, seq_len, iterations)
+}
+
+/// [`bench_iterations`] on a chosen kernel path.
+pub fn bench_iterations_on(
+    path: KernelPath,
+    batch: usize,
+    seq_len: usize,
+    iterations: usize,
+) -> Result<BenchResult, TrainerError> {
     let grid = GridSpec::default();
     let mut rng = Pcg64Mcg::seed_from_u64(1);
     let sequences: Vec<Sequence> = (0..batch)
@@ -69,6 +80,7 @@ pub fn bench_iterations(
         .collect();
     let config = TrainerConfig {
         max_sequence_len: seq_len,
+        path,
         ..TrainerConfig::official(1)
     };
     let mut trainer = Trainer::new(Params::init(&grid, 1), config)?;

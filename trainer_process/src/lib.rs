@@ -7,7 +7,7 @@
 //!   optional global gradient-norm clipping.
 //! * [`train`] — [`train::Trainer`]: one iteration = dropout, forward and
 //!   back-propagation through time over a batch, one optimiser step.
-//! * [`bench`] — the training-speed benchmark of the `bench` subcommand.
+//! * [`mod@bench`] — the training-speed benchmark of the `bench` subcommand.
 pub mod bench;
 pub mod dropout;
 pub mod optim;

@@ -20,8 +20,8 @@
 //! dW_enc += corr(de_t ⊙ e_t ⊙ (1 − e_t), x_t)
 //! ```
 //! and `dL/db_0 = carry_0`. The transposed convolutions are the kernels'
-//! ordinary [`Kernels::conv`] with flipped, transposed weights; the weight
-//! gradients are [`super::wgrad`]. The element-wise steps are plain loops
+//! ordinary [`crate::net::kernels::Kernels::conv`] with flipped, transposed weights; the weight
+//! gradients are the `wgrad` kernels. The element-wise steps are plain loops
 //! over contiguous rows (auto-vectorised; a few percent of the time).
 //!
 //! Gradients accumulate in the kernels' packed `[ky][kx][ic][oc]` order over

@@ -2,7 +2,7 @@
 //! a whole sequence and its gradient with respect to every parameter,
 //! including the learned initial belief.
 //!
-//! * [`reference`] — plain loops over `ndarray` tensors, the oracle.
+//! * [`mod@reference`] — plain loops over `ndarray` tensors, the oracle.
 //! * [`fast`] — the kernels' layout and SIMD paths, preallocated
 //!   ([`fast::SequenceWorkspace`]); what the trainer runs.
 //! * `wgrad` — the weight-gradient kernels the fast path adds to
