@@ -27,6 +27,10 @@ pub struct BenchResult {
     pub seq_len: usize,
     /// `iteration_ms_median / batch`.
     pub per_sequence_ms: f64,
+    /// Median CPU time of this thread per iteration, milliseconds: what the
+    /// iteration costs when the core is not shared (wall time on this
+    /// 2-core machine also counts other processes' time slices).
+    pub iteration_cpu_ms_median: f64,
     /// The kernel path that ran (`portable`, `avx2`, `avx512`).
     pub simd: &'static str,
 }
@@ -85,24 +89,44 @@ pub fn bench_iterations_on(
     };
     let mut trainer = Trainer::new(Params::init(&grid, 1), config)?;
     trainer.train_iteration(&sequences)?;
-    let mut times = Vec::with_capacity(iterations);
+    let mut wall = Vec::with_capacity(iterations);
+    let mut cpu = Vec::with_capacity(iterations);
     for _ in 0..iterations.max(1) {
-        let start = Instant::now();
+        let (start, start_cpu) = (Instant::now(), thread_cpu_ms());
         trainer.train_iteration(&sequences)?;
-        times.push(start.elapsed().as_secs_f64() * 1e3);
+        wall.push(start.elapsed().as_secs_f64() * 1e3);
+        cpu.push(thread_cpu_ms() - start_cpu);
     }
-    times.sort_by(f64::total_cmp);
-    let median = if times.len() % 2 == 1 {
-        times[times.len() / 2]
-    } else {
-        (times[times.len() / 2 - 1] + times[times.len() / 2]) / 2.0
-    };
+    let median = median(&mut wall);
     Ok(BenchResult {
         iteration_ms_median: median,
-        iteration_ms_min: times[0],
+        iteration_ms_min: wall[0],
         batch,
         seq_len,
         per_sequence_ms: median / batch as f64,
+        iteration_cpu_ms_median: self::median(&mut cpu),
         simd: trainer.path().name(),
     })
+}
+
+/// Sorts `values` and returns their median.
+fn median(values: &mut [f64]) -> f64 {
+    values.sort_by(f64::total_cmp);
+    let n = values.len();
+    if n % 2 == 1 {
+        values[n / 2]
+    } else {
+        (values[n / 2 - 1] + values[n / 2]) / 2.0
+    }
+}
+
+/// This thread's CPU time, milliseconds (`CLOCK_THREAD_CPUTIME_ID`).
+fn thread_cpu_ms() -> f64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid timespec to write to.
+    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    ts.tv_sec as f64 * 1e3 + ts.tv_nsec as f64 * 1e-6
 }

@@ -20,9 +20,13 @@
 //! dW_enc += corr(de_t ⊙ e_t ⊙ (1 − e_t), x_t)
 //! ```
 //! and `dL/db_0 = carry_0`. The transposed convolutions are the kernels'
-//! ordinary [`crate::net::kernels::Kernels::conv`] with flipped, transposed weights; the weight
-//! gradients are the `wgrad` kernels. The element-wise steps are plain loops
-//! over contiguous rows (auto-vectorised; a few percent of the time).
+//! ordinary convolutions with flipped, transposed weights: the decoder's by
+//! [`crate::net::kernels::Kernels::conv`], the tracker's — like its forward
+//! pass — by Winograd F(4, 5)
+//! ([`crate::net::kernels::Kernels::conv5x5_winograd`], 40% of the direct
+//! multiplications). The weight gradients are the `wgrad` kernels. The
+//! element-wise steps are plain loops over contiguous rows (auto-vectorised;
+//! a few percent of the time).
 //!
 //! Gradients accumulate in the kernels' packed `[ky][kx][ic][oc]` order over
 //! every sequence of a batch and are converted to [`Params`] once.
@@ -34,7 +38,9 @@ use super::BackwardOptions;
 use super::wgrad::{PixelGrid, weight_gradient};
 use crate::grid::Observation;
 use crate::net::forward::{Network, ParamsError};
-use crate::net::kernels::{Activation, ConvWeights, KernelPath, PaddedHwc};
+use crate::net::kernels::{
+    Activation, ConvWeights, KernelPath, PaddedHwc, WinogradScratch, WinogradWeights,
+};
 use crate::net::loss::{StepTarget, step_loss_from_logits};
 use crate::net::model::{
     BELIEF_CHANNELS, DECODER_KERNEL, ENCODER_CHANNELS, ENCODER_KERNEL, INPUT_CHANNELS, Params,
@@ -194,9 +200,13 @@ pub struct SequenceWorkspace {
     /// `flip(W_dec)ᵀ`: 1 → 16 channels, 7×7.
     decoder_transposed: ConvWeights,
     /// `flip(W_tr)ᵀ` rows of the encoder segment: 16 → 8, 5×5.
-    tracker_transposed_encoded: ConvWeights,
+    tracker_transposed_encoded: WinogradWeights,
     /// `flip(W_tr)ᵀ` rows of the belief segment: 16 → 16, 5×5.
-    tracker_transposed_belief: ConvWeights,
+    tracker_transposed_belief: WinogradWeights,
+    /// Winograd scratch of the forward tracker and of the two transposed ones.
+    tracker_scratch: WinogradScratch,
+    transposed_encoded_scratch: WinogradScratch,
+    transposed_belief_scratch: WinogradScratch,
     steps: Vec<Stored>,
     /// `b_0 … b_T` (index `t` is `b_t`).
     beliefs: Vec<PaddedHwc>,
@@ -228,28 +238,29 @@ impl SequenceWorkspace {
     ) -> Result<Self, SequenceError> {
         let network = Network::new(params, path)?;
         let (h, w) = (network.height(), network.width());
+        // Shapes only: `set_params` fills in the flipped weights.
+        let tracker_transposed = params.tracker_weight.view().permuted_axes([1, 0, 2, 3]);
+        let tracker_transposed_encoded = WinogradWeights::new(
+            tracker_transposed.slice(s![..ENCODER_CHANNELS, .., .., ..]),
+            None,
+            &[BELIEF_CHANNELS],
+        );
+        let tracker_transposed_belief = WinogradWeights::new(
+            tracker_transposed.slice(s![ENCODER_CHANNELS.., .., .., ..]),
+            None,
+            &[BELIEF_CHANNELS],
+        );
         let mut ws = Self {
             decoder_transposed: ConvWeights::new(
                 params.decoder_weight.view().permuted_axes([1, 0, 2, 3]),
                 None,
                 &[1],
             ),
-            tracker_transposed_encoded: ConvWeights::new(
-                params
-                    .tracker_weight
-                    .slice(s![.., ..ENCODER_CHANNELS, .., ..])
-                    .permuted_axes([1, 0, 2, 3]),
-                None,
-                &[BELIEF_CHANNELS],
-            ),
-            tracker_transposed_belief: ConvWeights::new(
-                params
-                    .tracker_weight
-                    .slice(s![.., ENCODER_CHANNELS.., .., ..])
-                    .permuted_axes([1, 0, 2, 3]),
-                None,
-                &[BELIEF_CHANNELS],
-            ),
+            tracker_scratch: WinogradScratch::new(network.tracker_weights(), w),
+            transposed_encoded_scratch: WinogradScratch::new(&tracker_transposed_encoded, w),
+            transposed_belief_scratch: WinogradScratch::new(&tracker_transposed_belief, w),
+            tracker_transposed_encoded,
+            tracker_transposed_belief,
             network,
             steps: (0..capacity)
                 .map(|_| Stored {
@@ -399,11 +410,12 @@ impl SequenceWorkspace {
                 Activation::Sigmoid,
             );
             let (before, after) = self.beliefs.split_at_mut(t + 1);
-            kernels.conv(
+            kernels.conv5x5_winograd(
                 self.network.tracker_weights(),
                 &[&stored.encoded, &before[t]],
                 &mut after[0],
                 Activation::Sigmoid,
+                &mut self.tracker_scratch,
             );
             kernels.conv_to_plane(
                 self.network.decoder_weights(),
@@ -469,17 +481,19 @@ impl SequenceWorkspace {
                 TRACKER_KERNEL,
                 &mut self.acc.tracker_belief,
             );
-            kernels.conv(
+            kernels.conv5x5_winograd(
                 &self.tracker_transposed_encoded,
                 &[&self.dtracker],
                 &mut self.dencoded,
                 Activation::Identity,
+                &mut self.transposed_encoded_scratch,
             );
-            kernels.conv(
+            kernels.conv5x5_winograd(
                 &self.tracker_transposed_belief,
                 &[&self.dtracker],
                 &mut self.carry,
                 Activation::Identity,
+                &mut self.transposed_belief_scratch,
             );
             // Encoder: through its sigmoid, then its weights.
             through_sigmoid(
