@@ -89,11 +89,13 @@ fn group_errors(a: &Params, b: &Params) -> [f64; 7] {
 }
 
 /// Tolerance on every group: the fast path sums in another order (and with
-/// fused multiply-adds) than the reference, both in f32, so they agree to a
-/// few ε_f32 of each group's scale (measured: ≤ 2.1e-6, the bias sums over
-/// 50×50×T terms). 2e-5 is a 10× margin that still catches any wrong term
-/// (a wrong tap, flip or recurrence path is an O(1e-2) error or more).
-const TOLERANCE: f64 = 2e-5;
+/// fused multiply-adds) than the reference, both in f32, and computes the
+/// tracker's convolutions and weight gradient by Winograd transforms, which
+/// amplify rounding a little. Measured: ≤ 3.4e-6 of a group's scale (the
+/// tracker weights at 50×50); 3e-5 leaves a ~10× margin and still catches
+/// any wrong term (a wrong tap, flip or recurrence path is an O(1e-2) error
+/// or more).
+const TOLERANCE: f64 = 3e-5;
 
 fn check(c: &Case, supervised: bool, options: BackwardOptions, label: &str) {
     let targets: Vec<StepTarget> = if supervised {

@@ -15,8 +15,8 @@
 //! dz_t               = w·(p_t − y)/(B·T·H·W)                   (forward, with the loss)
 //! db_t               = conv(dz_t, flip(W_dec)ᵀ) + carry_t       decoder input gradient, 1→16
 //! da_t               = db_t ⊙ b_t ⊙ (1 − b_t)                   tracker pre-activation
-//! dW_dec += corr(dz_t, b_t),  dW_tr += corr(da_t, [e_t, b_{t−1}])   (wgrad kernels)
-//! de_t, carry_{t−1}  = conv(da_t, flip(W_tr)ᵀ)                  tracker input gradient, 16→8 and 16→16
+//! dW_dec += corr(dz_t, b_t),  dW_tr += corr(da_t, [e_t, b_{t−1}])   (weight gradients)
+//! [de_t, carry_{t−1}] = conv(da_t, flip(W_tr)ᵀ)                 tracker input gradient, 16→24
 //! dW_enc += corr(de_t ⊙ e_t ⊙ (1 − e_t), x_t)
 //! ```
 //! and `dL/db_0 = carry_0`. The transposed convolutions are the kernels'
@@ -24,7 +24,9 @@
 //! [`crate::net::kernels::Kernels::conv`], the tracker's — like its forward
 //! pass — by Winograd F(4, 5)
 //! ([`crate::net::kernels::Kernels::conv5x5_winograd`], 40% of the direct
-//! multiplications). The weight gradients are the `wgrad` kernels. The
+//! multiplications). The weight gradients are the `wgrad` kernels, the
+//! tracker's in the Winograd domain (the `winograd` module: F(5, 4), the
+//! dual of the forward transform, again 40% of the multiplications). The
 //! element-wise steps are plain loops over contiguous rows (auto-vectorised;
 //! a few percent of the time).
 //!
@@ -35,7 +37,8 @@ use ndarray::s;
 use thiserror::Error;
 
 use super::BackwardOptions;
-use super::wgrad::{PixelGrid, weight_gradient};
+use super::wgrad::{KernelShape, PixelGrid, weight_gradient};
+use super::winograd::TrackerWeightGradient;
 use crate::grid::Observation;
 use crate::net::forward::{Network, ParamsError};
 use crate::net::kernels::{
@@ -44,7 +47,7 @@ use crate::net::kernels::{
 use crate::net::loss::{StepTarget, step_loss_from_logits};
 use crate::net::model::{
     BELIEF_CHANNELS, DECODER_KERNEL, ENCODER_CHANNELS, ENCODER_KERNEL, INPUT_CHANNELS, Params,
-    TRACKER_KERNEL,
+    TRACKER_INPUT_CHANNELS,
 };
 
 /// Why a sequence could not be run forward and backward.
@@ -74,6 +77,9 @@ pub enum SequenceError {
 /// The activations of one stored step.
 #[derive(Debug, Clone)]
 struct Stored {
+    /// The input is all unobserved (a dropped frame): `e_t` is the cached
+    /// encoding of an empty frame and the encoder's weight gradient is zero.
+    blank: bool,
     /// `x_t` as fed to the network (2 channels).
     input: PaddedHwc,
     /// `e_t` (8 channels).
@@ -87,10 +93,8 @@ struct Stored {
 struct Accumulators {
     /// `[7][7][2][8]`
     encoder: Vec<f32>,
-    /// `[5][5][8][16]`: the tracker's encoder segment.
-    tracker_encoded: Vec<f32>,
-    /// `[5][5][16][16]`: the tracker's belief segment.
-    tracker_belief: Vec<f32>,
+    /// The tracker's, in the Winograd domain.
+    tracker: TrackerWeightGradient,
     /// `[7][7][16]`
     decoder: Vec<f32>,
     /// Bias gradients, in f64: each sums `B·T·H·W` terms of both signs.
@@ -104,12 +108,10 @@ struct Accumulators {
 impl Accumulators {
     fn new(height: usize, width: usize) -> Self {
         let e = ENCODER_KERNEL * ENCODER_KERNEL;
-        let t = TRACKER_KERNEL * TRACKER_KERNEL;
         let d = DECODER_KERNEL * DECODER_KERNEL;
         Self {
             encoder: vec![0.0; e * INPUT_CHANNELS * ENCODER_CHANNELS],
-            tracker_encoded: vec![0.0; t * ENCODER_CHANNELS * BELIEF_CHANNELS],
-            tracker_belief: vec![0.0; t * BELIEF_CHANNELS * BELIEF_CHANNELS],
+            tracker: TrackerWeightGradient::new(height, width),
             decoder: vec![0.0; d * BELIEF_CHANNELS],
             encoder_bias: [0.0; ENCODER_CHANNELS],
             tracker_bias: [0.0; BELIEF_CHANNELS],
@@ -120,8 +122,7 @@ impl Accumulators {
 
     fn clear(&mut self) {
         self.encoder.fill(0.0);
-        self.tracker_encoded.fill(0.0);
-        self.tracker_belief.fill(0.0);
+        self.tracker.clear();
         self.decoder.fill(0.0);
         self.encoder_bias = [0.0; ENCODER_CHANNELS];
         self.tracker_bias = [0.0; BELIEF_CHANNELS];
@@ -130,61 +131,79 @@ impl Accumulators {
     }
 }
 
-/// Adds the packed `[ky][kx][ic][oc]` accumulator `acc` (input channels
-/// `first..first + ic`) into a PyTorch `[oc, in, k, k]` gradient.
-fn unpack_into(acc: &[f32], mut dst: ndarray::ArrayViewMut4<f32>, first: usize, ic: usize) {
-    let (oc, _, k, _) = dst.dim();
-    for ky in 0..k {
-        for kx in 0..k {
-            for i in 0..ic {
-                for o in 0..oc {
-                    dst[[o, first + i, ky, kx]] = acc[((ky * k + kx) * ic + i) * oc + o];
-                }
-            }
-        }
+/// Writes the packed `[ky][kx][ic][oc]` accumulator `acc` into a PyTorch
+/// `[oc, ic, k, k]` gradient.
+fn unpack_into(acc: &[f32], mut dst: ndarray::ArrayViewMut4<f32>) {
+    let (oc, ic, k, _) = dst.dim();
+    for ((o, i, ky, kx), v) in dst.indexed_iter_mut() {
+        *v = acc[((ky * k + kx) * ic + i) * oc + o];
+    }
+}
+
+/// Channels `first .. first + C` of every pixel of a buffer.
+#[derive(Debug, Clone, Copy)]
+struct Channels<'a> {
+    buffer: &'a PaddedHwc,
+    first: usize,
+}
+
+impl<'a> Channels<'a> {
+    fn all(buffer: &'a PaddedHwc) -> Self {
+        Self { buffer, first: 0 }
+    }
+
+    /// The interior pixels of row `y`, each `buffer.channels()` floats.
+    fn row(&self, y: usize) -> &'a [f32] {
+        let o = self.buffer.offset(y, 0);
+        &self.buffer.as_slice()[o..o + self.buffer.width() * self.buffer.channels()]
     }
 }
 
 /// `out = (grad + carry) ⊙ s ⊙ (1 − s)` over the interior (the border stays
-/// zero), where `s` is the sigmoid's output; adds each channel's sum to
-/// `bias`. The gradient through a sigmoid layer, fused with the sum of the
-/// two paths into `b_t` and with the bias gradient.
-fn through_sigmoid(
-    grad: &PaddedHwc,
-    carry: Option<&PaddedHwc>,
+/// zero), where `s` is the sigmoid's output (`C` channels); adds each
+/// channel's sum to `bias`. The gradient through a sigmoid layer, fused with
+/// the sum of the two paths into `b_t` and with the bias gradient.
+fn through_sigmoid<const C: usize>(
+    grad: Channels,
+    carry: Option<Channels>,
     output: &PaddedHwc,
     out: &mut PaddedHwc,
-    bias: &mut [f64],
+    bias: &mut [f64; C],
 ) {
     let (h, w, c) = output.dim();
-    let mut sums = [0.0f32; BELIEF_CHANNELS];
-    let sums = &mut sums[..c];
+    assert_eq!((c, out.dim()), (C, (h, w, C)), "sigmoid gradient shapes");
+    for part in [Some(grad), carry].into_iter().flatten() {
+        assert!(
+            part.buffer.dim() == (h, w, part.buffer.channels())
+                && part.first + C <= part.buffer.channels(),
+            "sigmoid gradient input shapes"
+        );
+    }
+    // Without a carry, add zeros from the output's own row (any C floats
+    // per pixel would do; this keeps one loop for both cases).
+    let (carry, carry_scale) = match carry {
+        Some(c) => (c, 1.0),
+        None => (Channels::all(output), 0.0),
+    };
+    let (gc, cc) = (grad.buffer.channels(), carry.buffer.channels());
     for y in 0..h {
-        let o = output.offset(y, 0);
-        let range = o..o + w * c;
-        let g = &grad.as_slice()[range.clone()];
-        let s = &output.as_slice()[range.clone()];
-        let d = &mut out.as_mut_slice()[range.clone()];
-        sums.fill(0.0);
-        match carry {
-            Some(carry) => {
-                let cr = &carry.as_slice()[range];
-                for (((d, &g), &cr), &s) in d.iter_mut().zip(g).zip(cr).zip(s) {
-                    *d = (g + cr) * s * (1.0 - s);
-                }
-            }
-            None => {
-                for ((d, &g), &s) in d.iter_mut().zip(g).zip(s) {
-                    *d = g * s * (1.0 - s);
-                }
+        let mut sums = [0.0f32; C];
+        let o = out.offset(y, 0);
+        let d_row = &mut out.as_mut_slice()[o..o + w * C];
+        let pixels = d_row
+            .chunks_exact_mut(C)
+            .zip(grad.row(y).chunks_exact(gc))
+            .zip(carry.row(y).chunks_exact(cc))
+            .zip(Channels::all(output).row(y).chunks_exact(C));
+        for (((d, g), cr), s) in pixels {
+            let (g, cr) = (&g[grad.first..][..C], &cr[carry.first..][..C]);
+            for i in 0..C {
+                let v = (g[i] + carry_scale * cr[i]) * s[i] * (1.0 - s[i]);
+                d[i] = v;
+                sums[i] += v;
             }
         }
-        for px in d.chunks_exact(c) {
-            for (sum, &v) in sums.iter_mut().zip(px) {
-                *sum += v;
-            }
-        }
-        for (b, &s) in bias.iter_mut().zip(sums.iter()) {
+        for (b, &s) in bias.iter_mut().zip(&sums) {
             *b += f64::from(s);
         }
     }
@@ -199,14 +218,11 @@ pub struct SequenceWorkspace {
     network: Network,
     /// `flip(W_dec)ᵀ`: 1 → 16 channels, 7×7.
     decoder_transposed: ConvWeights,
-    /// `flip(W_tr)ᵀ` rows of the encoder segment: 16 → 8, 5×5.
-    tracker_transposed_encoded: WinogradWeights,
-    /// `flip(W_tr)ᵀ` rows of the belief segment: 16 → 16, 5×5.
-    tracker_transposed_belief: WinogradWeights,
-    /// Winograd scratch of the forward tracker and of the two transposed ones.
+    /// `flip(W_tr)ᵀ`: 16 → 24 channels (encoder's 8, then the belief's 16), 5×5.
+    tracker_transposed: WinogradWeights,
+    /// Winograd scratch of the forward tracker and of the transposed one.
     tracker_scratch: WinogradScratch,
-    transposed_encoded_scratch: WinogradScratch,
-    transposed_belief_scratch: WinogradScratch,
+    transposed_scratch: WinogradScratch,
     steps: Vec<Stored>,
     /// `b_0 … b_T` (index `t` is `b_t`).
     beliefs: Vec<PaddedHwc>,
@@ -216,12 +232,12 @@ pub struct SequenceWorkspace {
     dlogits_plane: Vec<f32>,
     /// `dL/db_t` through the decoder.
     dbelief: PaddedHwc,
-    /// `dL/db_t` through step `t + 1`'s tracker.
-    carry: PaddedHwc,
+    /// The tracker's input gradient: `dL/de_t` (channels 0..8), then
+    /// `dL/db_{t−1}` (8..24), which step `t − 1` adds to its decoder's.
+    dinput: PaddedHwc,
     /// `dL/da_t` at the tracker's pre-activation.
     dtracker: PaddedHwc,
-    /// `dL/de_t`, then `dL/d(pre-activation of e_t)` in place.
-    dencoded: PaddedHwc,
+    /// `dL/d(pre-activation of e_t)`.
     dencoded_pre: PaddedHwc,
     acc: Accumulators,
     options: BackwardOptions,
@@ -239,14 +255,8 @@ impl SequenceWorkspace {
         let network = Network::new(params, path)?;
         let (h, w) = (network.height(), network.width());
         // Shapes only: `set_params` fills in the flipped weights.
-        let tracker_transposed = params.tracker_weight.view().permuted_axes([1, 0, 2, 3]);
-        let tracker_transposed_encoded = WinogradWeights::new(
-            tracker_transposed.slice(s![..ENCODER_CHANNELS, .., .., ..]),
-            None,
-            &[BELIEF_CHANNELS],
-        );
-        let tracker_transposed_belief = WinogradWeights::new(
-            tracker_transposed.slice(s![ENCODER_CHANNELS.., .., .., ..]),
+        let tracker_transposed = WinogradWeights::new(
+            params.tracker_weight.view().permuted_axes([1, 0, 2, 3]),
             None,
             &[BELIEF_CHANNELS],
         );
@@ -257,13 +267,12 @@ impl SequenceWorkspace {
                 &[1],
             ),
             tracker_scratch: WinogradScratch::new(network.tracker_weights(), w),
-            transposed_encoded_scratch: WinogradScratch::new(&tracker_transposed_encoded, w),
-            transposed_belief_scratch: WinogradScratch::new(&tracker_transposed_belief, w),
-            tracker_transposed_encoded,
-            tracker_transposed_belief,
+            transposed_scratch: WinogradScratch::new(&tracker_transposed, w),
+            tracker_transposed,
             network,
             steps: (0..capacity)
                 .map(|_| Stored {
+                    blank: false,
                     input: PaddedHwc::zeros(h, w, INPUT_CHANNELS),
                     encoded: PaddedHwc::zeros(h, w, ENCODER_CHANNELS),
                     dlogits: PaddedHwc::zeros(h, w, 1),
@@ -275,9 +284,8 @@ impl SequenceWorkspace {
             logits: vec![0.0; h * w],
             dlogits_plane: vec![0.0; h * w],
             dbelief: PaddedHwc::zeros(h, w, BELIEF_CHANNELS),
-            carry: PaddedHwc::zeros(h, w, BELIEF_CHANNELS),
+            dinput: PaddedHwc::zeros(h, w, TRACKER_INPUT_CHANNELS),
             dtracker: PaddedHwc::zeros(h, w, BELIEF_CHANNELS),
-            dencoded: PaddedHwc::zeros(h, w, ENCODER_CHANNELS),
             dencoded_pre: PaddedHwc::zeros(h, w, ENCODER_CHANNELS),
             acc: Accumulators::new(h, w),
             options,
@@ -320,13 +328,12 @@ impl SequenceWorkspace {
                 .slice(flip),
             None,
         );
-        let tracker = params.tracker_weight.view().permuted_axes([1, 0, 2, 3]);
-        self.tracker_transposed_encoded.repack(
-            tracker.slice(s![..ENCODER_CHANNELS, .., ..;-1, ..;-1]),
-            None,
-        );
-        self.tracker_transposed_belief.repack(
-            tracker.slice(s![ENCODER_CHANNELS.., .., ..;-1, ..;-1]),
+        self.tracker_transposed.repack(
+            params
+                .tracker_weight
+                .view()
+                .permuted_axes([1, 0, 2, 3])
+                .slice(flip),
             None,
         );
         self.beliefs[0].copy_from(self.network.initial_belief());
@@ -403,12 +410,19 @@ impl SequenceWorkspace {
         for (t, x) in inputs.iter().enumerate() {
             let stored = &mut self.steps[t];
             stored.input.fill_from_chw(x.data.view());
-            kernels.conv(
-                self.network.encoder_weights(),
-                &[&stored.input],
-                &mut stored.encoded,
-                Activation::Sigmoid,
-            );
+            stored.blank = x.as_slice().iter().all(|&v| v == 0.0);
+            if stored.blank {
+                // Bit-identical: the network caches the same kernel's output
+                // for an all-zero input.
+                stored.encoded.copy_from(self.network.empty_encoded());
+            } else {
+                kernels.conv(
+                    self.network.encoder_weights(),
+                    &[&stored.input],
+                    &mut stored.encoded,
+                    Activation::Sigmoid,
+                );
+            }
             let (before, after) = self.beliefs.split_at_mut(t + 1);
             kernels.conv5x5_winograd(
                 self.network.tracker_weights(),
@@ -454,67 +468,60 @@ impl SequenceWorkspace {
                 &kernels,
                 &PixelGrid::of(&stored.dlogits),
                 &PixelGrid::of(belief),
-                DECODER_KERNEL,
+                KernelShape::square(DECODER_KERNEL),
                 &mut self.acc.decoder,
             );
             // Tracker: through its sigmoid, then weights and inputs.
-            let carry = (t + 1 < steps).then_some(&self.carry);
-            through_sigmoid(
-                &self.dbelief,
+            let carry = (t + 1 < steps).then_some(Channels {
+                buffer: &self.dinput,
+                first: ENCODER_CHANNELS,
+            });
+            through_sigmoid::<BELIEF_CHANNELS>(
+                Channels::all(&self.dbelief),
                 carry,
                 belief,
                 &mut self.dtracker,
                 &mut self.acc.tracker_bias,
             );
-            let dtracker = PixelGrid::of(&self.dtracker);
-            weight_gradient(
-                &kernels,
-                &dtracker,
-                &PixelGrid::of(&stored.encoded),
-                TRACKER_KERNEL,
-                &mut self.acc.tracker_encoded,
-            );
-            weight_gradient(
-                &kernels,
-                &dtracker,
-                &PixelGrid::of(belief_prev),
-                TRACKER_KERNEL,
-                &mut self.acc.tracker_belief,
-            );
+            self.acc
+                .tracker
+                .accumulate(&kernels, &self.dtracker, &stored.encoded, belief_prev);
             kernels.conv5x5_winograd(
-                &self.tracker_transposed_encoded,
+                &self.tracker_transposed,
                 &[&self.dtracker],
-                &mut self.dencoded,
+                &mut self.dinput,
                 Activation::Identity,
-                &mut self.transposed_encoded_scratch,
+                &mut self.transposed_scratch,
             );
-            kernels.conv5x5_winograd(
-                &self.tracker_transposed_belief,
-                &[&self.dtracker],
-                &mut self.carry,
-                Activation::Identity,
-                &mut self.transposed_belief_scratch,
-            );
-            // Encoder: through its sigmoid, then its weights.
-            through_sigmoid(
-                &self.dencoded,
+            // Encoder: through its sigmoid, then its weights (which a blank
+            // input does not move).
+            through_sigmoid::<ENCODER_CHANNELS>(
+                Channels::all(&self.dinput),
                 None,
                 &stored.encoded,
                 &mut self.dencoded_pre,
                 &mut self.acc.encoder_bias,
             );
-            weight_gradient(
-                &kernels,
-                &PixelGrid::of(&self.dencoded_pre),
-                &PixelGrid::of(&stored.input),
-                ENCODER_KERNEL,
-                &mut self.acc.encoder,
-            );
+            if !stored.blank {
+                weight_gradient(
+                    &kernels,
+                    &PixelGrid::of(&self.dencoded_pre),
+                    &PixelGrid::of(&stored.input),
+                    KernelShape::square(ENCODER_KERNEL),
+                    &mut self.acc.encoder,
+                );
+            }
         }
         if self.options.learn_initial_belief {
-            let acc = self.acc.initial_belief.as_mut_slice();
-            for (a, &c) in acc.iter_mut().zip(self.carry.as_slice()) {
-                *a += c;
+            let carry = Channels::all(&self.dinput);
+            for y in 0..self.network.height() {
+                let pixels = carry.row(y).chunks_exact(TRACKER_INPUT_CHANNELS);
+                for (x, c) in pixels.enumerate() {
+                    let acc = self.acc.initial_belief.pixel_mut(y, x);
+                    for (a, &c) in acc.iter_mut().zip(&c[ENCODER_CHANNELS..]) {
+                        *a += c;
+                    }
+                }
             }
         }
     }
@@ -531,30 +538,9 @@ impl SequenceWorkspace {
             "gradient grid"
         );
         let a = &self.acc;
-        unpack_into(
-            &a.encoder,
-            gradient.encoder_weight.view_mut(),
-            0,
-            INPUT_CHANNELS,
-        );
-        unpack_into(
-            &a.tracker_encoded,
-            gradient.tracker_weight.view_mut(),
-            0,
-            ENCODER_CHANNELS,
-        );
-        unpack_into(
-            &a.tracker_belief,
-            gradient.tracker_weight.view_mut(),
-            ENCODER_CHANNELS,
-            BELIEF_CHANNELS,
-        );
-        unpack_into(
-            &a.decoder,
-            gradient.decoder_weight.view_mut(),
-            0,
-            BELIEF_CHANNELS,
-        );
+        unpack_into(&a.encoder, gradient.encoder_weight.view_mut());
+        a.tracker.write(gradient.tracker_weight.view_mut());
+        unpack_into(&a.decoder, gradient.decoder_weight.view_mut());
         for (g, &b) in gradient.encoder_bias.iter_mut().zip(&a.encoder_bias) {
             *g = b as f32;
         }

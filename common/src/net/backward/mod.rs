@@ -6,11 +6,13 @@
 //! * [`fast`] — the kernels' layout and SIMD paths, preallocated
 //!   ([`fast::SequenceWorkspace`]); what the trainer runs.
 //! * `wgrad` — the weight-gradient kernels the fast path adds to
-//!   [`crate::net::kernels`].
+//!   [`crate::net::kernels`]; `winograd` — the tracker's weight gradient by
+//!   Winograd F(5, 4) on top of them.
 
 pub mod fast;
 pub mod reference;
 mod wgrad;
+mod winograd;
 
 use super::model::Params;
 

@@ -1,8 +1,8 @@
 //! AVX2 + FMA weight-gradient kernels (16 ymm registers): the same register
 //! blocking as the AVX-512 kernels, sized for 16 registers.
 //!
-//! * 16 output channels: `g` is two ymm, a block of `JB = 5` taps keeps 10
-//!   accumulators (13 registers with `g` and the broadcast).
+//! * 16 output channels: `g` is two ymm, a block of `JB = 6` taps keeps 12
+//!   accumulators (15 registers with `g` and the broadcast).
 //! * 8 output channels (the encoder; also used by the AVX-512 path, where
 //!   ymm FMAs run at the same FLOP rate on Zen 4): `g` is one ymm, `JB = 7`.
 //! * 1 output channel (the decoder): 14 accumulators of 8 input values.
@@ -10,9 +10,9 @@
 #[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::*;
 
-use super::PixelGrid;
+use super::{KernelShape, PixelGrid};
 
-const JB16: usize = 5;
+const JB16: usize = 6;
 pub(super) const JB8: usize = 7;
 
 /// Per-output-channel form, 16 output channels.
@@ -24,16 +24,16 @@ pub(super) const JB8: usize = 7;
 pub(super) unsafe fn by_output_channel_16(
     grad: &PixelGrid,
     input: &PixelGrid,
-    k: usize,
+    shape: KernelShape,
     acc: &mut [f32],
 ) {
-    let row = k * input.channels;
+    let row = shape.cols * input.channels;
     if !row.is_multiple_of(JB16) {
-        super::portable::by_output_channel::<16>(grad, input, k, acc);
+        super::portable::by_output_channel::<16>(grad, input, shape, acc);
         return;
     }
     let c = input.channels;
-    for ky in 0..k {
+    for ky in 0..shape.rows {
         for j0 in (0..row).step_by(JB16) {
             let block = &mut acc[(ky * row + j0) * 16..][..JB16 * 16];
             let mut lo = [_mm256_setzero_ps(); JB16];
@@ -50,7 +50,10 @@ pub(super) unsafe fn by_output_channel_16(
                 // inside the buffers.
                 unsafe {
                     let mut gp = grad.data.as_ptr().add(grad.pixel(y, 0));
-                    let mut ip = input.data.as_ptr().add(input.tap_row_start(y, ky, k) + j0);
+                    let mut ip = input
+                        .data
+                        .as_ptr()
+                        .add(input.tap_row_start(y, ky, shape) + j0);
                     for _ in 0..grad.width {
                         let g_lo = _mm256_loadu_ps(gp);
                         let g_hi = _mm256_loadu_ps(gp.add(8));
@@ -83,16 +86,16 @@ pub(super) unsafe fn by_output_channel_16(
 pub(super) unsafe fn by_output_channel_8(
     grad: &PixelGrid,
     input: &PixelGrid,
-    k: usize,
+    shape: KernelShape,
     acc: &mut [f32],
 ) {
-    let row = k * input.channels;
+    let row = shape.cols * input.channels;
     if !row.is_multiple_of(JB8) {
-        super::portable::by_output_channel::<8>(grad, input, k, acc);
+        super::portable::by_output_channel::<8>(grad, input, shape, acc);
         return;
     }
     let c = input.channels;
-    for ky in 0..k {
+    for ky in 0..shape.rows {
         for j0 in (0..row).step_by(JB8) {
             let block = &mut acc[(ky * row + j0) * 8..][..JB8 * 8];
             let mut a = [_mm256_setzero_ps(); JB8];
@@ -104,7 +107,10 @@ pub(super) unsafe fn by_output_channel_8(
                 // SAFETY: as in `by_output_channel_16`.
                 unsafe {
                     let mut gp = grad.data.as_ptr().add(grad.pixel(y, 0));
-                    let mut ip = input.data.as_ptr().add(input.tap_row_start(y, ky, k) + j0);
+                    let mut ip = input
+                        .data
+                        .as_ptr()
+                        .add(input.tap_row_start(y, ky, shape) + j0);
                     for _ in 0..grad.width {
                         let g = _mm256_loadu_ps(gp);
                         for (jj, v) in a.iter_mut().enumerate() {
@@ -123,18 +129,22 @@ pub(super) unsafe fn by_output_channel_8(
     }
 }
 
-/// Single-output form for rows of `k·C = 112` or `80` taps; other shapes go
-/// through the portable kernel.
+/// Single-output form for rows of `kw·C = 112` taps (the decoder: 7 × 16);
+/// other shapes go through the portable kernel.
 ///
 /// # Safety
 /// As [`by_output_channel_16`].
 #[target_feature(enable = "avx2,fma")]
-pub(super) unsafe fn single_output(grad: &PixelGrid, input: &PixelGrid, k: usize, acc: &mut [f32]) {
-    match k * input.channels {
+pub(super) unsafe fn single_output(
+    grad: &PixelGrid,
+    input: &PixelGrid,
+    shape: KernelShape,
+    acc: &mut [f32],
+) {
+    match shape.cols * input.channels {
         // SAFETY: forwarded from the caller.
-        112 => unsafe { single_output_rows::<14>(grad, input, k, acc) },
-        80 => unsafe { single_output_rows::<10>(grad, input, k, acc) },
-        _ => super::portable::single_output(grad, input, k, acc),
+        112 => unsafe { single_output_rows::<14>(grad, input, shape, acc) },
+        _ => super::portable::single_output(grad, input, shape, acc),
     }
 }
 
@@ -142,11 +152,11 @@ pub(super) unsafe fn single_output(grad: &PixelGrid, input: &PixelGrid, k: usize
 unsafe fn single_output_rows<const NV: usize>(
     grad: &PixelGrid,
     input: &PixelGrid,
-    k: usize,
+    shape: KernelShape,
     acc: &mut [f32],
 ) {
     let c = input.channels;
-    for ky in 0..k {
+    for ky in 0..shape.rows {
         let row = &mut acc[ky * NV * 8..(ky + 1) * NV * 8];
         let mut a = [_mm256_setzero_ps(); NV];
         for (v, chunk) in a.iter_mut().zip(row.chunks_exact(8)) {
@@ -157,7 +167,7 @@ unsafe fn single_output_rows<const NV: usize>(
             // SAFETY: as in `by_output_channel_16`.
             unsafe {
                 let mut gp = grad.data.as_ptr().add(grad.pixel(y, 0));
-                let mut ip = input.data.as_ptr().add(input.tap_row_start(y, ky, k));
+                let mut ip = input.data.as_ptr().add(input.tap_row_start(y, ky, shape));
                 for _ in 0..grad.width {
                     let g = _mm256_broadcast_ss(&*gp);
                     for (n, v) in a.iter_mut().enumerate() {

@@ -1,21 +1,20 @@
 //! Weight-gradient kernels: the correlation of a layer's output gradient
-//! with its input, summed over every pixel,
+//! with its input, summed over every pixel, for a `kh × kw` kernel,
 //!
 //! ```text
-//! acc[ky][kx][ic][oc] += Σ_{y,x} grad[y, x][oc] · input[y + ky − k/2, x + kx − k/2][ic]
+//! acc[ky][kx][ic][oc] += Σ_{y,x} grad[y, x][oc] · input[y + ky − kh/2, x + kx − kw/2][ic]
 //! ```
 //!
 //! in the packed `[ky][kx][ic][oc]` order of
 //! [`crate::net::kernels::ConvWeights`] (for a fixed `ky`, `j = kx·C + ic`
 //! indexes a contiguous run of the input around a pixel in a
-//! [`PaddedHwc`]). This is the biggest part of a training step: the
-//! tracker's 24·16·25 taps over every pixel, as much arithmetic as its
-//! forward convolution.
+//! [`PaddedHwc`]).
 //!
 //! Two forms, by the number of output channels:
-//! * **per output channel** (16: tracker, 8: encoder): the gradient of a
-//!   pixel is a vector over `oc`, multiplied by broadcast input values;
-//!   blocks of taps stay in registers while the pixels stream past.
+//! * **per output channel** (16: the tracker's Winograd products, 8: the
+//!   encoder): the gradient of a pixel is a vector over `oc`, multiplied by
+//!   broadcast input values; blocks of taps stay in registers while the
+//!   pixels stream past.
 //! * **single output** (the decoder): the scalar gradient is broadcast and
 //!   multiplies input vectors along `j`.
 //!
@@ -30,6 +29,19 @@ mod avx512;
 mod portable;
 
 use crate::net::kernels::{KernelPath, Kernels, PaddedHwc};
+
+/// Rows and columns of a (not necessarily square) odd kernel.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct KernelShape {
+    pub(crate) rows: usize,
+    pub(crate) cols: usize,
+}
+
+impl KernelShape {
+    pub(crate) fn square(k: usize) -> Self {
+        Self { rows: k, cols: k }
+    }
+}
 
 /// A grid of pixels in a flat channels-last buffer: channel `c` of pixel
 /// `(y, x)` is at `data[origin + y·row_stride + x·channels + c]`.
@@ -56,31 +68,51 @@ impl<'a> PixelGrid<'a> {
         }
     }
 
+    /// A grid in any flat buffer: `height × width` pixels of `channels`
+    /// floats, pixel `(y, x)` at `origin + y·row_stride + x·channels`.
+    pub(crate) fn new(
+        data: &'a [f32],
+        origin: usize,
+        row_stride: usize,
+        channels: usize,
+        height: usize,
+        width: usize,
+    ) -> Self {
+        Self {
+            data,
+            origin,
+            row_stride,
+            channels,
+            height,
+            width,
+        }
+    }
+
     /// Index of channel 0 of pixel `(y, x)`.
     #[inline]
     fn pixel(&self, y: usize, x: usize) -> usize {
         self.origin + y * self.row_stride + x * self.channels
     }
 
-    /// Index of channel 0 of the tap `(ky, kx = 0)` of a `k × k` kernel
-    /// centred on pixel `(y, 0)`, i.e. of pixel `(y + ky − k/2, −k/2)`.
+    /// Index of channel 0 of the tap `(ky, kx = 0)` of a kernel of `shape`
+    /// centred on pixel `(y, 0)`, i.e. of pixel `(y + ky − kh/2, −kw/2)`.
     #[inline]
-    fn tap_row_start(&self, y: usize, ky: usize, k: usize) -> usize {
-        let r = k / 2;
-        self.origin - r * (self.row_stride + self.channels) + (y + ky) * self.row_stride
+    fn tap_row_start(&self, y: usize, ky: usize, shape: KernelShape) -> usize {
+        self.origin - (shape.rows / 2) * self.row_stride - (shape.cols / 2) * self.channels
+            + (y + ky) * self.row_stride
     }
 
-    /// Every tap of a `k × k` kernel centred on any pixel of the grid lies
-    /// inside `data` (what makes the SIMD kernels' unchecked loads sound).
-    fn assert_taps_inside(&self, k: usize) {
-        let r = k / 2;
+    /// Every tap of a kernel of `shape` centred on any pixel of the grid
+    /// lies inside `data` (what makes the SIMD kernels' unchecked loads sound).
+    fn assert_taps_inside(&self, shape: KernelShape) {
+        let (ry, rx) = (shape.rows / 2, shape.cols / 2);
         assert!(
-            self.origin >= r * (self.row_stride + self.channels),
+            self.origin >= ry * self.row_stride + rx * self.channels,
             "kernel taps reach before the buffer"
         );
         let last = self.origin
-            + (self.height - 1 + r) * self.row_stride
-            + (self.width - 1 + r) * self.channels
+            + (self.height - 1 + ry) * self.row_stride
+            + (self.width - 1 + rx) * self.channels
             + self.channels;
         assert!(last <= self.data.len(), "kernel taps reach past the buffer");
         assert!(
@@ -90,7 +122,7 @@ impl<'a> PixelGrid<'a> {
     }
 }
 
-/// `acc[((ky·k + kx)·C + ic)·OC + oc] += Σ_{y,x} grad[y,x][oc] · input[y+ky−k/2, x+kx−k/2][ic]`
+/// `acc[((ky·kw + kx)·C + ic)·OC + oc] += Σ_{y,x} grad[y,x][oc] · input[y+ky−kh/2, x+kx−kw/2][ic]`
 /// for `OC = grad`'s channels ∈ {1, 8, 16} and `C = input`'s channels.
 ///
 /// # Panics
@@ -100,7 +132,7 @@ pub(crate) fn weight_gradient(
     kernels: &Kernels,
     grad: &PixelGrid,
     input: &PixelGrid,
-    k: usize,
+    shape: KernelShape,
     acc: &mut [f32],
 ) {
     assert_eq!(
@@ -110,30 +142,35 @@ pub(crate) fn weight_gradient(
     );
     assert_eq!(
         acc.len(),
-        k * k * input.channels * grad.channels,
+        shape.rows * shape.cols * input.channels * grad.channels,
         "weight-gradient accumulator length"
     );
-    assert!(k % 2 == 1, "odd kernels only");
-    input.assert_taps_inside(k);
-    grad.assert_taps_inside(1);
+    assert!(
+        shape.rows % 2 == 1 && shape.cols % 2 == 1,
+        "odd kernels only"
+    );
+    input.assert_taps_inside(shape);
+    grad.assert_taps_inside(KernelShape::square(1));
     match (kernels.path(), grad.channels) {
-        (KernelPath::Portable, 16) => portable::by_output_channel::<16>(grad, input, k, acc),
-        (KernelPath::Portable, 8) => portable::by_output_channel::<8>(grad, input, k, acc),
-        (KernelPath::Portable, 1) => portable::single_output(grad, input, k, acc),
+        (KernelPath::Portable, 16) => portable::by_output_channel::<16>(grad, input, shape, acc),
+        (KernelPath::Portable, 8) => portable::by_output_channel::<8>(grad, input, shape, acc),
+        (KernelPath::Portable, 1) => portable::single_output(grad, input, shape, acc),
         // SAFETY (all arms below): `Kernels` exists only for paths the CPU
         // supports (AVX-512 implies AVX2 + FMA), and the taps were checked.
         #[cfg(target_arch = "x86_64")]
-        (KernelPath::Avx512, 16) => unsafe { avx512::by_output_channel_16(grad, input, k, acc) },
-        #[cfg(target_arch = "x86_64")]
-        (KernelPath::Avx512, 1) => unsafe { avx512::single_output(grad, input, k, acc) },
-        #[cfg(target_arch = "x86_64")]
-        (KernelPath::Avx2, 16) => unsafe { avx2::by_output_channel_16(grad, input, k, acc) },
-        #[cfg(target_arch = "x86_64")]
-        (KernelPath::Avx2 | KernelPath::Avx512, 8) => unsafe {
-            avx2::by_output_channel_8(grad, input, k, acc)
+        (KernelPath::Avx512, 16) => unsafe {
+            avx512::by_output_channel_16(grad, input, shape, acc)
         },
         #[cfg(target_arch = "x86_64")]
-        (KernelPath::Avx2, 1) => unsafe { avx2::single_output(grad, input, k, acc) },
+        (KernelPath::Avx512, 1) => unsafe { avx512::single_output(grad, input, shape, acc) },
+        #[cfg(target_arch = "x86_64")]
+        (KernelPath::Avx2, 16) => unsafe { avx2::by_output_channel_16(grad, input, shape, acc) },
+        #[cfg(target_arch = "x86_64")]
+        (KernelPath::Avx2 | KernelPath::Avx512, 8) => unsafe {
+            avx2::by_output_channel_8(grad, input, shape, acc)
+        },
+        #[cfg(target_arch = "x86_64")]
+        (KernelPath::Avx2, 1) => unsafe { avx2::single_output(grad, input, shape, acc) },
         (_, oc) => panic!("weight gradients need 1, 8 or 16 output channels, got {oc}"),
     }
 }
@@ -151,8 +188,11 @@ mod tests {
     }
 
     /// The reference's weight gradient (PyTorch layout) in the packed order.
-    fn reference_packed(input: &Array3<f32>, grad: &Array3<f32>, k: usize) -> Vec<f32> {
+    /// `conv2d_same_backward` takes square kernels only, so a `kh × 1`
+    /// kernel is computed as the middle column of a `kh × kh` one.
+    fn reference_packed(input: &Array3<f32>, grad: &Array3<f32>, shape: KernelShape) -> Vec<f32> {
         let (c, oc) = (input.dim().0, grad.dim().0);
+        let k = shape.rows.max(shape.cols);
         let weight = Array4::<f32>::zeros((oc, c, k, k));
         let mut dw = Array4::<f32>::zeros((oc, c, k, k));
         let mut db = Array1::<f32>::zeros(oc);
@@ -164,9 +204,17 @@ mod tests {
             db.view_mut(),
             None,
         );
-        let mut packed = vec![0.0; k * k * c * oc];
-        for ((o, i, ky, kx), &v) in dw.indexed_iter() {
-            packed[((ky * k + kx) * c + i) * oc + o] = v;
+        let (oy, ox) = ((k - shape.rows) / 2, (k - shape.cols) / 2);
+        let mut packed = vec![0.0; shape.rows * shape.cols * c * oc];
+        for ky in 0..shape.rows {
+            for kx in 0..shape.cols {
+                for i in 0..c {
+                    for o in 0..oc {
+                        packed[((ky * shape.cols + kx) * c + i) * oc + o] =
+                            dw[[o, i, ky + oy, kx + ox]];
+                    }
+                }
+            }
         }
         packed
     }
@@ -174,21 +222,23 @@ mod tests {
     #[test]
     fn every_path_matches_the_reference_weight_gradient() {
         let mut rng = Pcg64Mcg::seed_from_u64(4);
-        // (output channels, input channels, kernel): tracker segments,
-        // encoder, decoder, and a shape the SIMD blocks do not divide.
+        // (output channels, input channels, kernel rows, columns): the
+        // tracker's Winograd products, the encoder, the decoder, and shapes
+        // the SIMD blocks do not divide (the portable fallback).
         let shapes = [
-            (16, 8, 5),
-            (16, 16, 5),
-            (8, 2, 7),
-            (1, 16, 7),
-            (16, 3, 3),
-            (1, 3, 5),
+            (16, 24, 5, 1),
+            (8, 2, 7, 7),
+            (1, 16, 7, 7),
+            (16, 3, 3, 3),
+            (8, 3, 1, 3),
+            (1, 3, 5, 5),
         ];
         for (h, w) in [(1, 1), (5, 7), (13, 29), (50, 50)] {
-            for &(oc, c, k) in &shapes {
+            for &(oc, c, kh, kw) in &shapes {
+                let shape = KernelShape { rows: kh, cols: kw };
                 let input = random((c, h, w), &mut rng);
                 let grad = random((oc, h, w), &mut rng);
-                let expected = reference_packed(&input, &grad, k);
+                let expected = reference_packed(&input, &grad, shape);
                 let (ib, gb) = (
                     PaddedHwc::from_chw(input.view()),
                     PaddedHwc::from_chw(grad.view()),
@@ -202,14 +252,17 @@ mod tests {
                         &kernels,
                         &PixelGrid::of(&gb),
                         &PixelGrid::of(&ib),
-                        k,
+                        shape,
                         &mut acc,
                     );
+                    // Sums of up to 2500 products of values in ±1, in
+                    // another order than the reference: a few ε_f32 of the
+                    // largest sum (measured ≤ 1.1e-6 of it; the bound leaves 10×).
                     for (i, (a, e)) in acc.iter().zip(&expected).enumerate() {
                         let e = e + i as f32 * 1e-3;
                         assert!(
-                            (a - e).abs() <= 1e-5 * scale * (1.0 + ((h * w) as f32).sqrt()),
-                            "{path} {h}x{w} oc {oc} c {c} k {k} index {i}: {a} vs {e}"
+                            (a - e).abs() <= 1e-5 * scale,
+                            "{path} {h}x{w} oc {oc} c {c} k {kh}x{kw} index {i}: {a} vs {e}"
                         );
                     }
                 }
