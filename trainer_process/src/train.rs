@@ -14,7 +14,7 @@ use rand_pcg::Pcg64Mcg;
 use thiserror::Error;
 
 use crate::dropout::{DropoutConfigError, DropoutMasks, DropoutSchedule};
-use crate::optim::{Optimiser, OptimiserConfig, OptimiserError};
+use crate::optim::{Optimiser, OptimiserConfig, OptimiserError, global_norm};
 
 /// One training sequence: the raw (un-dropped) observations `x_1..x_T` and,
 /// for supervised training, the ground-truth occupancy of every step.
@@ -80,6 +80,12 @@ pub enum TrainerError {
     /// A batch without sequences.
     #[error("Unable to train on an empty batch")]
     EmptyBatch,
+    /// The batch's loss or gradient is NaN or infinite (e.g. a corrupt
+    /// observation); the parameters were left unchanged.
+    #[error(
+        "Unable to update the parameters since the loss ({loss}) or the gradient norm ({grad_norm}) is not finite"
+    )]
+    NonFinite { loss: f32, grad_norm: f64 },
     /// Supervised training on a sequence without (enough) ground truth.
     #[error(
         "Unable to train supervised on sequence {index} since it has {found} truth grids for {steps} steps"
@@ -249,10 +255,19 @@ impl Trainer {
         Ok(loss)
     }
 
-    /// One iteration: [`Trainer::batch_gradient`], then one optimiser step.
-    /// Allocation-free after the first call.
+    /// One iteration: [`Trainer::batch_gradient`], then one optimiser step
+    /// — unless the loss or gradient is not finite, in which case the
+    /// parameters and the optimiser state stay as they were. Allocation-free
+    /// after the first call.
     pub fn train_iteration(&mut self, batch: &[Sequence]) -> Result<IterationStats, TrainerError> {
         let loss = self.batch_gradient(batch)?;
+        let norm = global_norm(&self.gradient);
+        if !loss.is_finite() || !norm.is_finite() {
+            return Err(TrainerError::NonFinite {
+                loss,
+                grad_norm: norm,
+            });
+        }
         let grad_norm = self.optimiser.step(&mut self.params, &mut self.gradient);
         self.workspace.set_params(&self.params)?;
         self.iterations += 1;

@@ -203,6 +203,17 @@ fn same_seed_same_training_and_bad_batches_are_refused() {
         t.train_iteration(&[long]),
         Err(TrainerError::Sequence(_))
     ));
+    // A corrupt observation: the iteration is refused, nothing changes.
+    let mut t = Trainer::new(Params::init(&g, 1), config).unwrap();
+    let mut corrupt = batch.clone();
+    corrupt[1].observations[2].as_slice_mut()[5] = f32::NAN;
+    let before = t.params().clone();
+    assert!(matches!(
+        t.train_iteration(&corrupt),
+        Err(TrainerError::NonFinite { .. })
+    ));
+    assert_eq!(t.params(), &before);
+    assert_eq!((t.iterations(), t.optimiser().steps()), (0, 0));
     let supervised = TrainerConfig {
         supervision: Supervision::Supervised,
         ..config
