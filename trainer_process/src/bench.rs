@@ -31,6 +31,9 @@ pub struct BenchResult {
     /// iteration costs when the core is not shared (wall time on this
     /// 2-core machine also counts other processes' time slices).
     pub iteration_cpu_ms_median: f64,
+    /// Bytes of activations the backward pass stores for one sequence
+    /// (`seq_len` steps; the workspace is reused across the batch).
+    pub activation_bytes_per_sequence: usize,
     /// The kernel path that ran (`portable`, `avx2`, `avx512`).
     pub simd: &'static str,
 }
@@ -105,6 +108,7 @@ pub fn bench_iterations_on(
         seq_len,
         per_sequence_ms: median / batch as f64,
         iteration_cpu_ms_median: self::median(&mut cpu),
+        activation_bytes_per_sequence: trainer.stored_bytes_per_step() * seq_len,
         simd: trainer.path().name(),
     })
 }
