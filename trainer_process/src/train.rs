@@ -122,10 +122,33 @@ pub struct Trainer {
 }
 
 impl Trainer {
-    /// A trainer starting from `params` (their grid is the training grid).
+    /// A trainer starting from `params` (their grid is the training grid)
+    /// with a fresh optimiser.
     pub fn new(params: Params, config: TrainerConfig) -> Result<Self, TrainerError> {
-        config.dropout.validate()?;
         let optimiser = Optimiser::new(config.optimiser, config.clip_norm, &params)?;
+        Self::resume(params, optimiser, 0, config)
+    }
+
+    /// A trainer continuing from a checkpoint: `params`, the optimiser with
+    /// its state (see [`Optimiser::restore`]) and the iterations done. The
+    /// optimiser's own hyperparameters and clipping bound are used, not
+    /// `config.optimiser`/`config.clip_norm`. Dropout is drawn from a fresh
+    /// RNG seeded with `config.seed`: resume with another seed to avoid
+    /// replaying the masks of the first run.
+    pub fn resume(
+        params: Params,
+        optimiser: Optimiser,
+        iterations: u64,
+        config: TrainerConfig,
+    ) -> Result<Self, TrainerError> {
+        config.dropout.validate()?;
+        let optimiser = Optimiser::restore(
+            *optimiser.config(),
+            optimiser.clip_norm(),
+            optimiser.steps(),
+            optimiser.slots().to_vec(),
+            &params,
+        )?;
         let workspace = SequenceWorkspace::new(
             &params,
             config.path,
@@ -153,7 +176,7 @@ impl Trainer {
             rng: Pcg64Mcg::seed_from_u64(config.seed),
             params,
             config,
-            iterations: 0,
+            iterations,
         })
     }
 

@@ -179,6 +179,36 @@ fn a_short_run_on_a_moving_blob_lowers_the_loss_clearly() {
 }
 
 #[test]
+fn a_resumed_trainer_continues_exactly() {
+    let g = grid(6, 9);
+    let mut rng = Pcg64Mcg::seed_from_u64(8);
+    let batch = vec![random_sequence(&g, 5, &mut rng)];
+    let config = TrainerConfig {
+        optimiser: OptimiserConfig::adam(1e-2),
+        max_sequence_len: 5,
+        ..TrainerConfig::official(1)
+    };
+    let mut straight = Trainer::new(Params::init(&g, 4), config).unwrap();
+    let mut first = straight.clone();
+    for _ in 0..2 {
+        straight.train_iteration(&batch).unwrap();
+    }
+    first.train_iteration(&batch).unwrap();
+    // What a checkpoint holds: parameters, optimiser state, iteration count.
+    let mut resumed = Trainer::resume(
+        first.params().clone(),
+        first.optimiser().clone(),
+        first.iterations(),
+        config,
+    )
+    .unwrap();
+    resumed.train_iteration(&batch).unwrap();
+    assert_eq!(resumed.params(), straight.params());
+    assert_eq!(resumed.iterations(), 2);
+    assert_eq!(resumed.optimiser().steps(), 2);
+}
+
+#[test]
 fn same_seed_same_training_and_bad_batches_are_refused() {
     let g = grid(7, 8);
     let mut rng = Pcg64Mcg::seed_from_u64(5);
