@@ -436,14 +436,14 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
         loss.update(stats.loss);
         state.running_loss = loss.value;
         if let Some(p) = &mut publisher {
-            if state.iteration % plan.publish_every == 0 {
+            if state.iteration.is_multiple_of(plan.publish_every) {
                 state.snapshot_version =
                     p.publish(trainer.params(), state.iteration, loss.value)?;
             } else {
                 p.update_connections()?;
             }
         }
-        if plan.checkpoint_every != 0 && state.iteration % plan.checkpoint_every == 0 {
+        if plan.checkpoint_every != 0 && state.iteration.is_multiple_of(plan.checkpoint_every) {
             outputs.checkpoint(&trainer, state)?;
         }
         progress.iteration(&Status {

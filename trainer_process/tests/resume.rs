@@ -142,7 +142,7 @@ fn a_killed_run_resumes_from_its_last_checkpoint_exactly() {
     let (status, _) = trainer.finish();
     assert!(!status.success(), "killed, not finished: {status}");
     let k = latest_checkpoint(&scratch.join("killed")).state.iteration;
-    assert!(k >= 6 && k % 3 == 0, "{k}");
+    assert!(k >= 6 && k.is_multiple_of(3), "{k}");
     let n = k + 4;
     let mut resume = tiny_with(&recipe);
     resume.extend(

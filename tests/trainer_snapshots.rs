@@ -1,0 +1,312 @@
+//! trainer_process and weight-snapshot subscribers in two processes:
+//! snapshots arrive with increasing versions and valid checksums, a
+//! subscriber that connects late still gets the latest one (the topic's
+//! history), and the trainer learns from a live scan stream — published by
+//! the test itself or by the real sim_process.
+//!
+//! Needs `cargo build --release -p trainer_process -p sim_process` first.
+
+mod support;
+
+use std::time::{Duration, Instant};
+
+use common::geometry::GridSpec;
+use common::ipc::{IpcConfig, Topic};
+use common::msg::{SCAN_FLAG_RESET, ScanMsg, WeightsMsg};
+use common::net::model::Params;
+use common::sim::{SimConfig, Simulator};
+use common::weights::{SnapshotInfo, read_snapshot};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use support::{Child, Pipeline};
+
+/// Bound on every wait (against hangs, not a synchronisation delay).
+const TIMEOUT: Duration = Duration::from_secs(60);
+/// Steps per training sequence in these tests.
+const SEQ_LEN: usize = 10;
+
+fn grid() -> GridSpec {
+    GridSpec {
+        width: 16,
+        height: 16,
+        resolution: 1.0,
+        robot_row: 13,
+        robot_col: 8,
+    }
+}
+
+/// The trainer's flags for a tiny, fast, endless run publishing every
+/// `publish_every` iterations.
+fn trainer_args(pipeline: &Pipeline, publish_every: u64, extra: &[&str]) -> Vec<String> {
+    let mut args = pipeline.args();
+    let seq_len = SEQ_LEN.to_string();
+    let publish_every = publish_every.to_string();
+    args.extend(
+        [
+            "--grid-width",
+            "16",
+            "--grid-height",
+            "16",
+            "--robot-row",
+            "13",
+            "--robot-col",
+            "8",
+            "--seq-len",
+            &seq_len,
+            "--publish-every",
+            &publish_every,
+            "--iterations",
+            "0",
+            "--status-interval",
+            "0.05",
+        ]
+        .map(String::from),
+    );
+    args.extend(extra.iter().map(|s| s.to_string()));
+    args
+}
+
+/// A `weights` subscriber of the test, with its wake-up listener.
+struct Snapshots {
+    subscriber: Subscriber<ipc::Service, WeightsMsg, ()>,
+    listener: Listener<ipc::Service>,
+    params: Params,
+}
+
+impl Snapshots {
+    fn new(ipc: &IpcConfig, node: &Node<ipc::Service>) -> Self {
+        Self {
+            subscriber: ipc
+                .open::<WeightsMsg>(node)
+                .unwrap()
+                .subscriber_builder()
+                .create()
+                .unwrap(),
+            listener: ipc
+                .open_event(node, Topic::Weights)
+                .unwrap()
+                .listener_builder()
+                .create()
+                .unwrap(),
+            params: Params::zeros(&grid()),
+        }
+    }
+
+    /// The next snapshot, validated (size, grid, checksum, values).
+    fn next(&mut self) -> SnapshotInfo {
+        let deadline = Instant::now() + TIMEOUT;
+        loop {
+            if let Some(sample) = self.subscriber.receive().unwrap() {
+                return read_snapshot(&sample, &grid(), &mut self.params)
+                    .unwrap_or_else(|e| panic!("invalid snapshot: {e}"));
+            }
+            assert!(Instant::now() < deadline, "no snapshot within {TIMEOUT:?}");
+            // Wakes on the trainer's notification; the timeout covers
+            // history, which arrives without one.
+            self.listener
+                .timed_wait(|_| {}, Duration::from_millis(10))
+                .unwrap();
+        }
+    }
+
+    /// Everything received so far, without waiting.
+    fn drain(&mut self) -> Vec<SnapshotInfo> {
+        let mut got = Vec::new();
+        while let Some(sample) = self.subscriber.receive().unwrap() {
+            got.push(read_snapshot(&sample, &grid(), &mut self.params).unwrap());
+        }
+        got
+    }
+}
+
+#[test]
+fn snapshots_increase_validate_and_reach_late_subscribers() {
+    let pipeline = Pipeline::new("trainer_snap");
+    {
+        let node = pipeline.ipc.node("trainer_snap_test").unwrap();
+        let mut early = Snapshots::new(&pipeline.ipc, &node);
+        let mut trainer = Child::spawn("trainer_process", &trainer_args(&pipeline, 1, &[]));
+
+        let mut last = 0;
+        for _ in 0..5 {
+            let s = early.next();
+            assert!(
+                s.version > last,
+                "versions increase: {} after {last}",
+                s.version
+            );
+            // A fresh run publishing every iteration: version = iteration.
+            assert_eq!(s.iteration, s.version);
+            assert!(s.loss.is_finite() && s.loss > 0.0, "{s:?}");
+            last = s.version;
+        }
+        last = early.drain().last().map_or(last, |s| s.version);
+
+        // A subscriber that connects now still gets the latest snapshot at
+        // once (history), then follows the stream.
+        let mut late = Snapshots::new(&pipeline.ipc, &node);
+        let first = late.next();
+        assert!(first.version >= last, "{} < {last}", first.version);
+        let second = late.next();
+        assert!(second.version > first.version);
+        assert!(
+            !late.params.initial_belief.iter().all(|&v| v == 0.0),
+            "the learned initial belief travels with the snapshot"
+        );
+
+        // SIGTERM: the trainer finishes its iteration and exits cleanly.
+        let status = trainer.process.stop(TIMEOUT).unwrap();
+        assert!(status.success(), "{status:?}");
+        let summary = trainer.process.last_line();
+        assert!(summary.contains("reason=signal"), "{summary}");
+    }
+    assert_eq!(
+        pipeline.leftover_shm(),
+        Vec::<String>::new(),
+        "shared memory left behind"
+    );
+}
+
+/// Publishes scans of a simulated world on the `scan` topic, like a scanner.
+struct ScanSource {
+    publisher: iceoryx2::port::publisher::Publisher<ipc::Service, ScanMsg, ()>,
+    notifier: iceoryx2::port::notifier::Notifier<ipc::Service>,
+    sim: Simulator,
+    seq: u64,
+}
+
+impl ScanSource {
+    fn new(ipc: &IpcConfig, node: &Node<ipc::Service>) -> Self {
+        Self {
+            publisher: ipc
+                .open::<ScanMsg>(node)
+                .unwrap()
+                .publisher_builder()
+                .create()
+                .unwrap(),
+            notifier: ipc
+                .open_event(node, Topic::Scan)
+                .unwrap()
+                .notifier_builder()
+                .create()
+                .unwrap(),
+            sim: Simulator::new(
+                SimConfig {
+                    grid: grid(),
+                    ..SimConfig::default()
+                },
+                5,
+            )
+            .unwrap(),
+            seq: 0,
+        }
+    }
+
+    fn publish(&mut self, steps: usize) {
+        for _ in 0..steps {
+            let mut sample = self.publisher.loan_uninit().unwrap();
+            // SAFETY: all-zero bytes are a valid ScanMsg (integers and
+            // floats only); every field read is written below.
+            let msg = unsafe {
+                sample.payload_mut().as_mut_ptr().write_bytes(0, 1);
+                sample.payload_mut().assume_init_mut()
+            };
+            let g = *self.sim.scan_geometry();
+            msg.seq = self.seq;
+            msg.flags = if self.seq == 0 { SCAN_FLAG_RESET } else { 0 };
+            msg.beam_count = g.beam_count as u32;
+            msg.angle_min = g.angle_min;
+            msg.angle_increment = g.angle_increment;
+            msg.range_min = g.range_min;
+            msg.range_max = g.range_max;
+            msg.stamp_ns = common::clock::now_ns();
+            self.sim.scan_into(&mut msg.ranges).unwrap();
+            // SAFETY: initialised above.
+            unsafe { sample.assume_init() }.send().unwrap();
+            self.notifier.notify().unwrap();
+            self.sim.step();
+            self.seq += 1;
+        }
+    }
+}
+
+#[test]
+fn live_training_follows_the_stream_and_history_reaches_a_late_filter() {
+    let pipeline = Pipeline::new("trainer_live");
+    {
+        let node = pipeline.ipc.node("trainer_live_test").unwrap();
+        let mut early = Snapshots::new(&pipeline.ipc, &node);
+        let trainer = Child::spawn(
+            "trainer_process",
+            &trainer_args(&pipeline, 1, &["--source", "live", "--live-capacity", "64"]),
+        );
+        // Subscribed to scan once the run has started.
+        trainer.wait_for_line("training from iteration 0", TIMEOUT);
+        let mut scans = ScanSource::new(&pipeline.ipc, &node);
+
+        // Exactly one window of data: exactly one iteration, then the
+        // trainer waits for the stream (it trains only on fresh data).
+        scans.publish(SEQ_LEN);
+        let s = early.next();
+        assert_eq!((s.version, s.iteration), (1, 1));
+        trainer.wait_for_line("waiting: live data: scans 10", TIMEOUT);
+        assert!(early.drain().is_empty(), "no training without new data");
+
+        // A filter that starts now gets v1 from the topic's history, while
+        // the trainer is idle (nothing new is published meanwhile).
+        let mut late = Snapshots::new(&pipeline.ipc, &node);
+        let first = late.next();
+        assert_eq!(first.version, 1);
+        assert_eq!(late.params, early.params, "history is the same snapshot");
+
+        // New scans: training resumes and both subscribers follow.
+        scans.publish(5);
+        let a = early.next();
+        let b = late.next();
+        assert!(a.version >= 2 && b.version == a.version, "{a:?} {b:?}");
+        assert!(a.iteration >= 2);
+    }
+}
+
+#[test]
+fn supervised_training_on_the_live_stream_of_sim_process() {
+    let pipeline = Pipeline::new("trainer_sim");
+    {
+        let node = pipeline.ipc.node("trainer_sim_test").unwrap();
+        let mut snapshots = Snapshots::new(&pipeline.ipc, &node);
+        let trainer = Child::spawn(
+            "trainer_process",
+            &trainer_args(&pipeline, 2, &["--source", "live", "--mode", "supervised"]),
+        );
+        trainer.wait_for_line("training from iteration 0", TIMEOUT);
+        let mut sim_args = pipeline.args();
+        sim_args.extend(
+            [
+                "--grid-width",
+                "16",
+                "--grid-height",
+                "16",
+                "--robot-row",
+                "13",
+                "--robot-col",
+                "8",
+                "--rate-hz",
+                "200",
+                "--episode-steps",
+                "50",
+            ]
+            .map(String::from),
+        );
+        let _sim = Child::spawn("sim_process", &sim_args);
+        // Three snapshots: six iterations on windows of scans paired with their truth.
+        let mut last = 0;
+        for _ in 0..3 {
+            let s = snapshots.next();
+            assert!(s.version > last && s.iteration == 2 * s.version, "{s:?}");
+            last = s.version;
+        }
+        let line = trainer.wait_for_line(" loss ", TIMEOUT);
+        assert!(line.contains("iteration "), "{line}");
+    }
+}
