@@ -237,7 +237,7 @@ fn live_training_follows_the_stream_and_history_reaches_a_late_filter() {
     {
         let node = pipeline.ipc.node("trainer_live_test").unwrap();
         let mut early = Snapshots::new(&pipeline.ipc, &node);
-        let trainer = Child::spawn(
+        let mut trainer = Child::spawn(
             "trainer_process",
             &trainer_args(&pipeline, 1, &["--source", "live", "--live-capacity", "64"]),
         );
@@ -266,7 +266,73 @@ fn live_training_follows_the_stream_and_history_reaches_a_late_filter() {
         let b = late.next();
         assert!(a.version >= 2 && b.version == a.version, "{a:?} {b:?}");
         assert!(a.iteration >= 2);
+
+        // SIGTERM while it waits for data: a clean exit.
+        let status = trainer.process.stop(TIMEOUT).unwrap();
+        assert!(status.success(), "{status:?}");
+        let summary = trainer.process.last_line();
+        assert!(summary.contains("reason=signal"), "{summary}");
     }
+}
+
+#[test]
+fn versions_keep_increasing_across_a_resume() {
+    let pipeline = Pipeline::new("trainer_resume");
+    let dir = std::env::temp_dir().join(format!("dt-trainer-resume-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    {
+        let node = pipeline.ipc.node("trainer_resume_test").unwrap();
+        let mut snapshots = Snapshots::new(&pipeline.ipc, &node);
+        let dir_arg = dir.to_string_lossy().into_owned();
+        // Runs the trainer to `iterations`, collecting snapshots while it
+        // runs (samples still queued when a publisher exits go with it).
+        let mut run = |iterations: &str, resume: bool| {
+            let mut args = trainer_args(&pipeline, 1, &[]);
+            let at = args.iter().position(|a| a == "--iterations").unwrap();
+            args[at + 1] = iterations.to_string();
+            args.extend(["--checkpoint-dir".to_string(), dir_arg.clone()]);
+            if resume {
+                args.push("--resume".into());
+            }
+            let mut trainer = Child::spawn("trainer_process", &args);
+            let deadline = Instant::now() + TIMEOUT;
+            let mut seen = Vec::new();
+            let status = loop {
+                seen.extend(snapshots.drain());
+                if let Some(status) = trainer.process.try_exit().unwrap() {
+                    break status;
+                }
+                assert!(Instant::now() < deadline, "the trainer did not finish");
+                snapshots
+                    .listener
+                    .timed_wait(|_| {}, Duration::from_millis(10))
+                    .unwrap();
+            };
+            assert!(status.success(), "{status:?}");
+            (trainer.process.last_line(), seen)
+        };
+        let (first, first_seen) = run("20", false);
+        assert!(first.contains("snapshot_version=20"), "{first}");
+        let (second, second_seen) = run("40", true);
+        assert!(second.contains("snapshot_version=40"), "{second}");
+        let versions: Vec<u64> = first_seen
+            .iter()
+            .chain(&second_seen)
+            .map(|s| s.version)
+            .collect();
+        assert!(versions.windows(2).all(|w| w[1] > w[0]), "{versions:?}");
+        assert!(
+            !second_seen.is_empty(),
+            "the resumed run's snapshots arrive"
+        );
+        assert!(
+            second_seen
+                .iter()
+                .all(|s| s.version > 20 && s.iteration == s.version),
+            "{second_seen:?}"
+        );
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
