@@ -277,9 +277,16 @@ fn live_training_follows_the_stream_and_history_reaches_a_late_filter() {
 
 #[test]
 fn versions_keep_increasing_across_a_resume() {
+    /// The checkpoint directory, removed even if the test fails.
+    struct Dir(std::path::PathBuf);
+    impl Drop for Dir {
+        fn drop(&mut self) {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
     let pipeline = Pipeline::new("trainer_resume");
-    let dir = std::env::temp_dir().join(format!("dt-trainer-resume-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
+    let dir = Dir(std::env::temp_dir().join(format!("dt-trainer-resume-{}", std::process::id())));
+    let dir = &dir.0;
     {
         let node = pipeline.ipc.node("trainer_resume_test").unwrap();
         let mut snapshots = Snapshots::new(&pipeline.ipc, &node);
@@ -332,7 +339,6 @@ fn versions_keep_increasing_across_a_resume() {
             "{second_seen:?}"
         );
     }
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
