@@ -110,7 +110,12 @@ impl Progress {
     pub fn iteration(&mut self, s: &Status) {
         self.last_wait_report = None;
         let elapsed = self.since.elapsed();
-        if elapsed >= self.interval {
+        // The bar refreshes its rate every second, log lines per interval.
+        let rate_window = match self.bar {
+            Some(_) => self.interval.min(Duration::from_secs(1)),
+            None => self.interval,
+        };
+        if elapsed >= rate_window {
             self.rate =
                 Some((s.iteration - self.since_iteration) as f64 / elapsed.as_secs_f64().max(1e-9));
             self.since = Instant::now();
