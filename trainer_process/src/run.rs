@@ -31,7 +31,8 @@ use crate::progress::{Log, Progress, Status};
 use crate::publish::SnapshotPublisher;
 use crate::source::live::{Filled, LiveConfig, LiveSource};
 use crate::source::sim::SimSource;
-use crate::train::{Sequence, Trainer};
+use crate::optim::Optimiser;
+use crate::train::{Sequence, Trainer, TrainerError};
 
 /// SplitMix64's finaliser: a bijective mix of all 64 bits.
 fn mix(mut z: u64) -> u64 {
@@ -198,14 +199,19 @@ fn start(plan: &Plan, log: &Log) -> Result<(Trainer, RunState)> {
                     );
                 }
                 let slots = c.slots.into_iter().map(|(_, s)| s).collect();
-                let trainer = Trainer::resume(
-                    c.params,
-                    plan.trainer,
+                let trainer = Optimiser::restore(
+                    plan.trainer.optimiser,
+                    plan.trainer.clip_norm,
                     c.optimiser_steps,
                     slots,
-                    c.state.iteration,
+                    &c.params,
                 )
+                .map_err(TrainerError::from)
+                .and_then(|optimiser| {
+                    Trainer::resume(c.params, optimiser, c.state.iteration, plan.trainer)
+                })
                 .with_context(|| format!("Unable to resume from {}", path.display()))?;
+
                 log.line(format_args!(
                     "resuming from {} at iteration {}",
                     path.display(),

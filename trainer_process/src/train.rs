@@ -180,30 +180,6 @@ impl Trainer {
         })
     }
 
-    /// A trainer continuing a saved run: `params` and the optimiser state
-    /// (`optimiser_steps` updates done, `slots` in
-    /// [`OptimiserConfig::slot_names`] order) as saved after `iterations`
-    /// iterations.
-    pub fn resume(
-        params: Params,
-        config: TrainerConfig,
-        optimiser_steps: u64,
-        slots: Vec<Params>,
-        iterations: u64,
-    ) -> Result<Self, TrainerError> {
-        let optimiser = Optimiser::restore(
-            config.optimiser,
-            config.clip_norm,
-            optimiser_steps,
-            slots,
-            &params,
-        )?;
-        let mut trainer = Self::new(params, config)?;
-        trainer.optimiser = optimiser;
-        trainer.iterations = iterations;
-        Ok(trainer)
-    }
-
     /// Restarts the dropout RNG from `seed`. Reseeding before every
     /// iteration from (run seed, iteration) makes each iteration's draws
     /// independent of the ones before, so a resumed run continues exactly.
