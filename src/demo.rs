@@ -116,9 +116,14 @@ pub fn run(args: DemoArgs) -> Result<()> {
             .to_vec(),
         ]
         .concat();
-        if let Some(w) = &args.weights {
-            trainer.extend(["--init-weights".into(), w.display().to_string()]);
-        }
+        // The live trainer fine-tunes the filter's own weights, so its
+        // snapshots improve on what the filter runs rather than replace it
+        // with an untrained network.
+        let init = args
+            .weights
+            .as_ref()
+            .map_or("default".to_string(), |w| w.display().to_string());
+        trainer.extend(["--init-weights".into(), init]);
         if multi_core {
             trainer.extend(["--core".into(), "1".into()]);
         }

@@ -643,3 +643,17 @@ pub fn read_snapshot(
         loss: msg.loss,
     })
 }
+
+/// The shipped default weights (`weights/default.safetensors` at the
+/// repository root), compiled into every binary so that a deployed filter
+/// needs no file beside it. They are trained unsupervised; how, and with
+/// which command, is in their `note` metadata and in the README.
+pub const DEFAULT_WEIGHTS: &[u8] = include_bytes!(concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../weights/default.safetensors"
+));
+
+/// Loads [`DEFAULT_WEIGHTS`].
+pub fn load_default() -> Result<(Params, WeightFileMeta), WeightFileError> {
+    load_bytes(DEFAULT_WEIGHTS)
+}

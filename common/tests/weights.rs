@@ -770,3 +770,11 @@ fn snapshots_of_unusable_weights_are_not_written() {
         Err(ParamsError::BadGrid(_))
     ));
 }
+
+#[test]
+fn the_shipped_default_weights_load_and_fit_the_default_grid() {
+    let (params, meta) = common::weights::load_default().expect("the shipped weights are valid");
+    assert_eq!(meta.grid, common::geometry::GridSpec::default());
+    assert!(meta.iteration > 0, "the shipped weights are trained");
+    assert!(params.all_finite());
+}

@@ -98,11 +98,16 @@ pub fn load_params(
     if untrained {
         return Ok(untrained_params());
     }
-    let Some(path) = weights else {
-        return Ok(untrained_params());
+    let (params, meta, from) = match weights {
+        Some(path) => {
+            let (p, m) = weights::load(path)?;
+            (p, m, path.display().to_string())
+        }
+        None => {
+            let (p, m) = weights::load_default()?;
+            (p, m, "the shipped default weights".to_string())
+        }
     };
-    let (params, meta) = weights::load(path)?;
-    let from = path.display().to_string();
     anyhow::ensure!(
         meta.grid == *grid,
         "Unable to run the weights from {from} since they were trained for {:?} and the filter runs {:?}",

@@ -200,7 +200,8 @@ pub struct TrainArgs {
     #[arg(long, requires = "checkpoint_dir", conflicts_with = "init_weights")]
     pub resume: bool,
 
-    /// Start from these weights (a weight file of the same grid) instead of a random initialisation.
+    /// Start from these weights (a weight file of the same grid) instead of a
+    /// random initialisation; `default` = the shipped default weights.
     #[arg(long)]
     pub init_weights: Option<PathBuf>,
 

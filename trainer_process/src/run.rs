@@ -27,11 +27,11 @@ use rand_pcg::Pcg64Mcg;
 
 use crate::checkpoint::{self, Checkpoint, CheckpointRef, RunState};
 use crate::cli::{Plan, SourcePlan};
+use crate::optim::Optimiser;
 use crate::progress::{Log, Progress, Status};
 use crate::publish::SnapshotPublisher;
 use crate::source::live::{Filled, LiveConfig, LiveSource};
 use crate::source::sim::SimSource;
-use crate::optim::Optimiser;
 use crate::train::{Sequence, Trainer, TrainerError};
 
 /// SplitMix64's finaliser: a bijective mix of all 64 bits.
@@ -227,7 +227,12 @@ fn start(plan: &Plan, log: &Log) -> Result<(Trainer, RunState)> {
     }
     let params = match &plan.init_weights {
         Some(path) => {
-            let (params, meta) = weights::load(path).with_context(|| {
+            let loaded = if path.as_os_str() == "default" {
+                weights::load_default()
+            } else {
+                weights::load(path)
+            };
+            let (params, meta) = loaded.with_context(|| {
                 format!("Unable to start from --init-weights {}", path.display())
             })?;
             check_grid(
