@@ -1,0 +1,317 @@
+//! The live source against real iceoryx2 topics, in one process: the test
+//! publishes simulated scans (and truths) and checks that every training
+//! window is a run of consecutive decoded scans of one segment, that
+//! supervised windows carry each scan's own truth, that training waits for
+//! fresh data, and that a stop request ends the wait.
+
+use std::time::{Duration, Instant};
+
+use common::geometry::GridSpec;
+use common::grid::{Observation, Occupancy};
+use common::ipc::{IpcConfig, Topic, remove_shm_files};
+use common::msg::{GridGeometry, ScanMsg, TruthMsg};
+use common::scan::ScanDecoder;
+use common::shutdown::Shutdown;
+use common::sim::{SimConfig, Simulator};
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::prelude::*;
+use rand::SeedableRng;
+use rand_pcg::Pcg64Mcg;
+use trainer_process::progress::Log;
+use trainer_process::source::live::{Filled, LiveConfig, LiveSource, LiveStats};
+use trainer_process::train::Sequence;
+
+const STEPS: usize = 5;
+
+fn grid() -> GridSpec {
+    GridSpec {
+        width: 12,
+        height: 12,
+        resolution: 1.0,
+        robot_row: 9,
+        robot_col: 6,
+    }
+}
+
+/// A pipeline of its own; its shared memory is removed on drop.
+struct Isolated(IpcConfig);
+
+impl Isolated {
+    fn new(tag: &str) -> Self {
+        let unique = format!("{tag}_{}", std::process::id());
+        Self(IpcConfig {
+            instance: unique.clone(),
+            prefix: Some(format!("dtl_{unique}_")),
+        })
+    }
+}
+
+impl Drop for Isolated {
+    fn drop(&mut self) {
+        if let Some(p) = &self.0.prefix {
+            let _ = remove_shm_files(p);
+        }
+    }
+}
+
+/// Publishes a simulated world's scans and truths, and remembers what the
+/// trainer should make of them.
+struct Stream {
+    scans: Publisher<ipc::Service, ScanMsg, ()>,
+    truths: Publisher<ipc::Service, TruthMsg, ()>,
+    notifier: Notifier<ipc::Service>,
+    sim: Simulator,
+    decoder: ScanDecoder,
+    /// (seq, decoded observation, truth) of every step published.
+    sent: Vec<(u64, Observation, Occupancy)>,
+}
+
+impl Stream {
+    fn new(ipc: &IpcConfig, node: &Node<ipc::Service>) -> Self {
+        let sim = Simulator::new(
+            SimConfig {
+                grid: grid(),
+                ..SimConfig::default()
+            },
+            11,
+        )
+        .unwrap();
+        Self {
+            scans: ipc
+                .open::<ScanMsg>(node)
+                .unwrap()
+                .publisher_builder()
+                .create()
+                .unwrap(),
+            truths: ipc
+                .open::<TruthMsg>(node)
+                .unwrap()
+                .publisher_builder()
+                .create()
+                .unwrap(),
+            notifier: ipc
+                .open_event(node, Topic::Scan)
+                .unwrap()
+                .notifier_builder()
+                .create()
+                .unwrap(),
+            decoder: ScanDecoder::new(&grid(), sim.scan_geometry()).unwrap(),
+            sim,
+            sent: Vec::new(),
+        }
+    }
+
+    /// Publishes the steps `seqs` (one world step each); truths first when
+    /// `truth_first`, so both arrival orders are exercised.
+    fn publish(&mut self, seqs: std::ops::Range<u64>, with_truth: bool, truth_first: bool) {
+        for seq in seqs {
+            let mut scan = self.scans.loan_uninit().unwrap();
+            // SAFETY: all-zero bytes are a valid ScanMsg; the fields read are written below.
+            let msg = unsafe {
+                scan.payload_mut().as_mut_ptr().write_bytes(0, 1);
+                scan.payload_mut().assume_init_mut()
+            };
+            let g = *self.sim.scan_geometry();
+            msg.seq = seq;
+            msg.beam_count = g.beam_count as u32;
+            msg.angle_min = g.angle_min;
+            msg.angle_increment = g.angle_increment;
+            msg.range_min = g.range_min;
+            msg.range_max = g.range_max;
+            self.sim.scan_into(&mut msg.ranges).unwrap();
+            let mut observation = Observation::empty(&grid());
+            self.decoder.decode(msg.ranges(), &mut observation).unwrap();
+            // SAFETY: initialised above.
+            let scan = unsafe { scan.assume_init() };
+
+            let mut truth = self.truths.loan_uninit().unwrap();
+            // SAFETY: as above, for TruthMsg.
+            let t = unsafe {
+                truth.payload_mut().as_mut_ptr().write_bytes(0, 1);
+                truth.payload_mut().assume_init_mut()
+            };
+            t.seq = seq;
+            t.geometry = GridGeometry::from(&grid());
+            self.sim.truth_into(&mut t.cells).unwrap();
+            let mut occupancy = Occupancy::zeros(&grid());
+            for (p, &c) in occupancy.as_slice_mut().iter_mut().zip(&t.cells) {
+                *p = f32::from(c);
+            }
+            // SAFETY: initialised above.
+            let truth = unsafe { truth.assume_init() };
+
+            if with_truth && truth_first {
+                truth.send().unwrap();
+                scan.send().unwrap();
+            } else {
+                scan.send().unwrap();
+                if with_truth {
+                    truth.send().unwrap();
+                }
+            }
+            self.notifier.notify().unwrap();
+            self.sent.push((seq, observation, occupancy));
+            self.sim.step();
+        }
+    }
+
+    /// The seqs of the published steps a window matches, in order.
+    fn locate(&self, sequence: &Sequence) -> Vec<u64> {
+        sequence
+            .observations
+            .iter()
+            .enumerate()
+            .map(|(t, o)| {
+                let (seq, _, truth) = self
+                    .sent
+                    .iter()
+                    .find(|(_, sent, _)| sent == o)
+                    .expect("every window step is a published scan");
+                if let Some(truths) = &sequence.truth {
+                    assert_eq!(&truths[t], truth, "step {t} carries its own truth");
+                }
+                *seq
+            })
+            .collect()
+    }
+}
+
+fn batch(n: usize, supervised: bool) -> Vec<Sequence> {
+    (0..n)
+        .map(|_| Sequence {
+            observations: vec![Observation::empty(&grid()); STEPS],
+            truth: supervised.then(|| vec![Occupancy::zeros(&grid()); STEPS]),
+        })
+        .collect()
+}
+
+/// Waits until the receiver's counters satisfy `done` (a bounded poll:
+/// the counters have no notification of their own).
+fn wait_stats(live: &LiveSource, done: impl Fn(&LiveStats) -> bool) -> LiveStats {
+    let deadline = Instant::now() + Duration::from_secs(30);
+    loop {
+        let stats = live.stats();
+        if done(&stats) {
+            return stats;
+        }
+        assert!(Instant::now() < deadline, "receiver stuck at {stats}");
+        std::thread::sleep(Duration::from_millis(2));
+    }
+}
+
+fn start(ipc: &IpcConfig, supervised: bool) -> LiveSource {
+    LiveSource::start(
+        LiveConfig {
+            ipc: ipc.clone(),
+            grid: grid(),
+            capacity: 64,
+            supervised,
+        },
+        STEPS,
+        Log::plain(),
+    )
+    .unwrap()
+}
+
+#[test]
+fn windows_are_consecutive_decoded_scans_of_one_segment() {
+    let iso = Isolated::new("live_windows");
+    let node = iso.0.node("live_windows_test").unwrap();
+    let live = start(&iso.0, false);
+    let mut stream = Stream::new(&iso.0, &node);
+    let shutdown = Shutdown::default();
+    let mut rng = Pcg64Mcg::seed_from_u64(1);
+    // Two segments: seq 0..8, then a gap, then 20..26.
+    stream.publish(0..8, false, false);
+    stream.publish(20..26, false, false);
+    let mut b = batch(4, false);
+    let mut starts = Vec::new();
+    // Each batch needs fresh data: publish one more step of the second segment each time.
+    for (round, next) in (26..40).enumerate() {
+        assert_eq!(
+            live.fill_batch(&mut rng, &mut b, &shutdown, |_| {})
+                .unwrap(),
+            Filled::Batch
+        );
+        for sequence in &b {
+            let seqs = stream.locate(sequence);
+            assert!(
+                seqs.windows(2).all(|w| w[1] == w[0] + 1),
+                "round {round}: window {seqs:?} is not consecutive"
+            );
+            starts.push(seqs[0]);
+        }
+        stream.publish(next..next + 1, false, false);
+    }
+    // Both segments were drawn from.
+    assert!(starts.iter().any(|&s| s < 8) && starts.iter().any(|&s| s >= 20));
+    let stats = wait_stats(&live, |s| s.scans == 8 + 6 + 14);
+    assert_eq!(stats.lost_scans, 12);
+    assert_eq!(stats.segments, 2);
+}
+
+#[test]
+fn supervised_windows_pair_scans_with_their_truth() {
+    let iso = Isolated::new("live_truth");
+    let node = iso.0.node("live_truth_test").unwrap();
+    let live = start(&iso.0, true);
+    let mut stream = Stream::new(&iso.0, &node);
+    let shutdown = Shutdown::default();
+    let mut rng = Pcg64Mcg::seed_from_u64(2);
+    stream.publish(0..6, true, false);
+    stream.publish(6..12, true, true);
+    let mut b = batch(8, true);
+    assert_eq!(
+        live.fill_batch(&mut rng, &mut b, &shutdown, |_| {})
+            .unwrap(),
+        Filled::Batch
+    );
+    for sequence in &b {
+        let seqs = stream.locate(sequence);
+        assert!(seqs.windows(2).all(|w| w[1] == w[0] + 1), "{seqs:?}");
+    }
+    let stats = wait_stats(&live, |s| s.scans == 12 && s.truths == 12);
+    assert_eq!(stats.unpaired, 0);
+    assert_eq!(stats.stored, 12);
+    assert_eq!(stats.segments, 1);
+}
+
+#[test]
+fn training_waits_for_fresh_data_and_stops_on_request() {
+    let iso = Isolated::new("live_wait");
+    let node = iso.0.node("live_wait_test").unwrap();
+    let live = start(&iso.0, false);
+    let mut stream = Stream::new(&iso.0, &node);
+    let mut rng = Pcg64Mcg::seed_from_u64(3);
+    let mut b = batch(1, false);
+    stream.publish(0..STEPS as u64, false, false);
+    let shutdown = Shutdown::default();
+    assert_eq!(
+        live.fill_batch(&mut rng, &mut b, &shutdown, |_| {})
+            .unwrap(),
+        Filled::Batch
+    );
+    // No new step: the next batch waits, calling `idle`, until the stop
+    // request (made from `idle` itself, after a few rounds).
+    let mut idles = 0;
+    let filled = live
+        .fill_batch(&mut rng, &mut b, &shutdown, |stats| {
+            assert_eq!(stats.scans, STEPS as u64);
+            idles += 1;
+            if idles == 3 {
+                shutdown.request();
+            }
+        })
+        .unwrap();
+    assert_eq!(filled, Filled::Stopped);
+    assert_eq!(idles, 3);
+    // The stop request wins even when data is there.
+    stream.publish(STEPS as u64..STEPS as u64 + 1, false, false);
+    wait_stats(&live, |s| s.scans == STEPS as u64 + 1);
+    assert_eq!(
+        live.fill_batch(&mut rng, &mut b, &shutdown, |_| {})
+            .unwrap(),
+        Filled::Stopped
+    );
+}
