@@ -208,7 +208,7 @@ pub struct TrainArgs {
     #[arg(long)]
     pub out: Option<PathBuf>,
 
-    /// Pin the training thread to this CPU core.
+    /// Pin the training thread (and the live receiver thread it starts) to this CPU core.
     #[arg(long)]
     pub core: Option<usize>,
 

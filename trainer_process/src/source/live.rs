@@ -33,6 +33,10 @@ use common::ipc::{IpcConfig, Topic};
 use common::msg::{ScanMsg, TruthMsg};
 use common::scan::{ScanDecoder, ScanGeometry};
 use common::shutdown::Shutdown;
+use iceoryx2::node::Node;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::ipc;
 use rand::Rng;
 
 use super::pairing::Pairing;
@@ -110,10 +114,31 @@ struct Shared {
 }
 
 impl Shared {
+    /// The state, even after a panic of the other thread: the receiver's
+    /// exit guard records a failure then, and the trainer stops on it.
     fn lock(&self) -> MutexGuard<'_, State> {
-        // A panic elsewhere cannot leave the ring inconsistent in a way that
-        // matters more than stopping: recover the guard.
         self.state.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    fn fail(&self, why: String) {
+        self.lock().failure.get_or_insert(why);
+        self.changed.notify_all();
+    }
+}
+
+/// Records a failure if the receiver thread ends without being asked to
+/// (an error or a panic), so the trainer does not wait for data forever.
+struct ExitGuard<'a> {
+    shared: &'a Shared,
+    stop: &'a Shutdown,
+}
+
+impl Drop for ExitGuard<'_> {
+    fn drop(&mut self) {
+        if !self.stop.requested() {
+            self.shared
+                .fail("the live receiver thread stopped unexpectedly".into());
+        }
     }
 }
 
@@ -258,21 +283,19 @@ fn receive(
             return;
         }
     };
+    let _guard = ExitGuard { shared, stop };
     let mut receiver = Receiver::new(&config, log.clone());
     if let Err(e) = receiver.run(&ports, shared, stop) {
-        shared.lock().failure = Some(format!("{e:#}"));
-        shared.changed.notify_all();
+        shared.fail(format!("{e:#}"));
     }
 }
 
 /// The iceoryx2 ports of the receiver.
 struct Ports {
-    _node: iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>,
-    scans: iceoryx2::port::subscriber::Subscriber<iceoryx2::prelude::ipc::Service, ScanMsg, ()>,
-    truths: Option<
-        iceoryx2::port::subscriber::Subscriber<iceoryx2::prelude::ipc::Service, TruthMsg, ()>,
-    >,
-    wake: iceoryx2::port::listener::Listener<iceoryx2::prelude::ipc::Service>,
+    _node: Node<ipc::Service>,
+    scans: Subscriber<ipc::Service, ScanMsg, ()>,
+    truths: Option<Subscriber<ipc::Service, TruthMsg, ()>>,
+    wake: Listener<ipc::Service>,
 }
 
 impl Ports {
