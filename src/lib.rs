@@ -1,3 +1,17 @@
 //! The `deeptrack` launcher's library: what the launcher, its tools and the
 //! multi-process integration tests share.
+//!
+//! * [`procs`] — starting, watching and stopping the pipeline's processes
+//! * [`eval`] — scoring weights against ground truth beside two baselines
+//! * [`render`] — PNG frames and GIFs of observation | prediction | truth
+//! * [`view`] — the live terminal view of a running pipeline
+//! * [`panels`] — the colours those pictures share; [`picture`] — fonts and files
+//! * [`scenario`], [`weights_file`] — the flags and weights the tools share
+pub mod eval;
+pub mod panels;
+pub mod picture;
 pub mod procs;
+pub mod render;
+pub mod scenario;
+pub mod view;
+pub mod weights_file;

@@ -37,6 +37,12 @@ use crate::scan::ScanGeometry;
 pub use scanner::{Scanner, ScannerConfig, ScannerConfigError};
 pub use world::{Object, Shape};
 
+/// First episode seed of held-out evaluation. Training draws its episodes
+/// from the seeds `[0, dataset_size)` and refuses a `dataset_size` above this
+/// value, so evaluation on seeds `EVAL_SEED_BASE..` never sees an episode the
+/// network was trained on.
+pub const EVAL_SEED_BASE: u64 = 1_000_000_000;
+
 /// Which shapes the simulator creates.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum ShapeMode {

@@ -1,0 +1,221 @@
+//! `deeptrack view`: the live picture of a running pipeline in the terminal,
+//! observation | prediction | truth side by side, with a status line.
+//!
+//! It is just another subscriber of `scan`, `occupancy` and `truth`: it
+//! never publishes and never blocks a publisher (the topics drop the oldest
+//! sample when a reader falls behind), so it cannot slow the filter. Each
+//! wake-up drains every subscriber, keeps the last few messages of each
+//! stream ([`state`]), and redraws at most `--max-fps` times a second with
+//! the newest complete frame; intermediate frames are skipped, not queued.
+//! The observation panel is decoded from the scan itself (the filter's own
+//! decoder), so it shows what the filter was given.
+//!
+//! Without truth (a real scanner) the truth panel says "no truth"; without
+//! a filter the prediction panel says "no occupancy".
+
+pub mod state;
+pub mod term;
+
+use std::io::Write as _;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use clap::Args;
+use common::cli::GridArgs;
+use common::clock::now_ns;
+use common::geometry::GridSpec;
+use common::grid::Observation;
+use common::ipc::{IpcArgs, IpcConfig, Topic};
+use common::msg::{OccupancyMsg, ScanMsg, TruthMsg};
+use common::scan::{ScanDecoder, ScanGeometry};
+use common::shutdown::Shutdown;
+
+use state::{LiveState, OccupancyFrame};
+
+/// Flags of `deeptrack view`.
+#[derive(Debug, Clone, Args)]
+pub struct ViewArgs {
+    #[command(flatten)]
+    pub ipc: IpcArgs,
+    /// The grid scans are decoded onto until an occupancy or truth message
+    /// says which grid the pipeline runs.
+    #[command(flatten)]
+    pub grid: GridArgs,
+    /// Exit after this many occupancy messages (0 = until Ctrl-C).
+    #[arg(long, default_value_t = 0)]
+    pub frames: u64,
+    /// Don't draw: print one status line per second (and one at exit) to stdout.
+    #[arg(long)]
+    pub plain: bool,
+    /// Most redraws per second.
+    #[arg(long, default_value_t = 20.0)]
+    pub max_fps: f64,
+    /// Frames the live occluded-cell F1 is computed over.
+    #[arg(long, default_value_t = 100)]
+    pub f1_window: usize,
+}
+
+/// Puts the terminal back (colours, cursor, main screen) however the view
+/// ends: normal exit, error, Ctrl-C (the loop stops on the flag) or panic.
+struct TerminalGuard;
+
+impl TerminalGuard {
+    fn enter() -> Self {
+        let mut stdout = std::io::stdout();
+        let _ = stdout.write_all(term::ENTER.as_bytes());
+        let _ = stdout.flush();
+        Self
+    }
+}
+
+impl Drop for TerminalGuard {
+    fn drop(&mut self) {
+        let mut stdout = std::io::stdout();
+        let _ = stdout.write_all(term::LEAVE.as_bytes());
+        let _ = stdout.flush();
+    }
+}
+
+/// The grid a message says the pipeline runs, if valid.
+fn grid_of(geometry: &common::msg::GridGeometry) -> Option<GridSpec> {
+    geometry.spec().ok()
+}
+
+/// Scans decoded for the view: one decoder, rebuilt when the grid changes
+/// (the scan geometry it adopts by itself).
+struct Decoder {
+    decoder: Option<ScanDecoder>,
+    /// Scans that could not be decoded.
+    bad: u64,
+}
+
+impl Decoder {
+    fn decode(&mut self, grid: &GridSpec, msg: &ScanMsg) -> Option<Observation> {
+        if self.decoder.as_ref().is_none_or(|d| d.grid() != grid) {
+            self.decoder = ScanDecoder::new(grid, &ScanGeometry::from(msg)).ok();
+        }
+        let mut obs = Observation::empty(grid);
+        match self.decoder.as_mut().map(|d| d.decode_msg(msg, &mut obs)) {
+            Some(Ok(())) => Some(obs),
+            _ => {
+                self.bad += 1;
+                None
+            }
+        }
+    }
+}
+
+pub fn run(args: ViewArgs) -> Result<()> {
+    anyhow::ensure!(
+        args.max_fps.is_finite() && args.max_fps > 0.0,
+        "Unable to redraw at --max-fps {} since it must be a positive number",
+        args.max_fps
+    );
+    let grid = args.grid.spec()?;
+    let shutdown = Shutdown::install().context("Unable to install the signal handlers")?;
+    let cfg = IpcConfig::from(&args.ipc);
+    let node = cfg.node("deeptrack_view")?;
+    let subscriber = |what| format!("Unable to subscribe to {what}");
+    let scans = cfg
+        .open::<ScanMsg>(&node)?
+        .subscriber_builder()
+        .create()
+        .with_context(|| subscriber("scan"))?;
+    let truths = cfg
+        .open::<TruthMsg>(&node)?
+        .subscriber_builder()
+        .create()
+        .with_context(|| subscriber("truth"))?;
+    let occupancies = cfg
+        .open::<OccupancyMsg>(&node)?
+        .subscriber_builder()
+        .create()
+        .with_context(|| subscriber("occupancy"))?;
+    // Woken by the filter's answers; scans and truth are drained on the way.
+    let listener = cfg
+        .open_event(&node, Topic::Occupancy)?
+        .listener_builder()
+        .create()
+        .context("Unable to create the occupancy listener")?;
+
+    let guard = (!args.plain).then(TerminalGuard::enter);
+    let mut state = LiveState::new(grid, args.f1_window);
+    let mut decoder = Decoder {
+        decoder: None,
+        bad: 0,
+    };
+    let redraw_every = Duration::from_secs_f64(1.0 / args.max_fps);
+    let status_every = Duration::from_secs(1);
+    let mut last_draw = Instant::now() - redraw_every;
+    let mut last_status = Instant::now();
+    let mut screen = String::new();
+    let mut stdout = std::io::stdout();
+    let done = |state: &LiveState| args.frames > 0 && state.frames >= args.frames;
+    while !shutdown.requested() && !done(&state) {
+        let now = Instant::now();
+        while let Some(sample) = scans.receive().context("Unable to receive a scan")? {
+            let grid = *state.grid();
+            if let Some(obs) = decoder.decode(&grid, &sample) {
+                state.add_scan((sample.seq, sample.stamp_ns), obs);
+            }
+        }
+        while let Some(sample) = truths.receive().context("Unable to receive truth")? {
+            if let Some(g) = grid_of(&sample.geometry) {
+                state.set_grid(g);
+                let cells = sample.cells[..g.cells()].to_vec();
+                state.add_truth((sample.seq, sample.stamp_ns), cells, now);
+            }
+        }
+        while let Some(sample) = occupancies
+            .receive()
+            .context("Unable to receive occupancy")?
+        {
+            if let Some(g) = grid_of(&sample.geometry) {
+                state.set_grid(g);
+                let frame = OccupancyFrame::new(
+                    sample.probabilities[..g.cells()].to_vec(),
+                    sample.weights_version,
+                    sample.compute_ns,
+                    now_ns().saturating_sub(sample.scan_stamp_ns),
+                );
+                state.add_occupancy((sample.seq, sample.scan_stamp_ns), frame);
+            }
+            if done(&state) {
+                break;
+            }
+        }
+        let now = Instant::now();
+        if args.plain {
+            if now.duration_since(last_status) >= status_every {
+                println!("view: {}", state.status(now));
+                last_status = now;
+            }
+        } else if now.duration_since(last_draw) >= redraw_every && state.take_dirty() {
+            let shown = state.shown(now);
+            let status = format!(
+                "{}  bad_scans={}  (Ctrl-C quits)",
+                state.status(now),
+                decoder.bad
+            );
+            term::draw(state.grid(), &shown.panels, &status, &mut screen);
+            stdout
+                .write_all(screen.as_bytes())
+                .and_then(|()| stdout.flush())
+                .context("Unable to write to the terminal")?;
+            last_draw = now;
+        }
+        if done(&state) {
+            break;
+        }
+        listener
+            .timed_wait(|_| {}, redraw_every.min(Duration::from_millis(50)))
+            .context("Unable to wait for a notification")?;
+    }
+    drop(guard);
+    println!(
+        "view: {} bad_scans={}",
+        state.status(Instant::now()),
+        decoder.bad
+    );
+    Ok(())
+}
