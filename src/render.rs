@@ -63,7 +63,8 @@ const MARGIN: u32 = 8;
 const GAP: u32 = 8;
 const CAPTION_HEIGHT: u32 = 28;
 const TITLE_HEIGHT: u32 = 22;
-const BACKGROUND: Rgb = [0, 0, 0];
+/// Dark grey, so that the black (free) cells of the panels show their edges.
+const BACKGROUND: Rgb = [48, 48, 48];
 
 impl FrameLayout {
     pub fn new(grid: &GridSpec, scale: u32) -> Self {
@@ -82,7 +83,7 @@ impl FrameLayout {
     }
 
     /// Top-left pixel of panel `i`.
-    fn panel_origin(&self, i: u32) -> (u32, u32) {
+    pub fn panel_origin(&self, i: u32) -> (u32, u32) {
         (
             MARGIN + i * (self.panel.0 + GAP),
             CAPTION_HEIGHT + TITLE_HEIGHT,

@@ -56,3 +56,28 @@ pub fn load(path: Option<&Path>) -> Result<(Params, WeightsSource), LoadWeightsE
     let (params, meta) = weights::load(&path)?;
     Ok((params, WeightsSource { path, meta }))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_missing_default_names_the_path_and_the_training_command() {
+        let e = LoadWeightsError::DefaultMissing {
+            path: PathBuf::from(DEFAULT_WEIGHTS),
+        }
+        .to_string();
+        assert!(e.contains(DEFAULT_WEIGHTS), "{e}");
+        assert!(e.contains(TRAIN_COMMAND), "{e}");
+        assert!(e.contains("--weights"), "{e}");
+        assert!(DEFAULT_WEIGHTS.ends_with("/weights/default.safetensors"));
+    }
+
+    #[test]
+    fn a_missing_file_is_a_read_error_naming_it() {
+        let e = load(Some(Path::new("/nonexistent/w.safetensors")))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("/nonexistent/w.safetensors"), "{e}");
+    }
+}

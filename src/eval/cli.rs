@@ -84,6 +84,7 @@ fn config(args: &EvalArgs, grid: common::geometry::GridSpec) -> Result<EvalConfi
 
 pub fn run(args: EvalArgs) -> Result<()> {
     let (params, source) = weights_file::load(args.weights.as_deref())?;
+    // The scenario runs on the grid the weights were trained for.
     let config = config(&args, source.meta.grid)?;
     let started = Instant::now();
     let report = evaluate(&config, &params)?;

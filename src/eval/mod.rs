@@ -61,11 +61,14 @@ pub mod schedule;
 pub mod score;
 
 use std::ops::Range;
+use std::path::Path;
 
 use common::net::forward::{ParamsError, ShapeError};
 use common::net::model::Params;
 use common::sim::{EVAL_SEED_BASE, SimConfig};
 use thiserror::Error;
+
+use crate::weights_file::{self, LoadWeightsError, WeightsSource};
 
 pub use baselines::{LastSeen, ObservationOnly};
 pub use episode::{Episode, EpisodeError, Frame};
@@ -188,6 +191,41 @@ impl EvalConfig {
         self.sim.validate().map_err(EpisodeError::from)?;
         Ok(())
     }
+}
+
+/// Why [`evaluate_weights`] failed.
+#[derive(Debug, Error)]
+pub enum EvalWeightsError {
+    /// The weight file cannot be loaded.
+    #[error(transparent)]
+    Load(#[from] LoadWeightsError),
+    /// The evaluation cannot run.
+    #[error(transparent)]
+    Eval(#[from] EvalError),
+}
+
+/// Loads a weight file (`None`: the shipped default weights) and evaluates
+/// it in-process on `config`, run on the weights' own grid (`config.sim.grid`
+/// is replaced by it). What a test of the shipped weights needs:
+///
+/// ```no_run
+/// use deeptrack::eval::{EvalConfig, evaluate_weights};
+/// let (report, _) = evaluate_weights(None, &EvalConfig::default()).unwrap();
+/// assert!(report.model.occluded.f1() > report.last_seen.occluded.f1());
+/// ```
+pub fn evaluate_weights(
+    path: Option<&Path>,
+    config: &EvalConfig,
+) -> Result<(EvalReport, WeightsSource), EvalWeightsError> {
+    let (params, source) = weights_file::load(path)?;
+    let config = EvalConfig {
+        sim: SimConfig {
+            grid: source.meta.grid,
+            ..config.sim.clone()
+        },
+        ..config.clone()
+    };
+    Ok((evaluate(&config, &params)?, source))
 }
 
 /// Evaluates `params` and both baselines on every seed of `config`.

@@ -122,3 +122,47 @@ impl Child {
         }
     }
 }
+
+/// A directory of its own under the system temp dir, removed when dropped.
+pub struct ScratchDir {
+    pub path: PathBuf,
+}
+
+impl ScratchDir {
+    pub fn new(tag: &str) -> Self {
+        static NEXT: AtomicUsize = AtomicUsize::new(0);
+        let n = NEXT.fetch_add(1, Ordering::Relaxed);
+        let path = std::env::temp_dir().join(format!("deeptrack-{tag}-{}-{n}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&path);
+        std::fs::create_dir_all(&path).expect("the temp dir is writable");
+        Self { path }
+    }
+
+    pub fn join(&self, name: &str) -> PathBuf {
+        self.path.join(name)
+    }
+}
+
+impl Drop for ScratchDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.path);
+    }
+}
+
+/// Writes the deterministic untrained weights (`Params::init(grid, seed)`)
+/// for `grid` to `path`: a real weight file whose outputs mean nothing.
+pub fn write_untrained_weights(
+    path: &std::path::Path,
+    grid: &common::geometry::GridSpec,
+    seed: u64,
+) {
+    let params = common::net::model::Params::init(grid, seed);
+    let meta = common::weights::WeightFileMeta {
+        iteration: 0,
+        loss: 0.0,
+        seed,
+        grid: *grid,
+        note: "untrained (Params::init), written by a test".into(),
+    };
+    common::weights::save(path, &params, &meta).expect("the weights save");
+}

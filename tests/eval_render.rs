@@ -1,0 +1,242 @@
+//! `deeptrack eval` and `deeptrack render` as a user runs them: the real
+//! binary, a weight file this test writes, a few held-out sequences.
+
+mod support;
+
+use std::process::{Command, Output};
+
+use common::geometry::GridSpec;
+use common::sim::EVAL_SEED_BASE;
+use deeptrack::eval::plot::PLOT_SIZE;
+use deeptrack::eval::{EvalConfig, Protocol, evaluate_weights};
+use deeptrack::panels::UNSEEN;
+use deeptrack::render::{FrameLayout, GIF_FILE, frame_file};
+use serde_json::Value;
+use support::{ScratchDir, write_untrained_weights};
+
+fn deeptrack(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_deeptrack"))
+        .args(args)
+        .output()
+        .expect("the deeptrack binary runs")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+#[test]
+fn eval_json_holds_every_figure_and_matches_the_in_process_evaluation() {
+    let dir = ScratchDir::new("eval-json");
+    let weights = dir.join("w.safetensors");
+    write_untrained_weights(&weights, &GridSpec::default(), 7);
+    let plot = dir.join("horizon.png");
+    let seeds = format!("{EVAL_SEED_BASE}..{}", EVAL_SEED_BASE + 2);
+    let out = deeptrack(&[
+        "eval",
+        "--weights",
+        weights.to_str().unwrap(),
+        "--seeds",
+        &seeds,
+        "--steps",
+        "45",
+        "--json",
+        "--plot",
+        plot.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let json: Value = serde_json::from_slice(&out.stdout).expect("stdout is one JSON object");
+
+    let scenario = &json["scenario"];
+    assert_eq!(scenario["seeds"]["start"], EVAL_SEED_BASE);
+    assert_eq!(scenario["seeds"]["end"], EVAL_SEED_BASE + 2);
+    assert_eq!(scenario["steps"], 45);
+    assert_eq!(scenario["warmup"], 20);
+    assert_eq!(scenario["shape"], "circle");
+    assert_eq!(scenario["noise"], 0.0);
+    assert_eq!(scenario["weights"]["path"], weights.to_str().unwrap());
+    assert_eq!(scenario["weights"]["seed"], 7);
+    assert_eq!(scenario["weights"]["iteration"], 0);
+
+    let unit = |v: &Value, what: &str| {
+        let x = v
+            .as_f64()
+            .unwrap_or_else(|| panic!("{what} is a number: {v}"));
+        assert!((0.0..=1.0).contains(&x), "{what} = {x}");
+        x
+    };
+    for system in ["model", "observation_only", "last_seen"] {
+        let s = &json[system];
+        assert!(s["bce"].as_f64().unwrap() > 0.0, "{system}");
+        for split in ["visible", "occluded", "blind"] {
+            let v = &s[split];
+            for figure in ["precision", "recall", "f1"] {
+                unit(&v[figure], &format!("{system}.{split}.{figure}"));
+            }
+            for count in ["tp", "fp", "fn"] {
+                assert!(v[count].is_u64(), "{system}.{split}.{count}: {v}");
+            }
+        }
+        let blind: Vec<f64> = s["blind_f1_by_k"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| unit(v, "blind_f1_by_k"))
+            .collect();
+        assert_eq!(blind.len(), 10, "{system}");
+        let horizon = s["horizon_f1"].as_array().unwrap();
+        assert_eq!(horizon.len(), 11, "{system}");
+        unit(&s["hidden_object_recall"], "hidden_object_recall");
+        // Every predictor is scored on the same cells.
+        for split in ["visible", "occluded", "blind"] {
+            assert_eq!(
+                s[split]["cells"], json["model"][split]["cells"],
+                "{system}.{split}"
+            );
+        }
+    }
+    // 2 sequences × 25 scored frames: 15 shown (20–29, 40–44), 10 blanked.
+    assert_eq!(json["model"]["blind"]["cells"], 2 * 10 * 2500);
+    // Observation only sees nothing in blind frames.
+    assert_eq!(json["observation_only"]["blind"]["f1"], 0.0);
+
+    // The in-process helper gives the same numbers.
+    let config = EvalConfig {
+        seeds: EVAL_SEED_BASE..EVAL_SEED_BASE + 2,
+        steps: 45,
+        protocol: Protocol::default(),
+        ..EvalConfig::default()
+    };
+    let (report, source) = evaluate_weights(Some(&weights), &config).unwrap();
+    assert_eq!(source.path, weights);
+    assert_eq!(
+        json["model"]["occluded"]["f1"].as_f64().unwrap(),
+        report.model.occluded.f1()
+    );
+    assert_eq!(
+        json["last_seen"]["blind_f1_by_k"][0].as_f64().unwrap(),
+        report.last_seen.blind_f1_by_k()[0]
+    );
+    assert_eq!(
+        json["model"]["bce"].as_f64().unwrap(),
+        report.model.all.bce()
+    );
+
+    let png = image::open(&plot).expect("the plot is a PNG").to_rgb8();
+    assert_eq!(png.dimensions(), PLOT_SIZE);
+}
+
+#[test]
+fn eval_table_names_every_system_and_refuses_training_seeds() {
+    let dir = ScratchDir::new("eval-table");
+    let weights = dir.join("w.safetensors");
+    write_untrained_weights(&weights, &GridSpec::default(), 1);
+    let seeds = format!("{EVAL_SEED_BASE}..{}", EVAL_SEED_BASE + 1);
+    let out = deeptrack(&[
+        "eval",
+        "--weights",
+        weights.to_str().unwrap(),
+        "--seeds",
+        &seeds,
+        "--steps",
+        "25",
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let table = String::from_utf8(out.stdout).unwrap();
+    for needle in [
+        "model",
+        "observation_only",
+        "last_seen",
+        "occluded",
+        "blind F1, k =",
+        "horizon F1, n =",
+    ] {
+        assert!(table.contains(needle), "{needle:?} missing from\n{table}");
+    }
+
+    let out = deeptrack(&[
+        "eval",
+        "--weights",
+        weights.to_str().unwrap(),
+        "--seeds",
+        "0..4",
+    ]);
+    assert!(!out.status.success());
+    assert!(
+        stderr(&out).contains("reserved for training"),
+        "{}",
+        stderr(&out)
+    );
+
+    let missing = dir.join("missing.safetensors");
+    let out = deeptrack(&["eval", "--weights", missing.to_str().unwrap()]);
+    assert!(!out.status.success());
+    assert!(
+        stderr(&out).contains("missing.safetensors"),
+        "{}",
+        stderr(&out)
+    );
+}
+
+#[test]
+fn render_writes_decodable_frames_and_a_gif_of_the_layouts_size() {
+    let dir = ScratchDir::new("render");
+    let weights = dir.join("w.safetensors");
+    let grid = GridSpec::default();
+    write_untrained_weights(&weights, &grid, 3);
+    let out_dir = dir.join("frames");
+    let steps = 12;
+    let out = deeptrack(&[
+        "render",
+        "--weights",
+        weights.to_str().unwrap(),
+        "--steps",
+        &steps.to_string(),
+        "--scale",
+        "3",
+        "--out",
+        out_dir.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let layout = FrameLayout::new(&grid, 3);
+    let size = layout.size();
+
+    let frames: Vec<image::RgbImage> = (0..steps)
+        .map(|t| {
+            image::open(out_dir.join(frame_file(t)))
+                .unwrap_or_else(|e| panic!("frame {t}: {e}"))
+                .to_rgb8()
+        })
+        .collect();
+    assert!(frames.iter().all(|f| f.dimensions() == size));
+    assert!(!out_dir.join(frame_file(steps)).exists());
+
+    // Frame 10 is the first dropped one: its observation panel is all unseen;
+    // frame 9's is not (the scanner sees most of the grid).
+    let (x0, y0) = layout.panel_origin(0);
+    let observation = |f: &image::RgbImage| {
+        (0..layout.panel.1)
+            .flat_map(|y| (0..layout.panel.0).map(move |x| (x, y)))
+            .map(|(x, y)| f.get_pixel(x0 + x, y0 + y).0)
+            .collect::<Vec<_>>()
+    };
+    assert!(observation(&frames[10]).iter().all(|&px| px == UNSEEN));
+    assert!(observation(&frames[9]).iter().any(|&px| px != UNSEEN));
+
+    use image::AnimationDecoder;
+    let gif = std::fs::File::open(out_dir.join(GIF_FILE)).unwrap();
+    let decoded: Vec<image::Frame> =
+        image::codecs::gif::GifDecoder::new(std::io::BufReader::new(gif))
+            .unwrap()
+            .into_frames()
+            .collect::<Result<_, _>>()
+            .unwrap();
+    assert_eq!(decoded.len(), steps);
+    for (f, png) in decoded.iter().zip(&frames) {
+        assert_eq!(f.buffer().dimensions(), size);
+        // The fixed palette keeps the panels' colours exact.
+        let (x, y) = (x0 + 1, y0 + 1);
+        let [r, g, b, _] = f.buffer().get_pixel(x, y).0;
+        assert_eq!([r, g, b], png.get_pixel(x, y).0);
+    }
+}

@@ -1,0 +1,190 @@
+//! `deeptrack view --plain` against live pipelines: the real simulator and
+//! filter (truth present: a live occluded-cell F1), and a scan/occupancy
+//! publisher in this test standing in for a real scanner (no truth).
+
+mod support;
+
+use std::io::Read;
+use std::process::{Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+use common::clock::now_ns;
+use common::geometry::GridSpec;
+use common::ipc::Topic;
+use common::msg::{GridGeometry, OccupancyMsg, ScanMsg};
+use common::sim::{SimConfig, Simulator};
+use support::{Child, Pipeline};
+
+/// A running `deeptrack view`; killed if the test fails before it exits.
+struct View {
+    child: std::process::Child,
+}
+
+impl View {
+    fn start(pipeline: &Pipeline, extra: &[&str]) -> Self {
+        let child = Command::new(env!("CARGO_BIN_EXE_deeptrack"))
+            .arg("view")
+            .args(pipeline.args())
+            .args(extra)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("deeptrack view starts");
+        Self { child }
+    }
+
+    /// Whether it has exited.
+    fn exited(&mut self) -> Option<ExitStatus> {
+        self.child.try_wait().expect("the view can be polled")
+    }
+
+    /// Its exit status and stdout, once it exits by itself (panics after
+    /// `timeout`: a bound against hanging).
+    fn finish(mut self, timeout: Duration) -> (ExitStatus, String) {
+        let deadline = Instant::now() + timeout;
+        let status = loop {
+            if let Some(s) = self.exited() {
+                break s;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "the view did not exit within {timeout:?}"
+            );
+            std::thread::sleep(Duration::from_millis(10));
+        };
+        let mut out = String::new();
+        self.child
+            .stdout
+            .take()
+            .unwrap()
+            .read_to_string(&mut out)
+            .unwrap();
+        (status, out)
+    }
+}
+
+impl Drop for View {
+    fn drop(&mut self) {
+        if self.exited().is_none() {
+            self.child.kill().ok();
+            self.child.wait().ok();
+        }
+    }
+}
+
+/// The value of `key=` in a status line.
+fn field<'a>(line: &'a str, key: &str) -> &'a str {
+    line.split_whitespace()
+        .find_map(|kv| kv.strip_prefix(key)?.strip_prefix('='))
+        .unwrap_or_else(|| panic!("no {key}= in {line:?}"))
+}
+
+#[test]
+fn view_reports_live_occluded_f1_from_the_real_simulator_and_filter() {
+    let pipeline = Pipeline::new("view_live");
+    let mut args = pipeline.args();
+    args.extend(["--untrained", "--fifo-priority", "0", "--budget-ms", "1000"].map(String::from));
+    let filter = Child::spawn("filter_process", &args);
+    filter.wait_for_line("filter: ready", Duration::from_secs(30));
+    let view = View::start(&pipeline, &["--plain", "--frames", "30"]);
+    let mut args = pipeline.args();
+    args.extend(["--rate-hz", "100", "--steps", "0"].map(String::from));
+    let _sim = Child::spawn("sim_process", &args);
+
+    let (status, out) = view.finish(Duration::from_secs(60));
+    assert!(status.success(), "{status:?}\n{out}");
+    let last = out.lines().last().expect("a final status line");
+    assert!(last.starts_with("view: "), "{last}");
+    assert_eq!(field(last, "frames"), "30", "{last}");
+    assert_eq!(field(last, "truth"), "yes", "{last}");
+    let f1: f64 = field(last, "occluded_f1").parse().expect("an F1 value");
+    assert!((0.0..=1.0).contains(&f1), "{last}");
+    let window: usize = field(last, "window").parse().unwrap();
+    assert!((1..=30).contains(&window), "{last}");
+    assert_eq!(field(last, "weights"), "v0", "{last}");
+    assert_eq!(field(last, "bad_scans"), "0", "{last}");
+}
+
+#[test]
+fn view_without_truth_shows_the_stream_and_says_there_is_no_truth() {
+    let pipeline = Pipeline::new("view_notruth");
+    let grid = GridSpec::default();
+    let node = pipeline.ipc.node("view_test_publisher").unwrap();
+    let scans = pipeline
+        .ipc
+        .open::<ScanMsg>(&node)
+        .unwrap()
+        .publisher_builder()
+        .create()
+        .unwrap();
+    let occupancies = pipeline
+        .ipc
+        .open::<OccupancyMsg>(&node)
+        .unwrap()
+        .publisher_builder()
+        .create()
+        .unwrap();
+    let wake = pipeline
+        .ipc
+        .open_event(&node, Topic::Occupancy)
+        .unwrap()
+        .notifier_builder()
+        .create()
+        .unwrap();
+    let mut sim = Simulator::new(SimConfig::default(), 11).unwrap();
+    let g = *sim.scan_geometry();
+
+    let mut view = View::start(&pipeline, &["--plain", "--frames", "10"]);
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let mut seq = 0u64;
+    // Publish like a scanner and a filter at ~200 Hz until the view has
+    // seen its frames and exits.
+    while view.exited().is_none() {
+        assert!(Instant::now() < deadline, "the view did not exit");
+        let stamp = now_ns();
+        let mut sample = scans.loan_uninit().unwrap();
+        // SAFETY: all-zero bytes are a valid ScanMsg (integers and floats).
+        let scan = unsafe {
+            sample.payload_mut().as_mut_ptr().write_bytes(0, 1);
+            sample.payload_mut().assume_init_mut()
+        };
+        scan.seq = seq;
+        scan.stamp_ns = stamp;
+        scan.beam_count = g.beam_count as u32;
+        scan.angle_min = g.angle_min;
+        scan.angle_increment = g.angle_increment;
+        scan.range_min = g.range_min;
+        scan.range_max = g.range_max;
+        sim.scan_into(&mut scan.ranges).unwrap();
+        // SAFETY: initialised above.
+        unsafe { sample.assume_init() }.send().unwrap();
+
+        let mut sample = occupancies.loan_uninit().unwrap();
+        // SAFETY: all-zero bytes are a valid OccupancyMsg.
+        let occ = unsafe {
+            sample.payload_mut().as_mut_ptr().write_bytes(0, 1);
+            sample.payload_mut().assume_init_mut()
+        };
+        occ.seq = seq;
+        occ.scan_stamp_ns = stamp;
+        occ.geometry = GridGeometry::from(&grid);
+        occ.weights_version = 4;
+        occ.compute_ns = 250_000;
+        occ.publish_stamp_ns = now_ns();
+        // SAFETY: initialised above.
+        unsafe { sample.assume_init() }.send().unwrap();
+        wake.notify().unwrap();
+        sim.step();
+        seq += 1;
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let (status, out) = view.finish(Duration::from_secs(5));
+    assert!(status.success(), "{status:?}\n{out}");
+    let last = out.lines().last().expect("a final status line");
+    assert_eq!(field(last, "frames"), "10", "{last}");
+    assert_eq!(field(last, "truth"), "none", "{last}");
+    assert_eq!(field(last, "occluded_f1"), "-", "{last}");
+    assert_eq!(field(last, "weights"), "v4", "{last}");
+    assert_eq!(field(last, "compute_us"), "250", "{last}");
+    assert_eq!(field(last, "bad_scans"), "0", "{last}");
+}
