@@ -38,7 +38,7 @@ impl View {
         self.child.try_wait().expect("the view can be polled")
     }
 
-    /// Its exit status and stdout, once it exits by itself (panics after
+    /// Its exit status and (unless taken) stdout, once it exits by itself (panics after
     /// `timeout`: a bound against hanging).
     fn finish(mut self, timeout: Duration) -> (ExitStatus, String) {
         let deadline = Instant::now() + timeout;
@@ -53,12 +53,9 @@ impl View {
             std::thread::sleep(Duration::from_millis(10));
         };
         let mut out = String::new();
-        self.child
-            .stdout
-            .take()
-            .unwrap()
-            .read_to_string(&mut out)
-            .unwrap();
+        if let Some(mut stdout) = self.child.stdout.take() {
+            stdout.read_to_string(&mut out).unwrap();
+        }
         (status, out)
     }
 }
@@ -187,4 +184,32 @@ fn view_without_truth_shows_the_stream_and_says_there_is_no_truth() {
     assert_eq!(field(last, "weights"), "v4", "{last}");
     assert_eq!(field(last, "compute_us"), "250", "{last}");
     assert_eq!(field(last, "bad_scans"), "0", "{last}");
+}
+
+#[test]
+fn ctrl_c_restores_the_terminal() {
+    use deeptrack::view::term::{ENTER, LEAVE};
+    let pipeline = Pipeline::new("view_sigint");
+    let mut view = View::start(&pipeline, &[]);
+    // Wait (bounded) until it has taken over the screen, then interrupt it.
+    let mut stdout = view.child.stdout.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let mut head = vec![0u8; ENTER.len()];
+        let ok = stdout.read_exact(&mut head).is_ok();
+        tx.send((ok, head, stdout)).ok();
+    });
+    let (ok, head, mut stdout) = rx
+        .recv_timeout(Duration::from_secs(30))
+        .expect("the view writes to the terminal");
+    assert!(ok);
+    assert_eq!(head, ENTER.as_bytes());
+    // SAFETY: signalling our own child.
+    unsafe { libc::kill(view.child.id() as i32, libc::SIGINT) };
+    let mut rest = String::new();
+    stdout.read_to_string(&mut rest).unwrap();
+    let (status, _) = view.finish(Duration::from_secs(10));
+    assert!(status.success(), "{status:?}");
+    let (_, last) = rest.rsplit_once(LEAVE).expect("the terminal is restored");
+    assert!(last.trim_start().starts_with("view: "), "{last:?}");
 }

@@ -157,7 +157,7 @@ mod tests {
             assert_eq!(union, truth);
             // Something is seen, and every occupied observation is visible.
             let (v, o) = frame.observation.as_slice().split_at(truth.len());
-            assert!(v.iter().any(|&x| x == 1.0));
+            assert!(v.contains(&1.0));
             assert!(o.iter().zip(v).all(|(&o, &v)| o <= v));
             sim.step();
         }

@@ -246,7 +246,7 @@ pub fn evaluate(config: &EvalConfig, params: &Params) -> Result<EvalReport, Eval
     let jobs = config.jobs.min(sequences);
     // Worker `j` takes sequences j, j + jobs, …; results come back per
     // sequence and are merged in seed order.
-    let per_worker: Vec<Result<Vec<(usize, [Scores; 3])>, EvalError>> = std::thread::scope(|s| {
+    let per_worker: Vec<Result<Vec<SequenceScores>, EvalError>> = std::thread::scope(|s| {
         let workers: Vec<_> = (0..jobs)
             .map(|j| {
                 let model = model.clone();
@@ -281,6 +281,9 @@ pub fn evaluate(config: &EvalConfig, params: &Params) -> Result<EvalReport, Eval
     })
 }
 
+/// The index of a sequence and the scores of model, observation only, last seen on it.
+type SequenceScores = (usize, [Scores; 3]);
+
 /// One worker's share: sequences `first, first + stride, …` of `count`
 /// (sequence `i` is seed `seeds.start + i`).
 fn evaluate_share(
@@ -289,7 +292,7 @@ fn evaluate_share(
     count: usize,
     first: usize,
     stride: usize,
-) -> Result<Vec<(usize, [Scores; 3])>, EvalError> {
+) -> Result<Vec<SequenceScores>, EvalError> {
     let grid = config.sim.grid;
     let protocol = &config.protocol;
     let mut observation_only = ObservationOnly;

@@ -29,6 +29,7 @@ use common::ipc::{IpcArgs, IpcConfig, Topic};
 use common::msg::{OccupancyMsg, ScanMsg, TruthMsg};
 use common::scan::{ScanDecoder, ScanGeometry};
 use common::shutdown::Shutdown;
+use iceoryx2::port::listener::ListenerWaitError;
 
 use state::{LiveState, OccupancyFrame};
 
@@ -207,9 +208,11 @@ pub fn run(args: ViewArgs) -> Result<()> {
         if done(&state) {
             break;
         }
-        listener
-            .timed_wait(|_| {}, redraw_every.min(Duration::from_millis(50)))
-            .context("Unable to wait for a notification")?;
+        // A signal (Ctrl-C) interrupts the wait; the loop then sees the flag.
+        match listener.timed_wait(|_| {}, redraw_every.min(Duration::from_millis(50))) {
+            Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
+            Err(e) => return Err(e).context("Unable to wait for a notification"),
+        }
     }
     drop(guard);
     println!(
