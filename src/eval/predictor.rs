@@ -73,8 +73,12 @@ impl Predictor for ModelPredictor {
         let [current, next] = &mut self.ahead;
         current.copy_from(&self.belief)?;
         for occupancy in out {
-            self.network
-                .track(self.network.empty_encoded(), current, next)?;
+            self.network.track(
+                &mut self.workspace,
+                self.network.empty_encoded(),
+                current,
+                next,
+            )?;
             self.network.decode(next, occupancy)?;
             std::mem::swap(current, next);
         }
