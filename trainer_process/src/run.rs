@@ -27,11 +27,11 @@ use rand_pcg::Pcg64Mcg;
 
 use crate::checkpoint::{self, Checkpoint, CheckpointRef, RunState};
 use crate::cli::{Plan, SourcePlan};
+use crate::optim::Optimiser;
 use crate::progress::{Log, Progress, Status};
 use crate::publish::SnapshotPublisher;
 use crate::source::live::{Filled, LiveConfig, LiveSource};
 use crate::source::sim::SimSource;
-use crate::optim::Optimiser;
 use crate::train::{Sequence, Trainer, TrainerError};
 
 /// SplitMix64's finaliser: a bijective mix of all 64 bits.
@@ -260,6 +260,8 @@ fn batch_buffers(plan: &Plan) -> Vec<Sequence> {
 struct Outputs<'a> {
     plan: &'a Plan,
     log: Log,
+    /// The iteration this run resumed at, if it continued an earlier one.
+    resumed_at: Option<u64>,
     /// Iteration of the newest checkpoint written by this run.
     checkpointed: Option<u64>,
 }
@@ -300,12 +302,21 @@ impl Outputs<'_> {
         let Some(path) = &self.plan.out else {
             return Ok(());
         };
+        // Resumption is exact, so the command without --resume reproduces
+        // the weights from scratch (with the simulator source).
+        let note = match self.resumed_at {
+            Some(k) => format!(
+                "{} (resumed at iteration {k}; the same command without --resume trains these weights from scratch)",
+                self.plan.command_line
+            ),
+            None => self.plan.command_line.clone(),
+        };
         let meta = WeightFileMeta {
             iteration: state.iteration,
             loss: state.running_loss,
             seed: self.plan.seed,
             grid: self.plan.grid,
-            note: self.plan.command_line.clone(),
+            note,
         };
         weights::save(path, trainer.params(), &meta)?;
         self.log.line(format_args!(
@@ -342,6 +353,7 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
     let mut outputs = Outputs {
         plan,
         log: log.clone(),
+        resumed_at: (state.iteration > 0).then_some(state.iteration),
         checkpointed: None,
     };
     let mut publisher = match plan.publish_every {

@@ -89,6 +89,11 @@ fn stop_and_resume(tag: &str, recipe: &[&str], k: u64, n: u64) {
     assert_bit_identical(&a, &b, "--out weights");
     assert_eq!((ma.iteration, ma.loss), (mb.iteration, mb.loss));
     assert!(ma.note.contains("--resume") && !mb.note.contains("--resume"));
+    assert!(
+        ma.note.contains(&format!("resumed at iteration {k}")),
+        "{}",
+        ma.note
+    );
 }
 
 #[test]
