@@ -439,17 +439,14 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
         }
         let data = data_started.elapsed();
         let train_started = Instant::now();
-        let stats = trainer
-            .train_iteration(&batch)
-            .with_context(|| format!("Unable to run iteration {}", state.iteration + 1))?;
+        let stats = trainer.train_iteration(&batch).map_err(|e| {
+            let hint = match e {
+                TrainerError::NonFinite { .. } => " (try a smaller --lr, or --clip-norm)",
+                _ => "",
+            };
+            anyhow!("Unable to run iteration {}{hint}: {e}", state.iteration + 1)
+        })?;
         let train = train_started.elapsed();
-        if !stats.loss.is_finite() {
-            return Err(anyhow!(
-                "Unable to continue since the loss of iteration {} is {} (try a smaller --lr or --clip-norm)",
-                state.iteration + 1,
-                stats.loss
-            ));
-        }
         state.iteration += 1;
         loss.update(stats.loss);
         state.running_loss = loss.value;
