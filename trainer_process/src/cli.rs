@@ -21,7 +21,7 @@ use crate::train::{Supervision, TrainerConfig};
 /// deeptrack's trainer: learns the Deep Tracking network (Ondruska & Posner,
 /// AAAI 2016) from raw laser scans — from the simulator in-process or from
 /// the live `scan` topic — and publishes weight snapshots on
-/// deeptrack/<INSTANCE>/weights for the filter, writing checkpoints as it goes.
+/// deeptrack/INSTANCE/weights for the filter, writing checkpoints as it goes.
 ///
 /// Units: iterations are optimiser steps on one batch; sequence lengths are
 /// scan steps; distances are metres; times are seconds.

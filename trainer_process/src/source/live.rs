@@ -4,7 +4,7 @@
 //!
 //! A receiver thread subscribes to the topics, decodes each scan with
 //! [`ScanDecoder`] (adopting whatever geometry the scanner publishes) and
-//! stores the steps in a bounded [`Ring`] of the most recent ones (oldest
+//! stores the steps in a bounded ring of the most recent ones (oldest
 //! dropped), cut into segments at episode changes, resets and `seq` gaps. It
 //! sleeps on the scan topic's event between scans (with a short timeout, to
 //! notice the stop request and late truths), so it never spins, and it keeps
