@@ -227,7 +227,12 @@ fn start(plan: &Plan, log: &Log) -> Result<(Trainer, RunState)> {
     }
     let params = match &plan.init_weights {
         Some(path) => {
-            let (params, meta) = weights::load(path).with_context(|| {
+            let loaded = if path.as_os_str() == "default" {
+                weights::load_default()
+            } else {
+                weights::load(path)
+            };
+            let (params, meta) = loaded.with_context(|| {
                 format!("Unable to start from --init-weights {}", path.display())
             })?;
             check_grid(
