@@ -265,6 +265,8 @@ fn batch_buffers(plan: &Plan) -> Vec<Sequence> {
 struct Outputs<'a> {
     plan: &'a Plan,
     log: Log,
+    /// The iteration this run resumed at, if it continued an earlier one.
+    resumed_at: Option<u64>,
     /// Iteration of the newest checkpoint written by this run.
     checkpointed: Option<u64>,
 }
@@ -305,12 +307,21 @@ impl Outputs<'_> {
         let Some(path) = &self.plan.out else {
             return Ok(());
         };
+        // Resumption is exact, so the command without --resume reproduces
+        // the weights from scratch (with the simulator source).
+        let note = match self.resumed_at {
+            Some(k) => format!(
+                "{} (resumed at iteration {k}; the same command without --resume trains these weights from scratch)",
+                self.plan.command_line
+            ),
+            None => self.plan.command_line.clone(),
+        };
         let meta = WeightFileMeta {
             iteration: state.iteration,
             loss: state.running_loss,
             seed: self.plan.seed,
             grid: self.plan.grid,
-            note: self.plan.command_line.clone(),
+            note,
         };
         weights::save(path, trainer.params(), &meta)?;
         self.log.line(format_args!(
@@ -347,6 +358,7 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
     let mut outputs = Outputs {
         plan,
         log: log.clone(),
+        resumed_at: (state.iteration > 0).then_some(state.iteration),
         checkpointed: None,
     };
     let mut publisher = match plan.publish_every {
@@ -432,17 +444,14 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
         }
         let data = data_started.elapsed();
         let train_started = Instant::now();
-        let stats = trainer
-            .train_iteration(&batch)
-            .with_context(|| format!("Unable to run iteration {}", state.iteration + 1))?;
+        let stats = trainer.train_iteration(&batch).map_err(|e| {
+            let hint = match e {
+                TrainerError::NonFinite { .. } => " (try a smaller --lr, or --clip-norm)",
+                _ => "",
+            };
+            anyhow!("Unable to run iteration {}{hint}: {e}", state.iteration + 1)
+        })?;
         let train = train_started.elapsed();
-        if !stats.loss.is_finite() {
-            return Err(anyhow!(
-                "Unable to continue since the loss of iteration {} is {} (try a smaller --lr or --clip-norm)",
-                state.iteration + 1,
-                stats.loss
-            ));
-        }
         state.iteration += 1;
         loss.update(stats.loss);
         state.running_loss = loss.value;
