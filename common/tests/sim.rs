@@ -912,3 +912,65 @@ fn an_empty_world_is_allowed() {
         sim.step();
     }
 }
+
+// ------------------------------------------------ agreement with decoding
+
+/// Distance from `p` to the outline of `o`.
+fn distance_to_outline(o: &Object, p: Vec2) -> f32 {
+    let d = p - o.centre;
+    match o.shape {
+        Shape::Circle => (d.length() - o.size).abs(),
+        Shape::Square => {
+            let q = d.abs() - Vec2::splat(o.size);
+            if q.x > 0.0 || q.y > 0.0 {
+                q.max(Vec2::ZERO).length()
+            } else {
+                -q.max_element()
+            }
+        }
+    }
+}
+
+/// The simulator and the decoder agree on frames and bearings: every cell
+/// the decoder marks occupied from a noise-free simulated scan lies on an
+/// object's outline, within the decoder's tolerance (half a cell diagonal
+/// radially, half a beam spacing laterally).
+#[test]
+fn decoded_scans_put_occupied_cells_on_object_outlines() {
+    use common::grid::Observation;
+    use common::scan::ScanDecoder;
+    for shape in all_modes() {
+        let cfg = config(shape);
+        let mut sim = Simulator::new(cfg.clone(), 77).unwrap();
+        let decoder = ScanDecoder::new(&cfg.grid, sim.scan_geometry()).unwrap();
+        let mut obs = Observation::empty(&cfg.grid);
+        let mut ranges = vec![0.0f32; 720];
+        let mut occupied_cells = 0;
+        for _ in 0..300 {
+            sim.scan_into(&mut ranges).unwrap();
+            decoder.decode(&ranges, &mut obs).unwrap();
+            for ((row, col), &v) in obs.occupied().indexed_iter() {
+                if v == 0.0 {
+                    continue;
+                }
+                occupied_cells += 1;
+                let p = cfg.grid.robot_from_cell(row, col);
+                let nearest = sim
+                    .objects()
+                    .iter()
+                    .map(|o| distance_to_outline(o, p))
+                    .fold(f32::INFINITY, f32::min);
+                assert!(
+                    nearest <= 0.75 * cfg.grid.resolution,
+                    "{shape:?} step {}: occupied cell ({row}, {col}) is {nearest} m from every outline",
+                    sim.step_index()
+                );
+            }
+            sim.step();
+        }
+        assert!(
+            occupied_cells > 3000,
+            "{shape:?}: only {occupied_cells} occupied cells"
+        );
+    }
+}
