@@ -201,6 +201,14 @@ struct Params {
     spawn_attempts: u32,
 }
 
+/// A candidate object as drawn, before its lifetime and clearance are known.
+struct Draw {
+    shape: Shape,
+    size: f32,
+    centre: Vec2,
+    velocity: Vec2,
+}
+
 /// The set of objects and their evolution, driven by its own RNG stream.
 #[derive(Debug, Clone)]
 pub(crate) struct World {
@@ -315,12 +323,17 @@ impl World {
     /// Draws up to `spawn_attempts` candidates from `draw` and admits the
     /// first one that can live its whole life without a collision; returns
     /// whether one was admitted.
-    fn spawn(&mut self, draw: fn(&mut Self) -> (Shape, f32, Vec2, Vec2)) -> bool {
+    fn spawn(&mut self, draw: fn(&mut Self) -> Draw) -> bool {
         if self.objects.len() >= self.params.max_objects {
             return false;
         }
         for _ in 0..self.params.spawn_attempts {
-            let (shape, size, centre, velocity) = draw(self);
+            let Draw {
+                shape,
+                size,
+                centre,
+                velocity,
+            } = draw(self);
             let exit = self.params.departure.exit_time(centre, velocity);
             // `exit` is finite: speeds are positive, so one axis moves.
             if !(exit >= 0.0 && exit.is_finite()) {
@@ -399,19 +412,24 @@ impl World {
     }
 
     /// A candidate for step 0: anywhere in the grid, any direction.
-    fn draw_initial(&mut self) -> (Shape, f32, Vec2, Vec2) {
+    fn draw_initial(&mut self) -> Draw {
         let (shape, size) = self.draw_shape_and_size();
         let centre = self.draw_point_in(self.params.grid);
         let heading = self
             .rng
             .random_range(-std::f32::consts::PI..std::f32::consts::PI);
         let velocity = Vec2::from_angle(heading) * self.draw_speed();
-        (shape, size, centre, velocity)
+        Draw {
+            shape,
+            size,
+            centre,
+            velocity,
+        }
     }
 
     /// An arrival: just outside the border (its bounding circle touching the
     /// grid from outside), heading for a random point of the grid.
-    fn draw_arrival(&mut self) -> (Shape, f32, Vec2, Vec2) {
+    fn draw_arrival(&mut self) -> Draw {
         let (shape, size) = self.draw_shape_and_size();
         let band = self.params.grid.grown(bounding_radius(shape, size));
         let extent = band.hi - band.lo;
@@ -419,7 +437,12 @@ impl World {
         let centre = point_on_perimeter(band, along);
         let target = self.draw_point_in(self.params.grid);
         let velocity = (target - centre).normalize_or_zero() * self.draw_speed();
-        (shape, size, centre, velocity)
+        Draw {
+            shape,
+            size,
+            centre,
+            velocity,
+        }
     }
 }
 
