@@ -10,7 +10,8 @@ use common::sim::{ScannerConfig, ScannerConfigError, ShapeMode, SimConfig, SimCo
 
 /// The simulated world and laser scanner of deeptrack: publishes `scan` (raw
 /// ranges, as a real scanner would) and `truth` (the ground-truth occupancy
-/// grid and object list) on deeptrack/<INSTANCE>/{scan,truth} at a steady rate.
+/// grid and object list) on deeptrack/INSTANCE/scan and deeptrack/INSTANCE/truth
+/// at a steady rate.
 ///
 /// Distances are in metres (sizes of the grid in cells of --resolution
 /// metres), angles in degrees on the command line, time in seconds.
