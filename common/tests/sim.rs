@@ -532,37 +532,46 @@ fn reversed_fan_gives_reversed_ranges() {
 
 #[test]
 fn noise_fraction_matches_the_configured_probability() {
-    let noise = 0.01;
-    let cfg = SimConfig {
-        min_objects: 0,
-        max_objects: 0,
-        scanner: ScannerConfig {
-            noise,
-            ..ScannerConfig::default()
-        },
-        ..SimConfig::default()
-    };
-    let mut sim = Simulator::new(cfg, 8).unwrap();
-    let g = *sim.scan_geometry();
-    let mut scan = vec![0.0f32; g.beam_count];
-    let scans = 2000;
-    let mut noisy = 0usize;
-    for _ in 0..scans {
-        sim.scan_into(&mut scan).unwrap();
-        for &r in &scan {
-            if r.is_finite() {
-                assert!((g.range_min..=g.range_max).contains(&r));
-                noisy += 1;
+    for (noise, scans) in [(0.01f32, 2000usize), (0.3, 200), (1.0, 10), (1e-30, 10)] {
+        let cfg = SimConfig {
+            min_objects: 0,
+            max_objects: 0,
+            scanner: ScannerConfig {
+                noise,
+                ..ScannerConfig::default()
+            },
+            ..SimConfig::default()
+        };
+        let mut sim = Simulator::new(cfg, 8).unwrap();
+        let g = *sim.scan_geometry();
+        let mut scan = vec![0.0f32; g.beam_count];
+        let mut noisy = 0usize;
+        let mut per_beam = vec![0usize; g.beam_count];
+        for _ in 0..scans {
+            sim.scan_into(&mut scan).unwrap();
+            for (i, &r) in scan.iter().enumerate() {
+                if r.is_finite() {
+                    assert!((g.range_min..=g.range_max).contains(&r));
+                    noisy += 1;
+                    per_beam[i] += 1;
+                }
             }
+            sim.step();
         }
-        sim.step();
+        let n = (scans * g.beam_count) as f64;
+        let p = noise as f64;
+        let fraction = noisy as f64 / n;
+        // Six standard errors (1.44 M beams at 1%: 5e-4).
+        let tolerance = 6.0 * (p * (1.0 - p) / n).sqrt() + 1e-12;
+        assert!(
+            (fraction - p).abs() <= tolerance,
+            "noise {noise}: fraction {fraction}"
+        );
+        if noise == 0.3 {
+            // Spread over the scan, not bunched: every beam is hit sometimes.
+            assert!(per_beam.iter().all(|&c| c > 20), "{per_beam:?}");
+        }
     }
-    let fraction = noisy as f64 / (scans * g.beam_count) as f64;
-    // 1.44 M beams: the standard error is 8e-5.
-    assert!(
-        (fraction - noise as f64).abs() < 5e-4,
-        "noise fraction {fraction}"
-    );
 }
 
 #[test]

@@ -160,20 +160,33 @@ impl Scanner {
         Ok(())
     }
 
-    /// Replaces each of the first `beam_count` ranges, with probability
-    /// `noise`, by a uniform random range in `[range_min, range_max]`.
-    /// Draws nothing when `noise` is 0, one number per beam otherwise, plus
-    /// one per replaced beam, always in beam order.
+    /// Replaces each of the first `beam_count` ranges, independently with
+    /// probability `noise`, by a uniform random range in
+    /// `[range_min, range_max]`.
+    ///
+    /// Rather than one draw per beam, it draws the gap to the next noisy
+    /// beam (geometric: `P(gap = k) = (1 − p)^k · p`), so a scan costs two
+    /// draws per noisy beam — about 15 at the paper's 1% of 720 beams — and
+    /// none at all without noise. Beams are visited in order, so the draws
+    /// are reproducible.
     pub fn add_noise<R: Rng>(&self, rng: &mut R, ranges: &mut [f32]) {
         if self.noise <= 0.0 {
             return;
         }
         let (lo, hi) = (self.geometry.range_min, self.geometry.range_max);
         let n = self.geometry.beam_count.min(ranges.len());
-        for r in &mut ranges[..n] {
-            if rng.random::<f32>() < self.noise {
-                *r = rng.random_range(lo..=hi);
+        // ln(1 − p) < 0, accurate for tiny p; −inf for p = 1 makes every gap 0.
+        let log_keep = (-f64::from(self.noise)).ln_1p();
+        let mut next = 0usize;
+        loop {
+            // 1 − U ∈ (0, 1], so the logarithm is finite and ≤ 0.
+            let gap = ((1.0 - rng.random::<f64>()).ln() / log_keep).floor();
+            if !(gap < (n - next) as f64) {
+                return;
             }
+            let i = next + gap as usize;
+            ranges[i] = rng.random_range(lo..=hi);
+            next = i + 1;
         }
     }
 
