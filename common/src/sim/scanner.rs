@@ -179,9 +179,10 @@ impl Scanner {
         let log_keep = (-f64::from(self.noise)).ln_1p();
         let mut next = 0usize;
         loop {
-            // 1 − U ∈ (0, 1], so the logarithm is finite and ≤ 0.
+            // 1 − U ∈ (0, 1], so the logarithm is finite and ≤ 0 and the
+            // gap a non-negative number (never NaN).
             let gap = ((1.0 - rng.random::<f64>()).ln() / log_keep).floor();
-            if !(gap < (n - next) as f64) {
+            if gap >= (n - next) as f64 {
                 return;
             }
             let i = next + gap as usize;
