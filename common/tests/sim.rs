@@ -532,37 +532,46 @@ fn reversed_fan_gives_reversed_ranges() {
 
 #[test]
 fn noise_fraction_matches_the_configured_probability() {
-    let noise = 0.01;
-    let cfg = SimConfig {
-        min_objects: 0,
-        max_objects: 0,
-        scanner: ScannerConfig {
-            noise,
-            ..ScannerConfig::default()
-        },
-        ..SimConfig::default()
-    };
-    let mut sim = Simulator::new(cfg, 8).unwrap();
-    let g = *sim.scan_geometry();
-    let mut scan = vec![0.0f32; g.beam_count];
-    let scans = 2000;
-    let mut noisy = 0usize;
-    for _ in 0..scans {
-        sim.scan_into(&mut scan).unwrap();
-        for &r in &scan {
-            if r.is_finite() {
-                assert!((g.range_min..=g.range_max).contains(&r));
-                noisy += 1;
+    for (noise, scans) in [(0.01f32, 2000usize), (0.3, 200), (1.0, 10), (1e-30, 10)] {
+        let cfg = SimConfig {
+            min_objects: 0,
+            max_objects: 0,
+            scanner: ScannerConfig {
+                noise,
+                ..ScannerConfig::default()
+            },
+            ..SimConfig::default()
+        };
+        let mut sim = Simulator::new(cfg, 8).unwrap();
+        let g = *sim.scan_geometry();
+        let mut scan = vec![0.0f32; g.beam_count];
+        let mut noisy = 0usize;
+        let mut per_beam = vec![0usize; g.beam_count];
+        for _ in 0..scans {
+            sim.scan_into(&mut scan).unwrap();
+            for (i, &r) in scan.iter().enumerate() {
+                if r.is_finite() {
+                    assert!((g.range_min..=g.range_max).contains(&r));
+                    noisy += 1;
+                    per_beam[i] += 1;
+                }
             }
+            sim.step();
         }
-        sim.step();
+        let n = (scans * g.beam_count) as f64;
+        let p = noise as f64;
+        let fraction = noisy as f64 / n;
+        // Six standard errors (1.44 M beams at 1%: 5e-4).
+        let tolerance = 6.0 * (p * (1.0 - p) / n).sqrt() + 1e-12;
+        assert!(
+            (fraction - p).abs() <= tolerance,
+            "noise {noise}: fraction {fraction}"
+        );
+        if noise == 0.3 {
+            // Spread over the scan, not bunched: every beam is hit sometimes.
+            assert!(per_beam.iter().all(|&c| c > 20), "{per_beam:?}");
+        }
     }
-    let fraction = noisy as f64 / (scans * g.beam_count) as f64;
-    // 1.44 M beams: the standard error is 8e-5.
-    assert!(
-        (fraction - noise as f64).abs() < 5e-4,
-        "noise fraction {fraction}"
-    );
 }
 
 #[test]
@@ -910,5 +919,67 @@ fn an_empty_world_is_allowed() {
     for _ in 0..100 {
         assert!(sim.objects().is_empty());
         sim.step();
+    }
+}
+
+// ------------------------------------------------ agreement with decoding
+
+/// Distance from `p` to the outline of `o`.
+fn distance_to_outline(o: &Object, p: Vec2) -> f32 {
+    let d = p - o.centre;
+    match o.shape {
+        Shape::Circle => (d.length() - o.size).abs(),
+        Shape::Square => {
+            let q = d.abs() - Vec2::splat(o.size);
+            if q.x > 0.0 || q.y > 0.0 {
+                q.max(Vec2::ZERO).length()
+            } else {
+                -q.max_element()
+            }
+        }
+    }
+}
+
+/// The simulator and the decoder agree on frames and bearings: every cell
+/// the decoder marks occupied from a noise-free simulated scan lies on an
+/// object's outline, within the decoder's tolerance (half a cell diagonal
+/// radially, half a beam spacing laterally).
+#[test]
+fn decoded_scans_put_occupied_cells_on_object_outlines() {
+    use common::grid::Observation;
+    use common::scan::ScanDecoder;
+    for shape in all_modes() {
+        let cfg = config(shape);
+        let mut sim = Simulator::new(cfg.clone(), 77).unwrap();
+        let decoder = ScanDecoder::new(&cfg.grid, sim.scan_geometry()).unwrap();
+        let mut obs = Observation::empty(&cfg.grid);
+        let mut ranges = vec![0.0f32; 720];
+        let mut occupied_cells = 0;
+        for _ in 0..300 {
+            sim.scan_into(&mut ranges).unwrap();
+            decoder.decode(&ranges, &mut obs).unwrap();
+            for ((row, col), &v) in obs.occupied().indexed_iter() {
+                if v == 0.0 {
+                    continue;
+                }
+                occupied_cells += 1;
+                let p = cfg.grid.robot_from_cell(row, col);
+                let nearest = sim
+                    .objects()
+                    .iter()
+                    .map(|o| distance_to_outline(o, p))
+                    .fold(f32::INFINITY, f32::min);
+                assert!(
+                    nearest <= 0.75 * cfg.grid.resolution,
+                    "{shape:?} step {}: occupied cell ({row}, {col}) is {nearest} m from every outline",
+                    sim.step_index()
+                );
+            }
+            sim.step();
+        }
+        assert!(
+            occupied_cells > 3000,
+            "{shape:?}: only {occupied_cells} occupied cells"
+        );
     }
 }
