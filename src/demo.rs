@@ -4,9 +4,11 @@
 //! names and iceoryx2 prefix), `filter_process` pinned to core 0 on the
 //! default weights, `trainer_process` learning from the live scan stream on
 //! core 1 and publishing weight snapshots the filter swaps in, and
-//! `sim_process` publishing scans. Shows the children's status lines until
-//! Ctrl-C or `--seconds`, then stops them all (SIGTERM, then SIGKILL) and
-//! removes the instance's shared-memory files.
+//! `sim_process` publishing scans. On a terminal it shows the live view
+//! (observation | prediction | truth, see [`deeptrack::view`]) with the
+//! children's log lines going to a file; otherwise (or with `--plain`) it
+//! prints the children's status lines. On Ctrl-C or `--seconds` it stops them
+//! all (SIGTERM, then SIGKILL) and removes the instance's shared-memory files.
 //!
 //! **A child that dies** is reported with its name, how it ended and its
 //! last words, and the launcher then stops the others and exits non-zero:
@@ -14,15 +16,18 @@
 //! would hide the cause (a supervisor such as systemd can restart the whole
 //! launcher if that is wanted).
 
+use std::io::{IsTerminal, Write as _};
 use std::path::PathBuf;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
-use common::ipc::{remove_shm_files, shm_files};
+use common::ipc::{IpcConfig, remove_shm_files, shm_files};
 use common::shutdown::Shutdown;
 use deeptrack::procs::{LineSink, Managed, binary, describe_exit};
+use deeptrack::stages;
+use deeptrack::view::ViewArgs;
 
 #[derive(Debug, Parser)]
 pub struct DemoArgs {
@@ -45,9 +50,13 @@ pub struct DemoArgs {
     /// Instance name (default: a fresh `demo-<pid>`).
     #[arg(long)]
     pub instance: Option<String>,
+    /// Print the children's status lines even on a terminal (default: the
+    /// live view there, the children's lines going to a log file).
+    #[arg(long)]
+    pub plain: bool,
 }
 
-/// The children, in the order they are started (and stopped in reverse).
+/// One child, in the order they are started (and stopped in reverse).
 struct Stage {
     name: &'static str,
     args: Vec<String>,
@@ -69,99 +78,89 @@ pub fn run(args: DemoArgs) -> Result<()> {
     }
     let shutdown = Shutdown::install().context("Unable to install the signal handlers")?;
     let pid = std::process::id();
-    let instance = args
-        .instance
-        .clone()
-        .unwrap_or_else(|| format!("demo-{pid}"));
     let prefix = format!("dt_demo_{pid}_");
-    let pipeline = vec![
-        "--instance".to_string(),
-        instance.clone(),
-        "--iox2-prefix".into(),
-        prefix.clone(),
-    ];
-    let weights: Vec<String> = args
-        .weights
-        .iter()
-        .flat_map(|w| ["--weights".to_string(), w.display().to_string()])
-        .collect();
-    let multi_core = common::rt::core_count() >= 2;
-
+    let ipc = IpcConfig {
+        instance: args
+            .instance
+            .clone()
+            .unwrap_or_else(|| format!("demo-{pid}")),
+        prefix: Some(prefix.clone()),
+    };
+    let weights = args.weights.as_deref();
     let mut stages = vec![Stage {
         name: "filter_process",
-        args: [
-            pipeline.clone(),
-            weights.clone(),
-            vec!["--core".into(), "0".into()],
-        ]
-        .concat(),
-        ready: Some("filter: ready"),
+        args: stages::filter_args(&ipc, weights, &[]),
+        ready: Some(stages::FILTER_READY),
     }];
     if !args.no_trainer {
-        let mut trainer = [
-            pipeline.clone(),
-            [
-                "--source",
-                "live",
-                "--publish-every",
-                "20",
-                "--batch",
-                "1",
-                "--seq-len",
-                "40",
-                "--status-interval",
-                "5",
-            ]
-            .map(String::from)
-            .to_vec(),
-        ]
-        .concat();
-        // The live trainer fine-tunes the filter's own weights, so its
-        // snapshots improve on what the filter runs rather than replace it
-        // with an untrained network.
-        let init = args
-            .weights
-            .as_ref()
-            .map_or("default".to_string(), |w| w.display().to_string());
-        trainer.extend(["--init-weights".into(), init]);
-        if multi_core {
-            trainer.extend(["--core".into(), "1".into()]);
-        }
         stages.push(Stage {
             name: "trainer_process",
-            args: trainer,
+            args: stages::live_trainer_args(&ipc, weights),
             ready: None,
         });
     }
     stages.push(Stage {
         name: "sim_process",
-        args: [
-            pipeline.clone(),
-            vec![
-                "--rate-hz".into(),
-                args.rate_hz.to_string(),
-                "--seed".into(),
-                args.seed.to_string(),
-            ],
-        ]
-        .concat(),
+        args: stages::sim_args(&ipc, args.rate_hz, args.seed, 0),
         ready: None,
     });
 
+    let view = !args.plain && std::io::stdout().is_terminal();
+    let log_path = std::env::temp_dir().join(format!("deeptrack-demo-{pid}.log"));
+    let sink: LineSink = if view {
+        let file = std::fs::File::create(&log_path)
+            .with_context(|| format!("Unable to create the log file {}", log_path.display()))?;
+        let file = Mutex::new(file);
+        Arc::new(move |who: &str, line: &str| {
+            let _ = writeln!(
+                file.lock().expect("no panics while holding"),
+                "[{who}] {line}"
+            );
+        })
+    } else {
+        Arc::new(|who: &str, line: &str| eprintln!("[{who}] {line}"))
+    };
     eprintln!(
-        "deeptrack demo: instance {instance}; watch it with `deeptrack topic hz occupancy --instance {instance} --iox2-prefix {prefix}`"
+        "deeptrack demo: instance {}; watch it with `deeptrack view --instance {} --iox2-prefix {prefix}`",
+        ipc.instance, ipc.instance
     );
-    let sink: LineSink = Arc::new(|who: &str, line: &str| eprintln!("[{who}] {line}"));
     let mut running: Vec<Managed> = Vec::new();
-    let outcome = supervise(&stages, &sink, &mut running, &shutdown, args.seconds);
+    let deadline = args
+        .seconds
+        .map(|s| Instant::now() + Duration::from_secs_f64(s));
+    let mut started = start(&stages, &sink, &mut running, &shutdown);
+    if started.is_ok() {
+        let mut keep_going = || check(&mut running, &shutdown, deadline);
+        started = if view {
+            deeptrack::view::watch(&ViewArgs::for_pipeline(&ipc), &mut keep_going)
+        } else {
+            loop {
+                match keep_going() {
+                    Ok(true) => std::thread::sleep(Duration::from_millis(50)),
+                    Ok(false) => break Ok(()),
+                    Err(e) => break Err(e),
+                }
+            }
+        };
+    }
     // Stop in reverse order: the publisher first, so nobody waits for data.
     for child in running.iter_mut().rev() {
         match child.stop(Duration::from_secs(5)) {
             Ok(status) => eprintln!("deeptrack demo: {} {}", child.name, describe_exit(status)),
             Err(e) => eprintln!("deeptrack demo: {e:#}"),
         }
+        let summary = child.stdout();
+        if !summary.trim().is_empty() {
+            eprintln!("deeptrack demo: {} summary: {}", child.name, summary.trim());
+        }
     }
     drop(running);
+    if view {
+        eprintln!(
+            "deeptrack demo: the children's log is {}",
+            log_path.display()
+        );
+    }
     let removed = remove_shm_files(&prefix).context("Unable to clean /dev/shm")?;
     let left = shm_files(&prefix).context("Unable to list /dev/shm")?;
     anyhow::ensure!(
@@ -169,34 +168,35 @@ pub fn run(args: DemoArgs) -> Result<()> {
         "Unable to remove the demo's shared memory: {left:?} remain"
     );
     eprintln!("deeptrack demo: stopped; removed {removed} shared-memory files of {prefix}");
-    outcome
+    started
 }
 
-/// Starts the stages and watches them until a stop request, the time limit
-/// or a child's death.
-fn supervise(
+/// Starts the stages in order, each after the previous one is ready.
+fn start(
     stages: &[Stage],
     sink: &LineSink,
     running: &mut Vec<Managed>,
     shutdown: &Shutdown,
-    seconds: Option<f64>,
 ) -> Result<()> {
     for stage in stages {
-        let path = binary(stage.name)?;
-        let child = Managed::spawn(stage.name, &path, &stage.args, Arc::clone(sink))?;
+        let program = binary(stage.name)?;
+        let child = Managed::spawn_with_ready(
+            stage.name,
+            &program,
+            &stage.args,
+            Arc::clone(sink),
+            stage.ready,
+        )?;
+        eprintln!(
+            "deeptrack demo: started {} (pid {})",
+            stage.name,
+            child.pid()
+        );
         running.push(child);
-        if let Some(needle) = stage.ready {
+        if stage.ready.is_some() {
             let child = running.last_mut().expect("just pushed");
             let deadline = Instant::now() + Duration::from_secs(30);
-            while !child.last_line().contains(needle) {
-                if let Some(status) = child.try_exit()? {
-                    bail!(
-                        "{} {} before it was ready: {}",
-                        stage.name,
-                        describe_exit(status),
-                        child.last_line()
-                    );
-                }
+            while !child.wait_ready(Duration::from_millis(100))? {
                 if shutdown.requested() {
                     return Ok(());
                 }
@@ -205,26 +205,28 @@ fn supervise(
                     "Unable to start {} since it was not ready within 30 s",
                     stage.name
                 );
-                std::thread::sleep(Duration::from_millis(10));
             }
         }
     }
-    let deadline = seconds.map(|s| Instant::now() + Duration::from_secs_f64(s));
-    loop {
-        if shutdown.requested() || deadline.is_some_and(|d| Instant::now() >= d) {
-            return Ok(());
-        }
-        for child in running.iter_mut() {
-            if let Some(status) = child.try_exit()? {
-                bail!(
-                    "{} (pid {}) {}; its last line was: {}",
-                    child.name,
-                    child.pid(),
-                    describe_exit(status),
-                    child.last_line()
-                );
-            }
-        }
-        std::thread::sleep(Duration::from_millis(50));
+    Ok(())
+}
+
+/// One look at the pipeline: `Ok(false)` on a stop request or the time
+/// limit, an error naming the child if one died.
+fn check(running: &mut [Managed], shutdown: &Shutdown, deadline: Option<Instant>) -> Result<bool> {
+    if shutdown.requested() || deadline.is_some_and(|d| Instant::now() >= d) {
+        return Ok(false);
     }
+    for child in running.iter_mut() {
+        if let Some(status) = child.try_exit()? {
+            bail!(
+                "{} (pid {}) {}; its last line was: {}",
+                child.name,
+                child.pid(),
+                describe_exit(status),
+                child.last_line()
+            );
+        }
+    }
+    Ok(true)
 }

@@ -2,16 +2,20 @@
 //! multi-process integration tests share.
 //!
 //! * [`procs`] — starting, watching and stopping the pipeline's processes
+//! * [`stages`] — the flags that make each stage of the pipeline
+//! * [`loadtest`] — the real processes driven at a rate and measured
 //! * [`eval`] — scoring weights against ground truth beside two baselines
 //! * [`render`] — PNG frames and GIFs of observation | prediction | truth
 //! * [`view`] — the live terminal view of a running pipeline
 //! * [`panels`] — the colours those pictures share; [`picture`] — fonts and files
 //! * [`scenario`], [`weights_file`] — the flags and weights the tools share
 pub mod eval;
+pub mod loadtest;
 pub mod panels;
 pub mod picture;
 pub mod procs;
 pub mod render;
 pub mod scenario;
+pub mod stages;
 pub mod view;
 pub mod weights_file;

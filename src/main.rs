@@ -1,7 +1,7 @@
 //! `deeptrack`: the launcher and the tools around the pipeline.
 use anyhow::Result;
 use clap::{Parser, Subcommand};
-use deeptrack::{eval, render, view};
+use deeptrack::{eval, loadtest, procs, render, view};
 
 mod demo;
 mod topic;
@@ -31,12 +31,20 @@ enum Command {
     /// Write a simulated sequence filtered by a weight file as PNG frames
     /// and an animated GIF: observation | prediction | truth.
     Render(render::RenderArgs),
+    /// Drive the real processes at a list of scan rates, with and without
+    /// the trainer on the other core, and report step and end-to-end
+    /// latency percentiles, misses, drops, filter CPU and RSS.
+    Loadtest(loadtest::cli::LoadtestArgs),
     /// Watch a running pipeline live in the terminal (24-bit colour):
     /// observation | prediction | truth, with a status line.
     View(view::ViewArgs),
 }
 
-fn main() -> Result<()> {
+fn main() -> Result<std::process::ExitCode> {
+    let mut args = std::env::args();
+    if args.nth(1).as_deref() == Some(procs::ROLE_FLAG) {
+        return run_role(args);
+    }
     let command = Cli::parse()
         .command
         .unwrap_or_else(|| Command::Demo(demo::DemoArgs::parse_from(["demo"])));
@@ -46,5 +54,24 @@ fn main() -> Result<()> {
         Command::Eval(args) => eval::cli::run(args),
         Command::Render(args) => render::run(args),
         Command::View(args) => view::run(args),
-    }
+        Command::Loadtest(args) => loadtest::cli::run(args),
+    }?;
+    Ok(std::process::ExitCode::SUCCESS)
+}
+
+/// `deeptrack __role NAME ARGS…`: runs a pipeline role from this
+/// executable, for when its own binary is not installed (see
+/// [`procs::binary`]).
+fn run_role(mut args: impl Iterator<Item = String>) -> Result<std::process::ExitCode> {
+    let role = args.next().unwrap_or_default();
+    let argv = std::iter::once(role.clone()).chain(args);
+    Ok(match role.as_str() {
+        "sim_process" => sim_process::main_from(argv),
+        "filter_process" => filter_process::main_from(argv),
+        "trainer_process" => trainer_process::entry::main_from(argv),
+        _ => anyhow::bail!(
+            "Unable to run the role {role:?} since the roles are {:?}",
+            procs::ROLES
+        ),
+    })
 }

@@ -7,29 +7,73 @@
 //! * Each child's stderr is read line by line on a thread of its own; lines
 //!   go to a callback (prefixed printing, a log, a status panel) and the
 //!   last one is kept for the "why did it die" report.
+//! * Each child's stdout (where the processes print their final summary as
+//!   JSON) is collected whole, for [`Managed::stdout`] after it exits.
 //! * Stopping sends SIGTERM, waits, then SIGKILLs: a child that ignores the
 //!   request cannot keep the launcher (or a test) alive.
 
 use std::io::{BufRead, BufReader};
 use std::path::PathBuf;
 use std::process::{Command, ExitStatus, Stdio};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 
-/// The path of a sibling binary of the workspace (e.g. `"sim_process"`).
-pub fn binary(name: &str) -> Result<PathBuf> {
+/// The hidden first argument of `deeptrack` that runs a pipeline role
+/// (`deeptrack __role sim_process --rate-hz 10 …`).
+pub const ROLE_FLAG: &str = "__role";
+
+/// The roles `deeptrack` can run from its own executable.
+pub const ROLES: [&str; 3] = ["sim_process", "filter_process", "trainer_process"];
+
+/// A program to start: an executable and the arguments that come before the
+/// caller's.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Program {
+    pub path: PathBuf,
+    pub leading_args: Vec<String>,
+}
+
+impl Program {
+    /// Just an executable.
+    pub fn at(path: impl Into<PathBuf>) -> Self {
+        Self {
+            path: path.into(),
+            leading_args: Vec::new(),
+        }
+    }
+}
+
+/// How to start the workspace binary `name` (e.g. `"sim_process"`): the
+/// binary itself next to the running executable (or, for test and bench
+/// executables in `target/<profile>/deps/`, one level up); failing that, for
+/// a pipeline role, the `deeptrack` executable there with
+/// [`ROLE_FLAG`]` name`. So `cargo run --release`, which builds only the
+/// launcher, still starts every role as its own OS process.
+pub fn binary(name: &str) -> Result<Program> {
     let exe = std::env::current_exe().context("Unable to locate the running executable")?;
+    let mut dirs = Vec::new();
     let mut dir = exe.parent().map(PathBuf::from).unwrap_or_default();
     for _ in 0..2 {
-        let candidate = dir.join(name);
-        if candidate.is_file() {
-            return Ok(candidate);
-        }
+        dirs.push(dir.clone());
         if !dir.pop() {
             break;
         }
+    }
+    if let Some(found) = dirs.iter().map(|d| d.join(name)).find(|c| c.is_file()) {
+        return Ok(Program::at(found));
+    }
+    if ROLES.contains(&name)
+        && let Some(launcher) = dirs
+            .iter()
+            .map(|d| d.join("deeptrack"))
+            .find(|c| c.is_file())
+    {
+        return Ok(Program {
+            path: launcher,
+            leading_args: vec![ROLE_FLAG.into(), name.into()],
+        });
     }
     bail!(
         "Unable to find the {name} binary next to {} since it was not built: run `cargo build --release --workspace`",
@@ -40,47 +84,98 @@ pub fn binary(name: &str) -> Result<PathBuf> {
 /// Where a child's stderr lines go.
 pub type LineSink = Arc<dyn Fn(&str, &str) + Send + Sync>;
 
+/// What the stderr reader thread has seen, shared with the owner.
+#[derive(Default)]
+struct Stderr {
+    /// The last line.
+    last: String,
+    /// Whether a line contained the ready marker.
+    ready: bool,
+    /// Whether stderr reached its end (the child closed it or exited).
+    closed: bool,
+}
+
+/// [`Stderr`] plus the condition the reader signals on every line.
+#[derive(Default)]
+struct StderrWatch {
+    state: Mutex<Stderr>,
+    changed: Condvar,
+}
+
+impl StderrWatch {
+    fn lock(&self) -> std::sync::MutexGuard<'_, Stderr> {
+        self.state.lock().expect("no panics while holding")
+    }
+}
+
 /// One supervised child process.
 pub struct Managed {
     pub name: String,
     child: std::process::Child,
-    last_line: Arc<Mutex<String>>,
-    reader: Option<std::thread::JoinHandle<()>>,
+    stderr: Arc<StderrWatch>,
+    stdout: Arc<Mutex<String>>,
+    readers: Vec<std::thread::JoinHandle<()>>,
     exit: Option<ExitStatus>,
 }
 
 impl Managed {
-    /// Starts `binary args…` with stdout inherited and stderr piped to `sink`.
-    pub fn spawn(
+    /// Starts `program args…` with stderr piped line by line to `sink` and
+    /// stdout collected.
+    pub fn spawn(name: &str, program: &Program, args: &[String], sink: LineSink) -> Result<Self> {
+        Self::spawn_with_ready(name, program, args, sink, None)
+    }
+
+    /// [`Managed::spawn`], watching stderr for a line that contains `ready`
+    /// (see [`Managed::wait_ready`]).
+    pub fn spawn_with_ready(
         name: &str,
-        binary: &std::path::Path,
+        program: &Program,
         args: &[String],
         sink: LineSink,
+        ready: Option<&str>,
     ) -> Result<Self> {
-        let mut child = Command::new(binary)
+        let mut child = Command::new(&program.path)
+            .args(&program.leading_args)
             .args(args)
             .stdin(Stdio::null())
-            .stdout(Stdio::null())
+            .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()
-            .with_context(|| format!("Unable to start {name} ({})", binary.display()))?;
+            .with_context(|| format!("Unable to start {name} ({})", program.path.display()))?;
         let stderr = child.stderr.take().expect("stderr was piped");
-        let last_line = Arc::new(Mutex::new(String::new()));
-        let reader = {
-            let last_line = Arc::clone(&last_line);
+        let mut out = child.stdout.take().expect("stdout was piped");
+        let watch = Arc::new(StderrWatch::default());
+        let stdout = Arc::new(Mutex::new(String::new()));
+        let stdout_reader = {
+            let stdout = Arc::clone(&stdout);
+            std::thread::spawn(move || {
+                let mut text = String::new();
+                let _ = std::io::Read::read_to_string(&mut out, &mut text);
+                *stdout.lock().expect("no panics while holding") = text;
+            })
+        };
+        let stderr_reader = {
+            let watch = Arc::clone(&watch);
             let name = name.to_string();
+            let ready = ready.map(str::to_string);
             std::thread::spawn(move || {
                 for line in BufReader::new(stderr).lines().map_while(Result::ok) {
                     sink(&name, &line);
-                    *last_line.lock().expect("no panics while holding") = line;
+                    let mut state = watch.lock();
+                    state.ready |= ready.as_deref().is_some_and(|r| line.contains(r));
+                    state.last = line;
+                    watch.changed.notify_all();
                 }
+                watch.lock().closed = true;
+                watch.changed.notify_all();
             })
         };
         Ok(Self {
             name: name.into(),
             child,
-            last_line,
-            reader: Some(reader),
+            stderr: watch,
+            stdout,
+            readers: vec![stderr_reader, stdout_reader],
             exit: None,
         })
     }
@@ -117,17 +212,64 @@ impl Managed {
 
     /// The last line the child wrote to stderr.
     pub fn last_line(&self) -> String {
-        self.last_line
-            .lock()
-            .expect("no panics while holding")
-            .clone()
+        self.stderr.lock().last.clone()
+    }
+
+    /// Waits up to `timeout` for the ready line given to
+    /// [`Managed::spawn_with_ready`]: `Ok(true)` once it was written,
+    /// `Ok(false)` if it has not been yet, an error naming how the child
+    /// ended and its last line if it died first.
+    pub fn wait_ready(&mut self, timeout: Duration) -> Result<bool> {
+        let deadline = Instant::now() + timeout;
+        let mut state = self.stderr.lock();
+        while !state.ready && !state.closed {
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return Ok(false);
+            }
+            state = self
+                .stderr
+                .changed
+                .wait_timeout(state, left)
+                .expect("no panics while holding")
+                .0;
+        }
+        if state.ready {
+            return Ok(true);
+        }
+        drop(state);
+        // stderr closed before the ready line: the child is exiting.
+        let status = match self.wait_timeout(Duration::from_secs(5))? {
+            Some(s) => describe_exit(s),
+            None => "closed its stderr".into(),
+        };
+        bail!(
+            "Unable to start {} since it {status} before it was ready; its last line was: {}",
+            self.name,
+            self.last_line()
+        )
+    }
+
+    /// Everything the child wrote to stdout; complete once it has exited
+    /// (after [`Managed::stop`] or a `wait_timeout` that saw the exit).
+    pub fn stdout(&self) -> String {
+        self.stdout.lock().expect("no panics while holding").clone()
+    }
+
+    /// Sends `signal` to the child (if it has not been reaped yet).
+    pub fn signal(&mut self, signal: i32) -> Result<()> {
+        if self.try_exit()?.is_none() {
+            // SAFETY: signalling our own child by pid; it has not been reaped
+            // yet, so the pid cannot have been reused.
+            unsafe { libc::kill(self.child.id() as i32, signal) };
+        }
+        Ok(())
     }
 
     /// SIGTERM, wait up to `grace`, then SIGKILL. Returns the exit status.
     pub fn stop(&mut self, grace: Duration) -> Result<ExitStatus> {
         if self.try_exit()?.is_none() {
-            // SAFETY: signalling our own child by pid; it has not been reaped yet.
-            unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
+            self.signal(libc::SIGTERM)?;
             if self.wait_timeout(grace)?.is_none() {
                 self.child.kill().ok();
                 self.exit = Some(
@@ -142,7 +284,7 @@ impl Managed {
     }
 
     fn join_reader(&mut self) {
-        if let Some(r) = self.reader.take() {
+        for r in self.readers.drain(..) {
             r.join().ok();
         }
     }
@@ -188,7 +330,7 @@ mod tests {
     fn a_child_that_dies_is_reported_with_its_last_words() {
         let mut c = Managed::spawn(
             "sh",
-            std::path::Path::new("/bin/sh"),
+            &Program::at("/bin/sh"),
             &["-c".into(), "echo going down >&2; exit 3".into()],
             quiet(),
         )
@@ -202,10 +344,25 @@ mod tests {
     }
 
     #[test]
+    fn stdout_is_collected_whole() {
+        let mut c = Managed::spawn(
+            "sh",
+            &Program::at("/bin/sh"),
+            &["-c".into(), "echo '{\"steps\":3}'; echo second".into()],
+            quiet(),
+        )
+        .unwrap();
+        c.wait_timeout(Duration::from_secs(10))
+            .unwrap()
+            .expect("exits");
+        assert_eq!(c.stdout(), "{\"steps\":3}\nsecond\n");
+    }
+
+    #[test]
     fn stop_escalates_to_sigkill_for_a_child_that_ignores_sigterm() {
         let mut c = Managed::spawn(
             "stubborn",
-            std::path::Path::new("/bin/sh"),
+            &Program::at("/bin/sh"),
             &[
                 "-c".into(),
                 "trap '' TERM; echo ready >&2; while :; do sleep 0.05; done".into(),
@@ -218,6 +375,42 @@ mod tests {
         }
         let status = c.stop(Duration::from_millis(200)).unwrap();
         assert_eq!(describe_exit(status), "killed by signal 9 (SIGKILL)");
+    }
+
+    #[test]
+    fn wait_ready_sees_the_ready_line_and_reports_an_early_death() {
+        let mut ok = Managed::spawn_with_ready(
+            "sh",
+            &Program::at("/bin/sh"),
+            &[
+                "-c".into(),
+                "echo starting >&2; echo 'x: ready now' >&2; echo more >&2; sleep 5".into(),
+            ],
+            quiet(),
+            Some("ready"),
+        )
+        .unwrap();
+        assert!(ok.wait_ready(Duration::from_secs(10)).unwrap());
+        let mut dead = Managed::spawn_with_ready(
+            "doomed",
+            &Program::at("/bin/sh"),
+            &[
+                "-c".into(),
+                "echo cannot open the scan topic >&2; exit 2".into(),
+            ],
+            quiet(),
+            Some("ready"),
+        )
+        .unwrap();
+        let e = dead
+            .wait_ready(Duration::from_secs(10))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("doomed") && e.contains("exited with code 2"),
+            "{e}"
+        );
+        assert!(e.contains("cannot open the scan topic"), "{e}");
     }
 
     #[test]

@@ -254,7 +254,7 @@ pub fn run(args: RenderArgs) -> Result<()> {
         "render: {} frames of {width}x{height} px (seed {}, weights {}) in {}: {}..{} and {}",
         args.steps,
         args.seed,
-        source.path.display(),
+        source.name(),
         args.out.display(),
         frame_file(0),
         frame_file(args.steps - 1),

@@ -108,7 +108,7 @@ fn eval_json_holds_every_figure_and_matches_the_in_process_evaluation() {
         ..EvalConfig::default()
     };
     let (report, source) = evaluate_weights(Some(&weights), &config).unwrap();
-    assert_eq!(source.path, weights);
+    assert_eq!(source.path.as_deref(), Some(weights.as_path()));
     assert_eq!(
         json["model"]["occluded"]["f1"].as_f64().unwrap(),
         report.model.occluded.f1()

@@ -67,30 +67,33 @@ pub trait TopicPayload: Debug + ZeroCopySend + 'static {
     const QOS: Qos;
 }
 
+/// Scans and their ground truth travel in step (truth pairs with scan by
+/// `seq`), so they share one QoS.
+const STREAM_QOS: Qos = Qos {
+    buffer: 64,
+    history: 0,
+    max_subscribers: 8,
+    max_publishers: 2,
+};
+
 impl TopicPayload for ScanMsg {
     const TOPIC: Topic = Topic::Scan;
-    const QOS: Qos = Qos {
-        buffer: 64,
-        history: 0,
-        max_subscribers: 8,
-        max_publishers: 2,
-    };
+    const QOS: Qos = STREAM_QOS;
 }
 
 impl TopicPayload for TruthMsg {
     const TOPIC: Topic = Topic::Truth;
-    const QOS: Qos = Qos {
-        buffer: 64,
-        history: 0,
-        max_subscribers: 8,
-        max_publishers: 2,
-    };
+    const QOS: Qos = STREAM_QOS;
 }
 
+/// Occupancy samples are 128 KiB (two full-size grids): the publisher's
+/// segment holds about `max_subscribers × buffer` of them and is part of the
+/// filter's (memory-locked) RSS, so the buffer is 16 — 16 ms of a
+/// descheduled reader at 1 kHz — not the scan topic's 64.
 impl TopicPayload for OccupancyMsg {
     const TOPIC: Topic = Topic::Occupancy;
     const QOS: Qos = Qos {
-        buffer: 32,
+        buffer: 16,
         history: 0,
         max_subscribers: 8,
         max_publishers: 2,

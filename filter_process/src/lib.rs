@@ -33,6 +33,49 @@ use filter::Snapshot;
 use mailbox::Mailbox;
 use status::StatusBoard;
 
+/// The real-time Deep Tracking filter: subscribes to `scan`, runs one RNN
+/// step per scan on a pinned core, publishes `occupancy`, and swaps in live
+/// `weights` snapshots between steps.
+#[derive(Debug, clap::Parser)]
+#[command(
+    name = "filter_process",
+    version,
+    about,
+    args_conflicts_with_subcommands = true
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Option<Command>,
+    #[command(flatten)]
+    run: RunArgs,
+}
+
+#[derive(Debug, clap::Subcommand)]
+enum Command {
+    /// Time whole steps (decode + network) on a pinned core with simulator input.
+    Bench(bench::BenchArgs),
+}
+
+/// Runs `filter_process` with `args` (the first is the program name): the
+/// binary's `main`, also run by the launcher from its own executable when
+/// the `filter_process` binary is not installed beside it.
+pub fn main_from(args: impl IntoIterator<Item = String>) -> std::process::ExitCode {
+    use clap::Parser;
+    let cli = Cli::parse_from(args);
+    let result = match cli.command {
+        Some(Command::Bench(args)) => bench::run(args),
+        None => run(cli.run),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            // One line, the whole cause chain: "Unable to X since Y: Z".
+            eprintln!("filter_process: error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
 /// How the step thread waits for the next scan.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum WaitMode {

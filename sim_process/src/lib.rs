@@ -331,6 +331,22 @@ fn publish_loop(
     })
 }
 
+/// Runs `sim_process` with `args` (the first is the program name): the
+/// binary's `main`, also run by the launcher from its own executable when
+/// the `sim_process` binary is not installed beside it.
+pub fn main_from(args: impl IntoIterator<Item = String>) -> std::process::ExitCode {
+    use clap::Parser;
+    let args = Args::parse_from(args);
+    match run(args) {
+        Ok(_summary) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            // One line, the whole cause chain: "Unable to X since Y: Z".
+            eprintln!("sim_process: error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

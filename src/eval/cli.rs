@@ -105,8 +105,12 @@ pub fn run(args: EvalArgs) -> Result<()> {
             report.sequences,
             source
                 .path
-                .file_name()
-                .map_or_else(String::new, |n| n.to_string_lossy().into_owned())
+                .as_ref()
+                .and_then(|p| p.file_name())
+                .map_or_else(
+                    || "shipped default weights".to_string(),
+                    |n| n.to_string_lossy().into_owned()
+                )
         );
         let png = plot::horizon_plot_png(&report, &title)?;
         write_file(path, &png).with_context(|| "Unable to write the --plot file")?;

@@ -68,7 +68,9 @@ use common::net::model::Params;
 use common::sim::{EVAL_SEED_BASE, SimConfig};
 use thiserror::Error;
 
-use crate::weights_file::{self, LoadWeightsError, WeightsSource};
+use common::weights::WeightFileError;
+
+use crate::weights_file::{self, WeightsSource};
 
 pub use baselines::{LastSeen, ObservationOnly};
 pub use episode::{Episode, EpisodeError, Frame};
@@ -198,7 +200,7 @@ impl EvalConfig {
 pub enum EvalWeightsError {
     /// The weight file cannot be loaded.
     #[error(transparent)]
-    Load(#[from] LoadWeightsError),
+    Load(#[from] WeightFileError),
     /// The evaluation cannot run.
     #[error(transparent)]
     Eval(#[from] EvalError),

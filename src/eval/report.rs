@@ -68,7 +68,8 @@ pub fn to_json(report: &EvalReport, config: &EvalConfig, weights: &WeightsSource
                 "robot_row": g.robot_row, "robot_col": g.robot_col,
             },
             "weights": {
-                "path": weights.path.display().to_string(),
+                "path": weights.path.as_ref().map(|p| p.display().to_string()),
+                "name": weights.name(),
                 "iteration": m.iteration, "loss": m.loss, "seed": m.seed, "note": m.note,
             },
         },
@@ -108,7 +109,7 @@ pub fn to_table(report: &EvalReport, config: &EvalConfig, weights: &WeightsSourc
     let _ = writeln!(
         out,
         "weights: {} (iteration {}, loss {:.4}, seed {})",
-        weights.path.display(),
+        weights.name(),
         weights.meta.iteration,
         weights.meta.loss,
         weights.meta.seed

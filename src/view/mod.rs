@@ -29,7 +29,6 @@ use common::ipc::{IpcArgs, IpcConfig, Topic};
 use common::msg::{OccupancyMsg, ScanMsg, TruthMsg};
 use common::scan::{ScanDecoder, ScanGeometry};
 use common::shutdown::Shutdown;
-use iceoryx2::port::listener::ListenerWaitError;
 
 use state::{LiveState, OccupancyFrame};
 
@@ -106,14 +105,42 @@ impl Decoder {
     }
 }
 
+impl ViewArgs {
+    /// The view's defaults for the pipeline `ipc` (as the demo shows it).
+    pub fn for_pipeline(ipc: &IpcConfig) -> Self {
+        #[derive(clap::Parser)]
+        struct Wrapper {
+            #[command(flatten)]
+            args: ViewArgs,
+        }
+        let mut argv = vec![
+            "view".to_string(),
+            "--instance".into(),
+            ipc.instance.clone(),
+        ];
+        if let Some(p) = &ipc.prefix {
+            argv.extend(["--iox2-prefix".into(), p.clone()]);
+        }
+        <Wrapper as clap::Parser>::parse_from(argv).args
+    }
+}
+
+/// `deeptrack view`: until Ctrl-C or `--frames`.
 pub fn run(args: ViewArgs) -> Result<()> {
+    let shutdown = Shutdown::install().context("Unable to install the signal handlers")?;
+    watch(&args, &mut || Ok(!shutdown.requested()))
+}
+
+/// The view loop. `keep_going` is asked at every wake-up (at least every
+/// 50 ms): `Ok(false)` ends the view, an error ends it and is returned
+/// (the terminal is restored either way).
+pub fn watch(args: &ViewArgs, keep_going: &mut dyn FnMut() -> Result<bool>) -> Result<()> {
     anyhow::ensure!(
         args.max_fps.is_finite() && args.max_fps > 0.0,
         "Unable to redraw at --max-fps {} since it must be a positive number",
         args.max_fps
     );
     let grid = args.grid.spec()?;
-    let shutdown = Shutdown::install().context("Unable to install the signal handlers")?;
     let cfg = IpcConfig::from(&args.ipc);
     let node = cfg.node("deeptrack_view")?;
     let subscriber = |what| format!("Unable to subscribe to {what}");
@@ -152,7 +179,7 @@ pub fn run(args: ViewArgs) -> Result<()> {
     let mut screen = String::new();
     let mut stdout = std::io::stdout();
     let done = |state: &LiveState| args.frames > 0 && state.frames >= args.frames;
-    while !shutdown.requested() && !done(&state) {
+    while !done(&state) && keep_going()? {
         let now = Instant::now();
         while let Some(sample) = scans.receive().context("Unable to receive a scan")? {
             let grid = *state.grid();
@@ -208,11 +235,9 @@ pub fn run(args: ViewArgs) -> Result<()> {
         if done(&state) {
             break;
         }
-        // A signal (Ctrl-C) interrupts the wait; the loop then sees the flag.
-        match listener.timed_wait(|_| {}, redraw_every.min(Duration::from_millis(50))) {
-            Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
-            Err(e) => return Err(e).context("Unable to wait for a notification"),
-        }
+        // A signal (Ctrl-C) interrupts the wait; `keep_going` then sees it.
+        common::ipc::wait_for_notification(&listener, redraw_every.min(Duration::from_millis(50)))
+            .context("Unable to wait for a notification")?;
     }
     drop(guard);
     println!(

@@ -18,7 +18,7 @@ use deeptrack::procs::Managed;
 
 /// The path of a workspace binary built next to the test executable; panics
 /// with the command that builds it if it is missing.
-pub fn binary(name: &str) -> PathBuf {
+pub fn binary(name: &str) -> deeptrack::procs::Program {
     deeptrack::procs::binary(name).unwrap_or_else(|e| {
         panic!("{e:#}\n(for this test: cargo build --release -p {name}, then rerun it)")
     })

@@ -20,6 +20,7 @@ pub mod bench;
 pub mod checkpoint;
 pub mod cli;
 pub mod dropout;
+pub mod entry;
 pub mod optim;
 pub mod progress;
 pub mod publish;

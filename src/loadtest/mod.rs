@@ -1,0 +1,472 @@
+//! `deeptrack loadtest`: the real processes, driven at a scan rate, measured
+//! from the outside.
+//!
+//! One **row** is one run of a fresh pipeline (its own instance and
+//! iceoryx2 prefix): `filter_process` pinned to core 0, optionally the live
+//! `trainer_process` on core 1, a subscriber of `occupancy` in this process
+//! (a SCHED_FIFO thread below the filter's priority, when the system
+//! allows), and `sim_process` publishing a fixed number of scans at the
+//! row's rate. The row reports
+//! * the **step** compute percentiles, from the filter's own summary (decode
+//!   + network, measured on its step thread);
+//! * the **end-to-end** latency, scan stamp (`CLOCK_MONOTONIC` when the
+//!   scan was published) to the answer's arrival at the subscriber — what a
+//!   consumer of the occupancy grid sees;
+//! * deadline **misses** (the filter's count of answers published later
+//!   than the budget after their scan), **dropped** scans (published, never
+//!   answered) and **gaps** (places where the answered `seq` jumped);
+//! * the filter's CPU use (user + system, percent of one core) and RSS at
+//!   the start, the end and the largest sampled in between.
+//!
+//! The latency tests in `tests/latency.rs` run the same rows and assert
+//! them against the real-time budget.
+
+pub mod cli;
+pub mod plot;
+pub mod proc_stats;
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use common::clock::now_ns;
+use common::ipc::{IpcConfig, Topic};
+use common::latency::{LatencyHistogram, Percentiles};
+use common::msg::OccupancyMsg;
+use common::rt::{RtRequest, prepare_current_thread};
+use filter_process::WaitMode;
+
+use crate::procs::{LineSink, Managed, binary, describe_exit};
+use crate::stages;
+
+/// The rate `sim_process` is asked for in an unpaced ("as fast as
+/// possible") row: one scan per microsecond is beyond what the filter can
+/// take, so the pipeline runs at the speed of its slowest stage.
+pub const UNPACED_HZ: f64 = 1e6;
+
+/// SCHED_FIFO priority of the measuring subscriber: below the filter's step
+/// thread (50), so measuring never delays the measured.
+const SUBSCRIBER_FIFO_PRIORITY: i32 = 40;
+
+/// How long after the simulator has finished the row still waits for
+/// answers before it counts the missing ones as dropped.
+const DRAIN_GRACE: Duration = Duration::from_secs(2);
+
+/// How often the filter's RSS is sampled.
+const RSS_EVERY: Duration = Duration::from_millis(200);
+
+/// One row of the load test.
+#[derive(Clone)]
+pub struct RowConfig {
+    /// The pipeline to run (its instance and prefix must be unused).
+    pub ipc: IpcConfig,
+    /// Scans per second; `None` = as fast as possible.
+    pub rate_hz: Option<f64>,
+    /// Scans the simulator publishes.
+    pub steps: u64,
+    /// Run the live trainer on the other core.
+    pub trainer: bool,
+    /// How the filter waits for scans.
+    pub wait: WaitMode,
+    /// The filter's deadline after a scan's stamp, ms.
+    pub budget_ms: f64,
+    /// Filter weights (default: the shipped ones).
+    pub weights: Option<PathBuf>,
+    /// Simulator seed.
+    pub seed: u64,
+    /// Where the children's stderr lines go.
+    pub log: LineSink,
+}
+
+/// What one row measured.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Row {
+    pub rate_hz: Option<f64>,
+    pub trainer: bool,
+    pub wait: WaitMode,
+    /// Scans published.
+    pub steps: u64,
+    /// Answers the subscriber received.
+    pub answered: u64,
+    /// Answers per second at the subscriber, first to last.
+    pub achieved_hz: f64,
+    pub step_us: Percentiles,
+    pub e2e_us: Percentiles,
+    /// The `seq` of the scan whose answer took longest end to end.
+    pub e2e_max_seq: u64,
+    pub misses: u64,
+    pub gaps: u64,
+    pub dropped: u64,
+    /// Whether every answer arrived in `seq` order (no duplicates, no going back).
+    pub in_order: bool,
+    pub filter_cpu_percent: f64,
+    /// Largest sampled filter RSS, KiB.
+    pub filter_rss_kb: u64,
+    pub filter_rss_start_kb: u64,
+    pub filter_rss_end_kb: u64,
+    /// The weights version the filter ended on (> 0: it swapped in trainer snapshots).
+    pub weights_version: u64,
+    /// The filter's whole summary (its last stdout line, JSON).
+    pub filter_summary: serde_json::Value,
+}
+
+impl Row {
+    /// The row as a JSON object (`rate_hz` is `null` for the unpaced row).
+    pub fn to_json(&self) -> serde_json::Value {
+        let p = |p: &Percentiles| serde_json::json!({"p50": p.p50, "p99": p.p99, "p999": p.p999, "max": p.max});
+        serde_json::json!({
+            "rate_hz": self.rate_hz,
+            "trainer": self.trainer,
+            "wait": wait_name(self.wait),
+            "steps": self.steps,
+            "answered": self.answered,
+            "achieved_hz": self.achieved_hz,
+            "step_us": p(&self.step_us),
+            "e2e_us": p(&self.e2e_us),
+            "e2e_max_seq": self.e2e_max_seq,
+            "misses": self.misses,
+            "gaps": self.gaps,
+            "dropped": self.dropped,
+            "in_order": self.in_order,
+            "filter_cpu_percent": self.filter_cpu_percent,
+            "filter_rss_kb": self.filter_rss_kb,
+            "filter_rss_start_kb": self.filter_rss_start_kb,
+            "filter_rss_end_kb": self.filter_rss_end_kb,
+            "weights_version": self.weights_version,
+        })
+    }
+}
+
+/// The flag value of a wait mode.
+pub fn wait_name(wait: WaitMode) -> &'static str {
+    match wait {
+        WaitMode::Block => "block",
+        WaitMode::Spin => "spin",
+    }
+}
+
+/// What the subscriber thread counted.
+struct Received {
+    answered: u64,
+    gaps: u64,
+    in_order: bool,
+    e2e: LatencyHistogram,
+    first_ns: u64,
+    last_ns: u64,
+    /// The `seq` of the slowest answer, and its latency in ns.
+    worst: (u64, u64),
+}
+
+/// Runs one row: starts the processes, measures, stops them all.
+pub fn run_row(cfg: &RowConfig) -> Result<Row> {
+    anyhow::ensure!(
+        cfg.steps >= 2,
+        "Unable to run a load-test row of {} steps since it needs at least 2",
+        cfg.steps
+    );
+    let budget = format!("{}", cfg.budget_ms);
+    let filter_args = stages::filter_args(
+        &cfg.ipc,
+        cfg.weights.as_deref(),
+        &[
+            "--budget-ms",
+            &budget,
+            "--wait",
+            wait_name(cfg.wait),
+            "--status-every",
+            "1",
+        ],
+    );
+    let mut filter = start(
+        "filter_process",
+        &filter_args,
+        cfg,
+        Some(stages::FILTER_READY),
+    )?;
+    let trainer = match cfg.trainer {
+        true => {
+            let args = stages::live_trainer_args(&cfg.ipc, cfg.weights.as_deref());
+            Some(start(
+                "trainer_process",
+                &args,
+                cfg,
+                Some(stages::TRAINER_READY),
+            )?)
+        }
+        false => None,
+    };
+
+    // The subscriber exists before the first scan, so it sees every answer.
+    let stop = Arc::new(AtomicBool::new(false));
+    let (ready_tx, ready_rx) = mpsc::channel();
+    let (done_tx, done_rx) = mpsc::channel();
+    let subscriber = {
+        let (ipc, stop, last_seq) = (cfg.ipc.clone(), Arc::clone(&stop), cfg.steps - 1);
+        std::thread::Builder::new()
+            .name("loadtest-subscriber".into())
+            .spawn(move || {
+                let result = subscribe(&ipc, last_seq, &stop, &ready_tx);
+                let _ = done_tx.send(());
+                result
+            })
+            .context("Unable to start the subscriber thread")?
+    };
+    ready_rx
+        .recv()
+        .context("Unable to start the subscriber since its thread ended")??;
+
+    let pid = filter.pid();
+    let rss_start = proc_stats::rss_kb(pid)?;
+    let cpu_start = proc_stats::cpu_seconds(pid)?;
+    let started = Instant::now();
+    let rate = cfg.rate_hz.unwrap_or(UNPACED_HZ);
+    let sim_args = stages::sim_args(&cfg.ipc, rate, cfg.seed, cfg.steps);
+    let mut sim = start("sim_process", &sim_args, cfg, None)?;
+
+    let mut rss_max = rss_start;
+    let mut sim_done: Option<Instant> = None;
+    let watched = loop {
+        match done_rx.recv_timeout(RSS_EVERY) {
+            Ok(()) | Err(mpsc::RecvTimeoutError::Disconnected) => break Ok(()),
+            Err(mpsc::RecvTimeoutError::Timeout) => {}
+        }
+        rss_max = rss_max.max(proc_stats::rss_kb(pid).unwrap_or(0));
+        if let Some(status) = filter.try_exit()? {
+            break Err(anyhow::anyhow!(
+                "filter_process {} during the row; its last line was: {}",
+                describe_exit(status),
+                filter.last_line()
+            ));
+        }
+        if sim_done.is_none()
+            && let Some(status) = sim.try_exit()?
+        {
+            if !status.success() {
+                break Err(anyhow::anyhow!(
+                    "sim_process {} during the row; its last line was: {}",
+                    describe_exit(status),
+                    sim.last_line()
+                ));
+            }
+            sim_done = Some(Instant::now());
+        }
+        if sim_done.is_some_and(|t| t.elapsed() > DRAIN_GRACE) {
+            break Ok(()); // the last answers are not coming: count them dropped
+        }
+    };
+    stop.store(true, Ordering::Relaxed);
+    let received = subscriber
+        .join()
+        .map_err(|_| anyhow::anyhow!("Unable to measure since the subscriber thread panicked"));
+    let elapsed = started.elapsed().as_secs_f64();
+    let cpu_end = proc_stats::cpu_seconds(pid).unwrap_or(cpu_start);
+    let rss_end = proc_stats::rss_kb(pid).unwrap_or(0);
+    rss_max = rss_max.max(rss_end);
+    if let Some(mut t) = trainer {
+        t.stop(Duration::from_secs(10))?;
+    }
+    sim.stop(Duration::from_secs(5))?;
+    let filter_status = filter.stop(Duration::from_secs(5))?;
+    watched?;
+    let received = received??;
+    if !filter_status.success() {
+        bail!(
+            "filter_process {} at the end of the row; its last line was: {}",
+            describe_exit(filter_status),
+            filter.last_line()
+        );
+    }
+    let summary = parse_summary(&filter.stdout())?;
+    let count = |key: &str| summary[key].as_u64().unwrap_or(0);
+    let span_s = received.last_ns.saturating_sub(received.first_ns) as f64 / 1e9;
+    Ok(Row {
+        rate_hz: cfg.rate_hz,
+        trainer: cfg.trainer,
+        wait: cfg.wait,
+        steps: cfg.steps,
+        answered: received.answered,
+        achieved_hz: if span_s > 0.0 {
+            (received.answered.saturating_sub(1)) as f64 / span_s
+        } else {
+            0.0
+        },
+        step_us: percentiles_of(&summary["step_us"], count("steps")),
+        e2e_us: received.e2e.percentiles(),
+        e2e_max_seq: received.worst.0,
+        misses: count("misses"),
+        gaps: received.gaps,
+        dropped: cfg.steps.saturating_sub(received.answered),
+        in_order: received.in_order,
+        filter_cpu_percent: 100.0 * (cpu_end - cpu_start) / elapsed.max(1e-9),
+        filter_rss_kb: rss_max,
+        filter_rss_start_kb: rss_start,
+        filter_rss_end_kb: rss_end,
+        weights_version: count("weights_version"),
+        filter_summary: summary,
+    })
+}
+
+/// Starts a stage and, given a ready line, waits up to 60 s for it.
+fn start(name: &str, args: &[String], cfg: &RowConfig, ready: Option<&str>) -> Result<Managed> {
+    let mut child =
+        Managed::spawn_with_ready(name, &binary(name)?, args, Arc::clone(&cfg.log), ready)?;
+    if ready.is_some() && !child.wait_ready(Duration::from_secs(60))? {
+        bail!("Unable to start {name} since it was not ready within 60 s");
+    }
+    Ok(child)
+}
+
+/// The subscriber thread: every answer until `last_seq` arrives or `stop`.
+fn subscribe(
+    ipc: &IpcConfig,
+    last_seq: u64,
+    stop: &AtomicBool,
+    ready: &mpsc::Sender<Result<()>>,
+) -> Result<Received> {
+    // Best effort: without the privilege the thread runs at normal priority.
+    let _ = prepare_current_thread(RtRequest {
+        core: None,
+        fifo_priority: Some(SUBSCRIBER_FIFO_PRIORITY),
+        lock_memory: false,
+    });
+    let open = || -> Result<_> {
+        let node = ipc.node("loadtest")?;
+        let answers = ipc
+            .open::<OccupancyMsg>(&node)?
+            .subscriber_builder()
+            .create()
+            .context("Unable to subscribe to occupancy")?;
+        let listener = ipc
+            .open_event(&node, Topic::Occupancy)?
+            .listener_builder()
+            .create()
+            .context("Unable to listen for occupancy")?;
+        Ok((node, answers, listener))
+    };
+    let (_node, answers, listener) = match open() {
+        Ok(ports) => {
+            let _ = ready.send(Ok(()));
+            ports
+        }
+        Err(e) => {
+            let _ = ready.send(Err(e));
+            bail!("the subscriber could not start");
+        }
+    };
+    let mut r = Received {
+        answered: 0,
+        gaps: 0,
+        in_order: true,
+        e2e: LatencyHistogram::new(),
+        first_ns: 0,
+        last_ns: 0,
+        worst: (0, 0),
+    };
+    let mut previous: Option<u64> = None;
+    while !stop.load(Ordering::Relaxed) {
+        while let Some(sample) = answers.receive().context("Unable to receive occupancy")? {
+            let now = now_ns();
+            let e2e = now.saturating_sub(sample.scan_stamp_ns);
+            r.e2e.record_ns(e2e);
+            if e2e > r.worst.1 {
+                r.worst = (sample.seq, e2e);
+            }
+            if r.answered == 0 {
+                r.first_ns = now;
+            }
+            r.last_ns = now;
+            r.answered += 1;
+            match previous {
+                Some(p) if sample.seq <= p => r.in_order = false,
+                Some(p) if sample.seq > p + 1 => r.gaps += 1,
+                _ => {}
+            }
+            previous = Some(sample.seq);
+            if sample.seq == last_seq {
+                return Ok(r);
+            }
+        }
+        common::ipc::wait_for_notification(&listener, Duration::from_millis(20))
+            .context("Unable to wait for occupancy")?;
+    }
+    Ok(r)
+}
+
+/// The filter's final summary: the last JSON line of its stdout.
+fn parse_summary(stdout: &str) -> Result<serde_json::Value> {
+    let line = stdout
+        .lines()
+        .rev()
+        .find(|l| l.trim_start().starts_with('{'))
+        .with_context(|| {
+            format!(
+                "Unable to read the filter's summary since its stdout has no JSON line: {stdout:?}"
+            )
+        })?;
+    serde_json::from_str(line)
+        .with_context(|| format!("Unable to parse the filter's summary {line:?}"))
+}
+
+/// `{"p50":…,"p99":…,"p999":…,"max":…}` back into [`Percentiles`].
+fn percentiles_of(v: &serde_json::Value, count: u64) -> Percentiles {
+    let f = |k: &str| v[k].as_f64().unwrap_or(f64::NAN);
+    Percentiles {
+        p50: f("p50"),
+        p99: f("p99"),
+        p999: f("p999"),
+        max: f("max"),
+        count,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_summary_is_the_last_json_line() {
+        let out = "noise\n{\"steps\":1}\n{\"steps\":3000,\"step_us\":{\"p50\":300.5,\"p99\":400.0,\"p999\":450.0,\"max\":500.0}}\n";
+        let s = parse_summary(out).unwrap();
+        assert_eq!(s["steps"], 3000);
+        let p = percentiles_of(&s["step_us"], 3000);
+        assert_eq!((p.p50, p.p99, p.p999, p.max), (300.5, 400.0, 450.0, 500.0));
+        let e = parse_summary("filter: error\n").unwrap_err().to_string();
+        assert!(e.contains("no JSON line"), "{e}");
+    }
+
+    #[test]
+    fn an_unpaced_row_has_a_null_rate_in_json() {
+        let row = Row {
+            rate_hz: None,
+            trainer: true,
+            wait: WaitMode::Spin,
+            steps: 10,
+            answered: 9,
+            achieved_hz: 2500.0,
+            step_us: Percentiles::default(),
+            e2e_us: Percentiles::default(),
+            e2e_max_seq: 0,
+            misses: 0,
+            gaps: 1,
+            dropped: 1,
+            in_order: true,
+            filter_cpu_percent: 99.0,
+            filter_rss_kb: 20000,
+            filter_rss_start_kb: 19000,
+            filter_rss_end_kb: 20000,
+            weights_version: 0,
+            filter_summary: serde_json::Value::Null,
+        };
+        let j = row.to_json();
+        assert!(j["rate_hz"].is_null());
+        assert_eq!(j["wait"], "spin");
+        for key in ["step_us", "e2e_us"] {
+            for p in ["p50", "p99", "p999", "max"] {
+                assert!(j[key][p].is_number(), "{key}.{p}");
+            }
+        }
+    }
+}

@@ -1,0 +1,85 @@
+//! The pipeline's processes as the launcher, the load test and the
+//! integration tests start them: one place that says which flags make a
+//! stage, so the demo, the load test and the latency tests run the same
+//! pipeline.
+
+use std::path::Path;
+
+use common::ipc::IpcConfig;
+
+/// The core the filter's step thread is pinned to.
+pub const FILTER_CORE: usize = 0;
+/// The core the trainer is pinned to (when the machine has two).
+pub const TRAINER_CORE: usize = 1;
+
+/// The stderr line `filter_process` prints once it subscribes and is ready
+/// for scans.
+pub const FILTER_READY: &str = "filter: ready";
+/// The stderr line `trainer_process` prints once its sources are open.
+pub const TRAINER_READY: &str = "training from iteration";
+
+/// `--instance I [--iox2-prefix P]`: the flags that put a process into the
+/// pipeline `ipc`.
+pub fn pipeline_args(ipc: &IpcConfig) -> Vec<String> {
+    let mut args = vec!["--instance".to_string(), ipc.instance.clone()];
+    if let Some(prefix) = &ipc.prefix {
+        args.extend(["--iox2-prefix".to_string(), prefix.clone()]);
+    }
+    args
+}
+
+/// `filter_process` pinned to [`FILTER_CORE`] on `weights` (default: the
+/// shipped ones), plus `extra` flags.
+pub fn filter_args(ipc: &IpcConfig, weights: Option<&Path>, extra: &[&str]) -> Vec<String> {
+    let mut args = pipeline_args(ipc);
+    if let Some(w) = weights {
+        args.extend(["--weights".to_string(), w.display().to_string()]);
+    }
+    args.extend(["--core".to_string(), FILTER_CORE.to_string()]);
+    args.extend(extra.iter().map(|s| s.to_string()));
+    args
+}
+
+/// `trainer_process` learning from the live scan stream, fine-tuning the
+/// filter's own weights (`weights`, default: the shipped ones) so its
+/// snapshots improve on what the filter runs rather than replace it with an
+/// untrained network; pinned to [`TRAINER_CORE`] when there are two cores.
+pub fn live_trainer_args(ipc: &IpcConfig, weights: Option<&Path>) -> Vec<String> {
+    let mut args = pipeline_args(ipc);
+    args.extend(
+        [
+            "--source",
+            "live",
+            "--publish-every",
+            "20",
+            "--batch",
+            "1",
+            "--seq-len",
+            "40",
+            "--status-interval",
+            "5",
+        ]
+        .map(String::from),
+    );
+    let init = weights.map_or("default".to_string(), |w| w.display().to_string());
+    args.extend(["--init-weights".to_string(), init]);
+    if common::rt::core_count() > TRAINER_CORE {
+        args.extend(["--core".to_string(), TRAINER_CORE.to_string()]);
+    }
+    args
+}
+
+/// `sim_process` at `rate_hz` from `seed`, for `steps` scans (0 = until
+/// stopped).
+pub fn sim_args(ipc: &IpcConfig, rate_hz: f64, seed: u64, steps: u64) -> Vec<String> {
+    let mut args = pipeline_args(ipc);
+    args.extend([
+        "--rate-hz".to_string(),
+        rate_hz.to_string(),
+        "--seed".to_string(),
+        seed.to_string(),
+        "--steps".to_string(),
+        steps.to_string(),
+    ]);
+    args
+}

@@ -1,0 +1,153 @@
+//! The launcher (`deeptrack demo`) as a user runs it: the whole pipeline as
+//! child processes, stopped cleanly, and a dying child reported.
+
+mod support;
+
+use std::time::Duration;
+
+use common::ipc::shm_files;
+use support::Child;
+
+/// `pid` of each "deeptrack demo: started NAME (pid PID)" line.
+fn started_children(lines: &[String]) -> Vec<(String, u32)> {
+    lines
+        .iter()
+        .filter_map(|l| l.strip_prefix("deeptrack demo: started "))
+        .filter_map(|rest| {
+            let (name, pid) = rest.split_once(" (pid ")?;
+            Some((name.to_string(), pid.trim_end_matches(')').parse().ok()?))
+        })
+        .collect()
+}
+
+/// The demo reported the filter's summary, and it answered scans.
+fn assert_filter_answered(lines: &[String]) {
+    let summary = lines
+        .iter()
+        .find_map(|l| l.strip_prefix("deeptrack demo: filter_process summary: "))
+        .unwrap_or_else(|| panic!("the filter's summary is reported: {lines:#?}"));
+    let summary: serde_json::Value = serde_json::from_str(summary).unwrap();
+    assert!(
+        summary["steps"].as_u64().unwrap() > 0,
+        "the filter answered scans: {summary}"
+    );
+}
+
+fn alive(pid: u32) -> bool {
+    std::path::Path::new(&format!("/proc/{pid}")).exists()
+}
+
+fn demo_prefix(launcher: &Child) -> String {
+    format!("dt_demo_{}_", launcher.process.pid())
+}
+
+#[test]
+fn demo_for_3_seconds_stops_every_child_and_leaves_no_shared_memory() {
+    let mut launcher = Child::spawn(
+        "deeptrack",
+        &[
+            "demo".into(),
+            "--seconds".into(),
+            "3".into(),
+            "--plain".into(),
+        ],
+    );
+    let status = launcher
+        .process
+        .wait_timeout(Duration::from_secs(120))
+        .unwrap()
+        .expect("the demo ends by itself after --seconds 3");
+    let lines = launcher.lines();
+    assert!(status.success(), "demo failed: {lines:#?}");
+    let children = started_children(&lines);
+    let names: Vec<&str> = children.iter().map(|(n, _)| n.as_str()).collect();
+    assert_eq!(names, ["filter_process", "trainer_process", "sim_process"]);
+    for (name, pid) in &children {
+        assert!(!alive(*pid), "{name} (pid {pid}) outlived the demo");
+        assert!(
+            lines
+                .iter()
+                .any(|l| l.starts_with(&format!("deeptrack demo: {name} exited with code 0"))),
+            "{name} did not exit cleanly: {lines:#?}"
+        );
+    }
+    assert_filter_answered(&lines);
+    let left = shm_files(&demo_prefix(&launcher)).unwrap();
+    assert!(left.is_empty(), "shared memory left behind: {left:?}");
+}
+
+#[test]
+fn a_child_killed_during_the_demo_is_named_and_the_rest_are_stopped() {
+    let mut launcher = Child::spawn("deeptrack", &["demo".into(), "--plain".into()]);
+    // The filter's first status line: the pipeline is up and answering.
+    launcher.wait_for_line("[filter_process] filter: ", Duration::from_secs(60));
+    launcher.wait_for_line("started sim_process", Duration::from_secs(60));
+    let children = started_children(&launcher.lines());
+    let (_, filter_pid) = children
+        .iter()
+        .find(|(n, _)| n == "filter_process")
+        .cloned()
+        .expect("the filter was started");
+    // SAFETY: a plain kill(2) of a process this test's child started.
+    assert_eq!(unsafe { libc::kill(filter_pid as i32, libc::SIGKILL) }, 0);
+    let status = launcher
+        .process
+        .wait_timeout(Duration::from_secs(60))
+        .unwrap()
+        .expect("the demo stops when a child dies");
+    let lines = launcher.lines();
+    assert!(!status.success(), "a dead stage is an error: {lines:#?}");
+    let report = format!("filter_process (pid {filter_pid}) killed by signal 9 (SIGKILL)");
+    assert!(
+        lines.iter().any(|l| l.contains(&report)),
+        "no line reports {report:?}: {lines:#?}"
+    );
+    for (name, pid) in &children {
+        assert!(!alive(*pid), "{name} (pid {pid}) outlived the demo");
+    }
+    let left = shm_files(&demo_prefix(&launcher)).unwrap();
+    assert!(left.is_empty(), "shared memory left behind: {left:?}");
+}
+
+/// `cargo run --release` on a fresh clone builds only the launcher: with no
+/// sibling binaries, the demo starts each role from its own executable
+/// (`deeptrack __role NAME …`), still as separate processes.
+#[test]
+fn the_launcher_alone_runs_the_whole_pipeline_without_the_role_binaries() {
+    let dir = support::ScratchDir::new("launcher_alone");
+    let launcher = dir.join("deeptrack");
+    std::fs::copy(support::binary("deeptrack").path, &launcher).unwrap();
+    let program = deeptrack::procs::Program::at(&launcher);
+    let lines = std::sync::Arc::new(std::sync::Mutex::new(Vec::<String>::new()));
+    let sink = {
+        let lines = std::sync::Arc::clone(&lines);
+        std::sync::Arc::new(move |_: &str, line: &str| lines.lock().unwrap().push(line.to_string()))
+    };
+    let args = ["demo", "--seconds", "2", "--plain", "--no-trainer"].map(String::from);
+    let mut demo = deeptrack::procs::Managed::spawn("deeptrack", &program, &args, sink).unwrap();
+    let status = demo
+        .wait_timeout(Duration::from_secs(120))
+        .unwrap()
+        .expect("ends after 2 s");
+    let lines = lines.lock().unwrap().clone();
+    assert!(status.success(), "{lines:#?}");
+    let children = started_children(&lines);
+    assert_eq!(children.len(), 2, "{lines:#?}");
+    assert_filter_answered(&lines);
+}
+
+#[test]
+fn an_unknown_role_is_refused_with_the_list_of_roles() {
+    let mut c = Child::spawn("deeptrack", &["__role".into(), "mapper".into()]);
+    let status = c
+        .process
+        .wait_timeout(Duration::from_secs(30))
+        .unwrap()
+        .expect("exits");
+    assert!(!status.success());
+    let text = c.lines().join("\n");
+    assert!(
+        text.contains("Unable to run the role \"mapper\"") && text.contains("sim_process"),
+        "{text}"
+    );
+}

@@ -1,0 +1,85 @@
+//! The `trainer_process` command line as a function, so the launcher can
+//! run this role from its own executable when the `trainer_process` binary
+//! is not installed beside it.
+use std::process::ExitCode;
+
+use crate::bench::bench_iterations;
+use crate::cli::{BenchArgs, Cli, Command, command_line};
+use crate::progress::Log;
+use crate::run::{run, sim_sequence_time};
+use anyhow::{Context, Result};
+use clap::Parser;
+use common::geometry::GridSpec;
+use common::rt::{RtRequest, prepare_current_thread};
+use common::shutdown::Shutdown;
+
+/// Sequences timed for the simulator figure of `bench`.
+const SIM_SEQUENCES: usize = 20;
+
+fn bench(args: &BenchArgs) -> Result<()> {
+    if let Some(core) = args.core {
+        for refusal in prepare_current_thread(RtRequest {
+            core: Some(core),
+            ..RtRequest::default()
+        })
+        .refusals
+        {
+            Log::plain().line(refusal);
+        }
+    }
+    anyhow::ensure!(
+        args.batch > 0 && args.seq_len > 0 && args.iterations > 0,
+        "Unable to benchmark since --batch, --seq-len and --iterations must be at least 1"
+    );
+    let result = bench_iterations(args.batch, args.seq_len, args.iterations)
+        .context("Unable to run the training benchmark")?;
+    let sim = sim_sequence_time(GridSpec::default(), args.seq_len, SIM_SEQUENCES)?;
+    let sim_ms = sim.as_secs_f64() * 1e3;
+    if args.json {
+        let mut json = serde_json::to_value(&result)?;
+        json["sim_sequence_ms_median"] = serde_json::json!(sim_ms);
+        json["iterations"] = serde_json::json!(args.iterations);
+        println!("{json}");
+    } else {
+        println!(
+            "training iteration ({} x {} steps, {}): median {:.2} ms, min {:.2} ms, {:.2} ms per sequence",
+            result.batch,
+            result.seq_len,
+            result.simd,
+            result.iteration_ms_median,
+            result.iteration_ms_min,
+            result.per_sequence_ms
+        );
+        println!(
+            "simulator: {:.2} ms per {}-step sequence (median of {SIM_SEQUENCES})",
+            sim_ms, args.seq_len
+        );
+    }
+    Ok(())
+}
+
+fn train(cli: &Cli, args: Vec<String>) -> Result<()> {
+    let plan = cli.train.plan(command_line(args))?;
+    let shutdown = Shutdown::install().context("Unable to install the SIGINT/SIGTERM handlers")?;
+    let summary = run(&plan, &shutdown)?;
+    Log::plain().line(summary);
+    Ok(())
+}
+
+/// Runs `trainer_process` with `args` (the first is the program name).
+pub fn main_from(args: impl IntoIterator<Item = String>) -> ExitCode {
+    let args: Vec<String> = args.into_iter().collect();
+    let cli = Cli::parse_from(&args);
+    let result = match &cli.command {
+        Some(Command::Bench(bench_args)) => bench(bench_args),
+        None => train(&cli, args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            // One line: the context chain joined by ": ".
+            Log::plain().line(format_args!("error: {e:#}"));
+            ExitCode::FAILURE
+        }
+    }
+}
