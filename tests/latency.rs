@@ -29,6 +29,7 @@ fn row(pipeline: &Pipeline, wait: WaitMode, trainer: bool) -> Row {
         trainer,
         wait,
         budget_ms: BUDGET_MS,
+        fifo_priority: 50,
         weights: None,
         seed: 7,
         log: Arc::new(|who: &str, line: &str| {

@@ -28,6 +28,23 @@ pub struct RtRequest {
     pub lock_memory: bool,
 }
 
+/// The kernel's real-time throttling: `(runtime_us, period_us)` from
+/// `/proc/sys/kernel/sched_rt_runtime_us` and `sched_rt_period_us`, or `None`
+/// when it is off (runtime −1) or cannot be read. With it on, SCHED_FIFO
+/// threads that never sleep are stalled for `period − runtime` every period.
+pub fn rt_throttling() -> Option<(i64, i64)> {
+    let read = |name: &str| -> Option<i64> {
+        std::fs::read_to_string(format!("/proc/sys/kernel/{name}"))
+            .ok()?
+            .trim()
+            .parse()
+            .ok()
+    };
+    let runtime = read("sched_rt_runtime_us")?;
+    let period = read("sched_rt_period_us")?;
+    (runtime >= 0 && runtime < period).then_some((runtime, period))
+}
+
 /// Applies `req` to the calling thread.
 pub fn prepare_current_thread(req: RtRequest) -> RtReport {
     let mut report = RtReport {
@@ -113,5 +130,18 @@ mod tests {
         .join()
         .unwrap();
         assert_eq!(r.pinned_core, Some(0), "{:?}", r.refusals);
+    }
+
+    #[test]
+    fn rt_throttling_reports_what_proc_says() {
+        let read = |n: &str| std::fs::read_to_string(format!("/proc/sys/kernel/{n}")).ok();
+        match (read("sched_rt_runtime_us"), read("sched_rt_period_us")) {
+            (Some(r), Some(p)) => {
+                let (r, p): (i64, i64) = (r.trim().parse().unwrap(), p.trim().parse().unwrap());
+                let expected = (r >= 0 && r < p).then_some((r, p));
+                assert_eq!(rt_throttling(), expected);
+            }
+            _ => assert_eq!(rt_throttling(), None),
+        }
     }
 }

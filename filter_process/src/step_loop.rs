@@ -56,9 +56,22 @@ pub fn spawn(cfg: StepConfig) -> Result<std::thread::JoinHandle<Result<String>>>
 }
 
 fn run(cfg: StepConfig) -> Result<String> {
+    let mut fifo_priority = cfg.fifo_priority;
+    if cfg.wait == WaitMode::Spin
+        && fifo_priority.is_some()
+        && let Some((runtime, period)) = common::rt::rt_throttling()
+    {
+        // Measured (docs/DESIGN-DECISIONS.md): spinning under SCHED_FIFO with
+        // throttling on stalls the thread for tens of ms every second.
+        eprintln!(
+            "filter: --wait spin: not using SCHED_FIFO since real-time throttling is on (sched_rt_runtime_us {runtime} of {period}): a spinning FIFO thread would be stalled for {} ms every second; spin at FIFO only on an isolated core with kernel.sched_rt_runtime_us=-1",
+            (period - runtime) / 1000
+        );
+        fifo_priority = None;
+    }
     let rt = prepare_current_thread(RtRequest {
         core: cfg.core,
-        fifo_priority: cfg.fifo_priority,
+        fifo_priority,
         lock_memory: true,
     });
     for refusal in &rt.refusals {

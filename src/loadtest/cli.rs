@@ -68,6 +68,10 @@ pub struct LoadtestArgs {
     /// How the filter waits for scans.
     #[arg(long, value_enum, default_value_t = WaitMode::Block)]
     pub wait: WaitMode,
+    /// SCHED_FIFO priority of the filter's step thread (0 = normal
+    /// scheduling), as `filter_process --fifo-priority`.
+    #[arg(long, default_value_t = 50)]
+    pub fifo_priority: i32,
     /// The filter's deadline after a scan's stamp, ms (default: the scan
     /// period, capped at the paper's 10 ms per pass).
     #[arg(long)]
@@ -161,6 +165,7 @@ pub fn run(args: LoadtestArgs) -> Result<()> {
             trainer,
             wait: args.wait,
             budget_ms: args.budget_at(rate),
+            fifo_priority: args.fifo_priority,
             weights: args.weights.clone(),
             seed: 1,
             log: Arc::clone(&log),
@@ -251,7 +256,10 @@ mod tests {
         let a = parse(&["--rates", "10,100,max"]).unwrap();
         assert_eq!(a.rates, vec![Rate::Hz(10.0), Rate::Hz(100.0), Rate::Max]);
         for bad in ["0", "-5", "fast", "nan"] {
-            let e = parse(&[&format!("--rates={bad}")]).err().expect(bad).to_string();
+            let e = parse(&[&format!("--rates={bad}")])
+                .err()
+                .expect(bad)
+                .to_string();
             assert!(e.contains("is not a rate"), "{bad}: {e}");
         }
     }

@@ -16,7 +16,8 @@
 //!   than the budget after their scan), **dropped** scans (published, never
 //!   answered) and **gaps** (places where the answered `seq` jumped);
 //! * the filter's CPU use (user + system, percent of one core) and RSS at
-//!   the start, the end and the largest sampled in between.
+//!   the start (the first sample after the first answer, once every segment
+//!   is mapped), the end and the largest sampled.
 //!
 //! The latency tests in `tests/latency.rs` run the same rows and assert
 //! them against the real-time budget.
@@ -27,7 +28,7 @@ pub mod proc_stats;
 
 use std::path::PathBuf;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
@@ -73,6 +74,8 @@ pub struct RowConfig {
     pub wait: WaitMode,
     /// The filter's deadline after a scan's stamp, ms.
     pub budget_ms: f64,
+    /// SCHED_FIFO priority of the filter's step thread (0 = none).
+    pub fifo_priority: i32,
     /// Filter weights (default: the shipped ones).
     pub weights: Option<PathBuf>,
     /// Simulator seed.
@@ -87,6 +90,7 @@ pub struct Row {
     pub rate_hz: Option<f64>,
     pub trainer: bool,
     pub wait: WaitMode,
+    pub fifo_priority: i32,
     /// Scans published.
     pub steps: u64,
     /// Answers the subscriber received.
@@ -121,6 +125,7 @@ impl Row {
             "rate_hz": self.rate_hz,
             "trainer": self.trainer,
             "wait": wait_name(self.wait),
+            "fifo_priority": self.fifo_priority,
             "steps": self.steps,
             "answered": self.answered,
             "achieved_hz": self.achieved_hz,
@@ -168,6 +173,7 @@ pub fn run_row(cfg: &RowConfig) -> Result<Row> {
         cfg.steps
     );
     let budget = format!("{}", cfg.budget_ms);
+    let fifo = cfg.fifo_priority.to_string();
     let filter_args = stages::filter_args(
         &cfg.ipc,
         cfg.weights.as_deref(),
@@ -178,6 +184,8 @@ pub fn run_row(cfg: &RowConfig) -> Result<Row> {
             wait_name(cfg.wait),
             "--status-every",
             "1",
+            "--fifo-priority",
+            &fifo,
         ],
     );
     let mut filter = start(
@@ -201,14 +209,16 @@ pub fn run_row(cfg: &RowConfig) -> Result<Row> {
 
     // The subscriber exists before the first scan, so it sees every answer.
     let stop = Arc::new(AtomicBool::new(false));
+    let answered = Arc::new(AtomicU64::new(0));
     let (ready_tx, ready_rx) = mpsc::channel();
     let (done_tx, done_rx) = mpsc::channel();
     let subscriber = {
         let (ipc, stop, last_seq) = (cfg.ipc.clone(), Arc::clone(&stop), cfg.steps - 1);
+        let answered = Arc::clone(&answered);
         std::thread::Builder::new()
             .name("loadtest-subscriber".into())
             .spawn(move || {
-                let result = subscribe(&ipc, last_seq, &stop, &ready_tx);
+                let result = subscribe(&ipc, last_seq, &stop, &answered, &ready_tx);
                 let _ = done_tx.send(());
                 result
             })
@@ -219,21 +229,28 @@ pub fn run_row(cfg: &RowConfig) -> Result<Row> {
         .context("Unable to start the subscriber since its thread ended")??;
 
     let pid = filter.pid();
-    let rss_start = proc_stats::rss_kb(pid)?;
+    // Until the first answer the filter is still connecting to the
+    // simulator's (and the trainer's) segments; "start" is the first
+    // sample after it.
+    let mut rss_start: Option<u64> = None;
+    let mut rss_max = proc_stats::rss_kb(pid)?;
     let cpu_start = proc_stats::cpu_seconds(pid)?;
     let started = Instant::now();
     let rate = cfg.rate_hz.unwrap_or(UNPACED_HZ);
     let sim_args = stages::sim_args(&cfg.ipc, rate, cfg.seed, cfg.steps);
     let mut sim = start("sim_process", &sim_args, cfg, None)?;
 
-    let mut rss_max = rss_start;
     let mut sim_done: Option<Instant> = None;
     let watched = loop {
         match done_rx.recv_timeout(RSS_EVERY) {
             Ok(()) | Err(mpsc::RecvTimeoutError::Disconnected) => break Ok(()),
             Err(mpsc::RecvTimeoutError::Timeout) => {}
         }
-        rss_max = rss_max.max(proc_stats::rss_kb(pid).unwrap_or(0));
+        let rss = proc_stats::rss_kb(pid).unwrap_or(0);
+        rss_max = rss_max.max(rss);
+        if rss_start.is_none() && answered.load(Ordering::Relaxed) > 0 {
+            rss_start = Some(rss);
+        }
         if let Some(status) = filter.try_exit()? {
             break Err(anyhow::anyhow!(
                 "filter_process {} during the row; its last line was: {}",
@@ -286,6 +303,7 @@ pub fn run_row(cfg: &RowConfig) -> Result<Row> {
         rate_hz: cfg.rate_hz,
         trainer: cfg.trainer,
         wait: cfg.wait,
+        fifo_priority: cfg.fifo_priority,
         steps: cfg.steps,
         answered: received.answered,
         achieved_hz: if span_s > 0.0 {
@@ -302,7 +320,7 @@ pub fn run_row(cfg: &RowConfig) -> Result<Row> {
         in_order: received.in_order,
         filter_cpu_percent: 100.0 * (cpu_end - cpu_start) / elapsed.max(1e-9),
         filter_rss_kb: rss_max,
-        filter_rss_start_kb: rss_start,
+        filter_rss_start_kb: rss_start.unwrap_or(rss_end),
         filter_rss_end_kb: rss_end,
         weights_version: count("weights_version"),
         filter_summary: summary,
@@ -324,6 +342,7 @@ fn subscribe(
     ipc: &IpcConfig,
     last_seq: u64,
     stop: &AtomicBool,
+    answered: &AtomicU64,
     ready: &mpsc::Sender<Result<()>>,
 ) -> Result<Received> {
     // Best effort: without the privilege the thread runs at normal priority.
@@ -379,6 +398,7 @@ fn subscribe(
             }
             r.last_ns = now;
             r.answered += 1;
+            answered.store(r.answered, Ordering::Relaxed);
             match previous {
                 Some(p) if sample.seq <= p => r.in_order = false,
                 Some(p) if sample.seq > p + 1 => r.gaps += 1,
@@ -443,6 +463,7 @@ mod tests {
             rate_hz: None,
             trainer: true,
             wait: WaitMode::Spin,
+            fifo_priority: 50,
             steps: 10,
             answered: 9,
             achieved_hz: 2500.0,
