@@ -1,98 +1,50 @@
-//! The real filter binary against a scan publisher and an occupancy
-//! subscriber in this test: every scan gets exactly one answer with its seq,
+//! The real filter binary (`filter_process`) against a scan publisher and
+//! an occupancy subscriber in this test: every scan gets exactly one answer with its seq,
 //! weight snapshots are swapped in live, corrupt ones are rejected, and the
 //! belief resets on a new episode.
 
-use std::io::{BufRead, BufReader};
-use std::process::{Child, Command, Stdio};
-use std::sync::mpsc;
+mod support;
+
 use std::time::{Duration, Instant};
 
 use common::clock::now_ns;
 use common::geometry::GridSpec;
-use common::ipc::{IpcConfig, Topic, remove_shm_files};
+use common::ipc::{IpcConfig, Topic};
 use common::msg::{OccupancyMsg, SCAN_FLAG_RESET, ScanMsg, WeightsMsg};
 use common::net::model::Params;
 use common::weights::write_snapshot;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
+use support::{Child, Pipeline};
 
-/// Kills the filter and removes the test's shared memory, even on failure.
+/// The filter under test in a pipeline of its own; dropping it stops the
+/// filter first, then removes the pipeline's shared memory.
 struct Harness {
-    child: Child,
-    lines: mpsc::Receiver<String>,
-    prefix: String,
-}
-
-impl Drop for Harness {
-    fn drop(&mut self) {
-        // SAFETY: signalling our own child.
-        unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
-        let _ = self.child.wait();
-        let _ = remove_shm_files(&self.prefix);
-    }
+    filter: Child,
+    pipeline: Pipeline,
 }
 
 impl Harness {
-    fn start(tag: &str, extra: &[&str]) -> (Self, IpcConfig) {
-        let ipc = IpcConfig {
-            instance: format!("{tag}_{}", std::process::id()),
-            prefix: Some(format!("dt_{tag}_{}_", std::process::id())),
-        };
-        let mut child = Command::new(env!("CARGO_BIN_EXE_filter_process"))
-            .args([
-                "--instance",
-                &ipc.instance,
-                "--iox2-prefix",
-                ipc.prefix.as_deref().unwrap(),
-            ])
-            .args([
-                "--untrained",
-                "--budget-ms",
-                "1000",
-                "--status-every",
-                "0.2",
-            ])
-            .args(extra)
-            .stderr(Stdio::piped())
-            .stdout(Stdio::null())
-            .spawn()
-            .expect("filter_process starts");
-        let (tx, lines) = mpsc::channel();
-        let stderr = child.stderr.take().unwrap();
-        std::thread::spawn(move || {
-            for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-                if tx.send(line).is_err() {
-                    break;
-                }
-            }
-        });
-        let h = Self {
-            child,
-            lines,
-            prefix: ipc.prefix.clone().unwrap(),
-        };
-        h.wait_for_line("filter: ready");
-        (h, ipc)
+    /// Starts `filter_process` on untrained weights with `extra` flags and
+    /// waits until it is ready for scans.
+    fn start(tag: &str, extra: &[&str]) -> Self {
+        let pipeline = Pipeline::new(tag);
+        let mut args = pipeline.args();
+        args.extend(
+            ["--untrained", "--budget-ms", "1000", "--status-every", "0.2"]
+                .iter()
+                .chain(extra)
+                .map(|s| s.to_string()),
+        );
+        let filter = Child::spawn("filter_process", &args);
+        filter.wait_for_line("filter: ready", Duration::from_secs(30));
+        Self { filter, pipeline }
     }
 
     /// A line containing `needle` among those printed so far, if any.
     fn try_line(&self, needle: &str) -> Option<String> {
-        self.lines.try_iter().find(|l| l.contains(needle))
-    }
-
-    /// Blocks until the filter prints a line containing `needle`.
-    fn wait_for_line(&self, needle: &str) -> String {
-        loop {
-            let line = self
-                .lines
-                .recv_timeout(Duration::from_secs(30))
-                .unwrap_or_else(|_| panic!("filter never printed {needle:?}"));
-            if line.contains(needle) {
-                return line;
-            }
-        }
+        self.filter.lines().into_iter().find(|l| l.contains(needle))
     }
 }
 
@@ -201,8 +153,8 @@ fn send_weights(
 
 #[test]
 fn every_scan_gets_one_answer_and_weights_swap_live() {
-    let (h, ipc) = Harness::start("filt_swap", &["--wait", "spin"]);
-    let p = ports(&ipc);
+    let h = Harness::start("filt_swap", &["--wait", "spin"]);
+    let p = ports(&h.pipeline.ipc);
     let mut seq = 0;
     for _ in 0..50 {
         seq += 1;
@@ -260,8 +212,9 @@ fn every_scan_gets_one_answer_and_weights_swap_live() {
 
 #[test]
 fn belief_resets_on_a_new_episode_and_a_backwards_seq() {
-    let (_h, ipc) = Harness::start("filt_reset", &["--wait", "block"]);
-    let p = ports(&ipc);
+    let h = Harness::start("filt_reset", &["--wait", "block"]);
+    let ipc = &h.pipeline.ipc;
+    let p = ports(ipc);
     let notifier = ipc
         .open_event(&p._node, Topic::Scan)
         .unwrap()
