@@ -1,24 +1,24 @@
-//! The AVX2 + FMA path: 256-bit vectors, 16 registers.
+//! The AVX2 + FMA path: 256-bit vectors, 16 registers. Thin
+//! `#[target_feature]` entry points that instantiate the width-generic
+//! kernels of [`super::x86`] with `__m256` and choose strip widths for
+//! 16 registers.
 //!
 //! A 16-channel output block is two ymm per pixel, so a strip holds at most
 //! 6 pixels (12 accumulators + 2 weight vectors + 1 broadcast = 15
 //! registers); each broadcast feeds two FMAs (VEX FMAs cannot take a
 //! broadcast memory operand, so broadcasts are separate loads here). An
-//! 8-channel block (the encoder) uses [`super::x86::strip8`] with up to 14
-//! pixels. The Winograd M step uses the same 16-channel shape with tiles in
-//! place of pixels, in balanced strips of at most 6 tiles; its transforms
-//! are the shared 8-lane ones of [`super::x86`].
+//! 8-channel block (the encoder) is one ymm per pixel, up to 14 pixels. The
+//! Winograd M step uses the same 16-channel shape with tiles in place of
+//! pixels, in balanced strips of at most 6 tiles; its transforms are the
+//! shared 8-lane ones of [`super::x86`]. The decoder reduces strips of 8
+//! pixels.
 
 use std::arch::x86_64::*;
 
-use super::winograd::{
-    self, ALPHA, MRow, MSegment, WINOGRAD_KERNEL, WinogradPath, WinogradScratch, WinogradWeights,
-};
-use super::x86::{
-    activate_contiguous256, activate_stored256, activate256, strip8, winograd_input_tile,
-    winograd_output_tile, winograd_strip8,
-};
-use super::{Activation, ConvWeights, PAD, PaddedHwc, portable, strip_width, with_strip_width};
+use super::vector::Vector;
+use super::winograd::{self, ALPHA, MRow, WinogradPath, WinogradScratch, WinogradWeights};
+use super::x86::{self, PLANE_CHANNELS, strips};
+use super::{Activation, ConvWeights, PaddedHwc, portable, strip_width, with_strip_width};
 
 /// Strip widths compiled for 16-channel blocks.
 const WIDTHS_16: [usize; 6] = [1, 2, 3, 4, 5, 6];
@@ -45,24 +45,21 @@ pub(super) unsafe fn conv(
         } else {
             strip_width(width, &WIDTHS_8)
         };
-        for y in 0..height {
-            for x0 in (0..width).step_by(n) {
-                let valid = (width - x0).min(n);
-                // SAFETY: forwarded from the caller.
-                unsafe {
-                    if wide {
-                        with_strip_width!(
-                            n,
-                            [1, 2, 3, 4, 5, 6],
-                            strip16(weights, inputs, out, activation, y, x0, valid, ob)
-                        );
-                    } else {
-                        with_strip_width!(
-                            n,
-                            [1, 2, 3, 4, 6, 8, 10, 12, 14],
-                            strip8_avx2(weights, inputs, out, activation, y, x0, valid, ob)
-                        );
-                    }
+        for (y, x0, valid) in strips(height, width, n) {
+            // SAFETY: forwarded from the caller.
+            unsafe {
+                if wide {
+                    with_strip_width!(
+                        n,
+                        [1, 2, 3, 4, 5, 6],
+                        strip::<__m256, 2>(weights, inputs, out, activation, y, x0, valid, ob)
+                    );
+                } else {
+                    with_strip_width!(
+                        n,
+                        [1, 2, 3, 4, 6, 8, 10, 12, 14],
+                        strip::<__m256, 1>(weights, inputs, out, activation, y, x0, valid, ob)
+                    );
                 }
             }
         }
@@ -70,9 +67,11 @@ pub(super) unsafe fn conv(
     }
 }
 
+/// [`x86::strip`] compiled for this path (one function per instance, so
+/// that each strip width gets its own register allocation).
 #[target_feature(enable = "avx2,fma")]
 #[allow(clippy::too_many_arguments)]
-unsafe fn strip8_avx2<const N: usize>(
+unsafe fn strip<V: Vector, const R: usize, const N: usize>(
     weights: &ConvWeights,
     inputs: &[&PaddedHwc],
     out: &mut PaddedHwc,
@@ -83,128 +82,11 @@ unsafe fn strip8_avx2<const N: usize>(
     ob: usize,
 ) {
     // SAFETY: forwarded from the caller.
-    unsafe { strip8::<N>(weights, inputs, out, activation, y, x0, valid, ob) }
+    unsafe { x86::strip::<V, R, N>(weights, inputs, out, activation, y, x0, valid, ob) }
 }
 
-/// [`super::x86::strip8`]'s 16-channel twin with two ymm per pixel.
-#[inline(always)]
-#[allow(clippy::too_many_arguments)]
-unsafe fn acc16<const C: usize, const N: usize>(
-    acc: &mut [[__m256; 2]; N],
-    base: *const f32,
-    row_stride: usize,
-    w: *const f32,
-    k: usize,
-    oc: usize,
-    c: usize,
-) {
-    let c = if C == 0 { c } else { C };
-    let kc = k * c;
-    unsafe {
-        for ky in 0..k {
-            let row = base.add(ky * row_stride);
-            let w_row = w.add(ky * kc * oc);
-            for j in 0..kc {
-                let w0 = _mm256_loadu_ps(w_row.add(j * oc));
-                let w1 = _mm256_loadu_ps(w_row.add(j * oc + 8));
-                let x = row.add(j);
-                for (n, a) in acc.iter_mut().enumerate() {
-                    let b = _mm256_set1_ps(*x.add(n * c));
-                    a[0] = _mm256_fmadd_ps(w0, b, a[0]);
-                    a[1] = _mm256_fmadd_ps(w1, b, a[1]);
-                }
-            }
-        }
-    }
-}
-
-#[target_feature(enable = "avx2,fma")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn strip16<const N: usize>(
-    weights: &ConvWeights,
-    inputs: &[&PaddedHwc],
-    out: &mut PaddedHwc,
-    activation: Activation,
-    y: usize,
-    x0: usize,
-    valid: usize,
-    ob: usize,
-) {
-    let k = weights.kernel();
-    let oc = weights.out_channels();
-    let off = PAD - k / 2;
-    // SAFETY: the caller guarantees the shapes, so every pointer below stays
-    // inside its buffer (surplus pixels read the next row or the slack).
-    unsafe {
-        let bias = weights.padded_bias().as_ptr().add(ob);
-        let mut acc = [[_mm256_loadu_ps(bias), _mm256_loadu_ps(bias.add(8))]; N];
-        for (input, seg) in inputs.iter().zip(weights.segments()) {
-            let base = input
-                .as_slice()
-                .as_ptr()
-                .add(input.padded_offset(y + off, x0 + off));
-            let w = weights.segment_weights(seg).as_ptr().add(ob);
-            let rs = input.row_stride();
-            match seg.channels {
-                1 => acc16::<1, N>(&mut acc, base, rs, w, k, oc, 1),
-                2 => acc16::<2, N>(&mut acc, base, rs, w, k, oc, 2),
-                8 => acc16::<8, N>(&mut acc, base, rs, w, k, oc, 8),
-                16 => acc16::<16, N>(&mut acc, base, rs, w, k, oc, 16),
-                c => acc16::<0, N>(&mut acc, base, rs, w, k, oc, c),
-            }
-        }
-        let dst = out.as_mut_slice().as_mut_ptr().add(out.offset(y, x0) + ob);
-        for (n, a) in acc.iter().enumerate() {
-            if n < valid {
-                _mm256_storeu_ps(dst.add(n * oc), a[0]);
-                _mm256_storeu_ps(dst.add(n * oc + 8), a[1]);
-            }
-        }
-        activate_stored256(dst, valid, oc, activation);
-        activate_stored256(dst.add(8), valid, oc, activation);
-    }
-}
-
-/// Sums the lanes of 8 accumulators into one vector, lane `i` = pixel `i`,
-/// with the same addition tree for every pixel (so a pixel's value does not
-/// depend on its position in the strip).
-#[inline(always)]
-unsafe fn reduce8(a: &[__m256; 8]) -> __m256 {
-    // The tree leaves its sums in the order of the inputs' bit-rotated
-    // indices; feeding pixel 4(j % 2) + j / 2 as input j undoes it.
-    unsafe {
-        let fed = |j: usize| a[4 * (j % 2) + j / 2];
-        let halves = |p: __m256, q: __m256| {
-            _mm256_add_ps(
-                _mm256_permute2f128_ps::<0x20>(p, q),
-                _mm256_permute2f128_ps::<0x31>(p, q),
-            )
-        };
-        let lo_hi = |p: __m256, q: __m256| {
-            _mm256_add_ps(
-                _mm256_shuffle_ps::<0x44>(p, q),
-                _mm256_shuffle_ps::<0xEE>(p, q),
-            )
-        };
-        let even_odd = |p: __m256, q: __m256| {
-            _mm256_add_ps(
-                _mm256_shuffle_ps::<0x88>(p, q),
-                _mm256_shuffle_ps::<0xDD>(p, q),
-            )
-        };
-        let c = [
-            halves(fed(0), fed(1)),
-            halves(fed(2), fed(3)),
-            halves(fed(4), fed(5)),
-            halves(fed(6), fed(7)),
-        ];
-        let e = [lo_hi(c[0], c[1]), lo_hi(c[2], c[3])];
-        even_odd(e[0], e[1])
-    }
-}
-
-/// See [`super::Kernels::conv_to_plane`]: strips of 8 pixels, each pixel's
-/// accumulator summing `pixel vector ⊙ weight vector` over the taps.
+/// See [`super::Kernels::conv_to_plane`]: strips of 8 pixels (one ymm of
+/// results).
 ///
 /// # Safety
 /// The CPU must support AVX2 and FMA; shapes as checked by
@@ -216,56 +98,24 @@ pub(super) unsafe fn conv_to_plane(
     out: &mut [f32],
     activation: Activation,
 ) {
-    const C: usize = 16;
     const STRIP: usize = 8;
-    if input.channels() != C {
+    if input.channels() != PLANE_CHANNELS {
         return portable::conv_to_plane(weights, input, out, activation);
     }
     let (height, width, _) = input.dim();
-    let k = weights.kernel();
-    let off = PAD - k / 2;
-    // SAFETY: shapes checked by the caller; surplus pixels of the last strip
-    // read at most STRIP − 1 pixels past a row, inside the slack.
-    unsafe {
-        let w = weights.segment_weights(&weights.segments()[0]).as_ptr();
-        let bias = _mm256_set1_ps(weights.padded_bias()[0]);
-        let data = input.as_slice().as_ptr();
-        let lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
-        for y in 0..height {
-            for x0 in (0..width).step_by(STRIP) {
-                let valid = (width - x0).min(STRIP);
-                let mut acc = [_mm256_setzero_ps(); STRIP];
-                for ky in 0..k {
-                    let row = data.add(input.padded_offset(y + off + ky, x0 + off));
-                    for kx in 0..k {
-                        let w0 = _mm256_loadu_ps(w.add((ky * k + kx) * C));
-                        let w1 = _mm256_loadu_ps(w.add((ky * k + kx) * C + 8));
-                        let p = row.add(kx * C);
-                        for (n, a) in acc.iter_mut().enumerate() {
-                            *a = _mm256_fmadd_ps(_mm256_loadu_ps(p.add(n * C)), w0, *a);
-                            *a = _mm256_fmadd_ps(_mm256_loadu_ps(p.add(n * C + 8)), w1, *a);
-                        }
-                    }
-                }
-                let v = activate256(_mm256_add_ps(bias, reduce8(&acc)), activation);
-                let dst = out.as_mut_ptr().add(y * width + x0);
-                if valid == STRIP {
-                    _mm256_storeu_ps(dst, v);
-                } else {
-                    let mask = _mm256_cmpgt_epi32(_mm256_set1_epi32(valid as i32), lane);
-                    _mm256_maskstore_ps(dst, mask, v);
-                }
-            }
-        }
+    for (y, x0, valid) in strips(height, width, STRIP) {
+        // SAFETY: forwarded from the caller.
+        unsafe {
+            x86::plane_strip::<__m256, 2, STRIP>(weights, input, out, activation, y, x0, valid)
+        };
     }
 }
 
-/// Tile-strip widths compiled for the Winograd M step (13 tiles = 52
-/// pixels cover the 50-wide grid in one strip).
+/// Tile-strip widths compiled for the Winograd M step of an 8-channel
+/// block (13 tiles = 52 pixels cover the 50-wide grid in one strip).
 const WINOGRAD_WIDTHS: [usize; 10] = [1, 2, 3, 4, 6, 8, 10, 12, 13, 14];
 
-/// See [`super::Kernels::conv5x5_winograd`]. The M step works on 8-channel
-/// blocks (13 accumulators + weight + broadcast fit the 16 registers).
+/// See [`super::Kernels::conv5x5_winograd`].
 ///
 /// # Safety
 /// The CPU must support AVX2 and FMA; shapes as checked by the caller.
@@ -281,14 +131,14 @@ pub(super) unsafe fn conv5x5_winograd(
     unsafe { winograd::drive::<Avx2Winograd>(weights, inputs, out, scratch, activation) }
 }
 
-/// This path's [`WinogradPath`]: 8-channel transforms, its own M step and
-/// activation.
+/// This path's [`WinogradPath`]: the shared 8-channel transforms, its own M
+/// step and activation.
 struct Avx2Winograd;
 
 impl WinogradPath for Avx2Winograd {
     #[inline(always)]
     unsafe fn input_tile(src: *const f32, dst: *mut f32, c: usize) {
-        unsafe { winograd_input_tile(src, dst, c) }
+        unsafe { x86::winograd_input_tile(src, dst, c) }
     }
     #[inline(always)]
     unsafe fn output_tile(
@@ -298,7 +148,7 @@ impl WinogradPath for Avx2Winograd {
         oc: usize,
         pixels: usize,
     ) {
-        unsafe { winograd_output_tile(m, bias, dst, oc, pixels) }
+        unsafe { x86::winograd_output_tile(m, bias, dst, oc, pixels) }
     }
     #[inline(always)]
     unsafe fn m_row(row: &MRow) {
@@ -313,7 +163,7 @@ impl WinogradPath for Avx2Winograd {
 #[target_feature(enable = "avx2,fma")]
 unsafe fn activate_row(p: *mut f32, len: usize, activation: Activation) {
     // SAFETY: forwarded from `drive`.
-    unsafe { activate_contiguous256(p, len, activation) }
+    unsafe { x86::activate_contiguous::<__m256>(p, len, activation) }
 }
 
 /// Most tiles per strip of a 16-channel block (12 accumulators + 2 weight
@@ -335,19 +185,22 @@ unsafe fn winograd_m_row(row: &MRow) {
                 for (t0, n) in balanced_strips(row.tiles, WINOGRAD_TILES_16) {
                     // SAFETY: `drive`'s pointers cover every tile.
                     unsafe {
-                        with_strip_width!(n, [1, 2, 3, 4, 5, 6], winograd_strip16(row, xi, ob, t0));
+                        with_strip_width!(
+                            n,
+                            [1, 2, 3, 4, 5, 6],
+                            winograd_strip::<__m256, 2>(row, xi, ob, t0, n)
+                        );
                     }
                 }
             } else {
                 let n = strip_width(row.tiles, &WINOGRAD_WIDTHS);
-                for t0 in (0..row.tiles).step_by(n) {
-                    let valid = (row.tiles - t0).min(n);
+                for (_, t0, valid) in strips(1, row.tiles, n) {
                     // SAFETY: `drive`'s pointers cover every tile plus the ring's slack.
                     unsafe {
                         with_strip_width!(
                             n,
                             [1, 2, 3, 4, 6, 8, 10, 12, 13, 14],
-                            winograd_strip8(row, xi, ob, t0, valid)
+                            winograd_strip::<__m256, 1>(row, xi, ob, t0, valid)
                         );
                     }
                 }
@@ -357,69 +210,25 @@ unsafe fn winograd_m_row(row: &MRow) {
     }
 }
 
+/// [`x86::winograd_strip`] compiled for this path.
+#[target_feature(enable = "avx2,fma")]
+unsafe fn winograd_strip<V: Vector, const R: usize, const N: usize>(
+    row: &MRow,
+    xi: usize,
+    ob: usize,
+    t0: usize,
+    valid: usize,
+) {
+    // SAFETY: forwarded from the caller.
+    unsafe { x86::winograd_strip::<V, R, N>(row, xi, ob, t0, valid) }
+}
+
 /// `(start, length)` of the fewest strips of at most `most` items that
 /// cover `total` items, their lengths differing by at most one.
 fn balanced_strips(total: usize, most: usize) -> impl Iterator<Item = (usize, usize)> {
     let strips = total.div_ceil(most);
     let (base, longer) = (total / strips.max(1), total % strips.max(1));
     (0..strips).map(move |i| (i * base + i.min(longer), base + usize::from(i < longer)))
-}
-
-/// The M values of `N` tiles from `t0` at one `ξ` for 16 output channels
-/// `ob..ob + 16`: two ymm per tile, so each broadcast feeds two FMAs.
-#[target_feature(enable = "avx2,fma")]
-unsafe fn winograd_strip16<const N: usize>(row: &MRow, xi: usize, ob: usize, t0: usize) {
-    let oc = row.out_channels;
-    // SAFETY: `drive`'s pointers cover every tile; `t0 + N ≤ tiles`.
-    unsafe {
-        let mut acc = [[_mm256_setzero_ps(); 2]; N];
-        for seg in row.segments {
-            match seg.channels {
-                8 => winograd_acc16::<8, N>(&mut acc, seg, xi, ob, t0, oc, 8),
-                16 => winograd_acc16::<16, N>(&mut acc, seg, xi, ob, t0, oc, 16),
-                c => winograd_acc16::<0, N>(&mut acc, seg, xi, ob, t0, oc, c),
-            }
-        }
-        for (n, a) in acc.iter().enumerate() {
-            let m = row.m.add(((t0 + n) * ALPHA + xi) * oc + ob);
-            _mm256_storeu_ps(m, a[0]);
-            _mm256_storeu_ps(m.add(8), a[1]);
-        }
-    }
-}
-
-#[inline(always)]
-#[allow(clippy::too_many_arguments)]
-unsafe fn winograd_acc16<const C: usize, const N: usize>(
-    acc: &mut [[__m256; 2]; N],
-    seg: &MSegment,
-    xi: usize,
-    ob: usize,
-    t0: usize,
-    oc: usize,
-    c: usize,
-) {
-    let c = if C == 0 { c } else { C };
-    // Kept opaque so that LLVM does not unroll the channel loop completely:
-    // the unrolled loop hoists weight loads, runs out of the 16 registers
-    // and spills an accumulator on every iteration.
-    let channels = std::hint::black_box(c);
-    unsafe {
-        let u = seg.weights.add(xi * WINOGRAD_KERNEL * c * oc + ob);
-        for ky in 0..WINOGRAD_KERNEL {
-            let v = seg.rows[ky].add((t0 * ALPHA + xi) * c);
-            let u = u.add(ky * c * oc);
-            for ic in 0..channels {
-                let w0 = _mm256_loadu_ps(u.add(ic * oc));
-                let w1 = _mm256_loadu_ps(u.add(ic * oc + 8));
-                for (n, a) in acc.iter_mut().enumerate() {
-                    let b = _mm256_set1_ps(*v.add(n * ALPHA * c + ic));
-                    a[0] = _mm256_fmadd_ps(w0, b, a[0]);
-                    a[1] = _mm256_fmadd_ps(w1, b, a[1]);
-                }
-            }
-        }
-    }
 }
 
 #[cfg(test)]

@@ -72,6 +72,8 @@ mod avx2;
 mod avx512;
 mod buffer;
 mod portable;
+#[cfg(target_arch = "x86_64")]
+pub(crate) mod vector;
 mod weights;
 mod winograd;
 #[cfg(target_arch = "x86_64")]
@@ -393,13 +395,15 @@ pub(crate) fn strip_width(width: usize, candidates: &[usize]) -> usize {
         .expect("at least one strip width")
 }
 
-/// Calls `$f::<N>($args)` for the runtime strip width `$n`, which must be
-/// one of the listed literals (what [`strip_width`] picked from the same list).
+/// Calls `$f::<V, R, N>($args)` — a kernel generic over its vector type
+/// `V`, vectors per pixel `R` and strip width `N` — for the runtime strip
+/// width `$n`, which must be one of the listed literals (what
+/// [`strip_width`] picked from the same list).
 #[cfg(target_arch = "x86_64")]
 macro_rules! with_strip_width {
-    ($n:expr, [$($c:literal),+], $f:ident $args:tt) => {
+    ($n:expr, [$($c:literal),+], $f:ident::<$v:ty, $r:literal> $args:tt) => {
         match $n {
-            $($c => $f::<$c> $args,)+
+            $($c => $f::<$v, $r, $c> $args,)+
             _ => unreachable!("strip width not among the compiled ones"),
         }
     };

@@ -1,68 +1,70 @@
-//! 256-bit building blocks shared by the AVX2 and AVX-512 paths.
+//! The SIMD kernels of the AVX2 and AVX-512 paths, each written once and
+//! generic over the vector width ([`Vector`]: `__m256` or `__m512`) and
+//! over `R`, the vectors per pixel of an output-channel block (a 16-channel
+//! block is two `__m256` or one `__m512`; an 8-channel block one `__m256`).
+//! The paths differ only in which instances they use and in their strip
+//! widths (register budgets), which their thin `#[target_feature]` entry
+//! points in [`super::avx2`] and [`super::avx512`] choose.
 //!
 //! Everything here is `#[inline(always)]` without a `target_feature` of its
-//! own: it is only called from the paths' `#[target_feature]` functions, is
-//! inlined into them and compiled with their features (the AVX-512 path's
-//! copy of [`strip8`] uses EVEX encodings and all 32 vector registers).
+//! own: it is only called from those entry points, is inlined into them and
+//! compiled with their features (the AVX-512 path's `__m256` instances use
+//! EVEX encodings and all 32 vector registers).
 //!
 //! # Safety
-//! Callers must run on a CPU with AVX2 and FMA, and uphold the buffer
-//! invariants checked by [`super::Kernels`]'s public methods.
+//! Callers must run on a CPU with the vector's instructions, and uphold the
+//! buffer invariants checked by [`super::Kernels`]'s public methods.
 
 use std::arch::x86_64::*;
 
-use super::exp_consts::*;
+use super::vector::{Vector, activate};
 use super::winograd::{self, ALPHA, MRow, MSegment, WINOGRAD_KERNEL};
 use super::{Activation, ConvWeights, PAD, PaddedHwc};
 
-/// Logistic sigmoid of 8 lanes (see [`super::exp_consts`]).
+/// `(y, x0, valid)` of every strip of `n` pixels covering a `height × width`
+/// grid row by row; `valid` is how many of its pixels lie inside the grid.
+pub(super) fn strips(
+    height: usize,
+    width: usize,
+    n: usize,
+) -> impl Iterator<Item = (usize, usize, usize)> {
+    (0..height).flat_map(move |y| {
+        (0..width)
+            .step_by(n)
+            .map(move |x0| (y, x0, (width - x0).min(n)))
+    })
+}
+
+/// `R` vectors from `p`, `V::LANES` floats apart (one pixel's block).
 #[inline(always)]
-pub(super) unsafe fn sigmoid256(x: __m256) -> __m256 {
-    unsafe {
-        let one = _mm256_set1_ps(1.0);
-        let t = _mm256_sub_ps(_mm256_setzero_ps(), x);
-        let t = _mm256_min_ps(
-            _mm256_max_ps(t, _mm256_set1_ps(-CLAMP)),
-            _mm256_set1_ps(CLAMP),
-        );
-        let n = _mm256_round_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(
-            _mm256_mul_ps(t, _mm256_set1_ps(LOG2E)),
-        );
-        let r = _mm256_fnmadd_ps(n, _mm256_set1_ps(LN2_HI), t);
-        let r = _mm256_fnmadd_ps(n, _mm256_set1_ps(LN2_LO), r);
-        let mut p = _mm256_set1_ps(P0);
-        for c in [P1, P2, P3, P4, P5] {
-            p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(c));
-        }
-        let e = _mm256_fmadd_ps(p, _mm256_mul_ps(r, r), _mm256_add_ps(r, one));
-        let scale = _mm256_castsi256_ps(_mm256_slli_epi32::<23>(_mm256_add_epi32(
-            _mm256_cvtps_epi32(n),
-            _mm256_set1_epi32(127),
-        )));
-        // 1 / d by the 12-bit reciprocal and one Newton step (relative
-        // error ≈ 2e-7, several times cheaper than vdivps).
-        let d = _mm256_add_ps(one, _mm256_mul_ps(e, scale));
-        let r = _mm256_rcp_ps(d);
-        _mm256_mul_ps(r, _mm256_fnmadd_ps(d, r, _mm256_set1_ps(2.0)))
+unsafe fn load_block<V: Vector, const R: usize>(p: *const f32) -> [V; R] {
+    std::array::from_fn(|r| unsafe { V::load(p.add(r * V::LANES)) })
+}
+
+/// Stores one pixel's block of `R` vectors at `p`.
+#[inline(always)]
+unsafe fn store_block<V: Vector, const R: usize>(p: *mut f32, block: &[V; R]) {
+    for (r, v) in block.iter().enumerate() {
+        unsafe { V::store(p.add(r * V::LANES), *v) };
     }
 }
 
+/// `acc[r] += w[r] · b` for every vector of one pixel's block.
 #[inline(always)]
-pub(super) unsafe fn activate256(v: __m256, activation: Activation) -> __m256 {
-    match activation {
-        Activation::Identity => v,
-        Activation::Sigmoid => unsafe { sigmoid256(v) },
+unsafe fn fmadd_block<V: Vector, const R: usize>(acc: &mut [V; R], w: &[V; R], b: V) {
+    for (a, w) in acc.iter_mut().zip(w) {
+        *a = unsafe { V::fmadd(*w, b, *a) };
     }
 }
 
-/// Adds one input segment's contribution to a strip of `N` pixels × 8
-/// output channels. `C` is the segment's channel count when it is a
-/// compiled one (the broadcasts are then at constant offsets `n · C`) and
-/// 0 for any other, read from `c` at run time.
+/// Adds one input segment's contribution to a strip of `N` pixels × one
+/// block of `R · LANES` output channels. `C` is the segment's channel
+/// count when it is a compiled one (the broadcasts are then at constant
+/// offsets `n · C`) and 0 for any other, read from `c` at run time.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-unsafe fn acc8<const C: usize, const N: usize>(
-    acc: &mut [__m256; N],
+unsafe fn acc<V: Vector, const R: usize, const C: usize, const N: usize>(
+    acc: &mut [[V; R]; N],
     base: *const f32,
     row_stride: usize,
     w: *const f32,
@@ -77,21 +79,24 @@ unsafe fn acc8<const C: usize, const N: usize>(
             let row = base.add(ky * row_stride);
             let w_row = w.add(ky * kc * oc);
             for j in 0..kc {
-                let wv = _mm256_loadu_ps(w_row.add(j * oc));
+                let wv = load_block::<V, R>(w_row.add(j * oc));
                 let x = row.add(j);
                 for (n, a) in acc.iter_mut().enumerate() {
-                    *a = _mm256_fmadd_ps(wv, _mm256_set1_ps(*x.add(n * c)), *a);
+                    fmadd_block(a, &wv, V::splat(*x.add(n * c)));
                 }
             }
         }
     }
 }
 
-/// One strip of `N` output pixels starting at `(y, x0)` for the 8 output
-/// channels `ob..ob + 8`, storing the first `valid` pixels.
+/// One strip of `N` output pixels starting at `(y, x0)` for the `R · LANES`
+/// output channels from `ob`, storing the first `valid` pixels.
+///
+/// Register blocking: `N · R` accumulators, `R` weight vectors and one
+/// broadcast per `(ky, j = kx·C + ic)`, each broadcast feeding `R` FMAs.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-pub(super) unsafe fn strip8<const N: usize>(
+pub(super) unsafe fn strip<V: Vector, const R: usize, const N: usize>(
     weights: &ConvWeights,
     inputs: &[&PaddedHwc],
     out: &mut PaddedHwc,
@@ -104,8 +109,10 @@ pub(super) unsafe fn strip8<const N: usize>(
     let k = weights.kernel();
     let oc = weights.out_channels();
     let off = PAD - k / 2;
+    // SAFETY: the caller guarantees the shapes, so every pointer below stays
+    // inside its buffer (surplus pixels read the next row or the slack).
     unsafe {
-        let mut acc = [_mm256_loadu_ps(weights.padded_bias().as_ptr().add(ob)); N];
+        let mut acc = [load_block::<V, R>(weights.padded_bias().as_ptr().add(ob)); N];
         for (input, seg) in inputs.iter().zip(weights.segments()) {
             let base = input
                 .as_slice()
@@ -114,26 +121,26 @@ pub(super) unsafe fn strip8<const N: usize>(
             let w = weights.segment_weights(seg).as_ptr().add(ob);
             let rs = input.row_stride();
             match seg.channels {
-                1 => acc8::<1, N>(&mut acc, base, rs, w, k, oc, 1),
-                2 => acc8::<2, N>(&mut acc, base, rs, w, k, oc, 2),
-                8 => acc8::<8, N>(&mut acc, base, rs, w, k, oc, 8),
-                16 => acc8::<16, N>(&mut acc, base, rs, w, k, oc, 16),
-                c => acc8::<0, N>(&mut acc, base, rs, w, k, oc, c),
+                1 => self::acc::<V, R, 1, N>(&mut acc, base, rs, w, k, oc, 1),
+                2 => self::acc::<V, R, 2, N>(&mut acc, base, rs, w, k, oc, 2),
+                8 => self::acc::<V, R, 8, N>(&mut acc, base, rs, w, k, oc, 8),
+                16 => self::acc::<V, R, 16, N>(&mut acc, base, rs, w, k, oc, 16),
+                c => self::acc::<V, R, 0, N>(&mut acc, base, rs, w, k, oc, c),
             }
         }
-        let o = out.offset(y, x0) + ob;
-        let dst = out.as_mut_slice().as_mut_ptr().add(o);
+        let dst = out.as_mut_slice().as_mut_ptr().add(out.offset(y, x0) + ob);
         for (n, a) in acc.iter().enumerate() {
             if n < valid {
-                _mm256_storeu_ps(dst.add(n * oc), *a);
+                store_block(dst.add(n * oc), a);
             }
         }
-        activate_stored256(dst, valid, oc, activation);
+        for r in 0..R {
+            activate_stored::<V>(dst.add(r * V::LANES), valid, oc, activation);
+        }
     }
 }
 
-/// Applies the activation to `pixels` stored 8-lane vectors `stride` floats
-/// apart.
+/// Applies the activation to `pixels` stored vectors `stride` floats apart.
 ///
 /// Why in memory rather than on the accumulators: a loop over the
 /// accumulators with the sigmoid's large body is not unrolled for long
@@ -141,7 +148,7 @@ pub(super) unsafe fn strip8<const N: usize>(
 /// in registers — LLVM then keeps all of them on the stack through the hot
 /// loop. Storing first (a tiny, fully unrolled loop) keeps them in registers.
 #[inline(always)]
-pub(super) unsafe fn activate_stored256(
+pub(super) unsafe fn activate_stored<V: Vector>(
     dst: *mut f32,
     pixels: usize,
     stride: usize,
@@ -153,23 +160,96 @@ pub(super) unsafe fn activate_stored256(
     for n in 0..pixels {
         unsafe {
             let p = dst.add(n * stride);
-            _mm256_storeu_ps(p, activate256(_mm256_loadu_ps(p), activation));
+            V::store(p, activate(V::load(p), activation));
         }
     }
 }
 
-/// Applies the activation to `len` contiguous floats (a multiple of 8).
+/// Applies the activation to `len` contiguous floats (a multiple of
+/// `V::LANES`).
 #[inline(always)]
-pub(super) unsafe fn activate_contiguous256(dst: *mut f32, len: usize, activation: Activation) {
-    unsafe { activate_stored256(dst, len / 8, 8, activation) }
+pub(super) unsafe fn activate_contiguous<V: Vector>(
+    dst: *mut f32,
+    len: usize,
+    activation: Activation,
+) {
+    unsafe { activate_stored::<V>(dst, len / V::LANES, V::LANES, activation) }
+}
+
+/// The input channels [`plane_strip`] is specialised for (the belief).
+pub(super) const PLANE_CHANNELS: usize = 16;
+
+/// One strip of `N ≤ 2 · LANES` output pixels of
+/// [`super::Kernels::conv_to_plane`] (one output channel, 16 input
+/// channels, `R · LANES = 16`), stored to the first `valid` pixels of the
+/// plane row from `(y, x0)`. Each pixel's accumulator sums
+/// `pixel vector ⊙ weight vector` over the taps (the weight vectors reused
+/// across the strip); groups of `LANES` accumulators are then reduced
+/// together, lane `i` = pixel `i`.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+pub(super) unsafe fn plane_strip<V: Vector, const R: usize, const N: usize>(
+    weights: &ConvWeights,
+    input: &PaddedHwc,
+    out: &mut [f32],
+    activation: Activation,
+    y: usize,
+    x0: usize,
+    valid: usize,
+) {
+    const C: usize = PLANE_CHANNELS;
+    const { assert!(R * V::LANES == C && N <= 2 * V::LANES) };
+    let k = weights.kernel();
+    let off = PAD - k / 2;
+    let width = input.width();
+    // SAFETY: shapes checked by the caller; surplus pixels of the last strip
+    // read at most N − 1 pixels past a row, inside the slack.
+    unsafe {
+        let w = weights.segment_weights(&weights.segments()[0]).as_ptr();
+        let data = input.as_slice().as_ptr();
+        let mut acc = [V::zero(); N];
+        for ky in 0..k {
+            let row = data.add(input.padded_offset(y + off + ky, x0 + off));
+            for kx in 0..k {
+                let wv = load_block::<V, R>(w.add((ky * k + kx) * C));
+                let p = row.add(kx * C);
+                for (n, a) in acc.iter_mut().enumerate() {
+                    for (r, w) in wv.iter().enumerate() {
+                        *a = V::fmadd(V::load(p.add(n * C + r * V::LANES)), *w, *a);
+                    }
+                }
+            }
+        }
+        // Constant indices only (both groups are reduced outside the loop
+        // that activates), so the accumulators stay in registers; an empty
+        // second group is dead code.
+        let zero = V::zero();
+        let group = |g: usize| {
+            move |i: usize| {
+                let n = g * V::LANES + i;
+                if n < N { acc[n] } else { zero }
+            }
+        };
+        let bias = V::splat(weights.padded_bias()[0]);
+        let sums = [V::transpose_sum(group(0)), V::transpose_sum(group(1))];
+        let dst = out.as_mut_ptr().add(y * width + x0);
+        for (g, s) in sums.into_iter().enumerate().take(N.div_ceil(V::LANES)) {
+            let lanes = valid.saturating_sub(g * V::LANES).min(V::LANES);
+            V::store_first(
+                dst.add(g * V::LANES),
+                activate(V::add(bias, s), activation),
+                lanes,
+            );
+        }
+    }
 }
 
 /// Adds one segment's contribution to the M values of `N` tiles at one `ξ`
-/// for 8 output channels (`C` as in [`acc8`]).
+/// for one block of `R · LANES` output channels (`C` as in [`acc`]).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-unsafe fn winograd_acc8<const C: usize, const N: usize>(
-    acc: &mut [__m256; N],
+unsafe fn winograd_acc<V: Vector, const R: usize, const C: usize, const N: usize>(
+    acc: &mut [[V; R]; N],
     seg: &MSegment,
     xi: usize,
     ob: usize,
@@ -178,25 +258,31 @@ unsafe fn winograd_acc8<const C: usize, const N: usize>(
     c: usize,
 ) {
     let c = if C == 0 { c } else { C };
+    // With two vectors per tile (AVX2's 16-channel block: 12 accumulators of
+    // the 16 registers) the channel loop's trip count is kept opaque, so
+    // that LLVM does not unroll it completely: the unrolled loop hoists
+    // weight loads, runs out of registers and spills an accumulator on
+    // every iteration.
+    let channels = if R > 1 { std::hint::black_box(c) } else { c };
     unsafe {
         let u = seg.weights.add(xi * WINOGRAD_KERNEL * c * oc + ob);
         for ky in 0..WINOGRAD_KERNEL {
             let v = seg.rows[ky].add((t0 * ALPHA + xi) * c);
             let u = u.add(ky * c * oc);
-            for ic in 0..c {
-                let wv = _mm256_loadu_ps(u.add(ic * oc));
+            for ic in 0..channels {
+                let wv = load_block::<V, R>(u.add(ic * oc));
                 for (n, a) in acc.iter_mut().enumerate() {
-                    *a = _mm256_fmadd_ps(wv, _mm256_set1_ps(*v.add(n * ALPHA * c + ic)), *a);
+                    fmadd_block(a, &wv, V::splat(*v.add(n * ALPHA * c + ic)));
                 }
             }
         }
     }
 }
 
-/// The M values of `N` tiles starting at tile `t0`, at one `ξ`, for output
-/// channels `ob..ob + 8`; stores the first `valid` tiles.
+/// The M values of `N` tiles starting at tile `t0`, at one `ξ`, for the
+/// `R · LANES` output channels from `ob`; stores the first `valid` tiles.
 #[inline(always)]
-pub(super) unsafe fn winograd_strip8<const N: usize>(
+pub(super) unsafe fn winograd_strip<V: Vector, const R: usize, const N: usize>(
     row: &MRow,
     xi: usize,
     ob: usize,
@@ -204,18 +290,19 @@ pub(super) unsafe fn winograd_strip8<const N: usize>(
     valid: usize,
 ) {
     let oc = row.out_channels;
+    // SAFETY: `drive`'s pointers cover every tile plus the ring's slack.
     unsafe {
-        let mut acc = [_mm256_setzero_ps(); N];
+        let mut acc = [[V::zero(); R]; N];
         for seg in row.segments {
             match seg.channels {
-                8 => winograd_acc8::<8, N>(&mut acc, seg, xi, ob, t0, oc, 8),
-                16 => winograd_acc8::<16, N>(&mut acc, seg, xi, ob, t0, oc, 16),
-                c => winograd_acc8::<0, N>(&mut acc, seg, xi, ob, t0, oc, c),
+                8 => winograd_acc::<V, R, 8, N>(&mut acc, seg, xi, ob, t0, oc, 8),
+                16 => winograd_acc::<V, R, 16, N>(&mut acc, seg, xi, ob, t0, oc, 16),
+                c => winograd_acc::<V, R, 0, N>(&mut acc, seg, xi, ob, t0, oc, c),
             }
         }
         for (n, a) in acc.iter().enumerate() {
             if n < valid {
-                _mm256_storeu_ps(row.m.add(((t0 + n) * ALPHA + xi) * oc + ob), *a);
+                store_block(row.m.add(((t0 + n) * ALPHA + xi) * oc + ob), a);
             }
         }
     }
@@ -308,52 +395,6 @@ pub(super) unsafe fn winograd_output_tile(
             for (j, y) in y.into_iter().enumerate().take(pixels) {
                 _mm256_storeu_ps(dst.add(j * oc + o), y);
             }
-        }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[target_feature(enable = "avx2,fma")]
-    fn sigmoid_lanes(x: [f32; 8]) -> [f32; 8] {
-        let mut out = [0.0f32; 8];
-        // SAFETY: 8 floats each; the caller checked the features.
-        unsafe { _mm256_storeu_ps(out.as_mut_ptr(), sigmoid256(_mm256_loadu_ps(x.as_ptr()))) };
-        out
-    }
-
-    #[test]
-    fn sigmoid256_is_accurate_and_finite_everywhere() {
-        if !(is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma")) {
-            return;
-        }
-        let mut worst = 0.0f64;
-        for i in 0..30_000 {
-            let x: [f32; 8] = std::array::from_fn(|l| -120.0 + (i * 8 + l) as f32 * 0.001);
-            // SAFETY: features detected above.
-            let s = unsafe { sigmoid_lanes(x) };
-            for (x, s) in x.iter().zip(s) {
-                let exact = 1.0 / (1.0 + (-f64::from(*x)).exp());
-                worst = worst.max((f64::from(s) - exact).abs());
-            }
-        }
-        assert!(worst < 3e-7, "worst abs error {worst}");
-        let extremes = [
-            f32::MAX,
-            f32::MIN,
-            f32::INFINITY,
-            f32::NEG_INFINITY,
-            0.0,
-            -0.0,
-            88.5,
-            -88.5,
-        ];
-        // SAFETY: features detected above.
-        for (x, s) in extremes.iter().zip(unsafe { sigmoid_lanes(extremes) }) {
-            assert!((0.0..=1.0).contains(&s), "σ({x}) = {s}");
-            assert!(s.is_normal(), "σ({x}) = {s} is subnormal");
         }
     }
 }

@@ -22,11 +22,9 @@
 //! training needs them; they use its buffers and its [`Kernels`] token for
 //! dispatch.
 
-#[cfg(target_arch = "x86_64")]
-mod avx2;
-#[cfg(target_arch = "x86_64")]
-mod avx512;
 mod portable;
+#[cfg(target_arch = "x86_64")]
+mod x86;
 
 use crate::net::kernels::{KernelPath, Kernels, PaddedHwc};
 
@@ -159,18 +157,20 @@ pub(crate) fn weight_gradient(
         // supports (AVX-512 implies AVX2 + FMA), and the taps were checked.
         #[cfg(target_arch = "x86_64")]
         (KernelPath::Avx512, 16) => unsafe {
-            avx512::by_output_channel_16(grad, input, shape, acc)
+            x86::by_output_channel_16_avx512(grad, input, shape, acc)
         },
         #[cfg(target_arch = "x86_64")]
-        (KernelPath::Avx512, 1) => unsafe { avx512::single_output(grad, input, shape, acc) },
+        (KernelPath::Avx512, 1) => unsafe { x86::single_output_avx512(grad, input, shape, acc) },
         #[cfg(target_arch = "x86_64")]
-        (KernelPath::Avx2, 16) => unsafe { avx2::by_output_channel_16(grad, input, shape, acc) },
+        (KernelPath::Avx2, 16) => unsafe {
+            x86::by_output_channel_16_avx2(grad, input, shape, acc)
+        },
         #[cfg(target_arch = "x86_64")]
         (KernelPath::Avx2 | KernelPath::Avx512, 8) => unsafe {
-            avx2::by_output_channel_8(grad, input, shape, acc)
+            x86::by_output_channel_8_avx2(grad, input, shape, acc)
         },
         #[cfg(target_arch = "x86_64")]
-        (KernelPath::Avx2, 1) => unsafe { avx2::single_output(grad, input, shape, acc) },
+        (KernelPath::Avx2, 1) => unsafe { x86::single_output_avx2(grad, input, shape, acc) },
         (_, oc) => panic!("weight gradients need 1, 8 or 16 output channels, got {oc}"),
     }
 }
