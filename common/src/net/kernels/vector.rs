@@ -44,12 +44,10 @@ pub(crate) trait Vector: Copy {
     /// Logistic sigmoid of every lane (see [`super::exp_consts`]), finite
     /// and normal for every input.
     unsafe fn sigmoid(x: Self) -> Self;
-    /// The vector whose lane `i` is the sum of the lanes of `acc(i)`, for
-    /// `i < LANES`, with the same addition tree for every lane (so a pixel's
-    /// value does not depend on its position in a strip). `acc` is called
-    /// with constant indices only once inlined, which keeps an accumulator
-    /// array it reads in registers.
-    unsafe fn transpose_sum(acc: impl Fn(usize) -> Self) -> Self;
+    /// The vector whose lane `i` is the sum of the lanes of `acc[i]`, for
+    /// the `LANES` vectors of `acc`, with the same addition tree for every
+    /// lane (so a pixel's value does not depend on its position in a strip).
+    unsafe fn transpose_sum(acc: &[Self]) -> Self;
 }
 
 /// `v`, or its sigmoid.
@@ -58,6 +56,26 @@ pub(crate) unsafe fn activate<V: Vector>(v: V, activation: Activation) -> V {
     match activation {
         Activation::Identity => v,
         Activation::Sigmoid => unsafe { V::sigmoid(v) },
+    }
+}
+
+/// `R` vectors from `p`, `V::LANES` floats apart (one pixel's block).
+#[inline(always)]
+pub(crate) unsafe fn load_block<V: Vector, const R: usize>(p: *const f32) -> [V; R] {
+    // A loop, not `array::from_fn`: its closure has no target features and
+    // may stay out of line (see the reductions below).
+    let mut block = [unsafe { V::zero() }; R];
+    for (r, v) in block.iter_mut().enumerate() {
+        *v = unsafe { V::load(p.add(r * V::LANES)) };
+    }
+    block
+}
+
+/// Stores one pixel's block of `R` vectors at `p`.
+#[inline(always)]
+pub(crate) unsafe fn store_block<V: Vector, const R: usize>(p: *mut f32, block: &[V; R]) {
+    for (r, v) in block.iter().enumerate() {
+        unsafe { V::store(p.add(r * V::LANES), *v) };
     }
 }
 
@@ -133,38 +151,54 @@ impl Vector for __m256 {
     }
 
     #[inline(always)]
-    unsafe fn transpose_sum(acc: impl Fn(usize) -> Self) -> Self {
+    unsafe fn transpose_sum(acc: &[Self]) -> Self {
         // The tree leaves its sums in the order of the inputs' bit-rotated
         // indices; feeding pixel 4(j % 2) + j / 2 as input j undoes it.
         unsafe {
-            let fed = |j: usize| acc(4 * (j % 2) + j / 2);
-            let halves = |p: __m256, q: __m256| {
-                _mm256_add_ps(
-                    _mm256_permute2f128_ps::<0x20>(p, q),
-                    _mm256_permute2f128_ps::<0x31>(p, q),
-                )
-            };
-            let lo_hi = |p: __m256, q: __m256| {
-                _mm256_add_ps(
-                    _mm256_shuffle_ps::<0x44>(p, q),
-                    _mm256_shuffle_ps::<0xEE>(p, q),
-                )
-            };
-            let even_odd = |p: __m256, q: __m256| {
-                _mm256_add_ps(
-                    _mm256_shuffle_ps::<0x88>(p, q),
-                    _mm256_shuffle_ps::<0xDD>(p, q),
-                )
-            };
-            let c = [
-                halves(fed(0), fed(1)),
-                halves(fed(2), fed(3)),
-                halves(fed(4), fed(5)),
-                halves(fed(6), fed(7)),
-            ];
-            let e = [lo_hi(c[0], c[1]), lo_hi(c[2], c[3])];
-            even_odd(e[0], e[1])
+            let mut c = [_mm256_setzero_ps(); 4];
+            for (i, c) in c.iter_mut().enumerate() {
+                let (j, k) = (2 * i, 2 * i + 1);
+                *c = halves256(acc[4 * (j % 2) + j / 2], acc[4 * (k % 2) + k / 2]);
+            }
+            let e = [lo_hi256(c[0], c[1]), lo_hi256(c[2], c[3])];
+            even_odd256(e[0], e[1])
         }
+    }
+}
+
+// The pairwise steps of the lane reductions. They are `#[inline(always)]`
+// functions rather than closures: a closure has no target features of its
+// own, so LLVM may leave it (and the intrinsics in it) out of line, as real
+// calls in the decoder's epilogue.
+
+/// Sums of the 128-bit halves of `p` and `q`, interleaved.
+#[inline(always)]
+unsafe fn halves256(p: __m256, q: __m256) -> __m256 {
+    unsafe {
+        _mm256_add_ps(
+            _mm256_permute2f128_ps::<0x20>(p, q),
+            _mm256_permute2f128_ps::<0x31>(p, q),
+        )
+    }
+}
+
+#[inline(always)]
+unsafe fn lo_hi256(p: __m256, q: __m256) -> __m256 {
+    unsafe {
+        _mm256_add_ps(
+            _mm256_shuffle_ps::<0x44>(p, q),
+            _mm256_shuffle_ps::<0xEE>(p, q),
+        )
+    }
+}
+
+#[inline(always)]
+unsafe fn even_odd256(p: __m256, q: __m256) -> __m256 {
+    unsafe {
+        _mm256_add_ps(
+            _mm256_shuffle_ps::<0x88>(p, q),
+            _mm256_shuffle_ps::<0xDD>(p, q),
+        )
     }
 }
 
@@ -230,39 +264,61 @@ impl Vector for __m512 {
     }
 
     #[inline(always)]
-    unsafe fn transpose_sum(acc: impl Fn(usize) -> Self) -> Self {
+    unsafe fn transpose_sum(acc: &[Self]) -> Self {
         // The tree leaves its sums transposed (as a 4×4 grid of input
         // indices); feeding pixel 4(j % 4) + j / 4 as input j undoes it.
         unsafe {
-            let fed = |j: usize| acc(4 * (j % 4) + j / 4);
-            let halves = |p: __m512, q: __m512| {
-                _mm512_add_ps(
-                    _mm512_shuffle_f32x4::<0x44>(p, q),
-                    _mm512_shuffle_f32x4::<0xEE>(p, q),
-                )
-            };
-            let quarters = |p: __m512, q: __m512| {
-                _mm512_add_ps(
-                    _mm512_shuffle_f32x4::<0x88>(p, q),
-                    _mm512_shuffle_f32x4::<0xDD>(p, q),
-                )
-            };
-            let lo_hi = |p: __m512, q: __m512| {
-                _mm512_add_ps(
-                    _mm512_shuffle_ps::<0x44>(p, q),
-                    _mm512_shuffle_ps::<0xEE>(p, q),
-                )
-            };
-            let even_odd = |p: __m512, q: __m512| {
-                _mm512_add_ps(
-                    _mm512_shuffle_ps::<0x88>(p, q),
-                    _mm512_shuffle_ps::<0xDD>(p, q),
-                )
-            };
-            let c: [__m512; 8] = std::array::from_fn(|i| halves(fed(2 * i), fed(2 * i + 1)));
-            let e: [__m512; 4] = std::array::from_fn(|i| quarters(c[2 * i], c[2 * i + 1]));
-            even_odd(lo_hi(e[0], e[1]), lo_hi(e[2], e[3]))
+            let mut c = [_mm512_setzero_ps(); 8];
+            for (i, c) in c.iter_mut().enumerate() {
+                let (j, k) = (2 * i, 2 * i + 1);
+                *c = halves512(acc[4 * (j % 4) + j / 4], acc[4 * (k % 4) + k / 4]);
+            }
+            let mut e = [_mm512_setzero_ps(); 4];
+            for (i, e) in e.iter_mut().enumerate() {
+                *e = quarters512(c[2 * i], c[2 * i + 1]);
+            }
+            even_odd512(lo_hi512(e[0], e[1]), lo_hi512(e[2], e[3]))
         }
+    }
+}
+
+#[inline(always)]
+unsafe fn halves512(p: __m512, q: __m512) -> __m512 {
+    unsafe {
+        _mm512_add_ps(
+            _mm512_shuffle_f32x4::<0x44>(p, q),
+            _mm512_shuffle_f32x4::<0xEE>(p, q),
+        )
+    }
+}
+
+#[inline(always)]
+unsafe fn quarters512(p: __m512, q: __m512) -> __m512 {
+    unsafe {
+        _mm512_add_ps(
+            _mm512_shuffle_f32x4::<0x88>(p, q),
+            _mm512_shuffle_f32x4::<0xDD>(p, q),
+        )
+    }
+}
+
+#[inline(always)]
+unsafe fn lo_hi512(p: __m512, q: __m512) -> __m512 {
+    unsafe {
+        _mm512_add_ps(
+            _mm512_shuffle_ps::<0x44>(p, q),
+            _mm512_shuffle_ps::<0xEE>(p, q),
+        )
+    }
+}
+
+#[inline(always)]
+unsafe fn even_odd512(p: __m512, q: __m512) -> __m512 {
+    unsafe {
+        _mm512_add_ps(
+            _mm512_shuffle_ps::<0x88>(p, q),
+            _mm512_shuffle_ps::<0xDD>(p, q),
+        )
     }
 }
 

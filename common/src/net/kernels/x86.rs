@@ -17,7 +17,7 @@
 
 use std::arch::x86_64::*;
 
-use super::vector::{Vector, activate};
+use super::vector::{Vector, activate, load_block, store_block};
 use super::winograd::{self, ALPHA, MRow, MSegment, WINOGRAD_KERNEL};
 use super::{Activation, ConvWeights, PAD, PaddedHwc};
 
@@ -33,20 +33,6 @@ pub(super) fn strips(
             .step_by(n)
             .map(move |x0| (y, x0, (width - x0).min(n)))
     })
-}
-
-/// `R` vectors from `p`, `V::LANES` floats apart (one pixel's block).
-#[inline(always)]
-unsafe fn load_block<V: Vector, const R: usize>(p: *const f32) -> [V; R] {
-    std::array::from_fn(|r| unsafe { V::load(p.add(r * V::LANES)) })
-}
-
-/// Stores one pixel's block of `R` vectors at `p`.
-#[inline(always)]
-unsafe fn store_block<V: Vector, const R: usize>(p: *mut f32, block: &[V; R]) {
-    for (r, v) in block.iter().enumerate() {
-        unsafe { V::store(p.add(r * V::LANES), *v) };
-    }
 }
 
 /// `acc[r] += w[r] · b` for every vector of one pixel's block.
@@ -224,14 +210,13 @@ pub(super) unsafe fn plane_strip<V: Vector, const R: usize, const N: usize>(
         // that activates), so the accumulators stay in registers; an empty
         // second group is dead code.
         let zero = V::zero();
-        let group = |g: usize| {
-            move |i: usize| {
-                let n = g * V::LANES + i;
-                if n < N { acc[n] } else { zero }
-            }
-        };
+        let mut padded = [zero; 32];
+        padded[..N].copy_from_slice(&acc);
         let bias = V::splat(weights.padded_bias()[0]);
-        let sums = [V::transpose_sum(group(0)), V::transpose_sum(group(1))];
+        let sums = [
+            V::transpose_sum(&padded[..V::LANES]),
+            V::transpose_sum(&padded[V::LANES..2 * V::LANES]),
+        ];
         let dst = out.as_mut_ptr().add(y * width + x0);
         for (g, s) in sums.into_iter().enumerate().take(N.div_ceil(V::LANES)) {
             let lanes = valid.saturating_sub(g * V::LANES).min(V::LANES);

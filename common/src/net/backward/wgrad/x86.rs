@@ -31,7 +31,7 @@
 use std::arch::x86_64::*;
 
 use super::{KernelShape, PixelGrid, portable};
-use crate::net::kernels::vector::Vector;
+use crate::net::kernels::vector::{Vector, load_block, store_block};
 
 /// Taps of one kernel row in the decoder's single-output form (7 × 16).
 const SINGLE_OUTPUT_ROW: usize = 112;
@@ -151,9 +151,10 @@ unsafe fn register_block<V: Vector, const R: usize, const OC: usize, const JB: u
     // pixel of the grid and every tap of the kernel lies inside the buffers.
     unsafe {
         let p = block.as_mut_ptr();
-        let mut a: [[V; R]; JB] = std::array::from_fn(|jj| {
-            std::array::from_fn(|r| V::load(p.add(jj * OC + r * V::LANES)))
-        });
+        let mut a = [[V::zero(); R]; JB];
+        for (jj, a) in a.iter_mut().enumerate() {
+            *a = load_block(p.add(jj * OC));
+        }
         for y in 0..grad.height {
             let mut gp = grad.data.as_ptr().add(grad.pixel(y, 0));
             let mut ip = input
@@ -161,7 +162,7 @@ unsafe fn register_block<V: Vector, const R: usize, const OC: usize, const JB: u
                 .as_ptr()
                 .add(input.tap_row_start(y, ky, shape) + j0);
             for _ in 0..grad.width {
-                let g: [V; R] = std::array::from_fn(|r| V::load(gp.add(r * V::LANES)));
+                let g = load_block::<V, R>(gp);
                 for (jj, a) in a.iter_mut().enumerate() {
                     let v = V::splat(*ip.add(jj));
                     for (a, g) in a.iter_mut().zip(&g) {
@@ -173,9 +174,7 @@ unsafe fn register_block<V: Vector, const R: usize, const OC: usize, const JB: u
             }
         }
         for (jj, a) in a.iter().enumerate() {
-            for (r, v) in a.iter().enumerate() {
-                V::store(p.add(jj * OC + r * V::LANES), *v);
-            }
+            store_block(p.add(jj * OC), a);
         }
     }
 }
@@ -201,7 +200,10 @@ unsafe fn single_output<V: Vector, const NV: usize>(
         // and tap lies inside the buffers.
         unsafe {
             let p = row.as_mut_ptr();
-            let mut a: [V; NV] = std::array::from_fn(|n| V::load(p.add(n * V::LANES)));
+            let mut a = [V::zero(); NV];
+            for (n, v) in a.iter_mut().enumerate() {
+                *v = V::load(p.add(n * V::LANES));
+            }
             for y in 0..grad.height {
                 let mut gp = grad.data.as_ptr().add(grad.pixel(y, 0));
                 let mut ip = input.data.as_ptr().add(input.tap_row_start(y, ky, shape));
