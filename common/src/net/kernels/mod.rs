@@ -58,6 +58,20 @@
 //! NaN or infinity; its largest absolute error is below 2e-7 on every path
 //! (unit-tested against f64).
 //!
+//! Each SIMD kernel exists once, in `x86.rs`, generic over the vector
+//! width (`vector::Vector`, implemented for `__m256` and `__m512`: load,
+//! store, broadcast, FMA, sigmoid, lane reduction) and over the vectors per
+//! pixel of an output-channel block; `avx2.rs` and `avx512.rs` are thin
+//! `#[target_feature]` entry points that pick the instances and strip
+//! widths for their register files. The generic code is `#[inline(always)]`
+//! so that it is compiled with the entry point's features. A closure has
+//! no target features of its own, so LLVM may leave it — and the intrinsics
+//! in it — out of line: the first generic decoder's reduction closures and
+//! `array::from_fn` calls became real calls and halved its speed. Hot code
+//! therefore uses `#[inline(always)]` functions and loops; after editing,
+//! `nm -C` on a bench binary should list no `core_arch` function but
+//! `_xgetbv` (feature detection).
+//!
 //! Two code-generation traps shaped the epilogues and loops, and are worth
 //! keeping in mind when editing them: an accumulator array indexed by a
 //! loop variable that LLVM does not unroll (e.g. a loop containing the

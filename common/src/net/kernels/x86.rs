@@ -206,9 +206,11 @@ pub(super) unsafe fn plane_strip<V: Vector, const R: usize, const N: usize>(
                 }
             }
         }
-        // Constant indices only (both groups are reduced outside the loop
-        // that activates), so the accumulators stay in registers; an empty
-        // second group is dead code.
+        // The accumulators zero-padded to two groups of `LANES` (a fixed
+        // array of the larger width's 2 · 16: `2 · V::LANES` is not a
+        // constant expression here). Both groups are reduced outside the
+        // loop that activates, so the reductions see constant indices; an
+        // empty second group is dead code.
         let zero = V::zero();
         let mut padded = [zero; 32];
         padded[..N].copy_from_slice(&acc);
