@@ -18,8 +18,8 @@
 use std::arch::x86_64::*;
 
 use super::vector::Vector;
-use super::winograd::{self, ALPHA, MRow, WinogradPath, WinogradScratch, WinogradWeights};
-use super::x86::{self, PLANE_CHANNELS, strips};
+use super::winograd::{self, ALPHA, MRow, WinogradScratch, WinogradWeights};
+use super::x86::{self, PLANE_CHANNELS, WinogradRows, X86Winograd, strips};
 use super::{Activation, ConvWeights, PaddedHwc, portable, strip_width, with_strip_width};
 
 /// Strip widths compiled for both block sizes.
@@ -153,28 +153,13 @@ pub(super) unsafe fn conv5x5_winograd(
     scratch: &mut WinogradScratch,
 ) {
     // SAFETY: forwarded from the caller.
-    unsafe { winograd::drive::<Avx512Winograd>(weights, inputs, out, scratch, activation) }
+    unsafe { winograd::drive::<X86Winograd<Rows>>(weights, inputs, out, scratch, activation) }
 }
 
-/// This path's [`WinogradPath`]: the shared 8-channel transforms, its own M
-/// step and activation.
-struct Avx512Winograd;
+/// This path's M step and activation for [`X86Winograd`].
+struct Rows;
 
-impl WinogradPath for Avx512Winograd {
-    #[inline(always)]
-    unsafe fn input_tile(src: *const f32, dst: *mut f32, c: usize) {
-        unsafe { x86::winograd_input_tile(src, dst, c) }
-    }
-    #[inline(always)]
-    unsafe fn output_tile(
-        m: *const f32,
-        bias: *const f32,
-        dst: *mut f32,
-        oc: usize,
-        pixels: usize,
-    ) {
-        unsafe { x86::winograd_output_tile(m, bias, dst, oc, pixels) }
-    }
+impl WinogradRows for Rows {
     #[inline(always)]
     unsafe fn m_row(row: &MRow) {
         unsafe { winograd_m_row(row) }

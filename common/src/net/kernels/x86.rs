@@ -16,9 +16,10 @@
 //! buffer invariants checked by [`super::Kernels`]'s public methods.
 
 use std::arch::x86_64::*;
+use std::marker::PhantomData;
 
 use super::vector::{Vector, activate, load_block, store_block};
-use super::winograd::{self, ALPHA, MRow, MSegment, WINOGRAD_KERNEL};
+use super::winograd::{self, ALPHA, MRow, MSegment, WINOGRAD_KERNEL, WinogradPath};
 use super::{Activation, ConvWeights, PAD, PaddedHwc};
 
 /// `(y, x0, valid)` of every strip of `n` pixels covering a `height × width`
@@ -295,11 +296,51 @@ pub(super) unsafe fn winograd_strip<V: Vector, const R: usize, const N: usize>(
     }
 }
 
+/// What an x86 path adds to the shared 8-lane Winograd transforms: its M
+/// step and its activation (calls of the path's `#[target_feature]`
+/// functions).
+pub(super) trait WinogradRows {
+    /// See [`WinogradPath::m_row`].
+    unsafe fn m_row(row: &MRow);
+    /// See [`WinogradPath::activate`].
+    unsafe fn activate(p: *mut f32, len: usize, activation: Activation);
+}
+
+/// The [`WinogradPath`] of the x86 path whose rows are `P`: the 8-lane
+/// transforms both paths share ([`winograd_input_tile`],
+/// [`winograd_output_tile`]) and `P`'s M step and activation.
+pub(super) struct X86Winograd<P>(PhantomData<P>);
+
+impl<P: WinogradRows> WinogradPath for X86Winograd<P> {
+    #[inline(always)]
+    unsafe fn input_tile(src: *const f32, dst: *mut f32, c: usize) {
+        unsafe { winograd_input_tile(src, dst, c) }
+    }
+    #[inline(always)]
+    unsafe fn output_tile(
+        m: *const f32,
+        bias: *const f32,
+        dst: *mut f32,
+        oc: usize,
+        pixels: usize,
+    ) {
+        unsafe { winograd_output_tile(m, bias, dst, oc, pixels) }
+    }
+    #[inline(always)]
+    unsafe fn m_row(row: &MRow) {
+        unsafe { P::m_row(row) }
+    }
+    #[inline(always)]
+    unsafe fn activate(p: *mut f32, len: usize, activation: Activation) {
+        unsafe { P::activate(p, len, activation) }
+    }
+}
+
 /// Winograd `V = Bᵀ d` for one tile, 8 channels at a time (see
 /// [`winograd::input_tile_scalar`] for the formulas); other channel counts
 /// take the scalar version.
 #[inline(always)]
-pub(super) unsafe fn winograd_input_tile(src: *const f32, dst: *mut f32, c: usize) {
+unsafe fn winograd_input_tile(src: *const f32, dst: *mut f32, c: usize) {
     if !c.is_multiple_of(8) {
         return unsafe { winograd::input_tile_scalar(src, dst, c) };
     }
@@ -342,7 +383,7 @@ pub(super) unsafe fn winograd_input_tile(src: *const f32, dst: *mut f32, c: usiz
 /// Winograd `y = bias + Aᵀ M` for one tile, 8 output channels at a time
 /// (`oc` is a multiple of 8).
 #[inline(always)]
-pub(super) unsafe fn winograd_output_tile(
+unsafe fn winograd_output_tile(
     m: *const f32,
     bias: *const f32,
     dst: *mut f32,
