@@ -32,10 +32,16 @@ impl Harness {
         let pipeline = Pipeline::new(tag);
         let mut args = pipeline.args();
         args.extend(
-            ["--untrained", "--budget-ms", "1000", "--status-every", "0.2"]
-                .iter()
-                .chain(extra)
-                .map(|s| s.to_string()),
+            [
+                "--untrained",
+                "--budget-ms",
+                "1000",
+                "--status-every",
+                "0.2",
+            ]
+            .iter()
+            .chain(extra)
+            .map(|s| s.to_string()),
         );
         let filter = Child::spawn("filter_process", &args);
         filter.wait_for_line("filter: ready", Duration::from_secs(30));
