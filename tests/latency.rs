@@ -10,6 +10,7 @@
 
 mod support;
 
+use std::io::Write as _;
 use std::sync::Arc;
 
 use deeptrack::loadtest::{Row, RowConfig, run_row};
@@ -40,7 +41,10 @@ fn row(pipeline: &Pipeline, wait: WaitMode, trainer: bool) -> Row {
         }),
     };
     let row = run_row(&cfg).unwrap_or_else(|e| panic!("{e:#}"));
-    println!(
+    // Written to stderr directly, not through `println!`, so the test
+    // harness does not capture it: CI logs show the percentiles of every run.
+    let _ = writeln!(
+        std::io::stderr().lock(),
         "latency test (100 Hz, {STEPS} scans, wait {:?}, trainer {}):\n  step compute: {}\n  end to end:   {} (slowest: seq {})\n  achieved {:.2} Hz, misses {}, gaps {}, dropped {}, filter CPU {:.1}%, RSS {} KiB (start {} KiB, end {} KiB), weights v{}",
         row.wait,
         if row.trainer { "on" } else { "off" },
