@@ -16,8 +16,9 @@ use std::time::{Duration, Instant};
 use common::ipc::{IpcConfig, remove_shm_files, shm_files};
 use deeptrack::procs::Managed;
 
-/// The path of a workspace binary built next to the test executable; panics
-/// with the command that builds it if it is missing.
+/// How to start a workspace binary built next to the test executable (see
+/// [`deeptrack::procs::binary`]); panics with the command that builds it if
+/// it is missing.
 pub fn binary(name: &str) -> deeptrack::procs::Program {
     deeptrack::procs::binary(name).unwrap_or_else(|e| {
         panic!("{e:#}\n(for this test: cargo build --release -p {name}, then rerun it)")
