@@ -3,26 +3,17 @@
 //! spells them).
 
 use clap::Args;
+use common::cli::WorldArgs;
 use common::geometry::GridSpec;
-use common::sim::{ScannerConfig, ShapeMode, SimConfig, SimConfigError};
+use common::sim::{ScannerConfig, SimConfig, SimConfigError};
 
 use crate::eval::schedule::{FrameSchedule, NothingShown};
 
 /// Scenario flags. The grid is not among them: it is the weights'.
 #[derive(Debug, Clone, Args)]
 pub struct ScenarioArgs {
-    /// Object shapes: circles (the paper), axis-aligned squares, or both.
-    #[arg(long, value_enum, default_value_t = ShapeMode::Circle)]
-    pub shape: ShapeMode,
-    /// Probability in [0, 1] that a beam returns a uniformly random range (paper: 0.01).
-    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
-    pub noise: f32,
-    /// Fewest objects in the world; below it, arrivals are forced.
-    #[arg(long, default_value_t = 2)]
-    pub min_objects: usize,
-    /// Most objects in the world (at most 32).
-    #[arg(long, default_value_t = 12)]
-    pub max_objects: usize,
+    #[command(flatten)]
+    pub world: WorldArgs,
     /// Dropout schedule: frames shown per cycle (official: 10).
     #[arg(long, default_value_t = 10)]
     pub shown: usize,
@@ -35,17 +26,7 @@ pub struct ScenarioArgs {
 impl ScenarioArgs {
     /// The validated simulator configuration on `grid`.
     pub fn sim_config(&self, grid: GridSpec) -> Result<SimConfig, SimConfigError> {
-        let config = SimConfig {
-            grid,
-            shape: self.shape,
-            min_objects: self.min_objects,
-            max_objects: self.max_objects,
-            scanner: ScannerConfig {
-                noise: self.noise,
-                ..ScannerConfig::default()
-            },
-            ..SimConfig::default()
-        };
+        let config = self.world.sim_config(grid, ScannerConfig::default());
         config.validate()?;
         Ok(config)
     }

@@ -2,11 +2,11 @@
 
 use anyhow::{Result, anyhow};
 use clap::Parser;
-use common::cli::GridArgs;
+use common::cli::{GridArgs, WorldArgs};
 use common::geometry::GridSpecError;
 use common::ipc::IpcArgs;
 use common::scan::ScanError;
-use common::sim::{ScannerConfig, ScannerConfigError, ShapeMode, SimConfig, SimConfigError};
+use common::sim::{ScannerConfig, ScannerConfigError, SimConfig, SimConfigError};
 
 /// The simulated world and laser scanner of deeptrack: publishes `scan` (raw
 /// ranges, as a real scanner would) and `truth` (the ground-truth occupancy
@@ -35,22 +35,8 @@ pub struct Args {
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
 
-    /// Object shapes: circles (the paper), axis-aligned squares, or both.
-    #[arg(long, value_enum, default_value_t = ShapeMode::Circle)]
-    pub shape: ShapeMode,
-
-    /// Probability in [0, 1] that a beam returns a uniformly random range
-    /// (paper: 0.01).
-    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
-    pub noise: f32,
-
-    /// Fewest objects in the world; below it, arrivals are forced.
-    #[arg(long, default_value_t = 2)]
-    pub min_objects: usize,
-
-    /// Most objects in the world (at most 32).
-    #[arg(long, default_value_t = 12)]
-    pub max_objects: usize,
+    #[command(flatten)]
+    pub world: WorldArgs,
 
     /// Steps to publish before exiting; 0 = until SIGINT/SIGTERM.
     #[arg(long, default_value_t = 0)]
@@ -128,18 +114,10 @@ impl Args {
             };
             invalid(flag, e)
         })?;
-        let scanner = ScannerConfig {
-            noise: self.noise,
-            ..ScannerConfig::field_of_view(self.beams, self.fov_deg.to_radians())
-        };
-        let sim = SimConfig {
+        let sim = self.world.sim_config(
             grid,
-            shape: self.shape,
-            min_objects: self.min_objects,
-            max_objects: self.max_objects,
-            scanner,
-            ..SimConfig::default()
-        };
+            ScannerConfig::field_of_view(self.beams, self.fov_deg.to_radians()),
+        );
         sim.validate().map_err(|e| invalid(flag_of(&e), e))?;
         Ok(Plan {
             sim,
@@ -174,6 +152,7 @@ fn flag_of(e: &SimConfigError) -> &'static str {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use common::sim::ShapeMode;
 
     fn parse(extra: &[&str]) -> Args {
         Args::try_parse_from(std::iter::once("sim_process").chain(extra.iter().copied())).unwrap()

@@ -5,14 +5,12 @@ use std::time::Duration;
 
 use anyhow::{Result, anyhow};
 use clap::{Args, Parser, Subcommand, ValueEnum};
-use common::cli::GridArgs;
+use common::cli::{GridArgs, WorldArgs};
 use common::geometry::{GridSpec, GridSpecError};
 use common::ipc::{IpcArgs, IpcConfig};
 use common::net::backward::BackwardOptions;
 use common::net::kernels::KernelPath;
-use common::sim::{
-    EVAL_SEED_BASE, ScannerConfig, ScannerConfigError, ShapeMode, SimConfig, SimConfigError,
-};
+use common::sim::{EVAL_SEED_BASE, ScannerConfig, ScannerConfigError, SimConfig, SimConfigError};
 
 use crate::dropout::{DropoutSchedule, RandomDropout};
 use crate::optim::OptimiserConfig;
@@ -213,21 +211,9 @@ pub struct TrainArgs {
     #[arg(long)]
     pub core: Option<usize>,
 
-    /// Simulator: object shapes.
-    #[arg(long, value_enum, default_value_t = ShapeMode::Circle)]
-    pub shape: ShapeMode,
-
-    /// Simulator: probability in [0, 1] that a beam returns a random range (paper: 0.01).
-    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
-    pub noise: f32,
-
-    /// Simulator: fewest objects in the world.
-    #[arg(long, default_value_t = 2)]
-    pub min_objects: usize,
-
-    /// Simulator: most objects in the world (at most 32).
-    #[arg(long, default_value_t = 12)]
-    pub max_objects: usize,
+    /// The simulator's world (`--source sim`).
+    #[command(flatten)]
+    pub world: WorldArgs,
 
     /// Simulator: sequences in the training data set (episode seeds 0..N;
     /// held-out evaluation uses seeds from 1,000,000,000 on). The paper's: 10,000.
@@ -426,24 +412,14 @@ impl TrainArgs {
                         ),
                     ));
                 }
-                let config = SimConfig {
-                    grid,
-                    shape: self.shape,
-                    min_objects: self.min_objects,
-                    max_objects: self.max_objects,
-                    scanner: ScannerConfig {
-                        noise: self.noise,
-                        ..ScannerConfig::default()
-                    },
-                    ..SimConfig::default()
-                };
+                let config = self.world.sim_config(grid, ScannerConfig::default());
                 config.validate().map_err(|e| invalid(sim_flag(&e), e))?;
                 recipe.extend([
                     ("dataset-size", self.dataset_size.to_string()),
-                    ("shape", value_name(self.shape)),
-                    ("noise", self.noise.to_string()),
-                    ("min-objects", self.min_objects.to_string()),
-                    ("max-objects", self.max_objects.to_string()),
+                    ("shape", value_name(self.world.shape)),
+                    ("noise", self.world.noise.to_string()),
+                    ("min-objects", self.world.min_objects.to_string()),
+                    ("max-objects", self.world.max_objects.to_string()),
                 ]);
                 SourcePlan::Sim {
                     config,
