@@ -287,19 +287,6 @@ fn tensor_shapes(grid: &GridSpec) -> [Shape; 7] {
 /// Index of `initial_belief` in [`TENSOR_NAMES`].
 const BELIEF: usize = 6;
 
-/// The shape of every tensor of `params`, in [`TENSOR_NAMES`] order.
-fn shapes_of(params: &Params) -> [&[usize]; 7] {
-    [
-        params.encoder_weight.shape(),
-        params.encoder_bias.shape(),
-        params.tracker_weight.shape(),
-        params.tracker_bias.shape(),
-        params.decoder_weight.shape(),
-        params.decoder_bias.shape(),
-        params.initial_belief.shape(),
-    ]
-}
-
 /// Checks that tensor `index` (of [`TENSOR_NAMES`]) has the shape the model
 /// on `grid` needs.
 fn check_shape(index: usize, found: &[usize], grid: &GridSpec) -> Result<(), ParamsError> {
@@ -344,7 +331,7 @@ fn first_non_finite_tensor<'a>(
 /// right, every value finite. Saving and snapshot writing run this first.
 pub fn validate_params(params: &Params, grid: &GridSpec) -> Result<(), ParamsError> {
     grid.validate()?;
-    for (index, found) in shapes_of(params).into_iter().enumerate() {
+    for (index, found) in params.shapes().into_iter().enumerate() {
         check_shape(index, found, grid)?;
     }
     match first_non_finite_tensor(params.tensors()) {
@@ -355,7 +342,8 @@ pub fn validate_params(params: &Params, grid: &GridSpec) -> Result<(), ParamsErr
 
 /// True if `params` already has every shape of the model on `grid`.
 fn has_shapes(params: &Params, grid: &GridSpec) -> bool {
-    shapes_of(params)
+    params
+        .shapes()
         .into_iter()
         .zip(tensor_shapes(grid))
         .all(|(found, expected)| found == expected.dims())
@@ -372,7 +360,7 @@ pub fn to_bytes(params: &Params, meta: &WeightFileMeta) -> Result<Vec<u8>, Weigh
         .map(|t| t.iter().flat_map(|v| v.to_le_bytes()).collect())
         .collect();
     let mut views = Vec::with_capacity(TENSOR_NAMES.len());
-    for ((name, shape), bytes) in TENSOR_NAMES.iter().zip(shapes_of(params)).zip(&le_bytes) {
+    for ((name, shape), bytes) in TENSOR_NAMES.iter().zip(params.shapes()).zip(&le_bytes) {
         let view =
             TensorView::new(Dtype::F32, shape.to_vec(), bytes).map_err(WeightFileError::Format)?;
         views.push((*name, view));

@@ -286,9 +286,9 @@ pub fn to_bytes(c: &CheckpointRef) -> Result<Vec<u8>, SaveError> {
     }
     let mut tensors = Vec::new();
     for (prefix, params) in &sets {
-        let shapes = shapes(params);
+        let shapes = params.shapes();
         for ((name, values), shape) in TENSOR_NAMES.iter().zip(params.tensors()).zip(shapes) {
-            tensors.push((format!("{prefix}.{name}"), shape, le_bytes(values)));
+            tensors.push((format!("{prefix}.{name}"), shape.to_vec(), le_bytes(values)));
         }
     }
     let views = tensors
@@ -331,19 +331,6 @@ pub fn save(dir: &Path, c: &CheckpointRef) -> Result<PathBuf, SaveError> {
         source,
     })?;
     Ok(path)
-}
-
-/// The shape of every tensor of `params`, in [`TENSOR_NAMES`] order.
-fn shapes(params: &Params) -> Vec<Vec<usize>> {
-    vec![
-        params.encoder_weight.shape().to_vec(),
-        params.encoder_bias.shape().to_vec(),
-        params.tracker_weight.shape().to_vec(),
-        params.tracker_bias.shape().to_vec(),
-        params.decoder_weight.shape().to_vec(),
-        params.decoder_bias.shape().to_vec(),
-        params.initial_belief.shape().to_vec(),
-    ]
 }
 
 /// Reads and validates a checkpoint.
@@ -465,7 +452,7 @@ impl Loader<'_> {
         expected: &mut Vec<String>,
     ) -> Result<Params, LoadError> {
         let mut params = Params::zeros(grid);
-        let shapes = shapes(&params);
+        let shapes = params.shapes().map(<[usize]>::to_vec);
         for ((name, dst), shape) in TENSOR_NAMES.iter().zip(params.tensors_mut()).zip(shapes) {
             let full = format!("{prefix}.{name}");
             let view = tensors

@@ -142,6 +142,20 @@ impl Params {
         ]
     }
 
+    /// The shape of every tensor, in [`TENSOR_NAMES`] order (what weight
+    /// files and checkpoints store beside the values).
+    pub fn shapes(&self) -> [&[usize]; 7] {
+        [
+            self.encoder_weight.shape(),
+            self.encoder_bias.shape(),
+            self.tracker_weight.shape(),
+            self.tracker_bias.shape(),
+            self.decoder_weight.shape(),
+            self.decoder_bias.shape(),
+            self.initial_belief.shape(),
+        ]
+    }
+
     /// Every tensor as a mutable contiguous slice, in [`TENSOR_NAMES`] order.
     pub fn tensors_mut(&mut self) -> [&mut [f32]; 7] {
         [
