@@ -7,7 +7,8 @@
 //! * [`msg`] — the iceoryx2 payload types; [`ipc`] — nodes, services, naming, QoS
 //! * [`clock`] — the monotonic clock of every stamp
 //! * [`net`] — the network: parameters, reference and fast forward step
-//! * [`weights`] — weight files (safetensors) and weight snapshot validation
+//! * [`weights`] — weight files (safetensors) and weight snapshot validation;
+//!   [`metadata`] — the safetensors metadata entries weight files and checkpoints share
 //! * [`atomic_file`] — crash-safe file replacement (temp file, fsync, rename)
 //! * [`sim`] — the simulated world, laser scanner and ground truth
 //! * [`rt`], [`shutdown`], [`latency`], [`cli`] — what every process's main loop shares
@@ -18,6 +19,7 @@ pub mod geometry;
 pub mod grid;
 pub mod ipc;
 pub mod latency;
+pub mod metadata;
 pub mod msg;
 pub mod net;
 pub mod rt;

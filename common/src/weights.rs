@@ -47,13 +47,13 @@
 use std::collections::HashMap;
 use std::mem::MaybeUninit;
 use std::path::{Path, PathBuf};
-use std::str::FromStr;
 
 use safetensors::tensor::{Dtype, SafeTensorError, SafeTensors, TensorView};
 use thiserror::Error;
 
 use crate::atomic_file::write_atomically;
 use crate::geometry::{GridSpec, GridSpecError};
+use crate::metadata::{self, MetadataError};
 use crate::msg::{GridGeometry, WeightsMsg};
 use crate::net::model::{
     BELIEF_CHANNELS, DECODER_WEIGHT_SHAPE, ENCODER_CHANNELS, ENCODER_WEIGHT_SHAPE, PARAMETER_COUNT,
@@ -70,11 +70,6 @@ pub const CHANNEL_ORDER: &str = "visible,occupied";
 mod key {
     pub const FORMAT: &str = "format";
     pub const CHANNELS: &str = "channels";
-    pub const WIDTH: &str = "grid.width";
-    pub const HEIGHT: &str = "grid.height";
-    pub const RESOLUTION: &str = "grid.resolution";
-    pub const ROBOT_ROW: &str = "grid.robot_row";
-    pub const ROBOT_COL: &str = "grid.robot_col";
     pub const ITERATION: &str = "iteration";
     pub const LOSS: &str = "loss";
     pub const SEED: &str = "seed";
@@ -163,18 +158,9 @@ pub enum WeightFileError {
         "Unable to load the weights since the file has no metadata (expected format {FORMAT_VERSION})"
     )]
     NoMetadata,
-    /// A required metadata entry is absent.
-    #[error("Unable to load the weights since the metadata entry `{0}` is missing")]
-    MissingMetadata(&'static str),
-    /// A metadata entry does not parse.
-    #[error(
-        "Unable to load the weights since the metadata entry `{key}` = {value:?} is not a valid {expected}"
-    )]
-    BadMetadata {
-        key: &'static str,
-        value: String,
-        expected: &'static str,
-    },
+    /// A required metadata entry is absent or does not parse.
+    #[error("Unable to load the weights since {0}")]
+    Metadata(#[from] MetadataError),
     /// The file is of another format or format version.
     #[error("Unable to load the weights since the format is {0:?}, expected {FORMAT_VERSION:?}")]
     WrongFormat(String),
@@ -365,21 +351,16 @@ pub fn to_bytes(params: &Params, meta: &WeightFileMeta) -> Result<Vec<u8>, Weigh
             TensorView::new(Dtype::F32, shape.to_vec(), bytes).map_err(WeightFileError::Format)?;
         views.push((*name, view));
     }
-    let g = &meta.grid;
     let metadata: HashMap<String, String> = [
         (key::FORMAT, FORMAT_VERSION.to_string()),
         (key::CHANNELS, CHANNEL_ORDER.to_string()),
-        (key::WIDTH, g.width.to_string()),
-        (key::HEIGHT, g.height.to_string()),
-        (key::RESOLUTION, g.resolution.to_string()),
-        (key::ROBOT_ROW, g.robot_row.to_string()),
-        (key::ROBOT_COL, g.robot_col.to_string()),
         (key::ITERATION, meta.iteration.to_string()),
         (key::LOSS, meta.loss.to_string()),
         (key::SEED, meta.seed.to_string()),
         (key::NOTE, meta.note.clone()),
     ]
     .into_iter()
+    .chain(metadata::grid_entries(&meta.grid))
     .map(|(k, v)| (k.to_string(), v))
     .collect();
     safetensors::serialize(views, Some(metadata)).map_err(WeightFileError::Format)
@@ -452,52 +433,22 @@ fn parse_meta(
     metadata: Option<&HashMap<String, String>>,
 ) -> Result<WeightFileMeta, WeightFileError> {
     let m = metadata.ok_or(WeightFileError::NoMetadata)?;
-    let format = meta_text(m, key::FORMAT)?;
+    let format = metadata::text(m, key::FORMAT)?;
     if format != FORMAT_VERSION {
         return Err(WeightFileError::WrongFormat(format.to_string()));
     }
-    let channels = meta_text(m, key::CHANNELS)?;
+    let channels = metadata::text(m, key::CHANNELS)?;
     if channels != CHANNEL_ORDER {
         return Err(WeightFileError::WrongChannelOrder(channels.to_string()));
     }
-    let grid = GridSpec {
-        width: meta_value(m, key::WIDTH)?,
-        height: meta_value(m, key::HEIGHT)?,
-        resolution: meta_value(m, key::RESOLUTION)?,
-        robot_row: meta_value(m, key::ROBOT_ROW)?,
-        robot_col: meta_value(m, key::ROBOT_COL)?,
-    };
+    let grid = metadata::grid(m)?;
     grid.validate().map_err(ParamsError::from)?;
     Ok(WeightFileMeta {
-        iteration: meta_value(m, key::ITERATION)?,
-        loss: meta_value(m, key::LOSS)?,
-        seed: meta_value(m, key::SEED)?,
+        iteration: metadata::value(m, key::ITERATION)?,
+        loss: metadata::value(m, key::LOSS)?,
+        seed: metadata::value(m, key::SEED)?,
         grid,
         note: m.get(key::NOTE).cloned().unwrap_or_default(),
-    })
-}
-
-/// Metadata entry `key`, which must be present.
-fn meta_text<'a>(
-    metadata: &'a HashMap<String, String>,
-    key: &'static str,
-) -> Result<&'a str, WeightFileError> {
-    metadata
-        .get(key)
-        .map(String::as_str)
-        .ok_or(WeightFileError::MissingMetadata(key))
-}
-
-/// Metadata entry `key` parsed as a `T`.
-fn meta_value<T: FromStr>(
-    metadata: &HashMap<String, String>,
-    key: &'static str,
-) -> Result<T, WeightFileError> {
-    let value = meta_text(metadata, key)?;
-    value.parse().map_err(|_| WeightFileError::BadMetadata {
-        key,
-        value: value.to_string(),
-        expected: std::any::type_name::<T>(),
     })
 }
 

@@ -9,6 +9,7 @@ use std::mem::MaybeUninit;
 use std::path::{Path, PathBuf};
 
 use common::geometry::GridSpec;
+use common::metadata::MetadataError;
 use common::msg::{GridGeometry, WeightsMsg};
 use common::net::model::{PARAMETER_COUNT, Params, TENSOR_NAMES};
 use common::weights::{
@@ -383,7 +384,7 @@ fn bad_metadata_is_rejected() {
         file.metadata.as_mut().unwrap().remove(key);
         let err = file.load();
         assert!(
-            matches!(err, WeightFileError::MissingMetadata(k) if k == key),
+            matches!(err, WeightFileError::Metadata(MetadataError::Missing(k)) if k == key),
             "{key}: {err}"
         );
         assert!(err.to_string().contains(key));
@@ -401,7 +402,7 @@ fn bad_metadata_is_rejected() {
         file.set_meta(key, value);
         let err = file.load();
         assert!(
-            matches!(&err, WeightFileError::BadMetadata { key: k, value: v, .. } if *k == key && v == value),
+            matches!(&err, WeightFileError::Metadata(MetadataError::Bad { key: k, value: v, .. }) if *k == key && v == value),
             "{key}: {err}"
         );
         assert!(err.to_string().contains(key));

@@ -38,6 +38,7 @@ use std::str::FromStr;
 
 use common::atomic_file::write_atomically;
 use common::geometry::{GridSpec, GridSpecError};
+use common::metadata::{self, MetadataError};
 use common::net::model::{Params, TENSOR_NAMES};
 use common::weights::{ParamsError, validate_params};
 use safetensors::tensor::{Dtype, SafeTensorError, SafeTensors, TensorView};
@@ -56,11 +57,6 @@ const RECIPE_PREFIX: &str = "recipe.";
 
 mod key {
     pub const FORMAT: &str = "format";
-    pub const WIDTH: &str = "grid.width";
-    pub const HEIGHT: &str = "grid.height";
-    pub const RESOLUTION: &str = "grid.resolution";
-    pub const ROBOT_ROW: &str = "grid.robot_row";
-    pub const ROBOT_COL: &str = "grid.robot_col";
     pub const ITERATION: &str = "iteration";
     pub const SNAPSHOT_VERSION: &str = "snapshot_version";
     pub const RUNNING_LOSS: &str = "running_loss";
@@ -166,15 +162,11 @@ pub enum LoadError {
     /// Another file format (e.g. a weight file) or format version.
     #[error("Unable to load the checkpoint {} since its format is {found:?}, expected {FORMAT_VERSION:?}", path.display())]
     WrongFormat { path: PathBuf, found: String },
-    /// A metadata entry is absent.
-    #[error("Unable to load the checkpoint {} since the metadata entry `{key}` is missing", path.display())]
-    MissingMetadata { path: PathBuf, key: String },
-    /// A metadata entry does not parse.
-    #[error("Unable to load the checkpoint {} since the metadata entry `{key}` = {value:?} is not valid", path.display())]
-    BadMetadata {
+    /// A metadata entry is absent or does not parse.
+    #[error("Unable to load the checkpoint {} since {source}", path.display())]
+    Metadata {
         path: PathBuf,
-        key: &'static str,
-        value: String,
+        source: MetadataError,
     },
     /// The grid in the metadata is invalid.
     #[error("Unable to load the checkpoint {} since its grid is invalid: {source}", path.display())]
@@ -298,14 +290,8 @@ pub fn to_bytes(c: &CheckpointRef) -> Result<Vec<u8>, SaveError> {
         })
         .collect::<Result<Vec<_>, _>>()
         .map_err(SaveError::Serialize)?;
-    let g = c.grid;
     let mut metadata: HashMap<String, String> = [
         (key::FORMAT, FORMAT_VERSION.to_string()),
-        (key::WIDTH, g.width.to_string()),
-        (key::HEIGHT, g.height.to_string()),
-        (key::RESOLUTION, g.resolution.to_string()),
-        (key::ROBOT_ROW, g.robot_row.to_string()),
-        (key::ROBOT_COL, g.robot_col.to_string()),
         (key::ITERATION, c.state.iteration.to_string()),
         (key::SNAPSHOT_VERSION, c.state.snapshot_version.to_string()),
         (key::RUNNING_LOSS, c.state.running_loss.to_string()),
@@ -314,6 +300,7 @@ pub fn to_bytes(c: &CheckpointRef) -> Result<Vec<u8>, SaveError> {
         (key::NOTE, c.note.to_string()),
     ]
     .into_iter()
+    .chain(metadata::grid_entries(c.grid))
     .map(|(k, v)| (k.to_string(), v))
     .collect();
     for (flag, value) in c.recipe {
@@ -368,13 +355,7 @@ impl Loader<'_> {
                 found: format.to_string(),
             });
         }
-        let grid = GridSpec {
-            width: self.value(m, key::WIDTH)?,
-            height: self.value(m, key::HEIGHT)?,
-            resolution: self.value(m, key::RESOLUTION)?,
-            robot_row: self.value(m, key::ROBOT_ROW)?,
-            robot_col: self.value(m, key::ROBOT_COL)?,
-        };
+        let grid = metadata::grid(m).map_err(|e| self.metadata_error(e))?;
         grid.validate().map_err(|source| LoadError::Grid {
             path: self.path(),
             source,
@@ -420,13 +401,19 @@ impl Loader<'_> {
         })
     }
 
-    fn text<'m>(&self, m: &'m HashMap<String, String>, key: &str) -> Result<&'m str, LoadError> {
-        m.get(key)
-            .map(String::as_str)
-            .ok_or_else(|| LoadError::MissingMetadata {
-                path: self.path(),
-                key: key.to_string(),
-            })
+    fn metadata_error(&self, source: MetadataError) -> LoadError {
+        LoadError::Metadata {
+            path: self.path(),
+            source,
+        }
+    }
+
+    fn text<'m>(
+        &self,
+        m: &'m HashMap<String, String>,
+        key: &'static str,
+    ) -> Result<&'m str, LoadError> {
+        metadata::text(m, key).map_err(|e| self.metadata_error(e))
     }
 
     fn value<T: FromStr>(
@@ -434,12 +421,7 @@ impl Loader<'_> {
         m: &HashMap<String, String>,
         key: &'static str,
     ) -> Result<T, LoadError> {
-        let text = self.text(m, key)?;
-        text.parse().map_err(|_| LoadError::BadMetadata {
-            path: self.path(),
-            key,
-            value: text.to_string(),
-        })
+        metadata::value(m, key).map_err(|e| self.metadata_error(e))
     }
 
     /// The tensor set `<prefix>.<name>`, checked against the model on `grid`;
