@@ -1,10 +1,8 @@
 //! After warm-up, a sequence's forward and backward pass, taking the
-//! gradient and swapping in new parameters allocate nothing (counted by a
-//! global allocator wrapper; this test binary has only this test so that no
-//! other thread allocates meanwhile).
+//! gradient and swapping in new parameters call the allocator not once
+//! (neither allocating nor freeing; counted on the test's thread).
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicUsize, Ordering};
+mod support;
 
 use common::geometry::GridSpec;
 use common::grid::{Observation, VISIBLE};
@@ -13,31 +11,7 @@ use common::net::backward::fast::SequenceWorkspace;
 use common::net::kernels::KernelPath;
 use common::net::loss::StepTarget;
 use common::net::model::Params;
-
-struct Counting;
-
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
-
-// SAFETY: forwards to the system allocator, only counting calls.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        // SAFETY: same contract as the caller's.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
+use support::allocations_during;
 
 #[test]
 fn backward_allocates_nothing_after_warm_up() {
@@ -60,11 +34,11 @@ fn backward_allocates_nothing_after_warm_up() {
             ws.take_gradient(gradient);
         };
         run(&mut ws, &mut gradient);
-        let before = ALLOCATIONS.load(Ordering::Relaxed);
-        run(&mut ws, &mut gradient);
-        ws.set_params(&next).unwrap();
-        run(&mut ws, &mut gradient);
-        let after = ALLOCATIONS.load(Ordering::Relaxed);
-        assert_eq!(after - before, 0, "{path}: allocations after warm-up");
+        let (allocations, ()) = allocations_during(|| {
+            run(&mut ws, &mut gradient);
+            ws.set_params(&next).unwrap();
+            run(&mut ws, &mut gradient);
+        });
+        assert_eq!(allocations, 0, "{path}: allocator calls after warm-up");
     }
 }

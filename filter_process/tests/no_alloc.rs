@@ -1,9 +1,7 @@
 //! The filter's per-scan work — decode, network step, forecast, writing the
 //! answer, and a weight swap between steps — allocates nothing once built.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicUsize, Ordering::Relaxed};
-
+use assert_no_alloc::{AllocDisabler, assert_no_alloc, violation_count};
 use common::geometry::GridSpec;
 use common::msg::{OccupancyMsg, ScanMsg};
 use common::net::kernels::KernelPath;
@@ -11,31 +9,8 @@ use common::net::model::Params;
 use common::sim::{SimConfig, Simulator};
 use filter_process::filter::{Filter, Snapshot};
 
-struct Counting;
-
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
-
-// SAFETY: forwards to the system allocator and only counts.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Relaxed);
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Relaxed);
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Relaxed);
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: AllocDisabler = AllocDisabler;
 
 #[test]
 fn the_step_loop_body_allocates_nothing() {
@@ -65,12 +40,12 @@ fn the_step_loop_body_allocates_nothing() {
             }
         };
         run(5, true); // warm-up
-        let before = ALLOCATIONS.load(Relaxed);
-        run(30, true);
-        let allocations = ALLOCATIONS.load(Relaxed) - before;
+        let before = violation_count();
+        assert_no_alloc(|| run(30, true));
+        let allocations = violation_count() - before;
         assert_eq!(
             allocations, 0,
-            "{path}: the step loop allocated {allocations} times"
+            "{path}: the step loop called the allocator {allocations} times"
         );
         assert_eq!(filter.weights_version(), 3);
     }

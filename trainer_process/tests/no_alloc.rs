@@ -1,9 +1,8 @@
-//! After the first iteration, a training iteration allocates nothing
-//! (counted by a global allocator wrapper; the only test of this binary).
+//! After the first iteration, a training iteration calls the allocator not
+//! once (neither allocating nor freeing; counted on the test's thread by
+//! `assert_no_alloc`'s allocator in warn mode).
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicUsize, Ordering};
-
+use assert_no_alloc::{AllocDisabler, assert_no_alloc, violation_count};
 use common::geometry::GridSpec;
 use common::net::model::Params;
 use rand::SeedableRng;
@@ -13,30 +12,8 @@ use trainer_process::dropout::{DropoutSchedule, RandomDropout};
 use trainer_process::optim::OptimiserConfig;
 use trainer_process::train::{Trainer, TrainerConfig};
 
-struct Counting;
-
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
-
-// SAFETY: forwards to the system allocator, only counting calls.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        // SAFETY: same contract as the caller's.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: AllocDisabler = AllocDisabler;
 
 #[test]
 fn train_iteration_allocates_nothing_after_the_first() {
@@ -54,9 +31,15 @@ fn train_iteration_allocates_nothing_after_the_first() {
     };
     let mut trainer = Trainer::new(Params::init(&grid, 1), config).unwrap();
     trainer.train_iteration(&batch).unwrap();
-    let before = ALLOCATIONS.load(Ordering::Relaxed);
-    for _ in 0..3 {
-        trainer.train_iteration(&batch).unwrap();
-    }
-    assert_eq!(ALLOCATIONS.load(Ordering::Relaxed) - before, 0);
+    let before = violation_count();
+    assert_no_alloc(|| {
+        for _ in 0..3 {
+            trainer.train_iteration(&batch).unwrap();
+        }
+    });
+    assert_eq!(
+        violation_count() - before,
+        0,
+        "allocator calls after the first iteration"
+    );
 }

@@ -1,42 +1,21 @@
-//! Helpers shared by the integration tests: allocation counting and heap
-//! allocation of large zeroed messages.
+//! Helpers shared by the integration tests: allocator-call counting
+//! (`assert_no_alloc`'s allocator in warn mode) and heap allocation of large
+//! zeroed messages.
 #![allow(dead_code)] // each test binary uses its own subset
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
+use std::alloc::Layout;
 
-/// Counts allocations per thread, so that tests running in parallel do not
-/// see each other's.
-pub struct CountingAlloc;
-
-thread_local! {
-    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
-}
-
-// SAFETY: forwards to the system allocator; the counter is a const-initialised
-// thread-local, so touching it never allocates.
-unsafe impl GlobalAlloc for CountingAlloc {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
+use assert_no_alloc::{AllocDisabler, assert_no_alloc, violation_count};
 
 #[global_allocator]
-static GLOBAL: CountingAlloc = CountingAlloc;
+static GLOBAL: AllocDisabler = AllocDisabler;
 
-/// Allocations made by `f` on this thread.
-pub fn allocations_during<R>(f: impl FnOnce() -> R) -> (usize, R) {
-    let before = ALLOCATIONS.with(Cell::get);
-    let result = f();
-    (ALLOCATIONS.with(Cell::get) - before, result)
+/// Allocator calls (allocations and frees) `f` makes on this thread: other
+/// threads (the test harness, parallel tests) are not counted.
+pub fn allocations_during<R>(f: impl FnOnce() -> R) -> (u32, R) {
+    let before = violation_count();
+    let result = assert_no_alloc(f);
+    (violation_count() - before, result)
 }
 
 /// A heap `T` whose bytes are all `byte`, never touching the stack (the
