@@ -167,6 +167,11 @@ pub struct TrainArgs {
     #[arg(long, allow_negative_numbers = true)]
     pub clip_norm: Option<f32>,
 
+    /// Decoupled weight decay λ on the convolution weights: each update
+    /// first scales them by 1 − lr·λ (AdamW's form, for every optimiser).
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    pub weight_decay: f32,
+
     /// Input dropout schedule (both modes).
     #[arg(long, value_enum, default_value_t = DropoutKind::Official)]
     pub dropout: DropoutKind,
@@ -401,6 +406,17 @@ impl TrainArgs {
             ("initial-belief", value_name(self.initial_belief)),
             ("seed", self.seed.to_string()),
         ];
+        if !(self.weight_decay.is_finite() && self.weight_decay >= 0.0) {
+            return Err(invalid(
+                "--weight-decay",
+                format!("{} is not a finite number ≥ 0", self.weight_decay),
+            ));
+        }
+        // Recorded only when set, so that checkpoints written before the
+        // flag existed (no decay) still resume.
+        if self.weight_decay != 0.0 {
+            recipe.push(("weight-decay", self.weight_decay.to_string()));
+        }
         let source = match self.source {
             SourceKind::Sim => {
                 if self.dataset_size == 0 || self.dataset_size > EVAL_SEED_BASE {
@@ -445,6 +461,7 @@ impl TrainArgs {
         let trainer = TrainerConfig {
             optimiser: self.optimizer.config(lr),
             clip_norm: self.clip_norm,
+            weight_decay: self.weight_decay,
             dropout: self.dropout.schedule(),
             supervision: match self.mode {
                 Mode::Unsupervised => Supervision::Unsupervised,
@@ -565,6 +582,8 @@ mod tests {
                 "--init-weights",
             ),
             (&["--checkpoint-every", "5"], "--checkpoint-dir"),
+            (&["--weight-decay=-0.1"], "--weight-decay"),
+            (&["--weight-decay", "inf"], "--weight-decay"),
         ];
         for (args, flag) in cases {
             let e = parse(args).unwrap_err().to_string();
@@ -581,6 +600,20 @@ mod tests {
         let live = parse(&["--source", "live"]).unwrap();
         let keys: Vec<&str> = live.recipe.iter().map(|(k, _)| k.as_str()).collect();
         assert!(!keys.contains(&"dataset-size") && keys.contains(&"live-capacity"));
+    }
+
+    #[test]
+    fn weight_decay_is_recorded_only_when_set() {
+        let plain = parse(&[]).unwrap();
+        assert!(plain.recipe.iter().all(|(k, _)| k != "weight-decay"));
+        assert_eq!(plain.trainer.weight_decay, 0.0);
+        let decayed = parse(&["--weight-decay", "0.1"]).unwrap();
+        assert!(
+            decayed
+                .recipe
+                .contains(&("weight-decay".into(), "0.1".into()))
+        );
+        assert_eq!(decayed.trainer.weight_decay, 0.1);
     }
 
     #[test]

@@ -5,6 +5,13 @@
 //! * Adagrad — the official code (Torch `optim.adagrad`): lr 0.01.
 //! * Adam — β 0.9/0.999, ε 1e-8.
 //!
+//! Optional decoupled weight decay (Loshchilov & Hutter's AdamW form, for
+//! every optimiser): before each update the convolution weights — not the
+//! biases, not the initial belief — shrink by `θ ← θ·(1 − lr·λ)`. It is the
+//! regulariser the paper's "simplest explanation" remark points at: it
+//! pulls the network toward smoother kernels instead of fitting only what
+//! each frame shows.
+//!
 //! The updates are PyTorch's (`torch.optim.SGD`, `Adagrad`, `Adam` without
 //! weight decay), so hyperparameters carry over. The state — the step count
 //! and one [`Params`]-shaped tensor set per slot ([`Optimiser::slot_names`]) —
@@ -50,6 +57,15 @@ impl OptimiserConfig {
             beta1: 0.9,
             beta2: 0.999,
             epsilon: 1e-8,
+        }
+    }
+
+    /// The learning rate.
+    pub fn learning_rate(&self) -> f32 {
+        match *self {
+            Self::Sgd { learning_rate, .. }
+            | Self::Adagrad { learning_rate, .. }
+            | Self::Adam { learning_rate, .. } => learning_rate,
         }
     }
 
@@ -132,6 +148,8 @@ pub enum OptimiserError {
 pub struct Optimiser {
     config: OptimiserConfig,
     clip_norm: Option<f32>,
+    /// Decoupled weight decay λ (0 = none).
+    weight_decay: f32,
     steps: u64,
     slots: Vec<Params>,
 }
@@ -219,9 +237,28 @@ impl Optimiser {
         Ok(Self {
             config,
             clip_norm,
+            weight_decay: 0.0,
             steps,
             slots,
         })
+    }
+
+    /// The same optimiser with decoupled weight decay `lambda` (≥ 0, finite)
+    /// on the convolution weights.
+    pub fn with_weight_decay(mut self, lambda: f32) -> Result<Self, OptimiserError> {
+        if !(lambda.is_finite() && lambda >= 0.0) {
+            return Err(OptimiserError::BadHyperparameter {
+                name: "weight_decay",
+                value: lambda,
+            });
+        }
+        self.weight_decay = lambda;
+        Ok(self)
+    }
+
+    /// Decoupled weight decay λ (0 = none).
+    pub fn weight_decay(&self) -> f32 {
+        self.weight_decay
     }
 
     pub fn config(&self) -> &OptimiserConfig {
@@ -256,6 +293,13 @@ impl Optimiser {
             None => global_norm(gradient),
         };
         self.steps += 1;
+        if self.weight_decay > 0.0 {
+            let keep = 1.0 - self.config.learning_rate() * self.weight_decay;
+            let [encoder, _, tracker, _, decoder, _, _] = params.tensors_mut();
+            for w in [encoder, tracker, decoder] {
+                w.iter_mut().for_each(|p| *p *= keep);
+            }
+        }
         let grads = gradient.tensors();
         match self.config {
             OptimiserConfig::Sgd {
@@ -398,6 +442,43 @@ mod tests {
         assert!(close(o.slots()[0].initial_belief[[0, 0, 1]], 25.0));
         // A zero gradient leaves the parameter exactly where it is (ε keeps 0/0 away).
         assert_eq!(p.decoder_bias[0], 0.0);
+    }
+
+    #[test]
+    fn weight_decay_shrinks_only_the_convolution_weights() {
+        for cfg in [
+            OptimiserConfig::PAPER_SGD,
+            OptimiserConfig::OFFICIAL_ADAGRAD,
+            OptimiserConfig::adam(0.1),
+        ] {
+            let mut p = filled(2.0, 2.0);
+            let mut o = Optimiser::new(cfg, None, &p)
+                .unwrap()
+                .with_weight_decay(0.5)
+                .unwrap();
+            // A zero gradient moves nothing but the decay: θ·(1 − lr·λ).
+            o.step(&mut p, &mut filled(0.0, 0.0));
+            let keep = 1.0 - cfg.learning_rate() * 0.5;
+            for w in [&p.encoder_weight, &p.tracker_weight, &p.decoder_weight] {
+                assert!(w.iter().all(|&v| close(v, 2.0 * keep)), "{cfg:?}");
+            }
+            assert!(p.encoder_bias.iter().all(|&v| v == 2.0));
+            assert!(p.tracker_bias.iter().all(|&v| v == 2.0));
+            assert_eq!(p.decoder_bias[0], 2.0);
+            assert!(p.initial_belief.iter().all(|&v| v == 2.0));
+        }
+        let o = Optimiser::new(OptimiserConfig::adam(0.1), None, &filled(0.0, 0.0)).unwrap();
+        assert_eq!(o.weight_decay(), 0.0);
+        for bad in [-0.1, f32::NAN, f32::INFINITY] {
+            let e = o.clone().with_weight_decay(bad).unwrap_err();
+            assert!(matches!(
+                e,
+                OptimiserError::BadHyperparameter {
+                    name: "weight_decay",
+                    ..
+                }
+            ));
+        }
     }
 
     #[test]

@@ -169,6 +169,18 @@ fn check_recipe(c: &Checkpoint, plan: &Plan) -> Result<()> {
             ),
         }
     }
+    // Settings recorded only when set (e.g. --weight-decay) must not be
+    // dropped silently either.
+    if let Some((flag, saved)) = c
+        .recipe
+        .iter()
+        .find(|(flag, _)| !plan.recipe.iter().any(|(f, _)| f == *flag))
+    {
+        bail!(
+            "Unable to resume from {} since it was trained with --{flag} {saved}, which this run does not set",
+            c.path.display()
+        );
+    }
     Ok(())
 }
 
@@ -206,6 +218,7 @@ fn start(plan: &Plan, log: &Log) -> Result<(Trainer, RunState)> {
                     slots,
                     &c.params,
                 )
+                .and_then(|o| o.with_weight_decay(plan.trainer.weight_decay))
                 .map_err(TrainerError::from)
                 .and_then(|optimiser| {
                     Trainer::resume(c.params, optimiser, c.state.iteration, plan.trainer)

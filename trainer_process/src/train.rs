@@ -40,6 +40,8 @@ pub struct TrainerConfig {
     pub optimiser: OptimiserConfig,
     /// Global gradient-norm bound, if any.
     pub clip_norm: Option<f32>,
+    /// Decoupled weight decay λ on the convolution weights (0 = none).
+    pub weight_decay: f32,
     pub dropout: DropoutSchedule,
     pub supervision: Supervision,
     pub backward: BackwardOptions,
@@ -58,6 +60,7 @@ impl TrainerConfig {
         Self {
             optimiser: OptimiserConfig::OFFICIAL_ADAGRAD,
             clip_norm: None,
+            weight_decay: 0.0,
             dropout: DropoutSchedule::OFFICIAL,
             supervision: Supervision::Unsupervised,
             backward: BackwardOptions::default(),
@@ -125,14 +128,15 @@ impl Trainer {
     /// A trainer starting from `params` (their grid is the training grid)
     /// with a fresh optimiser.
     pub fn new(params: Params, config: TrainerConfig) -> Result<Self, TrainerError> {
-        let optimiser = Optimiser::new(config.optimiser, config.clip_norm, &params)?;
+        let optimiser = Optimiser::new(config.optimiser, config.clip_norm, &params)?
+            .with_weight_decay(config.weight_decay)?;
         Self::resume(params, optimiser, 0, config)
     }
 
     /// A trainer continuing from a checkpoint: `params`, the optimiser with
     /// its state (see [`Optimiser::restore`]) and the iterations done. The
-    /// optimiser's own hyperparameters and clipping bound are used, not
-    /// `config.optimiser`/`config.clip_norm`. Dropout is drawn from a fresh
+    /// optimiser's own hyperparameters, clipping bound and weight decay are
+    /// used, not `config.optimiser`/`config.clip_norm`/`config.weight_decay`. Dropout is drawn from a fresh
     /// RNG seeded with `config.seed`: resume with another seed to avoid
     /// replaying the masks of the first run.
     pub fn resume(
@@ -148,7 +152,8 @@ impl Trainer {
             optimiser.steps(),
             optimiser.slots().to_vec(),
             &params,
-        )?;
+        )?
+        .with_weight_decay(optimiser.weight_decay())?;
         let workspace = SequenceWorkspace::new(
             &params,
             config.path,

@@ -102,7 +102,7 @@ fn a_stopped_and_resumed_run_matches_a_straight_one() {
 }
 
 #[test]
-fn resumption_is_exact_for_adam_supervised_batches_and_random_dropout() {
+fn resumption_is_exact_for_adam_supervised_batches_random_dropout_and_weight_decay() {
     stop_and_resume(
         "adam",
         &[
@@ -116,12 +116,42 @@ fn resumption_is_exact_for_adam_supervised_batches_and_random_dropout() {
             "random",
             "--clip-norm",
             "0.5",
+            "--weight-decay",
+            "0.05",
             "--seed",
             "9",
         ],
         3,
         8,
     );
+}
+
+#[test]
+fn resuming_with_another_recipe_is_refused_with_the_flag() {
+    let scratch = Scratch::new("recipe");
+    let dir = scratch.arg("run");
+    let with = |extra: &[&str], resume: bool| {
+        let mut args = tiny_with(extra);
+        args.extend(["--iterations", "2", "--checkpoint-dir", &dir].map(String::from));
+        if resume {
+            args.push("--resume".into());
+        }
+        args
+    };
+    run_ok(&with(&["--weight-decay", "0.05"], false));
+    // Another value, and the flag left out (recorded only when set).
+    let changed = run_err(&with(&["--weight-decay", "0.1"], true));
+    assert!(
+        changed.contains("--weight-decay 0.05, not 0.1"),
+        "{changed}"
+    );
+    let dropped = run_err(&with(&[], true));
+    assert!(
+        dropped.contains("--weight-decay 0.05, which this run does not set"),
+        "{dropped}"
+    );
+    let lr = run_err(&with(&["--weight-decay", "0.05", "--lr", "0.5"], true));
+    assert!(lr.contains("--lr"), "{lr}");
 }
 
 #[test]
