@@ -200,10 +200,7 @@ unsafe fn single_output<V: Vector, const NV: usize>(
         // and tap lies inside the buffers.
         unsafe {
             let p = row.as_mut_ptr();
-            let mut a = [V::zero(); NV];
-            for (n, v) in a.iter_mut().enumerate() {
-                *v = V::load(p.add(n * V::LANES));
-            }
+            let mut a = load_block::<V, NV>(p);
             for y in 0..grad.height {
                 let mut gp = grad.data.as_ptr().add(grad.pixel(y, 0));
                 let mut ip = input.data.as_ptr().add(input.tap_row_start(y, ky, shape));
@@ -216,9 +213,7 @@ unsafe fn single_output<V: Vector, const NV: usize>(
                     ip = ip.add(c);
                 }
             }
-            for (n, v) in a.iter().enumerate() {
-                V::store(p.add(n * V::LANES), *v);
-            }
+            store_block(p, &a);
         }
     }
 }
