@@ -7,10 +7,10 @@
 //!
 //! Optional decoupled weight decay (Loshchilov & Hutter's AdamW form, for
 //! every optimiser): before each update the convolution weights — not the
-//! biases, not the initial belief — shrink by `θ ← θ·(1 − lr·λ)`. It is the
-//! regulariser the paper's "simplest explanation" remark points at: it
-//! pulls the network toward smoother kernels instead of fitting only what
-//! each frame shows.
+//! biases, not the initial belief — shrink by `θ ← θ·(1 − lr·λ)`. It was
+//! added to test the paper's remark that a *regularised* network finds the
+//! simplest explanation (whole objects rather than their visible faces); at
+//! λ = 0.1 it did not (README, "Shipped weights").
 //!
 //! The updates are PyTorch's (`torch.optim.SGD`, `Adagrad`, `Adam` without
 //! weight decay), so hyperparameters carry over. The state — the step count
