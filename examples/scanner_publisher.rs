@@ -99,16 +99,8 @@ fn main() -> Result<()> {
     );
     let ipc = IpcConfig::from(&args.ipc);
     let node = ipc.node("scanner_publisher")?;
-    let publisher = ipc
-        .open::<ScanMsg>(&node)?
-        .publisher_builder()
-        .create()
-        .context("Unable to create the scan publisher")?;
-    let notifier = ipc
-        .open_event(&node, Topic::Scan)?
-        .notifier_builder()
-        .create()
-        .context("Unable to create the scan notifier")?;
+    let publisher = ipc.publisher::<ScanMsg>(&node)?;
+    let notifier = ipc.notifier(&node, Topic::Scan)?;
     let shutdown = Shutdown::install().context("Unable to install the signal handlers")?;
 
     let driver = Driver {

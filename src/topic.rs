@@ -182,16 +182,8 @@ fn subscribe<T: TopicPayload + Header>(
     let shutdown = Shutdown::install()?;
     let cfg = IpcConfig::from(ipc);
     let node = cfg.node("deeptrack_topic")?;
-    let svc = cfg.open::<T>(&node)?;
-    let subscriber = svc
-        .subscriber_builder()
-        .create()
-        .context("Unable to create a subscriber")?;
-    let event = cfg.open_event(&node, T::TOPIC)?;
-    let listener = event
-        .listener_builder()
-        .create()
-        .context("Unable to create a listener")?;
+    let subscriber = cfg.subscriber::<T>(&node)?;
+    let listener = cfg.listener(&node, T::TOPIC)?;
     loop {
         while let Some(sample) = subscriber.receive().context("Unable to receive a sample")? {
             if !on_message(&sample) {

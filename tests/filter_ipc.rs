@@ -106,24 +106,9 @@ struct Ports {
 
 fn ports(ipc: &IpcConfig) -> Ports {
     let node = ipc.node("filter_test").unwrap();
-    let scans = ipc
-        .open::<ScanMsg>(&node)
-        .unwrap()
-        .publisher_builder()
-        .create()
-        .unwrap();
-    let answers = ipc
-        .open::<OccupancyMsg>(&node)
-        .unwrap()
-        .subscriber_builder()
-        .create()
-        .unwrap();
-    let weights = ipc
-        .open::<WeightsMsg>(&node)
-        .unwrap()
-        .publisher_builder()
-        .create()
-        .unwrap();
+    let scans = ipc.publisher::<ScanMsg>(&node).unwrap();
+    let answers = ipc.subscriber::<OccupancyMsg>(&node).unwrap();
+    let weights = ipc.publisher::<WeightsMsg>(&node).unwrap();
     // The filter blocks on the scan event: keep a notifier alive and notify.
     let _ = ipc.open_event(&node, Topic::Scan).unwrap();
     Ports {
@@ -221,12 +206,7 @@ fn belief_resets_on_a_new_episode_and_a_backwards_seq() {
     let h = Harness::start("filt_reset", &["--wait", "block"]);
     let ipc = &h.pipeline.ipc;
     let p = ports(ipc);
-    let notifier = ipc
-        .open_event(&p._node, Topic::Scan)
-        .unwrap()
-        .notifier_builder()
-        .create()
-        .unwrap();
+    let notifier = ipc.notifier(&p._node, Topic::Scan).unwrap();
     let run = |seq: u64, episode: u64, flags: u32, hit: f32| {
         publish_scan(&p.scans, seq, episode, flags, hit);
         notifier.notify().unwrap();

@@ -15,20 +15,8 @@ const STEPS: u64 = 1000;
 fn every_scan_gets_exactly_one_answer_with_its_seq() {
     let pipeline = Pipeline::new("pipeline");
     let node = pipeline.ipc.node("pipeline_test").unwrap();
-    let scans = pipeline
-        .ipc
-        .open::<ScanMsg>(&node)
-        .unwrap()
-        .subscriber_builder()
-        .create()
-        .unwrap();
-    let answers = pipeline
-        .ipc
-        .open::<OccupancyMsg>(&node)
-        .unwrap()
-        .subscriber_builder()
-        .create()
-        .unwrap();
+    let scans = pipeline.ipc.subscriber::<ScanMsg>(&node).unwrap();
+    let answers = pipeline.ipc.subscriber::<OccupancyMsg>(&node).unwrap();
 
     let mut filter_args = pipeline.args();
     filter_args.extend(["--untrained", "--wait", "block", "--budget-ms", "100"].map(String::from));

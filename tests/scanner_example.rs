@@ -22,12 +22,7 @@ fn the_example_publisher_drives_the_filter() {
 
     let ipc = &pipeline.ipc;
     let node = ipc.node("scanner_example_test").unwrap();
-    let answers = ipc
-        .open::<OccupancyMsg>(&node)
-        .unwrap()
-        .subscriber_builder()
-        .create()
-        .unwrap();
+    let answers = ipc.subscriber::<OccupancyMsg>(&node).unwrap();
 
     let mut publisher_args = pipeline.args();
     publisher_args.extend(["--rate-hz", "100", "--scans", &SCANS.to_string()].map(String::from));

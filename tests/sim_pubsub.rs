@@ -34,27 +34,9 @@ fn every_scan_and_truth_arrives_in_order_and_matches_the_in_process_simulator() 
     {
         // Subscribe before the publisher exists, so nothing is missed.
         let node = pipeline.ipc.node("sim_pubsub_test").unwrap();
-        let scan_sub = pipeline
-            .ipc
-            .open::<ScanMsg>(&node)
-            .unwrap()
-            .subscriber_builder()
-            .create()
-            .unwrap();
-        let truth_sub = pipeline
-            .ipc
-            .open::<TruthMsg>(&node)
-            .unwrap()
-            .subscriber_builder()
-            .create()
-            .unwrap();
-        let listener = pipeline
-            .ipc
-            .open_event(&node, Topic::Scan)
-            .unwrap()
-            .listener_builder()
-            .create()
-            .unwrap();
+        let scan_sub = pipeline.ipc.subscriber::<ScanMsg>(&node).unwrap();
+        let truth_sub = pipeline.ipc.subscriber::<TruthMsg>(&node).unwrap();
+        let listener = pipeline.ipc.listener(&node, Topic::Scan).unwrap();
 
         let mut args = pipeline.args();
         for a in [
@@ -176,20 +158,8 @@ fn sigterm_stops_the_endless_run_cleanly() {
     let pipeline = Pipeline::new("sim_sigterm");
     {
         let node = pipeline.ipc.node("sim_sigterm_test").unwrap();
-        let scan_sub = pipeline
-            .ipc
-            .open::<ScanMsg>(&node)
-            .unwrap()
-            .subscriber_builder()
-            .create()
-            .unwrap();
-        let listener = pipeline
-            .ipc
-            .open_event(&node, Topic::Scan)
-            .unwrap()
-            .listener_builder()
-            .create()
-            .unwrap();
+        let scan_sub = pipeline.ipc.subscriber::<ScanMsg>(&node).unwrap();
+        let listener = pipeline.ipc.listener(&node, Topic::Scan).unwrap();
         let mut args = pipeline.args();
         args.extend(["--rate-hz", "100", "--steps", "0"].map(String::from));
         let mut sim = Child::spawn("sim_process", &args);

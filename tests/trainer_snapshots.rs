@@ -77,18 +77,8 @@ struct Snapshots {
 impl Snapshots {
     fn new(ipc: &IpcConfig, node: &Node<ipc::Service>) -> Self {
         Self {
-            subscriber: ipc
-                .open::<WeightsMsg>(node)
-                .unwrap()
-                .subscriber_builder()
-                .create()
-                .unwrap(),
-            listener: ipc
-                .open_event(node, Topic::Weights)
-                .unwrap()
-                .listener_builder()
-                .create()
-                .unwrap(),
+            subscriber: ipc.subscriber::<WeightsMsg>(node).unwrap(),
+            listener: ipc.listener(node, Topic::Weights).unwrap(),
             params: Params::zeros(&grid()),
         }
     }
@@ -179,18 +169,8 @@ struct ScanSource {
 impl ScanSource {
     fn new(ipc: &IpcConfig, node: &Node<ipc::Service>) -> Self {
         Self {
-            publisher: ipc
-                .open::<ScanMsg>(node)
-                .unwrap()
-                .publisher_builder()
-                .create()
-                .unwrap(),
-            notifier: ipc
-                .open_event(node, Topic::Scan)
-                .unwrap()
-                .notifier_builder()
-                .create()
-                .unwrap(),
+            publisher: ipc.publisher::<ScanMsg>(node).unwrap(),
+            notifier: ipc.notifier(node, Topic::Scan).unwrap(),
             sim: Simulator::new(
                 SimConfig {
                     grid: grid(),

@@ -107,27 +107,9 @@ fn view_without_truth_shows_the_stream_and_says_there_is_no_truth() {
     let pipeline = Pipeline::new("view_notruth");
     let grid = GridSpec::default();
     let node = pipeline.ipc.node("view_test_publisher").unwrap();
-    let scans = pipeline
-        .ipc
-        .open::<ScanMsg>(&node)
-        .unwrap()
-        .publisher_builder()
-        .create()
-        .unwrap();
-    let occupancies = pipeline
-        .ipc
-        .open::<OccupancyMsg>(&node)
-        .unwrap()
-        .publisher_builder()
-        .create()
-        .unwrap();
-    let wake = pipeline
-        .ipc
-        .open_event(&node, Topic::Occupancy)
-        .unwrap()
-        .notifier_builder()
-        .create()
-        .unwrap();
+    let scans = pipeline.ipc.publisher::<ScanMsg>(&node).unwrap();
+    let occupancies = pipeline.ipc.publisher::<OccupancyMsg>(&node).unwrap();
+    let wake = pipeline.ipc.notifier(&node, Topic::Occupancy).unwrap();
     let mut sim = Simulator::new(SimConfig::default(), 11).unwrap();
     let g = *sim.scan_geometry();
 

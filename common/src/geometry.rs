@@ -187,8 +187,10 @@ mod tests {
 
     #[test]
     fn invalid_specs_are_named() {
-        let mut g = GridSpec::default();
-        g.robot_row = 50;
+        let mut g = GridSpec {
+            robot_row: 50,
+            ..GridSpec::default()
+        };
         assert!(g.validate().unwrap_err().to_string().contains("robot"));
         g = GridSpec {
             width: 0,

@@ -19,6 +19,10 @@
 
 use core::fmt::Debug;
 
+use iceoryx2::port::listener::{Listener, ListenerCreateError};
+use iceoryx2::port::notifier::{Notifier, NotifierCreateError};
+use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
+use iceoryx2::port::subscriber::{Subscriber, SubscriberCreateError};
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 use thiserror::Error;
@@ -181,6 +185,37 @@ pub enum IpcError {
         #[source]
         source: iceoryx2::service::builder::event::EventOpenOrCreateError,
     },
+    /// The service has as many subscribers as its QoS allows, or the
+    /// subscriber's resources could not be allocated.
+    #[error("Unable to subscribe to {service} since {source}")]
+    Subscriber {
+        service: String,
+        #[source]
+        source: SubscriberCreateError,
+    },
+    /// The service has as many publishers as its QoS allows, or the
+    /// publisher's data segment could not be created.
+    #[error("Unable to publish on {service} since {source}")]
+    Publisher {
+        service: String,
+        #[source]
+        source: PublisherCreateError,
+    },
+    /// The event service has as many listeners as it allows, or the
+    /// listener could not be created.
+    #[error("Unable to listen on the event service {service} since {source}")]
+    Listener {
+        service: String,
+        #[source]
+        source: ListenerCreateError,
+    },
+    /// The event service has as many notifiers as it allows.
+    #[error("Unable to notify on the event service {service} since {source}")]
+    Notifier {
+        service: String,
+        #[source]
+        source: NotifierCreateError,
+    },
 }
 
 impl IpcConfig {
@@ -243,6 +278,65 @@ impl IpcConfig {
             .open_or_create()
             .map_err(|source| IpcError::PubSub {
                 service: self.service_path(T::TOPIC),
+                source,
+            })
+    }
+
+    /// A subscriber to `T`'s topic. The port keeps the service open, so the
+    /// factory [`Self::open`] returns need not be kept.
+    pub fn subscriber<T: TopicPayload>(
+        &self,
+        node: &Node<ipc::Service>,
+    ) -> Result<Subscriber<ipc::Service, T, ()>, IpcError> {
+        self.open::<T>(node)?
+            .subscriber_builder()
+            .create()
+            .map_err(|source| IpcError::Subscriber {
+                service: self.service_path(T::TOPIC),
+                source,
+            })
+    }
+
+    /// A publisher on `T`'s topic.
+    pub fn publisher<T: TopicPayload>(
+        &self,
+        node: &Node<ipc::Service>,
+    ) -> Result<Publisher<ipc::Service, T, ()>, IpcError> {
+        self.open::<T>(node)?
+            .publisher_builder()
+            .create()
+            .map_err(|source| IpcError::Publisher {
+                service: self.service_path(T::TOPIC),
+                source,
+            })
+    }
+
+    /// A listener on the wake-up event service of `topic`.
+    pub fn listener(
+        &self,
+        node: &Node<ipc::Service>,
+        topic: Topic,
+    ) -> Result<Listener<ipc::Service>, IpcError> {
+        self.open_event(node, topic)?
+            .listener_builder()
+            .create()
+            .map_err(|source| IpcError::Listener {
+                service: self.service_path(topic),
+                source,
+            })
+    }
+
+    /// A notifier on the wake-up event service of `topic`.
+    pub fn notifier(
+        &self,
+        node: &Node<ipc::Service>,
+        topic: Topic,
+    ) -> Result<Notifier<ipc::Service>, IpcError> {
+        self.open_event(node, topic)?
+            .notifier_builder()
+            .create()
+            .map_err(|source| IpcError::Notifier {
+                service: self.service_path(topic),
                 source,
             })
     }
@@ -332,9 +426,8 @@ mod tests {
         let cfg = unique_config("ipc_rt");
         {
             let node = cfg.node("ipc_test").unwrap();
-            let svc = cfg.open::<ScanMsg>(&node).unwrap();
-            let publisher = svc.publisher_builder().create().unwrap();
-            let subscriber = svc.subscriber_builder().create().unwrap();
+            let publisher = cfg.publisher::<ScanMsg>(&node).unwrap();
+            let subscriber = cfg.subscriber::<ScanMsg>(&node).unwrap();
             let mut sample = publisher.loan_uninit().unwrap();
             let p = sample.payload_mut().as_mut_ptr();
             // SAFETY: every field the subscriber reads is written before send.
@@ -351,6 +444,43 @@ mod tests {
         let prefix = cfg.prefix.unwrap();
         remove_shm_files(&prefix).unwrap();
         assert!(shm_files(&prefix).unwrap().is_empty());
+    }
+
+    #[test]
+    fn a_port_beyond_the_topics_qos_is_refused_naming_the_service() {
+        let cfg = unique_config("ipc_max");
+        {
+            let node = cfg.node("ipc_test").unwrap();
+            let max = WeightsMsg::QOS.max_subscribers;
+            let _allowed: Vec<_> = (0..max)
+                .map(|_| cfg.subscriber::<WeightsMsg>(&node).unwrap())
+                .collect();
+            let err = cfg.subscriber::<WeightsMsg>(&node).unwrap_err();
+            assert!(matches!(err, IpcError::Subscriber { .. }), "{err:?}");
+            let service = cfg.service_path(Topic::Weights);
+            assert!(
+                err.to_string()
+                    .starts_with(&format!("Unable to subscribe to {service} since ")),
+                "{err}"
+            );
+
+            let max = WeightsMsg::QOS.max_publishers;
+            let _allowed: Vec<_> = (0..max)
+                .map(|_| cfg.publisher::<WeightsMsg>(&node).unwrap())
+                .collect();
+            let err = cfg.publisher::<WeightsMsg>(&node).unwrap_err();
+            assert!(matches!(err, IpcError::Publisher { .. }), "{err:?}");
+
+            // One listener and one notifier per event service is well within
+            // iceoryx2's defaults.
+            let listener = cfg.listener(&node, Topic::Weights).unwrap();
+            let notifier = cfg.notifier(&node, Topic::Weights).unwrap();
+            notifier.notify().unwrap();
+            let mut woken = 0;
+            listener.try_wait(|_| woken += 1).unwrap();
+            assert_eq!(woken, 1);
+        }
+        remove_shm_files(&cfg.prefix.unwrap()).unwrap();
     }
 
     #[test]

@@ -248,16 +248,8 @@ fn monitor(
     step_thread: &std::thread::JoinHandle<Result<String>>,
 ) -> Result<()> {
     let node = ipc.node("filter_monitor")?;
-    let weights_svc = ipc.open::<WeightsMsg>(&node)?;
-    let weights_sub = weights_svc
-        .subscriber_builder()
-        .create()
-        .context("Unable to subscribe to weights")?;
-    let weights_event = ipc.open_event(&node, common::ipc::Topic::Weights)?;
-    let weights_listener = weights_event
-        .listener_builder()
-        .create()
-        .context("Unable to listen for weights")?;
+    let weights_sub = ipc.subscriber::<WeightsMsg>(&node)?;
+    let weights_listener = ipc.listener(&node, common::ipc::Topic::Weights)?;
     let status_every = Duration::from_secs_f64(args.status_every);
     let mut next_status = Instant::now() + status_every;
     let mut previous = board.snapshot();

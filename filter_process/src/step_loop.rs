@@ -81,26 +81,10 @@ fn run(cfg: StepConfig) -> Result<String> {
     drop(cfg.params);
 
     let node = cfg.ipc.node("filter_step")?;
-    let scan_svc = cfg.ipc.open::<ScanMsg>(&node)?;
-    let scans = scan_svc
-        .subscriber_builder()
-        .create()
-        .context("Unable to subscribe to scans")?;
-    let scan_event = cfg.ipc.open_event(&node, Topic::Scan)?;
-    let scan_listener = scan_event
-        .listener_builder()
-        .create()
-        .context("Unable to listen for scans")?;
-    let occ_svc = cfg.ipc.open::<OccupancyMsg>(&node)?;
-    let publisher = occ_svc
-        .publisher_builder()
-        .create()
-        .context("Unable to publish occupancy")?;
-    let occ_event = cfg.ipc.open_event(&node, Topic::Occupancy)?;
-    let notifier = occ_event
-        .notifier_builder()
-        .create()
-        .context("Unable to notify occupancy")?;
+    let scans = cfg.ipc.subscriber::<ScanMsg>(&node)?;
+    let scan_listener = cfg.ipc.listener(&node, Topic::Scan)?;
+    let publisher = cfg.ipc.publisher::<OccupancyMsg>(&node)?;
+    let notifier = cfg.ipc.notifier(&node, Topic::Occupancy)?;
 
     let board = &cfg.board;
     let mut window = LatencyHistogram::new();

@@ -112,26 +112,10 @@ struct Outputs {
 
 impl Outputs {
     fn open(ipc: &IpcConfig, node: &Node<ipc::Service>, rate_hz: f64) -> Result<Self> {
-        let scan = ipc
-            .open::<ScanMsg>(node)?
-            .publisher_builder()
-            .create()
-            .context("Unable to create the scan publisher")?;
-        let truth = ipc
-            .open::<TruthMsg>(node)?
-            .publisher_builder()
-            .create()
-            .context("Unable to create the truth publisher")?;
-        let scan_event = ipc
-            .open_event(node, Topic::Scan)?
-            .notifier_builder()
-            .create()
-            .context("Unable to create the scan notifier")?;
-        let truth_event = ipc
-            .open_event(node, Topic::Truth)?
-            .notifier_builder()
-            .create()
-            .context("Unable to create the truth notifier")?;
+        let scan = ipc.publisher::<ScanMsg>(node)?;
+        let truth = ipc.publisher::<TruthMsg>(node)?;
+        let scan_event = ipc.notifier(node, Topic::Scan)?;
+        let truth_event = ipc.notifier(node, Topic::Truth)?;
         Ok(Self {
             scan,
             truth,

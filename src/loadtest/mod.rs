@@ -353,16 +353,8 @@ fn subscribe(
     });
     let open = || -> Result<_> {
         let node = ipc.node("loadtest")?;
-        let answers = ipc
-            .open::<OccupancyMsg>(&node)?
-            .subscriber_builder()
-            .create()
-            .context("Unable to subscribe to occupancy")?;
-        let listener = ipc
-            .open_event(&node, Topic::Occupancy)?
-            .listener_builder()
-            .create()
-            .context("Unable to listen for occupancy")?;
+        let answers = ipc.subscriber::<OccupancyMsg>(&node)?;
+        let listener = ipc.listener(&node, Topic::Occupancy)?;
         Ok((node, answers, listener))
     };
     let (_node, answers, listener) = match open() {

@@ -143,28 +143,11 @@ pub fn watch(args: &ViewArgs, keep_going: &mut dyn FnMut() -> Result<bool>) -> R
     let grid = args.grid.spec()?;
     let cfg = IpcConfig::from(&args.ipc);
     let node = cfg.node("deeptrack_view")?;
-    let subscriber = |what| format!("Unable to subscribe to {what}");
-    let scans = cfg
-        .open::<ScanMsg>(&node)?
-        .subscriber_builder()
-        .create()
-        .with_context(|| subscriber("scan"))?;
-    let truths = cfg
-        .open::<TruthMsg>(&node)?
-        .subscriber_builder()
-        .create()
-        .with_context(|| subscriber("truth"))?;
-    let occupancies = cfg
-        .open::<OccupancyMsg>(&node)?
-        .subscriber_builder()
-        .create()
-        .with_context(|| subscriber("occupancy"))?;
+    let scans = cfg.subscriber::<ScanMsg>(&node)?;
+    let truths = cfg.subscriber::<TruthMsg>(&node)?;
+    let occupancies = cfg.subscriber::<OccupancyMsg>(&node)?;
     // Woken by the filter's answers; scans and truth are drained on the way.
-    let listener = cfg
-        .open_event(&node, Topic::Occupancy)?
-        .listener_builder()
-        .create()
-        .context("Unable to create the occupancy listener")?;
+    let listener = cfg.listener(&node, Topic::Occupancy)?;
 
     let guard = (!args.plain).then(TerminalGuard::enter);
     let mut state = LiveState::new(grid, args.f1_window);

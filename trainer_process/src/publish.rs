@@ -48,16 +48,8 @@ impl SnapshotPublisher {
     /// `last_version + 1`.
     pub fn open(ipc: &IpcConfig, grid: GridSpec, last_version: u64) -> Result<Self> {
         let node = ipc.node("trainer")?;
-        let publisher = ipc
-            .open::<WeightsMsg>(&node)?
-            .publisher_builder()
-            .create()
-            .context("Unable to create the weights publisher")?;
-        let notifier = ipc
-            .open_event(&node, Topic::Weights)?
-            .notifier_builder()
-            .create()
-            .context("Unable to create the weights notifier")?;
+        let publisher = ipc.publisher::<WeightsMsg>(&node)?;
+        let notifier = ipc.notifier(&node, Topic::Weights)?;
         Ok(Self {
             _node: node,
             publisher,

@@ -78,24 +78,9 @@ impl Stream {
         )
         .unwrap();
         Self {
-            scans: ipc
-                .open::<ScanMsg>(node)
-                .unwrap()
-                .publisher_builder()
-                .create()
-                .unwrap(),
-            truths: ipc
-                .open::<TruthMsg>(node)
-                .unwrap()
-                .publisher_builder()
-                .create()
-                .unwrap(),
-            notifier: ipc
-                .open_event(node, Topic::Scan)
-                .unwrap()
-                .notifier_builder()
-                .create()
-                .unwrap(),
+            scans: ipc.publisher::<ScanMsg>(node).unwrap(),
+            truths: ipc.publisher::<TruthMsg>(node).unwrap(),
+            notifier: ipc.notifier(node, Topic::Scan).unwrap(),
             decoder: ScanDecoder::new(&grid(), sim.scan_geometry()).unwrap(),
             sim,
             sent: Vec::new(),

@@ -302,26 +302,13 @@ impl Ports {
     fn open(config: &LiveConfig) -> Result<Self> {
         let ipc = &config.ipc;
         let node = ipc.node("trainer_live")?;
-        let scans = ipc
-            .open::<ScanMsg>(&node)?
-            .subscriber_builder()
-            .create()
-            .context("Unable to subscribe to the scan topic")?;
+        let scans = ipc.subscriber::<ScanMsg>(&node)?;
         let truths = if config.supervised {
-            Some(
-                ipc.open::<TruthMsg>(&node)?
-                    .subscriber_builder()
-                    .create()
-                    .context("Unable to subscribe to the truth topic")?,
-            )
+            Some(ipc.subscriber::<TruthMsg>(&node)?)
         } else {
             None
         };
-        let wake = ipc
-            .open_event(&node, Topic::Scan)?
-            .listener_builder()
-            .create()
-            .context("Unable to listen to the scan event")?;
+        let wake = ipc.listener(&node, Topic::Scan)?;
         Ok(Self {
             _node: node,
             scans,
