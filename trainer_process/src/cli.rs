@@ -14,6 +14,7 @@ use common::sim::{EVAL_SEED_BASE, ScannerConfig, ScannerConfigError, SimConfig, 
 
 use crate::dropout::{DropoutSchedule, RandomDropout};
 use crate::optim::OptimiserConfig;
+use crate::schedule::{Decay, LrSchedule, ScheduleError};
 use crate::train::{Supervision, TrainerConfig};
 
 /// deeptrack's trainer: learns the Deep Tracking network (Ondruska & Posner,
@@ -83,16 +84,21 @@ impl OptimizerKind {
                 learning_rate: lr,
                 momentum: 0.0,
             },
-            Self::Adagrad => match OptimiserConfig::OFFICIAL_ADAGRAD {
-                OptimiserConfig::Adagrad { epsilon, .. } => OptimiserConfig::Adagrad {
-                    learning_rate: lr,
-                    epsilon,
-                },
-                other => other,
-            },
+            Self::Adagrad => OptimiserConfig::OFFICIAL_ADAGRAD.with_learning_rate(lr),
             Self::Adam => OptimiserConfig::adam(lr),
         }
     }
+}
+
+/// How the learning rate changes over the run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum LrDecayKind {
+    /// A constant rate (the paper, the official code).
+    None,
+    /// A straight line from --lr down to --lr-final.
+    Linear,
+    /// Half a cosine from --lr down to --lr-final.
+    Cosine,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -162,6 +168,19 @@ pub struct TrainArgs {
     /// Learning rate [default: sgd 0.9, adagrad 0.01, adam 0.001].
     #[arg(long, allow_negative_numbers = true)]
     pub lr: Option<f32>,
+
+    /// Decay the learning rate from --lr at --lr-decay-from down to
+    /// --lr-final at --iterations (which must be set).
+    #[arg(long, value_enum, default_value_t = LrDecayKind::None)]
+    pub lr_decay: LrDecayKind,
+
+    /// The rate --lr-decay reaches at --iterations [default: --lr / 10].
+    #[arg(long, allow_negative_numbers = true)]
+    pub lr_final: Option<f32>,
+
+    /// The iteration at which --lr-decay starts (the rate is --lr before it).
+    #[arg(long)]
+    pub lr_decay_from: Option<u64>,
 
     /// Clip the gradient to this global L2 norm [default: no clipping].
     #[arg(long, allow_negative_numbers = true)]
@@ -374,6 +393,7 @@ impl TrainArgs {
                 format!("{lr} is not a positive, finite number"),
             ));
         }
+        let lr_schedule = self.lr_schedule(lr)?;
         if let Some(c) = self.clip_norm
             && !(c.is_finite() && c > 0.0)
         {
@@ -416,6 +436,16 @@ impl TrainArgs {
         // flag existed (no decay) still resume.
         if self.weight_decay != 0.0 {
             recipe.push(("weight-decay", self.weight_decay.to_string()));
+        }
+        // Likewise the decay; its end is --iterations, so that is recorded
+        // with it (a resumed run with another end would change every rate).
+        if let Some(s) = &lr_schedule {
+            recipe.extend([
+                ("lr-decay", value_name(self.lr_decay)),
+                ("lr-final", s.last().to_string()),
+                ("lr-decay-from", s.from().to_string()),
+                ("iterations", self.iterations.to_string()),
+            ]);
         }
         let source = match self.source {
             SourceKind::Sim => {
@@ -462,6 +492,7 @@ impl TrainArgs {
             optimiser: self.optimizer.config(lr),
             clip_norm: self.clip_norm,
             weight_decay: self.weight_decay,
+            lr_schedule,
             dropout: self.dropout.schedule(),
             supervision: match self.mode {
                 Mode::Unsupervised => Supervision::Unsupervised,
@@ -497,6 +528,47 @@ impl TrainArgs {
                 .collect(),
             command_line,
         })
+    }
+}
+
+impl TrainArgs {
+    /// The --lr-decay flags as a schedule from `lr`, if a decay is set.
+    fn lr_schedule(&self, lr: f32) -> Result<Option<LrSchedule>> {
+        let decay = match self.lr_decay {
+            LrDecayKind::None => {
+                for (flag, set) in [
+                    ("--lr-final", self.lr_final.is_some()),
+                    ("--lr-decay-from", self.lr_decay_from.is_some()),
+                ] {
+                    if set {
+                        return Err(invalid(flag, "it has no effect without --lr-decay"));
+                    }
+                }
+                return Ok(None);
+            }
+            LrDecayKind::Linear => Decay::Linear,
+            LrDecayKind::Cosine => Decay::Cosine,
+        };
+        if self.iterations == 0 {
+            return Err(invalid(
+                "--lr-decay",
+                "a decay ends at --iterations, which is 0 (until stopped)",
+            ));
+        }
+        let last = self.lr_final.unwrap_or(lr / 10.0);
+        if last > lr {
+            return Err(invalid(
+                "--lr-final",
+                format!("{last} is above --lr {lr}: a decay goes down"),
+            ));
+        }
+        let from = self.lr_decay_from.unwrap_or(0);
+        LrSchedule::new(decay, lr, last, from, self.iterations)
+            .map(Some)
+            .map_err(|e| match e {
+                ScheduleError::Rate(_) => invalid("--lr-final", e),
+                ScheduleError::Span { .. } => invalid("--lr-decay-from", e),
+            })
     }
 }
 
@@ -560,6 +632,25 @@ mod tests {
             (&["--lr=-1"], "--lr"),
             (&["--lr", "NaN"], "--lr"),
             (&["--clip-norm", "0"], "--clip-norm"),
+            (&["--lr-decay", "cosine", "--iterations", "0"], "--lr-decay"),
+            (&["--lr-final", "0.001"], "--lr-final"),
+            (&["--lr-decay-from", "10"], "--lr-decay-from"),
+            (&["--lr-decay", "linear", "--lr-final", "0"], "--lr-final"),
+            (
+                &["--lr-decay", "linear", "--lr", "0.1", "--lr-final", "0.2"],
+                "--lr-final",
+            ),
+            (
+                &[
+                    "--lr-decay",
+                    "cosine",
+                    "--iterations",
+                    "100",
+                    "--lr-decay-from",
+                    "100",
+                ],
+                "--lr-decay-from",
+            ),
             (&["--dataset-size", "0"], "--dataset-size"),
             (&["--dataset-size", "1000000001"], "--dataset-size"),
             (&["--noise", "2"], "--noise"),
@@ -614,6 +705,60 @@ mod tests {
                 .contains(&("weight-decay".into(), "0.1".into()))
         );
         assert_eq!(decayed.trainer.weight_decay, 0.1);
+    }
+
+    #[test]
+    fn a_learning_rate_decay_is_recorded_with_its_end() {
+        let plain = parse(&[]).unwrap();
+        assert_eq!(plain.trainer.lr_schedule, None);
+        assert!(
+            plain
+                .recipe
+                .iter()
+                .all(|(k, _)| !k.starts_with("lr-") && k != "iterations")
+        );
+        let p = parse(&[
+            "--optimizer",
+            "adam",
+            "--lr-decay",
+            "cosine",
+            "--iterations",
+            "5000",
+            "--lr-decay-from",
+            "1000",
+            "--lr-final",
+            "0.00002",
+        ])
+        .unwrap();
+        assert_eq!(
+            p.trainer.lr_schedule,
+            Some(LrSchedule::new(Decay::Cosine, 1e-3, 2e-5, 1000, 5000).unwrap())
+        );
+        for entry in [
+            ("lr-decay", "cosine"),
+            ("lr-final", "0.00002"),
+            ("lr-decay-from", "1000"),
+            ("iterations", "5000"),
+        ] {
+            assert!(
+                p.recipe.contains(&(entry.0.into(), entry.1.into())),
+                "{entry:?}"
+            );
+        }
+        // Defaults: from the start, down to a tenth.
+        let p = parse(&[
+            "--optimizer",
+            "sgd",
+            "--lr-decay",
+            "linear",
+            "--iterations",
+            "10",
+        ])
+        .unwrap();
+        assert_eq!(
+            p.trainer.lr_schedule,
+            Some(LrSchedule::new(Decay::Linear, 0.9, 0.9 / 10.0, 0, 10).unwrap())
+        );
     }
 
     #[test]

@@ -5,6 +5,8 @@
 //!   of a sequence the network is shown.
 //! * [`optim`] — SGD, Adagrad, Adam over every parameter tensor, with
 //!   optional global gradient-norm clipping.
+//! * [`schedule`] — the learning rate by iteration (constant, or a linear
+//!   or cosine decay).
 //! * [`train`] — [`train::Trainer`]: one iteration = dropout, forward and
 //!   back-propagation through time over a batch, one optimiser step.
 //! * [`mod@bench`] — the training-speed benchmark of the `bench` subcommand.
@@ -25,5 +27,6 @@ pub mod optim;
 pub mod progress;
 pub mod publish;
 pub mod run;
+pub mod schedule;
 pub mod source;
 pub mod train;

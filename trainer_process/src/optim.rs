@@ -60,6 +60,31 @@ impl OptimiserConfig {
         }
     }
 
+    /// The same optimiser with learning rate `lr`.
+    pub fn with_learning_rate(self, lr: f32) -> Self {
+        match self {
+            Self::Sgd { momentum, .. } => Self::Sgd {
+                learning_rate: lr,
+                momentum,
+            },
+            Self::Adagrad { epsilon, .. } => Self::Adagrad {
+                learning_rate: lr,
+                epsilon,
+            },
+            Self::Adam {
+                beta1,
+                beta2,
+                epsilon,
+                ..
+            } => Self::Adam {
+                learning_rate: lr,
+                beta1,
+                beta2,
+                epsilon,
+            },
+        }
+    }
+
     /// The learning rate.
     pub fn learning_rate(&self) -> f32 {
         match *self {
@@ -263,6 +288,12 @@ impl Optimiser {
 
     pub fn config(&self) -> &OptimiserConfig {
         &self.config
+    }
+
+    /// Sets the learning rate of the updates that follow (a schedule's
+    /// step); the state and the other hyperparameters stay.
+    pub fn set_learning_rate(&mut self, lr: f32) {
+        self.config = self.config.with_learning_rate(lr);
     }
 
     pub fn clip_norm(&self) -> Option<f32> {

@@ -46,6 +46,8 @@ pub struct Status {
     pub data: Duration,
     /// Time spent in the training iteration proper.
     pub train: Duration,
+    /// The learning rate of the next update, when a schedule changes it.
+    pub scheduled_lr: Option<f32>,
 }
 
 /// The progress display of one run.
@@ -124,13 +126,16 @@ impl Progress {
         let rate = self
             .rate
             .map_or_else(|| "-".to_string(), |r| format!("{r:.2}"));
-        let fields = format!(
+        let mut fields = format!(
             "loss {:.5} it/s {rate} snapshot v{} data_ms {:.2} train_ms {:.1}",
             s.loss,
             s.snapshot_version,
             s.data.as_secs_f64() * 1e3,
             s.train.as_secs_f64() * 1e3,
         );
+        if let Some(lr) = s.scheduled_lr {
+            fields.push_str(&format!(" lr {lr:.3e}"));
+        }
         match &self.bar {
             Some(bar) => {
                 bar.set_position(s.iteration);

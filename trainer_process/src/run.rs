@@ -485,6 +485,7 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
             snapshot_version: state.snapshot_version,
             data,
             train,
+            scheduled_lr: plan.trainer.lr_schedule.map(|_| trainer.learning_rate()),
         });
     };
     progress.finish();

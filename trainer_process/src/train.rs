@@ -15,6 +15,7 @@ use thiserror::Error;
 
 use crate::dropout::{DropoutConfigError, DropoutMasks, DropoutSchedule};
 use crate::optim::{Optimiser, OptimiserConfig, OptimiserError, global_norm};
+use crate::schedule::LrSchedule;
 
 /// One training sequence: the raw (un-dropped) observations `x_1..x_T` and,
 /// for supervised training, the ground-truth occupancy of every step.
@@ -42,6 +43,8 @@ pub struct TrainerConfig {
     pub clip_norm: Option<f32>,
     /// Decoupled weight decay λ on the convolution weights (0 = none).
     pub weight_decay: f32,
+    /// The learning rate by iteration; `None` keeps the optimiser's own.
+    pub lr_schedule: Option<LrSchedule>,
     pub dropout: DropoutSchedule,
     pub supervision: Supervision,
     pub backward: BackwardOptions,
@@ -61,6 +64,7 @@ impl TrainerConfig {
             optimiser: OptimiserConfig::OFFICIAL_ADAGRAD,
             clip_norm: None,
             weight_decay: 0.0,
+            lr_schedule: None,
             dropout: DropoutSchedule::OFFICIAL,
             supervision: Supervision::Unsupervised,
             backward: BackwardOptions::default(),
@@ -290,7 +294,17 @@ impl Trainer {
         Ok(loss)
     }
 
+    /// The learning rate of the next update.
+    pub fn learning_rate(&self) -> f32 {
+        self.config
+            .lr_schedule
+            .map_or(self.optimiser.config().learning_rate(), |s| {
+                s.at(self.iterations)
+            })
+    }
+
     /// One iteration: [`Trainer::batch_gradient`], then one optimiser step
+    /// (at the scheduled learning rate, if [`TrainerConfig::lr_schedule`] is set)
     /// — unless the loss or gradient is not finite, in which case the
     /// parameters and the optimiser state stay as they were. Allocation-free
     /// after the first call.
@@ -302,6 +316,10 @@ impl Trainer {
                 loss,
                 grad_norm: norm,
             });
+        }
+        if let Some(schedule) = &self.config.lr_schedule {
+            self.optimiser
+                .set_learning_rate(schedule.at(self.iterations));
         }
         let grad_norm = self.optimiser.step(&mut self.params, &mut self.gradient);
         self.workspace.set_params(&self.params)?;

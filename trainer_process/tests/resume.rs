@@ -155,6 +155,33 @@ fn resuming_with_another_recipe_is_refused_with_the_flag() {
 }
 
 #[test]
+fn a_decaying_run_resumes_only_towards_the_same_end() {
+    let scratch = Scratch::new("decay");
+    let dir = scratch.arg("run");
+    let with = |iterations: &str, resume: bool| {
+        let mut args = tiny_with(&["--lr-decay", "cosine", "--lr-final", "0.001"]);
+        args.extend(["--iterations", iterations, "--checkpoint-dir", &dir].map(String::from));
+        if resume {
+            args.push("--resume".into());
+        }
+        args
+    };
+    let lines = run_ok(&with("4", false));
+    assert!(
+        lines
+            .iter()
+            .any(|l| l.contains("lr-decay=cosine lr-final=0.001 lr-decay-from=0 iterations=4")),
+        "{lines:#?}"
+    );
+    // Extending the run would change the rate of every update after the
+    // checkpoint; the same end resumes (and has nothing left to do).
+    let extended = run_err(&with("8", true));
+    assert!(extended.contains("--iterations 4, not 8"), "{extended}");
+    run_ok(&with("4", true));
+    assert_eq!(latest_checkpoint(&scratch.join("run")).state.iteration, 4);
+}
+
+#[test]
 fn a_killed_run_resumes_from_its_last_checkpoint_exactly() {
     let scratch = Scratch::new("sigkill");
     let dir = scratch.arg("killed");

@@ -13,6 +13,7 @@ use rand_pcg::Pcg64Mcg;
 use trainer_process::bench::random_sequence;
 use trainer_process::dropout::DropoutSchedule;
 use trainer_process::optim::OptimiserConfig;
+use trainer_process::schedule::{Decay, LrSchedule};
 use trainer_process::train::{Sequence, Supervision, Trainer, TrainerConfig, TrainerError};
 
 fn grid(h: usize, w: usize) -> GridSpec {
@@ -206,6 +207,65 @@ fn a_resumed_trainer_continues_exactly() {
     assert_eq!(resumed.params(), straight.params());
     assert_eq!(resumed.iterations(), 2);
     assert_eq!(resumed.optimiser().steps(), 2);
+}
+
+#[test]
+fn a_learning_rate_schedule_sets_each_update_and_resumes_on_the_same_rates() {
+    let g = grid(6, 9);
+    let mut rng = Pcg64Mcg::seed_from_u64(8);
+    let batch = vec![random_sequence(&g, 5, &mut rng)];
+    let constant = TrainerConfig {
+        optimiser: OptimiserConfig::Sgd {
+            learning_rate: 0.5,
+            momentum: 0.0,
+        },
+        max_sequence_len: 5,
+        ..TrainerConfig::official(1)
+    };
+    // Updates 0 and 1 at the base rate, then down to 0.05 at update 6.
+    let schedule = LrSchedule::new(Decay::Cosine, 0.5, 0.05, 1, 6).unwrap();
+    let scheduled = TrainerConfig {
+        lr_schedule: Some(schedule),
+        ..constant
+    };
+    let params = Params::init(&g, 4);
+    let mut fixed = Trainer::new(params.clone(), constant).unwrap();
+    let mut decaying = Trainer::new(params.clone(), scheduled).unwrap();
+    for i in 0..8u64 {
+        assert_eq!(decaying.learning_rate(), schedule.at(i));
+        fixed.train_iteration(&batch).unwrap();
+        decaying.train_iteration(&batch).unwrap();
+        assert_eq!(
+            decaying.optimiser().config().learning_rate(),
+            schedule.at(i),
+            "update {i}"
+        );
+        // Same rate, same parameters; once the rate falls, they part.
+        assert_eq!(fixed.params() == decaying.params(), i <= 1, "update {i}");
+    }
+    assert_eq!(decaying.learning_rate(), 0.05);
+
+    // Resumed after 3 updates (a checkpoint's state: parameters, optimiser,
+    // iteration count), it lands on the uninterrupted run's parameters.
+    let mut straight = Trainer::new(params.clone(), scheduled).unwrap();
+    let mut first = straight.clone();
+    for _ in 0..3 {
+        first.train_iteration(&batch).unwrap();
+    }
+    let mut resumed = Trainer::resume(
+        first.params().clone(),
+        first.optimiser().clone(),
+        first.iterations(),
+        scheduled,
+    )
+    .unwrap();
+    for _ in 0..7 {
+        straight.train_iteration(&batch).unwrap();
+    }
+    for _ in 3..7 {
+        resumed.train_iteration(&batch).unwrap();
+    }
+    assert_eq!(resumed.params(), straight.params());
 }
 
 #[test]
