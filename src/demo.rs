@@ -147,7 +147,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     for child in running.iter_mut().rev() {
         match child.stop(Duration::from_secs(5)) {
             Ok(status) => eprintln!("deeptrack demo: {} {}", child.name, describe_exit(status)),
-            Err(e) => eprintln!("deeptrack demo: {e:#}"),
+            Err(e) => eprintln!("deeptrack demo: {}", common::report::one_line(&*e)),
         }
         let summary = child.stdout();
         if !summary.trim().is_empty() {

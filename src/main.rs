@@ -1,6 +1,9 @@
 //! `deeptrack`: the launcher and the tools around the pipeline.
+use std::process::ExitCode;
+
 use anyhow::Result;
 use clap::{Parser, Subcommand};
+use common::report::one_line;
 use deeptrack::{eval, loadtest, procs, render, view};
 
 mod demo;
@@ -40,7 +43,17 @@ enum Command {
     View(view::ViewArgs),
 }
 
-fn main() -> Result<std::process::ExitCode> {
+fn main() -> ExitCode {
+    match launch() {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("deeptrack: error: {}", one_line(&*e));
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn launch() -> Result<ExitCode> {
     let mut args = std::env::args();
     if args.nth(1).as_deref() == Some(procs::ROLE_FLAG) {
         return run_role(args);
@@ -56,13 +69,13 @@ fn main() -> Result<std::process::ExitCode> {
         Command::View(args) => view::run(args),
         Command::Loadtest(args) => loadtest::cli::run(args),
     }?;
-    Ok(std::process::ExitCode::SUCCESS)
+    Ok(ExitCode::SUCCESS)
 }
 
 /// `deeptrack __role NAME ARGS…`: runs a pipeline role from this
 /// executable, for when its own binary is not installed (see
 /// [`procs::binary`]).
-fn run_role(mut args: impl Iterator<Item = String>) -> Result<std::process::ExitCode> {
+fn run_role(mut args: impl Iterator<Item = String>) -> Result<ExitCode> {
     let role = args.next().unwrap_or_default();
     let argv = std::iter::once(role.clone()).chain(args);
     Ok(match role.as_str() {

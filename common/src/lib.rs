@@ -11,7 +11,7 @@
 //!   [`metadata`] — the safetensors metadata entries weight files and checkpoints share
 //! * [`atomic_file`] — crash-safe file replacement (temp file, fsync, rename)
 //! * [`sim`] — the simulated world, laser scanner and ground truth
-//! * [`rt`], [`shutdown`], [`latency`], [`cli`] — what every process's main loop shares
+//! * [`rt`], [`shutdown`], [`latency`], [`cli`], [`report`] — what every process's main loop shares
 pub mod atomic_file;
 pub mod cli;
 pub mod clock;
@@ -22,6 +22,7 @@ pub mod latency;
 pub mod metadata;
 pub mod msg;
 pub mod net;
+pub mod report;
 pub mod rt;
 pub mod scan;
 pub mod shutdown;

@@ -26,6 +26,7 @@ use common::ipc::{IpcArgs, IpcConfig};
 use common::msg::WeightsMsg;
 use common::net::kernels::KernelPath;
 use common::net::model::Params;
+use common::report::one_line;
 use common::shutdown::Shutdown;
 use common::weights;
 
@@ -69,8 +70,7 @@ pub fn main_from(args: impl IntoIterator<Item = String>) -> std::process::ExitCo
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
-            // One line, the whole cause chain: "Unable to X since Y: Z".
-            eprintln!("filter_process: error: {e:#}");
+            eprintln!("filter_process: error: {}", one_line(&*e));
             std::process::ExitCode::FAILURE
         }
     }

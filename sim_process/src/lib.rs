@@ -325,7 +325,7 @@ pub fn main_from(args: impl IntoIterator<Item = String>) -> std::process::ExitCo
         Ok(_summary) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             // One line, the whole cause chain: "Unable to X since Y: Z".
-            eprintln!("sim_process: error: {e:#}");
+            eprintln!("sim_process: error: {}", common::report::one_line(&*e));
             std::process::ExitCode::FAILURE
         }
     }

@@ -39,6 +39,10 @@ pub enum Command {
     /// Times whole training iterations (dropout, forward, BPTT, optimiser
     /// step) on a 50x50 grid, and the simulator's sequence generation.
     Bench(BenchArgs),
+    /// Writes the weights of one checkpoint as a weight file (for the
+    /// filter, eval, or shipping): any checkpoint of any run, whether its
+    /// run finished or not.
+    Export(ExportArgs),
 }
 
 /// Where the training sequences come from.
@@ -275,6 +279,17 @@ pub struct BenchArgs {
     /// Pin to this CPU core first.
     #[arg(long)]
     pub core: Option<usize>,
+}
+
+/// The `export` subcommand's arguments.
+#[derive(Debug, Args)]
+pub struct ExportArgs {
+    /// The checkpoint file (e.g. CHECKPOINT_DIR/checkpoint-0000034000.safetensors).
+    pub checkpoint: PathBuf,
+
+    /// The weight file to write (atomically).
+    #[arg(long)]
+    pub out: PathBuf,
 }
 
 /// Where the sequences come from, validated.

@@ -4,14 +4,17 @@
 use std::process::ExitCode;
 
 use crate::bench::bench_iterations;
-use crate::cli::{BenchArgs, Cli, Command, command_line};
+use crate::checkpoint;
+use crate::cli::{BenchArgs, Cli, Command, ExportArgs, command_line};
 use crate::progress::Log;
 use crate::run::{run, sim_sequence_time};
 use anyhow::{Context, Result};
 use clap::Parser;
 use common::geometry::GridSpec;
+use common::report::one_line;
 use common::rt::{RtRequest, prepare_current_thread};
 use common::shutdown::Shutdown;
+use common::weights::{self, WeightFileMeta};
 
 /// Sequences timed for the simulator figure of `bench`.
 const SIM_SEQUENCES: usize = 20;
@@ -58,6 +61,34 @@ fn bench(args: &BenchArgs) -> Result<()> {
     Ok(())
 }
 
+/// The weights of a checkpoint as a weight file. The note says where they
+/// come from: the checkpoint's iteration and the command of its run.
+fn export(args: &ExportArgs) -> Result<()> {
+    let c = checkpoint::load(&args.checkpoint)?;
+    let seed = c
+        .recipe
+        .get("seed")
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0);
+    let meta = WeightFileMeta {
+        iteration: c.state.iteration,
+        loss: c.state.running_loss,
+        seed,
+        grid: c.grid,
+        note: format!(
+            "iteration {} of the run `{}` (its checkpoint, exported by trainer_process export)",
+            c.state.iteration, c.note
+        ),
+    };
+    weights::save(&args.out, &c.params, &meta)?;
+    Log::plain().line(format_args!(
+        "weights of iteration {} written to {}",
+        c.state.iteration,
+        args.out.display()
+    ));
+    Ok(())
+}
+
 fn train(cli: &Cli, args: Vec<String>) -> Result<()> {
     let plan = cli.train.plan(command_line(args))?;
     let shutdown = Shutdown::install().context("Unable to install the SIGINT/SIGTERM handlers")?;
@@ -72,13 +103,13 @@ pub fn main_from(args: impl IntoIterator<Item = String>) -> ExitCode {
     let cli = Cli::parse_from(&args);
     let result = match &cli.command {
         Some(Command::Bench(bench_args)) => bench(bench_args),
+        Some(Command::Export(export_args)) => export(export_args),
         None => train(&cli, args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            // One line: the context chain joined by ": ".
-            Log::plain().line(format_args!("error: {e:#}"));
+            Log::plain().line(format_args!("error: {}", one_line(&*e)));
             ExitCode::FAILURE
         }
     }

@@ -447,7 +447,7 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
                     if let Some(p) = &publisher
                         && let Err(e) = p.update_connections()
                     {
-                        log.line(format_args!("{e:#}"));
+                        log.line(common::report::one_line(&*e));
                     }
                 })?;
                 if filled == Filled::Stopped {

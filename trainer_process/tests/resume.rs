@@ -222,3 +222,60 @@ fn a_killed_run_resumes_from_its_last_checkpoint_exactly() {
     assert_eq!(resumed.state.iteration, n);
     assert_same_state(&resumed, &straight(&scratch, &recipe, n));
 }
+
+#[test]
+fn export_writes_any_checkpoints_weights_and_names_a_bad_one() {
+    let scratch = Scratch::new("export");
+    let dir = scratch.arg("run");
+    let mut args = tiny_with(&["--lr-decay", "linear"]);
+    args.extend(
+        [
+            "--iterations",
+            "4",
+            "--checkpoint-dir",
+            &dir,
+            "--checkpoint-every",
+            "2",
+        ]
+        .map(String::from),
+    );
+    run_ok(&args);
+    // Iteration 2 of a decaying run: resuming to it is refused (the decay
+    // ends at 4), exporting it is what picks it.
+    let path = scratch
+        .join("run")
+        .join(trainer_process::checkpoint::file_name(2));
+    let c = trainer_process::checkpoint::load(&path).unwrap();
+    let out = scratch.arg("w2.safetensors");
+    let export = |from: &str, to: &str| ["export", from, "--out", to].map(String::from).to_vec();
+    let lines = run_ok(&export(&path.to_string_lossy(), &out));
+    assert!(
+        lines
+            .iter()
+            .any(|l| l.contains("weights of iteration 2 written")),
+        "{lines:#?}"
+    );
+    let (params, meta) = weights::load(&scratch.join("w2.safetensors")).unwrap();
+    assert_bit_identical(&params, &c.params, "exported weights");
+    assert_eq!(
+        (meta.iteration, meta.loss, meta.grid),
+        (2, c.state.running_loss, c.grid)
+    );
+    assert!(
+        meta.note.starts_with("iteration 2 of the run `")
+            && meta.note.contains("--lr-decay linear"),
+        "{}",
+        meta.note
+    );
+
+    // A damaged checkpoint is named, nothing is written; a missing one says
+    // why once.
+    let damaged = scratch.join("damaged.safetensors");
+    std::fs::write(&damaged, &std::fs::read(&path).unwrap()[..500]).unwrap();
+    let bad_out = scratch.arg("never.safetensors");
+    let e = run_err(&export(&damaged.to_string_lossy(), &bad_out));
+    assert!(e.contains("damaged.safetensors"), "{e}");
+    assert!(!scratch.join("never.safetensors").exists());
+    let e = run_err(&export(&scratch.arg("missing.safetensors"), &bad_out));
+    assert_eq!(e.matches("No such file").count(), 1, "{e}");
+}

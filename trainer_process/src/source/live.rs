@@ -286,7 +286,7 @@ fn receive(
     let _guard = ExitGuard { shared, stop };
     let mut receiver = Receiver::new(&config, log.clone());
     if let Err(e) = receiver.run(&ports, shared, stop) {
-        shared.fail(format!("{e:#}"));
+        shared.fail(common::report::one_line(&*e));
     }
 }
 
