@@ -256,10 +256,10 @@ mod tests {
         let a = parse(&["--rates", "10,100,max"]).unwrap();
         assert_eq!(a.rates, vec![Rate::Hz(10.0), Rate::Hz(100.0), Rate::Max]);
         for bad in ["0", "-5", "fast", "nan"] {
-            let e = parse(&[&format!("--rates={bad}")])
-                .err()
-                .expect(bad)
-                .to_string();
+            let Err(e) = parse(&[&format!("--rates={bad}")]) else {
+                panic!("--rates={bad} was accepted");
+            };
+            let e = e.to_string();
             assert!(e.contains("is not a rate"), "{bad}: {e}");
         }
     }

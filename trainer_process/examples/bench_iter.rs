@@ -16,7 +16,7 @@ fn main() -> anyhow::Result<()> {
         .iter()
         .map(|a| a.parse())
         .collect::<Result<_, _>>()?;
-    let result = trainer_process::bench::bench_iterations_on(path, n[0], n[1], n[2])?;
+    let result = trainer_process::bench::bench_iterations_on(path, n[0], n[1], n[2], 1)?;
     println!("{}", serde_json::to_string(&result)?);
     Ok(())
 }

@@ -27,9 +27,12 @@ pub struct BenchResult {
     pub seq_len: usize,
     /// `iteration_ms_median / batch`.
     pub per_sequence_ms: f64,
-    /// Median CPU time of this thread per iteration, milliseconds: what the
-    /// iteration costs when the core is not shared (wall time on this
-    /// 2-core machine also counts other processes' time slices).
+    /// Threads sharing the batch.
+    pub threads: usize,
+    /// Median CPU time of the calling thread per iteration, milliseconds:
+    /// what the iteration costs when the core is not shared (wall time on
+    /// this 2-core machine also counts other processes' time slices). With
+    /// several threads, the calling thread's share only.
     pub iteration_cpu_ms_median: f64,
     /// Bytes of activations the backward pass stores for one sequence
     /// (`seq_len` steps; the workspace is reused across the batch).
@@ -69,8 +72,9 @@ pub fn bench_iterations(
     batch: usize,
     seq_len: usize,
     iterations: usize,
+    threads: usize,
 ) -> Result<BenchResult, TrainerError> {
-    bench_iterations_on(KernelPath::detect(), batch, seq_len, iterations)
+    bench_iterations_on(KernelPath::detect(), batch, seq_len, iterations, threads)
 }
 
 /// [`bench_iterations`] on a chosen kernel path.
@@ -79,6 +83,7 @@ pub fn bench_iterations_on(
     batch: usize,
     seq_len: usize,
     iterations: usize,
+    threads: usize,
 ) -> Result<BenchResult, TrainerError> {
     let grid = GridSpec::default();
     let mut rng = Pcg64Mcg::seed_from_u64(1);
@@ -88,6 +93,7 @@ pub fn bench_iterations_on(
     let config = TrainerConfig {
         max_sequence_len: seq_len,
         path,
+        threads,
         ..TrainerConfig::official(1)
     };
     let mut trainer = Trainer::new(Params::init(&grid, 1), config)?;
@@ -106,6 +112,7 @@ pub fn bench_iterations_on(
         iteration_ms_min: wall[0],
         batch,
         seq_len,
+        threads,
         per_sequence_ms: median / batch as f64,
         iteration_cpu_ms_median: self::median(&mut cpu),
         activation_bytes_per_sequence: trainer.stored_bytes_per_step() * seq_len,

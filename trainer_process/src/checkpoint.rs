@@ -251,17 +251,23 @@ pub fn latest(dir: &Path) -> Result<Option<PathBuf>, DirError> {
     Ok(list(dir)?.pop().map(|(_, p)| p))
 }
 
-/// Removes all but the newest `keep` checkpoints; returns how many were removed.
-pub fn prune(dir: &Path, keep: usize) -> Result<usize, DirError> {
+/// Removes all but the newest `keep` checkpoints, sparing those at a
+/// multiple of `keep_every` (0 = none); returns how many were removed.
+pub fn prune(dir: &Path, keep: usize, keep_every: u64) -> Result<usize, DirError> {
     let all = list(dir)?;
     let old = all.len().saturating_sub(keep);
-    for (_, path) in &all[..old] {
+    let mut removed = 0;
+    for (iteration, path) in &all[..old] {
+        if keep_every != 0 && iteration.is_multiple_of(keep_every) {
+            continue;
+        }
         std::fs::remove_file(path).map_err(|source| DirError::NotWritable {
             dir: dir.to_path_buf(),
             source,
         })?;
+        removed += 1;
     }
-    Ok(old)
+    Ok(removed)
 }
 
 fn le_bytes(values: &[f32]) -> Vec<u8> {
@@ -572,9 +578,12 @@ mod tests {
         }
         std::fs::write(dir.join("notes.txt"), b"x").unwrap();
         assert_eq!(latest(&dir).unwrap(), Some(dir.join(file_name(100))));
-        assert_eq!(prune(&dir, 2).unwrap(), 2);
-        let left: Vec<u64> = list(&dir).unwrap().into_iter().map(|(i, _)| i).collect();
-        assert_eq!(left, vec![20, 100]);
+        let left = || -> Vec<u64> { list(&dir).unwrap().into_iter().map(|(i, _)| i).collect() };
+        // Of the older ones, multiples of 5 stay.
+        assert_eq!(prune(&dir, 2, 5).unwrap(), 1);
+        assert_eq!(left(), vec![5, 20, 100]);
+        assert_eq!(prune(&dir, 2, 0).unwrap(), 1);
+        assert_eq!(left(), vec![20, 100]);
         assert!(dir.join("notes.txt").exists());
         std::fs::remove_dir_all(&dir).unwrap();
     }

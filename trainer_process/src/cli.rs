@@ -186,6 +186,12 @@ pub struct TrainArgs {
     #[arg(long)]
     pub lr_decay_from: Option<u64>,
 
+    /// Threads sharing each batch's sequences (a workspace of activations
+    /// each, ≈ 34 MB per 100 steps); at most --batch are busy. Not with
+    /// --core, which would put them all on one core.
+    #[arg(long, default_value_t = 1)]
+    pub threads: usize,
+
     /// Clip the gradient to this global L2 norm [default: no clipping].
     #[arg(long, allow_negative_numbers = true)]
     pub clip_norm: Option<f32>,
@@ -219,6 +225,11 @@ pub struct TrainArgs {
     /// Write a checkpoint every N iterations (and always at the end); 0 = only at the end.
     #[arg(long, default_value_t = 1000, requires = "checkpoint_dir")]
     pub checkpoint_every: u64,
+
+    /// Never remove the checkpoints at multiples of N (the newest 3 are
+    /// always kept): the ones to compare and pick from later; 0 = none.
+    #[arg(long, default_value_t = 0, requires = "checkpoint_dir")]
+    pub keep_every: u64,
 
     /// Continue from the newest checkpoint in --checkpoint-dir (a new run if
     /// there is none). The run continues exactly: the training flags must be
@@ -276,6 +287,10 @@ pub struct BenchArgs {
     #[arg(long, default_value_t = 20)]
     pub iterations: usize,
 
+    /// Threads sharing the batch (as the training --threads).
+    #[arg(long, default_value_t = 1)]
+    pub threads: usize,
+
     /// Pin to this CPU core first.
     #[arg(long)]
     pub core: Option<usize>,
@@ -319,6 +334,8 @@ pub struct Plan {
     pub publish_every: u64,
     pub checkpoint_dir: Option<PathBuf>,
     pub checkpoint_every: u64,
+    /// Checkpoints at multiples of this are never pruned (0 = none).
+    pub keep_every: u64,
     pub resume: bool,
     pub init_weights: Option<PathBuf>,
     pub out: Option<PathBuf>,
@@ -401,6 +418,15 @@ impl TrainArgs {
         if self.batch == 0 {
             return Err(invalid("--batch", "a batch needs at least 1 sequence"));
         }
+        if self.threads == 0 {
+            return Err(invalid("--threads", "training needs at least 1 thread"));
+        }
+        if self.threads > 1 && self.core.is_some() {
+            return Err(invalid(
+                "--threads",
+                "--core pins the trainer to one core, where all its threads would share it",
+            ));
+        }
         let lr = self.lr.unwrap_or(self.optimizer.default_lr());
         if !(lr.is_finite() && lr > 0.0) {
             return Err(invalid(
@@ -451,6 +477,10 @@ impl TrainArgs {
         // flag existed (no decay) still resume.
         if self.weight_decay != 0.0 {
             recipe.push(("weight-decay", self.weight_decay.to_string()));
+        }
+        // Threads change the order gradients are summed in (float rounding).
+        if self.threads != 1 {
+            recipe.push(("threads", self.threads.to_string()));
         }
         // Likewise the decay; its end is --iterations, so that is recorded
         // with it (a resumed run with another end would change every rate).
@@ -519,6 +549,7 @@ impl TrainArgs {
             max_sequence_len: self.seq_len,
             seed: self.seed,
             path: KernelPath::detect(),
+            threads: self.threads,
         };
         Ok(Plan {
             ipc: IpcConfig::from(&self.ipc),
@@ -532,6 +563,7 @@ impl TrainArgs {
             publish_every: self.publish_every,
             checkpoint_dir: self.checkpoint_dir.clone(),
             checkpoint_every: self.checkpoint_every,
+            keep_every: self.keep_every,
             resume: self.resume,
             init_weights: self.init_weights.clone(),
             out: self.out.clone(),
@@ -688,7 +720,10 @@ mod tests {
                 "--init-weights",
             ),
             (&["--checkpoint-every", "5"], "--checkpoint-dir"),
+            (&["--keep-every", "5"], "--checkpoint-dir"),
             (&["--weight-decay=-0.1"], "--weight-decay"),
+            (&["--threads", "0"], "--threads"),
+            (&["--threads", "2", "--core", "1"], "--threads"),
             (&["--weight-decay", "inf"], "--weight-decay"),
         ];
         for (args, flag) in cases {
@@ -720,6 +755,16 @@ mod tests {
                 .contains(&("weight-decay".into(), "0.1".into()))
         );
         assert_eq!(decayed.trainer.weight_decay, 0.1);
+    }
+
+    #[test]
+    fn threads_are_recorded_only_when_more_than_one() {
+        let one = parse(&["--threads", "1", "--core", "0"]).unwrap();
+        assert_eq!(one.trainer.threads, 1);
+        assert!(one.recipe.iter().all(|(k, _)| k != "threads"));
+        let two = parse(&["--threads", "2"]).unwrap();
+        assert_eq!(two.trainer.threads, 2);
+        assert!(two.recipe.contains(&("threads".into(), "2".into())));
     }
 
     #[test]

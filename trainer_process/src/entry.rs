@@ -20,6 +20,11 @@ use common::weights::{self, WeightFileMeta};
 const SIM_SEQUENCES: usize = 20;
 
 fn bench(args: &BenchArgs) -> Result<()> {
+    anyhow::ensure!(
+        args.threads <= 1 || args.core.is_none(),
+        "Unable to benchmark --threads {} since --core pins them all to one core",
+        args.threads
+    );
     if let Some(core) = args.core {
         for refusal in prepare_current_thread(RtRequest {
             core: Some(core),
@@ -31,10 +36,10 @@ fn bench(args: &BenchArgs) -> Result<()> {
         }
     }
     anyhow::ensure!(
-        args.batch > 0 && args.seq_len > 0 && args.iterations > 0,
-        "Unable to benchmark since --batch, --seq-len and --iterations must be at least 1"
+        args.batch > 0 && args.seq_len > 0 && args.iterations > 0 && args.threads > 0,
+        "Unable to benchmark since --batch, --seq-len, --iterations and --threads must be at least 1"
     );
-    let result = bench_iterations(args.batch, args.seq_len, args.iterations)
+    let result = bench_iterations(args.batch, args.seq_len, args.iterations, args.threads)
         .context("Unable to run the training benchmark")?;
     let sim = sim_sequence_time(GridSpec::default(), args.seq_len, SIM_SEQUENCES)?;
     let sim_ms = sim.as_secs_f64() * 1e3;
@@ -45,9 +50,10 @@ fn bench(args: &BenchArgs) -> Result<()> {
         println!("{json}");
     } else {
         println!(
-            "training iteration ({} x {} steps, {}): median {:.2} ms, min {:.2} ms, {:.2} ms per sequence",
+            "training iteration ({} x {} steps, {} thread(s), {}): median {:.2} ms, min {:.2} ms, {:.2} ms per sequence",
             result.batch,
             result.seq_len,
+            result.threads,
             result.simd,
             result.iteration_ms_median,
             result.iteration_ms_min,

@@ -309,7 +309,7 @@ impl Outputs<'_> {
             state.iteration,
             path.display()
         ));
-        if let Err(e) = checkpoint::prune(dir, checkpoint::KEEP) {
+        if let Err(e) = checkpoint::prune(dir, checkpoint::KEEP, self.plan.keep_every) {
             self.log
                 .line(format_args!("keeping old checkpoints since {e}"));
         }

@@ -1,6 +1,13 @@
 //! One training iteration: draw the dropout of every sequence of a batch,
 //! run each forward and backward through time, and take one optimiser step
 //! on the gradient of the batch's mean loss.
+//!
+//! With [`TrainerConfig::threads`] > 1 the sequences of a batch run on that
+//! many threads, each with a workspace of its own, in rounds of one
+//! sequence per thread; the masks are still drawn in sequence order from the
+//! one RNG, and the per-thread gradients are summed in thread order, so a
+//! run is deterministic for a given thread count (across thread counts it
+//! differs by float rounding only).
 
 use common::geometry::GridSpec;
 use common::grid::{Observation, Occupancy};
@@ -54,6 +61,9 @@ pub struct TrainerConfig {
     pub seed: u64,
     /// Kernels to run.
     pub path: KernelPath,
+    /// Threads that share a batch's sequences (≥ 1; each has its own
+    /// workspace of activations).
+    pub threads: usize,
 }
 
 impl TrainerConfig {
@@ -71,6 +81,7 @@ impl TrainerConfig {
             max_sequence_len: 100,
             seed,
             path: KernelPath::detect(),
+            threads: 1,
         }
     }
 }
@@ -87,6 +98,9 @@ pub enum TrainerError {
     /// A batch without sequences.
     #[error("Unable to train on an empty batch")]
     EmptyBatch,
+    /// No thread to train on.
+    #[error("Unable to train on 0 threads")]
+    NoThreads,
     /// The batch's loss or gradient is NaN or infinite (e.g. a corrupt
     /// observation); the parameters were left unchanged.
     #[error(
@@ -113,16 +127,55 @@ pub struct IterationStats {
     pub grad_norm: f32,
 }
 
+/// One thread's share of a batch: its workspace (activations and its part
+/// of the gradient) and the dropped-out inputs of its current sequence.
+#[derive(Debug, Clone)]
+struct Worker {
+    workspace: SequenceWorkspace,
+    inputs: Vec<Observation>,
+}
+
+/// The target of each step of one sequence, borrowed from the batch.
+#[derive(Clone, Copy)]
+enum Targets<'b> {
+    Unsupervised(&'b [Observation]),
+    Supervised(&'b [Occupancy]),
+}
+
+impl Worker {
+    /// Forward and back-propagation of `steps` steps of the worker's inputs
+    /// into its gradient; returns the sequence's scaled loss.
+    fn accumulate(
+        &mut self,
+        steps: usize,
+        targets: Targets<'_>,
+        scale: f32,
+    ) -> Result<f32, SequenceError> {
+        let inputs = &self.inputs[..steps];
+        match targets {
+            Targets::Unsupervised(raw) => {
+                self.workspace
+                    .accumulate(inputs, |t| StepTarget::unsupervised(&raw[t]), scale)
+            }
+            Targets::Supervised(truth) => {
+                self.workspace
+                    .accumulate(inputs, |t| StepTarget::supervised(&truth[t]), scale)
+            }
+        }
+    }
+}
+
 /// The parameters, the optimiser and every buffer an iteration needs.
 #[derive(Debug, Clone)]
 pub struct Trainer {
     params: Params,
     optimiser: Optimiser,
-    workspace: SequenceWorkspace,
+    /// One per thread, [`TrainerConfig::threads`].
+    workers: Vec<Worker>,
     gradient: Params,
+    /// A worker's gradient on its way into [`Trainer::gradient`].
+    partial: Params,
     masks: DropoutMasks,
-    /// The dropped-out inputs of the current sequence.
-    inputs: Vec<Observation>,
     rng: Pcg64Mcg,
     config: TrainerConfig,
     iterations: u64,
@@ -150,6 +203,9 @@ impl Trainer {
         config: TrainerConfig,
     ) -> Result<Self, TrainerError> {
         config.dropout.validate()?;
+        if config.threads == 0 {
+            return Err(TrainerError::NoThreads);
+        }
         let optimiser = Optimiser::restore(
             *optimiser.config(),
             optimiser.clip_norm(),
@@ -158,30 +214,37 @@ impl Trainer {
             &params,
         )?
         .with_weight_decay(optimiser.weight_decay())?;
-        let workspace = SequenceWorkspace::new(
-            &params,
-            config.path,
-            config.max_sequence_len,
-            config.backward,
-        )?;
         let (height, width) = params.grid_size();
         let grid = GridSpec {
             width,
             height,
             ..GridSpec::default()
         };
+        let workers = (0..config.threads)
+            .map(|_| {
+                Ok(Worker {
+                    workspace: SequenceWorkspace::new(
+                        &params,
+                        config.path,
+                        config.max_sequence_len,
+                        config.backward,
+                    )?,
+                    inputs: (0..config.max_sequence_len)
+                        .map(|_| Observation::empty(&grid))
+                        .collect(),
+                })
+            })
+            .collect::<Result<Vec<_>, SequenceError>>()?;
         let mut gradient = params.clone();
         for t in gradient.tensors_mut() {
             t.fill(0.0);
         }
         Ok(Self {
             optimiser,
-            workspace,
+            workers,
+            partial: gradient.clone(),
             gradient,
             masks: DropoutMasks::new(height, width),
-            inputs: (0..config.max_sequence_len)
-                .map(|_| Observation::empty(&grid))
-                .collect(),
             rng: Pcg64Mcg::seed_from_u64(config.seed),
             params,
             config,
@@ -221,39 +284,102 @@ impl Trainer {
 
     /// The kernel path the trainer runs.
     pub fn path(&self) -> KernelPath {
-        self.workspace.path()
+        self.workers[0].workspace.path()
     }
 
-    /// Bytes of activations stored per sequence step.
+    /// Bytes of activations stored per sequence step (per thread).
     pub fn stored_bytes_per_step(&self) -> usize {
-        self.workspace.stored_bytes_per_step()
+        self.workers[0].workspace.stored_bytes_per_step()
     }
 
     /// The gradient of the batch's mean sequence loss at the current
     /// parameters, into [`Trainer::gradient`]; returns that mean loss. Each
     /// sequence gets a fresh dropout draw from the trainer's RNG. The
-    /// sequences run one after another through one workspace, so memory does
-    /// not grow with the batch.
+    /// sequences run through one workspace per thread, so memory does not
+    /// grow with the batch. The whole batch is checked before any of it
+    /// runs; on an error no gradient is left half-accumulated.
     pub fn batch_gradient(&mut self, batch: &[Sequence]) -> Result<f32, TrainerError> {
+        self.check_batch(batch)?;
+        let (height, width) = self.params.grid_size();
+        let supervision = self.config.supervision;
+        let mut loss = 0.0f32;
+        for round in batch.chunks(self.workers.len()) {
+            for (worker, sequence) in self.workers.iter_mut().zip(round) {
+                let steps = sequence.observations.len();
+                self.masks.draw(&self.config.dropout, steps, &mut self.rng);
+                for (t, x) in sequence.observations.iter().enumerate() {
+                    self.masks.apply(t, x, &mut worker.inputs[t]);
+                }
+            }
+            let run = |worker: &mut Worker, sequence: &Sequence| {
+                let steps = sequence.observations.len();
+                let targets = match (supervision, &sequence.truth) {
+                    (Supervision::Supervised, Some(truth)) => Targets::Supervised(truth),
+                    _ => Targets::Unsupervised(&sequence.observations),
+                };
+                let scale = 1.0 / (batch.len() * steps * height * width) as f32;
+                worker.accumulate(steps, targets, scale)
+            };
+            let (first, others) = self.workers.split_first_mut().expect("threads ≥ 1");
+            // The round's loss, summed in sequence order.
+            let round_loss = if round.len() == 1 {
+                // No thread to spawn: one thread stays allocation-free.
+                run(first, &round[0])
+            } else {
+                std::thread::scope(|scope| {
+                    let spawned: Vec<_> = others
+                        .iter_mut()
+                        .zip(&round[1..])
+                        .map(|(worker, sequence)| scope.spawn(move || run(worker, sequence)))
+                        .collect();
+                    let mut sum = run(first, &round[0]);
+                    for handle in spawned {
+                        let result = handle.join().expect("a training thread panicked");
+                        sum = sum.and_then(|s| Ok(s + result?));
+                    }
+                    sum
+                })
+            };
+            match round_loss {
+                Ok(l) => loss += l,
+                Err(e) => {
+                    self.discard_gradient();
+                    return Err(e.into());
+                }
+            }
+        }
+        let (first, others) = self.workers.split_first_mut().expect("threads ≥ 1");
+        first.workspace.take_gradient(&mut self.gradient);
+        for worker in others {
+            worker.workspace.take_gradient(&mut self.partial);
+            for (g, p) in self
+                .gradient
+                .tensors_mut()
+                .into_iter()
+                .zip(self.partial.tensors())
+            {
+                g.iter_mut().zip(p).for_each(|(g, &p)| *g += p);
+            }
+        }
+        Ok(loss)
+    }
+
+    /// Fails on a batch that cannot run: empty, a sequence too long for the
+    /// workspaces, on another grid, or without the truth supervision needs.
+    fn check_batch(&self, batch: &[Sequence]) -> Result<(), TrainerError> {
         if batch.is_empty() {
             return Err(TrainerError::EmptyBatch);
         }
         let (height, width) = self.params.grid_size();
-        let mut loss = 0.0f32;
+        let capacity = self.config.max_sequence_len;
         for (index, sequence) in batch.iter().enumerate() {
-            let raw = &sequence.observations;
-            let steps = raw.len();
-            if steps > self.inputs.len() {
-                return Err(SequenceError::TooLong {
-                    steps,
-                    capacity: self.inputs.len(),
-                }
-                .into());
+            let steps = sequence.observations.len();
+            if steps > capacity {
+                return Err(SequenceError::TooLong { steps, capacity }.into());
             }
-            let truth = match self.config.supervision {
-                Supervision::Unsupervised => None,
-                Supervision::Supervised => match &sequence.truth {
-                    Some(t) if t.len() >= steps => Some(t.as_slice()),
+            if self.config.supervision == Supervision::Supervised {
+                match &sequence.truth {
+                    Some(t) if t.len() >= steps => {}
                     other => {
                         return Err(TrainerError::MissingTruth {
                             index,
@@ -261,37 +387,31 @@ impl Trainer {
                             found: other.as_ref().map_or(0, Vec::len),
                         });
                     }
-                },
-            };
-            self.masks.draw(&self.config.dropout, steps, &mut self.rng);
-            for (t, x) in raw.iter().enumerate() {
-                if (x.height(), x.width()) != (height, width) {
-                    return Err(SequenceError::Grid {
-                        step: t,
-                        what: "observation",
-                        found: x.height() * x.width(),
-                        expected: height * width,
-                    }
-                    .into());
                 }
-                self.masks.apply(t, x, &mut self.inputs[t]);
             }
-            let scale = 1.0 / (batch.len() * steps * height * width) as f32;
-            loss += match truth {
-                None => self.workspace.accumulate(
-                    &self.inputs[..steps],
-                    |t| StepTarget::unsupervised(&raw[t]),
-                    scale,
-                )?,
-                Some(truth) => self.workspace.accumulate(
-                    &self.inputs[..steps],
-                    |t| StepTarget::supervised(&truth[t]),
-                    scale,
-                )?,
-            };
+            if let Some((t, x)) = sequence
+                .observations
+                .iter()
+                .enumerate()
+                .find(|(_, x)| (x.height(), x.width()) != (height, width))
+            {
+                return Err(SequenceError::Grid {
+                    step: t,
+                    what: "observation",
+                    found: x.height() * x.width(),
+                    expected: height * width,
+                }
+                .into());
+            }
         }
-        self.workspace.take_gradient(&mut self.gradient);
-        Ok(loss)
+        Ok(())
+    }
+
+    /// Empties every worker's gradient accumulator.
+    fn discard_gradient(&mut self) {
+        for worker in &mut self.workers {
+            worker.workspace.take_gradient(&mut self.partial);
+        }
     }
 
     /// The learning rate of the next update.
@@ -322,7 +442,9 @@ impl Trainer {
                 .set_learning_rate(schedule.at(self.iterations));
         }
         let grad_norm = self.optimiser.step(&mut self.params, &mut self.gradient);
-        self.workspace.set_params(&self.params)?;
+        for worker in &mut self.workers {
+            worker.workspace.set_params(&self.params)?;
+        }
         self.iterations += 1;
         Ok(IterationStats {
             loss,

@@ -102,7 +102,7 @@ fn a_stopped_and_resumed_run_matches_a_straight_one() {
 }
 
 #[test]
-fn resumption_is_exact_for_adam_supervised_batches_random_dropout_and_weight_decay() {
+fn resumption_is_exact_for_adam_supervised_batches_random_dropout_weight_decay_and_threads() {
     stop_and_resume(
         "adam",
         &[
@@ -118,6 +118,8 @@ fn resumption_is_exact_for_adam_supervised_batches_random_dropout_and_weight_dec
             "0.5",
             "--weight-decay",
             "0.05",
+            "--threads",
+            "2",
             "--seed",
             "9",
         ],
@@ -278,4 +280,34 @@ fn export_writes_any_checkpoints_weights_and_names_a_bad_one() {
     assert!(!scratch.join("never.safetensors").exists());
     let e = run_err(&export(&scratch.arg("missing.safetensors"), &bad_out));
     assert_eq!(e.matches("No such file").count(), 1, "{e}");
+}
+
+#[test]
+fn keep_every_spares_those_checkpoints_from_pruning() {
+    let scratch = Scratch::new("keep");
+    let dir = scratch.arg("run");
+    let mut args = tiny();
+    args.extend(
+        [
+            "--iterations",
+            "7",
+            "--checkpoint-dir",
+            &dir,
+            "--checkpoint-every",
+            "1",
+            "--keep-every",
+            "3",
+        ]
+        .map(String::from),
+    );
+    run_ok(&args);
+    let mut left: Vec<String> = std::fs::read_dir(scratch.join("run"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    left.sort();
+    let expected: Vec<String> = [3, 5, 6, 7]
+        .map(trainer_process::checkpoint::file_name)
+        .to_vec();
+    assert_eq!(left, expected);
 }

@@ -210,6 +210,63 @@ fn a_resumed_trainer_continues_exactly() {
 }
 
 #[test]
+fn threads_share_a_batch_and_give_the_one_thread_gradient() {
+    let g = grid(8, 10);
+    let mut rng = Pcg64Mcg::seed_from_u64(11);
+    // Three sequences on two threads: a full round, then one on its own.
+    let batch: Vec<Sequence> = (0..3).map(|_| random_sequence(&g, 6, &mut rng)).collect();
+    let config = |threads| TrainerConfig {
+        dropout: DropoutSchedule::Random(Default::default()),
+        max_sequence_len: 6,
+        threads,
+        ..TrainerConfig::official(4)
+    };
+    let gradient = |threads| {
+        let mut t = Trainer::new(Params::init(&g, 6), config(threads)).unwrap();
+        let loss = t.batch_gradient(&batch).unwrap();
+        (loss, t.gradient().clone())
+    };
+    let (loss1, grad1) = gradient(1);
+    let (loss2, grad2) = gradient(2);
+    // The same masks (drawn in sequence order), so the same losses; the
+    // gradients differ only by the order the threads' parts are summed in.
+    assert!(
+        (loss1 - loss2).abs() <= 1e-6 * loss1.abs(),
+        "{loss1} vs {loss2}"
+    );
+    for (i, (a, b)) in grad1.tensors().iter().zip(grad2.tensors()).enumerate() {
+        let scale = a.iter().fold(0f32, |m, x| m.max(x.abs())).max(1e-12);
+        let diff = a
+            .iter()
+            .zip(b.iter())
+            .fold(0f32, |m, (x, y)| m.max((x - y).abs()));
+        assert!(
+            diff <= 1e-5 * scale,
+            "{}: {diff} vs scale {scale}",
+            TENSOR_NAMES[i]
+        );
+    }
+    // Deterministic for a thread count.
+    assert_eq!(gradient(2), (loss2, grad2.clone()));
+
+    // A bad sequence anywhere in the batch is refused before anything runs,
+    // so the next batch's gradient holds nothing of it.
+    let mut t = Trainer::new(Params::init(&g, 6), config(2)).unwrap();
+    let mut bad = batch.clone();
+    bad[2].observations[3] = Observation::empty(&grid(8, 9));
+    assert!(matches!(
+        t.batch_gradient(&bad),
+        Err(TrainerError::Sequence(_))
+    ));
+    t.batch_gradient(&batch).unwrap();
+    assert_eq!(t.gradient(), &grad2);
+    assert_eq!(
+        Trainer::new(Params::init(&g, 6), config(0)).err(),
+        Some(TrainerError::NoThreads)
+    );
+}
+
+#[test]
 fn a_learning_rate_schedule_sets_each_update_and_resumes_on_the_same_rates() {
     let g = grid(6, 9);
     let mut rng = Pcg64Mcg::seed_from_u64(8);
