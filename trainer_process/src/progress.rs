@@ -48,6 +48,8 @@ pub struct Status {
     pub train: Duration,
     /// The learning rate of the next update, when a schedule changes it.
     pub scheduled_lr: Option<f32>,
+    /// This iteration's gradient norm, before clipping.
+    pub grad_norm: f32,
 }
 
 /// The progress display of one run.
@@ -66,6 +68,9 @@ pub struct Progress {
     last_wait_report: Option<Instant>,
     /// No iteration reported yet: the first one gets a line at once.
     first: bool,
+    /// Largest gradient norm since the last plain line: a loss spike starts
+    /// with one, and a line per interval would miss it otherwise.
+    max_grad_norm: f32,
 }
 
 impl Progress {
@@ -99,6 +104,7 @@ impl Progress {
             rate: None,
             last_wait_report: None,
             first: true,
+            max_grad_norm: 0.0,
         }
     }
 
@@ -111,6 +117,7 @@ impl Progress {
     /// at most once per interval.
     pub fn iteration(&mut self, s: &Status) {
         self.last_wait_report = None;
+        self.max_grad_norm = self.max_grad_norm.max(s.grad_norm);
         let elapsed = self.since.elapsed();
         // The bar refreshes its rate every second, log lines per interval.
         let rate_window = match self.bar {
@@ -136,6 +143,11 @@ impl Progress {
         if let Some(lr) = s.scheduled_lr {
             fields.push_str(&format!(" lr {lr:.3e}"));
         }
+        // The bar shows this iteration's; a line, the largest since the last.
+        match self.bar {
+            Some(_) => fields.push_str(&format!(" grad_norm {:.3}", s.grad_norm)),
+            None => fields.push_str(&format!(" grad_norm_max {:.3}", self.max_grad_norm)),
+        }
         match &self.bar {
             Some(bar) => {
                 bar.set_position(s.iteration);
@@ -149,6 +161,7 @@ impl Progress {
                 };
                 self.log
                     .line(format_args!("iteration {}{of} {fields}", s.iteration));
+                self.max_grad_norm = 0.0;
             }
             None => {}
         }

@@ -486,6 +486,7 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
             data,
             train,
             scheduled_lr: plan.trainer.lr_schedule.map(|_| trainer.learning_rate()),
+            grad_norm: stats.grad_norm,
         });
     };
     progress.finish();

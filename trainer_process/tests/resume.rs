@@ -175,6 +175,23 @@ fn a_decaying_run_resumes_only_towards_the_same_end() {
             .any(|l| l.contains("lr-decay=cosine lr-final=0.001 lr-decay-from=0 iterations=4")),
         "{lines:#?}"
     );
+    // Status lines carry the scheduled rate and the largest gradient norm
+    // since the line before (Adagrad's 0.01 decaying towards 0.001).
+    let status = lines
+        .iter()
+        .find(|l| l.contains("iteration 1/4 "))
+        .expect("a status line for the first iteration");
+    let field = |name: &str| -> f32 {
+        let rest = &status[status
+            .find(name)
+            .unwrap_or_else(|| panic!("{name} in {status}"))
+            + name.len()..];
+        rest.split_whitespace().next().unwrap().parse().unwrap()
+    };
+    let lr = field(" lr ");
+    assert!(lr < 0.01 && lr > 0.001, "{status}");
+    let grad_norm = field(" grad_norm_max ");
+    assert!(grad_norm.is_finite() && grad_norm > 0.0, "{status}");
     // Extending the run would change the rate of every update after the
     // checkpoint; the same end resumes (and has nothing left to do).
     let extended = run_err(&with("8", true));
