@@ -179,6 +179,18 @@ fn a_short_run_on_a_moving_blob_lowers_the_loss_clearly() {
     assert_eq!(trainer.iterations(), 150);
 }
 
+/// A trainer rebuilt from what a checkpoint holds of `trainer`: parameters,
+/// optimiser state, iteration count.
+fn resumed_from(trainer: &Trainer, config: TrainerConfig) -> Trainer {
+    Trainer::resume(
+        trainer.params().clone(),
+        trainer.optimiser().clone(),
+        trainer.iterations(),
+        config,
+    )
+    .unwrap()
+}
+
 #[test]
 fn a_resumed_trainer_continues_exactly() {
     let g = grid(6, 9);
@@ -195,14 +207,7 @@ fn a_resumed_trainer_continues_exactly() {
         straight.train_iteration(&batch).unwrap();
     }
     first.train_iteration(&batch).unwrap();
-    // What a checkpoint holds: parameters, optimiser state, iteration count.
-    let mut resumed = Trainer::resume(
-        first.params().clone(),
-        first.optimiser().clone(),
-        first.iterations(),
-        config,
-    )
-    .unwrap();
+    let mut resumed = resumed_from(&first, config);
     resumed.train_iteration(&batch).unwrap();
     assert_eq!(resumed.params(), straight.params());
     assert_eq!(resumed.iterations(), 2);
@@ -302,20 +307,13 @@ fn a_learning_rate_schedule_sets_each_update_and_resumes_on_the_same_rates() {
     }
     assert_eq!(decaying.learning_rate(), 0.05);
 
-    // Resumed after 3 updates (a checkpoint's state: parameters, optimiser,
-    // iteration count), it lands on the uninterrupted run's parameters.
+    // Resumed after 3 updates, it lands on the uninterrupted run's parameters.
     let mut straight = Trainer::new(params.clone(), scheduled).unwrap();
     let mut first = straight.clone();
     for _ in 0..3 {
         first.train_iteration(&batch).unwrap();
     }
-    let mut resumed = Trainer::resume(
-        first.params().clone(),
-        first.optimiser().clone(),
-        first.iterations(),
-        scheduled,
-    )
-    .unwrap();
+    let mut resumed = resumed_from(&first, scheduled);
     for _ in 0..7 {
         straight.train_iteration(&batch).unwrap();
     }
