@@ -40,6 +40,27 @@ pub fn filter_args(ipc: &IpcConfig, weights: Option<&Path>, extra: &[&str]) -> V
     args
 }
 
+/// How the live trainer fine-tunes the filter's weights: Adam at 1e-5 with
+/// the gradient clipped at 0.3 and the paper's random dropout, gentle enough
+/// to keep what the shipped weights learned. (The trainer's defaults —
+/// Adagrad 0.01 from a fresh state, the official schedule — undid it within
+/// 200 iterations: occluded F1 0.51 → 0.27, blind k=5 F1 0.36 → 0.00 on 8
+/// validation seeds; this recipe: 0.51 / 0.35.)
+pub const LIVE_FINE_TUNE: [&str; 12] = [
+    "--optimizer",
+    "adam",
+    "--lr",
+    "0.00001",
+    "--clip-norm",
+    "0.3",
+    "--dropout",
+    "random",
+    "--batch",
+    "1",
+    "--seq-len",
+    "40",
+];
+
 /// `trainer_process` learning from the live scan stream, fine-tuning the
 /// filter's own weights (`weights`, default: the shipped ones) so its
 /// snapshots improve on what the filter runs rather than replace it with an
@@ -52,15 +73,12 @@ pub fn live_trainer_args(ipc: &IpcConfig, weights: Option<&Path>) -> Vec<String>
             "live",
             "--publish-every",
             "20",
-            "--batch",
-            "1",
-            "--seq-len",
-            "40",
             "--status-interval",
             "5",
         ]
         .map(String::from),
     );
+    args.extend(LIVE_FINE_TUNE.map(String::from));
     let init = weights.map_or("default".to_string(), |w| w.display().to_string());
     args.extend(["--init-weights".to_string(), init]);
     if common::rt::core_count() > TRAINER_CORE {

@@ -3,9 +3,16 @@
 //! seeds) they beat the last-seen baseline on occluded-cell F1 — the
 //! network fills in what the scanner cannot see better than memory alone.
 //! Kept short (a few sequences); `deeptrack eval` reports the full figures.
+//! And the demo's live fine-tune recipe keeps what they learned.
+
+mod support;
+
+use std::time::Duration;
 
 use common::sim::EVAL_SEED_BASE;
 use deeptrack::eval::{EvalConfig, evaluate_weights};
+use deeptrack::stages::LIVE_FINE_TUNE;
+use support::{Child, ScratchDir};
 
 #[test]
 fn the_shipped_weights_beat_last_seen_on_occluded_cells_of_held_out_sequences() {
@@ -36,5 +43,59 @@ fn the_shipped_weights_beat_last_seen_on_occluded_cells_of_held_out_sequences() 
         "model BCE {} vs last-seen {}",
         report.model.all.bce(),
         report.last_seen.all.bce()
+    );
+}
+
+#[test]
+fn the_live_fine_tune_recipe_keeps_what_the_shipped_weights_learned() {
+    let scratch = ScratchDir::new("fine_tune");
+    let out = scratch.join("tuned.safetensors");
+    // The demo's trainer recipe on simulated sequences instead of the live
+    // stream: 150 iterations, what the demo runs in its first half minute.
+    let mut args: Vec<String> = LIVE_FINE_TUNE.map(String::from).to_vec();
+    args.extend(
+        [
+            "--source",
+            "sim",
+            "--init-weights",
+            "default",
+            "--iterations",
+            "150",
+            "--publish-every",
+            "0",
+            "--out",
+            &out.to_string_lossy(),
+        ]
+        .map(String::from),
+    );
+    let mut trainer = Child::spawn("trainer_process", &args);
+    let status = trainer
+        .process
+        .wait_timeout(Duration::from_secs(120))
+        .unwrap()
+        .expect("150 small iterations finish");
+    assert!(status.success(), "{status:?}: {:?}", trainer.lines());
+
+    let config = EvalConfig {
+        seeds: EVAL_SEED_BASE + 500..EVAL_SEED_BASE + 504,
+        steps: 120,
+        jobs: 2,
+        ..EvalConfig::default()
+    };
+    let (shipped, _) = evaluate_weights(None, &config).unwrap_or_else(|e| panic!("{e:#}"));
+    let (tuned, _) = evaluate_weights(Some(&out), &config).unwrap_or_else(|e| panic!("{e:#}"));
+    let (occluded, tuned_occluded) = (shipped.model.occluded.f1(), tuned.model.occluded.f1());
+    let (blind, tuned_blind) = (shipped.model.blind.f1(), tuned.model.blind.f1());
+    println!(
+        "live fine-tune, 150 iterations: occluded F1 {occluded:.3} -> {tuned_occluded:.3}, blind F1 {blind:.3} -> {tuned_blind:.3}"
+    );
+    // The trainer's defaults (Adagrad 0.01) fall to ≈ 0.27 and ≈ 0.09 here.
+    assert!(
+        tuned_occluded > occluded - 0.03,
+        "occluded F1 {occluded:.3} -> {tuned_occluded:.3}"
+    );
+    assert!(
+        tuned_blind > blind - 0.05,
+        "blind F1 {blind:.3} -> {tuned_blind:.3}"
     );
 }
