@@ -14,14 +14,19 @@ use deeptrack::eval::{EvalConfig, evaluate_weights};
 use deeptrack::stages::LIVE_FINE_TUNE;
 use support::{Child, ScratchDir};
 
-#[test]
-fn the_shipped_weights_beat_last_seen_on_occluded_cells_of_held_out_sequences() {
-    let config = EvalConfig {
+/// A few held-out sequences (never training seeds), short enough for the suite.
+fn held_out() -> EvalConfig {
+    EvalConfig {
         seeds: EVAL_SEED_BASE + 500..EVAL_SEED_BASE + 504,
         steps: 120,
         jobs: 2,
         ..EvalConfig::default()
-    };
+    }
+}
+
+#[test]
+fn the_shipped_weights_beat_last_seen_on_occluded_cells_of_held_out_sequences() {
+    let config = held_out();
     let (report, source) = evaluate_weights(None, &config).unwrap_or_else(|e| panic!("{e:#}"));
     assert!(source.path.is_none(), "no --weights: the embedded default");
     assert!(source.meta.iteration > 0, "the shipped weights are trained");
@@ -76,12 +81,7 @@ fn the_live_fine_tune_recipe_keeps_what_the_shipped_weights_learned() {
         .expect("150 small iterations finish");
     assert!(status.success(), "{status:?}: {:?}", trainer.lines());
 
-    let config = EvalConfig {
-        seeds: EVAL_SEED_BASE + 500..EVAL_SEED_BASE + 504,
-        steps: 120,
-        jobs: 2,
-        ..EvalConfig::default()
-    };
+    let config = held_out();
     let (shipped, _) = evaluate_weights(None, &config).unwrap_or_else(|e| panic!("{e:#}"));
     let (tuned, _) = evaluate_weights(Some(&out), &config).unwrap_or_else(|e| panic!("{e:#}"));
     let (occluded, tuned_occluded) = (shipped.model.occluded.f1(), tuned.model.occluded.f1());
