@@ -427,7 +427,7 @@ impl Trainer {
     /// (at the scheduled learning rate, if [`TrainerConfig::lr_schedule`] is set)
     /// — unless the loss or gradient is not finite, in which case the
     /// parameters and the optimiser state stay as they were. Allocation-free
-    /// after the first call.
+    /// after the first call with one thread (more spawn scoped threads).
     pub fn train_iteration(&mut self, batch: &[Sequence]) -> Result<IterationStats, TrainerError> {
         let loss = self.batch_gradient(batch)?;
         let norm = global_norm(&self.gradient);
@@ -437,10 +437,7 @@ impl Trainer {
                 grad_norm: norm,
             });
         }
-        if let Some(schedule) = &self.config.lr_schedule {
-            self.optimiser
-                .set_learning_rate(schedule.at(self.iterations));
-        }
+        self.optimiser.set_learning_rate(self.learning_rate());
         let grad_norm = self.optimiser.step(&mut self.params, &mut self.gradient);
         for worker in &mut self.workers {
             worker.workspace.set_params(&self.params)?;

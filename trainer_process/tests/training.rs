@@ -114,24 +114,29 @@ fn trainer_gradient_is_the_reference_gradient_of_the_dropped_sequence() {
         let expected =
             reference::sequence_gradient(&params, &inputs, &targets, &BackwardOptions::default());
         assert!((loss - expected.loss).abs() < 1e-5 * expected.loss);
-        for (i, (a, b)) in trainer
-            .gradient()
-            .tensors()
+        assert_gradients_close(
+            &path.to_string(),
+            trainer.gradient(),
+            &expected.gradient,
+            1e-4,
+        );
+    }
+}
+
+/// Asserts every tensor of `got` is within `tolerance` × the largest
+/// magnitude of the same tensor of `expected`.
+fn assert_gradients_close(what: &str, got: &Params, expected: &Params, tolerance: f32) {
+    for (i, (a, b)) in got.tensors().iter().zip(expected.tensors()).enumerate() {
+        let scale = b.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+        let diff = a
             .iter()
-            .zip(expected.gradient.tensors())
-            .enumerate()
-        {
-            let scale = b.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-            let diff = a
-                .iter()
-                .zip(b)
-                .fold(0.0f32, |m, (p, q)| m.max((p - q).abs()));
-            assert!(
-                diff <= 1e-4 * scale,
-                "{path} {}: {diff} vs scale {scale}",
-                TENSOR_NAMES[i]
-            );
-        }
+            .zip(b.iter())
+            .fold(0.0f32, |m, (p, q)| m.max((p - q).abs()));
+        assert!(
+            diff <= tolerance * scale,
+            "{what} {}: {diff} vs scale {scale}",
+            TENSOR_NAMES[i]
+        );
     }
 }
 
@@ -239,18 +244,7 @@ fn threads_share_a_batch_and_give_the_one_thread_gradient() {
         (loss1 - loss2).abs() <= 1e-6 * loss1.abs(),
         "{loss1} vs {loss2}"
     );
-    for (i, (a, b)) in grad1.tensors().iter().zip(grad2.tensors()).enumerate() {
-        let scale = a.iter().fold(0f32, |m, x| m.max(x.abs())).max(1e-12);
-        let diff = a
-            .iter()
-            .zip(b.iter())
-            .fold(0f32, |m, (x, y)| m.max((x - y).abs()));
-        assert!(
-            diff <= 1e-5 * scale,
-            "{}: {diff} vs scale {scale}",
-            TENSOR_NAMES[i]
-        );
-    }
+    assert_gradients_close("2 threads vs 1", &grad2, &grad1, 1e-5);
     // Deterministic for a thread count.
     assert_eq!(gradient(2), (loss2, grad2.clone()));
 
