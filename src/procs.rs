@@ -45,12 +45,16 @@ impl Program {
     }
 }
 
-/// How to start the workspace binary `name` (e.g. `"sim_process"`): the
-/// binary itself next to the running executable (or, for test and bench
-/// executables in `target/<profile>/deps/`, one level up); failing that, for
-/// a pipeline role, the `deeptrack` executable there with
-/// [`ROLE_FLAG`]` name`. So `cargo run --release`, which builds only the
-/// launcher, still starts every role as its own OS process.
+/// How to start the workspace binary `name` (e.g. `"sim_process"`), looked
+/// for next to the running executable (or, for test and bench executables in
+/// `target/<profile>/deps/`, one level up). A pipeline role runs from the
+/// `deeptrack` executable there with [`ROLE_FLAG`]` name` whenever it is
+/// present: the launcher is built from the same sources as the running
+/// program (`cargo run` and `cargo test` of this package rebuild it), where a
+/// standalone `filter_process` beside it may be left over from an older
+/// `cargo build --workspace` — tests once ran such a stale binary. The
+/// standalone binary is the fallback (an install with only the role
+/// binaries), and the only way for any other name.
 pub fn binary(name: &str) -> Result<Program> {
     let exe = std::env::current_exe().context("Unable to locate the running executable")?;
     let mut dirs = Vec::new();
@@ -61,19 +65,17 @@ pub fn binary(name: &str) -> Result<Program> {
             break;
         }
     }
-    if let Some(found) = dirs.iter().map(|d| d.join(name)).find(|c| c.is_file()) {
-        return Ok(Program::at(found));
-    }
+    let find = |file: &str| dirs.iter().map(|d| d.join(file)).find(|c| c.is_file());
     if ROLES.contains(&name)
-        && let Some(launcher) = dirs
-            .iter()
-            .map(|d| d.join("deeptrack"))
-            .find(|c| c.is_file())
+        && let Some(launcher) = find("deeptrack")
     {
         return Ok(Program {
             path: launcher,
             leading_args: vec![ROLE_FLAG.into(), name.into()],
         });
+    }
+    if let Some(found) = find(name) {
+        return Ok(Program::at(found));
     }
     bail!(
         "Unable to find the {name} binary next to {} since it was not built: run `cargo build --release --workspace`",

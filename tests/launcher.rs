@@ -109,14 +109,22 @@ fn a_child_killed_during_the_demo_is_named_and_the_rest_are_stopped() {
     assert!(left.is_empty(), "shared memory left behind: {left:?}");
 }
 
-/// `cargo run --release` on a fresh clone builds only the launcher: with no
-/// sibling binaries, the demo starts each role from its own executable
-/// (`deeptrack __role NAME …`), still as separate processes.
+/// `cargo run --release` builds only the launcher, so role binaries beside it
+/// are missing (a fresh clone) or left over from an older build: the demo
+/// starts each role from its own executable (`deeptrack __role NAME …`),
+/// still as separate processes, and never runs the leftovers (here, decoys
+/// that fail).
 #[test]
-fn the_launcher_alone_runs_the_whole_pipeline_without_the_role_binaries() {
+fn the_launcher_runs_every_role_from_its_own_executable_not_stale_role_binaries() {
+    use std::os::unix::fs::PermissionsExt as _;
     let dir = support::ScratchDir::new("launcher_alone");
     let launcher = dir.join("deeptrack");
     std::fs::copy(support::binary("deeptrack").path, &launcher).unwrap();
+    for stale in ["sim_process", "filter_process"] {
+        let path = dir.join(stale);
+        std::fs::write(&path, "#!/bin/sh\necho stale binary ran >&2\nexit 3\n").unwrap();
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o755)).unwrap();
+    }
     let program = deeptrack::procs::Program::at(&launcher);
     let lines = std::sync::Arc::new(std::sync::Mutex::new(Vec::<String>::new()));
     let sink = {
@@ -131,6 +139,10 @@ fn the_launcher_alone_runs_the_whole_pipeline_without_the_role_binaries() {
         .expect("ends after 2 s");
     let lines = lines.lock().unwrap().clone();
     assert!(status.success(), "{lines:#?}");
+    assert!(
+        !lines.iter().any(|l| l.contains("stale binary ran")),
+        "{lines:#?}"
+    );
     let children = started_children(&lines);
     assert_eq!(children.len(), 2, "{lines:#?}");
     assert_filter_answered(&lines);

@@ -96,6 +96,28 @@ pub fn prepare_current_thread(req: RtRequest) -> RtReport {
     report
 }
 
+/// Makes mappings created from now on locked as their pages are touched
+/// instead of all at once when mapped (`mlockall(MCL_FUTURE | MCL_ONFAULT)`;
+/// what is mapped already stays locked and resident). Called by a hot loop
+/// once its own buffers and ports exist: what it maps later is another
+/// process's shared memory — a scanner publisher's data segment, mapped on
+/// the first scan it sends, is 4.4 MB, and prefaulting that took the step
+/// that received the first scan 3 ms here and 12 ms on CI, over the 10 ms
+/// budget. Touched on fault, a scan costs a minor fault per new page instead
+/// (the pages are resident already: the publisher wrote them).
+///
+/// Fails where `MCL_ONFAULT` is unknown (Linux before 4.4); future mappings
+/// then stay prefaulted.
+pub fn lock_later_mappings_on_fault() -> std::io::Result<()> {
+    // SAFETY: plain syscall without pointers. MCL_FUTURE without MCL_CURRENT
+    // leaves the existing mappings' locks as they are.
+    let rc = unsafe { libc::mlockall(libc::MCL_FUTURE | libc::MCL_ONFAULT) };
+    match rc {
+        0 => Ok(()),
+        _ => Err(std::io::Error::last_os_error()),
+    }
+}
+
 /// Number of cores this process may run on.
 pub fn core_count() -> usize {
     core_affinity::get_core_ids().map_or(1, |v| v.len().max(1))
@@ -143,5 +165,79 @@ mod tests {
             }
             _ => assert_eq!(rt_throttling(), None),
         }
+    }
+
+    /// The child half of the test below: locks memory the way the filter's
+    /// step thread does (`on_fault` after setup, or not), maps 8 MiB and
+    /// prints how many of its pages are resident before anything touches
+    /// them.
+    fn resident_pages_of_a_fresh_mapping(on_fault: bool) -> String {
+        let locked = prepare_current_thread(RtRequest {
+            lock_memory: true,
+            ..Default::default()
+        });
+        if !locked.memory_locked {
+            return format!("refused {:?}", locked.refusals);
+        }
+        if on_fault && let Err(e) = lock_later_mappings_on_fault() {
+            return format!("refused {e}");
+        }
+        const LEN: usize = 8 << 20;
+        let page = 4096;
+        // SAFETY: an anonymous private mapping checked for failure, and a
+        // residency vector of one byte per page as mincore requires.
+        let resident = unsafe {
+            let map = libc::mmap(
+                std::ptr::null_mut(),
+                LEN,
+                libc::PROT_READ | libc::PROT_WRITE,
+                libc::MAP_PRIVATE | libc::MAP_ANONYMOUS,
+                -1,
+                0,
+            );
+            assert_ne!(map, libc::MAP_FAILED);
+            let mut vec = vec![0u8; LEN / page];
+            assert_eq!(libc::mincore(map, LEN, vec.as_mut_ptr()), 0);
+            vec.iter().filter(|&&b| b & 1 == 1).count()
+        };
+        format!("resident {resident} of {}", LEN / page)
+    }
+
+    /// mlockall is process-wide, so each case runs in a child process (this
+    /// test binary, running only this test, told the case by an env var).
+    #[test]
+    fn later_mappings_are_prefaulted_unless_locked_on_fault() {
+        const CASE: &str = "DEEPTRACK_RT_TEST_CASE";
+        if let Ok(case) = std::env::var(CASE) {
+            println!(
+                "@{}@",
+                resident_pages_of_a_fresh_mapping(case == "on_fault")
+            );
+            return;
+        }
+        let run = |case: &str| {
+            let out = std::process::Command::new(std::env::current_exe().unwrap())
+                .args([
+                    "--exact",
+                    "rt::tests::later_mappings_are_prefaulted_unless_locked_on_fault",
+                    "--nocapture",
+                    "--test-threads",
+                    "1",
+                ])
+                .env(CASE, case)
+                .output()
+                .unwrap();
+            let text = String::from_utf8_lossy(&out.stdout).to_string();
+            assert!(out.status.success(), "{text}");
+            text.split('@').nth(1).unwrap_or_default().to_string()
+        };
+        let (prefaulted, on_fault) = (run("prefault"), run("on_fault"));
+        if prefaulted.starts_with("refused") {
+            // No privilege to lock memory here: the filter runs without it too.
+            eprintln!("memory locking refused, nothing to compare: {prefaulted}");
+            return;
+        }
+        assert_eq!(prefaulted, "resident 2048 of 2048", "MCL_FUTURE prefaults");
+        assert_eq!(on_fault, "resident 0 of 2048", "MCL_ONFAULT does not");
     }
 }

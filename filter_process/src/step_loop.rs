@@ -93,6 +93,16 @@ fn run(cfg: StepConfig) -> Result<String> {
     let mut window_end = now_ns() + STATUS_WINDOW_NS;
     let mut held_back: Option<Box<Snapshot>> = None;
     let mut answered = 0u64;
+    // Everything the loop itself touches is mapped now, and prefaulted
+    // (mlockall's MCL_FUTURE applied to it); what the process maps from here
+    // on is other processes' segments, locked page by page as touched.
+    if rt.memory_locked
+        && let Err(e) = common::rt::lock_later_mappings_on_fault()
+    {
+        eprintln!(
+            "filter: Unable to lock later mappings on fault since {e}; a new scan publisher's first scan will wait while its segment is prefaulted"
+        );
+    }
     eprintln!(
         "filter: ready (wait {:?}, budget {:.1} ms)",
         cfg.wait,
