@@ -31,6 +31,11 @@ enum Command {
     /// BCE and F1 on visible and occluded cells, in blind (dropped) frames,
     /// by prediction horizon, and the recall of fully hidden objects.
     Eval(eval::cli::EvalArgs),
+    /// Score every checkpoint of a training run on validation seeds (apart
+    /// from eval's test seeds): the validation curves as a table, JSON and
+    /// a plot, and the checkpoint to ship by the rule (the best blind k=5
+    /// F1 among those whose occluded F1 beats last seen by a margin).
+    Validate(eval::validate::ValidateArgs),
     /// Write a simulated sequence filtered by a weight file as PNG frames
     /// and an animated GIF: observation | prediction | truth.
     Render(render::RenderArgs),
@@ -65,6 +70,7 @@ fn launch() -> Result<ExitCode> {
         Command::Demo(args) => demo::run(args),
         Command::Topic(cmd) => topic::run(cmd),
         Command::Eval(args) => eval::cli::run(args),
+        Command::Validate(args) => eval::validate::run(args),
         Command::Render(args) => render::run(args),
         Command::View(args) => view::run(args),
         Command::Loadtest(args) => loadtest::cli::run(args),

@@ -240,3 +240,102 @@ fn render_writes_decodable_frames_and_a_gif_of_the_layouts_size() {
         assert_eq!([r, g, b], png.get_pixel(x, y).0);
     }
 }
+
+/// `deeptrack validate` over a run directory as the trainer leaves it: the
+/// shipped checkpoint beside one the trainer writes after 3 iterations.
+#[test]
+fn validate_scores_each_checkpoint_and_picks_by_the_rule() {
+    let dir = ScratchDir::new("validate");
+    let run = dir.join("run");
+    std::fs::create_dir_all(&run).unwrap();
+    let shipped = "checkpoint-0000006000.safetensors";
+    let repo = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    std::fs::copy(
+        repo.join("weights/checkpoint").join(shipped),
+        run.join(shipped),
+    )
+    .unwrap();
+    let train = deeptrack(&[
+        "__role",
+        "trainer_process",
+        "--source",
+        "sim",
+        "--iterations",
+        "3",
+        "--batch",
+        "1",
+        "--seq-len",
+        "10",
+        "--publish-every",
+        "0",
+        "--checkpoint-dir",
+        run.to_str().unwrap(),
+    ]);
+    assert!(train.status.success(), "{}", stderr(&train));
+
+    let plot = dir.join("curves.png");
+    let seeds = "1000100000..1000100002";
+    let base = [
+        "validate",
+        run.to_str().unwrap(),
+        "--seeds",
+        seeds,
+        "--steps",
+        "60",
+    ];
+    let out = deeptrack(
+        &[
+            &base[..],
+            &["--every", "0", "--json", "--plot", plot.to_str().unwrap()],
+        ]
+        .concat(),
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
+    let v: Value = serde_json::from_slice(&out.stdout).expect("--json prints one JSON object");
+    let rows = v["checkpoints"].as_array().unwrap();
+    let iterations: Vec<u64> = rows
+        .iter()
+        .map(|r| r["iteration"].as_u64().unwrap())
+        .collect();
+    assert_eq!(
+        iterations,
+        [3, 6000],
+        "every checkpoint, in iteration order"
+    );
+    let needed = v["rule"]["occluded_f1_needed"].as_f64().unwrap();
+    let last_seen = v["last_seen"]["occluded"]["f1"].as_f64().unwrap();
+    assert!((needed - (last_seen + 0.05)).abs() < 1e-12, "{v}");
+    assert_eq!(v["rule"]["k"], 5);
+    for (row, qualifies) in rows.iter().zip([false, true]) {
+        let occluded = row["scores"]["occluded"]["f1"].as_f64().unwrap();
+        assert_eq!(row["qualifies"], qualifies, "{row}");
+        assert_eq!(occluded >= needed, qualifies, "{row}");
+        assert_eq!(row["scores"]["blind_f1_by_k"].as_array().unwrap().len(), 10);
+    }
+    assert_eq!(v["selected"]["iteration"], 6000, "{v}");
+    assert_eq!(v["scenario"]["seeds"]["count"], 2);
+    let png = image::open(&plot).expect("the plot is a PNG").to_rgb8();
+    assert_eq!(png.dimensions(), PLOT_SIZE);
+
+    // --every keeps the kept checkpoints only; a bar nobody reaches selects none.
+    let out = deeptrack(&[&base[..], &["--every", "1000", "--margin", "0.5"]].concat());
+    assert!(out.status.success(), "{}", stderr(&out));
+    let table = String::from_utf8(out.stdout).unwrap();
+    assert!(
+        table.contains("\n6000 ") && !table.contains("\n3 "),
+        "{table}"
+    );
+    assert!(table.contains("selected: none"), "{table}");
+
+    // A damaged checkpoint is named, and nothing is printed for the rest.
+    let damaged = run.join("checkpoint-0000002000.safetensors");
+    std::fs::write(&damaged, b"not a checkpoint").unwrap();
+    let out = deeptrack(&base);
+    assert!(!out.status.success());
+    assert!(
+        stderr(&out).contains("checkpoint-0000002000"),
+        "{}",
+        stderr(&out)
+    );
+    assert!(out.stdout.is_empty());
+}

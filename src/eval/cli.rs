@@ -6,6 +6,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, anyhow};
 use clap::Args;
+use common::geometry::GridSpec;
 
 use super::{EvalConfig, Protocol, evaluate, plot, report};
 use crate::picture::write_file;
@@ -25,6 +26,20 @@ pub struct EvalArgs {
     /// 1000000000.
     #[arg(long, default_value = "1000000000..1000000032", value_parser = parse_seeds)]
     pub seeds: Range<u64>,
+    #[command(flatten)]
+    pub run: RunArgs,
+    /// Print one JSON object instead of the table.
+    #[arg(long)]
+    pub json: bool,
+    /// Also write a PNG of F1 against prediction horizon to this path.
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
+}
+
+/// How each sequence is run and scored: the flags `eval` and `validate`
+/// share (their seeds differ: held-out test seeds vs validation seeds).
+#[derive(Debug, Clone, Args)]
+pub struct RunArgs {
     /// Simulator steps per sequence.
     #[arg(long, default_value_t = 200)]
     pub steps: usize,
@@ -36,15 +51,29 @@ pub struct EvalArgs {
     pub horizon: usize,
     #[command(flatten)]
     pub scenario: ScenarioArgs,
-    /// Print one JSON object instead of the table.
-    #[arg(long)]
-    pub json: bool,
-    /// Also write a PNG of F1 against prediction horizon to this path.
-    #[arg(long)]
-    pub plot: Option<PathBuf>,
     /// Threads to spread the sequences over (the result does not depend on it).
     #[arg(long, default_value_t = 1)]
     pub jobs: usize,
+}
+
+impl RunArgs {
+    /// The evaluation of `seeds` on the grid of the loaded weights.
+    pub fn config(&self, seeds: Range<u64>, grid: GridSpec) -> Result<EvalConfig> {
+        Ok(EvalConfig {
+            sim: self
+                .scenario
+                .sim_config(grid)
+                .map_err(|e| anyhow!("Unable to set up the scenario since {e}"))?,
+            seeds,
+            steps: self.steps,
+            protocol: Protocol {
+                warmup: self.warmup,
+                schedule: self.scenario.schedule()?,
+                horizon: self.horizon,
+            },
+            jobs: self.jobs,
+        })
+    }
 }
 
 /// `START..END` with `START <= END`.
@@ -64,28 +93,10 @@ pub fn parse_seeds(s: &str) -> Result<Range<u64>, String> {
     Ok(start..end)
 }
 
-/// Builds the evaluation of `args` on the grid of the loaded weights.
-fn config(args: &EvalArgs, grid: common::geometry::GridSpec) -> Result<EvalConfig> {
-    Ok(EvalConfig {
-        sim: args
-            .scenario
-            .sim_config(grid)
-            .map_err(|e| anyhow!("Unable to set up the scenario since {e}"))?,
-        seeds: args.seeds.clone(),
-        steps: args.steps,
-        protocol: Protocol {
-            warmup: args.warmup,
-            schedule: args.scenario.schedule()?,
-            horizon: args.horizon,
-        },
-        jobs: args.jobs,
-    })
-}
-
 pub fn run(args: EvalArgs) -> Result<()> {
     let (params, source) = weights_file::load(args.weights.as_deref())?;
     // The scenario runs on the grid the weights were trained for.
-    let config = config(&args, source.meta.grid)?;
+    let config = args.run.config(args.seeds.clone(), source.meta.grid)?;
     let started = Instant::now();
     let report = evaluate(&config, &params)?;
     eprintln!(
@@ -135,7 +146,10 @@ mod tests {
         let cli = Cli::try_parse_from(["eval"]).unwrap();
         assert_eq!(cli.eval.seeds, super::super::DEFAULT_SEEDS);
         assert_eq!(
-            config(&cli.eval, Default::default()).unwrap(),
+            cli.eval
+                .run
+                .config(cli.eval.seeds.clone(), Default::default())
+                .unwrap(),
             EvalConfig::default()
         );
     }

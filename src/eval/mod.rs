@@ -59,6 +59,7 @@ pub mod predictor;
 pub mod report;
 pub mod schedule;
 pub mod score;
+pub mod validate;
 
 use std::ops::Range;
 use std::path::Path;

@@ -1,9 +1,11 @@
-//! `eval --plot`: F1 against prediction horizon for the model and both
-//! baselines, as a PNG.
+//! The evaluation's plots, as PNG: `eval --plot` (F1 against prediction
+//! horizon for the model and both baselines) and `validate --plot` (the
+//! validation curves of a training run).
 
 use plotters::prelude::*;
 
 use super::EvalReport;
+use super::validate::{SELECT_K, Validation};
 use crate::picture::{FONT, PictureError, draw_error, png_bytes, register_font};
 
 /// Plot size, pixels.
@@ -67,6 +69,95 @@ pub fn horizon_plot_png(report: &EvalReport, title: &str) -> Result<Vec<u8>, Pic
         chart
             .configure_series_labels()
             .position(SeriesLabelPosition::UpperRight)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font((FONT, 15))
+            .draw()
+            .map_err(draw_error)?;
+        root.present().map_err(draw_error)?;
+    }
+    png_bytes(&rgb, width, height)
+}
+
+/// One figure of a predictor's scores.
+type Figure = fn(&super::Scores) -> f64;
+
+/// `validate --plot`: occluded F1, blind F1 at k = [`SELECT_K`] and the
+/// recall of fully hidden objects against iteration, each beside the
+/// last-seen baseline's value (a thin line of the same colour), the
+/// selected checkpoint circled.
+pub fn validation_plot_png(v: &Validation, title: &str) -> Result<Vec<u8>, PictureError> {
+    register_font()?;
+    let (width, height) = PLOT_SIZE;
+    let mut rgb = vec![0u8; width as usize * height as usize * 3];
+    {
+        let root = BitMapBackend::with_buffer(&mut rgb, (width, height)).into_drawing_area();
+        root.fill(&WHITE).map_err(draw_error)?;
+        let first = v.checkpoints.first().map_or(0, |s| s.iteration) as f64;
+        let last = v.checkpoints.last().map_or(0, |s| s.iteration) as f64;
+        let pad = ((last - first) * 0.02).max(1.0);
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, (FONT, 20))
+            .margin(16)
+            .x_label_area_size(44)
+            .y_label_area_size(56)
+            .build_cartesian_2d(first - pad..last + pad, 0f64..1f64)
+            .map_err(draw_error)?;
+        chart
+            .configure_mesh()
+            .x_desc("training iteration")
+            .y_desc("F1 at p >= 0.5 / recall")
+            .x_label_formatter(&|x| format!("{x:.0}"))
+            .label_style((FONT, 14))
+            .axis_desc_style((FONT, 15))
+            .draw()
+            .map_err(draw_error)?;
+        let blind_label = format!("blind F1, k = {SELECT_K}");
+        let figures: [(&str, Figure); 3] = [
+            ("occluded F1", |s| s.occluded.f1()),
+            (&blind_label, |s| s.blind_f1_by_k()[SELECT_K - 1]),
+            ("hidden objects recalled", |s| s.hidden.recall()),
+        ];
+        for ((name, figure), colour) in figures.into_iter().zip(COLOURS) {
+            let points: Vec<(f64, f64)> = v
+                .checkpoints
+                .iter()
+                .map(|s| (s.iteration as f64, figure(&s.scores)))
+                .collect();
+            chart
+                .draw_series(LineSeries::new(points.clone(), colour.stroke_width(2)))
+                .map_err(draw_error)?
+                .label(name)
+                .legend(move |(x, y)| {
+                    PathElement::new([(x, y), (x + 24, y)], colour.stroke_width(2))
+                });
+            chart
+                .draw_series(PointSeries::of_element(
+                    points,
+                    3,
+                    colour.filled(),
+                    &|c, s, st| Circle::new(c, s, st),
+                ))
+                .map_err(draw_error)?;
+            let baseline = figure(&v.last_seen);
+            chart
+                .draw_series(LineSeries::new(
+                    [(first - pad, baseline), (last + pad, baseline)],
+                    colour.mix(0.5).stroke_width(1),
+                ))
+                .map_err(draw_error)?;
+        }
+        if let Some(s) = v.selected.map(|i| &v.checkpoints[i]) {
+            let at = (s.iteration as f64, s.blind_at_k());
+            chart
+                .draw_series(std::iter::once(Circle::new(at, 8, BLACK.stroke_width(2))))
+                .map_err(draw_error)?
+                .label("selected (thin lines: last seen)")
+                .legend(|(x, y)| Circle::new((x + 12, y), 6, BLACK.stroke_width(2)));
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperLeft)
             .background_style(WHITE.mix(0.85))
             .border_style(BLACK)
             .label_font((FONT, 15))

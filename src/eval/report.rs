@@ -18,7 +18,8 @@ fn split_json(s: &Split) -> Value {
     })
 }
 
-fn scores_json(s: &Scores) -> Value {
+/// Every figure of one predictor.
+pub fn scores_json(s: &Scores) -> Value {
     json!({
         "bce": s.all.bce(),
         "frames": s.frames,
@@ -33,7 +34,7 @@ fn scores_json(s: &Scores) -> Value {
 }
 
 /// The shape mode as spelled on the command line.
-fn shape_name(config: &EvalConfig) -> String {
+pub fn shape_name(config: &EvalConfig) -> String {
     config
         .sim
         .shape
@@ -41,39 +42,43 @@ fn shape_name(config: &EvalConfig) -> String {
         .map_or_else(String::new, |v| v.get_name().to_string())
 }
 
+/// What `config` runs: seeds, steps, protocol, world and grid.
+pub fn scenario_json(config: &EvalConfig, sequences: usize) -> Value {
+    let g = &config.sim.grid;
+    json!({
+        "seeds": {
+            "start": config.seeds.start, "end": config.seeds.end,
+            "count": sequences,
+        },
+        "steps": config.steps,
+        "warmup": config.protocol.warmup,
+        "schedule": {
+            "shown": config.protocol.schedule.shown(),
+            "blanked": config.protocol.schedule.blanked(),
+        },
+        "horizon": config.protocol.horizon,
+        "threshold": THRESHOLD,
+        "shape": shape_name(config),
+        "noise": config.sim.scanner.noise,
+        "min_objects": config.sim.min_objects,
+        "max_objects": config.sim.max_objects,
+        "grid": {
+            "width": g.width, "height": g.height, "resolution": g.resolution,
+            "robot_row": g.robot_row, "robot_col": g.robot_col,
+        },
+    })
+}
+
 /// `{"scenario": …, "model": …, "observation_only": …, "last_seen": …}`.
 pub fn to_json(report: &EvalReport, config: &EvalConfig, weights: &WeightsSource) -> Value {
-    let g = &config.sim.grid;
     let m = &weights.meta;
-    let mut root = json!({
-        "scenario": {
-            "seeds": {
-                "start": config.seeds.start, "end": config.seeds.end,
-                "count": report.sequences,
-            },
-            "steps": config.steps,
-            "warmup": config.protocol.warmup,
-            "schedule": {
-                "shown": config.protocol.schedule.shown(),
-                "blanked": config.protocol.schedule.blanked(),
-            },
-            "horizon": config.protocol.horizon,
-            "threshold": THRESHOLD,
-            "shape": shape_name(config),
-            "noise": config.sim.scanner.noise,
-            "min_objects": config.sim.min_objects,
-            "max_objects": config.sim.max_objects,
-            "grid": {
-                "width": g.width, "height": g.height, "resolution": g.resolution,
-                "robot_row": g.robot_row, "robot_col": g.robot_col,
-            },
-            "weights": {
-                "path": weights.path.as_ref().map(|p| p.display().to_string()),
-                "name": weights.name(),
-                "iteration": m.iteration, "loss": m.loss, "seed": m.seed, "note": m.note,
-            },
-        },
+    let mut scenario = scenario_json(config, report.sequences);
+    scenario["weights"] = json!({
+        "path": weights.path.as_ref().map(|p| p.display().to_string()),
+        "name": weights.name(),
+        "iteration": m.iteration, "loss": m.loss, "seed": m.seed, "note": m.note,
     });
+    let mut root = json!({ "scenario": scenario });
     for (key, scores) in report.systems() {
         root[key] = scores_json(scores);
     }

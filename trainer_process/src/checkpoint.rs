@@ -229,8 +229,8 @@ pub fn check_writable(dir: &Path) -> Result<(), DirError> {
         })
 }
 
-/// The checkpoints in `dir`, oldest first, as (iteration, path).
-fn list(dir: &Path) -> Result<Vec<(u64, PathBuf)>, DirError> {
+/// The checkpoints in `dir` (by file name), oldest first, as (iteration, path).
+pub fn list(dir: &Path) -> Result<Vec<(u64, PathBuf)>, DirError> {
     let list_error = |source| DirError::List {
         dir: dir.to_path_buf(),
         source,

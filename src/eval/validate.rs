@@ -1,0 +1,402 @@
+//! `deeptrack validate`: every checkpoint of a training run scored on the
+//! validation seeds, the validation curves as a table, JSON and a plot, and
+//! the checkpoint to ship picked by the project's rule.
+//!
+//! # The rule
+//!
+//! Among the checkpoints whose occluded-cell F1 is at least the last-seen
+//! baseline's plus `--margin` (default 0.05: a checkpoint that does not
+//! complete shapes clearly better than memory is not a model worth
+//! shipping), take the best blind-frame F1 [`SELECT_K`] steps into a
+//! dropout — tracking, the figure that keeps improving longest in training
+//! and the one that collapses first after a gradient spike. Ties go to the
+//! earlier iteration.
+//!
+//! The default seeds are [`VALIDATION_SEEDS`], apart from the test seeds
+//! `eval` reports on ([`super::DEFAULT_SEEDS`]), so that choosing among many
+//! checkpoints does not tune on the reported figures.
+
+use std::ops::Range;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use common::sim::EVAL_SEED_BASE;
+use serde_json::{Value, json};
+use trainer_process::checkpoint;
+
+use super::cli::{RunArgs, parse_seeds};
+use super::report::{scenario_json, scores_json, shape_name};
+use super::{EvalConfig, Scores, evaluate, plot};
+use crate::picture::write_file;
+
+/// Validation seeds: held out from training like the test seeds, and apart
+/// from them (100,000 above their base).
+pub const VALIDATION_SEEDS: Range<u64> = EVAL_SEED_BASE + 100_000..EVAL_SEED_BASE + 100_016;
+
+/// The blind step `k` the rule ranks by.
+pub const SELECT_K: usize = 5;
+
+/// Flags of `deeptrack validate`.
+#[derive(Debug, Clone, Args)]
+pub struct ValidateArgs {
+    /// Checkpoint files, or directories of them (a trainer's
+    /// --checkpoint-dir: every checkpoint-*.safetensors in it).
+    #[arg(required = true)]
+    pub checkpoints: Vec<PathBuf>,
+    /// Of the checkpoints found in directories, only those at a multiple of
+    /// N iterations (0 = all); files named on the command line always count.
+    #[arg(long, default_value_t = 1000)]
+    pub every: u64,
+    /// Validation seeds, one sequence each, as START..END (END excluded);
+    /// START must be at least 1000000000.
+    #[arg(long, default_value = "1000100000..1000100016", value_parser = parse_seeds)]
+    pub seeds: Range<u64>,
+    #[command(flatten)]
+    pub run: RunArgs,
+    /// A checkpoint qualifies when its occluded F1 is at least the last-seen
+    /// baseline's plus this.
+    #[arg(long, default_value_t = 0.05)]
+    pub margin: f64,
+    /// Print one JSON object instead of the table.
+    #[arg(long)]
+    pub json: bool,
+    /// Also write a PNG of the validation curves to this path.
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
+}
+
+/// One checkpoint's scores.
+#[derive(Debug, Clone)]
+pub struct Scored {
+    pub path: PathBuf,
+    pub iteration: u64,
+    pub scores: Scores,
+}
+
+impl Scored {
+    /// The figure the rule ranks by.
+    pub fn blind_at_k(&self) -> f64 {
+        blind_at_k(&self.scores)
+    }
+}
+
+fn blind_at_k(scores: &Scores) -> f64 {
+    scores.blind_f1_by_k()[SELECT_K - 1]
+}
+
+/// What a validation found: the checkpoints in iteration order, the
+/// baseline, and the pick.
+#[derive(Debug, Clone)]
+pub struct Validation {
+    pub config: EvalConfig,
+    pub sequences: usize,
+    pub checkpoints: Vec<Scored>,
+    pub last_seen: Scores,
+    /// The occluded F1 a checkpoint needs to qualify.
+    pub needed: f64,
+    /// Index into `checkpoints`.
+    pub selected: Option<usize>,
+}
+
+/// The rule on `(occluded F1, blind F1 at k)` pairs: the index of the best
+/// second figure among those whose first reaches `needed`, the first of
+/// equals; `None` if none qualifies.
+pub fn select(candidates: &[(f64, f64)], needed: f64) -> Option<usize> {
+    let mut best: Option<(usize, f64)> = None;
+    for (i, &(occluded, blind)) in candidates.iter().enumerate() {
+        if occluded >= needed && best.is_none_or(|(_, b)| blind > b) {
+            best = Some((i, blind));
+        }
+    }
+    best.map(|(i, _)| i)
+}
+
+/// The checkpoint files `inputs` name, in order: a directory expands to its
+/// checkpoints at multiples of `every` (0 = all), oldest first; a file is
+/// taken as it is. Duplicates are dropped.
+pub fn find(inputs: &[PathBuf], every: u64) -> Result<Vec<PathBuf>> {
+    let mut found = Vec::new();
+    for input in inputs {
+        if input.is_dir() {
+            let listed = checkpoint::list(input)?;
+            found.extend(
+                listed
+                    .into_iter()
+                    .filter(|(i, _)| every == 0 || i.is_multiple_of(every))
+                    .map(|(_, p)| p),
+            );
+        } else if input.is_file() {
+            found.push(input.clone());
+        } else {
+            bail!(
+                "Unable to validate {} since it is neither a checkpoint file nor a directory",
+                input.display()
+            );
+        }
+    }
+    let mut seen = std::collections::HashSet::new();
+    found.retain(|p| seen.insert(p.clone()));
+    Ok(found)
+}
+
+/// Scores every checkpoint of `paths` on `args`' seeds and applies the
+/// rule; `progress` gets a line per checkpoint.
+pub fn validate(
+    args: &ValidateArgs,
+    paths: &[PathBuf],
+    progress: &mut dyn FnMut(&str),
+) -> Result<Validation> {
+    let mut first: Option<(EvalConfig, Scores, usize)> = None;
+    let mut checkpoints = Vec::new();
+    for path in paths {
+        let c = checkpoint::load(path)?;
+        let config = args.run.config(args.seeds.clone(), c.grid)?;
+        if config.protocol.schedule.blanked() < SELECT_K {
+            bail!(
+                "Unable to select a checkpoint by blind F1 at k = {SELECT_K} since the schedule blanks only {} frames",
+                config.protocol.schedule.blanked()
+            );
+        }
+        if let Some((f, _, _)) = &first
+            && f.sim.grid != config.sim.grid
+        {
+            bail!(
+                "Unable to compare {} with the checkpoints before it since it was trained on another grid",
+                path.display()
+            );
+        }
+        let started = Instant::now();
+        let report = evaluate(&config, &c.params)?;
+        let scored = Scored {
+            path: path.clone(),
+            iteration: c.state.iteration,
+            scores: report.model,
+        };
+        progress(&format!(
+            "validate: iteration {}: occluded F1 {:.3}, blind k={SELECT_K} F1 {:.3} ({:.1} s, {})",
+            scored.iteration,
+            scored.scores.occluded.f1(),
+            scored.blind_at_k(),
+            started.elapsed().as_secs_f64(),
+            path.display()
+        ));
+        checkpoints.push(scored);
+        first.get_or_insert((config, report.last_seen, report.sequences));
+    }
+    let Some((config, last_seen, sequences)) = first else {
+        bail!("Unable to validate since no checkpoint was found");
+    };
+    checkpoints.sort_by_key(|s| s.iteration);
+    let needed = last_seen.occluded.f1() + args.margin;
+    let pairs: Vec<(f64, f64)> = checkpoints
+        .iter()
+        .map(|s| (s.scores.occluded.f1(), s.blind_at_k()))
+        .collect();
+    let selected = select(&pairs, needed);
+    Ok(Validation {
+        config,
+        sequences,
+        checkpoints,
+        last_seen,
+        needed,
+        selected,
+    })
+}
+
+/// `{"scenario", "rule", "last_seen", "checkpoints": [...], "selected"}`.
+pub fn to_json(v: &Validation, margin: f64) -> Value {
+    let checkpoints: Vec<Value> = v
+        .checkpoints
+        .iter()
+        .map(|s| {
+            json!({
+                "path": s.path.display().to_string(),
+                "iteration": s.iteration,
+                "qualifies": s.scores.occluded.f1() >= v.needed,
+                "scores": scores_json(&s.scores),
+            })
+        })
+        .collect();
+    let selected = v.selected.map(|i| {
+        let s = &v.checkpoints[i];
+        json!({ "path": s.path.display().to_string(), "iteration": s.iteration })
+    });
+    json!({
+        "scenario": scenario_json(&v.config, v.sequences),
+        "rule": { "k": SELECT_K, "margin": margin, "occluded_f1_needed": v.needed },
+        "last_seen": scores_json(&v.last_seen),
+        "checkpoints": checkpoints,
+        "selected": selected,
+    })
+}
+
+/// The validation for a terminal.
+pub fn to_table(v: &Validation, margin: f64) -> String {
+    use std::fmt::Write as _;
+    let c = &v.config;
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "deeptrack validate: {} checkpoints, {} sequences (seeds {}..{}), {} steps, shape {}, noise {}",
+        v.checkpoints.len(),
+        v.sequences,
+        c.seeds.start,
+        c.seeds.end,
+        c.steps,
+        shape_name(c),
+        c.sim.scanner.noise
+    );
+    let _ = writeln!(
+        out,
+        "{:<10} {:>6} {:>8} {:>6} {:>5} {:>5} {:>5} {:>6}",
+        "iteration", "BCE", "occluded", "blind", "k=1", "k=5", "k=10", "hidden"
+    );
+    let mut line = |name: &str, s: &Scores, mark: &str| {
+        let k = s.blind_f1_by_k();
+        let at = |i: usize| k.get(i).copied().unwrap_or(0.0);
+        let _ = writeln!(
+            out,
+            "{name:<10} {:>6.4} {:>8.3} {:>6.3} {:>5.2} {:>5.2} {:>5.2} {:>6.3}{mark}",
+            s.all.bce(),
+            s.occluded.f1(),
+            s.blind.f1(),
+            at(0),
+            at(4),
+            at(9),
+            s.hidden.recall()
+        );
+    };
+    line("last seen", &v.last_seen, "");
+    for (i, s) in v.checkpoints.iter().enumerate() {
+        let mark = match (v.selected == Some(i), s.scores.occluded.f1() >= v.needed) {
+            (true, _) => "  <- selected",
+            (false, false) => "  (occluded below the bar)",
+            (false, true) => "",
+        };
+        line(&s.iteration.to_string(), &s.scores, mark);
+    }
+    match v.selected {
+        Some(i) => {
+            let s = &v.checkpoints[i];
+            let _ = writeln!(
+                out,
+                "selected: iteration {} ({}): the best blind k={SELECT_K} F1, {:.3}, among the checkpoints whose occluded F1 is at least last seen + {margin} = {:.3}",
+                s.iteration,
+                s.path.display(),
+                s.blind_at_k(),
+                v.needed
+            );
+        }
+        None => {
+            let _ = writeln!(
+                out,
+                "selected: none, since no checkpoint's occluded F1 reaches last seen + {margin} = {:.3}",
+                v.needed
+            );
+        }
+    }
+    out
+}
+
+pub fn run(args: ValidateArgs) -> Result<()> {
+    let paths = find(&args.checkpoints, args.every)?;
+    let v = validate(&args, &paths, &mut |line| eprintln!("{line}"))?;
+    if args.json {
+        println!("{}", to_json(&v, args.margin));
+    } else {
+        print!("{}", to_table(&v, args.margin));
+    }
+    if let Some(path) = &args.plot {
+        let title = format!(
+            "Validation, {} sequences ({})",
+            v.sequences,
+            run_name(&v.checkpoints[0].path)
+        );
+        let png = plot::validation_plot_png(&v, &title)?;
+        write_file(path, &png).with_context(|| "Unable to write the --plot file")?;
+        eprintln!("validate: plot written to {}", path.display());
+    }
+    Ok(())
+}
+
+/// The run a checkpoint belongs to: its directory's name.
+fn run_name(path: &Path) -> String {
+    path.parent().and_then(|d| d.file_name()).map_or_else(
+        || path.display().to_string(),
+        |n| n.to_string_lossy().into_owned(),
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_rule_takes_the_best_tracking_among_checkpoints_that_complete_shapes() {
+        // (occluded F1, blind k=5 F1); the bar is 0.40.
+        let rows = [
+            (0.39, 0.90),
+            (0.45, 0.30),
+            (0.50, 0.35),
+            (0.41, 0.35),
+            (0.60, 0.10),
+        ];
+        assert_eq!(
+            select(&rows, 0.40),
+            Some(2),
+            "0.90 is below the bar, 0.35 ties go first"
+        );
+        assert_eq!(select(&rows, 0.55), Some(4));
+        assert_eq!(select(&rows, 0.61), None);
+        assert_eq!(select(&[], 0.0), None);
+        assert_eq!(
+            select(&[(0.4, 0.0)], 0.4),
+            Some(0),
+            "reaching the bar is enough"
+        );
+    }
+
+    #[test]
+    fn directories_expand_to_their_checkpoints_at_the_interval_and_files_always_count() {
+        let dir = std::env::temp_dir().join(format!("dt-validate-find-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        for i in [500u64, 1000, 1500, 2000] {
+            std::fs::write(dir.join(checkpoint::file_name(i)), b"").unwrap();
+        }
+        std::fs::write(dir.join("notes.txt"), b"").unwrap();
+        let named = dir.join(checkpoint::file_name(1500));
+        let found = find(&[dir.clone(), named.clone()], 1000).unwrap();
+        let names: Vec<_> = found
+            .iter()
+            .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
+            .collect();
+        assert_eq!(
+            names,
+            [1000u64, 2000, 1500].map(checkpoint::file_name).to_vec()
+        );
+        assert_eq!(find(std::slice::from_ref(&dir), 0).unwrap().len(), 4);
+        assert_eq!(
+            find(&[named.clone(), named], 0).unwrap().len(),
+            1,
+            "no duplicates"
+        );
+        let missing = dir.join("nope");
+        let e = find(&[missing], 0).unwrap_err().to_string();
+        assert!(e.contains("nope") && e.contains("neither"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn the_validation_seeds_are_held_out_and_apart_from_the_test_seeds() {
+        let (test, validation) = (super::super::DEFAULT_SEEDS, VALIDATION_SEEDS);
+        assert!(validation.start >= EVAL_SEED_BASE);
+        assert!(validation.start >= test.end || validation.end <= test.start);
+        assert_eq!(
+            parse_seeds("1000100000..1000100016").unwrap(),
+            VALIDATION_SEEDS,
+            "the flag's default"
+        );
+    }
+}
