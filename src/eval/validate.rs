@@ -17,7 +17,7 @@
 //! checkpoints does not tune on the reported figures.
 
 use std::ops::Range;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
@@ -310,9 +310,9 @@ pub fn run(args: ValidateArgs) -> Result<()> {
     }
     if let Some(path) = &args.plot {
         let title = format!(
-            "Validation, {} sequences ({})",
-            v.sequences,
-            run_name(&v.checkpoints[0].path)
+            "Validation of {}, {} sequences",
+            inputs_name(&args.checkpoints),
+            v.sequences
         );
         let png = plot::validation_plot_png(&v, &title)?;
         write_file(path, &png).with_context(|| "Unable to write the --plot file")?;
@@ -321,12 +321,13 @@ pub fn run(args: ValidateArgs) -> Result<()> {
     Ok(())
 }
 
-/// The run a checkpoint belongs to: its directory's name.
-fn run_name(path: &Path) -> String {
-    path.parent().and_then(|d| d.file_name()).map_or_else(
-        || path.display().to_string(),
-        |n| n.to_string_lossy().into_owned(),
-    )
+/// The inputs as the user named them: the first, and how many more.
+fn inputs_name(inputs: &[PathBuf]) -> String {
+    let first = inputs.first().map_or_else(String::new, |p| p.display().to_string());
+    match inputs.len() {
+        0 | 1 => first,
+        n => format!("{first} and {} more", n - 1),
+    }
 }
 
 #[cfg(test)]
