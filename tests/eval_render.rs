@@ -327,6 +327,15 @@ fn validate_scores_each_checkpoint_and_picks_by_the_rule() {
     );
     assert!(table.contains("selected: none"), "{table}");
 
+    // --every that matches nothing says so.
+    let out = deeptrack(&[&base[..], &["--every", "7"]].concat());
+    assert!(!out.status.success());
+    assert!(
+        stderr(&out).contains("no checkpoint at a multiple of 7"),
+        "{}",
+        stderr(&out)
+    );
+
     // A damaged checkpoint is named, and nothing is printed for the rest.
     let damaged = run.join("checkpoint-0000002000.safetensors");
     std::fs::write(&damaged, b"not a checkpoint").unwrap();

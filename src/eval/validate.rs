@@ -186,7 +186,14 @@ pub fn validate(
         first.get_or_insert((config, report.last_seen, report.sequences));
     }
     let Some((config, last_seen, sequences)) = first else {
-        bail!("Unable to validate since no checkpoint was found");
+        bail!(
+            "Unable to validate {} since it holds no checkpoint{}",
+            inputs_name(&args.checkpoints),
+            match args.every {
+                0 => String::new(),
+                n => format!(" at a multiple of {n} iterations (--every 0 takes them all)"),
+            }
+        );
     };
     checkpoints.sort_by_key(|s| s.iteration);
     let needed = last_seen.occluded.f1() + args.margin;
@@ -323,7 +330,9 @@ pub fn run(args: ValidateArgs) -> Result<()> {
 
 /// The inputs as the user named them: the first, and how many more.
 fn inputs_name(inputs: &[PathBuf]) -> String {
-    let first = inputs.first().map_or_else(String::new, |p| p.display().to_string());
+    let first = inputs
+        .first()
+        .map_or_else(String::new, |p| p.display().to_string());
     match inputs.len() {
         0 | 1 => first,
         n => format!("{first} and {} more", n - 1),
