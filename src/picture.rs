@@ -11,6 +11,8 @@ use std::sync::OnceLock;
 use common::atomic_file::write_atomically;
 use image::ImageEncoder;
 use image::codecs::png::PngEncoder;
+use plotters::coord::Shift;
+use plotters::prelude::*;
 use plotters::style::FontStyle;
 use thiserror::Error;
 
@@ -52,6 +54,40 @@ pub fn register_font() -> Result<(), PictureError> {
 /// Any plotters drawing error, in words.
 pub fn draw_error(e: impl std::fmt::Display) -> PictureError {
     PictureError::Draw(e.to_string())
+}
+
+/// A chart as PNG bytes: `draw` paints on a white canvas of `size` pixels
+/// (the font registered), which is then encoded. What every plot shares.
+pub fn plot_png(
+    size: (u32, u32),
+    draw: impl FnOnce(&DrawingArea<BitMapBackend<'_>, Shift>) -> Result<(), PictureError>,
+) -> Result<Vec<u8>, PictureError> {
+    register_font()?;
+    let (width, height) = size;
+    let mut rgb = vec![0u8; width as usize * height as usize * 3];
+    {
+        let root = BitMapBackend::with_buffer(&mut rgb, size).into_drawing_area();
+        root.fill(&WHITE).map_err(draw_error)?;
+        draw(&root)?;
+        root.present().map_err(draw_error)?;
+    }
+    png_bytes(&rgb, width, height)
+}
+
+/// The legend box of every plot: at `position`, text `font_size` px.
+pub fn draw_legend<'a, CT: plotters::coord::CoordTranslate>(
+    chart: &mut ChartContext<'a, BitMapBackend<'a>, CT>,
+    position: SeriesLabelPosition,
+    font_size: u32,
+) -> Result<(), PictureError> {
+    chart
+        .configure_series_labels()
+        .position(position)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font((FONT, font_size))
+        .draw()
+        .map_err(draw_error)
 }
 
 /// An 8-bit RGB image, row-major, as PNG bytes.

@@ -4,7 +4,7 @@
 use plotters::prelude::*;
 
 use super::Row;
-use crate::picture::{FONT, PictureError, draw_error, png_bytes, register_font};
+use crate::picture::{FONT, PictureError, draw_error, draw_legend, plot_png};
 
 /// Plot size, pixels.
 pub const PLOT_SIZE: (u32, u32) = (900, 560);
@@ -26,9 +26,6 @@ fn value(row: &Row, curve: usize) -> f64 {
 /// filled dots, rows without are thin lines with hollow dots; each row sits
 /// at its achieved rate.
 pub fn latency_plot_png(rows: &[Row], budget_us: f64) -> Result<Vec<u8>, PictureError> {
-    register_font()?;
-    let (width, height) = PLOT_SIZE;
-    let mut rgb = vec![0u8; width as usize * height as usize * 3];
     let usable = |r: &&Row| r.achieved_hz > 0.0 && r.e2e_us.count > 0;
     let x_max = rows
         .iter()
@@ -42,10 +39,8 @@ pub fn latency_plot_png(rows: &[Row], budget_us: f64) -> Result<Vec<u8>, Picture
         .map(|r| r.e2e_us.max)
         .fold(budget_us, f64::max)
         * 2.0;
-    {
-        let root = BitMapBackend::with_buffer(&mut rgb, (width, height)).into_drawing_area();
-        root.fill(&WHITE).map_err(draw_error)?;
-        let mut chart = ChartBuilder::on(&root)
+    plot_png(PLOT_SIZE, |root| {
+        let mut chart = ChartBuilder::on(root)
             .caption(
                 "scan -> occupancy latency against scan rate (filter pinned)",
                 (FONT, 20),
@@ -102,15 +97,6 @@ pub fn latency_plot_png(rows: &[Row], budget_us: f64) -> Result<Vec<u8>, Picture
                     .map_err(draw_error)?;
             }
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperLeft)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font((FONT, 13))
-            .draw()
-            .map_err(draw_error)?;
-        root.present().map_err(draw_error)?;
-    }
-    png_bytes(&rgb, width, height)
+        draw_legend(&mut chart, SeriesLabelPosition::UpperLeft, 13)
+    })
 }
