@@ -435,7 +435,7 @@ fn percentiles_of(v: &serde_json::Value, count: u64) -> Percentiles {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     #[test]
@@ -449,18 +449,25 @@ mod tests {
         assert!(e.contains("no JSON line"), "{e}");
     }
 
-    #[test]
-    fn an_unpaced_row_has_a_null_rate_in_json() {
-        let row = Row {
-            rate_hz: None,
-            trainer: true,
+    /// A row as a test needs one: `rate_hz` paced (or unpaced), trainer
+    /// on or off, every end-to-end percentile at `e2e_us`.
+    pub(crate) fn test_row(rate_hz: Option<f64>, trainer: bool, e2e_us: f64) -> Row {
+        Row {
+            rate_hz,
+            trainer,
             wait: WaitMode::Spin,
             fifo_priority: 50,
             steps: 10,
             answered: 9,
-            achieved_hz: 2500.0,
+            achieved_hz: rate_hz.unwrap_or(2500.0),
             step_us: Percentiles::default(),
-            e2e_us: Percentiles::default(),
+            e2e_us: Percentiles {
+                count: 9,
+                p50: e2e_us,
+                p99: e2e_us,
+                p999: e2e_us,
+                max: e2e_us,
+            },
             e2e_max_seq: 0,
             misses: 0,
             gaps: 1,
@@ -472,8 +479,12 @@ mod tests {
             filter_rss_end_kb: 20000,
             weights_version: 0,
             filter_summary: serde_json::Value::Null,
-        };
-        let j = row.to_json();
+        }
+    }
+
+    #[test]
+    fn an_unpaced_row_has_a_null_rate_in_json() {
+        let j = test_row(None, true, 0.0).to_json();
         assert!(j["rate_hz"].is_null());
         assert_eq!(j["wait"], "spin");
         for key in ["step_us", "e2e_us"] {

@@ -100,3 +100,33 @@ pub fn latency_plot_png(rows: &[Row], budget_us: f64) -> Result<Vec<u8>, Picture
         draw_legend(&mut chart, SeriesLabelPosition::UpperLeft, 13)
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::loadtest::tests::test_row;
+
+    /// Pixels that are not white.
+    fn inked(png: &[u8]) -> usize {
+        let image = image::load_from_memory(png).expect("a PNG").to_rgb8();
+        assert_eq!(image.dimensions(), PLOT_SIZE);
+        image.pixels().filter(|p| p.0 != [255, 255, 255]).count()
+    }
+
+    #[test]
+    fn rows_with_and_without_the_trainer_are_drawn_as_curves() {
+        let empty = inked(&latency_plot_png(&[], 10_000.0).unwrap());
+        let rows = [
+            test_row(Some(100.0), true, 600.0),
+            test_row(Some(1000.0), true, 900.0),
+            test_row(Some(100.0), false, 500.0),
+            test_row(Some(1000.0), false, 700.0),
+        ];
+        let one = inked(&latency_plot_png(&rows[..2], 10_000.0).unwrap());
+        let both = inked(&latency_plot_png(&rows, 10_000.0).unwrap());
+        assert!(
+            one > empty && both > one,
+            "{empty} < {one} < {both} inked pixels"
+        );
+    }
+}
