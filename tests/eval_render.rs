@@ -248,13 +248,18 @@ fn validate_scores_each_checkpoint_and_picks_by_the_rule() {
     let dir = ScratchDir::new("validate");
     let run = dir.join("run");
     std::fs::create_dir_all(&run).unwrap();
-    let shipped = "checkpoint-0000006000.safetensors";
-    let repo = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
-    std::fs::copy(
-        repo.join("weights/checkpoint").join(shipped),
-        run.join(shipped),
-    )
-    .unwrap();
+    // The one checkpoint shipped beside the default weights, whichever it is.
+    let shipped_dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/checkpoint");
+    let shipped = std::fs::read_dir(&shipped_dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| p.extension().is_some_and(|e| e == "safetensors"))
+        .expect("a shipped checkpoint");
+    let shipped_iteration = trainer_process::checkpoint::load(&shipped)
+        .unwrap()
+        .state
+        .iteration;
+    std::fs::copy(&shipped, run.join(shipped.file_name().unwrap())).unwrap();
     let train = deeptrack(&[
         "__role",
         "trainer_process",
@@ -299,30 +304,33 @@ fn validate_scores_each_checkpoint_and_picks_by_the_rule() {
         .collect();
     assert_eq!(
         iterations,
-        [3, 6000],
+        [3, shipped_iteration],
         "every checkpoint, in iteration order"
     );
     let needed = v["rule"]["occluded_f1_needed"].as_f64().unwrap();
     let last_seen = v["last_seen"]["occluded"]["f1"].as_f64().unwrap();
     assert!((needed - (last_seen + 0.05)).abs() < 1e-12, "{v}");
     assert_eq!(v["rule"]["k"], 5);
+    assert_eq!(v["rule"]["targets"]["occluded_f1"], 0.6);
     for (row, qualifies) in rows.iter().zip([false, true]) {
         let occluded = row["scores"]["occluded"]["f1"].as_f64().unwrap();
         assert_eq!(row["qualifies"], qualifies, "{row}");
         assert_eq!(occluded >= needed, qualifies, "{row}");
         assert_eq!(row["scores"]["blind_f1_by_k"].as_array().unwrap().len(), 10);
+        assert!(row["targets_met"].as_u64().is_some_and(|t| t <= 2), "{row}");
     }
-    assert_eq!(v["selected"]["iteration"], 6000, "{v}");
+    assert_eq!(v["selected"]["iteration"], shipped_iteration, "{v}");
     assert_eq!(v["scenario"]["seeds"]["count"], 2);
     let png = image::open(&plot).expect("the plot is a PNG").to_rgb8();
     assert_eq!(png.dimensions(), PLOT_SIZE);
 
     // --every keeps the kept checkpoints only; a bar nobody reaches selects none.
-    let out = deeptrack(&[&base[..], &["--every", "1000", "--margin", "0.5"]].concat());
+    let every = shipped_iteration.to_string();
+    let out = deeptrack(&[&base[..], &["--every", &every, "--margin", "0.5"]].concat());
     assert!(out.status.success(), "{}", stderr(&out));
     let table = String::from_utf8(out.stdout).unwrap();
     assert!(
-        table.contains("\n6000 ") && !table.contains("\n3 "),
+        table.contains(&format!("\n{shipped_iteration} ")) && !table.contains("\n3 "),
         "{table}"
     );
     assert!(table.contains("selected: none"), "{table}");

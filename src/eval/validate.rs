@@ -4,13 +4,24 @@
 //!
 //! # The rule
 //!
-//! Among the checkpoints whose occluded-cell F1 is at least the last-seen
-//! baseline's plus `--margin` (default 0.05: a checkpoint that does not
-//! complete shapes clearly better than memory is not a model worth
-//! shipping), take the best blind-frame F1 [`SELECT_K`] steps into a
-//! dropout — tracking, the figure that keeps improving longest in training
-//! and the one that collapses first after a gradient spike. Ties go to the
-//! earlier iteration.
+//! A checkpoint qualifies when its occluded-cell F1 is at least the
+//! last-seen baseline's plus `--margin` (default 0.05: a checkpoint that
+//! does not complete shapes clearly better than memory is not a model worth
+//! shipping). Among those, the one that reaches more of the quality targets
+//! ([`Targets`]: occluded F1 ≥ 0.60 and ≥ 0.20 above last seen; blind F1
+//! ≥ 0.50 [`SELECT_K`] steps into a dropout) wins; among equals, the best
+//! blind-frame F1 at [`SELECT_K`] — tracking, the figure that keeps
+//! improving longest in training and the one that collapses first after a
+//! gradient spike. Ties go to the earlier iteration.
+//!
+//! The rule ranks candidates; a candidate ships only if the live fine-tune
+//! test (`tests/shipped_weights.rs`) also holds on it — the demo trains the
+//! shipped weights live, and figures that fade under that are not shipped.
+//!
+//! Until session 5 the rule was the blind-F1 ranking alone; it changed when
+//! a checkpoint reached the occluded target on the validation seeds for
+//! the first time (docs/DESIGN-DECISIONS.md): a model that meets one of the
+//! product's targets beats one that meets none.
 //!
 //! The default seeds are [`VALIDATION_SEEDS`], apart from the test seeds
 //! `eval` reports on ([`super::DEFAULT_SEEDS`]), so that choosing among many
@@ -37,6 +48,35 @@ pub const VALIDATION_SEEDS: Range<u64> = EVAL_SEED_BASE + 100_000..EVAL_SEED_BAS
 
 /// The blind step `k` the rule ranks by.
 pub const SELECT_K: usize = 5;
+
+/// The quality targets a checkpoint is ranked by (DESIGN.md, "Quality"; the
+/// evaluation issue), each on the validation seeds.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Targets {
+    /// Occluded-cell F1 at least this…
+    pub occluded_f1: f64,
+    /// …and at least this above the last-seen baseline's.
+    pub occluded_lead: f64,
+    /// Blind-frame F1 [`SELECT_K`] steps into a dropout at least this.
+    pub blind_f1: f64,
+}
+
+/// The issue's targets.
+pub const TARGETS: Targets = Targets {
+    occluded_f1: 0.60,
+    occluded_lead: 0.20,
+    blind_f1: 0.50,
+};
+
+impl Targets {
+    /// How many of the two per-checkpoint targets `(occluded F1, blind F1 at
+    /// k)` reaches, against the last-seen occluded F1.
+    pub fn met(&self, occluded: f64, blind: f64, last_seen_occluded: f64) -> u32 {
+        let occluded_met =
+            occluded >= self.occluded_f1 && occluded >= last_seen_occluded + self.occluded_lead;
+        u32::from(occluded_met) + u32::from(blind >= self.blind_f1)
+    }
+}
 
 /// Flags of `deeptrack validate`.
 #[derive(Debug, Clone, Args)]
@@ -100,14 +140,30 @@ pub struct Validation {
     pub selected: Option<usize>,
 }
 
-/// The rule on `(occluded F1, blind F1 at k)` pairs: the index of the best
-/// second figure among those whose first reaches `needed`, the first of
-/// equals; `None` if none qualifies.
-pub fn select(candidates: &[(f64, f64)], needed: f64) -> Option<usize> {
-    let mut best: Option<(usize, f64)> = None;
+impl Validation {
+    /// How many [`TARGETS`] checkpoint `s` reaches.
+    pub fn targets_met(&self, s: &Scored) -> u32 {
+        TARGETS.met(
+            s.scores.occluded.f1(),
+            s.blind_at_k(),
+            self.last_seen.occluded.f1(),
+        )
+    }
+}
+
+/// The rule on `(occluded F1, blind F1 at k)` pairs, given the last-seen
+/// occluded F1: among the pairs whose occluded F1 reaches it plus `margin`,
+/// the most [`TARGETS`] met, then the best blind F1, then the first; `None`
+/// if none qualifies.
+pub fn select(candidates: &[(f64, f64)], last_seen_occluded: f64, margin: f64) -> Option<usize> {
+    let mut best: Option<(usize, (u32, f64))> = None;
     for (i, &(occluded, blind)) in candidates.iter().enumerate() {
-        if occluded >= needed && best.is_none_or(|(_, b)| blind > b) {
-            best = Some((i, blind));
+        if occluded < last_seen_occluded + margin {
+            continue;
+        }
+        let key = (TARGETS.met(occluded, blind, last_seen_occluded), blind);
+        if best.is_none_or(|(_, b)| key.0 > b.0 || (key.0 == b.0 && key.1 > b.1)) {
+            best = Some((i, key));
         }
     }
     best.map(|(i, _)| i)
@@ -201,7 +257,7 @@ pub fn validate(
         .iter()
         .map(|s| (s.scores.occluded.f1(), s.blind_at_k()))
         .collect();
-    let selected = select(&pairs, needed);
+    let selected = select(&pairs, last_seen.occluded.f1(), args.margin);
     Ok(Validation {
         config,
         sequences,
@@ -222,6 +278,7 @@ pub fn to_json(v: &Validation, margin: f64) -> Value {
                 "path": s.path.display().to_string(),
                 "iteration": s.iteration,
                 "qualifies": s.scores.occluded.f1() >= v.needed,
+                "targets_met": v.targets_met(s),
                 "scores": scores_json(&s.scores),
             })
         })
@@ -232,7 +289,14 @@ pub fn to_json(v: &Validation, margin: f64) -> Value {
     });
     json!({
         "scenario": scenario_json(&v.config, v.sequences),
-        "rule": { "k": SELECT_K, "margin": margin, "occluded_f1_needed": v.needed },
+        "rule": {
+            "k": SELECT_K, "margin": margin, "occluded_f1_needed": v.needed,
+            "targets": {
+                "occluded_f1": TARGETS.occluded_f1,
+                "occluded_lead": TARGETS.occluded_lead,
+                "blind_f1": TARGETS.blind_f1,
+            },
+        },
         "last_seen": scores_json(&v.last_seen),
         "checkpoints": checkpoints,
         "selected": selected,
@@ -257,15 +321,15 @@ pub fn to_table(v: &Validation, margin: f64) -> String {
     );
     let _ = writeln!(
         out,
-        "{:<10} {:>6} {:>8} {:>6} {:>5} {:>5} {:>5} {:>6}",
-        "iteration", "BCE", "occluded", "blind", "k=1", "k=5", "k=10", "hidden"
+        "{:<10} {:>6} {:>8} {:>6} {:>5} {:>5} {:>5} {:>6} {:>7}",
+        "iteration", "BCE", "occluded", "blind", "k=1", "k=5", "k=10", "hidden", "targets"
     );
-    let mut line = |name: &str, s: &Scores, mark: &str| {
+    let mut line = |name: &str, s: &Scores, targets: &str, mark: &str| {
         let k = s.blind_f1_by_k();
         let at = |i: usize| k.get(i).copied().unwrap_or(0.0);
         let _ = writeln!(
             out,
-            "{name:<10} {:>6.4} {:>8.3} {:>6.3} {:>5.2} {:>5.2} {:>5.2} {:>6.3}{mark}",
+            "{name:<10} {:>6.4} {:>8.3} {:>6.3} {:>5.2} {:>5.2} {:>5.2} {:>6.3} {targets:>7}{mark}",
             s.all.bce(),
             s.occluded.f1(),
             s.blind.f1(),
@@ -275,23 +339,25 @@ pub fn to_table(v: &Validation, margin: f64) -> String {
             s.hidden.recall()
         );
     };
-    line("last seen", &v.last_seen, "");
+    line("last seen", &v.last_seen, "", "");
     for (i, s) in v.checkpoints.iter().enumerate() {
         let mark = match (v.selected == Some(i), s.scores.occluded.f1() >= v.needed) {
             (true, _) => "  <- selected",
             (false, false) => "  (occluded below the bar)",
             (false, true) => "",
         };
-        line(&s.iteration.to_string(), &s.scores, mark);
+        let targets = format!("{}/2", v.targets_met(s));
+        line(&s.iteration.to_string(), &s.scores, &targets, mark);
     }
     match v.selected {
         Some(i) => {
             let s = &v.checkpoints[i];
             let _ = writeln!(
                 out,
-                "selected: iteration {} ({}): the best blind k={SELECT_K} F1, {:.3}, among the checkpoints whose occluded F1 is at least last seen + {margin} = {:.3}",
+                "selected: iteration {} ({}): {} of 2 targets, blind k={SELECT_K} F1 {:.3}: the most targets, then the best blind k={SELECT_K} F1, among the checkpoints whose occluded F1 is at least last seen + {margin} = {:.3}",
                 s.iteration,
                 s.path.display(),
+                v.targets_met(s),
                 s.blind_at_k(),
                 v.needed
             );
@@ -344,28 +410,46 @@ mod tests {
     use super::*;
 
     #[test]
-    fn the_rule_takes_the_best_tracking_among_checkpoints_that_complete_shapes() {
-        // (occluded F1, blind k=5 F1); the bar is 0.40.
+    fn the_rule_takes_the_most_targets_then_the_best_tracking_among_qualifying_checkpoints() {
+        // (occluded F1, blind k=5 F1); last seen 0.35, margin 0.05: the bar is 0.40.
         let rows = [
             (0.39, 0.90),
             (0.45, 0.30),
             (0.50, 0.35),
             (0.41, 0.35),
-            (0.60, 0.10),
+            (0.58, 0.10),
         ];
         assert_eq!(
-            select(&rows, 0.40),
+            select(&rows, 0.35, 0.05),
             Some(2),
             "0.90 is below the bar, 0.35 ties go first"
         );
-        assert_eq!(select(&rows, 0.55), Some(4));
-        assert_eq!(select(&rows, 0.61), None);
-        assert_eq!(select(&[], 0.0), None);
+        assert_eq!(select(&rows, 0.35, 0.20), Some(4));
+        assert_eq!(select(&rows, 0.35, 0.24), None);
+        assert_eq!(select(&[], 0.0, 0.0), None);
         assert_eq!(
-            select(&[(0.4, 0.0)], 0.4),
+            select(&[(0.4, 0.0)], 0.35, 0.05),
             Some(0),
             "reaching the bar is enough"
         );
+        // A checkpoint that reaches the occluded target beats better tracking.
+        let with_target = [(0.50, 0.35), (0.64, 0.26), (0.61, 0.30)];
+        assert_eq!(select(&with_target, 0.34, 0.05), Some(2));
+        // …but not when it is too close to last seen (lead below 0.20).
+        assert_eq!(select(&with_target, 0.45, 0.05), Some(0));
+        // Both targets beat one.
+        assert_eq!(
+            select(&[(0.64, 0.26), (0.45, 0.55), (0.62, 0.51)], 0.34, 0.05),
+            Some(2)
+        );
+    }
+
+    #[test]
+    fn targets_count_the_occluded_pair_as_one_and_blind_as_another() {
+        assert_eq!(TARGETS.met(0.61, 0.50, 0.40), 2);
+        assert_eq!(TARGETS.met(0.61, 0.49, 0.40), 1);
+        assert_eq!(TARGETS.met(0.61, 0.49, 0.42), 0, "lead 0.19");
+        assert_eq!(TARGETS.met(0.59, 0.50, 0.10), 1);
     }
 
     #[test]
