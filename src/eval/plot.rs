@@ -7,7 +7,7 @@ use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 
 use super::EvalReport;
-use super::validate::{SELECT_K, Validation};
+use super::validate::{SELECT_K, Validation, blind_at_k};
 use crate::picture::{FONT, PictureError, draw_error, draw_legend, plot_png};
 
 /// Plot size, pixels.
@@ -125,7 +125,7 @@ pub fn validation_plot_png(v: &Validation, title: &str) -> Result<Vec<u8>, Pictu
         let blind_label = format!("blind F1, k = {SELECT_K}");
         let figures: [(&str, Figure); 3] = [
             ("occluded F1", |s| s.occluded.f1()),
-            (&blind_label, |s| s.blind_f1_by_k()[SELECT_K - 1]),
+            (&blind_label, blind_at_k),
             ("hidden objects recalled", |s| s.hidden.recall()),
         ];
         for ((name, figure), colour) in figures.into_iter().zip(COLOURS) {

@@ -122,7 +122,8 @@ impl Scored {
     }
 }
 
-fn blind_at_k(scores: &Scores) -> f64 {
+/// Blind-frame F1 [`SELECT_K`] steps into a dropout: what the rule ranks by.
+pub fn blind_at_k(scores: &Scores) -> f64 {
     scores.blind_f1_by_k()[SELECT_K - 1]
 }
 
@@ -134,13 +135,23 @@ pub struct Validation {
     pub sequences: usize,
     pub checkpoints: Vec<Scored>,
     pub last_seen: Scores,
-    /// The occluded F1 a checkpoint needs to qualify.
-    pub needed: f64,
+    /// How far a qualifying checkpoint's occluded F1 must be above last seen's.
+    pub margin: f64,
     /// Index into `checkpoints`.
     pub selected: Option<usize>,
 }
 
 impl Validation {
+    /// The occluded F1 a checkpoint needs to qualify.
+    pub fn needed(&self) -> f64 {
+        self.last_seen.occluded.f1() + self.margin
+    }
+
+    /// Whether checkpoint `s` reaches [`Validation::needed`].
+    pub fn qualifies(&self, s: &Scored) -> bool {
+        s.scores.occluded.f1() >= self.needed()
+    }
+
     /// How many [`TARGETS`] checkpoint `s` reaches.
     pub fn targets_met(&self, s: &Scored) -> u32 {
         TARGETS.met(
@@ -204,17 +215,17 @@ pub fn validate(
     paths: &[PathBuf],
     progress: &mut dyn FnMut(&str),
 ) -> Result<Validation> {
+    let blanked = args.run.scenario.schedule()?.blanked();
+    if blanked < SELECT_K {
+        bail!(
+            "Unable to select a checkpoint by blind F1 at k = {SELECT_K} since the schedule blanks only {blanked} frames"
+        );
+    }
     let mut first: Option<(EvalConfig, Scores, usize)> = None;
     let mut checkpoints = Vec::new();
     for path in paths {
         let c = checkpoint::load(path)?;
         let config = args.run.config(args.seeds.clone(), c.grid)?;
-        if config.protocol.schedule.blanked() < SELECT_K {
-            bail!(
-                "Unable to select a checkpoint by blind F1 at k = {SELECT_K} since the schedule blanks only {} frames",
-                config.protocol.schedule.blanked()
-            );
-        }
         if let Some((f, _, _)) = &first
             && f.sim.grid != config.sim.grid
         {
@@ -252,7 +263,6 @@ pub fn validate(
         );
     };
     checkpoints.sort_by_key(|s| s.iteration);
-    let needed = last_seen.occluded.f1() + args.margin;
     let pairs: Vec<(f64, f64)> = checkpoints
         .iter()
         .map(|s| (s.scores.occluded.f1(), s.blind_at_k()))
@@ -263,13 +273,13 @@ pub fn validate(
         sequences,
         checkpoints,
         last_seen,
-        needed,
+        margin: args.margin,
         selected,
     })
 }
 
 /// `{"scenario", "rule", "last_seen", "checkpoints": [...], "selected"}`.
-pub fn to_json(v: &Validation, margin: f64) -> Value {
+pub fn to_json(v: &Validation) -> Value {
     let checkpoints: Vec<Value> = v
         .checkpoints
         .iter()
@@ -277,7 +287,7 @@ pub fn to_json(v: &Validation, margin: f64) -> Value {
             json!({
                 "path": s.path.display().to_string(),
                 "iteration": s.iteration,
-                "qualifies": s.scores.occluded.f1() >= v.needed,
+                "qualifies": v.qualifies(s),
                 "targets_met": v.targets_met(s),
                 "scores": scores_json(&s.scores),
             })
@@ -290,7 +300,7 @@ pub fn to_json(v: &Validation, margin: f64) -> Value {
     json!({
         "scenario": scenario_json(&v.config, v.sequences),
         "rule": {
-            "k": SELECT_K, "margin": margin, "occluded_f1_needed": v.needed,
+            "k": SELECT_K, "margin": v.margin, "occluded_f1_needed": v.needed(),
             "targets": {
                 "occluded_f1": TARGETS.occluded_f1,
                 "occluded_lead": TARGETS.occluded_lead,
@@ -304,7 +314,7 @@ pub fn to_json(v: &Validation, margin: f64) -> Value {
 }
 
 /// The validation for a terminal.
-pub fn to_table(v: &Validation, margin: f64) -> String {
+pub fn to_table(v: &Validation) -> String {
     use std::fmt::Write as _;
     let c = &v.config;
     let mut out = String::new();
@@ -341,7 +351,7 @@ pub fn to_table(v: &Validation, margin: f64) -> String {
     };
     line("last seen", &v.last_seen, "", "");
     for (i, s) in v.checkpoints.iter().enumerate() {
-        let mark = match (v.selected == Some(i), s.scores.occluded.f1() >= v.needed) {
+        let mark = match (v.selected == Some(i), v.qualifies(s)) {
             (true, _) => "  <- selected",
             (false, false) => "  (occluded below the bar)",
             (false, true) => "",
@@ -354,19 +364,21 @@ pub fn to_table(v: &Validation, margin: f64) -> String {
             let s = &v.checkpoints[i];
             let _ = writeln!(
                 out,
-                "selected: iteration {} ({}): {} of 2 targets, blind k={SELECT_K} F1 {:.3}: the most targets, then the best blind k={SELECT_K} F1, among the checkpoints whose occluded F1 is at least last seen + {margin} = {:.3}",
+                "selected: iteration {} ({}): {} of 2 targets, blind k={SELECT_K} F1 {:.3}: the most targets, then the best blind k={SELECT_K} F1, among the checkpoints whose occluded F1 is at least last seen + {} = {:.3}",
                 s.iteration,
                 s.path.display(),
                 v.targets_met(s),
                 s.blind_at_k(),
-                v.needed
+                v.margin,
+                v.needed()
             );
         }
         None => {
             let _ = writeln!(
                 out,
-                "selected: none, since no checkpoint's occluded F1 reaches last seen + {margin} = {:.3}",
-                v.needed
+                "selected: none, since no checkpoint's occluded F1 reaches last seen + {} = {:.3}",
+                v.margin,
+                v.needed()
             );
         }
     }
@@ -377,9 +389,9 @@ pub fn run(args: ValidateArgs) -> Result<()> {
     let paths = find(&args.checkpoints, args.every)?;
     let v = validate(&args, &paths, &mut |line| eprintln!("{line}"))?;
     if args.json {
-        println!("{}", to_json(&v, args.margin));
+        println!("{}", to_json(&v));
     } else {
-        print!("{}", to_table(&v, args.margin));
+        print!("{}", to_table(&v));
     }
     if let Some(path) = &args.plot {
         let title = format!(
