@@ -25,6 +25,12 @@ fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
+/// The command failed and its stderr says `why`.
+fn assert_refused(o: &Output, why: &str) {
+    assert!(!o.status.success(), "{}", stderr(o));
+    assert!(stderr(o).contains(why), "{}", stderr(o));
+}
+
 #[test]
 fn eval_json_holds_every_figure_and_matches_the_in_process_evaluation() {
     let dir = ScratchDir::new("eval-json");
@@ -161,21 +167,11 @@ fn eval_table_names_every_system_and_refuses_training_seeds() {
         "--seeds",
         "0..4",
     ]);
-    assert!(!out.status.success());
-    assert!(
-        stderr(&out).contains("reserved for training"),
-        "{}",
-        stderr(&out)
-    );
+    assert_refused(&out, "reserved for training");
 
     let missing = dir.join("missing.safetensors");
     let out = deeptrack(&["eval", "--weights", missing.to_str().unwrap()]);
-    assert!(!out.status.success());
-    assert!(
-        stderr(&out).contains("missing.safetensors"),
-        "{}",
-        stderr(&out)
-    );
+    assert_refused(&out, "missing.safetensors");
 }
 
 #[test]
@@ -337,22 +333,12 @@ fn validate_scores_each_checkpoint_and_picks_by_the_rule() {
 
     // --every that matches nothing says so.
     let out = deeptrack(&[&base[..], &["--every", "7"]].concat());
-    assert!(!out.status.success());
-    assert!(
-        stderr(&out).contains("no checkpoint at a multiple of 7"),
-        "{}",
-        stderr(&out)
-    );
+    assert_refused(&out, "no checkpoint at a multiple of 7");
 
     // A damaged checkpoint is named, and nothing is printed for the rest.
     let damaged = run.join("checkpoint-0000002000.safetensors");
     std::fs::write(&damaged, b"not a checkpoint").unwrap();
     let out = deeptrack(&base);
-    assert!(!out.status.success());
-    assert!(
-        stderr(&out).contains("checkpoint-0000002000"),
-        "{}",
-        stderr(&out)
-    );
+    assert_refused(&out, "checkpoint-0000002000");
     assert!(out.stdout.is_empty());
 }
