@@ -12,7 +12,7 @@ use common::net::backward::BackwardOptions;
 use common::net::kernels::KernelPath;
 use common::sim::{EVAL_SEED_BASE, ScannerConfig, ScannerConfigError, SimConfig, SimConfigError};
 
-use crate::dropout::{DropoutSchedule, RandomDropout};
+use crate::dropout::{DropoutConfigError, DropoutSchedule, RandomDropout};
 use crate::optim::OptimiserConfig;
 use crate::schedule::{Decay, LrSchedule, ScheduleError};
 use crate::train::{Supervision, TrainerConfig};
@@ -110,7 +110,8 @@ pub enum DropoutKind {
     /// The official schedule: 10 frames shown, 10 blanked, repeating.
     Official,
     /// The paper's: random blanked blocks (half the frames, 5-15 long) and
-    /// random 3x3 patches (10% of the cells of shown frames).
+    /// random square patches (--patch-side, 3 by default) over a fraction
+    /// of the cells of shown frames (--patch-fraction, 10% by default).
     Random,
     /// Every frame shown (e.g. a supervised baseline).
     None,
@@ -123,6 +124,52 @@ impl DropoutKind {
             Self::Random => DropoutSchedule::Random(RandomDropout::default()),
             Self::None => DropoutSchedule::None,
         }
+    }
+}
+
+impl TrainArgs {
+    /// `--dropout` with `--patch-fraction`/`--patch-side` applied, checked,
+    /// and the patch flags given, for the recipe (recorded only when set, so
+    /// that checkpoints written before the flags existed still resume).
+    fn dropout_schedule(&self) -> anyhow::Result<(DropoutSchedule, Vec<(&'static str, String)>)> {
+        let mut schedule = self.dropout.schedule();
+        let mut recipe = Vec::new();
+        let flags = [
+            ("--patch-fraction", self.patch_fraction.is_some()),
+            ("--patch-side", self.patch_side.is_some()),
+        ];
+        match &mut schedule {
+            DropoutSchedule::Random(r) => {
+                if let Some(f) = self.patch_fraction {
+                    r.spatial_fraction = f;
+                    recipe.push(("patch-fraction", f.to_string()));
+                }
+                if let Some(side) = self.patch_side {
+                    r.patch_side = side;
+                    recipe.push(("patch-side", side.to_string()));
+                }
+            }
+            _ => {
+                if let Some((flag, _)) = flags.iter().find(|(_, given)| *given) {
+                    return Err(invalid(
+                        flag,
+                        format!(
+                            "patches are part of --dropout random, not --dropout {}",
+                            value_name(self.dropout)
+                        ),
+                    ));
+                }
+            }
+        }
+        schedule.validate().map_err(|e| {
+            let flag = match e {
+                DropoutConfigError::BadSpatialFraction(_) => "--patch-fraction",
+                DropoutConfigError::BadPatchSide => "--patch-side",
+                _ => "--dropout",
+            };
+            invalid(flag, e)
+        })?;
+        Ok((schedule, recipe))
     }
 }
 
@@ -204,6 +251,17 @@ pub struct TrainArgs {
     /// Input dropout schedule (both modes).
     #[arg(long, value_enum, default_value_t = DropoutKind::Official)]
     pub dropout: DropoutKind,
+
+    /// With --dropout random: the expected fraction of the cells of each
+    /// shown frame hidden from the input in square patches [default: 0.1].
+    /// Patches over seen objects are the one part of the unsupervised loss
+    /// that rewards filling in cells the input does not show.
+    #[arg(long)]
+    pub patch_fraction: Option<f32>,
+
+    /// With --dropout random: the side of those patches, cells [default: 3].
+    #[arg(long)]
+    pub patch_side: Option<usize>,
 
     /// Whether the initial belief b_0 is learned.
     #[arg(long, value_enum, default_value_t = InitialBelief::Learned)]
@@ -478,6 +536,8 @@ impl TrainArgs {
         if self.weight_decay != 0.0 {
             recipe.push(("weight-decay", self.weight_decay.to_string()));
         }
+        let (dropout, patch_recipe) = self.dropout_schedule()?;
+        recipe.extend(patch_recipe);
         // Threads change the order gradients are summed in (float rounding).
         if self.threads != 1 {
             recipe.push(("threads", self.threads.to_string()));
@@ -538,7 +598,7 @@ impl TrainArgs {
             clip_norm: self.clip_norm,
             weight_decay: self.weight_decay,
             lr_schedule,
-            dropout: self.dropout.schedule(),
+            dropout,
             supervision: match self.mode {
                 Mode::Unsupervised => Supervision::Unsupervised,
                 Mode::Supervised => Supervision::Supervised,
@@ -725,6 +785,20 @@ mod tests {
             (&["--threads", "0"], "--threads"),
             (&["--threads", "2", "--core", "1"], "--threads"),
             (&["--weight-decay", "inf"], "--weight-decay"),
+            (&["--patch-fraction", "0.2"], "--patch-fraction"),
+            (&["--dropout", "none", "--patch-side", "5"], "--patch-side"),
+            (
+                &["--dropout", "random", "--patch-fraction", "1.5"],
+                "--patch-fraction",
+            ),
+            (
+                &["--dropout", "random", "--patch-fraction", "NaN"],
+                "--patch-fraction",
+            ),
+            (
+                &["--dropout", "random", "--patch-side", "0"],
+                "--patch-side",
+            ),
         ];
         for (args, flag) in cases {
             let e = parse(args).unwrap_err().to_string();
@@ -755,6 +829,39 @@ mod tests {
                 .contains(&("weight-decay".into(), "0.1".into()))
         );
         assert_eq!(decayed.trainer.weight_decay, 0.1);
+    }
+
+    #[test]
+    fn patch_flags_set_the_random_dropout_and_are_recorded_only_when_given() {
+        let plain = parse(&["--dropout", "random"]).unwrap();
+        assert_eq!(
+            plain.trainer.dropout,
+            DropoutSchedule::Random(RandomDropout::default())
+        );
+        assert!(plain.recipe.iter().all(|(k, _)| !k.starts_with("patch-")));
+        let p = parse(&[
+            "--dropout",
+            "random",
+            "--patch-fraction",
+            "0.25",
+            "--patch-side",
+            "5",
+        ])
+        .unwrap();
+        assert_eq!(
+            p.trainer.dropout,
+            DropoutSchedule::Random(RandomDropout {
+                spatial_fraction: 0.25,
+                patch_side: 5,
+                ..RandomDropout::default()
+            })
+        );
+        for entry in [("patch-fraction", "0.25"), ("patch-side", "5")] {
+            assert!(
+                p.recipe.contains(&(entry.0.into(), entry.1.into())),
+                "{entry:?}"
+            );
+        }
     }
 
     #[test]
