@@ -7,11 +7,13 @@
 
 mod support;
 
+use std::sync::OnceLock;
 use std::time::Duration;
 
 use common::sim::EVAL_SEED_BASE;
-use deeptrack::eval::{EvalConfig, evaluate_weights};
+use deeptrack::eval::{EvalConfig, EvalReport, evaluate_weights};
 use deeptrack::stages::LIVE_FINE_TUNE;
+use deeptrack::weights_file::WeightsSource;
 use support::{Child, ScratchDir};
 
 /// A few held-out sequences (never training seeds), short enough for the suite.
@@ -24,10 +26,15 @@ fn held_out() -> EvalConfig {
     }
 }
 
+/// The shipped weights on [`held_out`], evaluated once for both tests.
+fn shipped() -> &'static (EvalReport, WeightsSource) {
+    static SHIPPED: OnceLock<(EvalReport, WeightsSource)> = OnceLock::new();
+    SHIPPED.get_or_init(|| evaluate_weights(None, &held_out()).unwrap_or_else(|e| panic!("{e:#}")))
+}
+
 #[test]
 fn the_shipped_weights_beat_last_seen_on_occluded_cells_of_held_out_sequences() {
-    let config = held_out();
-    let (report, source) = evaluate_weights(None, &config).unwrap_or_else(|e| panic!("{e:#}"));
+    let (report, source) = shipped();
     assert!(source.path.is_none(), "no --weights: the embedded default");
     assert!(source.meta.iteration > 0, "the shipped weights are trained");
     let model = report.model.occluded.f1();
@@ -81,9 +88,8 @@ fn the_live_fine_tune_recipe_keeps_what_the_shipped_weights_learned() {
         .expect("150 small iterations finish");
     assert!(status.success(), "{status:?}: {:?}", trainer.lines());
 
-    let config = held_out();
-    let (shipped, _) = evaluate_weights(None, &config).unwrap_or_else(|e| panic!("{e:#}"));
-    let (tuned, _) = evaluate_weights(Some(&out), &config).unwrap_or_else(|e| panic!("{e:#}"));
+    let (shipped, _) = shipped();
+    let (tuned, _) = evaluate_weights(Some(&out), &held_out()).unwrap_or_else(|e| panic!("{e:#}"));
     let (occluded, tuned_occluded) = (shipped.model.occluded.f1(), tuned.model.occluded.f1());
     let (blind, tuned_blind) = (shipped.model.blind.f1(), tuned.model.blind.f1());
     println!(
