@@ -248,6 +248,13 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
     pub weight_decay: f32,
 
+    /// Weight of occupied target cells relative to free ones (1 = the
+    /// paper's loss). The unsupervised loss sees only observed cells, mostly
+    /// free space, which leaves the network under-confident where it cannot
+    /// see; above 1 moves the output's 0.5 level towards reporting occupancy.
+    #[arg(long, default_value_t = 1.0)]
+    pub positive_weight: f32,
+
     /// Input dropout schedule (both modes).
     #[arg(long, value_enum, default_value_t = DropoutKind::Official)]
     pub dropout: DropoutKind,
@@ -538,6 +545,15 @@ impl TrainArgs {
         }
         let (dropout, patch_recipe) = self.dropout_schedule()?;
         recipe.extend(patch_recipe);
+        if !(self.positive_weight.is_finite() && self.positive_weight > 0.0) {
+            return Err(invalid(
+                "--positive-weight",
+                format!("{} is not a positive, finite weight", self.positive_weight),
+            ));
+        }
+        if self.positive_weight != 1.0 {
+            recipe.push(("positive-weight", self.positive_weight.to_string()));
+        }
         // Threads change the order gradients are summed in (float rounding).
         if self.threads != 1 {
             recipe.push(("threads", self.threads.to_string()));
@@ -599,6 +615,7 @@ impl TrainArgs {
             weight_decay: self.weight_decay,
             lr_schedule,
             dropout,
+            positive_weight: self.positive_weight,
             supervision: match self.mode {
                 Mode::Unsupervised => Supervision::Unsupervised,
                 Mode::Supervised => Supervision::Supervised,
@@ -785,6 +802,8 @@ mod tests {
             (&["--threads", "0"], "--threads"),
             (&["--threads", "2", "--core", "1"], "--threads"),
             (&["--weight-decay", "inf"], "--weight-decay"),
+            (&["--positive-weight", "0"], "--positive-weight"),
+            (&["--positive-weight", "inf"], "--positive-weight"),
             (&["--patch-fraction", "0.2"], "--patch-fraction"),
             (&["--dropout", "none", "--patch-side", "5"], "--patch-side"),
             (
@@ -862,6 +881,16 @@ mod tests {
                 "{entry:?}"
             );
         }
+    }
+
+    #[test]
+    fn a_positive_weight_is_recorded_only_when_not_1() {
+        let plain = parse(&[]).unwrap();
+        assert_eq!(plain.trainer.positive_weight, 1.0);
+        assert!(plain.recipe.iter().all(|(k, _)| k != "positive-weight"));
+        let p = parse(&["--positive-weight", "2.5"]).unwrap();
+        assert_eq!(p.trainer.positive_weight, 2.5);
+        assert!(p.recipe.contains(&("positive-weight".into(), "2.5".into())));
     }
 
     #[test]

@@ -54,6 +54,9 @@ pub struct TrainerConfig {
     pub lr_schedule: Option<LrSchedule>,
     pub dropout: DropoutSchedule,
     pub supervision: Supervision,
+    /// Weight of occupied targets relative to free ones (1 = the paper's
+    /// objective; see [`StepTarget::with_positive_weight`]).
+    pub positive_weight: f32,
     pub backward: BackwardOptions,
     /// Longest sequence a batch may contain (sizes the activation store).
     pub max_sequence_len: usize,
@@ -77,6 +80,7 @@ impl TrainerConfig {
             lr_schedule: None,
             dropout: DropoutSchedule::OFFICIAL,
             supervision: Supervision::Unsupervised,
+            positive_weight: 1.0,
             backward: BackwardOptions::default(),
             max_sequence_len: 100,
             seed,
@@ -149,19 +153,19 @@ impl Worker {
         &mut self,
         steps: usize,
         targets: Targets<'_>,
+        positive_weight: f32,
         scale: f32,
     ) -> Result<f32, SequenceError> {
         let inputs = &self.inputs[..steps];
-        match targets {
-            Targets::Unsupervised(raw) => {
-                self.workspace
-                    .accumulate(inputs, |t| StepTarget::unsupervised(&raw[t]), scale)
-            }
-            Targets::Supervised(truth) => {
-                self.workspace
-                    .accumulate(inputs, |t| StepTarget::supervised(&truth[t]), scale)
-            }
-        }
+        let target = |t| match targets {
+            Targets::Unsupervised(raw) => StepTarget::unsupervised(&raw[t]),
+            Targets::Supervised(truth) => StepTarget::supervised(&truth[t]),
+        };
+        self.workspace.accumulate(
+            inputs,
+            |t| target(t).with_positive_weight(positive_weight),
+            scale,
+        )
     }
 }
 
@@ -302,6 +306,7 @@ impl Trainer {
         self.check_batch(batch)?;
         let (height, width) = self.params.grid_size();
         let supervision = self.config.supervision;
+        let positive_weight = self.config.positive_weight;
         let mut loss = 0.0f32;
         for round in batch.chunks(self.workers.len()) {
             for (worker, sequence) in self.workers.iter_mut().zip(round) {
@@ -318,7 +323,7 @@ impl Trainer {
                     _ => Targets::Unsupervised(&sequence.observations),
                 };
                 let scale = 1.0 / (batch.len() * steps * height * width) as f32;
-                worker.accumulate(steps, targets, scale)
+                worker.accumulate(steps, targets, positive_weight, scale)
             };
             let (first, others) = self.workers.split_first_mut().expect("threads ≥ 1");
             // The round's loss, summed in sequence order.

@@ -82,11 +82,18 @@ fn trainer_gradient_is_the_reference_gradient_of_the_dropped_sequence() {
         blanked: 3,
         phase: 1,
     };
-    for path in KernelPath::available() {
+    // Every kernel path, and occupied targets weighted as the paper does (1)
+    // and three times as much.
+    let cases = KernelPath::available()
+        .into_iter()
+        .map(|path| (path, 1.0))
+        .chain([(KernelPath::Portable, 3.0)]);
+    for (path, positive_weight) in cases {
         let config = TrainerConfig {
             dropout: schedule,
             max_sequence_len: 7,
             path,
+            positive_weight,
             ..TrainerConfig::official(0)
         };
         let mut trainer = Trainer::new(params.clone(), config).unwrap();
@@ -109,13 +116,13 @@ fn trainer_gradient_is_the_reference_gradient_of_the_dropped_sequence() {
         let targets: Vec<StepTarget> = sequence
             .observations
             .iter()
-            .map(StepTarget::unsupervised)
+            .map(|x| StepTarget::unsupervised(x).with_positive_weight(positive_weight))
             .collect();
         let expected =
             reference::sequence_gradient(&params, &inputs, &targets, &BackwardOptions::default());
         assert!((loss - expected.loss).abs() < 1e-5 * expected.loss);
         assert_gradients_close(
-            &path.to_string(),
+            &format!("{path}, positive weight {positive_weight}"),
             trainer.gradient(),
             &expected.gradient,
             1e-4,

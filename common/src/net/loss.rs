@@ -36,6 +36,12 @@ pub struct StepTarget<'a> {
     pub target: &'a [f32],
     /// `w` per cell; `None` weighs every cell 1 (supervised training).
     pub weight: Option<&'a [f32]>,
+    /// Extra factor on the weight of occupied targets: a cell weighs
+    /// `w · (1 + (positive_weight − 1) · y)`. 1 is the plain objective; above
+    /// 1 it moves the loss's optimum from `p` to the odds `positive_weight ·
+    /// p / (1 − p)`, i.e. it makes the network's output at 0.5 mean a lower
+    /// probability of occupancy (see [`StepTarget::with_positive_weight`]).
+    pub positive_weight: f32,
 }
 
 impl<'a> StepTarget<'a> {
@@ -47,6 +53,7 @@ impl<'a> StepTarget<'a> {
         Self {
             target: occupied,
             weight: Some(visible),
+            positive_weight: 1.0,
         }
     }
 
@@ -55,6 +62,21 @@ impl<'a> StepTarget<'a> {
         Self {
             target: truth.as_slice(),
             weight: None,
+            positive_weight: 1.0,
+        }
+    }
+
+    /// The same target with occupied cells weighted `positive_weight` times
+    /// more. Why the trainer offers it: the unsupervised loss sees only the
+    /// cells the scanner observes, mostly free space, so the network is
+    /// calibrated to their statistics and under-confident in the cells it
+    /// never sees, where occupancy is denser (the far sides of objects,
+    /// objects carried through a dropout); weighting occupied targets moves
+    /// its operating point towards reporting them.
+    pub fn with_positive_weight(self, positive_weight: f32) -> Self {
+        Self {
+            positive_weight,
+            ..self
         }
     }
 
@@ -65,7 +87,8 @@ impl<'a> StepTarget<'a> {
 
     #[inline]
     fn weight_at(&self, cell: usize) -> f32 {
-        self.weight.map_or(1.0, |w| w[cell])
+        let w = self.weight.map_or(1.0, |w| w[cell]);
+        w * (1.0 + (self.positive_weight - 1.0) * self.target[cell])
     }
 
     fn assert_cells(&self, cells: usize) {
@@ -179,6 +202,7 @@ mod tests {
         let t = StepTarget {
             target: &target,
             weight: Some(&weight),
+            positive_weight: 1.0,
         };
         let mut d = [0.0f32; 3];
         let scale = 0.25;
@@ -193,6 +217,47 @@ mod tests {
             assert!((d[i] - g).abs() < 1e-7);
         }
         assert_eq!(d[2], 0.0, "a zero-weight cell has no gradient");
+    }
+
+    #[test]
+    fn a_positive_weight_scales_only_occupied_cells_and_moves_the_optimum() {
+        let logits = [0.3f32, -1.2, 2.0, 0.5];
+        let target = [1.0f32, 0.0, 1.0, 0.0];
+        let weight = [1.0f32, 0.5, 0.0, 1.0];
+        let plain = StepTarget {
+            target: &target,
+            weight: Some(&weight),
+            positive_weight: 1.0,
+        };
+        let weighted = plain.with_positive_weight(3.0);
+        let (mut d1, mut d3) = ([0.0f32; 4], [0.0f32; 4]);
+        step_loss_from_logits(&logits, &plain, 1.0, &mut d1);
+        step_loss_from_logits(&logits, &weighted, 1.0, &mut d3);
+        assert!((d3[0] - 3.0 * d1[0]).abs() < 1e-7, "occupied: 3x");
+        assert_eq!((d3[1], d3[3]), (d1[1], d1[3]), "free: unchanged");
+        assert_eq!(d3[2], 0.0, "unobserved stays unweighted");
+        // One cell seen occupied a fraction q of the time: the weighted
+        // loss's minimum is at odds 3q/(1−q), here q = 0.25 → p = 0.5.
+        let q = 0.25f32;
+        let loss = |z: f32| {
+            let mut d = [0.0f32];
+            let one = StepTarget {
+                target: &[1.0],
+                weight: None,
+                positive_weight: 3.0,
+            };
+            let zero = StepTarget {
+                target: &[0.0],
+                ..one
+            };
+            q * step_loss_from_logits(&[z], &one, 1.0, &mut d)
+                + (1.0 - q) * step_loss_from_logits(&[z], &zero, 1.0, &mut d)
+        };
+        let best = (-300..=300)
+            .map(|i| i as f32 * 0.01)
+            .min_by(|&a, &b| loss(a).total_cmp(&loss(b)))
+            .unwrap();
+        assert!(best.abs() < 0.015, "optimum at logit {best}, expected 0");
     }
 
     #[test]
