@@ -238,7 +238,8 @@ fn bad_sequences_are_refused() {
             &c.inputs[..1],
             |_| StepTarget {
                 target: &short,
-                weight: None
+                weight: None,
+                positive_weight: 1.0,
             },
             1.0
         ),
