@@ -43,11 +43,11 @@ pub fn filter_args(ipc: &IpcConfig, weights: Option<&Path>, extra: &[&str]) -> V
 /// How the live trainer fine-tunes the filter's weights: Adam at 1e-5 with
 /// the gradient clipped at 0.3, and the objective the shipped weights were
 /// trained with (the paper's random dropout, occupied targets weighted 3×),
-/// gentle enough to keep what they learned. (The trainer's defaults — Adagrad 0.01 from a
-/// fresh state, the official schedule, the plain loss — undid it within 200
-/// iterations: occluded F1 0.51 → 0.27, blind k=5 F1 0.36 → 0.00 on 8
-/// validation seeds; and weights whose completion lies outside the loss they
-/// are fine-tuned with lose it, docs/DESIGN-DECISIONS.md.)
+/// gentle enough to keep what they learned. (The trainer's defaults —
+/// Adagrad 0.01 from a fresh state, the official schedule, the plain loss —
+/// undid it within 200 iterations: occluded F1 0.51 → 0.27, blind k=5 F1
+/// 0.36 → 0.00 on 8 validation seeds; and weights whose completion lies
+/// outside the loss they are fine-tuned with lose it, docs/DESIGN-DECISIONS.md.)
 pub const LIVE_FINE_TUNE: [&str; 14] = [
     "--optimizer",
     "adam",

@@ -127,52 +127,6 @@ impl DropoutKind {
     }
 }
 
-impl TrainArgs {
-    /// `--dropout` with `--patch-fraction`/`--patch-side` applied, checked,
-    /// and the patch flags given, for the recipe (recorded only when set, so
-    /// that checkpoints written before the flags existed still resume).
-    fn dropout_schedule(&self) -> anyhow::Result<(DropoutSchedule, Vec<(&'static str, String)>)> {
-        let mut schedule = self.dropout.schedule();
-        let mut recipe = Vec::new();
-        let flags = [
-            ("--patch-fraction", self.patch_fraction.is_some()),
-            ("--patch-side", self.patch_side.is_some()),
-        ];
-        match &mut schedule {
-            DropoutSchedule::Random(r) => {
-                if let Some(f) = self.patch_fraction {
-                    r.spatial_fraction = f;
-                    recipe.push(("patch-fraction", f.to_string()));
-                }
-                if let Some(side) = self.patch_side {
-                    r.patch_side = side;
-                    recipe.push(("patch-side", side.to_string()));
-                }
-            }
-            _ => {
-                if let Some((flag, _)) = flags.iter().find(|(_, given)| *given) {
-                    return Err(invalid(
-                        flag,
-                        format!(
-                            "patches are part of --dropout random, not --dropout {}",
-                            value_name(self.dropout)
-                        ),
-                    ));
-                }
-            }
-        }
-        schedule.validate().map_err(|e| {
-            let flag = match e {
-                DropoutConfigError::BadSpatialFraction(_) => "--patch-fraction",
-                DropoutConfigError::BadPatchSide => "--patch-side",
-                _ => "--dropout",
-            };
-            invalid(flag, e)
-        })?;
-        Ok((schedule, recipe))
-    }
-}
-
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum InitialBelief {
     /// b_0 is a learned tensor (the paper).
@@ -656,6 +610,50 @@ impl TrainArgs {
 }
 
 impl TrainArgs {
+    /// `--dropout` with `--patch-fraction`/`--patch-side` applied, checked,
+    /// and the patch flags given, for the recipe (recorded only when set, so
+    /// that checkpoints written before the flags existed still resume).
+    fn dropout_schedule(&self) -> Result<(DropoutSchedule, Vec<(&'static str, String)>)> {
+        let mut schedule = self.dropout.schedule();
+        let mut recipe = Vec::new();
+        match &mut schedule {
+            DropoutSchedule::Random(r) => {
+                if let Some(f) = self.patch_fraction {
+                    r.spatial_fraction = f;
+                    recipe.push(("patch-fraction", f.to_string()));
+                }
+                if let Some(side) = self.patch_side {
+                    r.patch_side = side;
+                    recipe.push(("patch-side", side.to_string()));
+                }
+            }
+            _ => {
+                let given = [
+                    ("--patch-fraction", self.patch_fraction.is_some()),
+                    ("--patch-side", self.patch_side.is_some()),
+                ];
+                if let Some((flag, _)) = given.iter().find(|(_, given)| *given) {
+                    return Err(invalid(
+                        flag,
+                        format!(
+                            "patches are part of --dropout random, not --dropout {}",
+                            value_name(self.dropout)
+                        ),
+                    ));
+                }
+            }
+        }
+        schedule.validate().map_err(|e| {
+            let flag = match e {
+                DropoutConfigError::BadSpatialFraction(_) => "--patch-fraction",
+                DropoutConfigError::BadPatchSide => "--patch-side",
+                _ => "--dropout",
+            };
+            invalid(flag, e)
+        })?;
+        Ok((schedule, recipe))
+    }
+
     /// The --lr-decay flags as a schedule from `lr`, if a decay is set.
     fn lr_schedule(&self, lr: f32) -> Result<Option<LrSchedule>> {
         let decay = match self.lr_decay {
