@@ -240,6 +240,7 @@ fn bad_sequences_are_refused() {
                 target: &short,
                 weight: None,
                 positive_weight: 1.0,
+                gain: 1.0,
             },
             1.0
         ),

@@ -209,6 +209,13 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = 1.0)]
     pub positive_weight: f32,
 
+    /// Weight of the loss on frames whose input was blanked by the dropout
+    /// relative to the others (1 = the paper's loss). Those are the frames
+    /// where the network is right only by carrying objects through the
+    /// dropout; above 1 leans training towards tracking.
+    #[arg(long, default_value_t = 1.0)]
+    pub blind_weight: f32,
+
     /// Input dropout schedule (both modes).
     #[arg(long, value_enum, default_value_t = DropoutKind::Official)]
     pub dropout: DropoutKind,
@@ -508,6 +515,15 @@ impl TrainArgs {
         if self.positive_weight != 1.0 {
             recipe.push(("positive-weight", self.positive_weight.to_string()));
         }
+        if !(self.blind_weight.is_finite() && self.blind_weight > 0.0) {
+            return Err(invalid(
+                "--blind-weight",
+                format!("{} is not a positive, finite weight", self.blind_weight),
+            ));
+        }
+        if self.blind_weight != 1.0 {
+            recipe.push(("blind-weight", self.blind_weight.to_string()));
+        }
         // Threads change the order gradients are summed in (float rounding).
         if self.threads != 1 {
             recipe.push(("threads", self.threads.to_string()));
@@ -570,6 +586,7 @@ impl TrainArgs {
             lr_schedule,
             dropout,
             positive_weight: self.positive_weight,
+            blind_weight: self.blind_weight,
             supervision: match self.mode {
                 Mode::Unsupervised => Supervision::Unsupervised,
                 Mode::Supervised => Supervision::Supervised,
@@ -802,6 +819,8 @@ mod tests {
             (&["--weight-decay", "inf"], "--weight-decay"),
             (&["--positive-weight", "0"], "--positive-weight"),
             (&["--positive-weight", "inf"], "--positive-weight"),
+            (&["--blind-weight", "0"], "--blind-weight"),
+            (&["--blind-weight", "NaN"], "--blind-weight"),
             (&["--patch-fraction", "0.2"], "--patch-fraction"),
             (&["--dropout", "none", "--patch-side", "5"], "--patch-side"),
             (
@@ -889,6 +908,16 @@ mod tests {
         let p = parse(&["--positive-weight", "2.5"]).unwrap();
         assert_eq!(p.trainer.positive_weight, 2.5);
         assert!(p.recipe.contains(&("positive-weight".into(), "2.5".into())));
+    }
+
+    #[test]
+    fn a_blind_weight_is_recorded_only_when_not_1() {
+        let plain = parse(&[]).unwrap();
+        assert_eq!(plain.trainer.blind_weight, 1.0);
+        assert!(plain.recipe.iter().all(|(k, _)| k != "blind-weight"));
+        let p = parse(&["--blind-weight", "3"]).unwrap();
+        assert_eq!(p.trainer.blind_weight, 3.0);
+        assert!(p.recipe.contains(&("blind-weight".into(), "3".into())));
     }
 
     #[test]

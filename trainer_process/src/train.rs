@@ -20,7 +20,7 @@ use rand::SeedableRng;
 use rand_pcg::Pcg64Mcg;
 use thiserror::Error;
 
-use crate::dropout::{DropoutConfigError, DropoutMasks, DropoutSchedule};
+use crate::dropout::{DropoutConfigError, DropoutMasks, DropoutSchedule, FrameMask};
 use crate::optim::{Optimiser, OptimiserConfig, OptimiserError, global_norm};
 use crate::schedule::LrSchedule;
 
@@ -57,6 +57,9 @@ pub struct TrainerConfig {
     /// Weight of occupied targets relative to free ones (1 = the paper's
     /// objective; see [`StepTarget::with_positive_weight`]).
     pub positive_weight: f32,
+    /// Gain on the loss of steps whose input was blanked entirely (1 = the
+    /// paper's objective; see [`StepTarget::with_gain`]).
+    pub blind_weight: f32,
     pub backward: BackwardOptions,
     /// Longest sequence a batch may contain (sizes the activation store).
     pub max_sequence_len: usize,
@@ -81,6 +84,7 @@ impl TrainerConfig {
             dropout: DropoutSchedule::OFFICIAL,
             supervision: Supervision::Unsupervised,
             positive_weight: 1.0,
+            blind_weight: 1.0,
             backward: BackwardOptions::default(),
             max_sequence_len: 100,
             seed,
@@ -105,6 +109,9 @@ pub enum TrainerError {
     /// No thread to train on.
     #[error("Unable to train on 0 threads")]
     NoThreads,
+    /// A loss weight (`what`) that is zero, negative or not finite.
+    #[error("Unable to weigh the loss by {value} ({what}) since it must be positive and finite")]
+    BadLossWeight { what: &'static str, value: f32 },
     /// The batch's loss or gradient is NaN or infinite (e.g. a corrupt
     /// observation); the parameters were left unchanged.
     #[error(
@@ -137,6 +144,9 @@ pub struct IterationStats {
 struct Worker {
     workspace: SequenceWorkspace,
     inputs: Vec<Observation>,
+    /// Per step of the current sequence, the gain on its loss
+    /// ([`TrainerConfig::blind_weight`] where the input was blanked, else 1).
+    gains: Vec<f32>,
 }
 
 /// The target of each step of one sequence, borrowed from the batch.
@@ -157,13 +167,18 @@ impl Worker {
         scale: f32,
     ) -> Result<f32, SequenceError> {
         let inputs = &self.inputs[..steps];
+        let gains = &self.gains;
         let target = |t| match targets {
             Targets::Unsupervised(raw) => StepTarget::unsupervised(&raw[t]),
             Targets::Supervised(truth) => StepTarget::supervised(&truth[t]),
         };
         self.workspace.accumulate(
             inputs,
-            |t| target(t).with_positive_weight(positive_weight),
+            |t| {
+                target(t)
+                    .with_positive_weight(positive_weight)
+                    .with_gain(gains[t])
+            },
             scale,
         )
     }
@@ -210,6 +225,14 @@ impl Trainer {
         if config.threads == 0 {
             return Err(TrainerError::NoThreads);
         }
+        for (what, value) in [
+            ("positive weight", config.positive_weight),
+            ("blind weight", config.blind_weight),
+        ] {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(TrainerError::BadLossWeight { what, value });
+            }
+        }
         let optimiser = Optimiser::restore(
             *optimiser.config(),
             optimiser.clip_norm(),
@@ -236,6 +259,7 @@ impl Trainer {
                     inputs: (0..config.max_sequence_len)
                         .map(|_| Observation::empty(&grid))
                         .collect(),
+                    gains: vec![1.0; config.max_sequence_len],
                 })
             })
             .collect::<Result<Vec<_>, SequenceError>>()?;
@@ -307,6 +331,7 @@ impl Trainer {
         let (height, width) = self.params.grid_size();
         let supervision = self.config.supervision;
         let positive_weight = self.config.positive_weight;
+        let blind_weight = self.config.blind_weight;
         let mut loss = 0.0f32;
         for round in batch.chunks(self.workers.len()) {
             for (worker, sequence) in self.workers.iter_mut().zip(round) {
@@ -314,6 +339,12 @@ impl Trainer {
                 self.masks.draw(&self.config.dropout, steps, &mut self.rng);
                 for (t, x) in sequence.observations.iter().enumerate() {
                     self.masks.apply(t, x, &mut worker.inputs[t]);
+                }
+                for (gain, frame) in worker.gains.iter_mut().zip(self.masks.frames()) {
+                    *gain = match frame {
+                        FrameMask::Blanked => blind_weight,
+                        FrameMask::Shown | FrameMask::Partial => 1.0,
+                    };
                 }
             }
             let run = |worker: &mut Worker, sequence: &Sequence| {

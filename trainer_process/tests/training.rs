@@ -82,18 +82,22 @@ fn trainer_gradient_is_the_reference_gradient_of_the_dropped_sequence() {
         blanked: 3,
         phase: 1,
     };
-    // Every kernel path, and occupied targets weighted as the paper does (1)
-    // and three times as much.
+    // Every kernel path with the paper's loss; then occupied targets weighted
+    // three times as much, and blanked frames' loss 2.5 times as much.
     let cases = KernelPath::available()
         .into_iter()
-        .map(|path| (path, 1.0))
-        .chain([(KernelPath::Portable, 3.0)]);
-    for (path, positive_weight) in cases {
+        .map(|path| (path, 1.0, 1.0))
+        .chain([
+            (KernelPath::Portable, 3.0, 1.0),
+            (KernelPath::detect(), 3.0, 2.5),
+        ]);
+    for (path, positive_weight, blind_weight) in cases {
         let config = TrainerConfig {
             dropout: schedule,
             max_sequence_len: 7,
             path,
             positive_weight,
+            blind_weight,
             ..TrainerConfig::official(0)
         };
         let mut trainer = Trainer::new(params.clone(), config).unwrap();
@@ -101,12 +105,13 @@ fn trainer_gradient_is_the_reference_gradient_of_the_dropped_sequence() {
             .batch_gradient(std::slice::from_ref(&sequence))
             .unwrap();
         // The same dropout by hand: cycle position (t + 1) mod 5 < 2 is shown.
+        let shown = |t: usize| (t + 1) % 5 < 2;
         let inputs: Vec<Observation> = sequence
             .observations
             .iter()
             .enumerate()
             .map(|(t, x)| {
-                if (t + 1) % 5 < 2 {
+                if shown(t) {
                     x.clone()
                 } else {
                     Observation::empty(&g)
@@ -116,13 +121,19 @@ fn trainer_gradient_is_the_reference_gradient_of_the_dropped_sequence() {
         let targets: Vec<StepTarget> = sequence
             .observations
             .iter()
-            .map(|x| StepTarget::unsupervised(x).with_positive_weight(positive_weight))
+            .enumerate()
+            .map(|(t, x)| {
+                let gain = if shown(t) { 1.0 } else { blind_weight };
+                StepTarget::unsupervised(x)
+                    .with_positive_weight(positive_weight)
+                    .with_gain(gain)
+            })
             .collect();
         let expected =
             reference::sequence_gradient(&params, &inputs, &targets, &BackwardOptions::default());
         assert!((loss - expected.loss).abs() < 1e-5 * expected.loss);
         assert_gradients_close(
-            &format!("{path}, positive weight {positive_weight}"),
+            &format!("{path}, positive weight {positive_weight}, blind weight {blind_weight}"),
             trainer.gradient(),
             &expected.gradient,
             1e-4,
@@ -232,10 +243,12 @@ fn threads_share_a_batch_and_give_the_one_thread_gradient() {
     let mut rng = Pcg64Mcg::seed_from_u64(11);
     // Three sequences on two threads: a full round, then one on its own.
     let batch: Vec<Sequence> = (0..3).map(|_| random_sequence(&g, 6, &mut rng)).collect();
+    // Blanked frames weighted 2×: each thread must weigh its own sequence's.
     let config = |threads| TrainerConfig {
         dropout: DropoutSchedule::Random(Default::default()),
         max_sequence_len: 6,
         threads,
+        blind_weight: 2.0,
         ..TrainerConfig::official(4)
     };
     let gradient = |threads| {
@@ -270,6 +283,28 @@ fn threads_share_a_batch_and_give_the_one_thread_gradient() {
         Trainer::new(Params::init(&g, 6), config(0)).err(),
         Some(TrainerError::NoThreads)
     );
+}
+
+#[test]
+fn a_loss_weight_that_is_not_positive_and_finite_is_refused() {
+    let g = grid(6, 7);
+    for (positive_weight, blind_weight, what) in [
+        (0.0, 1.0, "positive weight"),
+        (f32::NAN, 1.0, "positive weight"),
+        (1.0, -2.0, "blind weight"),
+        (1.0, f32::INFINITY, "blind weight"),
+    ] {
+        let config = TrainerConfig {
+            positive_weight,
+            blind_weight,
+            max_sequence_len: 4,
+            ..TrainerConfig::official(0)
+        };
+        match Trainer::new(Params::init(&g, 1), config) {
+            Err(TrainerError::BadLossWeight { what: w, .. }) => assert_eq!(w, what),
+            other => panic!("{what}: expected BadLossWeight, got {other:?}"),
+        }
+    }
 }
 
 #[test]

@@ -42,6 +42,9 @@ pub struct StepTarget<'a> {
     /// p / (1 − p)`, i.e. it makes the network's output at 0.5 mean a lower
     /// probability of occupancy (see [`StepTarget::with_positive_weight`]).
     pub positive_weight: f32,
+    /// Factor on the weight of every cell of this step (1 = the plain
+    /// objective); see [`StepTarget::with_gain`].
+    pub gain: f32,
 }
 
 impl<'a> StepTarget<'a> {
@@ -54,6 +57,7 @@ impl<'a> StepTarget<'a> {
             target: occupied,
             weight: Some(visible),
             positive_weight: 1.0,
+            gain: 1.0,
         }
     }
 
@@ -63,6 +67,7 @@ impl<'a> StepTarget<'a> {
             target: truth.as_slice(),
             weight: None,
             positive_weight: 1.0,
+            gain: 1.0,
         }
     }
 
@@ -80,6 +85,15 @@ impl<'a> StepTarget<'a> {
         }
     }
 
+    /// The same target with every cell weighted `gain` times more. Why the
+    /// trainer offers it: on a step whose input was blanked the network can
+    /// only be right by carrying what it saw, so raising those steps' share
+    /// of the loss (`--blind-weight`) leans training towards tracking
+    /// through dropouts rather than echoing the latest scan.
+    pub fn with_gain(self, gain: f32) -> Self {
+        Self { gain, ..self }
+    }
+
     /// Number of cells the target covers.
     pub fn cells(&self) -> usize {
         self.target.len()
@@ -88,7 +102,7 @@ impl<'a> StepTarget<'a> {
     #[inline]
     fn weight_at(&self, cell: usize) -> f32 {
         let w = self.weight.map_or(1.0, |w| w[cell]);
-        w * (1.0 + (self.positive_weight - 1.0) * self.target[cell])
+        self.gain * w * (1.0 + (self.positive_weight - 1.0) * self.target[cell])
     }
 
     fn assert_cells(&self, cells: usize) {
@@ -203,6 +217,7 @@ mod tests {
             target: &target,
             weight: Some(&weight),
             positive_weight: 1.0,
+            gain: 1.0,
         };
         let mut d = [0.0f32; 3];
         let scale = 0.25;
@@ -228,6 +243,7 @@ mod tests {
             target: &target,
             weight: Some(&weight),
             positive_weight: 1.0,
+            gain: 1.0,
         };
         let weighted = plain.with_positive_weight(3.0);
         let (mut d1, mut d3) = ([0.0f32; 4], [0.0f32; 4]);
@@ -245,6 +261,7 @@ mod tests {
                 target: &[1.0],
                 weight: None,
                 positive_weight: 3.0,
+                gain: 1.0,
             };
             let zero = StepTarget {
                 target: &[0.0],
@@ -258,6 +275,34 @@ mod tests {
             .min_by(|&a, &b| loss(a).total_cmp(&loss(b)))
             .unwrap();
         assert!(best.abs() < 0.015, "optimum at logit {best}, expected 0");
+    }
+
+    #[test]
+    fn a_gain_scales_every_cell_of_the_step_on_top_of_the_positive_weight() {
+        let logits = [0.3f32, -1.2, 2.0, 0.5];
+        let target = [1.0f32, 0.0, 1.0, 0.0];
+        let weight = [1.0f32, 0.5, 0.0, 1.0];
+        let plain = StepTarget {
+            target: &target,
+            weight: Some(&weight),
+            positive_weight: 3.0,
+            gain: 1.0,
+        };
+        let gained = plain.with_gain(2.5);
+        let (mut d1, mut d2) = ([0.0f32; 4], [0.0f32; 4]);
+        let l1 = step_loss_from_logits(&logits, &plain, 0.5, &mut d1);
+        let l2 = step_loss_from_logits(&logits, &gained, 0.5, &mut d2);
+        assert!((l2 - 2.5 * l1).abs() < 1e-6, "loss {l2} vs 2.5 × {l1}");
+        for i in 0..4 {
+            assert!((d2[i] - 2.5 * d1[i]).abs() < 1e-7, "cell {i}");
+        }
+        assert_eq!(d2[2], 0.0, "unobserved stays unweighted");
+        let p = [0.7f32, 0.2, 0.9, 0.4];
+        let (v1, v2) = (
+            step_loss_from_probabilities(&p, &plain),
+            step_loss_from_probabilities(&p, &gained),
+        );
+        assert!((v2 - 2.5 * v1).abs() < 1e-6 * v1.abs(), "{v2} vs 2.5 × {v1}");
     }
 
     #[test]
