@@ -506,23 +506,21 @@ impl TrainArgs {
         }
         let (dropout, patch_recipe) = self.dropout_schedule()?;
         recipe.extend(patch_recipe);
-        if !(self.positive_weight.is_finite() && self.positive_weight > 0.0) {
-            return Err(invalid(
-                "--positive-weight",
-                format!("{} is not a positive, finite weight", self.positive_weight),
-            ));
-        }
-        if self.positive_weight != 1.0 {
-            recipe.push(("positive-weight", self.positive_weight.to_string()));
-        }
-        if !(self.blind_weight.is_finite() && self.blind_weight > 0.0) {
-            return Err(invalid(
-                "--blind-weight",
-                format!("{} is not a positive, finite weight", self.blind_weight),
-            ));
-        }
-        if self.blind_weight != 1.0 {
-            recipe.push(("blind-weight", self.blind_weight.to_string()));
+        // Loss weights are recorded only when not 1 (the paper's loss), so
+        // that checkpoints written before the flags existed still resume.
+        for (name, weight) in [
+            ("positive-weight", self.positive_weight),
+            ("blind-weight", self.blind_weight),
+        ] {
+            if !(weight.is_finite() && weight > 0.0) {
+                return Err(invalid(
+                    &format!("--{name}"),
+                    format!("{weight} is not a positive, finite weight"),
+                ));
+            }
+            if weight != 1.0 {
+                recipe.push((name, weight.to_string()));
+            }
         }
         // Threads change the order gradients are summed in (float rounding).
         if self.threads != 1 {

@@ -234,17 +234,25 @@ mod tests {
         assert_eq!(d[2], 0.0, "a zero-weight cell has no gradient");
     }
 
+    /// Four cells: seen occupied, half-weighted free, unobserved occupied,
+    /// seen free; and a logit for each.
+    const LOGITS: [f32; 4] = [0.3, -1.2, 2.0, 0.5];
+    const TARGET: [f32; 4] = [1.0, 0.0, 1.0, 0.0];
+    const WEIGHT: [f32; 4] = [1.0, 0.5, 0.0, 1.0];
+
+    fn four_cells(positive_weight: f32) -> StepTarget<'static> {
+        StepTarget {
+            target: &TARGET,
+            weight: Some(&WEIGHT),
+            positive_weight,
+            gain: 1.0,
+        }
+    }
+
     #[test]
     fn a_positive_weight_scales_only_occupied_cells_and_moves_the_optimum() {
-        let logits = [0.3f32, -1.2, 2.0, 0.5];
-        let target = [1.0f32, 0.0, 1.0, 0.0];
-        let weight = [1.0f32, 0.5, 0.0, 1.0];
-        let plain = StepTarget {
-            target: &target,
-            weight: Some(&weight),
-            positive_weight: 1.0,
-            gain: 1.0,
-        };
+        let logits = LOGITS;
+        let plain = four_cells(1.0);
         let weighted = plain.with_positive_weight(3.0);
         let (mut d1, mut d3) = ([0.0f32; 4], [0.0f32; 4]);
         step_loss_from_logits(&logits, &plain, 1.0, &mut d1);
@@ -279,15 +287,8 @@ mod tests {
 
     #[test]
     fn a_gain_scales_every_cell_of_the_step_on_top_of_the_positive_weight() {
-        let logits = [0.3f32, -1.2, 2.0, 0.5];
-        let target = [1.0f32, 0.0, 1.0, 0.0];
-        let weight = [1.0f32, 0.5, 0.0, 1.0];
-        let plain = StepTarget {
-            target: &target,
-            weight: Some(&weight),
-            positive_weight: 3.0,
-            gain: 1.0,
-        };
+        let logits = LOGITS;
+        let plain = four_cells(3.0);
         let gained = plain.with_gain(2.5);
         let (mut d1, mut d2) = ([0.0f32; 4], [0.0f32; 4]);
         let l1 = step_loss_from_logits(&logits, &plain, 0.5, &mut d1);
@@ -302,7 +303,10 @@ mod tests {
             step_loss_from_probabilities(&p, &plain),
             step_loss_from_probabilities(&p, &gained),
         );
-        assert!((v2 - 2.5 * v1).abs() < 1e-6 * v1.abs(), "{v2} vs 2.5 × {v1}");
+        assert!(
+            (v2 - 2.5 * v1).abs() < 1e-6 * v1.abs(),
+            "{v2} vs 2.5 × {v1}"
+        );
     }
 
     #[test]
