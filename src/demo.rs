@@ -95,7 +95,8 @@ pub fn run(args: DemoArgs) -> Result<()> {
     if !args.no_trainer {
         stages.push(Stage {
             name: "trainer_process",
-            args: stages::live_trainer_args(&ipc, weights),
+            args: stages::live_trainer_args(&ipc, weights)
+                .context("Unable to set up the live trainer")?,
             ready: None,
         });
     }

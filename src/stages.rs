@@ -5,7 +5,9 @@
 
 use std::path::Path;
 
+use anyhow::Context;
 use common::ipc::IpcConfig;
+use common::weights::WeightFileMeta;
 
 /// The core the filter's step thread is pinned to.
 pub const FILTER_CORE: usize = 0;
@@ -41,14 +43,14 @@ pub fn filter_args(ipc: &IpcConfig, weights: Option<&Path>, extra: &[&str]) -> V
 }
 
 /// How the live trainer fine-tunes the filter's weights: Adam at 1e-5 with
-/// the gradient clipped at 0.3, and the objective the shipped weights were
-/// trained with (the paper's random dropout, occupied targets weighted 3×),
-/// gentle enough to keep what they learned. (The trainer's defaults —
-/// Adagrad 0.01 from a fresh state, the official schedule, the plain loss —
-/// undid it within 200 iterations: occluded F1 0.51 → 0.27, blind k=5 F1
-/// 0.36 → 0.00 on 8 validation seeds; and weights whose completion lies
-/// outside the loss they are fine-tuned with lose it, docs/DESIGN-DECISIONS.md.)
-pub const LIVE_FINE_TUNE: [&str; 14] = [
+/// the gradient clipped at 0.3 and the paper's random dropout, gentle enough
+/// to keep what they learned, plus the weights' own positive weight
+/// ([`fine_tune_args`]). (The trainer's defaults — Adagrad 0.01 from a fresh
+/// state, the official schedule, the plain loss — undid it within 200
+/// iterations: occluded F1 0.51 → 0.27, blind k=5 F1 0.36 → 0.00 on 8
+/// validation seeds; and weights whose completion lies outside the loss they
+/// are fine-tuned with lose it, docs/DESIGN-DECISIONS.md.)
+pub const LIVE_FINE_TUNE: [&str; 12] = [
     "--optimizer",
     "adam",
     "--lr",
@@ -57,19 +59,36 @@ pub const LIVE_FINE_TUNE: [&str; 14] = [
     "0.3",
     "--dropout",
     "random",
-    "--positive-weight",
-    "3",
     "--batch",
     "1",
     "--seq-len",
     "40",
 ];
 
+/// [`LIVE_FINE_TUNE`] for weights described by `meta`: with the positive
+/// weight they were trained with, because it sets what their output's 0.5
+/// level means and fine-tuning with another would move it (the shipped
+/// file's is 3; files written before the entry existed read as 1).
+pub fn fine_tune_args(meta: &WeightFileMeta) -> Vec<String> {
+    let mut args: Vec<String> = LIVE_FINE_TUNE.map(String::from).to_vec();
+    args.extend([
+        "--positive-weight".to_string(),
+        meta.positive_weight.to_string(),
+    ]);
+    args
+}
+
 /// `trainer_process` learning from the live scan stream, fine-tuning the
 /// filter's own weights (`weights`, default: the shipped ones) so its
 /// snapshots improve on what the filter runs rather than replace it with an
 /// untrained network; pinned to [`TRAINER_CORE`] when there are two cores.
-pub fn live_trainer_args(ipc: &IpcConfig, weights: Option<&Path>) -> Vec<String> {
+/// Reads the weight file's metadata for [`fine_tune_args`].
+pub fn live_trainer_args(ipc: &IpcConfig, weights: Option<&Path>) -> anyhow::Result<Vec<String>> {
+    let (_, meta) = match weights {
+        Some(path) => common::weights::load(path)
+            .with_context(|| format!("Unable to read the weights {}", path.display()))?,
+        None => common::weights::load_default().context("Unable to read the shipped weights")?,
+    };
     let mut args = pipeline_args(ipc);
     args.extend(
         [
@@ -82,13 +101,13 @@ pub fn live_trainer_args(ipc: &IpcConfig, weights: Option<&Path>) -> Vec<String>
         ]
         .map(String::from),
     );
-    args.extend(LIVE_FINE_TUNE.map(String::from));
+    args.extend(fine_tune_args(&meta));
     let init = weights.map_or("default".to_string(), |w| w.display().to_string());
     args.extend(["--init-weights".to_string(), init]);
     if common::rt::core_count() > TRAINER_CORE {
         args.extend(["--core".to_string(), TRAINER_CORE.to_string()]);
     }
-    args
+    Ok(args)
 }
 
 /// `sim_process` at `rate_hz` from `seed`, for `steps` scans (0 = until

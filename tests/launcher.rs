@@ -163,3 +163,27 @@ fn an_unknown_role_is_refused_with_the_list_of_roles() {
         "{text}"
     );
 }
+
+#[test]
+fn the_live_trainer_fine_tunes_with_the_weight_files_own_positive_weight() {
+    let ipc = common::ipc::IpcConfig::default();
+    let weight_after = |args: &[String]| {
+        let at = args.iter().position(|a| a == "--positive-weight").unwrap();
+        args[at + 1].clone()
+    };
+    // The shipped file was trained with occupied targets weighted 3×.
+    let shipped = deeptrack::stages::live_trainer_args(&ipc, None).unwrap();
+    assert_eq!(weight_after(&shipped), "3", "{shipped:?}");
+    // A file trained with the plain loss is fine-tuned with the plain loss.
+    let dir = support::ScratchDir::new("live_trainer_weight");
+    let plain = dir.join("plain.safetensors");
+    support::write_untrained_weights(&plain, &common::geometry::GridSpec::default(), 3);
+    let args = deeptrack::stages::live_trainer_args(&ipc, Some(&plain)).unwrap();
+    assert_eq!(weight_after(&args), "1", "{args:?}");
+    assert_eq!(args.iter().filter(|a| *a == "--positive-weight").count(), 1);
+    // A file that is not a weight file is named.
+    let bad = dir.join("bad.safetensors");
+    std::fs::write(&bad, b"not weights").unwrap();
+    let err = deeptrack::stages::live_trainer_args(&ipc, Some(&bad)).unwrap_err();
+    assert!(format!("{err:#}").contains("bad.safetensors"), "{err:#}");
+}

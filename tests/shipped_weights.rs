@@ -12,7 +12,7 @@ use std::time::Duration;
 
 use common::sim::EVAL_SEED_BASE;
 use deeptrack::eval::{EvalConfig, EvalReport, evaluate_weights};
-use deeptrack::stages::LIVE_FINE_TUNE;
+use deeptrack::stages::fine_tune_args;
 use deeptrack::weights_file::WeightsSource;
 use support::{Child, ScratchDir};
 
@@ -64,7 +64,8 @@ fn the_live_fine_tune_recipe_keeps_what_the_shipped_weights_learned() {
     let out = scratch.join("tuned.safetensors");
     // The demo's trainer recipe on simulated sequences instead of the live
     // stream: 150 iterations, what the demo runs in its first half minute.
-    let mut args: Vec<String> = LIVE_FINE_TUNE.map(String::from).to_vec();
+    let (_, meta) = common::weights::load_default().unwrap();
+    let mut args = fine_tune_args(&meta);
     args.extend(
         [
             "--source",

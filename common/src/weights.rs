@@ -26,6 +26,7 @@
 //! | `grid.resolution` | metres, decimal (Rust's shortest round-trip form) |
 //! | `iteration`, `seed` | decimal integers |
 //! | `loss` | decimal |
+//! | `loss.positive_weight` | decimal, > 0: the weight of occupied targets the file was trained with (optional on load: 1, the paper's loss) |
 //! | `note` | free text, e.g. the command that reproduces the run (optional on load) |
 //!
 //! Loading is strict, like PyTorch's `load_state_dict(strict=True)`: a
@@ -74,6 +75,7 @@ mod key {
     pub const LOSS: &str = "loss";
     pub const SEED: &str = "seed";
     pub const NOTE: &str = "note";
+    pub const POSITIVE_WEIGHT: &str = "loss.positive_weight";
 }
 
 /// What a weight file says about itself besides the tensors.
@@ -85,6 +87,11 @@ pub struct WeightFileMeta {
     pub loss: f32,
     /// Seed of the training run.
     pub seed: u64,
+    /// The weight of occupied targets in the loss the weights were trained
+    /// with (1 = the paper's loss; see `StepTarget::with_positive_weight`).
+    /// It sets what the output's 0.5 level means, so whoever fine-tunes the
+    /// file should train with the same weight.
+    pub positive_weight: f32,
     /// The grid the initial belief (and the training data) belongs to.
     pub grid: GridSpec,
     /// Free text, e.g. the command that reproduces the run.
@@ -340,6 +347,7 @@ fn has_shapes(params: &Params, grid: &GridSpec) -> bool {
 /// Serialises `params` and `meta` to the bytes of a weight file.
 pub fn to_bytes(params: &Params, meta: &WeightFileMeta) -> Result<Vec<u8>, WeightFileError> {
     validate_params(params, &meta.grid)?;
+    check_positive_weight(meta.positive_weight)?;
     let le_bytes: Vec<Vec<u8>> = params
         .tensors()
         .iter()
@@ -357,6 +365,7 @@ pub fn to_bytes(params: &Params, meta: &WeightFileMeta) -> Result<Vec<u8>, Weigh
         (key::ITERATION, meta.iteration.to_string()),
         (key::LOSS, meta.loss.to_string()),
         (key::SEED, meta.seed.to_string()),
+        (key::POSITIVE_WEIGHT, meta.positive_weight.to_string()),
         (key::NOTE, meta.note.clone()),
     ]
     .into_iter()
@@ -443,12 +452,31 @@ fn parse_meta(
     }
     let grid = metadata::grid(m)?;
     grid.validate().map_err(ParamsError::from)?;
+    // Files written before the entry existed were trained with the plain loss.
+    let positive_weight = match m.contains_key(key::POSITIVE_WEIGHT) {
+        true => metadata::value(m, key::POSITIVE_WEIGHT)?,
+        false => 1.0,
+    };
+    check_positive_weight(positive_weight)?;
     Ok(WeightFileMeta {
         iteration: metadata::value(m, key::ITERATION)?,
         loss: metadata::value(m, key::LOSS)?,
         seed: metadata::value(m, key::SEED)?,
+        positive_weight,
         grid,
         note: m.get(key::NOTE).cloned().unwrap_or_default(),
+    })
+}
+
+/// A loss weight must be positive and finite; saving checks it as loading does.
+fn check_positive_weight(positive_weight: f32) -> Result<(), MetadataError> {
+    if positive_weight.is_finite() && positive_weight > 0.0 {
+        return Ok(());
+    }
+    Err(MetadataError::Bad {
+        key: key::POSITIVE_WEIGHT,
+        value: positive_weight.to_string(),
+        expected: "positive, finite weight",
     })
 }
 

@@ -48,6 +48,7 @@ fn meta(grid: &GridSpec) -> WeightFileMeta {
         iteration: 48_213,
         loss: 0.123_456_79,
         seed: u64::MAX - 5,
+        positive_weight: 2.5,
         grid: *grid,
         note: "deeptrack train --seed 18446744073709551610 --optimiser adam \"quoted\" ünïcode"
             .to_string(),
@@ -211,15 +212,41 @@ fn files_use_pytorch_names_shapes_and_documented_metadata() {
     assert_eq!(entry("seed"), Some("18446744073709551610"));
     assert_eq!(entry("loss").unwrap().parse::<f32>().unwrap(), 0.123_456_79);
     assert_eq!(entry("note"), Some(meta(&grid).note.as_str()));
+    assert_eq!(entry("loss.positive_weight"), Some("2.5"));
 }
 
 #[test]
-fn the_note_is_optional_on_load() {
+fn the_note_and_the_positive_weight_are_optional_on_load() {
     let grid = GridSpec::default();
     let mut file = Crafted::valid(&trained_like(&grid, 2), &grid);
     file.metadata.as_mut().unwrap().remove("note");
+    file.metadata
+        .as_mut()
+        .unwrap()
+        .remove("loss.positive_weight");
     let (_, m) = weights::load_bytes(&file.bytes()).unwrap();
     assert_eq!(m.note, "");
+    // Files from before the entry existed were trained with the plain loss.
+    assert_eq!(m.positive_weight, 1.0);
+}
+
+#[test]
+fn a_positive_weight_that_loading_would_reject_is_not_saved() {
+    let grid = GridSpec::default();
+    let dir = scratch_dir("bad-positive-weight");
+    let path = dir.join("w.safetensors");
+    for bad in [0.0, -3.0, f32::NAN, f32::INFINITY] {
+        let m = WeightFileMeta {
+            positive_weight: bad,
+            ..meta(&grid)
+        };
+        let err = weights::save(&path, &trained_like(&grid, 3), &m).unwrap_err();
+        assert!(
+            matches!(&err, WeightFileError::Metadata(MetadataError::Bad { key, .. }) if *key == "loss.positive_weight"),
+            "{bad}: {err}"
+        );
+        assert!(!path.exists(), "{bad}: nothing written");
+    }
 }
 
 // ---- files: rejections ----
@@ -397,6 +424,10 @@ fn bad_metadata_is_rejected() {
         ("seed", "0x10"),
         ("loss", ""),
         ("grid.robot_row", "45.0"),
+        ("loss.positive_weight", "three"),
+        ("loss.positive_weight", "0"),
+        ("loss.positive_weight", "-1"),
+        ("loss.positive_weight", "NaN"),
     ] {
         let mut file = Crafted::valid(&params, &grid);
         file.set_meta(key, value);

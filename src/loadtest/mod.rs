@@ -196,7 +196,8 @@ pub fn run_row(cfg: &RowConfig) -> Result<Row> {
     )?;
     let trainer = match cfg.trainer {
         true => {
-            let args = stages::live_trainer_args(&cfg.ipc, cfg.weights.as_deref());
+            let args = stages::live_trainer_args(&cfg.ipc, cfg.weights.as_deref())
+                .context("Unable to set up the live trainer")?;
             Some(start(
                 "trainer_process",
                 &args,

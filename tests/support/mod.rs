@@ -162,6 +162,7 @@ pub fn write_untrained_weights(
         iteration: 0,
         loss: 0.0,
         seed,
+        positive_weight: 1.0,
         grid: *grid,
         note: "untrained (Params::init), written by a test".into(),
     };

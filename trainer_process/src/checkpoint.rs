@@ -614,6 +614,7 @@ mod tests {
                 iteration: 0,
                 loss: 0.0,
                 seed: 0,
+                positive_weight: 1.0,
                 grid: grid(),
                 note: String::new(),
             },

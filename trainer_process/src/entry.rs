@@ -76,10 +76,21 @@ fn export(args: &ExportArgs) -> Result<()> {
         .get("seed")
         .and_then(|s| s.parse().ok())
         .unwrap_or(0);
+    // Recorded in the recipe only when not 1 (the paper's loss).
+    let positive_weight = match c.recipe.get("positive-weight") {
+        Some(w) => w.parse().with_context(|| {
+            format!(
+                "Unable to export {} since its recipe's positive-weight {w:?} is not a number",
+                args.checkpoint.display()
+            )
+        })?,
+        None => 1.0,
+    };
     let meta = WeightFileMeta {
         iteration: c.state.iteration,
         loss: c.state.running_loss,
         seed,
+        positive_weight,
         grid: c.grid,
         note: format!(
             "iteration {} of the run `{}` (its checkpoint, exported by trainer_process export)",

@@ -253,6 +253,14 @@ fn start(plan: &Plan, log: &Log) -> Result<(Trainer, RunState)> {
                 &plan.grid,
                 &format!("--init-weights {}", path.display()),
             )?;
+            if meta.positive_weight != plan.trainer.positive_weight {
+                log.line(format_args!(
+                    "note: --init-weights {} was trained with --positive-weight {}, this run uses {}: the output's 0.5 level will move",
+                    path.display(),
+                    meta.positive_weight,
+                    plan.trainer.positive_weight
+                ));
+            }
             params
         }
         None => Params::init(&plan.grid, plan.seed),
@@ -333,6 +341,7 @@ impl Outputs<'_> {
             iteration: state.iteration,
             loss: state.running_loss,
             seed: self.plan.seed,
+            positive_weight: self.plan.trainer.positive_weight,
             grid: self.plan.grid,
             note,
         };

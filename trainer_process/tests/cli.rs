@@ -99,6 +99,7 @@ fn weights_and_checkpoints_of_another_grid_are_refused() {
         iteration: 0,
         loss: 0.0,
         seed: 0,
+        positive_weight: 1.0,
         grid: other,
         note: String::new(),
     };
@@ -186,4 +187,50 @@ fn sigterm_stops_after_the_iteration_with_a_final_checkpoint() {
     assert_bit_identical(&params, &c.params, "final weights vs final checkpoint");
     assert_eq!(meta.iteration, c.state.iteration);
     assert!(meta.note.contains("--iterations 0"), "{}", meta.note);
+}
+
+#[test]
+fn weight_files_carry_their_positive_weight_and_a_fine_tune_with_another_says_so() {
+    let scratch = Scratch::new("positive_weight");
+    let first = scratch.arg("first.safetensors");
+    run_ok(&tiny_with(&[
+        "--iterations",
+        "1",
+        "--positive-weight",
+        "2.5",
+        "--out",
+        &first,
+    ]));
+    let (_, meta) = weights::load(&scratch.join("first.safetensors")).unwrap();
+    assert_eq!(meta.positive_weight, 2.5);
+    // Fine-tuned with the plain loss: said once, and recorded as 1.
+    let second = scratch.arg("second.safetensors");
+    let lines = run_ok(&tiny_with(&[
+        "--iterations",
+        "1",
+        "--init-weights",
+        &first,
+        "--out",
+        &second,
+    ]));
+    let notes: Vec<_> = lines
+        .iter()
+        .filter(|l| l.contains("was trained with --positive-weight 2.5, this run uses 1"))
+        .collect();
+    assert_eq!(notes.len(), 1, "{lines:#?}");
+    let (_, meta) = weights::load(&scratch.join("second.safetensors")).unwrap();
+    assert_eq!(meta.positive_weight, 1.0);
+    // With the same weight there is nothing to say.
+    let lines = run_ok(&tiny_with(&[
+        "--iterations",
+        "1",
+        "--init-weights",
+        &first,
+        "--positive-weight",
+        "2.5",
+    ]));
+    assert!(
+        lines.iter().all(|l| !l.contains("was trained with")),
+        "{lines:#?}"
+    );
 }
