@@ -90,6 +90,14 @@ fn eval_json_holds_every_figure_and_matches_the_in_process_evaluation() {
             .map(|v| unit(v, "blind_f1_by_k"))
             .collect();
         assert_eq!(blind.len(), 10, "{system}");
+        // The same frames with their precision, recall and counts.
+        let by_k = s["blind_by_k"].as_array().unwrap();
+        assert_eq!(by_k.len(), 10, "{system}");
+        for (k, (split, f1)) in by_k.iter().zip(&blind).enumerate() {
+            assert_eq!(split["f1"].as_f64().unwrap(), *f1, "{system} k={}", k + 1);
+            unit(&split["precision"], "blind_by_k.precision");
+            unit(&split["recall"], "blind_by_k.recall");
+        }
         let horizon = s["horizon_f1"].as_array().unwrap();
         assert_eq!(horizon.len(), 11, "{system}");
         unit(&s["hidden_object_recall"], "hidden_object_recall");

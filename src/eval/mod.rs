@@ -25,7 +25,9 @@
 //!   step, whether occupied or not in truth).
 //! * **`blind`** — scored *blanked* frames, every cell; **`blind_f1_by_k`**
 //!   splits them by `k = 1..=blanked`, the number of steps since the last
-//!   shown frame (index `k − 1`).
+//!   shown frame (index `k − 1`), and **`blind_by_k`** gives the same frames'
+//!   precision, recall, counts and BCE (where tracking loses: spread or lag
+//!   shows as precision, lost objects as recall).
 //! * **`horizon_f1`** — from the state after each scored shown frame `t`, the
 //!   output after `n` further empty frames against the truth of step `t + n`,
 //!   every cell, `n = 0..=horizon` (index `n`; `n = 0` is the output at `t`

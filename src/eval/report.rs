@@ -27,6 +27,7 @@ pub fn scores_json(s: &Scores) -> Value {
         "occluded": split_json(&s.occluded),
         "blind": split_json(&s.blind),
         "blind_f1_by_k": s.blind_f1_by_k(),
+        "blind_by_k": s.blind_by_k.iter().map(split_json).collect::<Vec<_>>(),
         "horizon_f1": s.horizon_f1(),
         "hidden_object_recall": s.hidden.recall(),
         "hidden_objects": { "hidden": s.hidden.hidden, "recalled": s.hidden.recalled },
