@@ -294,6 +294,20 @@ impl ScanDecoder {
         self.decode_with(ranges, out, kernel::decode_cells)
     }
 
+    /// [`ScanDecoder::decode`] with the occupied channel set by the *behind*
+    /// rule, `R ≤ r < R + h`: only the cells whose centre lies at or beyond
+    /// the beam's end are occupied, and the cells the beam passed through
+    /// (`r < R`) are free, as the beam showed them to be. The official rule's
+    /// `|R − r| < h` also marks the cell centres up to `h` in front of the
+    /// hit, which are outside the object (against the simulator's truth,
+    /// occupied iff the centre is inside an object, only 49% of the official
+    /// rule's occupied cells are occupied; 95% of the behind rule's). The
+    /// visible channel is the official one. For training targets, not the
+    /// filter's input; portable pass only.
+    pub fn decode_behind(&self, ranges: &[f32], out: &mut Observation) -> Result<(), ScanError> {
+        self.decode_with(ranges, out, kernel::portable_behind)
+    }
+
     /// [`ScanDecoder::decode`] through the portable pass only: the reference
     /// the SIMD pass is tested and benchmarked against.
     pub fn decode_portable(&self, ranges: &[f32], out: &mut Observation) -> Result<(), ScanError> {
@@ -404,14 +418,45 @@ mod kernel {
         visible: &mut [f32],
         occupied: &mut [f32],
     ) {
+        each_cell(beams, cell_ranges, ranges, visible, occupied, |range, r| {
+            decode_cell(range, r, limits)
+        });
+    }
+
+    /// [`portable`] with the behind rule for the occupied channel (see
+    /// [`super::ScanDecoder::decode_behind`]).
+    pub(super) fn portable_behind(
+        beams: &[u16],
+        cell_ranges: &[f32],
+        ranges: &[f32],
+        limits: Limits,
+        visible: &mut [f32],
+        occupied: &mut [f32],
+    ) {
+        each_cell(beams, cell_ranges, ranges, visible, occupied, |range, r| {
+            let (v, o) = decode_cell(range, r, limits);
+            // Only a usable hit is occupied by the official rule, so `o`
+            // already excludes NaN, ±inf and out-of-limits ranges.
+            (v, f32::from(u8::from(o == 1.0 && r >= range)))
+        });
+    }
+
+    /// Writes `rule(range of the cell's beam, r)` into every cell.
+    #[inline(always)]
+    fn each_cell(
+        beams: &[u16],
+        cell_ranges: &[f32],
+        ranges: &[f32],
+        visible: &mut [f32],
+        occupied: &mut [f32],
+        rule: impl Fn(f32, f32) -> (f32, f32),
+    ) {
         let cells = beams
             .iter()
             .zip(cell_ranges)
             .zip(visible.iter_mut().zip(occupied.iter_mut()));
         for ((&beam, &r), (vis, occ)) in cells {
-            let (v, o) = decode_cell(ranges[usize::from(beam)], r, limits);
-            *vis = v;
-            *occ = o;
+            (*vis, *occ) = rule(ranges[usize::from(beam)], r);
         }
     }
 

@@ -697,3 +697,70 @@ fn wrong_lengths_and_shapes_are_errors_not_panics() {
         Err(ScanError::BeamCount(u32::MAX as usize))
     );
 }
+
+// ---- the behind rule (training targets) ----
+
+#[test]
+fn the_behind_rule_occupies_only_cells_at_or_beyond_the_hit() {
+    let grid = GridSpec::default();
+    let decoder = ScanDecoder::new(&grid, &full_circle(720)).unwrap();
+    let behind = |range: f32| {
+        let mut obs = Observation::empty(&grid);
+        obs.data.fill(7.0); // every cell must be overwritten
+        decoder
+            .decode_behind(&single_forward_beam(range), &mut obs)
+            .unwrap();
+        obs
+    };
+    // 10.5 m: the official rule occupies rows 35 (10 m) and 34 (11 m); the
+    // beam passed through row 35's centre, so only row 34 is behind the hit.
+    let obs = behind(10.5);
+    assert_eq!(cell(&obs, 34, 25), (1.0, 1.0));
+    assert_eq!(cell(&obs, 35, 25), (1.0, 0.0));
+    assert_eq!(cell(&obs, 33, 25), (0.0, 0.0));
+    // 10.0 m: the hit is at the centre of row 35, which stays occupied.
+    let obs = behind(10.0);
+    assert_eq!(cell(&obs, 35, 25), (1.0, 1.0));
+    assert_eq!(cell(&obs, 36, 25), (1.0, 0.0));
+    // 9.6 m: row 35's centre (10 m) is 0.4 m behind the hit.
+    let obs = behind(9.6);
+    assert_eq!(cell(&obs, 35, 25), (1.0, 1.0));
+    assert_eq!(cell(&obs, 36, 25), (1.0, 0.0));
+}
+
+#[test]
+fn the_behind_rule_is_the_official_rule_minus_the_cells_before_each_hit() {
+    // Every kind of range: the visible channel is the official one, and a
+    // cell is occupied iff the official rule occupies it and its centre
+    // is not in front of the beam's end.
+    let grid = GridSpec::default();
+    let geometry = full_circle(720);
+    let decoder = ScanDecoder::new(&grid, &geometry).unwrap();
+    for seed in 0..4 {
+        let ranges = mixed_ranges(&geometry, seed);
+        let mut official = Observation::empty(&grid);
+        let mut behind = Observation::empty(&grid);
+        decoder.decode_portable(&ranges, &mut official).unwrap();
+        decoder.decode_behind(&ranges, &mut behind).unwrap();
+        assert_eq!(behind.visible(), official.visible(), "seed {seed}");
+        let mut dropped = 0;
+        for row in 0..grid.height {
+            for col in 0..grid.width {
+                let Some(beam) = decoder.beam_of_cell(row, col) else {
+                    assert_eq!(cell(&behind, row, col), (0.0, 0.0));
+                    continue;
+                };
+                let r = grid.robot_from_cell(row, col).length();
+                let in_front = r < ranges[beam];
+                let expected = official.occupied()[[row, col]] == 1.0 && !in_front;
+                assert_eq!(
+                    behind.occupied()[[row, col]],
+                    f32::from(u8::from(expected)),
+                    "seed {seed} cell ({row}, {col})"
+                );
+                dropped += usize::from(official.occupied()[[row, col]] == 1.0 && in_front);
+            }
+        }
+        assert!(dropped > 0, "seed {seed}: the case must drop some cells");
+    }
+}

@@ -62,6 +62,7 @@ pub fn random_sequence(grid: &GridSpec, steps: usize, rng: &mut impl Rng) -> Seq
     Sequence {
         observations,
         truth: None,
+        targets: None,
     }
 }
 

@@ -54,6 +54,19 @@ pub enum SourceKind {
     Live,
 }
 
+/// How the unsupervised loss's target marks a scan's occupied cells.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum TargetOccupied {
+    /// The input's own decoding (the paper: the target is the input),
+    /// |R − r| < 0.7071 cells, which also marks cell centres just in front
+    /// of the hit.
+    Official,
+    /// Only the cells whose centre lies at or beyond the beam's end,
+    /// R ≤ r < R + 0.7071 cells (the beam showed the ones before it free).
+    /// Simulator source only.
+    Behind,
+}
+
 /// What the network is trained to predict.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum Mode {
@@ -216,6 +229,11 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = 1.0)]
     pub blind_weight: f32,
 
+    /// Which cells of a scan the unsupervised loss counts as occupied (the
+    /// input is always decoded by the official rule).
+    #[arg(long, value_enum, default_value_t = TargetOccupied::Official)]
+    pub target_occupied: TargetOccupied,
+
     /// Input dropout schedule (both modes).
     #[arg(long, value_enum, default_value_t = DropoutKind::Official)]
     pub dropout: DropoutKind,
@@ -352,6 +370,8 @@ pub struct Plan {
     pub grid: GridSpec,
     pub source: SourcePlan,
     pub trainer: TrainerConfig,
+    /// Whether the unsupervised targets are decoded by the behind rule.
+    pub behind_targets: bool,
     pub seq_len: usize,
     pub batch: usize,
     /// Target iteration count (0 = until stopped).
@@ -577,6 +597,23 @@ impl TrainArgs {
                 }
             }
         };
+        let behind_targets = self.target_occupied == TargetOccupied::Behind;
+        if behind_targets {
+            if self.source != SourceKind::Sim {
+                return Err(invalid(
+                    "--target-occupied",
+                    "behind needs the scans' ranges, which only --source sim keeps",
+                ));
+            }
+            if self.mode != Mode::Unsupervised {
+                return Err(invalid(
+                    "--target-occupied",
+                    "behind sets the unsupervised target; --mode supervised trains on truth",
+                ));
+            }
+            // Recorded only when set, so older checkpoints still resume.
+            recipe.push(("target-occupied", value_name(self.target_occupied)));
+        }
         let trainer = TrainerConfig {
             optimiser: self.optimizer.config(lr),
             clip_norm: self.clip_norm,
@@ -602,6 +639,7 @@ impl TrainArgs {
             grid,
             source,
             trainer,
+            behind_targets,
             seq_len: self.seq_len,
             batch: self.batch,
             iterations: self.iterations,
@@ -818,6 +856,14 @@ mod tests {
             (&["--positive-weight", "0"], "--positive-weight"),
             (&["--positive-weight", "inf"], "--positive-weight"),
             (&["--blind-weight", "0"], "--blind-weight"),
+            (
+                &["--target-occupied", "behind", "--source", "live"],
+                "--target-occupied",
+            ),
+            (
+                &["--target-occupied", "behind", "--mode", "supervised"],
+                "--target-occupied",
+            ),
             (&["--blind-weight", "NaN"], "--blind-weight"),
             (&["--patch-fraction", "0.2"], "--patch-fraction"),
             (&["--dropout", "none", "--patch-side", "5"], "--patch-side"),
@@ -906,6 +952,19 @@ mod tests {
         let p = parse(&["--positive-weight", "2.5"]).unwrap();
         assert_eq!(p.trainer.positive_weight, 2.5);
         assert!(p.recipe.contains(&("positive-weight".into(), "2.5".into())));
+    }
+
+    #[test]
+    fn behind_targets_are_planned_and_recorded_only_when_asked_for() {
+        let plain = parse(&[]).unwrap();
+        assert!(!plain.behind_targets);
+        assert!(plain.recipe.iter().all(|(k, _)| k != "target-occupied"));
+        let p = parse(&["--target-occupied", "behind"]).unwrap();
+        assert!(p.behind_targets);
+        assert!(
+            p.recipe
+                .contains(&("target-occupied".into(), "behind".into()))
+        );
     }
 
     #[test]

@@ -278,6 +278,9 @@ fn batch_buffers(plan: &Plan) -> Vec<Sequence> {
             truth: plan
                 .supervised()
                 .then(|| vec![Occupancy::zeros(&plan.grid); plan.seq_len]),
+            targets: plan
+                .behind_targets
+                .then(|| vec![Observation::empty(&plan.grid); plan.seq_len]),
         })
         .collect()
 }
@@ -446,6 +449,7 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
                     sim.generate(
                         draw,
                         &mut sequence.observations,
+                        sequence.targets.as_deref_mut(),
                         sequence.truth.as_deref_mut(),
                     );
                 }
@@ -528,7 +532,7 @@ pub fn sim_sequence_time(grid: GridSpec, steps: usize, count: usize) -> Result<D
         .map(|_| {
             let draw = source.draw(&mut rng);
             let t = Instant::now();
-            source.generate(draw, &mut observations, None);
+            source.generate(draw, &mut observations, None, None);
             t.elapsed()
         })
         .collect();

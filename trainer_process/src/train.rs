@@ -30,6 +30,11 @@ use crate::schedule::LrSchedule;
 pub struct Sequence {
     pub observations: Vec<Observation>,
     pub truth: Option<Vec<Occupancy>>,
+    /// The unsupervised loss's target of every step when it is decoded from
+    /// the same scans by another rule than the input (`--target-occupied
+    /// behind`, [`common::scan::ScanDecoder::decode_behind`]); `None`: the
+    /// observations themselves, the paper's target.
+    pub targets: Option<Vec<Observation>>,
 }
 
 /// What `p_t` is trained to match.
@@ -118,6 +123,15 @@ pub enum TrainerError {
         "Unable to update the parameters since the loss ({loss}) or the gradient norm ({grad_norm}) is not finite"
     )]
     NonFinite { loss: f32, grad_norm: f64 },
+    /// A sequence with separate loss targets has fewer of them than steps.
+    #[error(
+        "Unable to train on sequence {index} since it has {found} target grids for {steps} steps"
+    )]
+    MissingTargets {
+        index: usize,
+        steps: usize,
+        found: usize,
+    },
     /// Supervised training on a sequence without (enough) ground truth.
     #[error(
         "Unable to train supervised on sequence {index} since it has {found} truth grids for {steps} steps"
@@ -351,7 +365,12 @@ impl Trainer {
                 let steps = sequence.observations.len();
                 let targets = match (supervision, &sequence.truth) {
                     (Supervision::Supervised, Some(truth)) => Targets::Supervised(truth),
-                    _ => Targets::Unsupervised(&sequence.observations),
+                    _ => Targets::Unsupervised(
+                        sequence
+                            .targets
+                            .as_deref()
+                            .unwrap_or(&sequence.observations),
+                    ),
                 };
                 let scale = 1.0 / (batch.len() * steps * height * width) as f32;
                 worker.accumulate(steps, targets, positive_weight, scale)
@@ -425,19 +444,31 @@ impl Trainer {
                     }
                 }
             }
-            if let Some((t, x)) = sequence
-                .observations
-                .iter()
-                .enumerate()
-                .find(|(_, x)| (x.height(), x.width()) != (height, width))
-            {
-                return Err(SequenceError::Grid {
-                    step: t,
-                    what: "observation",
-                    found: x.height() * x.width(),
-                    expected: height * width,
+            let targets = sequence.targets.as_deref().unwrap_or(&[]);
+            if sequence.targets.is_some() && targets.len() < steps {
+                return Err(TrainerError::MissingTargets {
+                    index,
+                    steps,
+                    found: targets.len(),
+                });
+            }
+            for (grids, what) in [
+                (&sequence.observations[..], "observation"),
+                (targets, "target"),
+            ] {
+                if let Some((t, x)) = grids
+                    .iter()
+                    .enumerate()
+                    .find(|(_, x)| (x.height(), x.width()) != (height, width))
+                {
+                    return Err(SequenceError::Grid {
+                        step: t,
+                        what,
+                        found: x.height() * x.width(),
+                        expected: height * width,
+                    }
+                    .into());
                 }
-                .into());
             }
         }
         Ok(())

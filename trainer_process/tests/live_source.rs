@@ -167,6 +167,7 @@ fn batch(n: usize, supervised: bool) -> Vec<Sequence> {
         .map(|_| Sequence {
             observations: vec![Observation::empty(&grid()); STEPS],
             truth: supervised.then(|| vec![Occupancy::zeros(&grid()); STEPS]),
+            targets: None,
         })
         .collect()
 }

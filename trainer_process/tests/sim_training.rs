@@ -48,6 +48,7 @@ fn sequence(config: &SimConfig, seed: u64) -> Sequence {
     Sequence {
         observations,
         truth: None,
+        targets: None,
     }
 }
 

@@ -67,6 +67,7 @@ fn blob_sequence(grid: &GridSpec, steps: usize, rng: &mut Pcg64Mcg) -> Sequence 
     Sequence {
         observations,
         truth: None,
+        targets: None,
     }
 }
 
@@ -406,6 +407,57 @@ fn same_seed_same_training_and_bad_batches_are_refused() {
             index: 0,
             steps: 6,
             found: 0
+        })
+    );
+}
+
+#[test]
+fn separate_targets_are_what_the_loss_compares_with() {
+    let g = grid(8, 9);
+    let mut rng = Pcg64Mcg::seed_from_u64(13);
+    let mut sequence = random_sequence(&g, 5, &mut rng);
+    let other = random_sequence(&g, 5, &mut rng).observations;
+    let params = Params::init(&g, 3);
+    let config = TrainerConfig {
+        dropout: DropoutSchedule::None,
+        max_sequence_len: 5,
+        ..TrainerConfig::official(0)
+    };
+    let gradient_of = |sequence: &Sequence| {
+        let mut trainer = Trainer::new(params.clone(), config).unwrap();
+        let loss = trainer
+            .batch_gradient(std::slice::from_ref(sequence))
+            .unwrap();
+        (loss, trainer.gradient().clone())
+    };
+    let (plain_loss, _) = gradient_of(&sequence);
+    sequence.targets = Some(other.clone());
+    let (loss, gradient) = gradient_of(&sequence);
+    // The input is the observations, the target the other grids.
+    let targets: Vec<StepTarget> = other.iter().map(StepTarget::unsupervised).collect();
+    let expected = reference::sequence_gradient(
+        &params,
+        &sequence.observations,
+        &targets,
+        &BackwardOptions::default(),
+    );
+    assert!((loss - expected.loss).abs() < 1e-5 * expected.loss);
+    assert!(
+        (loss - plain_loss).abs() > 1e-3 * plain_loss,
+        "targets changed nothing"
+    );
+    assert_gradients_close("separate targets", &gradient, &expected.gradient, 1e-4);
+    // Too few targets are refused before anything runs.
+    sequence.targets = Some(other[..3].to_vec());
+    let mut trainer = Trainer::new(params.clone(), config).unwrap();
+    assert_eq!(
+        trainer
+            .batch_gradient(std::slice::from_ref(&sequence))
+            .err(),
+        Some(TrainerError::MissingTargets {
+            index: 0,
+            steps: 5,
+            found: 3
         })
     );
 }

@@ -93,7 +93,9 @@ impl SimSource {
     }
 
     /// Generates the sequence `draw` into `observations` (one per step) and,
-    /// if given, its ground truth into `truth` (which must be as long).
+    /// if given, the same scans decoded by the behind rule into `targets`
+    /// ([`ScanDecoder::decode_behind`]) and its ground truth into `truth`
+    /// (each as long).
     ///
     /// Step `t` is the scan and truth of episode step `burn_in + t`; the
     /// world advances after each, as `sim_process` does.
@@ -101,10 +103,14 @@ impl SimSource {
         &mut self,
         draw: SequenceDraw,
         observations: &mut [Observation],
+        mut targets: Option<&mut [Observation]>,
         mut truth: Option<&mut [Occupancy]>,
     ) {
         if let Some(t) = &truth {
             assert_eq!(t.len(), observations.len(), "one truth grid per step");
+        }
+        if let Some(t) = &targets {
+            assert_eq!(t.len(), observations.len(), "one target grid per step");
         }
         self.sim.reset(draw.seed);
         for _ in 0..draw.burn_in {
@@ -117,6 +123,11 @@ impl SimSource {
             self.decoder
                 .decode(&self.ranges, observation)
                 .expect("buffers are sized for the decoder's grid and scanner");
+            if let Some(targets) = targets.as_deref_mut() {
+                self.decoder
+                    .decode_behind(&self.ranges, &mut targets[t])
+                    .expect("buffers are sized for the decoder's grid and scanner");
+            }
             if let Some(truth) = truth.as_deref_mut() {
                 self.sim
                     .truth_into(&mut self.cells)
@@ -158,7 +169,7 @@ mod tests {
         let grid = source.config().grid;
         let mut obs = vec![Observation::empty(&grid); steps];
         let mut truth = vec![Occupancy::zeros(&grid); steps];
-        source.generate(draw, &mut obs, Some(&mut truth));
+        source.generate(draw, &mut obs, None, Some(&mut truth));
         (obs, truth)
     }
 
@@ -195,6 +206,40 @@ mod tests {
         // Something is seen and something is occupied.
         assert!(obs[0].visible().iter().any(|&v| v == 1.0));
         assert!(truth.iter().any(|t| t.as_slice().contains(&1.0)));
+    }
+
+    #[test]
+    fn behind_targets_are_the_same_scans_decoded_by_the_behind_rule() {
+        let mut source = SimSource::new(small(), 10).unwrap();
+        let draw = SequenceDraw {
+            seed: 4,
+            burn_in: 3,
+        };
+        let grid = small().grid;
+        let mut obs = vec![Observation::empty(&grid); 6];
+        let mut targets = vec![Observation::empty(&grid); 6];
+        source.generate(draw, &mut obs, Some(&mut targets), None);
+        // The inputs are unchanged by asking for targets.
+        let (plain, _) = sequence(&mut source, draw, 6);
+        assert_eq!(obs, plain);
+        let mut sim = Simulator::new(small(), 4).unwrap();
+        let geometry = *sim.scan_geometry();
+        let decoder = ScanDecoder::new(&grid, &geometry).unwrap();
+        let mut ranges = vec![0.0; geometry.beam_count];
+        let mut expected = Observation::empty(&grid);
+        for _ in 0..3 {
+            sim.step();
+        }
+        let mut fewer = 0;
+        for t in 0..6 {
+            sim.scan_into(&mut ranges).unwrap();
+            decoder.decode_behind(&ranges, &mut expected).unwrap();
+            assert_eq!(targets[t], expected, "step {t}");
+            let count = |o: &Observation| o.occupied().iter().filter(|&&v| v == 1.0).count();
+            fewer += usize::from(count(&targets[t]) < count(&obs[t]));
+            sim.step();
+        }
+        assert!(fewer > 0, "the behind rule drops cells in front of hits");
     }
 
     #[test]
