@@ -66,15 +66,18 @@ pub const LIVE_FINE_TUNE: [&str; 12] = [
 ];
 
 /// [`LIVE_FINE_TUNE`] for weights described by `meta`: with the positive
-/// weight they were trained with, because it sets what their output's 0.5
-/// level means and fine-tuning with another would move it (the shipped
-/// file's is 3; files written before the entry existed read as 1).
+/// weight and the target rule they were trained with, because those set what
+/// their output means and fine-tuning with others would move it (files
+/// written before the entries existed read as 1 and official).
 pub fn fine_tune_args(meta: &WeightFileMeta) -> Vec<String> {
     let mut args: Vec<String> = LIVE_FINE_TUNE.map(String::from).to_vec();
     args.extend([
         "--positive-weight".to_string(),
         meta.positive_weight.to_string(),
     ]);
+    if meta.behind_targets {
+        args.extend(["--target-occupied".to_string(), "behind".to_string()]);
+    }
     args
 }
 

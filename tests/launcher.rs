@@ -180,6 +180,20 @@ fn the_live_trainer_fine_tunes_with_the_weight_files_own_positive_weight() {
     support::write_untrained_weights(&plain, &common::geometry::GridSpec::default(), 3);
     let args = deeptrack::stages::live_trainer_args(&ipc, Some(&plain)).unwrap();
     assert_eq!(weight_after(&args), "1", "{args:?}");
+    assert!(!args.iter().any(|a| a == "--target-occupied"), "{args:?}");
+    // A file trained on behind targets is fine-tuned on them.
+    let (params, meta) = common::weights::load(&plain).unwrap();
+    let behind = dir.join("behind.safetensors");
+    let meta = common::weights::WeightFileMeta {
+        behind_targets: true,
+        positive_weight: 6.0,
+        ..meta
+    };
+    common::weights::save(&behind, &params, &meta).unwrap();
+    let args = deeptrack::stages::live_trainer_args(&ipc, Some(&behind)).unwrap();
+    assert_eq!(weight_after(&args), "6", "{args:?}");
+    let at = args.iter().position(|a| a == "--target-occupied").unwrap();
+    assert_eq!(args[at + 1], "behind");
     assert_eq!(args.iter().filter(|a| *a == "--positive-weight").count(), 1);
     // A file that is not a weight file is named.
     let bad = dir.join("bad.safetensors");

@@ -27,6 +27,7 @@
 //! | `iteration`, `seed` | decimal integers |
 //! | `loss` | decimal |
 //! | `loss.positive_weight` | decimal, > 0: the weight of occupied targets the file was trained with (optional on load: 1, the paper's loss) |
+//! | `loss.target_occupied` | `official` or `behind`: the occupied rule of the unsupervised loss's target (optional on load: `official`) |
 //! | `note` | free text, e.g. the command that reproduces the run (optional on load) |
 //!
 //! Loading is strict, like PyTorch's `load_state_dict(strict=True)`: a
@@ -76,6 +77,7 @@ mod key {
     pub const SEED: &str = "seed";
     pub const NOTE: &str = "note";
     pub const POSITIVE_WEIGHT: &str = "loss.positive_weight";
+    pub const TARGET_OCCUPIED: &str = "loss.target_occupied";
 }
 
 /// What a weight file says about itself besides the tensors.
@@ -92,6 +94,11 @@ pub struct WeightFileMeta {
     /// It sets what the output's 0.5 level means, so whoever fine-tunes the
     /// file should train with the same weight.
     pub positive_weight: f32,
+    /// Whether the unsupervised loss's targets marked only the cells at or
+    /// beyond each beam's end (`ScanDecoder::decode_behind`, `--target-occupied
+    /// behind`) rather than the input's official rule; like the positive
+    /// weight, it sets what the output means, so a fine-tune should match it.
+    pub behind_targets: bool,
     /// The grid the initial belief (and the training data) belongs to.
     pub grid: GridSpec,
     /// Free text, e.g. the command that reproduces the run.
@@ -366,6 +373,15 @@ pub fn to_bytes(params: &Params, meta: &WeightFileMeta) -> Result<Vec<u8>, Weigh
         (key::LOSS, meta.loss.to_string()),
         (key::SEED, meta.seed.to_string()),
         (key::POSITIVE_WEIGHT, meta.positive_weight.to_string()),
+        (
+            key::TARGET_OCCUPIED,
+            if meta.behind_targets {
+                "behind"
+            } else {
+                "official"
+            }
+            .to_string(),
+        ),
         (key::NOTE, meta.note.clone()),
     ]
     .into_iter()
@@ -458,7 +474,20 @@ fn parse_meta(
         false => 1.0,
     };
     check_positive_weight(positive_weight)?;
+    let behind_targets = match m.get(key::TARGET_OCCUPIED).map(String::as_str) {
+        None | Some("official") => false,
+        Some("behind") => true,
+        Some(other) => {
+            return Err(MetadataError::Bad {
+                key: key::TARGET_OCCUPIED,
+                value: other.to_string(),
+                expected: "occupied rule (official or behind)",
+            }
+            .into());
+        }
+    };
     Ok(WeightFileMeta {
+        behind_targets,
         iteration: metadata::value(m, key::ITERATION)?,
         loss: metadata::value(m, key::LOSS)?,
         seed: metadata::value(m, key::SEED)?,

@@ -49,6 +49,7 @@ fn meta(grid: &GridSpec) -> WeightFileMeta {
         loss: 0.123_456_79,
         seed: u64::MAX - 5,
         positive_weight: 2.5,
+        behind_targets: true,
         grid: *grid,
         note: "deeptrack train --seed 18446744073709551610 --optimiser adam \"quoted\" ünïcode"
             .to_string(),
@@ -213,6 +214,7 @@ fn files_use_pytorch_names_shapes_and_documented_metadata() {
     assert_eq!(entry("loss").unwrap().parse::<f32>().unwrap(), 0.123_456_79);
     assert_eq!(entry("note"), Some(meta(&grid).note.as_str()));
     assert_eq!(entry("loss.positive_weight"), Some("2.5"));
+    assert_eq!(entry("loss.target_occupied"), Some("behind"));
 }
 
 #[test]
@@ -224,10 +226,14 @@ fn the_note_and_the_positive_weight_are_optional_on_load() {
         .as_mut()
         .unwrap()
         .remove("loss.positive_weight");
+    file.metadata
+        .as_mut()
+        .unwrap()
+        .remove("loss.target_occupied");
     let (_, m) = weights::load_bytes(&file.bytes()).unwrap();
     assert_eq!(m.note, "");
-    // Files from before the entry existed were trained with the plain loss.
-    assert_eq!(m.positive_weight, 1.0);
+    // Files from before the entries existed were trained with the plain loss.
+    assert_eq!((m.positive_weight, m.behind_targets), (1.0, false));
 }
 
 #[test]
@@ -428,6 +434,7 @@ fn bad_metadata_is_rejected() {
         ("loss.positive_weight", "0"),
         ("loss.positive_weight", "-1"),
         ("loss.positive_weight", "NaN"),
+        ("loss.target_occupied", "thin"),
     ] {
         let mut file = Crafted::valid(&params, &grid);
         file.set_meta(key, value);

@@ -615,6 +615,7 @@ mod tests {
                 loss: 0.0,
                 seed: 0,
                 positive_weight: 1.0,
+                behind_targets: false,
                 grid: grid(),
                 note: String::new(),
             },

@@ -63,7 +63,6 @@ pub enum TargetOccupied {
     Official,
     /// Only the cells whose centre lies at or beyond the beam's end,
     /// R ≤ r < R + 0.7071 cells (the beam showed the ones before it free).
-    /// Simulator source only.
     Behind,
 }
 
@@ -599,12 +598,6 @@ impl TrainArgs {
         };
         let behind_targets = self.target_occupied == TargetOccupied::Behind;
         if behind_targets {
-            if self.source != SourceKind::Sim {
-                return Err(invalid(
-                    "--target-occupied",
-                    "behind needs the scans' ranges, which only --source sim keeps",
-                ));
-            }
             if self.mode != Mode::Unsupervised {
                 return Err(invalid(
                     "--target-occupied",
@@ -856,10 +849,6 @@ mod tests {
             (&["--positive-weight", "0"], "--positive-weight"),
             (&["--positive-weight", "inf"], "--positive-weight"),
             (&["--blind-weight", "0"], "--blind-weight"),
-            (
-                &["--target-occupied", "behind", "--source", "live"],
-                "--target-occupied",
-            ),
             (
                 &["--target-occupied", "behind", "--mode", "supervised"],
                 "--target-occupied",

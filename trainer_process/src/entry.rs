@@ -91,6 +91,7 @@ fn export(args: &ExportArgs) -> Result<()> {
         loss: c.state.running_loss,
         seed,
         positive_weight,
+        behind_targets: c.recipe.get("target-occupied").map(String::as_str) == Some("behind"),
         grid: c.grid,
         note: format!(
             "iteration {} of the run `{}` (its checkpoint, exported by trainer_process export)",

@@ -345,6 +345,7 @@ impl Outputs<'_> {
             loss: state.running_loss,
             seed: self.plan.seed,
             positive_weight: self.plan.trainer.positive_weight,
+            behind_targets: self.plan.behind_targets,
             grid: self.plan.grid,
             note,
         };
@@ -405,6 +406,7 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
                 grid: plan.grid,
                 capacity: *capacity,
                 supervised: plan.supervised(),
+                behind_targets: plan.behind_targets,
             },
             plan.seq_len,
             log.clone(),

@@ -65,6 +65,8 @@ struct Stream {
     decoder: ScanDecoder,
     /// (seq, decoded observation, truth) of every step published.
     sent: Vec<(u64, Observation, Occupancy)>,
+    /// The same scans decoded by the behind rule.
+    behind: Vec<Observation>,
 }
 
 impl Stream {
@@ -84,6 +86,7 @@ impl Stream {
             decoder: ScanDecoder::new(&grid(), sim.scan_geometry()).unwrap(),
             sim,
             sent: Vec::new(),
+            behind: Vec::new(),
         }
     }
 
@@ -107,6 +110,11 @@ impl Stream {
             self.sim.scan_into(&mut msg.ranges).unwrap();
             let mut observation = Observation::empty(&grid());
             self.decoder.decode(msg.ranges(), &mut observation).unwrap();
+            let mut behind = Observation::empty(&grid());
+            self.decoder
+                .decode_behind(msg.ranges(), &mut behind)
+                .unwrap();
+            self.behind.push(behind);
             // SAFETY: initialised above.
             let scan = unsafe { scan.assume_init() };
 
@@ -172,6 +180,43 @@ fn batch(n: usize, supervised: bool) -> Vec<Sequence> {
         .collect()
 }
 
+#[test]
+fn behind_targets_are_each_steps_scan_decoded_by_the_behind_rule() {
+    let iso = Isolated::new("live_behind");
+    let node = iso.0.node("live_behind_test").unwrap();
+    let live = LiveSource::start(
+        LiveConfig {
+            ipc: iso.0.clone(),
+            grid: grid(),
+            capacity: 64,
+            supervised: false,
+            behind_targets: true,
+        },
+        STEPS,
+        Log::plain(),
+    )
+    .unwrap();
+    let mut stream = Stream::new(&iso.0, &node);
+    stream.publish(0..10, false, false);
+    let mut b = batch(4, false);
+    for sequence in &mut b {
+        sequence.targets = Some(vec![Observation::empty(&grid()); STEPS]);
+    }
+    let mut rng = Pcg64Mcg::seed_from_u64(3);
+    let filled = live.fill_batch(&mut rng, &mut b, &Shutdown::default(), |_| {});
+    assert_eq!(filled.unwrap(), Filled::Batch);
+    let mut differs = false;
+    for sequence in &b {
+        let seqs = stream.locate(sequence);
+        let targets = sequence.targets.as_ref().unwrap();
+        for (t, &seq) in seqs.iter().enumerate() {
+            assert_eq!(targets[t], stream.behind[seq as usize], "seq {seq}");
+            differs |= targets[t] != sequence.observations[t];
+        }
+    }
+    assert!(differs, "the behind rule changed some target");
+}
+
 /// Waits until the receiver's counters satisfy `done` (a bounded poll:
 /// the counters have no notification of their own).
 fn wait_stats(live: &LiveSource, done: impl Fn(&LiveStats) -> bool) -> LiveStats {
@@ -193,6 +238,7 @@ fn start(ipc: &IpcConfig, supervised: bool) -> LiveSource {
             grid: grid(),
             capacity: 64,
             supervised,
+            behind_targets: false,
         },
         STEPS,
         Log::plain(),

@@ -60,6 +60,9 @@ pub struct LiveConfig {
     pub capacity: usize,
     /// Pair every scan with its `truth`.
     pub supervised: bool,
+    /// Also decode every scan by the behind rule, for the loss's targets
+    /// (`--target-occupied behind`; not with `supervised`).
+    pub behind_targets: bool,
 }
 
 /// Counters of the stream, for the operator.
@@ -167,7 +170,10 @@ impl LiveSource {
         let cells = config.grid.cells();
         let shared = Arc::new(Shared {
             state: Mutex::new(State {
-                ring: Ring::new(config.capacity, cells, config.supervised),
+                ring: match config.behind_targets {
+                    true => Ring::with_behind_targets(config.capacity, cells),
+                    false => Ring::new(config.capacity, cells, config.supervised),
+                },
                 stats: LiveStats::default(),
                 failure: None,
             }),
@@ -246,6 +252,10 @@ impl LiveSource {
             let drawn = state.ring.draw_window(
                 rng,
                 &mut sequence.observations[..self.steps],
+                sequence
+                    .targets
+                    .as_deref_mut()
+                    .map(|t| &mut t[..self.steps]),
                 sequence.truth.as_deref_mut().map(|t| &mut t[..self.steps]),
             );
             debug_assert!(drawn, "a window exists (checked above)");
@@ -323,6 +333,8 @@ struct Receiver {
     grid: GridSpec,
     decoder: Option<ScanDecoder>,
     observation: Observation,
+    /// The scan decoded by the behind rule, with behind targets.
+    behind: Option<Observation>,
     bytes: Vec<u8>,
     truth_bytes: Vec<u8>,
     pairing: Option<Pairing>,
@@ -340,7 +352,10 @@ impl Receiver {
             grid: config.grid,
             decoder: None,
             observation: Observation::empty(&config.grid),
-            bytes: vec![0; 2 * cells],
+            behind: config
+                .behind_targets
+                .then(|| Observation::empty(&config.grid)),
+            bytes: vec![0; (2 + usize::from(config.behind_targets)) * cells],
             truth_bytes: vec![0; cells],
             pairing: config.supervised.then(|| Pairing::new(cells)),
             last_scan: None,
@@ -376,6 +391,11 @@ impl Receiver {
                 r
             }),
         };
+        // The same ranges and geometry, so it fails only where the above did.
+        let decoded = match (decoded, &mut self.behind, &self.decoder) {
+            (Ok(()), Some(behind), Some(d)) => d.decode_behind(msg.ranges(), behind),
+            (result, ..) => result,
+        };
         let id = StepId {
             seq: msg.seq,
             episode: msg.episode,
@@ -393,7 +413,15 @@ impl Receiver {
         state.stats.lost_scans += lost;
         match decoded {
             Ok(()) => {
-                observation_bytes(&self.observation, &mut self.bytes);
+                let cells = self.grid.cells();
+                let (planes, behind_plane) = self.bytes.split_at_mut(2 * cells);
+                observation_bytes(&self.observation, planes);
+                if let Some(behind) = &self.behind {
+                    let occupied = &behind.as_slice()[cells..];
+                    for (b, &v) in behind_plane.iter_mut().zip(occupied) {
+                        *b = u8::from(v != 0.0);
+                    }
+                }
                 let State { ring, stats, .. } = &mut *state;
                 match &mut self.pairing {
                     Some(p) => stats.unpaired += p.scan(id, &self.bytes, ring),

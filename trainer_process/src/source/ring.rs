@@ -114,6 +114,13 @@ impl<K> RecordQueue<K> {
     }
 }
 
+/// 0/1 bytes as 0.0/1.0 values.
+fn bytes_to_values(bytes: &[u8], values: &mut [f32]) {
+    for (v, &b) in values.iter_mut().zip(bytes) {
+        *v = f32::from(b);
+    }
+}
+
 /// A run of consecutive steps: `len` steps from absolute index `first`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 struct Segment {
@@ -126,6 +133,9 @@ struct Segment {
 pub struct Ring {
     cells: usize,
     supervised: bool,
+    /// Steps carry a third observation channel: the behind rule's occupied
+    /// cells (`--target-occupied behind`), the loss's target.
+    behind: bool,
     steps: RecordQueue<StepId>,
     segments: VecDeque<Segment>,
     /// Absolute index of the front step (steps dropped so far).
@@ -140,10 +150,22 @@ impl Ring {
     /// A ring of `capacity` steps of `cells` cells; supervised rings keep the
     /// ground truth of every step too.
     pub fn new(capacity: usize, cells: usize, supervised: bool) -> Self {
-        let record = (2 + usize::from(supervised)) * cells;
+        Self::with_layout(capacity, cells, supervised, false)
+    }
+
+    /// [`Ring::new`] whose steps also keep the behind rule's occupied
+    /// channel (pushed as a third plane of the observation bytes), from
+    /// which [`Ring::draw_window`] fills the loss's targets.
+    pub fn with_behind_targets(capacity: usize, cells: usize) -> Self {
+        Self::with_layout(capacity, cells, false, true)
+    }
+
+    fn with_layout(capacity: usize, cells: usize, supervised: bool, behind: bool) -> Self {
+        let record = (2 + usize::from(behind) + usize::from(supervised)) * cells;
         Self {
             cells,
             supervised,
+            behind,
             steps: RecordQueue::new(capacity, record),
             segments: VecDeque::new(),
             dropped: 0,
@@ -168,10 +190,12 @@ impl Ring {
         self.broken = true;
     }
 
-    /// Stores one step: its observation as bytes ([`observation_bytes`])
+    /// Stores one step: its observation as bytes ([`observation_bytes`];
+    /// with behind targets, followed by the behind rule's occupied plane)
     /// and, in a supervised ring, its ground truth (0/1 per cell, row-major).
     pub fn push(&mut self, id: StepId, observation: &[u8], truth: Option<&[u8]>) {
-        assert_eq!(observation.len(), 2 * self.cells, "observation grid");
+        let planes = 2 + usize::from(self.behind);
+        assert_eq!(observation.len(), planes * self.cells, "observation grid");
         assert_eq!(truth.is_some(), self.supervised, "truth iff supervised");
         let continues = !self.broken && !self.steps.is_empty() && {
             let (last, _) = self.steps.get(self.steps.len() - 1).expect("not empty");
@@ -179,7 +203,7 @@ impl Ring {
         };
         let absolute = self.dropped + self.steps.len() as u64;
         let (record, dropped) = self.steps.push_back(id);
-        let (obs_bytes, truth_bytes) = record.split_at_mut(2 * self.cells);
+        let (obs_bytes, truth_bytes) = record.split_at_mut(planes * self.cells);
         obs_bytes.copy_from_slice(observation);
         if let Some(truth) = truth {
             truth_bytes.copy_from_slice(&truth[..self.cells]);
@@ -229,11 +253,13 @@ impl Ring {
 
     /// Draws a window of `steps` consecutive steps uniformly among all
     /// windows and copies it out; false (and nothing written) if there is
-    /// none. `truth` is filled in a supervised ring only.
+    /// none. `targets` is filled in a ring with behind targets only (the
+    /// visible plane and the behind plane), `truth` in a supervised ring only.
     pub fn draw_window<R: Rng>(
         &self,
         rng: &mut R,
         observations: &mut [Observation],
+        targets: Option<&mut [Observation]>,
         truth: Option<&mut [Occupancy]>,
     ) -> bool {
         let steps = observations.len();
@@ -252,7 +278,7 @@ impl Ring {
             pick -= windows;
         }
         let start = (start.expect("pick < total") - self.dropped) as usize;
-        self.copy_out(start, observations, truth);
+        self.copy_out(start, observations, targets, truth);
         true
     }
 
@@ -261,20 +287,29 @@ impl Ring {
         &self,
         start: usize,
         observations: &mut [Observation],
+        mut targets: Option<&mut [Observation]>,
         mut truth: Option<&mut [Occupancy]>,
     ) {
+        let planes = 2 + usize::from(self.behind);
         for (t, observation) in observations.iter_mut().enumerate() {
             let (_, record) = self.steps.get(start + t).expect("window inside the ring");
-            let (obs_bytes, truth_bytes) = record.split_at(2 * self.cells);
-            for (v, &b) in observation.as_slice_mut().iter_mut().zip(obs_bytes) {
-                *v = f32::from(b);
+            let (obs_bytes, truth_bytes) = record.split_at(planes * self.cells);
+            let (visible_bytes, rest) = obs_bytes.split_at(self.cells);
+            let (occupied_bytes, behind_bytes) = rest.split_at(self.cells);
+            let (visible, occupied) = observation.as_slice_mut().split_at_mut(self.cells);
+            bytes_to_values(visible_bytes, visible);
+            bytes_to_values(occupied_bytes, occupied);
+            if self.behind
+                && let Some(targets) = targets.as_deref_mut()
+            {
+                let (visible, occupied) = targets[t].as_slice_mut().split_at_mut(self.cells);
+                bytes_to_values(visible_bytes, visible);
+                bytes_to_values(behind_bytes, occupied);
             }
             if self.supervised
                 && let Some(truth) = truth.as_deref_mut()
             {
-                for (v, &b) in truth[t].as_slice_mut().iter_mut().zip(truth_bytes) {
-                    *v = f32::from(b);
-                }
+                bytes_to_values(truth_bytes, truth[t].as_slice_mut());
             }
         }
     }
@@ -325,7 +360,7 @@ mod tests {
         let mut out = vec![Observation::empty(&grid()); steps];
         let mut windows = Vec::new();
         for _ in 0..draws {
-            assert!(ring.draw_window(&mut rng, &mut out, None));
+            assert!(ring.draw_window(&mut rng, &mut out, None, None));
             windows.push(out.iter().map(tag_of).collect());
         }
         windows
@@ -418,6 +453,34 @@ mod tests {
     }
 
     #[test]
+    fn behind_rings_return_the_visible_and_behind_planes_as_targets() {
+        let cells = grid().cells();
+        let mut ring = Ring::with_behind_targets(8, cells);
+        for s in 0..3u8 {
+            // Visible everywhere, official occupied at cell s, behind at s + 1.
+            let mut record = vec![0u8; 3 * cells];
+            record[..cells].fill(1);
+            record[cells + usize::from(s)] = 1;
+            record[2 * cells + usize::from(s) + 1] = 1;
+            ring.push(id(u64::from(s)), &record, None);
+        }
+        let mut o = vec![Observation::empty(&grid()); 3];
+        let mut t = vec![Observation::empty(&grid()); 3];
+        assert!(ring.draw_window(&mut Pcg64Mcg::seed_from_u64(0), &mut o, Some(&mut t), None));
+        for s in 0..3 {
+            let hot = |x: &Observation| -> Vec<usize> {
+                (0..cells)
+                    .filter(|&c| x.as_slice()[cells + c] == 1.0)
+                    .collect()
+            };
+            assert_eq!(hot(&o[s]), vec![s], "input: the official plane");
+            assert_eq!(hot(&t[s]), vec![s + 1], "target: the behind plane");
+            assert_eq!(t[s].visible(), o[s].visible());
+            assert!(o[s].visible().iter().all(|&v| v == 1.0));
+        }
+    }
+
+    #[test]
     fn supervised_rings_return_the_truth_of_each_step() {
         let cells = grid().cells();
         let mut ring = Ring::new(8, cells, true);
@@ -427,7 +490,7 @@ mod tests {
         }
         let mut o = vec![Observation::empty(&grid()); 3];
         let mut t = vec![Occupancy::zeros(&grid()); 3];
-        assert!(ring.draw_window(&mut Pcg64Mcg::seed_from_u64(0), &mut o, Some(&mut t)));
+        assert!(ring.draw_window(&mut Pcg64Mcg::seed_from_u64(0), &mut o, None, Some(&mut t)));
         for s in 0..3 {
             assert_eq!(tag_of(&o[s]), s as u64);
             let hot: Vec<usize> = (0..cells).filter(|&c| t[s].as_slice()[c] == 1.0).collect();
@@ -439,6 +502,6 @@ mod tests {
     fn no_window_no_draw() {
         let ring = Ring::new(8, grid().cells(), false);
         let mut o = vec![Observation::empty(&grid()); 2];
-        assert!(!ring.draw_window(&mut Pcg64Mcg::seed_from_u64(0), &mut o, None));
+        assert!(!ring.draw_window(&mut Pcg64Mcg::seed_from_u64(0), &mut o, None, None));
     }
 }
