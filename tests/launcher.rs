@@ -171,9 +171,15 @@ fn the_live_trainer_fine_tunes_with_the_weight_files_own_positive_weight() {
         let at = args.iter().position(|a| a == "--positive-weight").unwrap();
         args[at + 1].clone()
     };
-    // The shipped file was trained with occupied targets weighted 3×.
+    // The shipped file's own settings (stage 5: weight 6, behind targets).
     let shipped = deeptrack::stages::live_trainer_args(&ipc, None).unwrap();
-    assert_eq!(weight_after(&shipped), "3", "{shipped:?}");
+    let (_, meta) = common::weights::load_default().unwrap();
+    assert_eq!(weight_after(&shipped), meta.positive_weight.to_string());
+    assert_eq!(
+        shipped.iter().any(|a| a == "--target-occupied"),
+        meta.behind_targets,
+        "{shipped:?}"
+    );
     // A file trained with the plain loss is fine-tuned with the plain loss.
     let dir = support::ScratchDir::new("live_trainer_weight");
     let plain = dir.join("plain.safetensors");

@@ -954,6 +954,9 @@ mod tests {
             p.recipe
                 .contains(&("target-occupied".into(), "behind".into()))
         );
+        // The live source decodes them too.
+        let live = parse(&["--target-occupied", "behind", "--source", "live"]).unwrap();
+        assert!(live.behind_targets);
     }
 
     #[test]

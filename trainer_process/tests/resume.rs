@@ -246,7 +246,14 @@ fn a_killed_run_resumes_from_its_last_checkpoint_exactly() {
 fn export_writes_any_checkpoints_weights_and_names_a_bad_one() {
     let scratch = Scratch::new("export");
     let dir = scratch.arg("run");
-    let mut args = tiny_with(&["--lr-decay", "linear", "--positive-weight", "2"]);
+    let mut args = tiny_with(&[
+        "--lr-decay",
+        "linear",
+        "--positive-weight",
+        "2",
+        "--target-occupied",
+        "behind",
+    ]);
     args.extend(
         [
             "--iterations",
@@ -277,8 +284,14 @@ fn export_writes_any_checkpoints_weights_and_names_a_bad_one() {
     let (params, meta) = weights::load(&scratch.join("w2.safetensors")).unwrap();
     assert_bit_identical(&params, &c.params, "exported weights");
     assert_eq!(
-        (meta.iteration, meta.loss, meta.grid, meta.positive_weight),
-        (2, c.state.running_loss, c.grid, 2.0)
+        (
+            meta.iteration,
+            meta.loss,
+            meta.grid,
+            meta.positive_weight,
+            meta.behind_targets
+        ),
+        (2, c.state.running_loss, c.grid, 2.0, true)
     );
     assert!(
         meta.note.starts_with("iteration 2 of the run `")
