@@ -499,7 +499,7 @@ fn parse_meta(
 
 /// A loss weight must be positive and finite; saving checks it as loading does.
 fn check_positive_weight(positive_weight: f32) -> Result<(), MetadataError> {
-    if positive_weight.is_finite() && positive_weight > 0.0 {
+    if crate::net::loss::is_loss_weight(positive_weight) {
         return Ok(());
     }
     Err(MetadataError::Bad {

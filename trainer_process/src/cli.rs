@@ -10,6 +10,7 @@ use common::geometry::{GridSpec, GridSpecError};
 use common::ipc::{IpcArgs, IpcConfig};
 use common::net::backward::BackwardOptions;
 use common::net::kernels::KernelPath;
+use common::net::loss::is_loss_weight;
 use common::sim::{EVAL_SEED_BASE, ScannerConfig, ScannerConfigError, SimConfig, SimConfigError};
 
 use crate::dropout::{DropoutConfigError, DropoutSchedule, RandomDropout};
@@ -531,7 +532,7 @@ impl TrainArgs {
             ("positive-weight", self.positive_weight),
             ("blind-weight", self.blind_weight),
         ] {
-            if !(weight.is_finite() && weight > 0.0) {
+            if !is_loss_weight(weight) {
                 return Err(invalid(
                     &format!("--{name}"),
                     format!("{weight} is not a positive, finite weight"),

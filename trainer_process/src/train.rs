@@ -14,7 +14,7 @@ use common::grid::{Observation, Occupancy};
 use common::net::backward::BackwardOptions;
 use common::net::backward::fast::{SequenceError, SequenceWorkspace};
 use common::net::kernels::KernelPath;
-use common::net::loss::StepTarget;
+use common::net::loss::{StepTarget, is_loss_weight};
 use common::net::model::Params;
 use rand::SeedableRng;
 use rand_pcg::Pcg64Mcg;
@@ -243,7 +243,7 @@ impl Trainer {
             ("positive weight", config.positive_weight),
             ("blind weight", config.blind_weight),
         ] {
-            if !(value.is_finite() && value > 0.0) {
+            if !is_loss_weight(value) {
                 return Err(TrainerError::BadLossWeight { what, value });
             }
         }

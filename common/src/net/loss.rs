@@ -29,6 +29,13 @@ use crate::grid::{Observation, Occupancy};
 /// costs a large finite amount rather than infinity.
 pub const PROBABILITY_EPSILON: f32 = 1e-7;
 
+/// Whether `weight` can weigh the loss (a positive or blind weight): positive
+/// and finite. The trainer's flags, its library entry and weight files all
+/// check this one rule.
+pub fn is_loss_weight(weight: f32) -> bool {
+    weight.is_finite() && weight > 0.0
+}
+
 /// What one step's output is compared with: two `H·W` row-major slices.
 #[derive(Debug, Clone, Copy)]
 pub struct StepTarget<'a> {

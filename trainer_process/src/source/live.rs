@@ -40,7 +40,7 @@ use iceoryx2::prelude::ipc;
 use rand::Rng;
 
 use super::pairing::Pairing;
-use super::ring::{Ring, StepId, observation_bytes};
+use super::ring::{Ring, StepId, binary_bytes};
 use crate::progress::Log;
 use crate::train::Sequence;
 
@@ -415,12 +415,9 @@ impl Receiver {
             Ok(()) => {
                 let cells = self.grid.cells();
                 let (planes, behind_plane) = self.bytes.split_at_mut(2 * cells);
-                observation_bytes(&self.observation, planes);
+                binary_bytes(self.observation.as_slice(), planes);
                 if let Some(behind) = &self.behind {
-                    let occupied = &behind.as_slice()[cells..];
-                    for (b, &v) in behind_plane.iter_mut().zip(occupied) {
-                        *b = u8::from(v != 0.0);
-                    }
+                    binary_bytes(&behind.as_slice()[cells..], behind_plane);
                 }
                 let State { ring, stats, .. } = &mut *state;
                 match &mut self.pairing {

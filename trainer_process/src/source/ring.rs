@@ -33,10 +33,10 @@ impl StepId {
     }
 }
 
-/// The byte form of a binary observation the ring stores: one byte per
-/// cell and channel, 1 where the value is non-zero.
-pub fn observation_bytes(observation: &Observation, bytes: &mut [u8]) {
-    for (b, &v) in bytes.iter_mut().zip(observation.as_slice()) {
+/// The byte form of binary grid values the ring stores (an observation's
+/// planes, or one of them): one byte per value, 1 where it is non-zero.
+pub fn binary_bytes(values: &[f32], bytes: &mut [u8]) {
+    for (b, &v) in bytes.iter_mut().zip(values) {
         *b = u8::from(v != 0.0);
     }
 }
@@ -190,7 +190,7 @@ impl Ring {
         self.broken = true;
     }
 
-    /// Stores one step: its observation as bytes ([`observation_bytes`];
+    /// Stores one step: its observation as bytes ([`binary_bytes`];
     /// with behind targets, followed by the behind rule's occupied plane)
     /// and, in a supervised ring, its ground truth (0/1 per cell, row-major).
     pub fn push(&mut self, id: StepId, observation: &[u8], truth: Option<&[u8]>) {
@@ -339,7 +339,7 @@ mod tests {
             o.as_slice_mut()[bit] = ((tag >> bit) & 1) as f32;
         }
         let mut bytes = vec![0; 12];
-        observation_bytes(&o, &mut bytes);
+        binary_bytes(o.as_slice(), &mut bytes);
         bytes
     }
 
