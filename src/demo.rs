@@ -119,11 +119,12 @@ pub fn run(args: DemoArgs) -> Result<()> {
             );
         })
     } else {
-        Arc::new(|who: &str, line: &str| eprintln!("[{who}] {line}"))
+        Arc::new(|who: &str, line: &str| common::log_line!("[{who}] {line}"))
     };
-    eprintln!(
+    common::log_line!(
         "deeptrack demo: instance {}; watch it with `deeptrack view --instance {} --iox2-prefix {prefix}`",
-        ipc.instance, ipc.instance
+        ipc.instance,
+        ipc.instance
     );
     let mut running: Vec<Managed> = Vec::new();
     let deadline = args
@@ -147,17 +148,19 @@ pub fn run(args: DemoArgs) -> Result<()> {
     // Stop in reverse order: the publisher first, so nobody waits for data.
     for child in running.iter_mut().rev() {
         match child.stop(Duration::from_secs(5)) {
-            Ok(status) => eprintln!("deeptrack demo: {} {}", child.name, describe_exit(status)),
-            Err(e) => eprintln!("deeptrack demo: {}", common::report::one_line(&*e)),
+            Ok(status) => {
+                common::log_line!("deeptrack demo: {} {}", child.name, describe_exit(status))
+            }
+            Err(e) => common::log_line!("deeptrack demo: {}", common::report::one_line(&*e)),
         }
         let summary = child.stdout();
         if !summary.trim().is_empty() {
-            eprintln!("deeptrack demo: {} summary: {}", child.name, summary.trim());
+            common::log_line!("deeptrack demo: {} summary: {}", child.name, summary.trim());
         }
     }
     drop(running);
     if view {
-        eprintln!(
+        common::log_line!(
             "deeptrack demo: the children's log is {}",
             log_path.display()
         );
@@ -168,7 +171,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         left.is_empty(),
         "Unable to remove the demo's shared memory: {left:?} remain"
     );
-    eprintln!("deeptrack demo: stopped; removed {removed} shared-memory files of {prefix}");
+    common::log_line!("deeptrack demo: stopped; removed {removed} shared-memory files of {prefix}");
     started
 }
 
@@ -188,7 +191,7 @@ fn start(
             Arc::clone(sink),
             stage.ready,
         )?;
-        eprintln!(
+        common::log_line!(
             "deeptrack demo: started {} (pid {})",
             stage.name,
             child.pid()

@@ -52,7 +52,7 @@ fn main() -> ExitCode {
     match launch() {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("deeptrack: error: {}", one_line(&*e));
+            common::log_line!("deeptrack: error: {}", one_line(&*e));
             ExitCode::FAILURE
         }
     }

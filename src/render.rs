@@ -250,7 +250,7 @@ pub fn run(args: RenderArgs) -> Result<()> {
     }
     let gif_path = args.out.join(GIF_FILE);
     write_file(&gif_path, &gif.finish()?)?;
-    eprintln!(
+    common::log_line!(
         "render: {} frames of {width}x{height} px (seed {}, weights {}) in {}: {}..{} and {}",
         args.steps,
         args.seed,

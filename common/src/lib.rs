@@ -11,7 +11,7 @@
 //!   [`metadata`] — the safetensors metadata entries weight files and checkpoints share
 //! * [`atomic_file`] — crash-safe file replacement (temp file, fsync, rename)
 //! * [`sim`] — the simulated world, laser scanner and ground truth
-//! * [`rt`], [`shutdown`], [`latency`], [`cli`], [`report`] — what every process's main loop shares
+//! * [`rt`], [`shutdown`], [`latency`], [`cli`], [`report`], [`log`] — what every process's main loop shares
 pub mod atomic_file;
 pub mod cli;
 pub mod clock;
@@ -19,6 +19,7 @@ pub mod geometry;
 pub mod grid;
 pub mod ipc;
 pub mod latency;
+pub mod log;
 pub mod metadata;
 pub mod msg;
 pub mod net;

@@ -61,6 +61,12 @@ const _: () = assert!(VISIBLE == 0 && OCCUPIED == 1 && OBSERVATION_CHANNELS == 2
 /// two turns is no scanner, and the bound keeps the table build cheap.
 const MAX_TURNS: f64 = 2.0;
 
+/// The last turn [`ScanGeometry::nearest_beam`] looks at: with at least one
+/// beam per turn, beam `last ≤ MAX_TURNS · beams_per_turn`, so a candidate
+/// `u + turn · beams_per_turn` (with `u < beams_per_turn`) can reach
+/// `last + 0.5` only for `turn ≤ MAX_TURNS`.
+const LAST_CANDIDATE_TURN: i32 = MAX_TURNS as i32;
+
 /// Slack, in increments, when deciding whether a bearing is within half an
 /// increment of a beam: bearings exactly at the edge of the arc count as
 /// covered despite rounding.
@@ -75,8 +81,10 @@ pub enum ScanError {
     /// `angle_min` is NaN or infinite.
     #[error("Unable to decode the scan since angle_min = {0} rad is not finite")]
     AngleMin(f32),
-    /// `angle_increment` is zero, NaN or infinite.
-    #[error("Unable to decode the scan since angle_increment = {0} rad is zero or not finite")]
+    /// `angle_increment` is zero, NaN, infinite or more than a full turn.
+    #[error(
+        "Unable to decode the scan since angle_increment = {0} rad is zero, not finite or more than a full turn (2π)"
+    )]
     AngleIncrement(f32),
     /// The beams sweep more than two full turns (`(beam_count − 1) · |angle_increment| > 4π`).
     #[error(
@@ -158,7 +166,11 @@ impl ScanGeometry {
         if !self.angle_min.is_finite() {
             return Err(ScanError::AngleMin(self.angle_min));
         }
-        if !self.angle_increment.is_finite() || self.angle_increment == 0.0 {
+        // Bounded above too: a one-beam scan sweeps nothing whatever its
+        // increment, and `nearest_beam` steps through the candidate turns in
+        // units of TAU / |increment|, which must stay at least 1.
+        let increment = f64::from(self.angle_increment).abs();
+        if !increment.is_finite() || increment == 0.0 || increment > TAU {
             return Err(ScanError::AngleIncrement(self.angle_increment));
         }
         let sweep = (self.beam_count - 1) as f64 * f64::from(self.angle_increment).abs();
@@ -189,6 +201,11 @@ impl ScanGeometry {
     /// case; the candidates are the same bearing one turn back (the
     /// wrap-around from the last beam to the first) and every turn forward
     /// the beams reach.
+    ///
+    /// Closed-form in cost: a validated geometry has `|increment| ≤ 2π`
+    /// (at least one beam per turn) and sweeps at most [`MAX_TURNS`], so the
+    /// candidates are the turns −1..=[`LAST_CANDIDATE_TURN`]: at most four
+    /// per bearing, whatever the header's values.
     fn nearest_beam(&self, bearing: f64) -> Option<usize> {
         let increment = f64::from(self.angle_increment);
         let step = increment.abs();
@@ -198,14 +215,16 @@ impl ScanGeometry {
         let offset = ((bearing - f64::from(self.angle_min)) * increment.signum()).rem_euclid(TAU);
         let u = offset / step;
         let mut best: Option<(usize, f64)> = None;
-        let mut v = u - beams_per_turn;
-        while v <= last + 0.5 + COVER_SLACK {
+        for turn in -1..=LAST_CANDIDATE_TURN {
+            let v = u + f64::from(turn) * beams_per_turn;
+            if v > last + 0.5 + COVER_SLACK {
+                break;
+            }
             let k = v.round().clamp(0.0, last);
             let miss = (v - k).abs();
             if miss <= 0.5 + COVER_SLACK && best.is_none_or(|(_, b)| miss < b) {
                 best = Some((k as usize, miss));
             }
-            v += beams_per_turn;
         }
         best.map(|(k, _)| k)
     }

@@ -550,7 +550,7 @@ fn decoding_allocates_nothing() {
 fn bad_geometries_are_named() {
     let grid = GridSpec::default();
     let good = full_circle(720);
-    let cases: [(ScanGeometry, ScanError); 10] = [
+    let cases: [(ScanGeometry, ScanError); 12] = [
         (
             ScanGeometry {
                 beam_count: 0,
@@ -585,6 +585,25 @@ fn bad_geometries_are_named() {
                 ..good
             },
             ScanError::AngleIncrement(f32::INFINITY),
+        ),
+        // One beam sweeps nothing whatever its increment, so the sweep
+        // bound alone let these through (and the beam lookup then looped
+        // for seconds): the increment itself is bounded by a full turn.
+        (
+            ScanGeometry {
+                beam_count: 1,
+                angle_increment: 1e30,
+                ..good
+            },
+            ScanError::AngleIncrement(1e30),
+        ),
+        (
+            ScanGeometry {
+                beam_count: 1,
+                angle_increment: -7.0,
+                ..good
+            },
+            ScanError::AngleIncrement(-7.0),
         ),
         (
             ScanGeometry {

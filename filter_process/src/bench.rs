@@ -59,7 +59,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
         lock_memory: false,
     });
     for refusal in &rt.refusals {
-        eprintln!("bench: {refusal}; continuing without it");
+        common::log_line!("bench: {refusal}; continuing without it");
     }
     let mut filter = Filter::new(grid, &params, path, args.predict_ahead)?;
     let mut sim = Simulator::new(

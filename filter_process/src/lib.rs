@@ -70,7 +70,7 @@ pub fn main_from(args: impl IntoIterator<Item = String>) -> std::process::ExitCo
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("filter_process: error: {}", one_line(&*e));
+            common::log_line!("filter_process: error: {}", one_line(&*e));
             std::process::ExitCode::FAILURE
         }
     }
@@ -193,9 +193,10 @@ pub fn run(args: RunArgs) -> Result<()> {
     let grid = args.grid.spec()?;
     let path = kernel_path(args.simd)?;
     let (params, source) = load_params(args.weights.as_deref(), args.untrained, &grid)?;
-    eprintln!(
+    common::log_line!(
         "filter: weights: {source}; kernels: {path}; grid {}x{}",
-        grid.width, grid.height
+        grid.width,
+        grid.height
     );
     let shutdown = Shutdown::install().context("Unable to install the signal handlers")?;
     let ipc = IpcConfig::from(&args.ipc);
@@ -233,7 +234,7 @@ pub fn run(args: RunArgs) -> Result<()> {
         .map_err(|_| anyhow::anyhow!("Unable to finish since the step thread panicked"))??;
     monitor?;
     println!("{summary}");
-    eprintln!("filter: stopped: {summary}");
+    common::log_line!("filter: stopped: {summary}");
     Ok(())
 }
 
@@ -281,7 +282,7 @@ fn monitor(
                 }
                 Err(e) => {
                     StatusBoard::add(&board.rejected_snapshots, 1);
-                    eprintln!(
+                    common::log_line!(
                         "filter: rejected weights snapshot: {e}; keeping weights v{}",
                         board.snapshot().weights_version
                     );
@@ -291,12 +292,12 @@ fn monitor(
         }
         if Instant::now() >= next_status {
             let now = board.snapshot();
-            eprintln!(
+            common::log_line!(
                 "{}",
                 now.line(&previous, previous_at.elapsed().as_secs_f64())
             );
             if let Some(e) = step_loop::first_scan_error() {
-                eprintln!("filter: {} bad scans so far; first: {e}", now.bad_scans);
+                common::log_line!("filter: {} bad scans so far; first: {e}", now.bad_scans);
             }
             previous = now;
             previous_at = Instant::now();

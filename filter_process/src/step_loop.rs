@@ -63,7 +63,7 @@ fn run(cfg: StepConfig) -> Result<String> {
     {
         // Measured (docs/DESIGN-DECISIONS.md): spinning under SCHED_FIFO with
         // throttling on stalls the thread for tens of ms every second.
-        eprintln!(
+        common::log_line!(
             "filter: --wait spin: not using SCHED_FIFO since real-time throttling is on (sched_rt_runtime_us {runtime} of {period}): a spinning FIFO thread would be stalled for {} ms every second; spin at FIFO only on an isolated core with kernel.sched_rt_runtime_us=-1",
             (period - runtime) / 1000
         );
@@ -75,7 +75,7 @@ fn run(cfg: StepConfig) -> Result<String> {
         lock_memory: true,
     });
     for refusal in &rt.refusals {
-        eprintln!("filter: {refusal}; continuing without it");
+        common::log_line!("filter: {refusal}; continuing without it");
     }
     let mut filter = Filter::new(cfg.grid, &cfg.params, cfg.path, cfg.predict_ahead)?;
     drop(cfg.params);
@@ -99,11 +99,11 @@ fn run(cfg: StepConfig) -> Result<String> {
     if rt.memory_locked
         && let Err(e) = common::rt::lock_later_mappings_on_fault()
     {
-        eprintln!(
+        common::log_line!(
             "filter: Unable to lock later mappings on fault since {e}; a new scan publisher's first scan will wait while its segment is prefaulted"
         );
     }
-    eprintln!(
+    common::log_line!(
         "filter: ready (wait {:?}, budget {:.1} ms)",
         cfg.wait,
         cfg.budget_ns as f64 / 1e6

@@ -211,9 +211,11 @@ impl Status {
         }
         let rate = (step - self.last_step) as f64 / elapsed;
         let (late, work) = (self.lateness.percentiles(), self.work.percentiles());
-        eprintln!(
+        common::log_line!(
             "sim_process: step {step} episode {episode} rate {rate:.2} Hz (target {target_hz}) objects {objects} subscribers {subscribers} overruns {overruns} late p99 {:.0} us work p50 {:.1} us max {:.0} us",
-            late.p99, work.p50, work.max
+            late.p99,
+            work.p50,
+            work.max
         );
         self.last_at = Instant::now();
         self.last_step = step;
@@ -229,7 +231,7 @@ pub fn run(args: Args) -> Result<Summary> {
     let node = ipc.node("sim_process")?;
     let outputs = Outputs::open(&ipc, &node, plan.rate_hz)?;
     let mut sim = Simulator::new(plan.sim.clone(), episode_seed(plan.seed, 0))?;
-    eprintln!(
+    common::log_line!(
         "sim_process: publishing {} and {} at {} Hz (seed {}, {} beams)",
         ipc.service_path(Topic::Scan),
         ipc.service_path(Topic::Truth),
@@ -239,7 +241,7 @@ pub fn run(args: Args) -> Result<Summary> {
     );
 
     let summary = publish_loop(&plan, &shutdown, &outputs, &mut sim)?;
-    eprintln!("{summary}");
+    common::log_line!("{summary}");
     Ok(summary)
 }
 
@@ -325,7 +327,7 @@ pub fn main_from(args: impl IntoIterator<Item = String>) -> std::process::ExitCo
         Ok(_summary) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             // One line, the whole cause chain: "Unable to X since Y: Z".
-            eprintln!("sim_process: error: {}", common::report::one_line(&*e));
+            common::log_line!("sim_process: error: {}", common::report::one_line(&*e));
             std::process::ExitCode::FAILURE
         }
     }

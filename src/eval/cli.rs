@@ -99,7 +99,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
     let config = args.run.config(args.seeds.clone(), source.meta.grid)?;
     let started = Instant::now();
     let report = evaluate(&config, &params)?;
-    eprintln!(
+    common::log_line!(
         "eval: {} sequences x {} steps in {:.1} s",
         report.sequences,
         config.steps,
@@ -125,7 +125,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
         );
         let png = plot::horizon_plot_png(&report, &title)?;
         write_file(path, &png).with_context(|| "Unable to write the --plot file")?;
-        eprintln!("eval: plot written to {}", path.display());
+        common::log_line!("eval: plot written to {}", path.display());
     }
     Ok(())
 }

@@ -387,7 +387,7 @@ pub fn to_table(v: &Validation) -> String {
 
 pub fn run(args: ValidateArgs) -> Result<()> {
     let paths = find(&args.checkpoints, args.every)?;
-    let v = validate(&args, &paths, &mut |line| eprintln!("{line}"))?;
+    let v = validate(&args, &paths, &mut |line| common::log_line!("{line}"))?;
     if args.json {
         println!("{}", to_json(&v));
     } else {
@@ -401,7 +401,7 @@ pub fn run(args: ValidateArgs) -> Result<()> {
         );
         let png = plot::validation_plot_png(&v, &title)?;
         write_file(path, &png).with_context(|| "Unable to write the --plot file")?;
-        eprintln!("validate: plot written to {}", path.display());
+        common::log_line!("validate: plot written to {}", path.display());
     }
     Ok(())
 }

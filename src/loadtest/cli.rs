@@ -135,7 +135,7 @@ impl LoadtestArgs {
 pub fn run(args: LoadtestArgs) -> Result<()> {
     args.validate()?;
     let log: LineSink = if args.verbose {
-        Arc::new(|who: &str, line: &str| eprintln!("[{who}] {line}"))
+        Arc::new(|who: &str, line: &str| common::log_line!("[{who}] {line}"))
     } else {
         Arc::new(|_: &str, _: &str| {})
     };
@@ -170,7 +170,7 @@ pub fn run(args: LoadtestArgs) -> Result<()> {
             seed: 1,
             log: Arc::clone(&log),
         };
-        eprintln!(
+        common::log_line!(
             "loadtest: row {}: {} Hz, trainer {}, {} scans, budget {} ms",
             n + 1,
             cfg.rate_hz.map_or("max".into(), |r| r.to_string()),
@@ -182,7 +182,7 @@ pub fn run(args: LoadtestArgs) -> Result<()> {
         remove_shm_files(&prefix).context("Unable to clean /dev/shm after a row")?;
         let row = row.with_context(|| format!("Unable to run load-test row {}", n + 1))?;
         if !args.json {
-            eprintln!("{}", table_line(&row));
+            common::log_line!("{}", table_line(&row));
         }
         rows.push(row);
     }
@@ -196,7 +196,7 @@ pub fn run(args: LoadtestArgs) -> Result<()> {
         let budget_us = args.budget_at(Rate::Max) * 1e3;
         let png = super::plot::latency_plot_png(&rows, budget_us)?;
         write_file(path, &png).context("Unable to write the --plot file")?;
-        eprintln!("loadtest: plot written to {}", path.display());
+        common::log_line!("loadtest: plot written to {}", path.display());
     }
     Ok(())
 }
