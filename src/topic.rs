@@ -8,7 +8,7 @@ use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use common::clock::now_ns;
 use common::ipc::{IpcArgs, IpcConfig, Topic, TopicPayload};
-use common::msg::{OccupancyMsg, ScanMsg, TruthMsg, WeightsMsg};
+use common::msg::{OccupancyMsg, ScanMsg, ScanRejection, StatusMsg, TruthMsg, WeightsMsg};
 use common::shutdown::Shutdown;
 use iceoryx2::prelude::*;
 use serde_json::{Value, json};
@@ -51,8 +51,13 @@ pub struct HzArgs {
 
 /// What the topic tools know how to say about a message.
 trait Header {
-    /// Sequence number (the version, for weights).
+    /// Sequence number (the version, for weights), counted per writer.
     fn seq(&self) -> u64;
+    /// Which writer the message comes from, on topics with several
+    /// (status); sequence gaps are counted per writer.
+    fn writer(&self) -> u64 {
+        0
+    }
     /// When the data was taken, if the message says.
     fn stamp_ns(&self) -> Option<u64>;
     fn header(&self) -> Value;
@@ -103,9 +108,12 @@ impl Header for OccupancyMsg {
     fn header(&self) -> Value {
         let g = self.geometry;
         json!({
+            "run_id": format!("{:016x}", self.run_id),
             "seq": self.seq, "scan_stamp_ns": self.scan_stamp_ns,
             "publish_stamp_ns": self.publish_stamp_ns, "episode": self.episode,
-            "weights_version": self.weights_version, "compute_us": self.compute_ns as f64 / 1e3,
+            "weights_version": self.weights_version,
+            "weights_run_id": format!("{:016x}", self.weights_run_id),
+            "compute_us": self.compute_ns as f64 / 1e3,
             "width": g.width, "height": g.height, "predict_ahead": self.predict_ahead,
         })
     }
@@ -121,9 +129,44 @@ impl Header for WeightsMsg {
     fn header(&self) -> Value {
         let g = self.geometry;
         json!({
+            "run_id": format!("{:016x}", self.run_id),
             "version": self.version, "iteration": self.iteration, "loss": self.loss,
             "checksum": self.checksum, "parameter_count": self.parameter_count,
             "width": g.width, "height": g.height,
+        })
+    }
+}
+
+impl Header for StatusMsg {
+    fn seq(&self) -> u64 {
+        self.seq
+    }
+    fn writer(&self) -> u64 {
+        self.run_id
+    }
+    fn stamp_ns(&self) -> Option<u64> {
+        Some(self.stamp_ns)
+    }
+    fn header(&self) -> Value {
+        let rejections: serde_json::Map<String, Value> = ScanRejection::ALL
+            .into_iter()
+            .map(|r| (r.name().to_string(), json!(self.rejections[r.index()])))
+            .collect();
+        json!({
+            "role": self.role().map_or("unknown", |r| r.name()),
+            "state": self.state().map_or("unknown", |s| s.name()),
+            "pid": self.pid, "run_id": format!("{:016x}", self.run_id),
+            "seq": self.seq, "stamp_ns": self.stamp_ns, "realtime": self.realtime == 1,
+            "window_s": self.window_ns as f64 / 1e9, "rate_hz": self.rate_hz, "total": self.total,
+            "step_p50_us": self.step_p50_ns as f64 / 1e3,
+            "step_p99_us": self.step_p99_ns as f64 / 1e3,
+            "step_max_us": self.step_max_ns as f64 / 1e3,
+            "misses": self.misses, "gaps": self.gaps, "resets": self.resets,
+            "rejected": self.rejected(), "rejections": rejections,
+            "stamps_flagged": self.stamps_flagged, "rejected_snapshots": self.rejected_snapshots,
+            "weights_version": self.weights_version,
+            "weights_run_id": format!("{:016x}", self.weights_run_id),
+            "log_lines_dropped": self.log_lines_dropped,
         })
     }
 }
@@ -136,12 +179,14 @@ pub fn run(cmd: TopicCommand) -> Result<()> {
             Topic::Truth => echo::<TruthMsg>(&a),
             Topic::Occupancy => echo::<OccupancyMsg>(&a),
             Topic::Weights => echo::<WeightsMsg>(&a),
+            Topic::Status => echo::<StatusMsg>(&a),
         },
         TopicCommand::Hz(a) => match a.topic {
             Topic::Scan => hz::<ScanMsg>(&a),
             Topic::Truth => hz::<TruthMsg>(&a),
             Topic::Occupancy => hz::<OccupancyMsg>(&a),
             Topic::Weights => hz::<WeightsMsg>(&a),
+            Topic::Status => hz::<StatusMsg>(&a),
         },
     }
 }
@@ -217,17 +262,17 @@ fn hz<T: TopicPayload + Header>(a: &HzArgs) -> Result<()> {
     );
     let start = Instant::now();
     let deadline = start + Duration::from_secs_f64(a.seconds);
-    let (mut count, mut gaps, mut last_seq, mut first_at) = (0u64, 0u64, None::<u64>, None);
+    let (mut count, mut gaps, mut first_at) = (0u64, 0u64, None);
+    let mut last_seq = std::collections::HashMap::<u64, u64>::new();
     let mut ages = hdrhistogram::Histogram::<u64>::new(3)?;
     subscribe::<T>(&a.ipc, Some(deadline), |m| {
         let now = now_ns();
         first_at.get_or_insert_with(Instant::now);
-        if let Some(prev) = last_seq
-            && m.seq() > prev + 1
+        if let Some(prev) = last_seq.insert(m.writer(), m.seq())
+            && m.seq() > prev.saturating_add(1)
         {
             gaps += m.seq() - prev - 1;
         }
-        last_seq = Some(m.seq());
         if let Some(stamp) = m.stamp_ns() {
             ages.record(now.saturating_sub(stamp) / 1000).ok();
         }

@@ -13,12 +13,20 @@
 //! * Each pub/sub topic has an event service of the same name: publishers
 //!   notify after `send()` so subscribers can block on a WaitSet instead of
 //!   spinning.
+//! * `scan`, `truth`, `occupancy` and `weights` have one writer per
+//!   instance ([`TopicPayload::SINGLE_WRITER`]): two scanners or two filters
+//!   on one instance interleave their streams silently (each seq twice,
+//!   belief resets on every other scan), so a second live publisher is
+//!   refused, naming the process that holds the topic. `status` has one
+//!   writer per role process.
 //! * Nodes are created with iceoryx2's signal handling **disabled**; every
 //!   process stops on [`crate::shutdown::Shutdown`] instead (don't poll
 //!   `node.wait()` for termination: it never reports it).
 
 use core::fmt::Debug;
 
+use iceoryx2::identifiers::UniqueNodeId;
+use iceoryx2::node::NodeView as _;
 use iceoryx2::port::listener::{Listener, ListenerCreateError};
 use iceoryx2::port::notifier::{Notifier, NotifierCreateError};
 use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
@@ -27,7 +35,7 @@ use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 use thiserror::Error;
 
-use crate::msg::{OccupancyMsg, ScanMsg, TruthMsg, WeightsMsg};
+use crate::msg::{OccupancyMsg, ScanMsg, StatusMsg, TruthMsg, WeightsMsg};
 
 /// Every topic of the pipeline (DESIGN.md, "Messages and services").
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, clap::ValueEnum)]
@@ -36,10 +44,17 @@ pub enum Topic {
     Truth,
     Occupancy,
     Weights,
+    Status,
 }
 
 impl Topic {
-    pub const ALL: [Topic; 4] = [Topic::Scan, Topic::Truth, Topic::Occupancy, Topic::Weights];
+    pub const ALL: [Topic; 5] = [
+        Topic::Scan,
+        Topic::Truth,
+        Topic::Occupancy,
+        Topic::Weights,
+        Topic::Status,
+    ];
 
     /// The last component of the service name.
     pub fn name(self) -> &'static str {
@@ -48,6 +63,7 @@ impl Topic {
             Topic::Truth => "truth",
             Topic::Occupancy => "occupancy",
             Topic::Weights => "weights",
+            Topic::Status => "status",
         }
     }
 }
@@ -69,6 +85,9 @@ pub struct Qos {
 pub trait TopicPayload: Debug + ZeroCopySend + 'static {
     const TOPIC: Topic;
     const QOS: Qos;
+    /// Whether the topic takes one live publisher per instance (see the
+    /// module docs); [`IpcConfig::publisher`] refuses a second one.
+    const SINGLE_WRITER: bool = true;
 }
 
 /// Scans and their ground truth travel in step (truth pairs with scan by
@@ -114,6 +133,19 @@ impl TopicPayload for WeightsMsg {
         max_subscribers: 4,
         max_publishers: 2,
     };
+}
+
+/// Status: one small sample a second from each role process; a late
+/// reader gets each writer's latest.
+impl TopicPayload for StatusMsg {
+    const TOPIC: Topic = Topic::Status;
+    const QOS: Qos = Qos {
+        buffer: 16,
+        history: 1,
+        max_subscribers: 8,
+        max_publishers: 8,
+    };
+    const SINGLE_WRITER: bool = false;
 }
 
 /// Everything that decides which pipeline a process joins.
@@ -209,6 +241,11 @@ pub enum IpcError {
         #[source]
         source: ListenerCreateError,
     },
+    /// Another live process already publishes on a single-writer topic.
+    #[error(
+        "Unable to publish on {service} since {holder} already publishes on it: one writer per instance (stop it, or use another --instance)"
+    )]
+    SecondWriter { service: String, holder: String },
     /// The event service has as many notifiers as it allows.
     #[error("Unable to notify on the event service {service} since {source}")]
     Notifier {
@@ -297,18 +334,73 @@ impl IpcConfig {
             })
     }
 
-    /// A publisher on `T`'s topic.
+    /// A publisher on `T`'s topic. On a single-writer topic, the
+    /// publishers of dead processes are cleaned up first (a restarted role
+    /// takes its predecessor's place) and a publisher of another live
+    /// process makes this one fail with [`IpcError::SecondWriter`].
     pub fn publisher<T: TopicPayload>(
         &self,
         node: &Node<ipc::Service>,
     ) -> Result<Publisher<ipc::Service, T, ()>, IpcError> {
-        self.open::<T>(node)?
-            .publisher_builder()
-            .create()
-            .map_err(|source| IpcError::Publisher {
-                service: self.service_path(T::TOPIC),
-                source,
-            })
+        if T::SINGLE_WRITER {
+            node.try_cleanup_dead_nodes();
+        }
+        let service = self.open::<T>(node)?;
+        let publisher =
+            service
+                .publisher_builder()
+                .create()
+                .map_err(|source| IpcError::Publisher {
+                    service: self.service_path(T::TOPIC),
+                    source,
+                })?;
+        if T::SINGLE_WRITER {
+            let mut others = Vec::new();
+            service.dynamic_config().list_publishers(|p| {
+                if p.node_id != *node.id() {
+                    others.push(p.node_id);
+                }
+                CallbackProgression::Continue
+            });
+            if let Some(holder) = self.live_holder(&others) {
+                return Err(IpcError::SecondWriter {
+                    service: self.service_path(T::TOPIC),
+                    holder,
+                });
+            }
+        }
+        Ok(publisher)
+    }
+
+    /// Describes the first of `nodes` that belongs to a live process
+    /// ("pid 4242 (filter_process)"), `None` if all of them are dead (their
+    /// ports are stale until cleaned up; a dead writer holds nothing).
+    fn live_holder(&self, nodes: &[UniqueNodeId]) -> Option<String> {
+        if nodes.is_empty() {
+            return None;
+        }
+        let config = self.iceoryx_config().ok()?;
+        let mut holder = None;
+        let listed = Node::<ipc::Service>::list(&config, |state| {
+            if let NodeState::Alive(view) = &state
+                && nodes.contains(view.id())
+            {
+                holder = Some(match view.details() {
+                    Some(d) => format!("pid {} ({})", d.process_id().value(), d.executable()),
+                    None => format!("node {}", view.id()),
+                });
+                return CallbackProgression::Stop;
+            }
+            CallbackProgression::Continue
+        });
+        match listed {
+            Ok(()) => holder,
+            // Unable to tell who is alive: better refuse a writer that may
+            // be a second one than interleave two streams silently.
+            Err(e) => Some(format!(
+                "another node (the node list could not be read: {e:?})"
+            )),
+        }
     }
 
     /// A listener on the wake-up event service of `topic`.

@@ -4,8 +4,9 @@
 //! * [`geometry`] — grid spec, robot cell, frames and transforms
 //! * [`grid`] — observation {visible, occupied} and occupancy grids
 //! * [`scan`] — scan geometry and scan → observation decoding (REP 117)
-//! * [`msg`] — the iceoryx2 payload types; [`ipc`] — nodes, services, naming, QoS
-//! * [`clock`] — the monotonic clock of every stamp
+//! * [`msg`] — the iceoryx2 payload types; [`ipc`] — nodes, services, naming, QoS;
+//!   [`status`] — publishing each role's health on the `status` topic
+//! * [`clock`] — the monotonic clock of every stamp; [`run`] — run ids
 //! * [`net`] — the network: parameters, reference and fast forward step
 //! * [`weights`] — weight files (safetensors) and weight snapshot validation;
 //!   [`metadata`] — the safetensors metadata entries weight files and checkpoints share
@@ -25,7 +26,9 @@ pub mod msg;
 pub mod net;
 pub mod report;
 pub mod rt;
+pub mod run;
 pub mod scan;
 pub mod shutdown;
 pub mod sim;
+pub mod status;
 pub mod weights;

@@ -151,6 +151,10 @@ pub struct TruthMsg {
 #[type_name("deeptrack::OccupancyMsg")]
 #[repr(C)]
 pub struct OccupancyMsg {
+    /// The [`run_id`](crate::run::run_id) of the filter process that
+    /// answered: a consumer tells a filter restart (new id, seq from the
+    /// scanner) from lost answers.
+    pub run_id: u64,
     /// `seq` of the scan this answers.
     pub seq: u64,
     /// `stamp_ns` of the scan this answers.
@@ -160,6 +164,9 @@ pub struct OccupancyMsg {
     pub episode: u64,
     /// Version of the weights that produced it (0 = the weights the filter started with).
     pub weights_version: u64,
+    /// Run id of the trainer that published those weights (0 = the weights
+    /// the filter started with).
+    pub weights_run_id: u64,
     /// Decode + network step, ns.
     pub compute_ns: u64,
     pub geometry: GridGeometry,
@@ -176,6 +183,10 @@ pub struct OccupancyMsg {
 #[type_name("deeptrack::WeightsMsg")]
 #[repr(C)]
 pub struct WeightsMsg {
+    /// The [`run_id`](crate::run::run_id) of the trainer process that
+    /// published it: `(run_id, version)` names a snapshot, so a restarted
+    /// trainer's v1 is not mistaken for the v1 seen before.
+    pub run_id: u64,
     /// Strictly increasing per trainer run.
     pub version: u64,
     /// Training iteration the snapshot was taken at.
@@ -192,4 +203,189 @@ pub struct WeightsMsg {
     pub parameters: [f32; PARAMETER_COUNT],
     /// Initial belief, `[16, height, width]` row-major, `16 * width * height` used.
     pub initial_belief: [f32; BELIEF_CHANNELS * MAX_CELLS],
+}
+
+/// Why a scan was rejected: the index of its counter in
+/// [`StatusMsg::rejections`] (stable: tools and watchdogs read it by index).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u8)]
+pub enum ScanRejection {
+    /// Beam count 0 or above [`MAX_BEAMS`].
+    BeamCount,
+    /// `angle_min` not finite.
+    AngleMin,
+    /// `angle_increment` zero, not finite or above a full turn.
+    AngleIncrement,
+    /// The beams sweep more than two turns.
+    ArcTooWide,
+    /// `range_min`/`range_max` not `0 <= min < max < inf`.
+    RangeLimits,
+    /// The ranges do not match the beam count.
+    RangeCount,
+    /// The filter's own buffers or grid refused the step (a bug, counted
+    /// rather than a panic).
+    Internal,
+}
+
+impl ScanRejection {
+    /// Every reason, in counter order.
+    pub const ALL: [ScanRejection; SCAN_REJECTION_REASONS] = [
+        ScanRejection::BeamCount,
+        ScanRejection::AngleMin,
+        ScanRejection::AngleIncrement,
+        ScanRejection::ArcTooWide,
+        ScanRejection::RangeLimits,
+        ScanRejection::RangeCount,
+        ScanRejection::Internal,
+    ];
+
+    /// The reason's name in status lines and summary JSON.
+    pub fn name(self) -> &'static str {
+        match self {
+            ScanRejection::BeamCount => "beam_count",
+            ScanRejection::AngleMin => "angle_min",
+            ScanRejection::AngleIncrement => "angle_increment",
+            ScanRejection::ArcTooWide => "arc_too_wide",
+            ScanRejection::RangeLimits => "range_limits",
+            ScanRejection::RangeCount => "range_count",
+            ScanRejection::Internal => "internal",
+        }
+    }
+
+    /// Its counter's index.
+    pub fn index(self) -> usize {
+        self as usize
+    }
+}
+
+/// How many [`ScanRejection`] reasons there are.
+pub const SCAN_REJECTION_REASONS: usize = 7;
+
+/// Which process a [`StatusMsg`] is about ([`StatusMsg::role`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, clap::ValueEnum)]
+#[repr(u32)]
+pub enum Role {
+    Sim = 1,
+    Filter = 2,
+    Trainer = 3,
+}
+
+impl Role {
+    pub const ALL: [Role; 3] = [Role::Sim, Role::Filter, Role::Trainer];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Role::Sim => "sim",
+            Role::Filter => "filter",
+            Role::Trainer => "trainer",
+        }
+    }
+
+    /// The role of a [`StatusMsg::role`] value, `None` for an unknown one.
+    pub fn from_wire(value: u32) -> Option<Role> {
+        Role::ALL.into_iter().find(|r| *r as u32 == value)
+    }
+}
+
+/// What a role is doing ([`StatusMsg::state`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u32)]
+pub enum RoleState {
+    /// Doing its work: scans published, answered, iterations run.
+    Running = 1,
+    /// Up, but its input has not come for a status window (no scans for the
+    /// filter, no live data for the trainer).
+    Waiting = 2,
+    /// Shutting down.
+    Stopping = 3,
+}
+
+impl RoleState {
+    pub const ALL: [RoleState; 3] = [RoleState::Running, RoleState::Waiting, RoleState::Stopping];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            RoleState::Running => "running",
+            RoleState::Waiting => "waiting",
+            RoleState::Stopping => "stopping",
+        }
+    }
+
+    /// The state of a [`StatusMsg::state`] value, `None` for an unknown one.
+    pub fn from_wire(value: u32) -> Option<RoleState> {
+        RoleState::ALL.into_iter().find(|s| *s as u32 == value)
+    }
+}
+
+/// One role's health, published about once a second on
+/// `deeptrack/<instance>/status` by every role (the topic has several
+/// writers; `role`, `pid` and `run_id` tell them apart). Small and
+/// fixed-size, for `deeptrack topic echo status`, the launcher and any
+/// watchdog. Counters are totals since the process started; rates and
+/// percentiles cover the last `window_ns`.
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[type_name("deeptrack::StatusMsg")]
+#[repr(C)]
+pub struct StatusMsg {
+    /// Per publisher, from 1.
+    pub seq: u64,
+    /// When the status was taken, `CLOCK_MONOTONIC` ns.
+    pub stamp_ns: u64,
+    /// The publishing process's run id.
+    pub run_id: u64,
+    pub pid: u32,
+    /// [`Role`] as `u32`.
+    pub role: u32,
+    /// [`RoleState`] as `u32`.
+    pub state: u32,
+    /// Whether the step thread got the core and SCHED_FIFO priority it
+    /// asked for (filter; 1 = yes, 0 = no or not asked).
+    pub realtime: u32,
+    /// The window `rate_hz` and the percentiles cover, ns.
+    pub window_ns: u64,
+    /// Work items per second over the window: answers (filter), scans
+    /// (sim), training iterations (trainer).
+    pub rate_hz: f32,
+    /// Work items since start.
+    pub total: u64,
+    /// Filter: step compute (decode + network) over the window, ns;
+    /// trainer: iteration time; sim: work per step.
+    pub step_p50_ns: u64,
+    pub step_p99_ns: u64,
+    pub step_max_ns: u64,
+    /// Answers later than the budget (filter).
+    pub misses: u64,
+    /// Scans missing from the stream (filter) or overruns (sim).
+    pub gaps: u64,
+    /// Belief resets (filter).
+    pub resets: u64,
+    /// Scans rejected, by [`ScanRejection`] index.
+    pub rejections: [u64; SCAN_REJECTION_REASONS],
+    /// Scans whose stamp lay outside a sane window of the receiver's clock
+    /// (zero, from the future, or far in the past): answered, but their
+    /// age could not be judged.
+    pub stamps_flagged: u64,
+    /// Weight snapshots refused (filter).
+    pub rejected_snapshots: u64,
+    /// Version and trainer run id of the weights in use (filter) or last
+    /// published (trainer).
+    pub weights_version: u64,
+    pub weights_run_id: u64,
+    /// Log lines this process could not write ([`crate::log::dropped_lines`]).
+    pub log_lines_dropped: u64,
+}
+
+impl StatusMsg {
+    pub fn role(&self) -> Option<Role> {
+        Role::from_wire(self.role)
+    }
+
+    pub fn state(&self) -> Option<RoleState> {
+        RoleState::from_wire(self.state)
+    }
+
+    /// Scans rejected for any reason.
+    pub fn rejected(&self) -> u64 {
+        self.rejections.iter().sum()
+    }
 }

@@ -45,7 +45,7 @@ use thiserror::Error;
 
 use crate::geometry::{GridSpec, GridSpecError};
 use crate::grid::{OBSERVATION_CHANNELS, OCCUPIED, Observation, VISIBLE};
-use crate::msg::{MAX_BEAMS, ScanMsg};
+use crate::msg::{MAX_BEAMS, ScanMsg, ScanRejection};
 
 /// Half the diagonal of a unit cell, the official rule's tolerance. The
 /// official code's literal 0.7071 rather than 1/√2, so that grids decoded
@@ -114,6 +114,21 @@ pub enum ScanError {
         height: usize,
         width: usize,
     },
+}
+
+impl ScanError {
+    /// The counter a rejected scan is counted under.
+    pub fn rejection(&self) -> ScanRejection {
+        match self {
+            ScanError::BeamCount(_) => ScanRejection::BeamCount,
+            ScanError::AngleMin(_) => ScanRejection::AngleMin,
+            ScanError::AngleIncrement(_) => ScanRejection::AngleIncrement,
+            ScanError::ArcTooWide { .. } => ScanRejection::ArcTooWide,
+            ScanError::RangeLimits { .. } => ScanRejection::RangeLimits,
+            ScanError::RangeCount { .. } => ScanRejection::RangeCount,
+            ScanError::Grid(_) | ScanError::ObservationShape { .. } => ScanRejection::Internal,
+        }
+    }
 }
 
 /// The angular layout and range limits of a scan: the fields of

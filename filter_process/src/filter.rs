@@ -4,7 +4,7 @@
 
 use common::geometry::GridSpec;
 use common::grid::{Observation, Occupancy};
-use common::msg::{GridGeometry, OccupancyMsg, ScanMsg};
+use common::msg::{GridGeometry, OccupancyMsg, ScanMsg, ScanRejection};
 use common::net::forward::{Belief, Network, ParamsError, ShapeError, Workspace};
 use common::net::kernels::KernelPath;
 use common::net::model::Params;
@@ -22,6 +22,21 @@ pub enum StepError {
     #[error(transparent)]
     Shape(#[from] ShapeError),
 }
+
+impl StepError {
+    /// The counter the scan is counted under.
+    pub fn rejection(&self) -> ScanRejection {
+        match self {
+            StepError::Scan(e) => e.rejection(),
+            StepError::Shape(_) => ScanRejection::Internal,
+        }
+    }
+}
+
+/// Forward seq jumps larger than this are a restarted or foreign stream
+/// (the belief is reset), not lost scans: a `seq = u64::MAX` once made the
+/// gap counter read 18446744073709551356. A million scans is over a day at 10 Hz.
+pub const MAX_SEQ_GAP: u64 = 1_000_000;
 
 /// Why a filter could not be built.
 #[derive(Debug, Clone, PartialEq, Error)]
@@ -47,6 +62,8 @@ pub struct StreamEvents {
 pub struct Snapshot {
     pub params: Params,
     pub version: u64,
+    /// Run id of the trainer that published it.
+    pub run_id: u64,
 }
 
 pub struct Filter {
@@ -60,6 +77,10 @@ pub struct Filter {
     forecast: Occupancy,
     predict_ahead: u32,
     weights_version: u64,
+    weights_run_id: u64,
+    /// This process's run id, stamped on every answer (drawn at build
+    /// time: the first draw allocates, the step must not).
+    run_id: u64,
     last: Option<(u64, u64)>,
 }
 
@@ -91,6 +112,8 @@ impl Filter {
             forecast: Occupancy::zeros(&grid),
             predict_ahead,
             weights_version: 0,
+            weights_run_id: 0,
+            run_id: common::run::run_id(),
             last: None,
         })
     }
@@ -114,15 +137,20 @@ impl Filter {
     pub fn swap_weights(&mut self, snapshot: &Snapshot) -> Result<(), ParamsError> {
         self.network.set_params(&snapshot.params)?;
         self.weights_version = snapshot.version;
+        self.weights_run_id = snapshot.run_id;
         Ok(())
     }
 
-    /// Bookkeeping of seq/episode: gaps and belief resets.
+    /// Bookkeeping of seq/episode: gaps and belief resets. A jump forward
+    /// by more than [`MAX_SEQ_GAP`] is a reset, not a gap.
     fn track_stream(&mut self, scan: &ScanMsg) -> Result<StreamEvents, ShapeError> {
         let mut ev = StreamEvents::default();
         match self.last {
             Some((episode, seq))
-                if episode == scan.episode && !scan.is_reset() && scan.seq > seq =>
+                if episode == scan.episode
+                    && !scan.is_reset()
+                    && scan.seq > seq
+                    && scan.seq - seq - 1 <= MAX_SEQ_GAP =>
             {
                 ev.gap = scan.seq - seq - 1;
             }
@@ -176,10 +204,12 @@ impl Filter {
         // SAFETY: the caller guarantees `out` is valid for writes; fields are
         // written through raw pointers so no reference to uninitialised memory exists.
         unsafe {
+            (*out).run_id = self.run_id;
             (*out).seq = scan.seq;
             (*out).scan_stamp_ns = scan.stamp_ns;
             (*out).episode = scan.episode;
             (*out).weights_version = self.weights_version;
+            (*out).weights_run_id = self.weights_run_id;
             (*out).compute_ns = compute_ns;
             (*out).geometry = GridGeometry::from(&self.grid);
             (*out).predict_ahead = self.predict_ahead;

@@ -23,11 +23,12 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use common::cli::GridArgs;
 use common::ipc::{IpcArgs, IpcConfig};
-use common::msg::WeightsMsg;
+use common::msg::{Role, RoleState, ScanRejection, StatusMsg, WeightsMsg};
 use common::net::kernels::KernelPath;
 use common::net::model::Params;
 use common::report::one_line;
 use common::shutdown::Shutdown;
+use common::status::{STATUS_PERIOD_NS, StatusPublisher};
 use common::weights;
 
 use filter::Snapshot;
@@ -238,7 +239,61 @@ pub fn run(args: RunArgs) -> Result<()> {
     Ok(())
 }
 
-/// The main thread's work: weight snapshots and status lines.
+/// Logs the first rejected scan of each reason once, with how many of
+/// that reason there have been: every kind of bad input is named, not just
+/// the first one ever seen.
+fn log_first_rejections(
+    now: &status::StatusSnapshot,
+    logged: &mut [bool; common::msg::SCAN_REJECTION_REASONS],
+) {
+    for reason in ScanRejection::ALL {
+        let i = reason.index();
+        if !logged[i]
+            && let Some(e) = step_loop::first_scan_error(i)
+        {
+            logged[i] = true;
+            common::log_line!(
+                "filter: rejected {} scans for {} so far; first: {e}",
+                now.rejections[i],
+                reason.name()
+            );
+        }
+    }
+}
+
+/// The `status` message of a board reading, rates over `window` since `previous`.
+fn status_msg(
+    now: &status::StatusSnapshot,
+    previous: &status::StatusSnapshot,
+    window: Duration,
+) -> StatusMsg {
+    let waiting = now.steps == previous.steps;
+    StatusMsg {
+        state: if waiting {
+            RoleState::Waiting
+        } else {
+            RoleState::Running
+        } as u32,
+        realtime: u32::from(now.realtime),
+        window_ns: window.as_nanos() as u64,
+        rate_hz: ((now.steps - previous.steps) as f64 / window.as_secs_f64().max(1e-9)) as f32,
+        total: now.steps,
+        step_p50_ns: (now.p50_us * 1e3) as u64,
+        step_p99_ns: (now.p99_us * 1e3) as u64,
+        step_max_ns: (now.max_us * 1e3) as u64,
+        misses: now.misses,
+        gaps: now.gaps,
+        resets: now.resets,
+        rejections: now.rejections,
+        stamps_flagged: now.stamps_flagged,
+        rejected_snapshots: now.rejected_snapshots,
+        weights_version: now.weights_version,
+        weights_run_id: now.weights_run_id,
+        ..StatusMsg::default()
+    }
+}
+
+/// The main thread's work: weight snapshots, status lines and `status` messages.
 fn monitor(
     ipc: &IpcConfig,
     grid: &common::geometry::GridSpec,
@@ -251,31 +306,41 @@ fn monitor(
     let node = ipc.node("filter_monitor")?;
     let weights_sub = ipc.subscriber::<WeightsMsg>(&node)?;
     let weights_listener = ipc.listener(&node, common::ipc::Topic::Weights)?;
+    let mut status_publisher = StatusPublisher::open(ipc, &node, Role::Filter)?;
     let status_every = Duration::from_secs_f64(args.status_every);
     let mut next_status = Instant::now() + status_every;
     let mut previous = board.snapshot();
     let mut previous_at = Instant::now();
+    let status_period = Duration::from_nanos(STATUS_PERIOD_NS);
+    let mut next_published = Instant::now();
+    let mut published = (previous, Instant::now());
     let mut spare: Option<Box<Snapshot>> = None;
-    let mut last_version_seen = 0u64;
+    // (trainer run id, version) of the last snapshot handled: versions
+    // restart with every trainer run, so the pair names a snapshot.
+    let mut last_seen = (0u64, 0u64);
+    let mut reasons_logged = [false; common::msg::SCAN_REJECTION_REASONS];
+    let mut flagged_stamp_logged = false;
     while !shutdown.requested() && !step_thread.is_finished() {
         // Free (or keep for reuse) snapshots the step thread is done with.
         if let Some(back) = mailbox.reclaim() {
             spare = Some(back);
         }
         while let Some(sample) = weights_sub.receive().context("Unable to receive weights")? {
-            if sample.version == last_version_seen {
+            if (sample.run_id, sample.version) == last_seen {
                 continue; // the history sample we already handled
             }
-            last_version_seen = sample.version;
+            last_seen = (sample.run_id, sample.version);
             let mut slot = spare.take().unwrap_or_else(|| {
                 Box::new(Snapshot {
                     params: Params::zeros(grid),
                     version: 0,
+                    run_id: 0,
                 })
             });
             match weights::read_snapshot(&sample, grid, &mut slot.params) {
                 Ok(_) => {
                     slot.version = sample.version;
+                    slot.run_id = sample.run_id;
                     if let Some(stale) = mailbox.post(slot) {
                         spare = Some(stale);
                     }
@@ -296,15 +361,39 @@ fn monitor(
                 "{}",
                 now.line(&previous, previous_at.elapsed().as_secs_f64())
             );
-            if let Some(e) = step_loop::first_scan_error() {
-                common::log_line!("filter: {} bad scans so far; first: {e}", now.bad_scans);
+            log_first_rejections(&now, &mut reasons_logged);
+            if !flagged_stamp_logged
+                && let Some((seq, stamp, at)) = step_loop::first_flagged_stamp()
+            {
+                flagged_stamp_logged = true;
+                common::log_line!(
+                    "filter: scan seq {seq} has stamp {stamp} ns, outside [now - {} s, now + {} ms] of this host's CLOCK_MONOTONIC (now {at} ns): answered, but its age cannot be judged; counted as stamps flagged",
+                    step_loop::STAMP_PAST_WINDOW_NS / 1_000_000_000,
+                    step_loop::STAMP_FUTURE_SLACK_NS / 1_000_000
+                );
             }
             previous = now;
             previous_at = Instant::now();
             next_status += status_every;
         }
+        if Instant::now() >= next_published {
+            let now = board.snapshot();
+            let status = status_msg(&now, &published.0, published.1.elapsed());
+            if let Err(e) = status_publisher.publish(status) {
+                common::log_line!("filter: {e}");
+            }
+            published = (now, Instant::now());
+            next_published += status_period;
+        }
         common::ipc::wait_for_notification(&weights_listener, Duration::from_millis(50))
             .context("Unable to wait for weights")?;
+    }
+    let last = StatusMsg {
+        state: RoleState::Stopping as u32,
+        ..status_msg(&board.snapshot(), &published.0, published.1.elapsed())
+    };
+    if let Err(e) = status_publisher.publish(last) {
+        common::log_line!("filter: {e}");
     }
     Ok(())
 }

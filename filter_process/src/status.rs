@@ -1,9 +1,11 @@
-//! Counters the step thread publishes for the monitor thread's status line:
-//! plain relaxed atomics, so the step thread never locks or does I/O.
+//! Counters the step thread publishes for the monitor thread's status line
+//! and `status` messages: plain relaxed atomics, so the step thread never
+//! locks or does I/O.
 
 use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
 
 use common::latency::Percentiles;
+use common::msg::{SCAN_REJECTION_REASONS, ScanRejection};
 
 #[derive(Debug, Default)]
 pub struct StatusBoard {
@@ -11,9 +13,16 @@ pub struct StatusBoard {
     pub misses: AtomicU64,
     pub gaps: AtomicU64,
     pub resets: AtomicU64,
-    pub bad_scans: AtomicU64,
+    /// Scans rejected, by [`ScanRejection`] index.
+    rejections: [AtomicU64; SCAN_REJECTION_REASONS],
+    /// Answered scans whose stamp was outside the sane window of this
+    /// host's clock (see `step_loop::stamp_is_sane`).
+    pub stamps_flagged: AtomicU64,
     pub rejected_snapshots: AtomicU64,
     pub weights_version: AtomicU64,
+    pub weights_run_id: AtomicU64,
+    /// 1 once the step thread got its core and SCHED_FIFO priority.
+    pub realtime: AtomicU64,
     /// Step compute percentiles of the last status window, in ns.
     p50_ns: AtomicU64,
     p99_ns: AtomicU64,
@@ -27,9 +36,12 @@ pub struct StatusSnapshot {
     pub misses: u64,
     pub gaps: u64,
     pub resets: u64,
-    pub bad_scans: u64,
+    pub rejections: [u64; SCAN_REJECTION_REASONS],
+    pub stamps_flagged: u64,
     pub rejected_snapshots: u64,
     pub weights_version: u64,
+    pub weights_run_id: u64,
+    pub realtime: bool,
     pub p50_us: f64,
     pub p99_us: f64,
     pub max_us: f64,
@@ -38,6 +50,11 @@ pub struct StatusSnapshot {
 impl StatusBoard {
     pub fn add(counter: &AtomicU64, n: u64) {
         counter.fetch_add(n, Relaxed);
+    }
+
+    /// Step thread: one scan rejected for `reason`.
+    pub fn reject(&self, reason: ScanRejection) {
+        Self::add(&self.rejections[reason.index()], 1);
     }
 
     /// Step thread: the latest window's step percentiles.
@@ -53,9 +70,12 @@ impl StatusBoard {
             misses: self.misses.load(Relaxed),
             gaps: self.gaps.load(Relaxed),
             resets: self.resets.load(Relaxed),
-            bad_scans: self.bad_scans.load(Relaxed),
+            rejections: std::array::from_fn(|i| self.rejections[i].load(Relaxed)),
+            stamps_flagged: self.stamps_flagged.load(Relaxed),
             rejected_snapshots: self.rejected_snapshots.load(Relaxed),
             weights_version: self.weights_version.load(Relaxed),
+            weights_run_id: self.weights_run_id.load(Relaxed),
+            realtime: self.realtime.load(Relaxed) == 1,
             p50_us: self.p50_ns.load(Relaxed) as f64 / 1e3,
             p99_us: self.p99_ns.load(Relaxed) as f64 / 1e3,
             max_us: self.max_ns.load(Relaxed) as f64 / 1e3,
@@ -64,11 +84,46 @@ impl StatusBoard {
 }
 
 impl StatusSnapshot {
+    /// Scans rejected for any reason.
+    pub fn rejected(&self) -> u64 {
+        self.rejections.iter().sum()
+    }
+
+    /// "angle_increment 50, beam_count 30": the reasons with a count, most first.
+    pub fn rejections_by_reason(&self) -> String {
+        let mut counted: Vec<(u64, ScanRejection)> = ScanRejection::ALL
+            .into_iter()
+            .map(|r| (self.rejections[r.index()], r))
+            .filter(|(n, _)| *n > 0)
+            .collect();
+        counted.sort_by(|a, b| b.0.cmp(&a.0).then(a.1.index().cmp(&b.1.index())));
+        counted
+            .iter()
+            .map(|(n, r)| format!("{} {n}", r.name()))
+            .collect::<Vec<_>>()
+            .join(", ")
+    }
+
+    /// The rejections as a JSON object, every reason named.
+    pub fn rejections_json(&self) -> String {
+        let fields: Vec<String> = ScanRejection::ALL
+            .into_iter()
+            .map(|r| format!("\"{}\":{}", r.name(), self.rejections[r.index()]))
+            .collect();
+        format!("{{{}}}", fields.join(","))
+    }
+
     /// The one-line status: rate over `window_s` since `previous`.
     pub fn line(&self, previous: &StatusSnapshot, window_s: f64) -> String {
         let rate = (self.steps - previous.steps) as f64 / window_s.max(1e-9);
+        let rejected = self.rejected();
+        let by_reason = if rejected > 0 {
+            format!(" ({})", self.rejections_by_reason())
+        } else {
+            String::new()
+        };
         format!(
-            "filter: {rate:.1} Hz, steps {}, step p50 {:.0} us p99 {:.0} us max {:.0} us, misses {}, gaps {}, resets {}, bad scans {}, weights v{} (rejected {})",
+            "filter: {rate:.1} Hz, steps {}, step p50 {:.0} us p99 {:.0} us max {:.0} us, misses {}, gaps {}, resets {}, bad scans {rejected}{by_reason}, stamps flagged {}, weights v{} (rejected {})",
             self.steps,
             self.p50_us,
             self.p99_us,
@@ -76,9 +131,36 @@ impl StatusSnapshot {
             self.misses,
             self.gaps,
             self.resets,
-            self.bad_scans,
+            self.stamps_flagged,
             self.weights_version,
             self.rejected_snapshots
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rejections_are_counted_and_named_per_reason() {
+        let board = StatusBoard::default();
+        for _ in 0..3 {
+            board.reject(ScanRejection::AngleIncrement);
+        }
+        board.reject(ScanRejection::BeamCount);
+        let s = board.snapshot();
+        assert_eq!(s.rejected(), 4);
+        assert_eq!(s.rejections_by_reason(), "angle_increment 3, beam_count 1");
+        let json: serde_json::Value = serde_json::from_str(&s.rejections_json()).unwrap();
+        assert_eq!(json["angle_increment"], 3);
+        assert_eq!(json["beam_count"], 1);
+        assert_eq!(json["range_count"], 0);
+        assert_eq!(json.as_object().unwrap().len(), ScanRejection::ALL.len());
+        let line = s.line(&s, 1.0);
+        assert!(
+            line.contains("bad scans 4 (angle_increment 3, beam_count 1)"),
+            "{line}"
+        );
     }
 }

@@ -1,5 +1,6 @@
 //! The pinned step thread: scan in, occupancy out, nothing else.
 
+use std::sync::atomic::Ordering::Relaxed;
 use std::sync::{Arc, OnceLock};
 use std::time::Duration;
 
@@ -8,7 +9,7 @@ use common::clock::now_ns;
 use common::geometry::GridSpec;
 use common::ipc::{IpcConfig, Topic};
 use common::latency::LatencyHistogram;
-use common::msg::{OccupancyMsg, ScanMsg};
+use common::msg::{OccupancyMsg, SCAN_REJECTION_REASONS, ScanMsg};
 use common::net::kernels::KernelPath;
 use common::net::model::Params;
 use common::rt::{RtRequest, prepare_current_thread};
@@ -35,13 +36,37 @@ pub struct StepConfig {
     pub shutdown: Shutdown,
 }
 
-/// The first scan that could not be answered, kept for the monitor's log
-/// (set once, from the step thread; decoding errors of real scans hold only
-/// numbers, so keeping one does not allocate).
-static FIRST_SCAN_ERROR: OnceLock<StepError> = OnceLock::new();
+/// The first rejected scan of each [`common::msg::ScanRejection`] reason,
+/// kept for the monitor's log (each set once, from the step thread;
+/// decoding errors hold only numbers, so keeping one does not allocate).
+static FIRST_SCAN_ERRORS: [OnceLock<StepError>; SCAN_REJECTION_REASONS] =
+    [const { OnceLock::new() }; SCAN_REJECTION_REASONS];
 
-pub fn first_scan_error() -> Option<&'static StepError> {
-    FIRST_SCAN_ERROR.get()
+/// The first rejected scan of the reason with counter index `reason`.
+pub fn first_scan_error(reason: usize) -> Option<&'static StepError> {
+    FIRST_SCAN_ERRORS[reason].get()
+}
+
+/// A scan stamp is judged against this host's `CLOCK_MONOTONIC`: one later
+/// than `now + STAMP_FUTURE_SLACK_NS` or earlier than `now −
+/// STAMP_PAST_WINDOW_NS` (0 included) comes from another clock or a broken
+/// driver, and an age computed from it means nothing (a stamp from the
+/// future would make every late answer look on time).
+pub const STAMP_FUTURE_SLACK_NS: u64 = 100_000_000;
+pub const STAMP_PAST_WINDOW_NS: u64 = 60_000_000_000;
+
+/// Whether `stamp_ns` lies in the sane window around `now_ns`.
+pub fn stamp_is_sane(stamp_ns: u64, now_ns: u64) -> bool {
+    stamp_ns != 0
+        && stamp_ns <= now_ns.saturating_add(STAMP_FUTURE_SLACK_NS)
+        && now_ns.saturating_sub(stamp_ns) <= STAMP_PAST_WINDOW_NS
+}
+
+/// The first scan whose stamp was not sane: `(seq, stamp_ns, now_ns)`.
+static FIRST_FLAGGED_STAMP: OnceLock<(u64, u64, u64)> = OnceLock::new();
+
+pub fn first_flagged_stamp() -> Option<(u64, u64, u64)> {
+    FIRST_FLAGGED_STAMP.get().copied()
 }
 
 /// How often the step thread refreshes the status board's percentiles.
@@ -77,6 +102,10 @@ fn run(cfg: StepConfig) -> Result<String> {
     for refusal in &rt.refusals {
         common::log_line!("filter: {refusal}; continuing without it");
     }
+    let realtime = rt.pinned_core.is_some() == cfg.core.is_some()
+        && rt.fifo_priority.is_some() == fifo_priority.is_some()
+        && (cfg.core.is_some() || fifo_priority.is_some());
+    cfg.board.realtime.store(u64::from(realtime), Relaxed);
     let mut filter = Filter::new(cfg.grid, &cfg.params, cfg.path, cfg.predict_ahead)?;
     drop(cfg.params);
 
@@ -114,9 +143,10 @@ fn run(cfg: StepConfig) -> Result<String> {
         // back to the monitor (never freed here).
         if let Some(snapshot) = cfg.mailbox.take() {
             match filter.swap_weights(&snapshot) {
-                Ok(()) => board
-                    .weights_version
-                    .store(snapshot.version, std::sync::atomic::Ordering::Relaxed),
+                Ok(()) => {
+                    board.weights_run_id.store(snapshot.run_id, Relaxed);
+                    board.weights_version.store(snapshot.version, Relaxed);
+                }
                 Err(_) => StatusBoard::add(&board.rejected_snapshots, 1),
             }
             if let Some(stale) = cfg.mailbox.give_back(snapshot) {
@@ -145,8 +175,9 @@ fn run(cfg: StepConfig) -> Result<String> {
                 StatusBoard::add(&board.resets, ev.reset as u64);
             }
             Err(e) => {
-                StatusBoard::add(&board.bad_scans, 1);
-                let _ = FIRST_SCAN_ERROR.set(e);
+                let reason = e.rejection();
+                board.reject(reason);
+                let _ = FIRST_SCAN_ERRORS[reason.index()].set(e);
                 continue;
             }
         }
@@ -166,14 +197,21 @@ fn run(cfg: StepConfig) -> Result<String> {
         notifier
             .notify()
             .context("Unable to notify occupancy subscribers")?;
-        let e2e_ns = publish_ns.saturating_sub(sample.stamp_ns);
+        let stamp_ns = sample.stamp_ns;
+        let seq = sample.seq;
         drop(sample);
 
         window.record_ns(compute_ns);
         step_hist.record_ns(compute_ns);
-        e2e_hist.record_ns(e2e_ns);
-        if e2e_ns > cfg.budget_ns {
-            StatusBoard::add(&board.misses, 1);
+        if stamp_is_sane(stamp_ns, publish_ns) {
+            let e2e_ns = publish_ns.saturating_sub(stamp_ns);
+            e2e_hist.record_ns(e2e_ns);
+            if e2e_ns > cfg.budget_ns {
+                StatusBoard::add(&board.misses, 1);
+            }
+        } else {
+            StatusBoard::add(&board.stamps_flagged, 1);
+            let _ = FIRST_FLAGGED_STAMP.set((seq, stamp_ns, publish_ns));
         }
         StatusBoard::add(&board.steps, 1);
         answered += 1;
@@ -188,12 +226,15 @@ fn run(cfg: StepConfig) -> Result<String> {
     }
     let s = board.snapshot();
     Ok(format!(
-        "{{\"steps\":{},\"misses\":{},\"gaps\":{},\"resets\":{},\"bad_scans\":{},\"rejected_snapshots\":{},\"weights_version\":{},\"simd\":\"{}\",\"step_us\":{},\"e2e_us\":{}}}",
+        "{{\"steps\":{},\"misses\":{},\"gaps\":{},\"resets\":{},\"bad_scans\":{},\"rejections\":{},\"stamps_flagged\":{},\"log_lines_dropped\":{},\"rejected_snapshots\":{},\"weights_version\":{},\"simd\":\"{}\",\"step_us\":{},\"e2e_us\":{}}}",
         s.steps,
         s.misses,
         s.gaps,
         s.resets,
-        s.bad_scans,
+        s.rejected(),
+        s.rejections_json(),
+        s.stamps_flagged,
+        common::log::dropped_lines(),
         s.rejected_snapshots,
         s.weights_version,
         filter.kernel_path(),

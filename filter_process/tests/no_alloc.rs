@@ -20,6 +20,7 @@ fn the_step_loop_body_allocates_nothing() {
         let snapshot = Snapshot {
             params: Params::init(&grid, 2),
             version: 3,
+            run_id: 7,
         };
         let mut sim = Simulator::new(SimConfig::default(), 4).unwrap();
         // SAFETY: all-zero bytes are valid messages (integers and floats only).

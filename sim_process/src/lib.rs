@@ -21,9 +21,10 @@ use anyhow::{Context, Result};
 use common::clock::now_ns;
 use common::ipc::{IpcConfig, Topic};
 use common::latency::LatencyHistogram;
-use common::msg::{GridGeometry, SCAN_FLAG_RESET, ScanMsg, TruthMsg};
+use common::msg::{GridGeometry, Role, RoleState, SCAN_FLAG_RESET, ScanMsg, StatusMsg, TruthMsg};
 use common::shutdown::Shutdown;
 use common::sim::Simulator;
+use common::status::{STATUS_PERIOD_NS, StatusPublisher};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::*;
@@ -184,11 +185,15 @@ impl Outputs {
 }
 
 /// Periodic status on stderr: the rate achieved since the previous line,
-/// and since the start how late steps woke and how long their work took.
+/// and since the start how late steps woke and how long their work took;
+/// and the `status` topic, once a second.
 struct Status {
     interval_s: f64,
     last_at: Instant,
     last_step: u64,
+    publisher: StatusPublisher,
+    /// When the last `status` went out, and the step count then.
+    published: (Instant, u64),
     /// Wake-up time minus deadline.
     lateness: LatencyHistogram,
     /// Scan, truth, publishing and the world step.
@@ -220,6 +225,32 @@ impl Status {
         self.last_at = Instant::now();
         self.last_step = step;
     }
+
+    /// Publishes the `status` message if a status period has passed; a
+    /// failure is logged, never fatal (status is for watchers).
+    fn maybe_publish(&mut self, step: u64, overruns: u64) {
+        let window = self.published.0.elapsed();
+        if window.as_nanos() < u128::from(STATUS_PERIOD_NS) {
+            return;
+        }
+        let work = self.work.percentiles();
+        let done = step - self.published.1;
+        self.published = (Instant::now(), step);
+        let status = StatusMsg {
+            state: RoleState::Running as u32,
+            window_ns: window.as_nanos() as u64,
+            rate_hz: (done as f64 / window.as_secs_f64()) as f32,
+            total: step,
+            step_p50_ns: (work.p50 * 1e3) as u64,
+            step_p99_ns: (work.p99 * 1e3) as u64,
+            step_max_ns: (work.max * 1e3) as u64,
+            gaps: overruns,
+            ..StatusMsg::default()
+        };
+        if let Err(e) = self.publisher.publish(status) {
+            common::log_line!("sim_process: {e}");
+        }
+    }
 }
 
 /// Runs until `--steps` are published or SIGINT/SIGTERM; prints the status
@@ -240,7 +271,8 @@ pub fn run(args: Args) -> Result<Summary> {
         sim.scan_geometry().beam_count,
     );
 
-    let summary = publish_loop(&plan, &shutdown, &outputs, &mut sim)?;
+    let status = StatusPublisher::open(&ipc, &node, Role::Sim)?;
+    let summary = publish_loop(&plan, &shutdown, &outputs, &mut sim, status)?;
     common::log_line!("{summary}");
     Ok(summary)
 }
@@ -250,6 +282,7 @@ fn publish_loop(
     shutdown: &Shutdown,
     outputs: &Outputs,
     sim: &mut Simulator,
+    publisher: StatusPublisher,
 ) -> Result<Summary> {
     let started = Instant::now();
     let mut pacer = Pacer::new(plan.rate_hz, now_ns());
@@ -257,6 +290,8 @@ fn publish_loop(
         interval_s: plan.status_interval_s,
         last_at: started,
         last_step: 0,
+        publisher,
+        published: (started, 0),
         lateness: LatencyHistogram::new(),
         work: LatencyHistogram::new(),
     };
@@ -298,6 +333,7 @@ fn publish_loop(
             pacer.overruns(),
             plan.rate_hz,
         );
+        status.maybe_publish(step, pacer.overruns());
     };
     let span_s = first_stamp.map_or(0.0, |first| (last_stamp - first) as f64 / 1e9);
     Ok(Summary {

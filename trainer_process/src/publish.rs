@@ -12,12 +12,18 @@
 //! update_connections`] is called after every iteration and while waiting
 //! for live data: a late filter gets the latest snapshot within one
 //! iteration, not one publishing period.
+//!
+//! The publisher also carries the trainer's `status` (about once a
+//! second, [`SnapshotPublisher::report_status`]) and stamps every snapshot
+//! with this process's run id, so a filter tells a restarted trainer's
+//! snapshots from ones it has already seen.
 
 use anyhow::{Context, Result};
 use common::geometry::GridSpec;
 use common::ipc::{IpcConfig, Topic};
-use common::msg::WeightsMsg;
+use common::msg::{Role, RoleState, StatusMsg, WeightsMsg};
 use common::net::model::Params;
+use common::status::{STATUS_PERIOD_NS, StatusPublisher};
 use common::weights;
 use iceoryx2::node::Node;
 use iceoryx2::port::notifier::Notifier;
@@ -30,6 +36,9 @@ pub struct SnapshotPublisher {
     _node: Node<ipc::Service>,
     publisher: Publisher<ipc::Service, WeightsMsg, ()>,
     notifier: Notifier<ipc::Service>,
+    status: StatusPublisher,
+    /// When the last status went out, and the iteration count then.
+    status_at: (std::time::Instant, u64),
     grid: GridSpec,
     version: u64,
 }
@@ -50,10 +59,13 @@ impl SnapshotPublisher {
         let node = ipc.node("trainer")?;
         let publisher = ipc.publisher::<WeightsMsg>(&node)?;
         let notifier = ipc.notifier(&node, Topic::Weights)?;
+        let status = StatusPublisher::open(ipc, &node, Role::Trainer)?;
         Ok(Self {
             _node: node,
             publisher,
             notifier,
+            status,
+            status_at: (std::time::Instant::now(), 0),
             grid,
             version: last_version,
         })
@@ -79,7 +91,8 @@ impl SnapshotPublisher {
             iteration,
             loss,
         )
-        .with_context(|| format!("Unable to write weights snapshot v{version}"))?;
+        .with_context(|| format!("Unable to write weights snapshot v{version}"))?
+        .run_id = common::run::run_id();
         // SAFETY: write_snapshot initialised every byte of the payload.
         let sample = unsafe { sample.assume_init() };
         sample
@@ -90,6 +103,36 @@ impl SnapshotPublisher {
             .notify()
             .context("Unable to notify the weights listeners")?;
         Ok(version)
+    }
+
+    /// Publishes the trainer's `status` if a status period has passed since
+    /// the last: `iteration` iterations done, `waiting` for live data. Best
+    /// effort: callers log an error and train on.
+    pub fn report_status(&mut self, iteration: u64, waiting: bool) -> Result<()> {
+        let (at, at_iteration) = self.status_at;
+        let window = at.elapsed();
+        if window.as_nanos() < u128::from(STATUS_PERIOD_NS) {
+            return Ok(());
+        }
+        let done = iteration.saturating_sub(at_iteration);
+        // Set first: a status that fails is retried next period, not next iteration.
+        self.status_at = (std::time::Instant::now(), iteration);
+        self.status
+            .publish(StatusMsg {
+                state: if waiting {
+                    RoleState::Waiting
+                } else {
+                    RoleState::Running
+                } as u32,
+                window_ns: window.as_nanos() as u64,
+                rate_hz: (done as f64 / window.as_secs_f64()) as f32,
+                total: iteration,
+                weights_version: self.version,
+                weights_run_id: common::run::run_id(),
+                ..StatusMsg::default()
+            })
+            .context("Unable to publish the trainer's status")?;
+        Ok(())
     }
 
     /// Connects subscribers that appeared since the last call and hands

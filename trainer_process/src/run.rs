@@ -459,8 +459,10 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
             Source::Live(live) => {
                 let filled = live.fill_batch(&mut rng, &mut batch, shutdown, |stats| {
                     progress.waiting(state.iteration, format_args!("live data: {stats}"));
-                    if let Some(p) = &publisher
-                        && let Err(e) = p.update_connections()
+                    if let Some(p) = &mut publisher
+                        && let Err(e) = p
+                            .update_connections()
+                            .and_then(|()| p.report_status(state.iteration, true))
                     {
                         log.line(common::report::one_line(&*e));
                     }
@@ -489,6 +491,9 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
                     p.publish(trainer.params(), state.iteration, loss.value)?;
             } else {
                 p.update_connections()?;
+            }
+            if let Err(e) = p.report_status(state.iteration, false) {
+                log.line(common::report::one_line(&*e));
             }
         }
         if plan.checkpoint_every != 0 && state.iteration.is_multiple_of(plan.checkpoint_every) {
