@@ -576,6 +576,34 @@ mod tests {
     }
 
     #[test]
+    fn a_second_writer_on_a_single_writer_topic_is_refused_naming_the_first() {
+        let cfg = unique_config("ipc_one");
+        {
+            let first = cfg.node("writer_one").unwrap();
+            let second = cfg.node("writer_two").unwrap();
+            let held = cfg.publisher::<ScanMsg>(&first).unwrap();
+            let err = cfg.publisher::<ScanMsg>(&second).unwrap_err();
+            assert!(matches!(err, IpcError::SecondWriter { .. }), "{err:?}");
+            let text = err.to_string();
+            let service = cfg.service_path(Topic::Scan);
+            assert!(
+                text.starts_with(&format!(
+                    "Unable to publish on {service} since pid {} (",
+                    std::process::id()
+                )),
+                "{text}"
+            );
+            // Status takes a writer per role.
+            let _a = cfg.publisher::<StatusMsg>(&first).unwrap();
+            let _b = cfg.publisher::<StatusMsg>(&second).unwrap();
+            // Once the first writer is gone, the topic is free again.
+            drop(held);
+            let _taken_over = cfg.publisher::<ScanMsg>(&second).unwrap();
+        }
+        remove_shm_files(&cfg.prefix.unwrap()).unwrap();
+    }
+
+    #[test]
     fn bad_names_are_reported() {
         let cfg = IpcConfig {
             instance: "x".into(),
