@@ -205,8 +205,9 @@ impl ScanGeometry {
     /// Closed-form in cost: a validated geometry has `|increment| ≤ 2π`
     /// (at least one beam per turn) and sweeps at most [`MAX_TURNS`], so the
     /// candidates are the turns −1..=[`LAST_CANDIDATE_TURN`]: at most four
-    /// per bearing, whatever the header's values.
-    fn nearest_beam(&self, bearing: f64) -> Option<usize> {
+    /// per bearing, whatever the header's values. Each candidate examined
+    /// is added to `examined`, so that tests can check the bound.
+    fn nearest_beam(&self, bearing: f64, examined: &mut usize) -> Option<usize> {
         let increment = f64::from(self.angle_increment);
         let step = increment.abs();
         let beams_per_turn = TAU / step;
@@ -216,6 +217,7 @@ impl ScanGeometry {
         let u = offset / step;
         let mut best: Option<(usize, f64)> = None;
         for turn in -1..=LAST_CANDIDATE_TURN {
+            *examined += 1;
             let v = u + f64::from(turn) * beams_per_turn;
             if v > last + 0.5 + COVER_SLACK {
                 break;
@@ -253,6 +255,10 @@ pub struct ScanDecoder {
     beam_of_cell: Vec<u16>,
     /// Distance from the robot to the cell centre, metres; +inf if uncovered.
     range_of_cell: Vec<f32>,
+    /// Candidate beams the last table build examined (see
+    /// [`ScanDecoder::table_candidates`]); the build's only running cost
+    /// besides the cells themselves.
+    table_candidates: usize,
 }
 
 impl ScanDecoder {
@@ -265,6 +271,7 @@ impl ScanDecoder {
             geometry: *geometry,
             beam_of_cell: vec![0; grid.cells()],
             range_of_cell: vec![0.0; grid.cells()],
+            table_candidates: 0,
         };
         decoder.fill_table();
         Ok(decoder)
@@ -276,6 +283,14 @@ impl ScanDecoder {
 
     pub fn geometry(&self) -> &ScanGeometry {
         &self.geometry
+    }
+
+    /// How many candidate beams the last table build examined: at most four
+    /// per cell whatever the geometry's values (a hostile header must not
+    /// stall the step that adopts it), which tests check without timing.
+    /// [`ScanDecoder::decode`] does no such search.
+    pub fn table_candidates(&self) -> usize {
+        self.table_candidates
     }
 
     /// The beam cell `(row, col)` is decoded from, `None` if no beam covers it.
@@ -376,6 +391,7 @@ impl ScanDecoder {
     fn fill_table(&mut self) {
         let grid = self.grid;
         let central_beam = self.geometry.beam_count / 2;
+        let mut examined = 0;
         for row in 0..grid.height {
             for col in 0..grid.width {
                 let i = grid.index(row, col);
@@ -384,7 +400,10 @@ impl ScanDecoder {
                     (Some(central_beam), 0.0)
                 } else {
                     let bearing = f64::from(cell_in_robot.y).atan2(f64::from(cell_in_robot.x));
-                    (self.geometry.nearest_beam(bearing), cell_in_robot.length())
+                    (
+                        self.geometry.nearest_beam(bearing, &mut examined),
+                        cell_in_robot.length(),
+                    )
                 };
                 match beam {
                     Some(beam) => {
@@ -399,6 +418,7 @@ impl ScanDecoder {
                 }
             }
         }
+        self.table_candidates = examined;
     }
 }
 
@@ -687,15 +707,16 @@ mod tests {
             range_min: 0.0,
             range_max: 10.0,
         };
-        assert_eq!(g.nearest_beam(0.0), Some(0));
-        assert_eq!(g.nearest_beam(0.74), Some(1));
-        assert_eq!(g.nearest_beam(0.76), Some(2));
-        assert_eq!(g.nearest_beam(1.74), Some(3));
-        assert_eq!(g.nearest_beam(1.76), None);
-        assert_eq!(g.nearest_beam(-0.24), Some(0));
-        assert_eq!(g.nearest_beam(-0.26), None);
+        let nearest = |bearing| g.nearest_beam(bearing, &mut 0);
+        assert_eq!(nearest(0.0), Some(0));
+        assert_eq!(nearest(0.74), Some(1));
+        assert_eq!(nearest(0.76), Some(2));
+        assert_eq!(nearest(1.74), Some(3));
+        assert_eq!(nearest(1.76), None);
+        assert_eq!(nearest(-0.24), Some(0));
+        assert_eq!(nearest(-0.26), None);
         // Same bearings a turn away.
-        assert_eq!(g.nearest_beam(0.74 + TAU), Some(1));
-        assert_eq!(g.nearest_beam(0.74 - 2.0 * TAU), Some(1));
+        assert_eq!(nearest(0.74 + TAU), Some(1));
+        assert_eq!(nearest(0.74 - 2.0 * TAU), Some(1));
     }
 }

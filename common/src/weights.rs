@@ -39,6 +39,13 @@
 //! Saving checks the same things first, so it never writes a file that
 //! loading would reject.
 //!
+//! A path given as a weight file may name anything: [`load`] refuses a
+//! FIFO, a directory, a device or a file larger than [`MAX_FILE_BYTES`]
+//! before reading it, and no header field (a declared length, a shape, the
+//! metadata grid) makes loading allocate more than the file's own size:
+//! every tensor is checked against the bytes actually present before the
+//! parameters are allocated.
+//!
 //! # Snapshots
 //!
 //! [`write_snapshot`] fills a [`WeightsMsg`] in place (a loaned ~1 MB
@@ -53,8 +60,8 @@ use std::path::{Path, PathBuf};
 use safetensors::tensor::{Dtype, SafeTensorError, SafeTensors, TensorView};
 use thiserror::Error;
 
-use crate::atomic_file::write_atomically;
-use crate::geometry::{GridSpec, GridSpecError};
+use crate::atomic_file::{ReadError, read_bounded, write_atomically};
+use crate::geometry::{GridSpec, GridSpecError, MAX_CELLS};
 use crate::metadata::{self, MetadataError};
 use crate::msg::{GridGeometry, WeightsMsg};
 use crate::net::model::{
@@ -67,6 +74,15 @@ pub const FORMAT_VERSION: &str = "deeptrack-weights/1";
 /// The `channels` metadata value: the order of the observation channels the
 /// encoder weights expect.
 pub const CHANNEL_ORDER: &str = "visible,occupied";
+
+/// Bytes of the model's tensors on the largest grid ([`MAX_CELLS`]), as f32.
+pub const MAX_MODEL_BYTES: usize = 4 * (PARAMETER_COUNT + BELIEF_CHANNELS * MAX_CELLS);
+/// Allowance for a file's header (tensor table and metadata, the note
+/// included) on top of its tensors: a real header is a few kilobytes.
+pub const MAX_HEADER_BYTES: usize = 1 << 20;
+/// The largest weight file [`load`] reads: the model on the largest grid
+/// plus [`MAX_HEADER_BYTES`]. [`save`] refuses to write a larger one.
+pub const MAX_FILE_BYTES: usize = MAX_MODEL_BYTES + MAX_HEADER_BYTES;
 
 /// Metadata keys.
 mod key {
@@ -141,12 +157,24 @@ pub enum ParamsError {
 /// Why a weight file cannot be saved or loaded.
 #[derive(Debug, Error)]
 pub enum WeightFileError {
-    /// The file cannot be read.
+    /// The file cannot be read, or is refused before reading: not a
+    /// regular file (a FIFO, a directory, a device) or larger than
+    /// [`MAX_FILE_BYTES`].
     #[error("Unable to read the weight file {} since {source}", path.display())]
-    Read {
+    Read { path: PathBuf, source: ReadError },
+    /// The contents of the file at `path` are refused ([`load`]; `source`
+    /// is the reason [`load_bytes`] gives).
+    #[error("Unable to load the weight file {}: {source}", path.display())]
+    InFile {
         path: PathBuf,
-        source: std::io::Error,
+        source: Box<WeightFileError>,
     },
+    /// The file would be larger than [`MAX_FILE_BYTES`], which loading refuses
+    /// (a note of about a megabyte).
+    #[error(
+        "Unable to save the weights since the file would hold {0} bytes, more than the {MAX_FILE_BYTES} a weight file may"
+    )]
+    TooLarge(usize),
     /// The file cannot be written (it is left as it was).
     #[error("Unable to write the weight file {} since {source}", path.display())]
     Write {
@@ -284,6 +312,12 @@ fn tensor_shapes(grid: &GridSpec) -> [Shape; 7] {
     [a, b, c, d, e, f, belief]
 }
 
+/// The shape of every tensor of the model on `grid`, in [`TENSOR_NAMES`]
+/// order: what a file must declare before its tensors are allocated.
+pub fn model_shapes(grid: &GridSpec) -> [Vec<usize>; 7] {
+    tensor_shapes(grid).map(|s| s.dims().to_vec())
+}
+
 /// Index of `initial_belief` in [`TENSOR_NAMES`].
 const BELIEF: usize = 6;
 
@@ -388,7 +422,11 @@ pub fn to_bytes(params: &Params, meta: &WeightFileMeta) -> Result<Vec<u8>, Weigh
     .chain(metadata::grid_entries(&meta.grid))
     .map(|(k, v)| (k.to_string(), v))
     .collect();
-    safetensors::serialize(views, Some(metadata)).map_err(WeightFileError::Format)
+    let bytes = safetensors::serialize(views, Some(metadata)).map_err(WeightFileError::Format)?;
+    if bytes.len() > MAX_FILE_BYTES {
+        return Err(WeightFileError::TooLarge(bytes.len()));
+    }
+    Ok(bytes)
 }
 
 /// Writes a weight file atomically: readers see the old file or the new
@@ -401,13 +439,17 @@ pub fn save(path: &Path, params: &Params, meta: &WeightFileMeta) -> Result<(), W
     })
 }
 
-/// Reads and validates a weight file.
+/// Reads and validates a weight file; every error names `path`.
 pub fn load(path: &Path) -> Result<(Params, WeightFileMeta), WeightFileError> {
-    let bytes = std::fs::read(path).map_err(|source| WeightFileError::Read {
+    let bytes =
+        read_bounded(path, MAX_FILE_BYTES as u64).map_err(|source| WeightFileError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+    load_bytes(&bytes).map_err(|source| WeightFileError::InFile {
         path: path.to_path_buf(),
-        source,
-    })?;
-    load_bytes(&bytes)
+        source: Box::new(source),
+    })
 }
 
 /// Validates the bytes of a weight file and decodes them.
@@ -429,9 +471,11 @@ pub fn load_bytes(bytes: &[u8]) -> Result<(Params, WeightFileMeta), WeightFileEr
     if let Some(name) = extra.first() {
         return Err(WeightFileError::UnexpectedTensor(name.to_string()));
     }
-    let mut params = Params::zeros(&meta.grid);
-    for (index, dst) in params.tensors_mut().into_iter().enumerate() {
-        let name = TENSOR_NAMES[index];
+    // Every tensor is checked before the parameters are allocated: the
+    // metadata grid alone (up to the largest grid) must not size an
+    // allocation that the file's bytes do not back.
+    let mut views = Vec::with_capacity(TENSOR_NAMES.len());
+    for (index, name) in TENSOR_NAMES.iter().enumerate() {
         let view = tensors
             .tensor(name)
             .map_err(|_| WeightFileError::MissingTensor(name))?;
@@ -442,6 +486,10 @@ pub fn load_bytes(bytes: &[u8]) -> Result<(Params, WeightFileMeta), WeightFileEr
             });
         }
         check_shape(index, view.shape(), &meta.grid)?;
+        views.push(view);
+    }
+    let mut params = Params::zeros(&meta.grid);
+    for (dst, view) in params.tensors_mut().into_iter().zip(&views) {
         // safetensors checked that the byte length matches shape × dtype.
         for (v, b) in dst.iter_mut().zip(view.data().chunks_exact(4)) {
             *v = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);

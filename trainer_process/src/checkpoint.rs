@@ -30,26 +30,45 @@
 //! would have drawn.
 //!
 //! The newest [`KEEP`] checkpoints are kept, older ones removed, so that a
-//! checkpoint damaged after it was written still leaves an earlier one.
+//! checkpoint damaged after it was written still leaves an earlier one:
+//! [`latest`] skips (and logs) the newest ones that do not load.
+//!
+//! A writer killed mid-write leaves a temp file
+//! (`.checkpoint-….safetensors.tmp-<pid>-<n>`, see
+//! [`common::atomic_file`]); opening the directory ([`check_writable`]) and
+//! writing into it ([`save`]) remove those whose writer is gone.
+//!
+//! Loading refuses a path that is not a regular file or is larger than
+//! [`MAX_FILE_BYTES`] before reading it, and allocates the tensors only once
+//! the file's bytes are known to hold them.
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
 
-use common::atomic_file::write_atomically;
+use common::atomic_file::{ReadError, read_bounded, remove_orphans, write_atomically};
 use common::geometry::{GridSpec, GridSpecError};
 use common::metadata::{self, MetadataError};
 use common::net::model::{Params, TENSOR_NAMES};
-use common::weights::{ParamsError, validate_params};
+use common::weights::{
+    MAX_HEADER_BYTES, MAX_MODEL_BYTES, ParamsError, model_shapes, validate_params,
+};
 use safetensors::tensor::{Dtype, SafeTensorError, SafeTensors, TensorView};
 use thiserror::Error;
 
 use crate::optim::Optimiser;
+use crate::progress::Log;
 
 /// The `format` metadata value this module writes and accepts.
 pub const FORMAT_VERSION: &str = "deeptrack-checkpoint/1";
 /// Checkpoints kept in the directory.
 pub const KEEP: usize = 3;
+/// Tensor sets a checkpoint holds at most: the parameters and Adam's two
+/// moments (the most slots an optimiser keeps).
+const MAX_SETS: usize = 3;
+/// The largest checkpoint [`load`] reads: [`MAX_SETS`] models on the largest
+/// grid plus a header allowance. [`to_bytes`] refuses to make a larger one.
+pub const MAX_FILE_BYTES: usize = MAX_SETS * MAX_MODEL_BYTES + MAX_HEADER_BYTES;
 
 const FILE_PREFIX: &str = "checkpoint-";
 const FILE_SUFFIX: &str = ".safetensors";
@@ -127,6 +146,24 @@ pub enum DirError {
     },
 }
 
+/// Why no checkpoint to resume from can be picked ([`latest`]).
+#[derive(Debug, Error)]
+pub enum LatestError {
+    /// The directory cannot be listed.
+    #[error(transparent)]
+    Dir(#[from] DirError),
+    /// Checkpoints exist but none of them loads: resuming from none of
+    /// them, or starting afresh over them, would both lose the run.
+    #[error(
+        "Unable to resume from {} since none of its {count} checkpoints loads; the newest: {newest}", dir.display()
+    )]
+    NoneLoads {
+        dir: PathBuf,
+        count: usize,
+        newest: Box<LoadError>,
+    },
+}
+
 /// Why a checkpoint cannot be written.
 #[derive(Debug, Error)]
 pub enum SaveError {
@@ -136,6 +173,12 @@ pub enum SaveError {
     /// safetensors refused the tensors.
     #[error("Unable to serialise the checkpoint since {0}")]
     Serialize(#[source] SafeTensorError),
+    /// The file would be larger than [`MAX_FILE_BYTES`], which loading refuses
+    /// (a recipe or note of about a megabyte).
+    #[error(
+        "Unable to write a checkpoint since it would hold {0} bytes, more than the {MAX_FILE_BYTES} a checkpoint may"
+    )]
+    TooLarge(usize),
     /// The file cannot be written (an older checkpoint stays as it was).
     #[error("Unable to write the checkpoint {} since {source}", path.display())]
     Write {
@@ -147,12 +190,10 @@ pub enum SaveError {
 /// Why a checkpoint cannot be loaded. Every variant names the file.
 #[derive(Debug, Error)]
 pub enum LoadError {
-    /// The file cannot be read.
+    /// The file cannot be read, or is refused before reading: not a
+    /// regular file or larger than [`MAX_FILE_BYTES`].
     #[error("Unable to read the checkpoint {} since {source}", path.display())]
-    Read {
-        path: PathBuf,
-        source: std::io::Error,
-    },
+    Read { path: PathBuf, source: ReadError },
     /// The bytes are not a complete safetensors file (truncated or corrupt).
     #[error("Unable to load the checkpoint {} since it is not a valid safetensors file: {source}", path.display())]
     Format {
@@ -214,7 +255,8 @@ fn iteration_of(name: &str) -> Option<u64> {
 }
 
 /// Creates `dir` if needed and checks that files can be written into it,
-/// so that a run fails at the start rather than at its first checkpoint.
+/// so that a run fails at the start rather than at its first checkpoint;
+/// removes (and logs) the temp files of checkpoint writers that were killed.
 pub fn check_writable(dir: &Path) -> Result<(), DirError> {
     std::fs::create_dir_all(dir).map_err(|source| DirError::Create {
         dir: dir.to_path_buf(),
@@ -226,7 +268,25 @@ pub fn check_writable(dir: &Path) -> Result<(), DirError> {
         .map_err(|source| DirError::NotWritable {
             dir: dir.to_path_buf(),
             source,
-        })
+        })?;
+    let log = Log::plain();
+    for orphan in remove_orphan_checkpoints(dir)? {
+        log.line(format_args!(
+            "removed {}, left by a checkpoint writer that no longer runs",
+            orphan.display()
+        ));
+    }
+    Ok(())
+}
+
+/// Removes the temp files of checkpoints whose writer process is gone.
+fn remove_orphan_checkpoints(dir: &Path) -> Result<Vec<PathBuf>, DirError> {
+    remove_orphans(dir, |target| iteration_of(target).is_some()).map_err(|source| {
+        DirError::NotWritable {
+            dir: dir.to_path_buf(),
+            source,
+        }
+    })
 }
 
 /// The checkpoints in `dir` (by file name), oldest first, as (iteration, path).
@@ -246,9 +306,39 @@ pub fn list(dir: &Path) -> Result<Vec<(u64, PathBuf)>, DirError> {
     Ok(found)
 }
 
-/// The newest checkpoint in `dir`, if any.
-pub fn latest(dir: &Path) -> Result<Option<PathBuf>, DirError> {
-    Ok(list(dir)?.pop().map(|(_, p)| p))
+/// The newest checkpoint in `dir` that loads, if there is any checkpoint.
+///
+/// A checkpoint can be damaged after it was written (a disk error, a copy
+/// cut short, a hand edit); the older ones [`KEEP`] leaves are there for
+/// that. Newer checkpoints that do not load are skipped, each with one log
+/// line saying why. Only when checkpoints exist and none loads is it an
+/// error: starting a new run over them would silently lose the old one.
+/// The checkpoint picked is loaded here to be sure; the caller loads it
+/// again (it is done once per run).
+pub fn latest(dir: &Path) -> Result<Option<PathBuf>, LatestError> {
+    let all = list(dir)?;
+    let log = Log::plain();
+    let mut newest_error = None;
+    for (_, path) in all.iter().rev() {
+        match load(path) {
+            Ok(_) => return Ok(Some(path.clone())),
+            Err(e) => {
+                log.line(format_args!(
+                    "skipping a checkpoint that does not load: {}",
+                    common::report::one_line(&e)
+                ));
+                newest_error.get_or_insert(e);
+            }
+        }
+    }
+    match newest_error {
+        None => Ok(None),
+        Some(newest) => Err(LatestError::NoneLoads {
+            dir: dir.to_path_buf(),
+            count: all.len(),
+            newest: Box::new(newest),
+        }),
+    }
 }
 
 /// Removes all but the newest `keep` checkpoints, sparing those at a
@@ -312,10 +402,16 @@ pub fn to_bytes(c: &CheckpointRef) -> Result<Vec<u8>, SaveError> {
     for (flag, value) in c.recipe {
         metadata.insert(format!("{RECIPE_PREFIX}{flag}"), value.clone());
     }
-    safetensors::serialize(views, Some(metadata)).map_err(SaveError::Serialize)
+    let bytes = safetensors::serialize(views, Some(metadata)).map_err(SaveError::Serialize)?;
+    if bytes.len() > MAX_FILE_BYTES {
+        return Err(SaveError::TooLarge(bytes.len()));
+    }
+    Ok(bytes)
 }
 
-/// Writes the checkpoint into `dir` atomically and returns its path.
+/// Writes the checkpoint into `dir` atomically and returns its path. Also
+/// removes the temp files of killed writers (best effort: a failure there
+/// does not fail the checkpoint, and the next run's start reports it).
 pub fn save(dir: &Path, c: &CheckpointRef) -> Result<PathBuf, SaveError> {
     let bytes = to_bytes(c)?;
     let path = dir.join(file_name(c.state.iteration));
@@ -323,12 +419,13 @@ pub fn save(dir: &Path, c: &CheckpointRef) -> Result<PathBuf, SaveError> {
         path: path.clone(),
         source,
     })?;
+    let _ = remove_orphan_checkpoints(dir);
     Ok(path)
 }
 
 /// Reads and validates a checkpoint.
 pub fn load(path: &Path) -> Result<Checkpoint, LoadError> {
-    let bytes = std::fs::read(path).map_err(|source| LoadError::Read {
+    let bytes = read_bounded(path, MAX_FILE_BYTES as u64).map_err(|source| LoadError::Read {
         path: path.to_path_buf(),
         source,
     })?;
@@ -439,9 +536,11 @@ impl Loader<'_> {
         grid: &GridSpec,
         expected: &mut Vec<String>,
     ) -> Result<Params, LoadError> {
-        let mut params = Params::zeros(grid);
-        let shapes = params.shapes().map(<[usize]>::to_vec);
-        for ((name, dst), shape) in TENSOR_NAMES.iter().zip(params.tensors_mut()).zip(shapes) {
+        // Every tensor is checked before the set is allocated, so that the
+        // metadata grid alone never sizes an allocation the file's bytes do
+        // not back.
+        let mut views = Vec::with_capacity(TENSOR_NAMES.len());
+        for (name, shape) in TENSOR_NAMES.iter().zip(model_shapes(grid)) {
             let full = format!("{prefix}.{name}");
             let view = tensors
                 .tensor(&full)
@@ -464,11 +563,15 @@ impl Loader<'_> {
                     found: view.shape().to_vec(),
                 });
             }
+            views.push(view);
+            expected.push(full);
+        }
+        let mut params = Params::zeros(grid);
+        for (dst, view) in params.tensors_mut().into_iter().zip(&views) {
             // safetensors checked that the byte length matches shape × dtype.
             for (v, b) in dst.iter_mut().zip(view.data().chunks_exact(4)) {
                 *v = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
             }
-            expected.push(full);
         }
         validate_params(&params, grid).map_err(|source| LoadError::Params {
             path: self.path(),
@@ -585,6 +688,31 @@ mod tests {
         assert_eq!(prune(&dir, 2, 0).unwrap(), 1);
         assert_eq!(left(), vec![20, 100]);
         assert!(dir.join("notes.txt").exists());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn latest_skips_checkpoints_that_do_not_load_and_fails_only_if_none_does() {
+        let dir = scratch("fallback");
+        for i in [2, 4, 6] {
+            write(&dir, i);
+        }
+        let damage = |i: u64| std::fs::write(dir.join(file_name(i)), b"damaged").unwrap();
+        damage(6);
+        assert_eq!(latest(&dir).unwrap(), Some(dir.join(file_name(4))));
+        damage(4);
+        assert_eq!(latest(&dir).unwrap(), Some(dir.join(file_name(2))));
+        damage(2);
+        let e = latest(&dir).unwrap_err();
+        assert!(
+            matches!(&e, LatestError::NoneLoads { count: 3, newest, .. }
+                if matches!(**newest, LoadError::Format { ref path, .. } if *path == dir.join(file_name(6)))),
+            "{e}"
+        );
+        assert!(
+            e.to_string().contains("none of its 3 checkpoints loads"),
+            "{e}"
+        );
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

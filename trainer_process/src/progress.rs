@@ -52,6 +52,86 @@ pub struct Status {
     pub grad_norm: f32,
 }
 
+/// When plain lines are due, and the iteration rate: the clock-driven part
+/// of [`Progress`], given the time of each event so that tests drive it
+/// without waiting.
+///
+/// Status lines and waiting lines have a clock each: a run that waits for
+/// data before every iteration (a live run keeping pace with the stream)
+/// still gets its status line every interval, and at most one waiting line
+/// per interval.
+#[derive(Debug)]
+struct Pacing {
+    interval: Duration,
+    /// The span the rate is measured over (the bar refreshes it faster
+    /// than the log lines come).
+    rate_window: Duration,
+    /// Start of the current rate window, the iteration count then, and the
+    /// time spent waiting within it (which does not count towards the rate).
+    window_start: Instant,
+    window_iteration: u64,
+    waited: Duration,
+    /// The last iteration or wait reported: a wait lasted from there.
+    last_event: Instant,
+    /// Iterations per second over the last window (None before the first).
+    rate: Option<f64>,
+    /// When the last status line and the last waiting line were due (None:
+    /// none yet, so the first of each comes at once).
+    last_status: Option<Instant>,
+    last_wait_report: Option<Instant>,
+}
+
+impl Pacing {
+    fn new(start: u64, interval: Duration, rate_window: Duration, now: Instant) -> Self {
+        Self {
+            interval,
+            rate_window,
+            window_start: now,
+            window_iteration: start,
+            waited: Duration::ZERO,
+            last_event: now,
+            rate: None,
+            last_status: None,
+            last_wait_report: None,
+        }
+    }
+
+    /// True if `last` (the previous line of a kind) is at least an interval before `now`.
+    fn due(&self, last: Option<Instant>, now: Instant) -> bool {
+        last.is_none_or(|t| now.saturating_duration_since(t) >= self.interval)
+    }
+
+    /// Records that `iteration` iterations were done at `now`; true if a
+    /// status line is due.
+    fn iteration(&mut self, iteration: u64, now: Instant) -> bool {
+        let elapsed = now.saturating_duration_since(self.window_start);
+        if elapsed >= self.rate_window {
+            let working = elapsed.saturating_sub(self.waited).as_secs_f64().max(1e-9);
+            self.rate = Some(iteration.saturating_sub(self.window_iteration) as f64 / working);
+            self.window_start = now;
+            self.window_iteration = iteration;
+            self.waited = Duration::ZERO;
+        }
+        self.last_event = now;
+        let due = self.due(self.last_status, now);
+        if due {
+            self.last_status = Some(now);
+        }
+        due
+    }
+
+    /// Records waiting for data at `now`; true if a waiting line is due.
+    fn waiting(&mut self, now: Instant) -> bool {
+        self.waited += now.saturating_duration_since(self.last_event);
+        self.last_event = now;
+        let due = self.due(self.last_wait_report, now);
+        if due {
+            self.last_wait_report = Some(now);
+        }
+        due
+    }
+}
+
 /// The progress display of one run.
 #[derive(Debug)]
 pub struct Progress {
@@ -59,15 +139,7 @@ pub struct Progress {
     bar: Option<ProgressBar>,
     /// Target iteration count (0 = until stopped).
     target: u64,
-    interval: Duration,
-    /// Start of the current reporting interval and the iteration count then.
-    since: Instant,
-    since_iteration: u64,
-    /// Iterations per second over the last interval (None before the first).
-    rate: Option<f64>,
-    last_wait_report: Option<Instant>,
-    /// No iteration reported yet: the first one gets a line at once.
-    first: bool,
+    pacing: Pacing,
     /// Largest gradient norm since the last plain line: a loss spike starts
     /// with one, and a line per interval would miss it otherwise.
     max_grad_norm: f32,
@@ -94,16 +166,16 @@ impl Progress {
             bar.set_position(start);
             bar
         });
+        // The bar refreshes its rate every second, log lines per interval.
+        let rate_window = match bar {
+            Some(_) => interval.min(Duration::from_secs(1)),
+            None => interval,
+        };
         Self {
             log: Log { bar: bar.clone() },
             bar,
             target,
-            interval,
-            since: Instant::now(),
-            since_iteration: start,
-            rate: None,
-            last_wait_report: None,
-            first: true,
+            pacing: Pacing::new(start, interval, rate_window, Instant::now()),
             max_grad_norm: 0.0,
         }
     }
@@ -114,23 +186,12 @@ impl Progress {
     }
 
     /// Reports an iteration: the bar moves every time, a plain line comes
-    /// at most once per interval.
+    /// at most once per interval (the first at once).
     pub fn iteration(&mut self, s: &Status) {
-        self.last_wait_report = None;
         self.max_grad_norm = self.max_grad_norm.max(s.grad_norm);
-        let elapsed = self.since.elapsed();
-        // The bar refreshes its rate every second, log lines per interval.
-        let rate_window = match self.bar {
-            Some(_) => self.interval.min(Duration::from_secs(1)),
-            None => self.interval,
-        };
-        if elapsed >= rate_window {
-            self.rate =
-                Some((s.iteration - self.since_iteration) as f64 / elapsed.as_secs_f64().max(1e-9));
-            self.since = Instant::now();
-            self.since_iteration = s.iteration;
-        }
+        let due = self.pacing.iteration(s.iteration, Instant::now());
         let rate = self
+            .pacing
             .rate
             .map_or_else(|| "-".to_string(), |r| format!("{r:.2}"));
         let mut fields = format!(
@@ -153,7 +214,7 @@ impl Progress {
                 bar.set_position(s.iteration);
                 bar.set_message(fields);
             }
-            None if elapsed >= self.interval || self.first => {
+            None if due => {
                 let of = if self.target == 0 {
                     String::new()
                 } else {
@@ -165,25 +226,19 @@ impl Progress {
             }
             None => {}
         }
-        self.first = false;
     }
 
     /// Reports waiting for data after `iteration` iterations, at most once
-    /// per interval.
+    /// per interval; the time waited does not count towards iterations per
+    /// second.
     pub fn waiting(&mut self, iteration: u64, what: impl Display) {
-        let due = self
-            .last_wait_report
-            .is_none_or(|t| t.elapsed() >= self.interval);
-        if due {
-            self.last_wait_report = Some(Instant::now());
-            match &self.bar {
-                Some(bar) => bar.set_message(format!("waiting: {what}")),
-                None => self.log.line(format_args!("waiting: {what}")),
-            }
+        if !self.pacing.waiting(Instant::now()) {
+            return;
         }
-        // Time spent waiting does not count towards iterations per second.
-        self.since = Instant::now();
-        self.since_iteration = iteration;
+        match &self.bar {
+            Some(bar) => bar.set_message(format!("waiting after iteration {iteration}: {what}")),
+            None => self.log.line(format_args!("waiting: {what}")),
+        }
     }
 
     /// Removes the bar (event lines printed so far stay).
@@ -191,5 +246,65 @@ impl Progress {
         if let Some(bar) = &self.bar {
             bar.finish_and_clear();
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const INTERVAL: Duration = Duration::from_secs(10);
+
+    /// Lines of each kind in `seconds` of a live run that waits `waits` times
+    /// (50 ms apart) for every iteration, one iteration per 100 ms (it keeps
+    /// pace with a 10 Hz stream): the flood the issue measured.
+    fn live_run(seconds: u64, waits: u32) -> (u32, u32, Pacing) {
+        let start = Instant::now();
+        let mut pacing = Pacing::new(0, INTERVAL, INTERVAL, start);
+        let (mut status, mut waiting) = (0, 0);
+        let ms = |t: u64| start + Duration::from_millis(t);
+        for i in 1..=seconds * 10 {
+            let t = (i - 1) * 100;
+            for k in 0..waits {
+                waiting += u32::from(pacing.waiting(ms(t + 10 + 20 * u64::from(k))));
+            }
+            status += u32::from(pacing.iteration(i, ms(t + 90)));
+        }
+        (status, waiting, pacing)
+    }
+
+    #[test]
+    fn a_run_that_waits_before_every_iteration_still_reports_every_interval() {
+        let (status, waiting, pacing) = live_run(240, 3);
+        // The first at once, then one per 10 s: 0.09, 10.09, ..., 230.09 s.
+        assert_eq!(status, 24);
+        assert_eq!(waiting, 24);
+        // 10 iterations in each working second (the waits are left out):
+        // each 100 ms holds 60 ms of waiting and 40 ms of work.
+        let rate = pacing.rate.expect("measured");
+        assert!((rate - 25.0).abs() < 0.01, "{rate}");
+    }
+
+    #[test]
+    fn a_run_that_never_waits_reports_every_interval_with_its_rate() {
+        let (status, waiting, pacing) = live_run(100, 0);
+        assert_eq!((status, waiting), (10, 0));
+        let rate = pacing.rate.expect("measured");
+        assert!((rate - 10.0).abs() < 0.01, "{rate}");
+    }
+
+    #[test]
+    fn a_stalled_run_reports_its_wait_once_per_interval() {
+        let start = Instant::now();
+        let mut pacing = Pacing::new(7, INTERVAL, INTERVAL, start);
+        let lines = (0..600)
+            .filter(|k| pacing.waiting(start + Duration::from_millis(100 * k)))
+            .count();
+        // 0, 10, ..., 50 s.
+        assert_eq!(lines, 6);
+        assert_eq!(pacing.rate, None);
+        // The first iteration after the stall gets its line at once.
+        assert!(pacing.iteration(8, start + Duration::from_secs(61)));
+        assert!(!pacing.iteration(9, start + Duration::from_secs(62)));
     }
 }

@@ -55,26 +55,26 @@ fn an_unwritable_checkpoint_dir_is_refused_before_training() {
 }
 
 #[test]
-fn a_corrupt_checkpoint_is_rejected_with_its_name() {
+fn resume_skips_damaged_checkpoints_and_refuses_only_when_none_loads() {
     let scratch = Scratch::new("corrupt");
     let dir = scratch.arg("ckpt");
     run_ok(&tiny_with(&["--iterations", "2", "--checkpoint-dir", &dir]));
     let written = scratch.join("ckpt/checkpoint-0000000002.safetensors");
     let bytes = std::fs::read(&written).unwrap();
-    // A newer checkpoint that was cut short.
-    let corrupt = scratch.join("ckpt/checkpoint-0000000004.safetensors");
-    std::fs::write(&corrupt, &bytes[..bytes.len() / 3]).unwrap();
+    // A newer checkpoint that was cut short, and a newer one still of garbage.
+    let cut = scratch.join("ckpt/checkpoint-0000000004.safetensors");
+    std::fs::write(&cut, &bytes[..bytes.len() / 3]).unwrap();
+    let garbage = scratch.join("ckpt/checkpoint-0000000005.safetensors");
+    std::fs::write(&garbage, b"not a checkpoint at all").unwrap();
     let resume = tiny_with(&["--iterations", "6", "--checkpoint-dir", &dir, "--resume"]);
-    let line = run_err(&resume);
-    assert!(line.contains(&*corrupt.to_string_lossy()), "{line}");
-    assert!(line.contains("not a valid safetensors file"), "{line}");
-    // Garbage is refused the same way.
-    std::fs::write(&corrupt, b"not a checkpoint at all").unwrap();
-    let line = run_err(&resume);
-    assert!(line.contains("not a valid safetensors file"), "{line}");
-    // Removing the damaged file resumes from the good one.
-    std::fs::remove_file(&corrupt).unwrap();
     let lines = run_ok(&resume);
+    let skipped: Vec<&String> = lines.iter().filter(|l| l.contains("skipping")).collect();
+    assert_eq!(skipped.len(), 2, "{lines:#?}");
+    // Newest first, each named with the reason.
+    for (line, path) in skipped.iter().zip([&garbage, &cut]) {
+        assert!(line.contains(&*path.to_string_lossy()), "{line}");
+        assert!(line.contains("not a valid safetensors file"), "{line}");
+    }
     assert!(
         lines
             .iter()
@@ -82,6 +82,21 @@ fn a_corrupt_checkpoint_is_rejected_with_its_name() {
         "{lines:#?}"
     );
     assert_eq!(latest_checkpoint(&scratch.join("ckpt")).state.iteration, 6);
+    // When no checkpoint loads, resuming is refused rather than starting over.
+    for (i, _) in trainer_process::checkpoint::list(&scratch.join("ckpt")).unwrap() {
+        std::fs::write(
+            scratch.join(&format!(
+                "ckpt/{}",
+                trainer_process::checkpoint::file_name(i)
+            )),
+            b"damaged",
+        )
+        .unwrap();
+    }
+    let line = run_err(&resume);
+    assert!(line.contains("none of its"), "{line}");
+    assert!(line.contains("checkpoints loads"), "{line}");
+    assert!(line.contains(&dir), "{line}");
 }
 
 #[test]
@@ -234,4 +249,41 @@ fn weight_files_carry_their_positive_weight_and_a_fine_tune_with_another_says_so
         lines.iter().all(|l| !l.contains("was trained with")),
         "{lines:#?}"
     );
+}
+
+/// A FIFO at `path` (nobody writes to it: reading it would block).
+fn make_fifo(path: &std::path::Path) {
+    let c_path = std::ffi::CString::new(path.as_os_str().as_encoded_bytes()).unwrap();
+    // SAFETY: a valid NUL-terminated path.
+    assert_eq!(unsafe { libc::mkfifo(c_path.as_ptr(), 0o600) }, 0);
+}
+
+#[test]
+fn fifos_devices_directories_and_huge_files_are_refused_as_weights_and_checkpoints() {
+    let scratch = Scratch::new("special");
+    let fifo = scratch.join("fifo.safetensors");
+    make_fifo(&fifo);
+    // Sparse: its size is claimed, not written.
+    let huge = scratch.join("huge.safetensors");
+    std::fs::File::create(&huge)
+        .unwrap()
+        .set_len(trainer_process::checkpoint::MAX_FILE_BYTES as u64 + 1)
+        .unwrap();
+    let cases = [
+        (fifo.clone(), "it is a FIFO, not a regular file"),
+        (
+            std::path::PathBuf::from("/dev/zero"),
+            "it is a character device, not a regular file",
+        ),
+        (scratch.0.clone(), "it is a directory, not a regular file"),
+        (huge.clone(), "more than the limit of"),
+    ];
+    for (path, why) in &cases {
+        let path = path.to_string_lossy().into_owned();
+        let line = run_err(&tiny_with(&["--iterations", "1", "--init-weights", &path]));
+        assert!(line.contains(&path) && line.contains(why), "{line}");
+        let out = scratch.arg("out.safetensors");
+        let line = run_err(&["export", &path, "--out", &out].map(String::from));
+        assert!(line.contains(&path) && line.contains(why), "{line}");
+    }
 }

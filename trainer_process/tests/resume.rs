@@ -6,7 +6,7 @@ mod support;
 
 use common::weights;
 use support::*;
-use trainer_process::checkpoint::Checkpoint;
+use trainer_process::checkpoint::{self, Checkpoint};
 
 /// Asserts two checkpoints hold bit-identical training state.
 fn assert_same_state(a: &Checkpoint, b: &Checkpoint) {
@@ -340,4 +340,74 @@ fn keep_every_spares_those_checkpoints_from_pruning() {
         .map(trainer_process::checkpoint::file_name)
         .to_vec();
     assert_eq!(left, expected);
+}
+
+/// The PID of a process that has exited and been reaped: no process has it
+/// (until the kernel cycles through every PID).
+fn dead_pid() -> u32 {
+    let mut child = std::process::Command::new("true").spawn().unwrap();
+    let pid = child.id();
+    child.wait().unwrap();
+    pid
+}
+
+#[test]
+fn a_damaged_newest_checkpoint_resumes_exactly_from_the_one_before_and_orphans_are_cleaned() {
+    let scratch = Scratch::new("fallback");
+    let dir = scratch.arg("run");
+    let with = |iterations: u64, resume: bool| {
+        let mut args = tiny();
+        args.extend(
+            [
+                "--iterations",
+                &iterations.to_string(),
+                "--checkpoint-dir",
+                &dir,
+                "--checkpoint-every",
+                "2",
+            ]
+            .map(String::from),
+        );
+        if resume {
+            args.push("--resume".into());
+        }
+        args
+    };
+    run_ok(&with(6, false));
+    let ckpt = |i| scratch.join("run").join(checkpoint::file_name(i));
+    // The newest is cut short after it was written.
+    let newest = ckpt(6);
+    let bytes = std::fs::read(&newest).unwrap();
+    std::fs::write(&newest, &bytes[..bytes.len() - 100]).unwrap();
+    // Temp files of a killed writer and of a live one (this test process).
+    let orphan = scratch.join("run").join(format!(
+        ".{}.tmp-{}-0",
+        checkpoint::file_name(8),
+        dead_pid()
+    ));
+    let live = scratch.join("run").join(format!(
+        ".{}.tmp-{}-0",
+        checkpoint::file_name(8),
+        std::process::id()
+    ));
+    std::fs::write(&orphan, &bytes[..10]).unwrap();
+    std::fs::write(&live, &bytes[..10]).unwrap();
+    let lines = run_ok(&with(10, true));
+    let said = |needle: &str| lines.iter().filter(|l| l.contains(needle)).count();
+    let skipped: Vec<&String> = lines
+        .iter()
+        .filter(|l| l.contains("skipping a checkpoint"))
+        .collect();
+    assert_eq!(skipped.len(), 1, "{lines:#?}");
+    assert!(
+        skipped[0].contains(&*newest.to_string_lossy()),
+        "{lines:#?}"
+    );
+    assert_eq!(said("at iteration 4"), 1, "{lines:#?}");
+    assert_eq!(said(&*orphan.to_string_lossy()), 1, "{lines:#?}");
+    assert!(!orphan.exists());
+    assert!(live.exists(), "a live writer's temp file is kept");
+    let resumed = latest_checkpoint(&scratch.join("run"));
+    assert_eq!(resumed.state.iteration, 10);
+    assert_same_state(&resumed, &straight(&scratch, &[], 10));
 }
