@@ -1,0 +1,124 @@
+//! Hostile checkpoints: arbitrary and mutated headers (declared lengths,
+//! shapes, dtypes, offsets, optimiser slots, metadata entries and grids)
+//! give an error naming the file, never a panic, and no allocation beyond a
+//! small multiple of the file's real size.
+
+#[path = "../../common/tests/hostile_files/mod.rs"]
+mod hostile_files;
+
+use std::path::PathBuf;
+
+use common::geometry::GridSpec;
+use common::metadata;
+use common::net::model::TENSOR_NAMES;
+use hostile_files::{
+    Template, allocation_bound, hostile_file, hostile_grid_entries, largest_allocation_during,
+    with_grid,
+};
+use proptest::prelude::*;
+use trainer_process::checkpoint::{self, FORMAT_VERSION, LoadError};
+
+fn grid() -> GridSpec {
+    GridSpec {
+        width: 16,
+        height: 16,
+        resolution: 1.0,
+        robot_row: 13,
+        robot_col: 8,
+    }
+}
+
+const SLOTS: [&str; 2] = ["first_moment", "second_moment"];
+
+/// The layout of a valid Adam checkpoint on [`grid`].
+fn template() -> Template {
+    let g = grid();
+    let mut tensors = Vec::new();
+    for prefix in std::iter::once("params".to_string()).chain(SLOTS.map(|s| format!("optim.{s}"))) {
+        for (name, shape) in TENSOR_NAMES.iter().zip(common::weights::model_shapes(&g)) {
+            tensors.push((format!("{prefix}.{name}"), shape));
+        }
+    }
+    let mut metadata: Vec<(String, String)> = [
+        ("format", FORMAT_VERSION),
+        ("iteration", "12"),
+        ("snapshot_version", "3"),
+        ("running_loss", "0.5"),
+        ("optimiser.steps", "12"),
+        ("optimiser.slots", "first_moment,second_moment"),
+        ("recipe.lr", "0.01"),
+        ("recipe.optimizer", "adam"),
+        ("note", "hostile_checkpoints"),
+    ]
+    .map(|(k, v)| (k.to_string(), v.to_string()))
+    .to_vec();
+    metadata.extend(
+        metadata::grid_entries(&g)
+            .into_iter()
+            .map(|(k, v)| (k.to_string(), v)),
+    );
+    Template { tensors, metadata }
+}
+
+/// A scratch file, removed on drop.
+struct Scratch(PathBuf);
+
+impl Scratch {
+    fn new(tag: &str) -> Self {
+        Self(std::env::temp_dir().join(format!(
+            "dt-hostile-checkpoint-{tag}-{}.safetensors",
+            std::process::id()
+        )))
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
+    }
+}
+
+#[test]
+fn the_template_is_a_valid_checkpoint() {
+    let file = Scratch::new("template");
+    std::fs::write(&file.0, template().valid().bytes()).unwrap();
+    let c = checkpoint::load(&file.0).unwrap();
+    assert_eq!(c.grid, grid());
+    assert_eq!(c.state.iteration, 12);
+    let slots: Vec<&str> = c.slots.iter().map(|(n, _)| n.as_str()).collect();
+    assert_eq!(slots, SLOTS);
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(2000))]
+
+    #[test]
+    fn mutated_headers_are_refused_with_the_path_without_panic_or_outsized_allocation(
+        spec in hostile_file(template()),
+        grid_claim in proptest::option::weighted(0.3, hostile_grid_entries()),
+    ) {
+        let spec = match grid_claim {
+            Some(entries) => with_grid(spec, entries),
+            None => spec,
+        };
+        let bytes = spec.bytes();
+        let file = Scratch::new("mutated");
+        std::fs::write(&file.0, &bytes).unwrap();
+        let (largest, result) = largest_allocation_during(|| checkpoint::load(&file.0));
+        prop_assert!(
+            largest <= allocation_bound(bytes.len()),
+            "allocated {} bytes at once for a {}-byte file",
+            largest,
+            bytes.len()
+        );
+        match result {
+            Ok(c) => prop_assert!(c.grid.validate().is_ok()),
+            Err(e) => {
+                prop_assert!(!matches!(e, LoadError::Read { .. }), "{}", e);
+                let text = e.to_string();
+                let named = format!("Unable to load the checkpoint {}", file.0.display());
+                prop_assert!(text.starts_with(&named), "{}", text);
+            }
+        }
+    }
+}
