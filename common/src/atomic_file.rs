@@ -92,7 +92,8 @@ fn writer_gone(pid: u32) -> bool {
 /// target accepted by `is_target` (a file name) and whose writer process no
 /// longer exists; returns what it removed. A live writer's temp file (this
 /// process's included) is never touched. A file that vanished meanwhile (a
-/// concurrent clean-up) is not an error.
+/// concurrent clean-up) is not an error. The PIDs are this PID namespace's:
+/// writers in another container sharing the directory would look gone.
 pub fn remove_orphans(dir: &Path, is_target: impl Fn(&str) -> bool) -> io::Result<Vec<PathBuf>> {
     let mut removed = Vec::new();
     for entry in fs::read_dir(dir)? {

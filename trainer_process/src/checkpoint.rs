@@ -692,6 +692,22 @@ mod tests {
     }
 
     #[test]
+    fn the_size_limit_holds_every_optimisers_checkpoint() {
+        let configs = [
+            OptimiserConfig::PAPER_SGD,
+            OptimiserConfig::Sgd {
+                learning_rate: 0.1,
+                momentum: 0.9,
+            },
+            OptimiserConfig::OFFICIAL_ADAGRAD,
+            OptimiserConfig::adam(1e-3),
+        ];
+        for config in configs {
+            assert!(1 + config.slot_names().len() <= MAX_SETS, "{config:?}");
+        }
+    }
+
+    #[test]
     fn latest_skips_checkpoints_that_do_not_load_and_fails_only_if_none_does() {
         let dir = scratch("fallback");
         for i in [2, 4, 6] {
