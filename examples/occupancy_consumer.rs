@@ -19,6 +19,7 @@
 //! target/release/examples/occupancy_consumer --count 20
 //! ```
 
+use std::process::ExitCode;
 use std::time::Duration;
 
 use anyhow::{Context, Result};
@@ -78,8 +79,15 @@ fn occupied_cells(
     (count, nearest)
 }
 
-fn main() -> Result<()> {
-    let args = Args::parse();
+fn main() -> ExitCode {
+    // A reader of stdout that went away (`| head`) is a quiet success.
+    match consume(&Args::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => common::log::tool_exit("occupancy_consumer", &*e),
+    }
+}
+
+fn consume(args: &Args) -> Result<()> {
     anyhow::ensure!(
         (0.0..=1.0).contains(&args.threshold),
         "Unable to use --threshold {} since a probability lies in [0, 1]",
@@ -90,7 +98,7 @@ fn main() -> Result<()> {
     let answers = ipc.subscriber::<OccupancyMsg>(&node)?;
     let wake = ipc.listener(&node, Topic::Occupancy)?;
     let shutdown = Shutdown::install().context("Unable to install the signal handlers")?;
-    eprintln!(
+    common::log_line!(
         "occupancy_consumer: ready on {}",
         ipc.service_path(Topic::Occupancy)
     );
@@ -105,7 +113,7 @@ fn main() -> Result<()> {
             if let Some(last) = last_seq
                 && answer.seq > last + 1
             {
-                eprintln!(
+                common::log_line!(
                     "gap: {} answers after seq {last} were dropped",
                     answer.seq - last - 1
                 );
@@ -116,7 +124,7 @@ fn main() -> Result<()> {
             let grid = match answer.geometry.spec() {
                 Ok(grid) => grid,
                 Err(e) => {
-                    eprintln!(
+                    common::log_line!(
                         "seq {}: skipped, its grid geometry is unusable: {e}",
                         answer.seq
                     );
@@ -133,10 +141,11 @@ fn main() -> Result<()> {
                     n.probability
                 )
             });
-            println!(
+            common::out_line!(
                 "seq {} age {age_ms:.2} ms weights v{} occupied {count} cells nearest {nearest}",
-                answer.seq, answer.weights_version
-            );
+                answer.seq,
+                answer.weights_version
+            )?;
             if args.count != 0 && received >= args.count {
                 break;
             }

@@ -19,6 +19,7 @@
 //! ```
 
 use std::f32::consts::{PI, TAU};
+use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
@@ -90,8 +91,15 @@ fn hit_distance(ray: Vec2, centre: Vec2, radius: f32) -> Option<f32> {
     (along > 0.0 && half_chord_sq >= 0.0).then(|| along - half_chord_sq.sqrt())
 }
 
-fn main() -> Result<()> {
-    let args = Args::parse();
+fn main() -> ExitCode {
+    // Errors as one line (never anyhow's `{:?}` with a backtrace).
+    match publish(&Args::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => common::log::tool_exit("scanner_publisher", &*e),
+    }
+}
+
+fn publish(args: &Args) -> Result<()> {
     anyhow::ensure!(
         args.rate_hz.is_finite() && args.rate_hz > 0.0,
         "Unable to publish at --rate-hz {} since it is not a positive number",
@@ -147,6 +155,6 @@ fn main() -> Result<()> {
         let next = start + period.mul_f64(seq as f64);
         std::thread::sleep(next.saturating_duration_since(Instant::now()));
     }
-    eprintln!("scanner_publisher: sent {seq} scans");
+    common::log_line!("scanner_publisher: sent {seq} scans");
     Ok(())
 }

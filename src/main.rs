@@ -3,7 +3,6 @@ use std::process::ExitCode;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
-use common::report::one_line;
 use deeptrack::{eval, loadtest, procs, render, view};
 
 mod demo;
@@ -51,10 +50,8 @@ enum Command {
 fn main() -> ExitCode {
     match launch() {
         Ok(code) => code,
-        Err(e) => {
-            common::log_line!("deeptrack: error: {}", one_line(&*e));
-            ExitCode::FAILURE
-        }
+        // A reader of stdout that went away (`| head`) is a quiet success.
+        Err(e) => common::log::tool_exit("deeptrack", &*e),
     }
 }
 

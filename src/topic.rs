@@ -167,17 +167,18 @@ fn list(cfg: &IpcConfig, all: bool) -> Result<()> {
     .context("Unable to list the iceoryx2 services")?;
     rows.sort();
     for (name, pattern, nodes) in rows {
-        println!("{name:<40} {pattern:<18} nodes={nodes}");
+        common::out_line!("{name:<40} {pattern:<18} nodes={nodes}")?;
     }
     Ok(())
 }
 
 /// Subscribes to `T`'s topic and calls `on_message` for every sample until it
-/// returns false, the deadline passes or the process is told to stop.
+/// returns false or an error, the deadline passes or the process is told to
+/// stop.
 fn subscribe<T: TopicPayload + Header>(
     ipc: &IpcArgs,
     deadline: Option<Instant>,
-    mut on_message: impl FnMut(&T) -> bool,
+    mut on_message: impl FnMut(&T) -> Result<bool>,
 ) -> Result<()> {
     let shutdown = Shutdown::install()?;
     let cfg = IpcConfig::from(ipc);
@@ -186,7 +187,7 @@ fn subscribe<T: TopicPayload + Header>(
     let listener = cfg.listener(&node, T::TOPIC)?;
     loop {
         while let Some(sample) = subscriber.receive().context("Unable to receive a sample")? {
-            if !on_message(&sample) {
+            if !on_message(&sample)? {
                 return Ok(());
             }
         }
@@ -203,9 +204,9 @@ fn subscribe<T: TopicPayload + Header>(
 fn echo<T: TopicPayload + Header>(a: &EchoArgs) -> Result<()> {
     let mut n = 0;
     subscribe::<T>(&a.ipc, None, |m| {
-        println!("{}", m.header());
+        common::out_line!("{}", m.header())?;
         n += 1;
-        a.count == 0 || n < a.count
+        Ok(a.count == 0 || n < a.count)
     })
 }
 
@@ -232,7 +233,7 @@ fn hz<T: TopicPayload + Header>(a: &HzArgs) -> Result<()> {
             ages.record(now.saturating_sub(stamp) / 1000).ok();
         }
         count += 1;
-        true
+        Ok(true)
     })?;
     let span = first_at.map_or(0.0, |t| t.elapsed().as_secs_f64());
     let rate = if span > 0.0 {
@@ -240,13 +241,13 @@ fn hz<T: TopicPayload + Header>(a: &HzArgs) -> Result<()> {
     } else {
         0.0
     };
-    println!(
+    common::out_line!(
         "{}: {count} messages in {:.1} s, rate {rate:.1} Hz, seq gaps {gaps}, age p50 {} us p99 {} us max {} us",
         T::TOPIC.name(),
         start.elapsed().as_secs_f64(),
         ages.value_at_quantile(0.5),
         ages.value_at_quantile(0.99),
         ages.max(),
-    );
+    )?;
     Ok(())
 }

@@ -91,7 +91,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
     let p = hist.percentiles();
     let mean_us = total_ns as f64 / args.steps as f64 / 1e3;
     if args.json {
-        println!(
+        common::log::result_line(format_args!(
             "{}",
             serde_json::json!({
                 "p50_us": p.p50, "p99_us": p.p99, "p999_us": p.p999, "max_us": p.max,
@@ -99,9 +99,9 @@ pub fn run(args: BenchArgs) -> Result<()> {
                 "core": rt.pinned_core, "grid": format!("{}x{}", grid.width, grid.height),
                 "predict_ahead": args.predict_ahead, "weights": source,
             })
-        );
+        ));
     } else {
-        println!(
+        common::log::result_line(format_args!(
             "whole step (decode + network{}), {} steps, {}x{} grid, kernels {path}, core {:?}:\n  {p}, mean {mean_us:.1} us",
             if args.predict_ahead > 0 {
                 format!(" + {}-step forecast", args.predict_ahead)
@@ -112,7 +112,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
             grid.width,
             grid.height,
             rt.pinned_core
-        );
+        ));
     }
     Ok(())
 }

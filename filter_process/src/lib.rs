@@ -233,7 +233,7 @@ pub fn run(args: RunArgs) -> Result<()> {
         .join()
         .map_err(|_| anyhow::anyhow!("Unable to finish since the step thread panicked"))??;
     monitor?;
-    println!("{summary}");
+    common::log::result_line(format_args!("{summary}"));
     common::log_line!("filter: stopped: {summary}");
     Ok(())
 }

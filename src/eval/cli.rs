@@ -106,9 +106,12 @@ pub fn run(args: EvalArgs) -> Result<()> {
         started.elapsed().as_secs_f64()
     );
     if args.json {
-        println!("{}", report::to_json(&report, &config, &source));
+        common::out_line!("{}", report::to_json(&report, &config, &source))?;
     } else {
-        print!("{}", report::to_table(&report, &config, &source));
+        common::log::write_stdout(format_args!(
+            "{}",
+            report::to_table(&report, &config, &source)
+        ))?;
     }
     if let Some(path) = &args.plot {
         let title = format!(

@@ -389,9 +389,9 @@ pub fn run(args: ValidateArgs) -> Result<()> {
     let paths = find(&args.checkpoints, args.every)?;
     let v = validate(&args, &paths, &mut |line| common::log_line!("{line}"))?;
     if args.json {
-        println!("{}", to_json(&v));
+        common::out_line!("{}", to_json(&v))?;
     } else {
-        print!("{}", to_table(&v));
+        common::log::write_stdout(format_args!("{}", to_table(&v)))?;
     }
     if let Some(path) = &args.plot {
         let title = format!(

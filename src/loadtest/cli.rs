@@ -188,9 +188,9 @@ pub fn run(args: LoadtestArgs) -> Result<()> {
     }
     if args.json {
         let rows: Vec<_> = rows.iter().map(Row::to_json).collect();
-        println!("{}", serde_json::json!({ "rows": rows }));
+        common::out_line!("{}", serde_json::json!({ "rows": rows }))?;
     } else {
-        println!("{}", table(&rows));
+        common::out_line!("{}", table(&rows))?;
     }
     if let Some(path) = &args.plot {
         let budget_us = args.budget_at(Rate::Max) * 1e3;

@@ -160,7 +160,6 @@ pub fn watch(args: &ViewArgs, keep_going: &mut dyn FnMut() -> Result<bool>) -> R
     let mut last_draw = Instant::now() - redraw_every;
     let mut last_status = Instant::now();
     let mut screen = String::new();
-    let mut stdout = std::io::stdout();
     let done = |state: &LiveState| args.frames > 0 && state.frames >= args.frames;
     while !done(&state) && keep_going()? {
         let now = Instant::now();
@@ -198,7 +197,7 @@ pub fn watch(args: &ViewArgs, keep_going: &mut dyn FnMut() -> Result<bool>) -> R
         let now = Instant::now();
         if args.plain {
             if now.duration_since(last_status) >= status_every {
-                println!("view: {}", state.status(now));
+                common::out_line!("view: {}", state.status(now))?;
                 last_status = now;
             }
         } else if now.duration_since(last_draw) >= redraw_every && state.take_dirty() {
@@ -209,10 +208,7 @@ pub fn watch(args: &ViewArgs, keep_going: &mut dyn FnMut() -> Result<bool>) -> R
                 decoder.bad
             );
             term::draw(state.grid(), &shown.panels, &status, &mut screen);
-            stdout
-                .write_all(screen.as_bytes())
-                .and_then(|()| stdout.flush())
-                .context("Unable to write to the terminal")?;
+            common::log::write_stdout(format_args!("{screen}"))?;
             last_draw = now;
         }
         if done(&state) {
@@ -223,10 +219,10 @@ pub fn watch(args: &ViewArgs, keep_going: &mut dyn FnMut() -> Result<bool>) -> R
             .context("Unable to wait for a notification")?;
     }
     drop(guard);
-    println!(
+    common::out_line!(
         "view: {} bad_scans={}",
         state.status(Instant::now()),
         decoder.bad
-    );
+    )?;
     Ok(())
 }

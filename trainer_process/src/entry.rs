@@ -47,9 +47,9 @@ fn bench(args: &BenchArgs) -> Result<()> {
         let mut json = serde_json::to_value(&result)?;
         json["sim_sequence_ms_median"] = serde_json::json!(sim_ms);
         json["iterations"] = serde_json::json!(args.iterations);
-        println!("{json}");
+        common::log::result_line(format_args!("{json}"));
     } else {
-        println!(
+        common::log::result_line(format_args!(
             "training iteration ({} x {} steps, {} thread(s), {}): median {:.2} ms, min {:.2} ms, {:.2} ms per sequence",
             result.batch,
             result.seq_len,
@@ -58,11 +58,11 @@ fn bench(args: &BenchArgs) -> Result<()> {
             result.iteration_ms_median,
             result.iteration_ms_min,
             result.per_sequence_ms
-        );
-        println!(
+        ));
+        common::log::result_line(format_args!(
             "simulator: {:.2} ms per {}-step sequence (median of {SIM_SEQUENCES})",
             sim_ms, args.seq_len
-        );
+        ));
     }
     Ok(())
 }
