@@ -6,27 +6,37 @@
 //! core 1 and publishing weight snapshots the filter swaps in, and
 //! `sim_process` publishing scans. On a terminal it shows the live view
 //! (observation | prediction | truth, see [`deeptrack::view`]) with the
-//! children's log lines going to a file; otherwise (or with `--plain`) it
-//! prints the children's status lines. On Ctrl-C or `--seconds` it stops them
-//! all (SIGTERM, then SIGKILL) and removes the instance's shared-memory files.
+//! children's log lines (and the launcher's own) going to a file; otherwise
+//! (or with `--plain`) it prints them. On Ctrl-C or `--seconds` it stops
+//! them all (SIGTERM, then SIGKILL) and removes the instance's shared-memory
+//! files and the trainer's checkpoints.
 //!
-//! **A child that dies** is reported with its name, how it ended and its
-//! last words, and the launcher then stops the others and exits non-zero:
-//! a pipeline with a dead stage is not a pipeline, and restarting blindly
-//! would hide the cause (a supervisor such as systemd can restart the whole
-//! launcher if that is wanted).
+//! **The launcher keeps the pipeline answering** ([`deeptrack::supervise`]):
+//! a perception process is only as good as its answers, so the filter is
+//! watched on them — scans arriving with no answer for `--answer-timeout`
+//! means it is frozen, and it is killed and restarted. Any child that ends
+//! is restarted with a doubling backoff (`--restart-backoff`), reported with
+//! its name, how it ended and its last line. The trainer is optional: while
+//! it is down the filter runs on its last weights, and a restarted trainer
+//! resumes its fine-tune from its own checkpoints (in a per-demo directory),
+//! so its snapshot versions keep increasing. The launcher exits non-zero
+//! only when it gives up on the filter or the scanner (`--max-restarts` in a
+//! row), naming it and why. Every child gets a parent-death signal
+//! ([`deeptrack::procs`]), so even `kill -9` of the launcher leaves no
+//! orphans.
 
 use std::io::{IsTerminal, Write as _};
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use clap::Parser;
 use common::ipc::{IpcConfig, remove_shm_files, shm_files};
 use common::shutdown::Shutdown;
-use deeptrack::procs::{LineSink, Managed, binary, describe_exit};
+use deeptrack::procs::LineSink;
 use deeptrack::stages;
+use deeptrack::supervise::{RestartPolicy, RoleSpec, Say, Supervisor};
 use deeptrack::view::ViewArgs;
 
 #[derive(Debug, Parser)]
@@ -54,26 +64,36 @@ pub struct DemoArgs {
     /// live view there, the children's lines going to a log file).
     #[arg(long)]
     pub plain: bool,
+    /// Seconds scans may go unanswered before the filter counts as frozen
+    /// and is killed and restarted.
+    #[arg(long, default_value_t = 2.0)]
+    pub answer_timeout: f64,
+    /// Restarts of one child in a row (without a stable 30 s between) after
+    /// which it is given up: the demo then fails for the filter or the
+    /// scanner and runs on without the trainer.
+    #[arg(long, default_value_t = 5)]
+    pub max_restarts: u32,
+    /// Seconds before the first restart of a child; each further restart in
+    /// a row waits twice as long, at most 10 s.
+    #[arg(long, default_value_t = 0.5)]
+    pub restart_backoff: f64,
 }
 
-/// One child, in the order they are started (and stopped in reverse).
-struct Stage {
-    name: &'static str,
-    args: Vec<String>,
-    /// A stderr line that says the stage is ready for the next one.
-    ready: Option<&'static str>,
-}
+/// How long the launcher's status line waits for the next.
+const STATUS_EVERY: Duration = Duration::from_secs(10);
 
 pub fn run(args: DemoArgs) -> Result<()> {
-    anyhow::ensure!(
-        args.rate_hz.is_finite() && args.rate_hz > 0.0,
-        "Unable to run the demo at --rate-hz {} since it must be a positive number",
-        args.rate_hz
-    );
-    if let Some(s) = args.seconds {
+    for (flag, value) in [
+        ("--rate-hz", args.rate_hz),
+        ("--answer-timeout", args.answer_timeout),
+        ("--restart-backoff", args.restart_backoff),
+    ]
+    .into_iter()
+    .chain(args.seconds.map(|s| ("--seconds", s)))
+    {
         anyhow::ensure!(
-            s.is_finite() && s > 0.0,
-            "Unable to run the demo for --seconds {s} since it must be a positive number"
+            value.is_finite() && value > 0.0,
+            "Unable to run the demo with {flag} {value} since it must be a positive number"
         );
     }
     let shutdown = Shutdown::install().context("Unable to install the signal handlers")?;
@@ -87,82 +107,105 @@ pub fn run(args: DemoArgs) -> Result<()> {
         prefix: Some(prefix.clone()),
     };
     let weights = args.weights.as_deref();
-    let mut stages = vec![Stage {
+    let checkpoints = std::env::temp_dir().join(format!("deeptrack-demo-{pid}-trainer"));
+    let mut roles = vec![RoleSpec {
         name: "filter_process",
         args: stages::filter_args(&ipc, weights, &[]),
         ready: Some(stages::FILTER_READY),
+        optional: false,
+        answers: true,
     }];
     if !args.no_trainer {
-        stages.push(Stage {
+        let mut trainer = stages::live_trainer_args(&ipc, weights)
+            .context("Unable to set up the live trainer")?;
+        trainer.extend(stages::resumable_trainer_args(&checkpoints));
+        roles.push(RoleSpec {
             name: "trainer_process",
-            args: stages::live_trainer_args(&ipc, weights)
-                .context("Unable to set up the live trainer")?,
+            args: trainer,
             ready: None,
+            optional: true,
+            answers: false,
         });
     }
-    stages.push(Stage {
+    roles.push(RoleSpec {
         name: "sim_process",
         args: stages::sim_args(&ipc, args.rate_hz, args.seed, 0),
         ready: None,
+        optional: false,
+        answers: false,
     });
+    let policy = RestartPolicy {
+        max_restarts: args.max_restarts,
+        first_backoff: Duration::from_secs_f64(args.restart_backoff),
+        max_backoff: Duration::from_secs(10),
+        stable_after: Duration::from_secs(30),
+        start_timeout: Duration::from_secs(30),
+    };
 
     let view = !args.plain && std::io::stdout().is_terminal();
     let log_path = std::env::temp_dir().join(format!("deeptrack-demo-{pid}.log"));
-    let sink: LineSink = if view {
+    let (sink, say): (LineSink, Say) = if view {
         let file = std::fs::File::create(&log_path)
             .with_context(|| format!("Unable to create the log file {}", log_path.display()))?;
-        let file = Mutex::new(file);
-        Arc::new(move |who: &str, line: &str| {
-            let _ = writeln!(
-                file.lock().expect("no panics while holding"),
-                "[{who}] {line}"
-            );
-        })
+        let file = Arc::new(Mutex::new(file));
+        let write = move |line: std::fmt::Arguments| {
+            let _ = writeln!(file.lock().expect("no panics while holding"), "{line}");
+        };
+        let write = Arc::new(write);
+        let say_write = Arc::clone(&write);
+        (
+            Arc::new(move |who: &str, line: &str| write(format_args!("[{who}] {line}"))),
+            Arc::new(move |line: &str| say_write(format_args!("deeptrack demo: {line}"))),
+        )
     } else {
-        Arc::new(|who: &str, line: &str| common::log_line!("[{who}] {line}"))
+        (
+            Arc::new(|who: &str, line: &str| common::log_line!("[{who}] {line}")),
+            Arc::new(|line: &str| common::log_line!("deeptrack demo: {line}")),
+        )
     };
     common::log_line!(
         "deeptrack demo: instance {}; watch it with `deeptrack view --instance {} --iox2-prefix {prefix}`",
         ipc.instance,
         ipc.instance
     );
-    let mut running: Vec<Managed> = Vec::new();
     let deadline = args
         .seconds
         .map(|s| Instant::now() + Duration::from_secs_f64(s));
-    let mut started = start(&stages, &sink, &mut running, &shutdown);
-    if started.is_ok() {
-        let mut keep_going = || check(&mut running, &shutdown, deadline);
-        started = if view {
-            deeptrack::view::watch(&ViewArgs::for_pipeline(&ipc), &mut keep_going)
-        } else {
-            loop {
-                match keep_going() {
-                    Ok(true) => std::thread::sleep(Duration::from_millis(50)),
-                    Ok(false) => break Ok(()),
-                    Err(e) => break Err(e),
+    let answer_timeout = Duration::from_secs_f64(args.answer_timeout);
+    let result = Supervisor::new(&ipc, roles, policy, answer_timeout, sink, say, STATUS_EVERY)
+        .and_then(|mut supervisor| {
+            let mut keep_going = || {
+                if shutdown.requested() || deadline.is_some_and(|d| Instant::now() >= d) {
+                    return Ok(false);
                 }
-            }
-        };
-    }
-    // Stop in reverse order: the publisher first, so nobody waits for data.
-    for child in running.iter_mut().rev() {
-        match child.stop(Duration::from_secs(5)) {
-            Ok(status) => {
-                common::log_line!("deeptrack demo: {} {}", child.name, describe_exit(status))
-            }
-            Err(e) => common::log_line!("deeptrack demo: {}", common::report::one_line(&*e)),
-        }
-        let summary = child.stdout();
-        if !summary.trim().is_empty() {
-            common::log_line!("deeptrack demo: {} summary: {}", child.name, summary.trim());
-        }
-    }
-    drop(running);
+                supervisor.tick(Instant::now()).map(|()| true)
+            };
+            let watched = if view {
+                deeptrack::view::watch(&ViewArgs::for_pipeline(&ipc), &mut keep_going)
+            } else {
+                loop {
+                    match keep_going() {
+                        Ok(true) => std::thread::sleep(Duration::from_millis(50)),
+                        Ok(false) => break Ok(()),
+                        Err(e) => break Err(e),
+                    }
+                }
+            };
+            supervisor.stop();
+            watched
+        });
     if view {
         common::log_line!(
             "deeptrack demo: the children's log is {}",
             log_path.display()
+        );
+    }
+    if let Err(e) = std::fs::remove_dir_all(&checkpoints)
+        && e.kind() != std::io::ErrorKind::NotFound
+    {
+        common::log_line!(
+            "deeptrack demo: keeping the trainer's checkpoints {} since they could not be removed: {e}",
+            checkpoints.display()
         );
     }
     let removed = remove_shm_files(&prefix).context("Unable to clean /dev/shm")?;
@@ -172,65 +215,5 @@ pub fn run(args: DemoArgs) -> Result<()> {
         "Unable to remove the demo's shared memory: {left:?} remain"
     );
     common::log_line!("deeptrack demo: stopped; removed {removed} shared-memory files of {prefix}");
-    started
-}
-
-/// Starts the stages in order, each after the previous one is ready.
-fn start(
-    stages: &[Stage],
-    sink: &LineSink,
-    running: &mut Vec<Managed>,
-    shutdown: &Shutdown,
-) -> Result<()> {
-    for stage in stages {
-        let program = binary(stage.name)?;
-        let child = Managed::spawn_with_ready(
-            stage.name,
-            &program,
-            &stage.args,
-            Arc::clone(sink),
-            stage.ready,
-        )?;
-        common::log_line!(
-            "deeptrack demo: started {} (pid {})",
-            stage.name,
-            child.pid()
-        );
-        running.push(child);
-        if stage.ready.is_some() {
-            let child = running.last_mut().expect("just pushed");
-            let deadline = Instant::now() + Duration::from_secs(30);
-            while !child.wait_ready(Duration::from_millis(100))? {
-                if shutdown.requested() {
-                    return Ok(());
-                }
-                anyhow::ensure!(
-                    Instant::now() < deadline,
-                    "Unable to start {} since it was not ready within 30 s",
-                    stage.name
-                );
-            }
-        }
-    }
-    Ok(())
-}
-
-/// One look at the pipeline: `Ok(false)` on a stop request or the time
-/// limit, an error naming the child if one died.
-fn check(running: &mut [Managed], shutdown: &Shutdown, deadline: Option<Instant>) -> Result<bool> {
-    if shutdown.requested() || deadline.is_some_and(|d| Instant::now() >= d) {
-        return Ok(false);
-    }
-    for child in running.iter_mut() {
-        if let Some(status) = child.try_exit()? {
-            bail!(
-                "{} (pid {}) {}; its last line was: {}",
-                child.name,
-                child.pid(),
-                describe_exit(status),
-                child.last_line()
-            );
-        }
-    }
-    Ok(true)
+    result
 }

@@ -3,6 +3,7 @@
 //!
 //! * [`procs`] — starting, watching and stopping the pipeline's processes
 //! * [`stages`] — the flags that make each stage of the pipeline
+//! * [`supervise`] — the launcher's policy: restart what ends or freezes
 //! * [`loadtest`] — the real processes driven at a rate and measured
 //! * [`eval`] — scoring weights against ground truth beside two baselines
 //! * [`render`] — PNG frames and GIFs of observation | prediction | truth
@@ -17,5 +18,6 @@ pub mod procs;
 pub mod render;
 pub mod scenario;
 pub mod stages;
+pub mod supervise;
 pub mod view;
 pub mod weights_file;

@@ -11,6 +11,13 @@
 //!   JSON) is collected whole, for [`Managed::stdout`] after it exits.
 //! * Stopping sends SIGTERM, waits, then SIGKILLs: a child that ignores the
 //!   request cannot keep the launcher (or a test) alive.
+//! * Every child dies with its parent: it is started with a parent-death
+//!   signal (SIGKILL), so a launcher or a test that is itself killed — kill
+//!   -9 included, where no cleanup code runs — leaves no filter pinned to a
+//!   core or scanner publishing on. Linux sends it when the *thread* that
+//!   started the child ends, so a child is started from the thread that
+//!   owns its [`Managed`] for as long as it runs (the launcher's main
+//!   thread, a test's own thread).
 
 use std::io::{BufRead, BufReader};
 use std::path::PathBuf;
@@ -136,12 +143,15 @@ impl Managed {
         sink: LineSink,
         ready: Option<&str>,
     ) -> Result<Self> {
-        let mut child = Command::new(&program.path)
+        let mut command = Command::new(&program.path);
+        command
             .args(&program.leading_args)
             .args(args)
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
+            .stderr(Stdio::piped());
+        die_with_parent(&mut command);
+        let mut child = command
             .spawn()
             .with_context(|| format!("Unable to start {name} ({})", program.path.display()))?;
         let stderr = child.stderr.take().expect("stderr was piped");
@@ -210,6 +220,12 @@ impl Managed {
             }
             std::thread::sleep(Duration::from_millis(5));
         }
+    }
+
+    /// Whether the ready line given to [`Managed::spawn_with_ready`] has
+    /// been written (without waiting; see [`Managed::wait_ready`]).
+    pub fn ready(&self) -> bool {
+        self.stderr.lock().ready
     }
 
     /// The last line the child wrote to stderr.
@@ -295,6 +311,28 @@ impl Managed {
 impl Drop for Managed {
     fn drop(&mut self) {
         self.stop(Duration::from_secs(2)).ok();
+    }
+}
+
+/// Makes the child started by `command` get SIGKILL when the thread that
+/// starts it ends (the process exiting or being killed included). If the
+/// parent died between the fork and the request, the child is already an
+/// orphan that no signal will come for, so it refuses to run.
+fn die_with_parent(command: &mut Command) {
+    use std::os::unix::process::CommandExt as _;
+    let parent = std::process::id() as libc::pid_t;
+    // SAFETY: the hook runs in the forked child before exec and calls only
+    // async-signal-safe functions (prctl, getppid), allocating nothing.
+    unsafe {
+        command.pre_exec(move || {
+            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL as libc::c_ulong) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            if libc::getppid() != parent {
+                return Err(std::io::Error::from_raw_os_error(libc::ESRCH));
+            }
+            Ok(())
+        });
     }
 }
 
@@ -413,6 +451,40 @@ mod tests {
             "{e}"
         );
         assert!(e.contains("cannot open the scan topic"), "{e}");
+    }
+
+    #[test]
+    fn a_child_dies_with_the_thread_that_started_it() {
+        // The thread plays a launcher that is killed: it ends without
+        // stopping its child (`forget` skips the Drop that would).
+        let pid = std::thread::spawn(|| {
+            let c = Managed::spawn(
+                "orphan",
+                &Program::at("/bin/sh"),
+                &["-c".into(), "sleep 60".into()],
+                quiet(),
+            )
+            .unwrap();
+            let pid = c.pid();
+            std::mem::forget(c);
+            pid
+        })
+        .join()
+        .unwrap();
+        // Reap it (it is still this process's child) with a bounded wait.
+        let deadline = Instant::now() + Duration::from_secs(10);
+        let mut status = 0;
+        loop {
+            // SAFETY: waitpid on our own child with a valid status pointer.
+            let r = unsafe { libc::waitpid(pid as i32, &mut status, libc::WNOHANG) };
+            if r == pid as i32 {
+                break;
+            }
+            assert!(Instant::now() < deadline, "the orphan {pid} is still alive");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        assert!(libc::WIFSIGNALED(status), "{status:#x}");
+        assert_eq!(libc::WTERMSIG(status), libc::SIGKILL);
     }
 
     #[test]

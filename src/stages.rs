@@ -81,6 +81,30 @@ pub fn fine_tune_args(meta: &WeightFileMeta) -> Vec<String> {
     args
 }
 
+/// How often (iterations) the live trainer publishes a weight snapshot.
+pub const LIVE_PUBLISH_EVERY: u64 = 20;
+
+/// What a live trainer the launcher restarts needs on top of
+/// [`live_trainer_args`]: it runs until stopped, checkpoints into
+/// `checkpoint_dir` at every snapshot, and resumes from the newest
+/// checkpoint there (its `--init-weights` only when there is none yet). A
+/// restarted trainer therefore continues its fine-tune and its snapshot
+/// versions, rather than starting again from the shipped file at v1 (the
+/// trainer records a snapshot's version in the checkpoint written before it
+/// is sent). The same flags on every start: the first one finds no
+/// checkpoint.
+pub fn resumable_trainer_args(checkpoint_dir: &Path) -> Vec<String> {
+    vec![
+        "--iterations".to_string(),
+        "0".to_string(),
+        "--checkpoint-dir".to_string(),
+        checkpoint_dir.display().to_string(),
+        "--checkpoint-every".to_string(),
+        LIVE_PUBLISH_EVERY.to_string(),
+        "--resume".to_string(),
+    ]
+}
+
 /// `trainer_process` learning from the live scan stream, fine-tuning the
 /// filter's own weights (`weights`, default: the shipped ones) so its
 /// snapshots improve on what the filter runs rather than replace it with an
@@ -98,7 +122,7 @@ pub fn live_trainer_args(ipc: &IpcConfig, weights: Option<&Path>) -> anyhow::Res
             "--source",
             "live",
             "--publish-every",
-            "20",
+            &LIVE_PUBLISH_EVERY.to_string(),
             "--status-interval",
             "5",
         ]

@@ -275,14 +275,18 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = 0, requires = "checkpoint_dir")]
     pub keep_every: u64,
 
-    /// Continue from the newest checkpoint in --checkpoint-dir (a new run if
-    /// there is none). The run continues exactly: the training flags must be
-    /// the checkpoint's.
-    #[arg(long, requires = "checkpoint_dir", conflicts_with = "init_weights")]
+    /// Continue from the newest checkpoint in --checkpoint-dir (a new run,
+    /// from --init-weights if given, if there is none). The run continues
+    /// exactly: the training flags must be the checkpoint's. A supervisor
+    /// restarting a fine-tune passes the same command every time: `--resume
+    /// --init-weights W` starts from W once and from its own checkpoints
+    /// after that.
+    #[arg(long, requires = "checkpoint_dir")]
     pub resume: bool,
 
     /// Start from these weights (a weight file of the same grid) instead of a
-    /// random initialisation; `default` = the shipped default weights.
+    /// random initialisation; `default` = the shipped default weights. With
+    /// --resume, only when there is no checkpoint to resume from.
     #[arg(long)]
     pub init_weights: Option<PathBuf>,
 
@@ -793,6 +797,13 @@ mod tests {
     }
 
     #[test]
+    fn resume_falls_back_to_the_init_weights() {
+        let p = parse(&["--resume", "--checkpoint-dir", "d", "--init-weights", "w"]).unwrap();
+        assert!(p.resume);
+        assert_eq!(p.init_weights.as_deref(), Some(std::path::Path::new("w")));
+    }
+
+    #[test]
     fn every_bad_value_names_its_flag() {
         let cases: &[(&[&str], &str)] = &[
             (&["--seq-len", "0"], "--seq-len"),
@@ -837,10 +848,6 @@ mod tests {
             ),
             (&["--optimizer", "rmsprop"], "--optimizer"),
             (&["--resume"], "--checkpoint-dir"),
-            (
-                &["--resume", "--checkpoint-dir", "d", "--init-weights", "w"],
-                "--init-weights",
-            ),
             (&["--checkpoint-every", "5"], "--checkpoint-dir"),
             (&["--keep-every", "5"], "--checkpoint-dir"),
             (&["--weight-decay=-0.1"], "--weight-decay"),

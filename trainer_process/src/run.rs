@@ -483,6 +483,20 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
         state.iteration += 1;
         loss.update(stats.loss);
         state.running_loss = loss.value;
+        let publish = publisher
+            .as_ref()
+            .filter(|_| state.iteration.is_multiple_of(plan.publish_every));
+        if plan.checkpoint_every != 0 && state.iteration.is_multiple_of(plan.checkpoint_every) {
+            // A snapshot due now is recorded before it is sent, so a run
+            // killed in between resumes past its version instead of sending
+            // that version again with other weights (the filter ignores a
+            // version it has just seen).
+            let recorded = RunState {
+                snapshot_version: publish.map_or(state.snapshot_version, |p| p.version() + 1),
+                ..state
+            };
+            outputs.checkpoint(&trainer, recorded)?;
+        }
         if let Some(p) = &mut publisher {
             if state.iteration.is_multiple_of(plan.publish_every) {
                 state.snapshot_version =
@@ -490,9 +504,6 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
             } else {
                 p.update_connections()?;
             }
-        }
-        if plan.checkpoint_every != 0 && state.iteration.is_multiple_of(plan.checkpoint_every) {
-            outputs.checkpoint(&trainer, state)?;
         }
         progress.iteration(&Status {
             iteration: state.iteration,

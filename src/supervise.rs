@@ -1,0 +1,452 @@
+//! Keeping the pipeline's roles running: the launcher's supervision policy.
+//!
+//! A perception process is judged by whether it answers, not by whether it
+//! is alive, and the pipeline is judged by its filter:
+//!
+//! * **The filter is watched on its answers.** The supervisor subscribes to
+//!   the instance's `scan` and `occupancy` topics itself (just another
+//!   subscriber, off the filter's real-time path: the topics overflow
+//!   safely, so a slow watcher never holds the filter up) and reads only
+//!   their `seq`. Scans arriving while no answer comes for
+//!   [`Supervisor::answer_timeout`] means the filter is frozen (a spinning
+//!   step thread ignores SIGTERM): it is killed with SIGKILL and restarted.
+//! * **Any role that ends is restarted** with a backoff that doubles from
+//!   [`RestartPolicy::first_backoff`], at most
+//!   [`RestartPolicy::max_restarts`] times in a row; a role that then stays
+//!   up for [`RestartPolicy::stable_after`] has its count forgiven, so a
+//!   rare crash never adds up to giving up.
+//! * **Optional roles** (the trainer) are given up quietly: the filter keeps
+//!   its last weights. Giving up on a **required** role (the scanner, the
+//!   filter) is the one error, naming the role, how it ended and its last
+//!   line.
+//! * Roles start in order, each once every role before it has been ready
+//!   once (the filter subscribes before the first scan); a restart waits
+//!   for nobody, the others keep running.
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use common::ipc::IpcConfig;
+use common::msg::{OccupancyMsg, ScanMsg};
+use iceoryx2::node::Node;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::ipc;
+
+use crate::procs::{LineSink, Managed, binary, describe_exit};
+
+/// Where the supervisor's own report lines go (the launcher prefixes them).
+pub type Say = Arc<dyn Fn(&str) + Send + Sync>;
+
+/// How a role that ended is restarted.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RestartPolicy {
+    /// Restarts in a row after which a role is given up.
+    pub max_restarts: u32,
+    /// Delay before the first restart in a row; each further one doubles it.
+    pub first_backoff: Duration,
+    /// The longest delay between two restarts.
+    pub max_backoff: Duration,
+    /// A role up (and ready) this long has its restarts in a row forgiven.
+    pub stable_after: Duration,
+    /// A role that has not written its ready line this long after starting
+    /// counts as failed to start.
+    pub start_timeout: Duration,
+}
+
+impl RestartPolicy {
+    /// The delay before restart number `restart` in a row (1-based):
+    /// [`Self::first_backoff`] doubled per earlier restart, capped at
+    /// [`Self::max_backoff`].
+    pub fn backoff(&self, restart: u32) -> Duration {
+        let doublings = restart.saturating_sub(1).min(30);
+        self.first_backoff
+            .saturating_mul(1 << doublings)
+            .min(self.max_backoff)
+    }
+}
+
+/// What the supervisor sees of the filter's answers: the scans on the
+/// instance's `scan` topic and the answers on its `occupancy` topic.
+pub struct AnswerWatch {
+    _node: Node<ipc::Service>,
+    scan: Subscriber<ipc::Service, ScanMsg, ()>,
+    occupancy: Subscriber<ipc::Service, OccupancyMsg, ()>,
+    /// Scans and answers seen since the last [`AnswerWatch::take_window`].
+    window: (u64, u64),
+    last_answer: Option<(Instant, u64)>,
+    /// When the first scan after the last answer arrived.
+    unanswered_since: Option<Instant>,
+    /// Scans seen since the last answer.
+    unanswered: u64,
+}
+
+impl AnswerWatch {
+    /// Subscribes to `ipc`'s `scan` and `occupancy` topics.
+    pub fn open(ipc: &IpcConfig) -> Result<Self> {
+        let node = ipc.node("deeptrack_supervisor")?;
+        Ok(Self {
+            scan: ipc.subscriber::<ScanMsg>(&node)?,
+            occupancy: ipc.subscriber::<OccupancyMsg>(&node)?,
+            _node: node,
+            window: (0, 0),
+            last_answer: None,
+            unanswered_since: None,
+            unanswered: 0,
+        })
+    }
+
+    /// Takes in everything that arrived since the last call. Scans are
+    /// drained before answers, so a scan answered in between is never
+    /// counted as waiting.
+    pub fn poll(&mut self, now: Instant) -> Result<()> {
+        while let Some(scan) = self.scan.receive().context("Unable to receive a scan")? {
+            drop(scan);
+            self.window.0 += 1;
+            self.unanswered += 1;
+            self.unanswered_since.get_or_insert(now);
+        }
+        while let Some(answer) = self
+            .occupancy
+            .receive()
+            .context("Unable to receive an occupancy answer")?
+        {
+            self.window.1 += 1;
+            self.last_answer = Some((now, answer.seq));
+            self.unanswered = 0;
+            self.unanswered_since = None;
+        }
+        Ok(())
+    }
+
+    /// Forgets the scans waiting for an answer (a new filter answers only
+    /// the scans that come after it is ready).
+    pub fn forget_waiting(&mut self) {
+        self.unanswered = 0;
+        self.unanswered_since = None;
+    }
+
+    /// How many scans have waited, and for how long the oldest has, since
+    /// the last answer.
+    pub fn waiting(&self, now: Instant) -> Option<(u64, Duration)> {
+        self.unanswered_since
+            .map(|t| (self.unanswered, now.saturating_duration_since(t)))
+    }
+
+    /// `(scans, answers)` since the previous call.
+    pub fn take_window(&mut self) -> (u64, u64) {
+        std::mem::take(&mut self.window)
+    }
+
+    /// When the last answer came and the seq it answered.
+    pub fn last_answer(&self) -> Option<(Instant, u64)> {
+        self.last_answer
+    }
+}
+
+/// One role of the pipeline, as the launcher starts it.
+#[derive(Debug, Clone)]
+pub struct RoleSpec {
+    /// The workspace binary (a [`crate::procs::ROLES`] entry).
+    pub name: &'static str,
+    pub args: Vec<String>,
+    /// A stderr line that says the role is ready.
+    pub ready: Option<&'static str>,
+    /// Whether the pipeline runs on without it once it is given up.
+    pub optional: bool,
+    /// Whether its liveness is the [`AnswerWatch`]'s answers (the filter).
+    pub answers: bool,
+}
+
+enum State {
+    /// Waiting for the roles before it to be ready.
+    NotStarted,
+    Running {
+        child: Managed,
+        ready_at: Option<Instant>,
+        started: Instant,
+    },
+    /// Ended; restarts at `at`.
+    Backoff {
+        at: Instant,
+    },
+    GivenUp,
+}
+
+struct Role {
+    spec: RoleSpec,
+    state: State,
+    /// Whether it has been ready once (the roles after it may start).
+    was_ready: bool,
+    in_a_row: u32,
+    restarts: u32,
+}
+
+/// The roles of one pipeline and the policy that keeps them running; call
+/// [`Supervisor::tick`] often (every 50 ms or so), then
+/// [`Supervisor::stop`].
+pub struct Supervisor {
+    roles: Vec<Role>,
+    policy: RestartPolicy,
+    answer_timeout: Duration,
+    watch: AnswerWatch,
+    sink: LineSink,
+    say: Say,
+    status_every: Duration,
+    last_status: Instant,
+}
+
+impl Supervisor {
+    /// Supervises `roles` (started in this order) of the pipeline `ipc`:
+    /// their stderr lines go to `sink`, the supervisor's reports to `say`
+    /// (a status line every `status_every`). Starts nothing yet.
+    pub fn new(
+        ipc: &IpcConfig,
+        roles: Vec<RoleSpec>,
+        policy: RestartPolicy,
+        answer_timeout: Duration,
+        sink: LineSink,
+        say: Say,
+        status_every: Duration,
+    ) -> Result<Self> {
+        let watch = AnswerWatch::open(ipc).context("Unable to watch the filter's answers")?;
+        Ok(Self {
+            roles: roles
+                .into_iter()
+                .map(|spec| Role {
+                    spec,
+                    state: State::NotStarted,
+                    was_ready: false,
+                    in_a_row: 0,
+                    restarts: 0,
+                })
+                .collect(),
+            policy,
+            answer_timeout,
+            watch,
+            sink,
+            say,
+            status_every,
+            last_status: Instant::now(),
+        })
+    }
+
+    /// The frozen-filter bound: scans waiting this long without an answer.
+    pub fn answer_timeout(&self) -> Duration {
+        self.answer_timeout
+    }
+
+    /// One look at the pipeline at `now`: starts what is due, restarts what
+    /// ended or froze. An error only when a required role is given up.
+    pub fn tick(&mut self, now: Instant) -> Result<()> {
+        self.watch.poll(now)?;
+        for i in 0..self.roles.len() {
+            let earlier_ready = self.roles[..i]
+                .iter()
+                .all(|r| r.was_ready || matches!(r.state, State::GivenUp));
+            let due = match &self.roles[i].state {
+                State::NotStarted => earlier_ready,
+                State::Backoff { at } => now >= *at,
+                State::Running { .. } | State::GivenUp => false,
+            };
+            if due {
+                self.start(i, now)?;
+            }
+            if let Some(how) = self.check_running(i, now)? {
+                self.failed(i, &how, now)?;
+            }
+        }
+        if now.duration_since(self.last_status) >= self.status_every {
+            self.status(now);
+        }
+        Ok(())
+    }
+
+    fn start(&mut self, i: usize, now: Instant) -> Result<()> {
+        let spec = &self.roles[i].spec;
+        let spawned = binary(spec.name).and_then(|program| {
+            Managed::spawn_with_ready(
+                spec.name,
+                &program,
+                &spec.args,
+                Arc::clone(&self.sink),
+                spec.ready,
+            )
+        });
+        match spawned {
+            Ok(child) => {
+                (self.say)(&format!("started {} (pid {})", spec.name, child.pid()));
+                self.roles[i].state = State::Running {
+                    child,
+                    ready_at: None,
+                    started: now,
+                };
+                Ok(())
+            }
+            Err(e) => {
+                let how = format!("could not be started: {}", common::report::one_line(&*e));
+                self.roles[i].state = State::GivenUp;
+                self.failed(i, &how, now)
+            }
+        }
+    }
+
+    /// How a running role failed, if it did: it ended, never got ready, or
+    /// (the filter) stopped answering.
+    fn check_running(&mut self, i: usize, now: Instant) -> Result<Option<String>> {
+        let role = &mut self.roles[i];
+        let State::Running {
+            child,
+            ready_at,
+            started,
+        } = &mut role.state
+        else {
+            return Ok(None);
+        };
+        if let Some(status) = child.try_exit()? {
+            return Ok(Some(describe_exit(status)));
+        }
+        let Some(ready) = *ready_at else {
+            if role.spec.ready.is_none() || child.ready() {
+                *ready_at = Some(now);
+                role.was_ready = true;
+                if role.spec.answers {
+                    self.watch.forget_waiting();
+                }
+            } else if now.duration_since(*started) >= self.policy.start_timeout {
+                child.signal(libc::SIGKILL)?;
+                return Ok(Some(format!(
+                    "was not ready within {:.0} s and was killed (SIGKILL)",
+                    self.policy.start_timeout.as_secs_f64()
+                )));
+            }
+            return Ok(None);
+        };
+        if role.in_a_row > 0 && now.duration_since(ready) >= self.policy.stable_after {
+            role.in_a_row = 0;
+        }
+        if role.spec.answers
+            && let Some((scans, waited)) = self.watch.waiting(now)
+            && waited >= self.answer_timeout
+        {
+            child.signal(libc::SIGKILL)?;
+            return Ok(Some(format!(
+                "was frozen ({scans} scans went unanswered for {:.1} s) and was killed (SIGKILL)",
+                waited.as_secs_f64()
+            )));
+        }
+        Ok(None)
+    }
+
+    /// Role `i` ended `how`: schedules its restart, or gives it up.
+    fn failed(&mut self, i: usize, how: &str, now: Instant) -> Result<()> {
+        let role = &mut self.roles[i];
+        let who = match std::mem::replace(&mut role.state, State::GivenUp) {
+            State::Running { mut child, .. } => {
+                // Reaps it (it has exited or was sent SIGKILL).
+                child.stop(Duration::from_secs(5))?;
+                format!(
+                    "{} (pid {}) {how}; its last line was: {}",
+                    role.spec.name,
+                    child.pid(),
+                    child.last_line()
+                )
+            }
+            _ => format!("{} {how}", role.spec.name),
+        };
+        role.in_a_row += 1;
+        let max = self.policy.max_restarts;
+        if role.in_a_row > max {
+            if role.spec.optional {
+                (self.say)(&format!(
+                    "{who}; giving it up after {max} restarts in a row; the pipeline runs on without it"
+                ));
+                return Ok(());
+            }
+            bail!(
+                "Unable to keep the pipeline running since {who}, and {} failed {} times in a row (--max-restarts {max})",
+                role.spec.name,
+                role.in_a_row
+            );
+        }
+        role.restarts += 1;
+        let delay = self.policy.backoff(role.in_a_row);
+        (self.say)(&format!(
+            "{who}; restarting it in {:.1} s (restart {} of at most {max} in a row)",
+            delay.as_secs_f64(),
+            role.in_a_row
+        ));
+        role.state = State::Backoff { at: now + delay };
+        Ok(())
+    }
+
+    /// The supervisor's status line: answers per scan over the last period,
+    /// the age of the last answer, each role's restarts.
+    fn status(&mut self, now: Instant) {
+        let period = now.duration_since(self.last_status);
+        self.last_status = now;
+        let (scans, answers) = self.watch.take_window();
+        let last = match self.watch.last_answer() {
+            Some((at, seq)) => format!(
+                "last answer (seq {seq}) {:.2} s ago",
+                now.duration_since(at).as_secs_f64()
+            ),
+            None => "no answer yet".into(),
+        };
+        let restarts: Vec<String> = self
+            .roles
+            .iter()
+            .map(|r| {
+                let state = match r.state {
+                    State::GivenUp => " (given up)",
+                    State::Backoff { .. } => " (restarting)",
+                    _ => "",
+                };
+                format!("{} {}{state}", r.spec.name, r.restarts)
+            })
+            .collect();
+        (self.say)(&format!(
+            "answers {answers} of {scans} scans in the last {:.1} s; {last}; restarts: {}",
+            period.as_secs_f64(),
+            restarts.join(", ")
+        ));
+    }
+
+    /// Stops every running role, the last started first (the scanner, so
+    /// nobody waits for data), reporting how each ended and its summary.
+    pub fn stop(&mut self) {
+        for role in self.roles.iter_mut().rev() {
+            let State::Running { child, .. } = &mut role.state else {
+                continue;
+            };
+            match child.stop(Duration::from_secs(5)) {
+                Ok(status) => (self.say)(&format!("{} {}", child.name, describe_exit(status))),
+                Err(e) => (self.say)(&common::report::one_line(&*e)),
+            }
+            let summary = child.stdout();
+            if !summary.trim().is_empty() {
+                (self.say)(&format!("{} summary: {}", child.name, summary.trim()));
+            }
+            role.state = State::NotStarted;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_backoff_doubles_up_to_its_cap() {
+        let p = RestartPolicy {
+            max_restarts: 5,
+            first_backoff: Duration::from_millis(500),
+            max_backoff: Duration::from_secs(3),
+            stable_after: Duration::from_secs(30),
+            start_timeout: Duration::from_secs(30),
+        };
+        let ms: Vec<u128> = (1..=5).map(|r| p.backoff(r).as_millis()).collect();
+        assert_eq!(ms, [500, 1000, 2000, 3000, 3000]);
+        assert_eq!(p.backoff(u32::MAX), Duration::from_secs(3));
+    }
+}
