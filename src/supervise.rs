@@ -364,7 +364,7 @@ impl Supervisor {
                 return Ok(());
             }
             bail!(
-                "Unable to keep the pipeline running since {who}, and {} failed {} times in a row (--max-restarts {max})",
+                "Unable to keep the pipeline running since {} failed {} times in a row (--max-restarts {max}); the last time, {who}",
                 role.spec.name,
                 role.in_a_row
             );
@@ -372,8 +372,7 @@ impl Supervisor {
         role.restarts += 1;
         let delay = self.policy.backoff(role.in_a_row);
         (self.say)(&format!(
-            "{who}; restarting it in {:.1} s (restart {} of at most {max} in a row)",
-            delay.as_secs_f64(),
+            "{who}; restarting it in {delay:?} (restart {} of at most {max} in a row)",
             role.in_a_row
         ));
         role.state = State::Backoff { at: now + delay };

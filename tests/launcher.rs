@@ -1,5 +1,6 @@
 //! The launcher (`deeptrack demo`) as a user runs it: the whole pipeline as
-//! child processes, stopped cleanly, and a dying child reported.
+//! child processes, stopped cleanly. What it does when a child dies or
+//! freezes is the fault suite's (tests/faults.rs).
 
 mod support;
 
@@ -72,39 +73,6 @@ fn demo_for_3_seconds_stops_every_child_and_leaves_no_shared_memory() {
         );
     }
     assert_filter_answered(&lines);
-    let left = shm_files(&demo_prefix(&launcher)).unwrap();
-    assert!(left.is_empty(), "shared memory left behind: {left:?}");
-}
-
-#[test]
-fn a_child_killed_during_the_demo_is_named_and_the_rest_are_stopped() {
-    let mut launcher = Child::spawn("deeptrack", &["demo".into(), "--plain".into()]);
-    // The filter's first status line: the pipeline is up and answering.
-    launcher.wait_for_line("[filter_process] filter: ", Duration::from_secs(60));
-    launcher.wait_for_line("started sim_process", Duration::from_secs(60));
-    let children = started_children(&launcher.lines());
-    let (_, filter_pid) = children
-        .iter()
-        .find(|(n, _)| n == "filter_process")
-        .cloned()
-        .expect("the filter was started");
-    // SAFETY: a plain kill(2) of a process this test's child started.
-    assert_eq!(unsafe { libc::kill(filter_pid as i32, libc::SIGKILL) }, 0);
-    let status = launcher
-        .process
-        .wait_timeout(Duration::from_secs(60))
-        .unwrap()
-        .expect("the demo stops when a child dies");
-    let lines = launcher.lines();
-    assert!(!status.success(), "a dead stage is an error: {lines:#?}");
-    let report = format!("filter_process (pid {filter_pid}) killed by signal 9 (SIGKILL)");
-    assert!(
-        lines.iter().any(|l| l.contains(&report)),
-        "no line reports {report:?}: {lines:#?}"
-    );
-    for (name, pid) in &children {
-        assert!(!alive(*pid), "{name} (pid {pid}) outlived the demo");
-    }
     let left = shm_files(&demo_prefix(&launcher)).unwrap();
     assert!(left.is_empty(), "shared memory left behind: {left:?}");
 }
