@@ -34,7 +34,7 @@ use anyhow::{Context, Result};
 use clap::Parser;
 use common::ipc::{IpcConfig, remove_shm_files, shm_files};
 use common::shutdown::Shutdown;
-use deeptrack::procs::LineSink;
+use deeptrack::procs::{LineSink, binary};
 use deeptrack::stages;
 use deeptrack::supervise::{RestartPolicy, RoleSpec, Say, Supervisor};
 use deeptrack::view::ViewArgs;
@@ -110,6 +110,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let checkpoints = std::env::temp_dir().join(format!("deeptrack-demo-{pid}-trainer"));
     let mut roles = vec![RoleSpec {
         name: "filter_process",
+        program: binary("filter_process")?,
         args: stages::filter_args(&ipc, weights, &[]),
         ready: Some(stages::FILTER_READY),
         optional: false,
@@ -121,6 +122,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         trainer.extend(stages::resumable_trainer_args(&checkpoints));
         roles.push(RoleSpec {
             name: "trainer_process",
+            program: binary("trainer_process")?,
             args: trainer,
             ready: None,
             optional: true,
@@ -129,6 +131,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     }
     roles.push(RoleSpec {
         name: "sim_process",
+        program: binary("sim_process")?,
         args: stages::sim_args(&ipc, args.rate_hz, args.seed, 0),
         ready: None,
         optional: false,

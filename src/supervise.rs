@@ -33,7 +33,7 @@ use iceoryx2::node::Node;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::ipc;
 
-use crate::procs::{LineSink, Managed, binary, describe_exit};
+use crate::procs::{LineSink, Managed, Program, describe_exit};
 
 /// Where the supervisor's own report lines go (the launcher prefixes them).
 pub type Say = Arc<dyn Fn(&str) + Send + Sync>;
@@ -147,8 +147,10 @@ impl AnswerWatch {
 /// One role of the pipeline, as the launcher starts it.
 #[derive(Debug, Clone)]
 pub struct RoleSpec {
-    /// The workspace binary (a [`crate::procs::ROLES`] entry).
+    /// What the reports call it (the binary's name for the pipeline's roles).
     pub name: &'static str,
+    /// How to start it ([`crate::procs::binary`] for the pipeline's roles).
+    pub program: Program,
     pub args: Vec<String>,
     /// A stderr line that says the role is ready.
     pub ready: Option<&'static str>,
@@ -264,15 +266,13 @@ impl Supervisor {
 
     fn start(&mut self, i: usize, now: Instant) -> Result<()> {
         let spec = &self.roles[i].spec;
-        let spawned = binary(spec.name).and_then(|program| {
-            Managed::spawn_with_ready(
-                spec.name,
-                &program,
-                &spec.args,
-                Arc::clone(&self.sink),
-                spec.ready,
-            )
-        });
+        let spawned = Managed::spawn_with_ready(
+            spec.name,
+            &spec.program,
+            &spec.args,
+            Arc::clone(&self.sink),
+            spec.ready,
+        );
         match spawned {
             Ok(child) => {
                 (self.say)(&format!("started {} (pid {})", spec.name, child.pid()));
@@ -434,6 +434,125 @@ impl Supervisor {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::sync::Mutex;
+
+    fn policy() -> RestartPolicy {
+        RestartPolicy {
+            max_restarts: 2,
+            first_backoff: Duration::from_millis(1),
+            max_backoff: Duration::from_millis(4),
+            stable_after: Duration::from_secs(30),
+            start_timeout: Duration::from_secs(30),
+        }
+    }
+
+    fn sh(name: &'static str, script: &str, optional: bool) -> RoleSpec {
+        RoleSpec {
+            name,
+            program: Program::at("/bin/sh"),
+            args: vec!["-c".into(), script.into()],
+            ready: None,
+            optional,
+            answers: false,
+        }
+    }
+
+    /// Ticks a supervisor of `roles` until `done` holds for its report
+    /// lines or a tick fails; returns the lines and that error.
+    fn supervise(
+        tag: &str,
+        roles: Vec<RoleSpec>,
+        done: impl Fn(&[String]) -> bool,
+    ) -> (Vec<String>, Option<anyhow::Error>) {
+        let unique = format!("{tag}_{}", std::process::id());
+        let ipc = IpcConfig {
+            instance: unique.clone(),
+            prefix: Some(format!("dtu_{unique}_")),
+        };
+        let lines = Arc::new(Mutex::new(Vec::new()));
+        let say: Say = {
+            let lines = Arc::clone(&lines);
+            Arc::new(move |l: &str| lines.lock().unwrap().push(l.to_string()))
+        };
+        let quiet: LineSink = Arc::new(|_, _| {});
+        let mut s = Supervisor::new(
+            &ipc,
+            roles,
+            policy(),
+            Duration::from_secs(2),
+            quiet,
+            say,
+            Duration::from_secs(3600),
+        )
+        .unwrap();
+        let deadline = Instant::now() + Duration::from_secs(30);
+        let error = loop {
+            if let Err(e) = s.tick(Instant::now()) {
+                break Some(e);
+            }
+            if done(&lines.lock().unwrap()) {
+                break None;
+            }
+            assert!(Instant::now() < deadline, "{:#?}", lines.lock().unwrap());
+            std::thread::sleep(Duration::from_millis(1));
+        };
+        s.stop();
+        drop(s);
+        common::ipc::remove_shm_files(ipc.prefix.as_deref().unwrap()).unwrap();
+        let lines = lines.lock().unwrap().clone();
+        (lines, error)
+    }
+
+    fn starts(lines: &[String], name: &str) -> usize {
+        let start = format!("started {name} (pid ");
+        lines.iter().filter(|l| l.starts_with(&start)).count()
+    }
+
+    #[test]
+    fn an_optional_role_that_keeps_failing_is_given_up_and_the_rest_runs_on() {
+        let (lines, error) = supervise(
+            "sup_optional",
+            vec![
+                sh("steady", "exec sleep 60", false),
+                sh("flaky", "echo no data >&2; exit 4", true),
+            ],
+            |lines| lines.iter().any(|l| l.contains("giving it up")),
+        );
+        assert!(error.is_none(), "{error:?}");
+        assert_eq!(starts(&lines, "steady"), 1, "{lines:#?}");
+        assert_eq!(starts(&lines, "flaky"), 3, "{lines:#?}");
+        let restarts: Vec<&String> = lines.iter().filter(|l| l.contains("restarting")).collect();
+        assert_eq!(restarts.len(), 2, "{lines:#?}");
+        assert!(
+            restarts[1].contains("exited with code 4; its last line was: no data")
+                && restarts[1].contains("restarting it in 2ms (restart 2 of at most 2"),
+            "{restarts:?}"
+        );
+        // Stopped at the end, by SIGTERM.
+        assert!(
+            lines
+                .iter()
+                .any(|l| l == "steady killed by signal 15 (SIGTERM)"),
+            "{lines:#?}"
+        );
+    }
+
+    #[test]
+    fn a_required_role_that_keeps_failing_is_the_error_naming_it() {
+        let (lines, error) = supervise(
+            "sup_required",
+            vec![sh("scanner", "echo no device >&2; exit 3", false)],
+            |_| false,
+        );
+        let error = error.expect("gives up").to_string();
+        assert_eq!(starts(&lines, "scanner"), 3, "{lines:#?}");
+        assert!(
+            error.starts_with(
+                "Unable to keep the pipeline running since scanner failed 3 times in a row (--max-restarts 2); the last time, scanner (pid "
+            ) && error.ends_with("exited with code 3; its last line was: no device"),
+            "{error}"
+        );
+    }
 
     #[test]
     fn the_backoff_doubles_up_to_its_cap() {

@@ -181,6 +181,15 @@ impl Tap {
         }
     }
 
+    /// [`Demo::wait_started`], taking in answers meanwhile (the topics'
+    /// buffers hold under a second of them).
+    fn wait_started(&mut self, demo: &Demo, role: &str, n: usize) -> u32 {
+        self.until(&format!("start {n} of {role}"), |_| {
+            demo.pids(role).len() >= n
+        });
+        demo.pids(role)[n - 1]
+    }
+
     /// The first answer received at or after `t`.
     fn first_answer_after(&self, t: Instant) -> Option<Answer> {
         self.answers.iter().find(|a| a.at >= t).copied()
@@ -226,62 +235,86 @@ fn report(fault: &str, what: &str, lost: usize, recovery: Option<Duration>) {
 }
 
 #[test]
-fn kill_9_of_the_trainer_leaves_the_filter_answering_and_the_trainer_resumes_its_versions() {
+fn the_filter_answers_through_a_stopped_and_a_killed_trainer_which_resumes_its_versions() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let demo = Demo::start("faults_trainer", &[]);
-    let trainer = demo.wait_started("trainer_process", 1);
     demo.wait_started("sim_process", 1);
     let mut tap = Tap::open(&demo.ipc);
-    // The filter runs the trainer's weights: a restart must not take it back.
-    tap.until("a second snapshot in the filter", |t| {
-        t.answers.last().is_some_and(|a| a.weights_version >= 2)
-    });
-    let before = tap.answers.last().unwrap().weights_version;
-    let killed = Instant::now();
-    signal(trainer, libc::SIGKILL);
-    demo.wait_started("trainer_process", 2);
-    tap.until("a snapshot of the restarted trainer in the filter", |t| {
-        t.answers.last().is_some_and(|a| a.weights_version > before)
-    });
-    let newer = tap
-        .answers
-        .iter()
-        .find(|a| a.weights_version > before)
-        .copied()
-        .unwrap();
-    // The filter answered every scan throughout, at the scanner's rate.
-    let answered_while_down = tap.answers_after(killed) - tap.answers_after(newer.at);
+    let mut ends = Vec::new();
+    for (n, (sig, fault, how)) in [
+        (libc::SIGTERM, "SIGTERM trainer", "exited with code 0"),
+        (
+            libc::SIGKILL,
+            "kill -9 trainer",
+            "killed by signal 9 (SIGKILL)",
+        ),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let trainer = tap.wait_started(&demo, "trainer_process", n + 1);
+        // The filter runs this trainer's weights: a restart must not take
+        // it back.
+        let floor = tap.answers.last().map_or(0, |a| a.weights_version);
+        tap.until("a snapshot of this trainer in the filter", |t| {
+            t.answers
+                .last()
+                .is_some_and(|a| a.weights_version > floor + 1)
+        });
+        let before = tap.answers.last().unwrap().weights_version;
+        let killed = Instant::now();
+        signal(trainer, sig);
+        tap.wait_started(&demo, "trainer_process", n + 2);
+        tap.until("a snapshot of the restarted trainer in the filter", |t| {
+            t.answers.last().is_some_and(|a| a.weights_version > before)
+        });
+        let newer = tap
+            .answers
+            .iter()
+            .find(|a| a.weights_version > before)
+            .copied()
+            .unwrap();
+        let answered_while_down = tap.answers_after(killed) - tap.answers_after(newer.at);
+        assert!(
+            answered_while_down > 0,
+            "no answers while the trainer was down"
+        );
+        report(
+            fault,
+            &format!(
+                "filter answered {answered_while_down} scans on v{before} until v{} of the resumed trainer",
+                newer.weights_version
+            ),
+            tap.unanswered_scans(),
+            Some(newer.at - killed),
+        );
+        ends.push(format!(
+            "trainer_process (pid {trainer}) {how}; its last line was: "
+        ));
+    }
+    // The filter answered every scan throughout, and its weights never went
+    // back.
     assert_eq!(tap.answer_gaps(), [], "the filter skipped scans");
     assert_eq!(tap.unanswered_scans(), 0);
-    assert!(
-        answered_while_down > 0,
-        "no answers while the trainer was down"
-    );
     let versions: Vec<u64> = tap.answers.iter().map(|a| a.weights_version).collect();
     assert!(
         versions.windows(2).all(|w| w[0] <= w[1]),
         "the weights went backwards: {versions:?}"
     );
-    report(
-        "kill -9 trainer",
-        &format!(
-            "filter answered {answered_while_down} scans on v{before} until v{} of the resumed trainer",
-            newer.weights_version
-        ),
-        tap.unanswered_scans(),
-        Some(newer.at - killed),
-    );
     drop(tap);
     let lines = demo.stop();
-    assert!(
-        lines.iter().any(|l| l.contains(&format!(
-            "trainer_process (pid {trainer}) killed by signal 9 (SIGKILL)"
-        )) && l.contains("restarting it in")),
-        "{lines:#?}"
-    );
-    assert!(
-        lines.iter().any(|l| l.contains("resuming from")),
-        "the restarted trainer did not resume: {lines:#?}"
+    for end in ends {
+        assert!(
+            lines
+                .iter()
+                .any(|l| l.contains(&end) && l.contains("restarting it in")),
+            "no line reports {end:?}: {lines:#?}"
+        );
+    }
+    let resumed = lines.iter().filter(|l| l.contains("resuming from")).count();
+    assert_eq!(
+        resumed, 2,
+        "the restarted trainers did not resume: {lines:#?}"
     );
 }
 
@@ -296,7 +329,7 @@ fn recovers_from_kill_9_of(role: &str, tag: &str) {
     tap.until("20 answers", |t| t.answers.len() >= 20);
     let killed = Instant::now();
     signal(victim, libc::SIGKILL);
-    demo.wait_started(role, 2);
+    tap.wait_started(&demo, role, 2);
     let restarted = Instant::now();
     tap.until("an answer after the restart", |t| {
         t.first_answer_after(restarted).is_some()
@@ -355,7 +388,7 @@ fn a_stopped_filter_is_detected_as_frozen_killed_and_restarted() {
     tap.until("20 answers", |t| t.answers.len() >= 20);
     let frozen = Instant::now();
     signal(filter, libc::SIGSTOP);
-    demo.wait_started("filter_process", 2);
+    tap.wait_started(&demo, "filter_process", 2);
     let restarted = Instant::now();
     tap.until("an answer after the restart", |t| {
         t.first_answer_after(restarted).is_some()
