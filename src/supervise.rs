@@ -6,19 +6,21 @@
 //! * **The filter is watched on its answers.** The supervisor subscribes to
 //!   the instance's `scan` and `occupancy` topics itself (just another
 //!   subscriber, off the filter's real-time path: the topics overflow
-//!   safely, so a slow watcher never holds the filter up) and reads only
-//!   their `seq`. Scans arriving while no answer comes for
-//!   [`Supervisor::answer_timeout`] means the filter is frozen (a spinning
-//!   step thread ignores SIGTERM): it is killed with SIGKILL and restarted.
+//!   safely, so a slow watcher never holds the filter up) and reads only an
+//!   answer's `seq` (of a scan, only that it came). Scans arriving while
+//!   no answer comes for the answer timeout (`deeptrack demo
+//!   --answer-timeout`) means the filter is frozen (a spinning step thread
+//!   ignores SIGTERM): it is killed with SIGKILL and restarted. Only a
+//!   ready filter is judged.
 //! * **Any role that ends is restarted** with a backoff that doubles from
 //!   [`RestartPolicy::first_backoff`], at most
 //!   [`RestartPolicy::max_restarts`] times in a row; a role that then stays
 //!   up for [`RestartPolicy::stable_after`] has its count forgiven, so a
 //!   rare crash never adds up to giving up.
-//! * **Optional roles** (the trainer) are given up quietly: the filter keeps
-//!   its last weights. Giving up on a **required** role (the scanner, the
-//!   filter) is the one error, naming the role, how it ended and its last
-//!   line.
+//! * Giving up on an **optional** role (the trainer) is reported, not
+//!   failed: the filter keeps its last weights. Giving up on a **required**
+//!   role (the scanner, the filter) is the one error, naming the role, how
+//!   it ended and its last line.
 //! * Roles start in order, each once every role before it has been ready
 //!   once (the filter subscribes before the first scan); a restart waits
 //!   for nobody, the others keep running.
@@ -233,11 +235,6 @@ impl Supervisor {
         })
     }
 
-    /// The frozen-filter bound: scans waiting this long without an answer.
-    pub fn answer_timeout(&self) -> Duration {
-        self.answer_timeout
-    }
-
     /// One look at the pipeline at `now`: starts what is due, restarts what
     /// ended or froze. An error only when a required role is given up.
     pub fn tick(&mut self, now: Instant) -> Result<()> {
@@ -285,7 +282,6 @@ impl Supervisor {
             }
             Err(e) => {
                 let how = format!("could not be started: {}", common::report::one_line(&*e));
-                self.roles[i].state = State::GivenUp;
                 self.failed(i, &how, now)
             }
         }
