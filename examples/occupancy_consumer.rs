@@ -10,7 +10,8 @@
 //! bearing, robot frame: `+x` forward, bearings counter-clockwise from it).
 //! One line per answer goes to stdout; readiness and a jump in `seq` (the
 //! subscriber's buffer overflowed because this process fell behind: reported,
-//! not hidden) go to stderr.
+//! not hidden) go to stderr, and so does a change of the answers' `run_id`:
+//! the filter restarted, and a gap around it is the answers lost meanwhile.
 //!
 //! ```sh
 //! cargo build --release --workspace --examples
@@ -104,21 +105,35 @@ fn consume(args: &Args) -> Result<()> {
     );
 
     let mut received = 0;
-    let mut last_seq: Option<u64> = None;
+    // (seq, filter run id) of the last answer: a new run id is a restarted
+    // filter, so the answers missing around it were lost to the restart.
+    let mut last: Option<(u64, u64)> = None;
     while !shutdown.requested() && (args.count == 0 || received < args.count) {
         wait_for_notification(&wake, Duration::from_millis(100))
             .context("Unable to wait for the occupancy event")?;
         while let Some(answer) = answers.receive().context("Unable to receive an answer")? {
             let age_ms = now_ns().saturating_sub(answer.scan_stamp_ns) as f64 * 1e-6;
-            if let Some(last) = last_seq
-                && answer.seq > last + 1
-            {
-                common::log_line!(
-                    "gap: {} answers after seq {last} were dropped",
-                    answer.seq - last - 1
-                );
+            if let Some((last_seq, last_run)) = last {
+                let restarted = answer.run_id != last_run;
+                if restarted {
+                    common::log_line!(
+                        "filter restarted: run id {last_run:016x} -> {:016x}",
+                        answer.run_id
+                    );
+                }
+                if answer.seq > last_seq.saturating_add(1) {
+                    common::log_line!(
+                        "gap: {} answers after seq {last_seq} were dropped{}",
+                        answer.seq - last_seq - 1,
+                        if restarted {
+                            " (during the restart)"
+                        } else {
+                            ""
+                        }
+                    );
+                }
             }
-            last_seq = Some(answer.seq);
+            last = Some((answer.seq, answer.run_id));
             received += 1;
             // A bad geometry is one bad message, not the end of the stream.
             let grid = match answer.geometry.spec() {
