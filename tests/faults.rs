@@ -502,6 +502,13 @@ fn kill_9_of_the_launcher_leaves_no_child_alive() {
         0,
         Some(killed.elapsed()),
     );
-    // Nobody ran the launcher's cleanup: this test does.
+    // Nobody ran the launcher's cleanup: this test does (its shared memory
+    // and the trainer's checkpoints).
     remove_shm_files(demo.ipc.prefix.as_deref().unwrap()).unwrap();
+    let checkpoints = std::env::temp_dir().join(format!(
+        "deeptrack-demo-{}-trainer",
+        demo.launcher.process.pid()
+    ));
+    // (The trainer may have died before it created the directory.)
+    let _ = std::fs::remove_dir_all(&checkpoints);
 }
