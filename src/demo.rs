@@ -77,16 +77,18 @@ pub struct DemoArgs {
     /// a row waits twice as long, at most 10 s.
     #[arg(long, default_value_t = 0.5)]
     pub restart_backoff: f64,
+    /// Seconds between the launcher's own status lines (answers per scan,
+    /// restarts, and each role's health from the `status` topic).
+    #[arg(long, default_value_t = 10.0)]
+    pub status_every: f64,
 }
-
-/// How long the launcher's status line waits for the next.
-const STATUS_EVERY: Duration = Duration::from_secs(10);
 
 pub fn run(args: DemoArgs) -> Result<()> {
     for (flag, value) in [
         ("--rate-hz", args.rate_hz),
         ("--answer-timeout", args.answer_timeout),
         ("--restart-backoff", args.restart_backoff),
+        ("--status-every", args.status_every),
     ]
     .into_iter()
     .chain(args.seconds.map(|s| ("--seconds", s)))
@@ -175,28 +177,36 @@ pub fn run(args: DemoArgs) -> Result<()> {
         .seconds
         .map(|s| Instant::now() + Duration::from_secs_f64(s));
     let answer_timeout = Duration::from_secs_f64(args.answer_timeout);
-    let result = Supervisor::new(&ipc, roles, policy, answer_timeout, sink, say, STATUS_EVERY)
-        .and_then(|mut supervisor| {
-            let mut keep_going = || {
-                if shutdown.requested() || deadline.is_some_and(|d| Instant::now() >= d) {
-                    return Ok(false);
+    let result = Supervisor::new(
+        &ipc,
+        roles,
+        policy,
+        answer_timeout,
+        sink,
+        say,
+        Duration::from_secs_f64(args.status_every),
+    )
+    .and_then(|mut supervisor| {
+        let mut keep_going = || {
+            if shutdown.requested() || deadline.is_some_and(|d| Instant::now() >= d) {
+                return Ok(false);
+            }
+            supervisor.tick(Instant::now()).map(|()| true)
+        };
+        let watched = if view {
+            deeptrack::view::watch(&ViewArgs::for_pipeline(&ipc), &mut keep_going)
+        } else {
+            loop {
+                match keep_going() {
+                    Ok(true) => std::thread::sleep(Duration::from_millis(50)),
+                    Ok(false) => break Ok(()),
+                    Err(e) => break Err(e),
                 }
-                supervisor.tick(Instant::now()).map(|()| true)
-            };
-            let watched = if view {
-                deeptrack::view::watch(&ViewArgs::for_pipeline(&ipc), &mut keep_going)
-            } else {
-                loop {
-                    match keep_going() {
-                        Ok(true) => std::thread::sleep(Duration::from_millis(50)),
-                        Ok(false) => break Ok(()),
-                        Err(e) => break Err(e),
-                    }
-                }
-            };
-            supervisor.stop();
-            watched
-        });
+            }
+        };
+        supervisor.stop();
+        watched
+    });
     if view {
         common::log_line!(
             "deeptrack demo: the children's log is {}",

@@ -21,6 +21,11 @@
 //!   failed: the filter keeps its last weights. Giving up on a **required**
 //!   role (the scanner, the filter) is the one error, naming the role, how
 //!   it ended and its last line.
+//! * **Health** comes from the roles' own `status` messages (the
+//!   supervisor subscribes to the instance's `status` topic too): its
+//!   periodic line says each role's state, rate, misses, rejected scans and
+//!   weights version as the role reports them, and a role that has gone
+//!   silent.
 //! * Roles start in order, each once every role before it has been ready
 //!   once (the filter subscribes before the first scan); a restart waits
 //!   for nobody, the others keep running.
@@ -30,7 +35,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use common::ipc::IpcConfig;
-use common::msg::{OccupancyMsg, ScanMsg};
+use common::msg::{OccupancyMsg, Role as RoleName, ScanMsg, StatusMsg};
 use iceoryx2::node::Node;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::ipc;
@@ -74,6 +79,9 @@ pub struct AnswerWatch {
     _node: Node<ipc::Service>,
     scan: Subscriber<ipc::Service, ScanMsg, ()>,
     occupancy: Subscriber<ipc::Service, OccupancyMsg, ()>,
+    status: Subscriber<ipc::Service, StatusMsg, ()>,
+    /// The latest `status` of each role, and when it arrived.
+    health: std::collections::BTreeMap<u32, (Instant, StatusMsg)>,
     /// Scans and answers seen since the last [`AnswerWatch::take_window`].
     window: (u64, u64),
     last_answer: Option<(Instant, u64)>,
@@ -90,6 +98,8 @@ impl AnswerWatch {
         Ok(Self {
             scan: ipc.subscriber::<ScanMsg>(&node)?,
             occupancy: ipc.subscriber::<OccupancyMsg>(&node)?,
+            status: ipc.subscriber::<StatusMsg>(&node)?,
+            health: std::collections::BTreeMap::new(),
             _node: node,
             window: (0, 0),
             last_answer: None,
@@ -118,7 +128,23 @@ impl AnswerWatch {
             self.unanswered = 0;
             self.unanswered_since = None;
         }
+        while let Some(status) = self
+            .status
+            .receive()
+            .context("Unable to receive a status")?
+        {
+            self.health.insert(status.role, (now, *status));
+        }
         Ok(())
+    }
+
+    /// Each role's health as its latest `status` says, for the status line.
+    pub fn health(&self, now: Instant) -> String {
+        health_line(
+            self.health
+                .values()
+                .map(|(at, s)| (now.saturating_duration_since(*at), s)),
+        )
     }
 
     /// Forgets the scans waiting for an answer (a new filter answers only
@@ -143,6 +169,45 @@ impl AnswerWatch {
     /// When the last answer came and the seq it answered.
     pub fn last_answer(&self) -> Option<(Instant, u64)> {
         self.last_answer
+    }
+}
+
+/// A role whose latest status is older than this has gone silent (roles
+/// publish about once a second).
+const SILENT_AFTER: Duration = Duration::from_secs(3);
+
+/// "filter running 20.0 Hz, misses 0, rejected 0, flagged stamps 0, weights
+/// v3; sim running 20.0 Hz; trainer silent for 4.2 s": one entry per role,
+/// from its latest status and how old that is.
+fn health_line<'a>(latest: impl Iterator<Item = (Duration, &'a StatusMsg)>) -> String {
+    let entries: Vec<String> = latest
+        .map(|(age, s)| {
+            let role = s.role().map_or("unknown role", RoleName::name);
+            if age > SILENT_AFTER {
+                return format!("{role} silent for {:.1} s", age.as_secs_f64());
+            }
+            let state = s.state().map_or("unknown", |st| st.name());
+            match s.role() {
+                Some(RoleName::Filter) => format!(
+                    "{role} {state} {:.1} Hz, misses {}, rejected {}, flagged stamps {}, weights v{}",
+                    s.rate_hz,
+                    s.misses,
+                    s.rejected(),
+                    s.stamps_flagged,
+                    s.weights_version
+                ),
+                Some(RoleName::Trainer) => format!(
+                    "{role} {state} {:.1} it/s, weights v{}",
+                    s.rate_hz, s.weights_version
+                ),
+                _ => format!("{role} {state} {:.1} Hz", s.rate_hz),
+            }
+        })
+        .collect();
+    if entries.is_empty() {
+        "no status yet".into()
+    } else {
+        entries.join("; ")
     }
 }
 
@@ -378,6 +443,7 @@ impl Supervisor {
     /// The supervisor's status line: answers per scan over the last period,
     /// the age of the last answer, each role's restarts.
     fn status(&mut self, now: Instant) {
+        let health = self.watch.health(now);
         let period = now.duration_since(self.last_status);
         self.last_status = now;
         let (scans, answers) = self.watch.take_window();
@@ -401,7 +467,7 @@ impl Supervisor {
             })
             .collect();
         (self.say)(&format!(
-            "answers {answers} of {scans} scans in the last {:.1} s; {last}; restarts: {}",
+            "answers {answers} of {scans} scans in the last {:.1} s; {last}; restarts: {}; health: {health}",
             period.as_secs_f64(),
             restarts.join(", ")
         ));
@@ -431,6 +497,50 @@ impl Supervisor {
 mod tests {
     use super::*;
     use std::sync::Mutex;
+
+    #[test]
+    fn the_health_line_says_what_each_role_reports_and_who_went_silent() {
+        use common::msg::{RoleState, SCAN_REJECTION_REASONS};
+        let filter = StatusMsg {
+            role: RoleName::Filter as u32,
+            state: RoleState::Running as u32,
+            rate_hz: 20.0,
+            misses: 2,
+            rejections: std::array::from_fn(|i| if i < 2 { 3 } else { 0 }),
+            stamps_flagged: 1,
+            weights_version: 7,
+            ..StatusMsg::default()
+        };
+        assert!(SCAN_REJECTION_REASONS >= 2);
+        let trainer = StatusMsg {
+            role: RoleName::Trainer as u32,
+            state: RoleState::Waiting as u32,
+            rate_hz: 1.5,
+            weights_version: 7,
+            ..StatusMsg::default()
+        };
+        let sim = StatusMsg {
+            role: RoleName::Sim as u32,
+            state: RoleState::Running as u32,
+            rate_hz: 20.0,
+            ..StatusMsg::default()
+        };
+        let fresh = Duration::from_millis(500);
+        let line = health_line(
+            [
+                (fresh, &filter),
+                (fresh, &trainer),
+                (Duration::from_millis(4200), &sim),
+            ]
+            .into_iter(),
+        );
+        assert_eq!(
+            line,
+            "filter running 20.0 Hz, misses 2, rejected 6, flagged stamps 1, weights v7; \
+             trainer waiting 1.5 it/s, weights v7; sim silent for 4.2 s"
+        );
+        assert_eq!(health_line(std::iter::empty()), "no status yet");
+    }
 
     fn policy() -> RestartPolicy {
         RestartPolicy {

@@ -51,6 +51,8 @@ fn demo_for_3_seconds_stops_every_child_and_leaves_no_shared_memory() {
             "--seconds".into(),
             "3".into(),
             "--plain".into(),
+            "--status-every".into(),
+            "0.5".into(),
         ],
     );
     let status = launcher
@@ -73,6 +75,14 @@ fn demo_for_3_seconds_stops_every_child_and_leaves_no_shared_memory() {
         );
     }
     assert_filter_answered(&lines);
+    // The launcher's status line carries the filter's own health report
+    // (the status topic), not only what the launcher sees of its answers.
+    assert!(
+        lines
+            .iter()
+            .any(|l| l.contains("health: ") && l.contains("filter running")),
+        "no status line with the filter's health: {lines:#?}"
+    );
     let left = shm_files(&demo_prefix(&launcher)).unwrap();
     assert!(left.is_empty(), "shared memory left behind: {left:?}");
 }
