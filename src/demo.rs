@@ -26,7 +26,7 @@
 //! orphans.
 
 use std::io::{IsTerminal, Write as _};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -100,7 +100,13 @@ pub fn run(args: DemoArgs) -> Result<()> {
     }
     let shutdown = Shutdown::install().context("Unable to install the signal handlers")?;
     let pid = std::process::id();
-    let prefix = format!("dt_demo_{pid}_");
+    let removed = remove_leftovers_of_dead_demos(Path::new("/dev/shm"), &std::env::temp_dir());
+    if removed > 0 {
+        common::log_line!(
+            "deeptrack demo: removed {removed} files and directories left by demos that were killed"
+        );
+    }
+    let prefix = demo_prefix(pid);
     let ipc = IpcConfig {
         instance: args
             .instance
@@ -109,7 +115,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         prefix: Some(prefix.clone()),
     };
     let weights = args.weights.as_deref();
-    let checkpoints = std::env::temp_dir().join(format!("deeptrack-demo-{pid}-trainer"));
+    let checkpoints = std::env::temp_dir().join(checkpoint_dir_name(pid));
     let mut roles = vec![RoleSpec {
         name: "filter_process",
         program: binary("filter_process")?,
@@ -229,4 +235,105 @@ pub fn run(args: DemoArgs) -> Result<()> {
     );
     common::log_line!("deeptrack demo: stopped; removed {removed} shared-memory files of {prefix}");
     result
+}
+
+/// The iceoryx2 prefix of the demo run by process `pid`.
+fn demo_prefix(pid: u32) -> String {
+    format!("dt_demo_{pid}_")
+}
+
+/// The name of the live trainer's checkpoint directory (under the temp
+/// dir) of the demo run by process `pid`.
+fn checkpoint_dir_name(pid: u32) -> String {
+    format!("deeptrack-demo-{pid}-trainer")
+}
+
+/// Removes what demos killed with SIGKILL left behind — their shared
+/// memory (`<shm>/dt_demo_<pid>_*`) and trainer checkpoints
+/// (`<tmp>/deeptrack-demo-<pid>-trainer/`) — for every `pid` that no longer
+/// runs; returns how many entries went. Nothing of a running demo is
+/// touched: a pid that answers `kill(pid, 0)` (or refuses it) is alive.
+/// Best effort: what cannot be read or removed stays.
+fn remove_leftovers_of_dead_demos(shm: &Path, tmp: &Path) -> usize {
+    let pid_of = |name: &str| -> Option<u32> {
+        let rest = name
+            .strip_prefix("dt_demo_")
+            .map(|r| r.split_once('_').map(|(pid, _)| pid))
+            .or_else(|| {
+                name.strip_prefix("deeptrack-demo-")
+                    .map(|r| r.strip_suffix("-trainer"))
+            })??;
+        rest.parse().ok()
+    };
+    let dead = |pid: u32| {
+        // SAFETY: signal 0 only checks that the pid exists and may be signalled.
+        let r = unsafe { libc::kill(pid as i32, 0) };
+        r != 0 && std::io::Error::last_os_error().raw_os_error() == Some(libc::ESRCH)
+    };
+    let mut removed = 0;
+    for dir in [shm, tmp] {
+        let Ok(entries) = std::fs::read_dir(dir) else {
+            continue;
+        };
+        for entry in entries.flatten() {
+            let name = entry.file_name().to_string_lossy().into_owned();
+            let Some(pid) = pid_of(&name) else { continue };
+            if pid == std::process::id() || !dead(pid) {
+                continue;
+            }
+            let path = entry.path();
+            let gone = if path.is_dir() {
+                std::fs::remove_dir_all(&path)
+            } else {
+                std::fs::remove_file(&path)
+            };
+            removed += usize::from(gone.is_ok());
+        }
+    }
+    removed
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn leftovers_of_dead_demos_go_and_those_of_running_ones_stay() {
+        let root =
+            std::env::temp_dir().join(format!("deeptrack-leftovers-test-{}", std::process::id()));
+        let (shm, tmp) = (root.join("shm"), root.join("tmp"));
+        std::fs::create_dir_all(&shm).unwrap();
+        std::fs::create_dir_all(&tmp).unwrap();
+        // A pid that ran and has been reaped: dead.
+        let mut child = std::process::Command::new("true").spawn().unwrap();
+        let dead = child.id();
+        child.wait().unwrap();
+        let alive = std::process::id();
+        let parent = std::os::unix::process::parent_id();
+        for pid in [dead, alive, parent] {
+            std::fs::write(shm.join(format!("{}x.data", demo_prefix(pid))), b"").unwrap();
+            std::fs::create_dir_all(tmp.join(checkpoint_dir_name(pid)).join("inner")).unwrap();
+        }
+        std::fs::write(shm.join("iox2_other"), b"").unwrap();
+        std::fs::write(tmp.join("deeptrack-demo-notapid-trainer"), b"").unwrap();
+
+        assert_eq!(remove_leftovers_of_dead_demos(&shm, &tmp), 2);
+        let mut left: Vec<String> = std::fs::read_dir(&shm)
+            .unwrap()
+            .chain(std::fs::read_dir(&tmp).unwrap())
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        left.sort();
+        let mut expected = vec![
+            format!("{}x.data", demo_prefix(alive)),
+            format!("{}x.data", demo_prefix(parent)),
+            checkpoint_dir_name(alive),
+            checkpoint_dir_name(parent),
+            "iox2_other".to_string(),
+            "deeptrack-demo-notapid-trainer".to_string(),
+        ];
+        expected.sort();
+        assert_eq!(left, expected);
+        std::fs::remove_dir_all(&root).unwrap();
+    }
 }

@@ -14,7 +14,7 @@ mod support;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-use common::ipc::{IpcConfig, remove_shm_files};
+use common::ipc::{IpcConfig, shm_files};
 use common::msg::{OccupancyMsg, ScanMsg};
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
@@ -502,13 +502,40 @@ fn kill_9_of_the_launcher_leaves_no_child_alive() {
         0,
         Some(killed.elapsed()),
     );
-    // Nobody ran the launcher's cleanup: this test does (its shared memory
-    // and the trainer's checkpoints).
-    remove_shm_files(demo.ipc.prefix.as_deref().unwrap()).unwrap();
+    // Nobody ran the killed launcher's cleanup: the next demo does (its
+    // shared memory and the trainer's checkpoints).
+    let prefix = demo.ipc.prefix.clone().unwrap();
     let checkpoints = std::env::temp_dir().join(format!(
         "deeptrack-demo-{}-trainer",
         demo.launcher.process.pid()
     ));
-    // (The trainer may have died before it created the directory.)
-    let _ = std::fs::remove_dir_all(&checkpoints);
+    assert!(
+        !shm_files(&prefix).unwrap().is_empty(),
+        "the killed demo left its shared memory"
+    );
+    let mut next = Demo::start("faults_launcher_next", &["--seconds", "1", "--no-trainer"]);
+    let status = next
+        .launcher
+        .process
+        .wait_timeout(PATIENCE)
+        .unwrap()
+        .expect("the next demo ends after --seconds 1");
+    assert!(status.success(), "{:#?}", next.launcher.lines());
+    let left = shm_files(&prefix).unwrap();
+    assert!(
+        left.is_empty(),
+        "the next demo left the killed one's shared memory: {left:?}"
+    );
+    assert!(
+        !checkpoints.exists(),
+        "the next demo left the killed one's checkpoints"
+    );
+    assert!(
+        next.launcher
+            .lines()
+            .iter()
+            .any(|l| l.contains("left by demos that were killed")),
+        "{:#?}",
+        next.launcher.lines()
+    );
 }
