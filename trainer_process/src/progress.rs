@@ -71,8 +71,9 @@ struct Pacing {
     window_start: Instant,
     window_iteration: u64,
     waited: Duration,
-    /// The last iteration or wait reported: a wait lasted from there.
-    last_event: Instant,
+    /// A wait was reported since the last iteration: that iteration's data
+    /// time was spent waiting.
+    waited_for_data: bool,
     /// Iterations per second over the last window (None before the first).
     rate: Option<f64>,
     /// When the last status line and the last waiting line were due (None:
@@ -89,7 +90,7 @@ impl Pacing {
             window_start: now,
             window_iteration: start,
             waited: Duration::ZERO,
-            last_event: now,
+            waited_for_data: false,
             rate: None,
             last_status: None,
             last_wait_report: None,
@@ -101,9 +102,17 @@ impl Pacing {
         last.is_none_or(|t| now.saturating_duration_since(t) >= self.interval)
     }
 
-    /// Records that `iteration` iterations were done at `now`; true if a
-    /// status line is due.
-    fn iteration(&mut self, iteration: u64, now: Instant) -> bool {
+    /// Records that `iteration` iterations were done at `now`, the last
+    /// having taken `data` to get its data; true if a status line is due.
+    ///
+    /// The data time of an iteration that waited is the wait (the copy of
+    /// the batch itself takes microseconds), measured by the caller from
+    /// the start to the end of the wait: the waiting reports only mark
+    /// that a wait happened, since they come at its start.
+    fn iteration(&mut self, iteration: u64, data: Duration, now: Instant) -> bool {
+        if std::mem::take(&mut self.waited_for_data) {
+            self.waited += data;
+        }
         let elapsed = now.saturating_duration_since(self.window_start);
         if elapsed >= self.rate_window {
             let working = elapsed.saturating_sub(self.waited).as_secs_f64().max(1e-9);
@@ -112,7 +121,6 @@ impl Pacing {
             self.window_iteration = iteration;
             self.waited = Duration::ZERO;
         }
-        self.last_event = now;
         let due = self.due(self.last_status, now);
         if due {
             self.last_status = Some(now);
@@ -122,8 +130,7 @@ impl Pacing {
 
     /// Records waiting for data at `now`; true if a waiting line is due.
     fn waiting(&mut self, now: Instant) -> bool {
-        self.waited += now.saturating_duration_since(self.last_event);
-        self.last_event = now;
+        self.waited_for_data = true;
         let due = self.due(self.last_wait_report, now);
         if due {
             self.last_wait_report = Some(now);
@@ -189,7 +196,7 @@ impl Progress {
     /// at most once per interval (the first at once).
     pub fn iteration(&mut self, s: &Status) {
         self.max_grad_norm = self.max_grad_norm.max(s.grad_norm);
-        let due = self.pacing.iteration(s.iteration, Instant::now());
+        let due = self.pacing.iteration(s.iteration, s.data, Instant::now());
         let rate = self
             .pacing
             .rate
@@ -255,9 +262,10 @@ mod tests {
 
     const INTERVAL: Duration = Duration::from_secs(10);
 
-    /// Lines of each kind in `seconds` of a live run that waits `waits` times
-    /// (50 ms apart) for every iteration, one iteration per 100 ms (it keeps
-    /// pace with a 10 Hz stream): the flood the issue measured.
+    /// Lines of each kind in `seconds` of a live run keeping pace with a
+    /// 10 Hz stream: each 100 ms, 70 ms waiting for the step (reported
+    /// `waits` times, 20 ms apart, from its start: the flood the issue
+    /// measured) then 30 ms of training.
     fn live_run(seconds: u64, waits: u32) -> (u32, u32, Pacing) {
         let start = Instant::now();
         let mut pacing = Pacing::new(0, INTERVAL, INTERVAL, start);
@@ -266,9 +274,10 @@ mod tests {
         for i in 1..=seconds * 10 {
             let t = (i - 1) * 100;
             for k in 0..waits {
-                waiting += u32::from(pacing.waiting(ms(t + 10 + 20 * u64::from(k))));
+                waiting += u32::from(pacing.waiting(ms(t + 20 * u64::from(k))));
             }
-            status += u32::from(pacing.iteration(i, ms(t + 90)));
+            let data = Duration::from_millis(if waits == 0 { 0 } else { 70 });
+            status += u32::from(pacing.iteration(i, data, ms(t + 100)));
         }
         (status, waiting, pacing)
     }
@@ -276,13 +285,13 @@ mod tests {
     #[test]
     fn a_run_that_waits_before_every_iteration_still_reports_every_interval() {
         let (status, waiting, pacing) = live_run(240, 3);
-        // The first at once, then one per 10 s: 0.09, 10.09, ..., 230.09 s.
+        // The first at once, then one per 10 s: 0.1, 10.1, ..., 230.1 s.
         assert_eq!(status, 24);
+        // 0, 10, ..., 230 s.
         assert_eq!(waiting, 24);
-        // 10 iterations in each working second (the waits are left out):
-        // each 100 ms holds 60 ms of waiting and 40 ms of work.
+        // 100 iterations in each window's 3 s of work (the waits left out).
         let rate = pacing.rate.expect("measured");
-        assert!((rate - 25.0).abs() < 0.01, "{rate}");
+        assert!((rate - 100.0 / 3.0).abs() < 0.01, "{rate}");
     }
 
     #[test]
@@ -304,7 +313,10 @@ mod tests {
         assert_eq!(lines, 6);
         assert_eq!(pacing.rate, None);
         // The first iteration after the stall gets its line at once.
-        assert!(pacing.iteration(8, start + Duration::from_secs(61)));
-        assert!(!pacing.iteration(9, start + Duration::from_secs(62)));
+        let at = |s| start + Duration::from_secs(s);
+        assert!(pacing.iteration(8, Duration::from_secs(60), at(61)));
+        // One iteration in the 1 s of that window that was not waiting.
+        assert_eq!(pacing.rate, Some(1.0));
+        assert!(!pacing.iteration(9, Duration::ZERO, at(62)));
     }
 }
