@@ -733,6 +733,23 @@ mod tests {
     }
 
     #[test]
+    fn writing_a_checkpoint_removes_orphans_of_dead_writers_only() {
+        let dir = scratch("orphans");
+        // No process has PID i32::MAX: Linux's pid_max is at most 2^22.
+        let orphan = dir.join(format!(".{}.tmp-{}-0", file_name(9), i32::MAX));
+        let live = dir.join(format!(".{}.tmp-{}-0", file_name(9), std::process::id()));
+        let other = dir.join(format!(".notes.txt.tmp-{}-0", i32::MAX));
+        for path in [&orphan, &live, &other] {
+            std::fs::write(path, b"partial").unwrap();
+        }
+        write(&dir, 4);
+        assert!(!orphan.exists());
+        assert!(live.exists(), "a live writer's temp file stays");
+        assert!(other.exists(), "not a checkpoint's temp file");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
     fn damaged_files_are_refused_with_their_name() {
         let dir = scratch("bad");
         let (path, _, _) = write(&dir, 1);

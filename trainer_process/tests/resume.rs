@@ -342,15 +342,6 @@ fn keep_every_spares_those_checkpoints_from_pruning() {
     assert_eq!(left, expected);
 }
 
-/// The PID of a process that has exited and been reaped: no process has it
-/// (until the kernel cycles through every PID).
-fn dead_pid() -> u32 {
-    let mut child = std::process::Command::new("true").spawn().unwrap();
-    let pid = child.id();
-    child.wait().unwrap();
-    pid
-}
-
 #[test]
 fn a_damaged_newest_checkpoint_resumes_exactly_from_the_one_before_and_orphans_are_cleaned() {
     let scratch = Scratch::new("fallback");
@@ -379,12 +370,12 @@ fn a_damaged_newest_checkpoint_resumes_exactly_from_the_one_before_and_orphans_a
     let newest = ckpt(6);
     let bytes = std::fs::read(&newest).unwrap();
     std::fs::write(&newest, &bytes[..bytes.len() - 100]).unwrap();
-    // Temp files of a killed writer and of a live one (this test process).
-    let orphan = scratch.join("run").join(format!(
-        ".{}.tmp-{}-0",
-        checkpoint::file_name(8),
-        dead_pid()
-    ));
+    // Temp files of a killed writer (no process has PID i32::MAX: Linux's
+    // pid_max is at most 2^22) and of a live one (this test process).
+    let orphan =
+        scratch
+            .join("run")
+            .join(format!(".{}.tmp-{}-0", checkpoint::file_name(8), i32::MAX));
     let live = scratch.join("run").join(format!(
         ".{}.tmp-{}-0",
         checkpoint::file_name(8),
