@@ -1,6 +1,6 @@
 //! The brute-force decoding reference shared by the decoding tests (the
 //! hand-built cases in `decode.rs`, the property tests over arbitrary
-//! headers in `hostile_scans.rs`): DESIGN.md's rule applied literally,
+//! headers in `scan_header_properties.rs`): DESIGN.md's rule applied literally,
 //! nearest beam found by trying every beam, angles wrapped with
 //! `rem_euclid`. Test binaries that include it include `support` too.
 #![allow(dead_code)] // each test binary uses its own subset
