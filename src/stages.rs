@@ -112,8 +112,8 @@ pub fn resumable_trainer_args(checkpoint_dir: &Path) -> Vec<String> {
 /// Reads the weight file's metadata for [`fine_tune_args`].
 pub fn live_trainer_args(ipc: &IpcConfig, weights: Option<&Path>) -> anyhow::Result<Vec<String>> {
     let (_, meta) = match weights {
-        Some(path) => common::weights::load(path)
-            .with_context(|| format!("Unable to read the weights {}", path.display()))?,
+        // The error names the file.
+        Some(path) => common::weights::load(path)?,
         None => common::weights::load_default().context("Unable to read the shipped weights")?,
     };
     let mut args = pipeline_args(ipc);
