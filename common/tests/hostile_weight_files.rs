@@ -14,20 +14,10 @@ use common::metadata;
 use common::net::model::TENSOR_NAMES;
 use common::weights::{self, CHANNEL_ORDER, FORMAT_VERSION, ParamsError, WeightFileError};
 use hostile_files::{
-    Template, allocation_bound, hostile_file, hostile_grid_entries, largest_allocation_during,
-    with_grid,
+    Template, allocation_bound, grid, hostile_file, hostile_grid_entries,
+    largest_allocation_during, with_grid,
 };
 use proptest::prelude::*;
-
-fn grid() -> GridSpec {
-    GridSpec {
-        width: 16,
-        height: 16,
-        resolution: 1.0,
-        robot_row: 13,
-        robot_col: 8,
-    }
-}
 
 /// The layout of a valid weight file on [`grid`].
 fn template() -> Template {

@@ -8,25 +8,14 @@ mod hostile_files;
 
 use std::path::PathBuf;
 
-use common::geometry::GridSpec;
 use common::metadata;
 use common::net::model::TENSOR_NAMES;
 use hostile_files::{
-    Template, allocation_bound, hostile_file, hostile_grid_entries, largest_allocation_during,
-    with_grid,
+    Template, allocation_bound, grid, hostile_file, hostile_grid_entries,
+    largest_allocation_during, with_grid,
 };
 use proptest::prelude::*;
 use trainer_process::checkpoint::{self, FORMAT_VERSION, LoadError};
-
-fn grid() -> GridSpec {
-    GridSpec {
-        width: 16,
-        height: 16,
-        resolution: 1.0,
-        robot_row: 13,
-        robot_col: 8,
-    }
-}
 
 const SLOTS: [&str; 2] = ["first_moment", "second_moment"];
 
