@@ -511,7 +511,8 @@ mod tests {
             weights_version: 7,
             ..StatusMsg::default()
         };
-        assert!(SCAN_REJECTION_REASONS >= 2);
+        // Checked at compile time: the fixture above fills two reasons.
+        const { assert!(SCAN_REJECTION_REASONS >= 2) };
         let trainer = StatusMsg {
             role: RoleName::Trainer as u32,
             state: RoleState::Waiting as u32,

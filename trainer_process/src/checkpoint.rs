@@ -66,7 +66,7 @@ pub const KEEP: usize = 3;
 /// Tensor sets a checkpoint holds at most: the parameters and Adam's two
 /// moments (the most slots an optimiser keeps).
 const MAX_SETS: usize = 3;
-/// The largest checkpoint [`load`] reads: [`MAX_SETS`] models on the largest
+/// The largest checkpoint [`load`] reads: `MAX_SETS` models on the largest
 /// grid plus a header allowance. [`to_bytes`] refuses to make a larger one.
 pub const MAX_FILE_BYTES: usize = MAX_SETS * MAX_MODEL_BYTES + MAX_HEADER_BYTES;
 
@@ -703,7 +703,8 @@ mod tests {
             OptimiserConfig::adam(1e-3),
         ];
         for config in configs {
-            assert!(1 + config.slot_names().len() <= MAX_SETS, "{config:?}");
+            // The weights take one set and each optimiser slot one more.
+            assert!(config.slot_names().len() < MAX_SETS, "{config:?}");
         }
     }
 

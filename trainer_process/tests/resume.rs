@@ -395,7 +395,7 @@ fn a_damaged_newest_checkpoint_resumes_exactly_from_the_one_before_and_orphans_a
         "{lines:#?}"
     );
     assert_eq!(said("at iteration 4"), 1, "{lines:#?}");
-    assert_eq!(said(&*orphan.to_string_lossy()), 1, "{lines:#?}");
+    assert_eq!(said(&orphan.to_string_lossy()), 1, "{lines:#?}");
     assert!(!orphan.exists());
     assert!(live.exists(), "a live writer's temp file is kept");
     let resumed = latest_checkpoint(&scratch.join("run"));
