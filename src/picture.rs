@@ -109,7 +109,7 @@ pub fn write_file(path: &Path, bytes: &[u8]) -> Result<(), PictureError> {
 /// named colours.
 const GIF_GREYS: usize = 240;
 
-/// An animated GIF with one fixed global palette: [`GIF_GREYS`] evenly
+/// An animated GIF with one fixed global palette: `GIF_GREYS` evenly
 /// spaced grey levels plus a few named colours. The pictures are greys plus
 /// those colours, so every pixel maps exactly or to its nearest entry
 /// (anti-aliased text edges) — no per-frame quantisation, and the same

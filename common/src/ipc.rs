@@ -170,6 +170,9 @@ impl Default for IpcConfig {
 #[derive(Debug, Clone, clap::Args)]
 pub struct IpcArgs {
     /// Pipeline instance: services are named deeptrack/<INSTANCE>/<topic>.
+    // The comment above is `--help` text, where `<INSTANCE>` is a placeholder
+    // as clap prints them, not HTML (backticks would show in the help).
+    #[allow(rustdoc::invalid_html_tags)]
     #[arg(long, default_value = "default", env = "DEEPTRACK_INSTANCE")]
     pub instance: String,
     /// iceoryx2 shared-memory file prefix (isolates whole test runs; default: iceoryx2's own).

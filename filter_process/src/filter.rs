@@ -1,6 +1,7 @@
 //! The filter proper, free of IPC: one scan in, one occupancy answer out.
-//! [`Filter::answer`] is what the step thread runs for every scan; it does
-//! not allocate, lock or do I/O, and its cost does not depend on the scene.
+//! [`Filter::step`] and [`Filter::write_answer`] are what the step thread
+//! runs for every scan; they do not allocate, lock or do I/O, and their cost
+//! does not depend on the scene.
 
 use common::geometry::GridSpec;
 use common::grid::{Observation, Occupancy};
