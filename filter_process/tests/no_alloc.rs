@@ -25,6 +25,8 @@ fn the_step_loop_body_allocates_nothing() {
         let mut sim = Simulator::new(SimConfig::default(), 4).unwrap();
         // SAFETY: all-zero bytes are valid messages (integers and floats only).
         let mut scan: Box<ScanMsg> = unsafe { Box::new_zeroed().assume_init() };
+        // SAFETY: `OccupancyMsg` too holds only integers, floats (its geometry
+        // included) and float arrays, for which all-zero bytes are valid values.
         let mut answer: Box<OccupancyMsg> = unsafe { Box::new_zeroed().assume_init() };
         let mut run = |steps: u64, swap: bool| {
             for i in 0..steps {

@@ -163,11 +163,18 @@ impl TrackerWeightGradient {
         }
         match kernels.path() {
             KernelPath::Portable => self.transform(dtracker, encoded, belief),
-            // SAFETY: `Kernels` exists only for paths the CPU supports.
             #[cfg(target_arch = "x86_64")]
-            KernelPath::Avx2 => unsafe { self.transform_avx2(dtracker, encoded, belief) },
+            KernelPath::Avx2 => {
+                // SAFETY: `Kernels` holds the AVX2 path only on a CPU with AVX2 + FMA, the
+                // features `transform_avx2` enables.
+                unsafe { self.transform_avx2(dtracker, encoded, belief) }
+            }
             #[cfg(target_arch = "x86_64")]
-            KernelPath::Avx512 => unsafe { self.transform_avx512(dtracker, encoded, belief) },
+            KernelPath::Avx512 => {
+                // SAFETY: `Kernels` holds the AVX-512 path only on a CPU that has it, the
+                // features `transform_avx512` enables.
+                unsafe { self.transform_avx512(dtracker, encoded, belief) }
+            }
             #[cfg(not(target_arch = "x86_64"))]
             KernelPath::Avx2 | KernelPath::Avx512 => unreachable!("no x86 paths elsewhere"),
         }

@@ -137,10 +137,16 @@ struct Rows;
 impl WinogradRows for Rows {
     #[inline(always)]
     unsafe fn m_row(row: &MRow) {
+        // SAFETY: `WinogradRows::m_row` is only called from `drive` inside this path's AVX2
+        // + FMA entry point (`conv5x5_winograd`), so the CPU has the features
+        // `winograd_m_row` enables, and `row`'s pointers come from `drive`, valid as `MRow`
+        // states.
         unsafe { winograd_m_row(row) }
     }
     #[inline(always)]
     unsafe fn activate(p: *mut f32, len: usize, activation: Activation) {
+        // SAFETY: as for `m_row`: called inside the AVX2 + FMA entry point, with `p` one
+        // output row of `len` floats from `drive`, which `activate_row` requires.
         unsafe { activate_row(p, len, activation) }
     }
 }

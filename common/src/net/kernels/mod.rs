@@ -267,12 +267,18 @@ impl Kernels {
         }
         match self.path {
             KernelPath::Portable => portable::conv(weights, inputs, out, activation),
-            // SAFETY: `Kernels` exists only for paths the CPU supports, and
-            // the shapes were checked above.
             #[cfg(target_arch = "x86_64")]
-            KernelPath::Avx2 => unsafe { avx2::conv(weights, inputs, out, activation) },
+            KernelPath::Avx2 => {
+                // SAFETY: `Kernels::new` chooses the AVX2 path only on a CPU with AVX2 + FMA,
+                // and the shapes of `weights`, `inputs` and `out` were checked above.
+                unsafe { avx2::conv(weights, inputs, out, activation) }
+            }
             #[cfg(target_arch = "x86_64")]
-            KernelPath::Avx512 => unsafe { avx512::conv(weights, inputs, out, activation) },
+            KernelPath::Avx512 => {
+                // SAFETY: `Kernels::new` chooses the AVX-512 path only on a CPU that has it,
+                // and the shapes were checked above.
+                unsafe { avx512::conv(weights, inputs, out, activation) }
+            }
             #[cfg(not(target_arch = "x86_64"))]
             KernelPath::Avx2 | KernelPath::Avx512 => {
                 unreachable!("Kernels::new refuses x86 paths elsewhere")
@@ -319,11 +325,18 @@ impl Kernels {
         );
         match self.path {
             KernelPath::Portable => portable::conv_to_plane(weights, input, out, activation),
-            // SAFETY: as in `conv`.
             #[cfg(target_arch = "x86_64")]
-            KernelPath::Avx2 => unsafe { avx2::conv_to_plane(weights, input, out, activation) },
+            KernelPath::Avx2 => {
+                // SAFETY: `Kernels::new` chooses the AVX2 path only on a CPU with AVX2 + FMA,
+                // and the shapes of `weights`, `input` and the plane `out` were checked above.
+                unsafe { avx2::conv_to_plane(weights, input, out, activation) }
+            }
             #[cfg(target_arch = "x86_64")]
-            KernelPath::Avx512 => unsafe { avx512::conv_to_plane(weights, input, out, activation) },
+            KernelPath::Avx512 => {
+                // SAFETY: `Kernels::new` chooses the AVX-512 path only on a CPU that has it,
+                // and the shapes were checked above.
+                unsafe { avx512::conv_to_plane(weights, input, out, activation) }
+            }
             #[cfg(not(target_arch = "x86_64"))]
             KernelPath::Avx2 | KernelPath::Avx512 => {
                 unreachable!("Kernels::new refuses x86 paths elsewhere")
@@ -380,15 +393,19 @@ impl Kernels {
             KernelPath::Portable => {
                 portable::conv5x5_winograd(weights, inputs, out, activation, scratch)
             }
-            // SAFETY: as in `conv`.
             #[cfg(target_arch = "x86_64")]
-            KernelPath::Avx2 => unsafe {
-                avx2::conv5x5_winograd(weights, inputs, out, activation, scratch)
-            },
+            KernelPath::Avx2 => {
+                // SAFETY: `Kernels::new` chooses the AVX2 path only on a CPU with AVX2 + FMA,
+                // and the shapes of `weights`, `inputs`, `out` and `scratch` were checked
+                // above.
+                unsafe { avx2::conv5x5_winograd(weights, inputs, out, activation, scratch) }
+            }
             #[cfg(target_arch = "x86_64")]
-            KernelPath::Avx512 => unsafe {
-                avx512::conv5x5_winograd(weights, inputs, out, activation, scratch)
-            },
+            KernelPath::Avx512 => {
+                // SAFETY: `Kernels::new` chooses the AVX-512 path only on a CPU that has it,
+                // and the shapes were checked above.
+                unsafe { avx512::conv5x5_winograd(weights, inputs, out, activation, scratch) }
+            }
             #[cfg(not(target_arch = "x86_64"))]
             KernelPath::Avx2 | KernelPath::Avx512 => {
                 unreachable!("Kernels::new refuses x86 paths elsewhere")

@@ -199,6 +199,8 @@ struct Portable;
 impl WinogradPath for Portable {
     #[inline(always)]
     unsafe fn input_tile(src: *const f32, dst: *mut f32, c: usize) {
+        // SAFETY: `WinogradPath::input_tile`'s contract (`src` readable for 8 pixels of `c`
+        // channels, `dst` writable for `[ξ][c]`) is all the scalar transform needs.
         unsafe { winograd::input_tile_scalar(src, dst, c) }
     }
     #[inline(always)]
@@ -209,6 +211,9 @@ impl WinogradPath for Portable {
         oc: usize,
         pixels: usize,
     ) {
+        // SAFETY: `WinogradPath::output_tile`'s contract (`m` readable for `[ξ][oc]`,
+        // `bias` for `oc` floats, `dst` writable for `pixels` outputs `oc` floats apart) is
+        // all the scalar transform needs.
         unsafe { winograd::output_tile_scalar(m, bias, dst, oc, pixels) }
     }
     #[inline(always)]

@@ -55,6 +55,8 @@ pub(crate) trait Vector: Copy {
 pub(crate) unsafe fn activate<V: Vector>(v: V, activation: Activation) -> V {
     match activation {
         Activation::Identity => v,
+        // SAFETY: `activate`'s caller guarantees the CPU runs `V`'s instructions, which is
+        // all `V::sigmoid` needs (it touches no memory).
         Activation::Sigmoid => unsafe { V::sigmoid(v) },
     }
 }
@@ -64,8 +66,12 @@ pub(crate) unsafe fn activate<V: Vector>(v: V, activation: Activation) -> V {
 pub(crate) unsafe fn load_block<V: Vector, const R: usize>(p: *const f32) -> [V; R] {
     // A loop, not `array::from_fn`: its closure has no target features and
     // may stay out of line (see the reductions below).
+    // SAFETY: the caller guarantees the CPU runs `V`'s instructions; `V::zero` touches no
+    // memory.
     let mut block = [unsafe { V::zero() }; R];
     for (r, v) in block.iter_mut().enumerate() {
+        // SAFETY: the caller guarantees `V`'s instructions and `p` readable for `R`
+        // vectors, so vector `r < R` at `p + r · LANES` is in bounds.
         *v = unsafe { V::load(p.add(r * V::LANES)) };
     }
     block
@@ -75,6 +81,8 @@ pub(crate) unsafe fn load_block<V: Vector, const R: usize>(p: *const f32) -> [V;
 #[inline(always)]
 pub(crate) unsafe fn store_block<V: Vector, const R: usize>(p: *mut f32, block: &[V; R]) {
     for (r, v) in block.iter().enumerate() {
+        // SAFETY: the caller guarantees `V`'s instructions and `p` writable for `R`
+        // vectors, so vector `r < R` at `p + r · LANES` is in bounds.
         unsafe { V::store(p.add(r * V::LANES), *v) };
     }
 }
@@ -84,22 +92,33 @@ impl Vector for __m256 {
 
     #[inline(always)]
     unsafe fn zero() -> Self {
+        // SAFETY: `Vector`'s contract puts the caller on a CPU with AVX2 + FMA (module
+        // docs); no memory is touched.
         unsafe { _mm256_setzero_ps() }
     }
     #[inline(always)]
     unsafe fn splat(v: f32) -> Self {
+        // SAFETY: the caller guarantees AVX2 + FMA (`Vector`'s contract); no memory is
+        // touched.
         unsafe { _mm256_set1_ps(v) }
     }
     #[inline(always)]
     unsafe fn load(p: *const f32) -> Self {
+        // SAFETY: the caller guarantees AVX2 and `p` readable for 8 floats; `loadu` needs
+        // no alignment.
         unsafe { _mm256_loadu_ps(p) }
     }
     #[inline(always)]
     unsafe fn store(p: *mut f32, v: Self) {
+        // SAFETY: the caller guarantees AVX2 and `p` writable for 8 floats; `storeu` needs
+        // no alignment.
         unsafe { _mm256_storeu_ps(p, v) }
     }
     #[inline(always)]
     unsafe fn store_first(p: *mut f32, v: Self, lanes: usize) {
+        // SAFETY: the caller guarantees AVX2 and `p` writable for the first `lanes` floats;
+        // with fewer than 8 the mask enables only lanes below `lanes`, and a masked store
+        // neither writes nor faults on the others.
         unsafe {
             if lanes == Self::LANES {
                 _mm256_storeu_ps(p, v);
@@ -112,15 +131,20 @@ impl Vector for __m256 {
     }
     #[inline(always)]
     unsafe fn fmadd(a: Self, b: Self, c: Self) -> Self {
+        // SAFETY: the caller guarantees FMA (`__m256`'s contract is AVX2 + FMA); registers
+        // only.
         unsafe { _mm256_fmadd_ps(a, b, c) }
     }
     #[inline(always)]
     unsafe fn add(a: Self, b: Self) -> Self {
+        // SAFETY: the caller guarantees AVX2; registers only.
         unsafe { _mm256_add_ps(a, b) }
     }
 
     #[inline(always)]
     unsafe fn sigmoid(x: Self) -> Self {
+        // SAFETY: the caller guarantees AVX2 + FMA; the sigmoid computes on registers only,
+        // no memory is touched.
         unsafe {
             let one = _mm256_set1_ps(1.0);
             let t = _mm256_sub_ps(_mm256_setzero_ps(), x);
@@ -154,6 +178,8 @@ impl Vector for __m256 {
     unsafe fn transpose_sum(acc: &[Self]) -> Self {
         // The tree leaves its sums in the order of the inputs' bit-rotated
         // indices; feeding pixel 4(j % 2) + j / 2 as input j undoes it.
+        // SAFETY: the caller guarantees AVX2; `acc` is a slice whose indexing is bounds-
+        // checked, and the shuffles and adds work on registers only.
         unsafe {
             let mut c = [_mm256_setzero_ps(); 4];
             for (i, c) in c.iter_mut().enumerate() {
@@ -174,6 +200,8 @@ impl Vector for __m256 {
 /// Sums of the 128-bit halves of `p` and `q`, interleaved.
 #[inline(always)]
 unsafe fn halves256(p: __m256, q: __m256) -> __m256 {
+    // SAFETY: only called from `transpose_sum`, whose caller guarantees AVX2; registers
+    // only.
     unsafe {
         _mm256_add_ps(
             _mm256_permute2f128_ps::<0x20>(p, q),
@@ -184,6 +212,8 @@ unsafe fn halves256(p: __m256, q: __m256) -> __m256 {
 
 #[inline(always)]
 unsafe fn lo_hi256(p: __m256, q: __m256) -> __m256 {
+    // SAFETY: only called from `transpose_sum`, whose caller guarantees AVX2; registers
+    // only.
     unsafe {
         _mm256_add_ps(
             _mm256_shuffle_ps::<0x44>(p, q),
@@ -194,6 +224,8 @@ unsafe fn lo_hi256(p: __m256, q: __m256) -> __m256 {
 
 #[inline(always)]
 unsafe fn even_odd256(p: __m256, q: __m256) -> __m256 {
+    // SAFETY: only called from `transpose_sum`, whose caller guarantees AVX2; registers
+    // only.
     unsafe {
         _mm256_add_ps(
             _mm256_shuffle_ps::<0x88>(p, q),
@@ -207,37 +239,52 @@ impl Vector for __m512 {
 
     #[inline(always)]
     unsafe fn zero() -> Self {
+        // SAFETY: `Vector`'s contract puts the caller on a CPU with AVX-512F (module docs);
+        // no memory is touched.
         unsafe { _mm512_setzero_ps() }
     }
     #[inline(always)]
     unsafe fn splat(v: f32) -> Self {
+        // SAFETY: the caller guarantees AVX-512F (`Vector`'s contract); no memory is
+        // touched.
         unsafe { _mm512_set1_ps(v) }
     }
     #[inline(always)]
     unsafe fn load(p: *const f32) -> Self {
+        // SAFETY: the caller guarantees AVX-512F and `p` readable for 16 floats; `loadu`
+        // needs no alignment.
         unsafe { _mm512_loadu_ps(p) }
     }
     #[inline(always)]
     unsafe fn store(p: *mut f32, v: Self) {
+        // SAFETY: the caller guarantees AVX-512F and `p` writable for 16 floats; `storeu`
+        // needs no alignment.
         unsafe { _mm512_storeu_ps(p, v) }
     }
     #[inline(always)]
     unsafe fn store_first(p: *mut f32, v: Self, lanes: usize) {
         let mask = ((1u32 << lanes) - 1) as __mmask16;
+        // SAFETY: the caller guarantees AVX-512F and `p` writable for the first `lanes` (≤
+        // 16) floats; the mask has bits only for those lanes, and a masked store neither
+        // writes nor faults on the others.
         unsafe { _mm512_mask_storeu_ps(p, mask, v) }
     }
     #[inline(always)]
     unsafe fn fmadd(a: Self, b: Self, c: Self) -> Self {
+        // SAFETY: the caller guarantees AVX-512F; registers only.
         unsafe { _mm512_fmadd_ps(a, b, c) }
     }
     #[inline(always)]
     unsafe fn add(a: Self, b: Self) -> Self {
+        // SAFETY: the caller guarantees AVX-512F; registers only.
         unsafe { _mm512_add_ps(a, b) }
     }
 
     /// `vscalefps` applies the `2^n` without integer tricks.
     #[inline(always)]
     unsafe fn sigmoid(x: Self) -> Self {
+        // SAFETY: the caller guarantees AVX-512F; the sigmoid computes on registers only,
+        // no memory is touched.
         unsafe {
             let one = _mm512_set1_ps(1.0);
             let t = _mm512_sub_ps(_mm512_setzero_ps(), x);
@@ -267,6 +314,8 @@ impl Vector for __m512 {
     unsafe fn transpose_sum(acc: &[Self]) -> Self {
         // The tree leaves its sums transposed (as a 4×4 grid of input
         // indices); feeding pixel 4(j % 4) + j / 4 as input j undoes it.
+        // SAFETY: the caller guarantees AVX-512F; `acc` is a slice whose indexing is
+        // bounds-checked, and the shuffles and adds work on registers only.
         unsafe {
             let mut c = [_mm512_setzero_ps(); 8];
             for (i, c) in c.iter_mut().enumerate() {
@@ -284,6 +333,8 @@ impl Vector for __m512 {
 
 #[inline(always)]
 unsafe fn halves512(p: __m512, q: __m512) -> __m512 {
+    // SAFETY: only called from `transpose_sum`, whose caller guarantees AVX-512F; registers
+    // only.
     unsafe {
         _mm512_add_ps(
             _mm512_shuffle_f32x4::<0x44>(p, q),
@@ -294,6 +345,8 @@ unsafe fn halves512(p: __m512, q: __m512) -> __m512 {
 
 #[inline(always)]
 unsafe fn quarters512(p: __m512, q: __m512) -> __m512 {
+    // SAFETY: only called from `transpose_sum`, whose caller guarantees AVX-512F; registers
+    // only.
     unsafe {
         _mm512_add_ps(
             _mm512_shuffle_f32x4::<0x88>(p, q),
@@ -304,6 +357,8 @@ unsafe fn quarters512(p: __m512, q: __m512) -> __m512 {
 
 #[inline(always)]
 unsafe fn lo_hi512(p: __m512, q: __m512) -> __m512 {
+    // SAFETY: only called from `transpose_sum`, whose caller guarantees AVX-512F; registers
+    // only.
     unsafe {
         _mm512_add_ps(
             _mm512_shuffle_ps::<0x44>(p, q),
@@ -314,6 +369,8 @@ unsafe fn lo_hi512(p: __m512, q: __m512) -> __m512 {
 
 #[inline(always)]
 unsafe fn even_odd512(p: __m512, q: __m512) -> __m512 {
+    // SAFETY: only called from `transpose_sum`, whose caller guarantees AVX-512F; registers
+    // only.
     unsafe {
         _mm512_add_ps(
             _mm512_shuffle_ps::<0x88>(p, q),
@@ -334,6 +391,9 @@ mod tests {
     #[inline(always)]
     unsafe fn sigmoid_lanes<V: Vector, const L: usize>(x: [f32; L]) -> [f32; L] {
         let mut out = [0.0f32; L];
+        // SAFETY: the caller guarantees `V`'s instructions (this function's contract), and
+        // `L` is `V::LANES` at both call sites, so the load reads inside `x` and the store
+        // writes inside `out`.
         unsafe { V::store(out.as_mut_ptr(), V::sigmoid(V::load(x.as_ptr()))) };
         out
     }

@@ -40,6 +40,8 @@ pub(super) fn strips(
 #[inline(always)]
 unsafe fn fmadd_block<V: Vector, const R: usize>(acc: &mut [V; R], w: &[V; R], b: V) {
     for (a, w) in acc.iter_mut().zip(w) {
+        // SAFETY: the caller runs on a CPU with `V`'s instructions (module contract); the
+        // FMA works on registers only.
         *a = unsafe { V::fmadd(*w, b, *a) };
     }
 }
@@ -61,6 +63,11 @@ unsafe fn acc<V: Vector, const R: usize, const C: usize, const N: usize>(
 ) {
     let c = if C == 0 { c } else { C };
     let kc = k * c;
+    // SAFETY: the caller upholds `Kernels`' buffer invariants (module contract):
+    // `base` is a strip's first pixel in a padded input whose rows are
+    // `row_stride` floats apart, so the `k` rows of `k · c` floats and the `N`
+    // pixels `c` floats apart read here lie inside it, and `w` holds
+    // `k · k · c · oc` weights; the CPU runs `V`'s instructions.
     unsafe {
         for ky in 0..k {
             let row = base.add(ky * row_stride);
@@ -145,6 +152,9 @@ pub(super) unsafe fn activate_stored<V: Vector>(
         return;
     }
     for n in 0..pixels {
+        // SAFETY: the caller guarantees `dst` writable for `pixels` vectors `stride` floats
+        // apart, so `dst + n · stride` for `n < pixels` is in bounds; the CPU runs `V`'s
+        // instructions.
         unsafe {
             let p = dst.add(n * stride);
             V::store(p, activate(V::load(p), activation));
@@ -160,6 +170,9 @@ pub(super) unsafe fn activate_contiguous<V: Vector>(
     len: usize,
     activation: Activation,
 ) {
+    // SAFETY: `activate_stored`'s contract with `len / LANES` vectors one vector apart is
+    // this function's (`dst` writable for `len` floats, the CPU running `V`'s
+    // instructions).
     unsafe { activate_stored::<V>(dst, len / V::LANES, V::LANES, activation) }
 }
 
@@ -252,6 +265,11 @@ unsafe fn winograd_acc<V: Vector, const R: usize, const C: usize, const N: usize
     // weight loads, runs out of registers and spills an accumulator on
     // every iteration.
     let channels = if R > 1 { std::hint::black_box(c) } else { c };
+    // SAFETY: the caller upholds the M step's layout (`MSegment`):
+    // `seg.weights` holds `[ξ][ky][c][oc]` transformed weights and each
+    // `seg.rows[ky]` its row's tiles as `[tile][ξ][c]`, with tiles `t0..t0 + N`
+    // in the row, `xi < ALPHA` and `ob + R · LANES ≤ oc`, so every offset below
+    // stays inside them; the CPU runs `V`'s instructions (module contract).
     unsafe {
         let u = seg.weights.add(xi * WINOGRAD_KERNEL * c * oc + ob);
         for ky in 0..WINOGRAD_KERNEL {
@@ -314,6 +332,8 @@ pub(super) struct X86Winograd<P>(PhantomData<P>);
 impl<P: WinogradRows> WinogradPath for X86Winograd<P> {
     #[inline(always)]
     unsafe fn input_tile(src: *const f32, dst: *mut f32, c: usize) {
+        // SAFETY: `WinogradPath::input_tile`'s contract (AVX2 present, `src` and `dst`
+        // valid for one tile of `c` channels) is `winograd_input_tile`'s.
         unsafe { winograd_input_tile(src, dst, c) }
     }
     #[inline(always)]
@@ -324,14 +344,21 @@ impl<P: WinogradRows> WinogradPath for X86Winograd<P> {
         oc: usize,
         pixels: usize,
     ) {
+        // SAFETY: `WinogradPath::output_tile`'s contract (AVX2 + FMA present, `m`, `bias`
+        // and `dst` valid for one tile of `oc` channels and `pixels` pixels) is
+        // `winograd_output_tile`'s.
         unsafe { winograd_output_tile(m, bias, dst, oc, pixels) }
     }
     #[inline(always)]
     unsafe fn m_row(row: &MRow) {
+        // SAFETY: `WinogradPath::m_row`'s contract is `WinogradRows::m_row`'s, which `P`
+        // implements for its path.
         unsafe { P::m_row(row) }
     }
     #[inline(always)]
     unsafe fn activate(p: *mut f32, len: usize, activation: Activation) {
+        // SAFETY: `WinogradPath::activate`'s contract is `WinogradRows::activate`'s, which
+        // `P` implements for its path.
         unsafe { P::activate(p, len, activation) }
     }
 }
@@ -342,8 +369,14 @@ impl<P: WinogradRows> WinogradPath for X86Winograd<P> {
 #[inline(always)]
 unsafe fn winograd_input_tile(src: *const f32, dst: *mut f32, c: usize) {
     if !c.is_multiple_of(8) {
+        // SAFETY: the scalar version needs only `src` and `dst` valid for one tile of `c`
+        // channels, which the caller guarantees.
         return unsafe { winograd::input_tile_scalar(src, dst, c) };
     }
+    // SAFETY: the caller guarantees AVX2 (module contract), `src` valid for the
+    // tile's 8 pixels of `c` channels and `dst` for `[ξ][c]` with `ξ < ALPHA`
+    // (`WinogradPath::input_tile`); `c` is a multiple of 8 here, so every 8-lane
+    // access at `l · c + i` with `l < 8`, `i < c` stays inside them.
     unsafe {
         let k = |v: f32| _mm256_set1_ps(v);
         for i in (0..c).step_by(8) {
@@ -390,6 +423,10 @@ unsafe fn winograd_output_tile(
     oc: usize,
     pixels: usize,
 ) {
+    // SAFETY: the caller guarantees AVX2 + FMA (module contract), `m` valid for
+    // `[ξ][oc]` with `ξ < ALPHA`, `bias` for `oc` floats and `dst` for `pixels`
+    // outputs `oc` floats apart (`WinogradPath::output_tile`); `oc` is a multiple
+    // of 8, so every 8-lane access at `… · oc + o` with `o < oc` stays inside them.
     unsafe {
         let k = |v: f32| _mm256_set1_ps(v);
         for o in (0..oc).step_by(8) {

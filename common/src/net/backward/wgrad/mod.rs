@@ -153,24 +153,37 @@ pub(crate) fn weight_gradient(
         (KernelPath::Portable, 16) => portable::by_output_channel::<16>(grad, input, shape, acc),
         (KernelPath::Portable, 8) => portable::by_output_channel::<8>(grad, input, shape, acc),
         (KernelPath::Portable, 1) => portable::single_output(grad, input, shape, acc),
-        // SAFETY (all arms below): `Kernels` exists only for paths the CPU
-        // supports (AVX-512 implies AVX2 + FMA), and the taps were checked.
         #[cfg(target_arch = "x86_64")]
-        (KernelPath::Avx512, 16) => unsafe {
-            x86::by_output_channel_16_avx512(grad, input, shape, acc)
-        },
+        (KernelPath::Avx512, 16) => {
+            // SAFETY: `Kernels` holds the AVX-512 path only on a CPU that has it
+            // (`Kernels::new` detects it), and the taps of `grad` and `input` were checked
+            // inside their buffers above.
+            unsafe { x86::by_output_channel_16_avx512(grad, input, shape, acc) }
+        }
         #[cfg(target_arch = "x86_64")]
-        (KernelPath::Avx512, 1) => unsafe { x86::single_output_avx512(grad, input, shape, acc) },
+        (KernelPath::Avx512, 1) => {
+            // SAFETY: `Kernels` holds the AVX-512 path only on a CPU that has it, and the taps
+            // were checked above.
+            unsafe { x86::single_output_avx512(grad, input, shape, acc) }
+        }
         #[cfg(target_arch = "x86_64")]
-        (KernelPath::Avx2, 16) => unsafe {
-            x86::by_output_channel_16_avx2(grad, input, shape, acc)
-        },
+        (KernelPath::Avx2, 16) => {
+            // SAFETY: `Kernels` holds the AVX2 path only on a CPU with AVX2 + FMA, and the taps
+            // were checked above.
+            unsafe { x86::by_output_channel_16_avx2(grad, input, shape, acc) }
+        }
         #[cfg(target_arch = "x86_64")]
-        (KernelPath::Avx2 | KernelPath::Avx512, 8) => unsafe {
-            x86::by_output_channel_8_avx2(grad, input, shape, acc)
-        },
+        (KernelPath::Avx2 | KernelPath::Avx512, 8) => {
+            // SAFETY: both paths imply AVX2 + FMA (AVX-512 is only chosen on a CPU that also
+            // has them), which this 8-channel kernel needs, and the taps were checked above.
+            unsafe { x86::by_output_channel_8_avx2(grad, input, shape, acc) }
+        }
         #[cfg(target_arch = "x86_64")]
-        (KernelPath::Avx2, 1) => unsafe { x86::single_output_avx2(grad, input, shape, acc) },
+        (KernelPath::Avx2, 1) => {
+            // SAFETY: `Kernels` holds the AVX2 path only on a CPU with AVX2 + FMA, and the taps
+            // were checked above.
+            unsafe { x86::single_output_avx2(grad, input, shape, acc) }
+        }
         (_, oc) => panic!("weight gradients need 1, 8 or 16 output channels, got {oc}"),
     }
 }
