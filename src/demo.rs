@@ -5,13 +5,13 @@
 //! default weights, `trainer_process` learning from the live scan stream on
 //! core 1 and publishing weight snapshots the filter swaps in, and
 //! `sim_process` publishing scans. On a terminal it shows the live view
-//! (observation | prediction | truth, see [`deeptrack::view`]) with the
+//! (observation | prediction | truth, see [`crate::view`]) with the
 //! children's log lines (and the launcher's own) going to a file; otherwise
 //! (or with `--plain`) it prints them. On Ctrl-C or `--seconds` it stops
 //! them all (SIGTERM, then SIGKILL) and removes the instance's shared-memory
 //! files and the trainer's checkpoints.
 //!
-//! **The launcher keeps the pipeline answering** ([`deeptrack::supervise`]):
+//! **The launcher keeps the pipeline answering** ([`crate::supervise`]):
 //! a perception process is only as good as its answers, so the filter is
 //! watched on them — scans arriving with no answer for `--answer-timeout`
 //! means it is frozen, and it is killed and restarted. Any child that ends
@@ -22,7 +22,7 @@
 //! so its snapshot versions keep increasing. The launcher exits non-zero
 //! only when it gives up on the filter or the scanner (`--max-restarts` in a
 //! row), naming it and why. Every child gets a parent-death signal
-//! ([`deeptrack::procs`]), so even `kill -9` of the launcher leaves no
+//! ([`crate::procs`]), so even `kill -9` of the launcher leaves no
 //! orphans.
 
 use std::io::{IsTerminal, Write as _};
@@ -30,14 +30,14 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use crate::procs::{LineSink, binary};
+use crate::stages;
+use crate::supervise::{RestartPolicy, RoleSpec, Say, Supervisor};
+use crate::view::ViewArgs;
 use anyhow::{Context, Result};
 use clap::Parser;
 use common::ipc::{IpcConfig, remove_shm_files, shm_files};
 use common::shutdown::Shutdown;
-use deeptrack::procs::{LineSink, binary};
-use deeptrack::stages;
-use deeptrack::supervise::{RestartPolicy, RoleSpec, Say, Supervisor};
-use deeptrack::view::ViewArgs;
 
 #[derive(Debug, Parser)]
 pub struct DemoArgs {
@@ -200,7 +200,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
             supervisor.tick(Instant::now()).map(|()| true)
         };
         let watched = if view {
-            deeptrack::view::watch(&ViewArgs::for_pipeline(&ipc), &mut keep_going)
+            crate::view::watch(&ViewArgs::for_pipeline(&ipc), &mut keep_going)
         } else {
             loop {
                 match keep_going() {

@@ -1,6 +1,8 @@
 //! The `deeptrack` launcher's library: what the launcher, its tools and the
 //! multi-process integration tests share.
 //!
+//! * [`cli`] — the launcher's command line; [`demo`] — the live pipeline;
+//!   [`topic`] — inspecting its topics
 //! * [`procs`] — starting, watching and stopping the pipeline's processes
 //! * [`stages`] — the flags that make each stage of the pipeline
 //! * [`supervise`] — the launcher's policy: restart what ends or freezes
@@ -10,6 +12,8 @@
 //! * [`view`] — the live terminal view of a running pipeline
 //! * [`panels`] — the colours those pictures share; [`picture`] — fonts and files
 //! * [`scenario`], [`weights_file`] — the flags and weights the tools share
+pub mod cli;
+pub mod demo;
 pub mod eval;
 pub mod loadtest;
 pub mod panels;
@@ -19,5 +23,6 @@ pub mod render;
 pub mod scenario;
 pub mod stages;
 pub mod supervise;
+pub mod topic;
 pub mod view;
 pub mod weights_file;

@@ -2,50 +2,9 @@
 use std::process::ExitCode;
 
 use anyhow::Result;
-use clap::{Parser, Subcommand};
-use deeptrack::{eval, loadtest, procs, render, view};
-
-mod demo;
-mod topic;
-
-/// Deep Tracking: a recurrent network that filters raw 2D laser scans into a
-/// full, un-occluded occupancy grid.
-#[derive(Debug, Parser)]
-#[command(version, about)]
-struct Cli {
-    /// What to run (default: `demo`, the live pipeline).
-    #[command(subcommand)]
-    command: Option<Command>,
-}
-
-#[derive(Debug, Subcommand)]
-enum Command {
-    /// Run the live pipeline: simulator, filter (core 0) and live trainer (core 1).
-    Demo(demo::DemoArgs),
-    /// Inspect the pipeline's topics (list, echo, hz).
-    #[command(subcommand)]
-    Topic(topic::TopicCommand),
-    /// Score a weight file against ground truth on held-out simulator
-    /// sequences, beside the observation-only and last-seen baselines:
-    /// BCE and F1 on visible and occluded cells, in blind (dropped) frames,
-    /// by prediction horizon, and the recall of fully hidden objects.
-    Eval(eval::cli::EvalArgs),
-    /// Score every checkpoint of a training run on validation seeds (apart
-    /// from eval's test seeds): the validation curves as a table, JSON and
-    /// a plot, and the checkpoint to ship by the rule (the best blind k=5
-    /// F1 among those whose occluded F1 beats last seen by a margin).
-    Validate(eval::validate::ValidateArgs),
-    /// Write a simulated sequence filtered by a weight file as PNG frames
-    /// and an animated GIF: observation | prediction | truth.
-    Render(render::RenderArgs),
-    /// Drive the real processes at a list of scan rates, with and without
-    /// the trainer on the other core, and report step and end-to-end
-    /// latency percentiles, misses, drops, filter CPU and RSS.
-    Loadtest(loadtest::cli::LoadtestArgs),
-    /// Watch a running pipeline live in the terminal (24-bit colour):
-    /// observation | prediction | truth, with a status line.
-    View(view::ViewArgs),
-}
+use clap::Parser;
+use deeptrack::cli::{Cli, Command};
+use deeptrack::{demo, eval, loadtest, procs, render, topic, view};
 
 fn main() -> ExitCode {
     match launch() {

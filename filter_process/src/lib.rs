@@ -58,6 +58,12 @@ enum Command {
     Bench(bench::BenchArgs),
 }
 
+/// The command line `filter_process` parses (for tests that check command
+/// lines, such as the README's, against the real definitions).
+pub fn command() -> clap::Command {
+    <Cli as clap::CommandFactory>::command()
+}
+
 /// Runs `filter_process` with `args` (the first is the program name): the
 /// binary's `main`, also run by the launcher from its own executable when
 /// the `filter_process` binary is not installed beside it.

@@ -1,0 +1,47 @@
+//! The launcher's command line: `deeptrack [demo|topic|eval|validate|render|
+//! loadtest|view] ...`. Defined in the library (not in `main.rs`) so that the
+//! README's command lines are parsed by these very definitions in
+//! `tests/readme_commands.rs`.
+
+use clap::{Parser, Subcommand};
+
+use crate::{eval, loadtest, render, view};
+
+/// Deep Tracking: a recurrent network that filters raw 2D laser scans into a
+/// full, un-occluded occupancy grid.
+#[derive(Debug, Parser)]
+#[command(version, about)]
+pub struct Cli {
+    /// What to run (default: `demo`, the live pipeline).
+    #[command(subcommand)]
+    pub command: Option<Command>,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Run the live pipeline: simulator, filter (core 0) and live trainer (core 1).
+    Demo(crate::demo::DemoArgs),
+    /// Inspect the pipeline's topics (list, echo, hz).
+    #[command(subcommand)]
+    Topic(crate::topic::TopicCommand),
+    /// Score a weight file against ground truth on held-out simulator
+    /// sequences, beside the observation-only and last-seen baselines:
+    /// BCE and F1 on visible and occluded cells, in blind (dropped) frames,
+    /// by prediction horizon, and the recall of fully hidden objects.
+    Eval(eval::cli::EvalArgs),
+    /// Score every checkpoint of a training run on validation seeds (apart
+    /// from eval's test seeds): the validation curves as a table, JSON and
+    /// a plot, and the checkpoint to ship by the rule (the best blind k=5
+    /// F1 among those whose occluded F1 beats last seen by a margin).
+    Validate(eval::validate::ValidateArgs),
+    /// Write a simulated sequence filtered by a weight file as PNG frames
+    /// and an animated GIF: observation | prediction | truth.
+    Render(render::RenderArgs),
+    /// Drive the real processes at a list of scan rates, with and without
+    /// the trainer on the other core, and report step and end-to-end
+    /// latency percentiles, misses, drops, filter CPU and RSS.
+    Loadtest(loadtest::cli::LoadtestArgs),
+    /// Watch a running pipeline live in the terminal (24-bit colour):
+    /// observation | prediction | truth, with a status line.
+    View(view::ViewArgs),
+}
