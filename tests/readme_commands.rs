@@ -30,13 +30,17 @@ const PLACEHOLDERS: &[(&str, &str)] = &[
 
 /// Programs a README line may run that are not parsed here: the examples
 /// are user programs built with `--examples` (their flags are exercised by
-/// tests/scanner_example.rs and tests/broken_pipes.rs), and `cargo build`/
-/// `cargo test` are cargo's own.
+/// tests/scanner_example.rs and tests/broken_pipes.rs), and the cargo
+/// commands other than `cargo run` (build, test and CI's checks) are cargo's
+/// own.
 const NOT_PARSED: &[&str] = &[
     "examples/scanner_publisher",
     "examples/occupancy_consumer",
     "cargo build",
     "cargo test",
+    "cargo fmt",
+    "cargo clippy",
+    "cargo doc",
 ];
 
 /// One command line from the README, ready to parse.
