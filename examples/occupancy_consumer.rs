@@ -8,7 +8,8 @@
 //! scan's `seq`, how old the scan is now, the weights version, the number of
 //! cells at `p ≥ --threshold` and the nearest such cell (distance and
 //! bearing, robot frame: `+x` forward, bearings counter-clockwise from it).
-//! One line per answer goes to stdout; readiness and a jump in `seq` (the
+//! One line per answer goes to stdout; readiness, "no publisher on … yet"
+//! (nothing answers a second after the start), a jump in `seq` (the
 //! subscriber's buffer overflowed because this process fell behind: reported,
 //! not hidden) go to stderr, and so does a change of the answers' `run_id`:
 //! the filter restarted, and a gap around it is the answers lost meanwhile.
@@ -27,7 +28,7 @@ use anyhow::{Context, Result};
 use clap::Parser;
 use common::clock::now_ns;
 use common::geometry::GridSpec;
-use common::ipc::{IpcArgs, IpcConfig, Topic, wait_for_notification};
+use common::ipc::{IpcArgs, IpcConfig, PublisherWatch, Topic, wait_for_notification};
 use common::msg::OccupancyMsg;
 use common::shutdown::Shutdown;
 use glam::Vec2;
@@ -105,10 +106,12 @@ fn consume(args: &Args) -> Result<()> {
     );
 
     let mut received = 0;
+    let mut watch = PublisherWatch::<OccupancyMsg>::new(&ipc);
     // (seq, filter run id) of the last answer: a new run id is a restarted
     // filter, so the answers missing around it were lost to the restart.
     let mut last: Option<(u64, u64)> = None;
     while !shutdown.requested() && (args.count == 0 || received < args.count) {
+        watch.check(&node, received > 0)?;
         wait_for_notification(&wake, Duration::from_millis(100))
             .context("Unable to wait for the occupancy event")?;
         while let Some(answer) = answers.receive().context("Unable to receive an answer")? {

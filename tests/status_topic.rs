@@ -28,7 +28,7 @@ fn every_role_publishes_its_health_and_topic_echo_reads_it() {
 
     let mut echo_args = vec!["topic".to_string(), "echo".into(), "status".into()];
     echo_args.extend(pipeline.args());
-    echo_args.extend(["--count".to_string(), "15".into()]);
+    echo_args.extend(["--count".to_string(), "15".into(), "--json".into()]);
     let mut echo = Child::spawn("deeptrack", &echo_args);
     let status = echo
         .process

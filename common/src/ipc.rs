@@ -246,6 +246,12 @@ pub enum IpcError {
         "Unable to publish on {service} since {holder} already publishes on it: one writer per instance (stop it, or use another --instance)"
     )]
     SecondWriter { service: String, holder: String },
+    /// iceoryx2's node registry could not be read (permissions, a signal).
+    #[error("Unable to read the iceoryx2 node list since {source}")]
+    NodeList {
+        #[source]
+        source: iceoryx2::node::NodeListFailure,
+    },
     /// The event service has as many notifiers as it allows.
     #[error("Unable to notify on the event service {service} since {source}")]
     Notifier {
@@ -379,28 +385,96 @@ impl IpcConfig {
         if nodes.is_empty() {
             return None;
         }
-        let config = self.iceoryx_config().ok()?;
-        let mut holder = None;
-        let listed = Node::<ipc::Service>::list(&config, |state| {
-            if let NodeState::Alive(view) = &state
-                && nodes.contains(view.id())
-            {
-                holder = Some(match view.details() {
-                    Some(d) => format!("pid {} ({})", d.process_id().value(), d.executable()),
-                    None => format!("node {}", view.id()),
-                });
-                return CallbackProgression::Stop;
-            }
-            CallbackProgression::Continue
-        });
-        match listed {
-            Ok(()) => holder,
+        match self.owners(nodes) {
+            Ok(owners) => owners.into_iter().find(|o| o.alive).map(|o| o.to_string()),
             // Unable to tell who is alive: better refuse a writer that may
             // be a second one than interleave two streams silently.
-            Err(e) => Some(format!(
-                "another node (the node list could not be read: {e:?})"
-            )),
+            Err(e) => Some(format!("another node ({e})")),
         }
+    }
+
+    /// The processes behind `nodes`, in their order, from iceoryx2's node
+    /// registry. A node missing from the registry counts as dead.
+    pub fn owners(&self, nodes: &[UniqueNodeId]) -> Result<Vec<PortOwner>, IpcError> {
+        let mut owners: Vec<PortOwner> = nodes
+            .iter()
+            .map(|id| PortOwner {
+                node_id: id.to_string(),
+                alive: false,
+                process: None,
+            })
+            .collect();
+        let config = self.iceoryx_config()?;
+        Node::<ipc::Service>::list(&config, |state| {
+            let (view_id, alive, details) = match &state {
+                NodeState::Alive(view) => (*view.id(), true, view.details().as_ref()),
+                NodeState::Dead(view) => (*view.id(), false, view.details().as_ref()),
+                NodeState::Inaccessible(_) | NodeState::Undefined(_) => {
+                    return CallbackProgression::Continue;
+                }
+            };
+            for (id, owner) in nodes.iter().zip(owners.iter_mut()) {
+                if *id == view_id {
+                    owner.alive = alive;
+                    owner.process = details.map(|d| OwnerProcess {
+                        pid: d.process_id().value(),
+                        executable: d.executable().to_string(),
+                        node_name: d.name().to_string(),
+                    });
+                }
+            }
+            CallbackProgression::Continue
+        })
+        .map_err(|source| IpcError::NodeList { source })?;
+        Ok(owners)
+    }
+
+    /// Who publishes and who subscribes on `T`'s topic (opening the
+    /// service, creating no port).
+    pub fn topic_ports<T: TopicPayload>(
+        &self,
+        node: &Node<ipc::Service>,
+    ) -> Result<TopicPorts, IpcError> {
+        let service = self.open::<T>(node)?;
+        let (mut publishers, mut subscribers) = (Vec::new(), Vec::new());
+        let dynamic = service.dynamic_config();
+        dynamic.list_publishers(|p| {
+            publishers.push(p.node_id);
+            CallbackProgression::Continue
+        });
+        dynamic.list_subscribers(|s| {
+            subscribers.push(s.node_id);
+            CallbackProgression::Continue
+        });
+        Ok(TopicPorts {
+            payload_type: service
+                .static_config()
+                .message_type_details()
+                .payload
+                .type_name()
+                .to_string(),
+            publishers: self.owners(&publishers)?,
+            subscribers: self.owners(&subscribers)?,
+        })
+    }
+
+    /// How many live processes publish on `T`'s topic: what a reader that
+    /// has received nothing yet tells its user ([`PublisherWatch`]). The
+    /// node registry is read only when the service lists a publisher.
+    pub fn live_publishers<T: TopicPayload>(
+        &self,
+        node: &Node<ipc::Service>,
+    ) -> Result<usize, IpcError> {
+        let service = self.open::<T>(node)?;
+        let mut publishers = Vec::new();
+        service.dynamic_config().list_publishers(|p| {
+            publishers.push(p.node_id);
+            CallbackProgression::Continue
+        });
+        if publishers.is_empty() {
+            return Ok(0);
+        }
+        Ok(self.owners(&publishers)?.iter().filter(|o| o.alive).count())
     }
 
     /// A listener on the wake-up event service of `topic`.
@@ -446,6 +520,96 @@ impl IpcConfig {
                 service: self.service_path(topic),
                 source,
             })
+    }
+}
+
+/// The process behind a port, as iceoryx2's node registry describes it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct PortOwner {
+    /// The iceoryx2 node that created the port.
+    pub node_id: String,
+    /// Whether its process still runs: a dead process's ports stay listed
+    /// until the next opener cleans them up.
+    pub alive: bool,
+    /// `None` when the registry holds no readable details of the node.
+    pub process: Option<OwnerProcess>,
+}
+
+/// What the node registry records about a node's process.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct OwnerProcess {
+    /// As the kernel counts it (`pid_t`).
+    pub pid: i32,
+    /// The executable's file name.
+    pub executable: String,
+    /// The node's name (the role's part, e.g. `filter_step`).
+    pub node_name: String,
+}
+
+impl core::fmt::Display for PortOwner {
+    /// "pid 4242 (filter_process)", "node <id>" without details, and
+    /// " (dead)" after a process that is gone.
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match &self.process {
+            Some(p) => write!(f, "pid {} ({})", p.pid, p.executable)?,
+            None => write!(f, "node {}", self.node_id)?,
+        }
+        if !self.alive {
+            write!(f, " (dead)")?;
+        }
+        Ok(())
+    }
+}
+
+/// The ports of one pub/sub topic and the processes behind them.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TopicPorts {
+    /// The payload's iceoryx2 type name (`deeptrack::OccupancyMsg`).
+    pub payload_type: String,
+    pub publishers: Vec<PortOwner>,
+    pub subscribers: Vec<PortOwner>,
+}
+
+/// Tells a reader's user once, on stderr, that nothing publishes on the
+/// topic of `T` it waits on ("no publisher on deeptrack/x/occupancy yet"),
+/// a second after it started without a sample, instead of waiting silently.
+/// Looks at most once a second until a sample arrives or it has spoken.
+#[derive(Debug)]
+pub struct PublisherWatch<T: TopicPayload> {
+    cfg: IpcConfig,
+    next_check: std::time::Instant,
+    settled: bool,
+    topic: core::marker::PhantomData<T>,
+}
+
+impl<T: TopicPayload> PublisherWatch<T> {
+    /// How long a reader waits for a first sample before looking.
+    pub const GRACE: core::time::Duration = core::time::Duration::from_secs(1);
+
+    /// Starts the grace period for `T`'s topic of `cfg` now.
+    pub fn new(cfg: &IpcConfig) -> Self {
+        Self {
+            cfg: cfg.clone(),
+            next_check: std::time::Instant::now() + Self::GRACE,
+            settled: false,
+            topic: core::marker::PhantomData,
+        }
+    }
+
+    /// Call at every wake-up, with whether a sample has arrived yet;
+    /// prints the notice when it is due and nothing publishes.
+    pub fn check(&mut self, node: &Node<ipc::Service>, received: bool) -> Result<(), IpcError> {
+        self.settled |= received;
+        let now = std::time::Instant::now();
+        if self.settled || now < self.next_check {
+            return Ok(());
+        }
+        self.next_check = now + Self::GRACE;
+        if self.cfg.live_publishers::<T>(node)? == 0 {
+            crate::log_line!("no publisher on {} yet", self.cfg.service_path(T::TOPIC));
+            self.settled = true;
+        }
+        Ok(())
     }
 }
 
@@ -599,6 +763,34 @@ mod tests {
             // Once the first writer is gone, the topic is free again.
             drop(held);
             let _taken_over = cfg.publisher::<ScanMsg>(&second).unwrap();
+        }
+        remove_shm_files(&cfg.prefix.unwrap()).unwrap();
+    }
+
+    #[test]
+    fn topic_ports_name_the_processes_behind_them() {
+        let cfg = unique_config("ipc_ports");
+        {
+            let node = cfg.node("ports_test").unwrap();
+            assert_eq!(cfg.live_publishers::<ScanMsg>(&node).unwrap(), 0);
+            let _subscriber = cfg.subscriber::<ScanMsg>(&node).unwrap();
+            let _publisher = cfg.publisher::<ScanMsg>(&node).unwrap();
+            assert_eq!(cfg.live_publishers::<ScanMsg>(&node).unwrap(), 1);
+            let ports = cfg.topic_ports::<ScanMsg>(&node).unwrap();
+            assert_eq!(ports.payload_type, "deeptrack::ScanMsg");
+            for owners in [&ports.publishers, &ports.subscribers] {
+                assert_eq!(owners.len(), 1, "{ports:?}");
+                let owner = &owners[0];
+                assert!(owner.alive, "{owner:?}");
+                let process = owner.process.as_ref().expect("the node's details");
+                assert_eq!(i64::from(process.pid), i64::from(std::process::id()));
+                assert_eq!(process.node_name, "ports_test");
+                assert!(
+                    owner
+                        .to_string()
+                        .starts_with(&format!("pid {} (", process.pid))
+                );
+            }
         }
         remove_shm_files(&cfg.prefix.unwrap()).unwrap();
     }

@@ -11,7 +11,8 @@
 //! decoder), so it shows what the filter was given.
 //!
 //! Without truth (a real scanner) the truth panel says "no truth"; without
-//! a filter the prediction panel says "no occupancy".
+//! a filter the prediction panel says "no occupancy", and a second in,
+//! stderr says which of scan and occupancy nothing publishes on.
 
 pub mod state;
 pub mod term;
@@ -25,7 +26,7 @@ use common::cli::GridArgs;
 use common::clock::now_ns;
 use common::geometry::GridSpec;
 use common::grid::Observation;
-use common::ipc::{IpcArgs, IpcConfig, Topic};
+use common::ipc::{IpcArgs, IpcConfig, PublisherWatch, Topic};
 use common::msg::{OccupancyMsg, ScanMsg, TruthMsg};
 use common::scan::{ScanDecoder, ScanGeometry};
 use common::shutdown::Shutdown;
@@ -148,6 +149,10 @@ pub fn watch(args: &ViewArgs, keep_going: &mut dyn FnMut() -> Result<bool>) -> R
     let occupancies = cfg.subscriber::<OccupancyMsg>(&node)?;
     // Woken by the filter's answers; scans and truth are drained on the way.
     let listener = cfg.listener(&node, Topic::Occupancy)?;
+    // Says so when nothing scans or nothing filters, a second in.
+    let mut scan_watch = PublisherWatch::<ScanMsg>::new(&cfg);
+    let mut occupancy_watch = PublisherWatch::<OccupancyMsg>::new(&cfg);
+    let (mut any_scan, mut any_occupancy) = (false, false);
 
     let guard = (!args.plain).then(TerminalGuard::enter);
     let mut state = LiveState::new(grid, args.f1_window);
@@ -164,6 +169,7 @@ pub fn watch(args: &ViewArgs, keep_going: &mut dyn FnMut() -> Result<bool>) -> R
     while !done(&state) && keep_going()? {
         let now = Instant::now();
         while let Some(sample) = scans.receive().context("Unable to receive a scan")? {
+            any_scan = true;
             let grid = *state.grid();
             if let Some(obs) = decoder.decode(&grid, &sample) {
                 state.add_scan((sample.seq, sample.stamp_ns), obs);
@@ -180,6 +186,7 @@ pub fn watch(args: &ViewArgs, keep_going: &mut dyn FnMut() -> Result<bool>) -> R
             .receive()
             .context("Unable to receive occupancy")?
         {
+            any_occupancy = true;
             if let Some(g) = grid_of(&sample.geometry) {
                 state.set_grid(g);
                 let frame = OccupancyFrame::new(
@@ -214,6 +221,8 @@ pub fn watch(args: &ViewArgs, keep_going: &mut dyn FnMut() -> Result<bool>) -> R
         if done(&state) {
             break;
         }
+        scan_watch.check(&node, any_scan)?;
+        occupancy_watch.check(&node, any_occupancy)?;
         // A signal (Ctrl-C) interrupts the wait; `keep_going` then sees it.
         common::ipc::wait_for_notification(&listener, redraw_every.min(Duration::from_millis(50)))
             .context("Unable to wait for a notification")?;
