@@ -22,7 +22,7 @@ struct Cli {
 enum Command {
     /// Run the live pipeline: simulator, filter (core 0) and live trainer (core 1).
     Demo(demo::DemoArgs),
-    /// Inspect the pipeline's topics (list, echo, hz).
+    /// Inspect the pipeline's topics like `ros2 topic`: list, info, echo, hz, bw.
     #[command(subcommand)]
     Topic(topic::TopicCommand),
     /// Score a weight file against ground truth on held-out simulator
