@@ -106,6 +106,16 @@ fn hex(id: u64) -> Value {
     json!(format!("{id:016x}"))
 }
 
+/// An `f32` as the decimal it was written as (50.01, not the
+/// 50.00943374633789 of its widening to `f64`).
+fn short(x: f32) -> Value {
+    x.to_string()
+        .parse::<f64>()
+        .ok()
+        .and_then(serde_json::Number::from_f64)
+        .map_or(Value::Null, Value::Number)
+}
+
 impl Header for ScanMsg {
     const FIELDS: &'static [Field<Self>] = &[
         ("seq", |m| json!(m.seq)),
@@ -113,11 +123,11 @@ impl Header for ScanMsg {
         ("episode", |m| json!(m.episode)),
         ("reset", |m| json!(m.is_reset())),
         ("beam_count", |m| json!(m.beam_count)),
-        ("angle_min", |m| json!(m.angle_min)),
-        ("angle_increment", |m| json!(m.angle_increment)),
-        ("range_min", |m| json!(m.range_min)),
-        ("range_max", |m| json!(m.range_max)),
-        ("scan_time", |m| json!(m.scan_time)),
+        ("angle_min", |m| short(m.angle_min)),
+        ("angle_increment", |m| short(m.angle_increment)),
+        ("range_min", |m| short(m.range_min)),
+        ("range_max", |m| short(m.range_max)),
+        ("scan_time", |m| short(m.scan_time)),
     ];
     fn seq(&self) -> u64 {
         self.seq
@@ -134,7 +144,7 @@ impl Header for TruthMsg {
         ("episode", |m| json!(m.episode)),
         ("width", |m| json!(m.geometry.width)),
         ("height", |m| json!(m.geometry.height)),
-        ("resolution", |m| json!(m.geometry.resolution)),
+        ("resolution", |m| short(m.geometry.resolution)),
         ("objects", |m| json!(m.object_count)),
     ];
     fn seq(&self) -> u64 {
@@ -172,7 +182,7 @@ impl Header for WeightsMsg {
         ("run_id", |m| hex(m.run_id)),
         ("version", |m| json!(m.version)),
         ("iteration", |m| json!(m.iteration)),
-        ("loss", |m| json!(m.loss)),
+        ("loss", |m| short(m.loss)),
         ("checksum", |m| json!(m.checksum)),
         ("parameter_count", |m| json!(m.parameter_count)),
         ("width", |m| json!(m.geometry.width)),
@@ -198,7 +208,7 @@ impl Header for StatusMsg {
         ("stamp_ns", |m| json!(m.stamp_ns)),
         ("realtime", |m| json!(m.realtime == 1)),
         ("window_s", |m| json!(m.window_ns as f64 / 1e9)),
-        ("rate_hz", |m| json!(m.rate_hz)),
+        ("rate_hz", |m| short(m.rate_hz)),
         ("total", |m| json!(m.total)),
         ("step_p50_us", |m| json!(m.step_p50_ns as f64 / 1e3)),
         ("step_p99_us", |m| json!(m.step_p99_ns as f64 / 1e3)),
@@ -631,6 +641,12 @@ mod tests {
             meter.figures(Report::Bandwidth, 2000),
             "2.00 KB/s, 2000 B per message, rate 1.00 Hz"
         );
+    }
+
+    #[test]
+    fn floats_print_as_written_and_non_finite_ones_as_null() {
+        assert_eq!(short(50.01).to_string(), "50.01");
+        assert_eq!(short(f32::INFINITY), Value::Null);
     }
 
     #[test]
