@@ -382,9 +382,6 @@ impl IpcConfig {
     /// ("pid 4242 (filter_process)"), `None` if all of them are dead (their
     /// ports are stale until cleaned up; a dead writer holds nothing).
     fn live_holder(&self, nodes: &[UniqueNodeId]) -> Option<String> {
-        if nodes.is_empty() {
-            return None;
-        }
         match self.owners(nodes) {
             Ok(owners) => owners.into_iter().find(|o| o.alive).map(|o| o.to_string()),
             // Unable to tell who is alive: better refuse a writer that may
@@ -394,8 +391,12 @@ impl IpcConfig {
     }
 
     /// The processes behind `nodes`, in their order, from iceoryx2's node
-    /// registry. A node missing from the registry counts as dead.
+    /// registry (not read for no nodes). A node missing from the registry
+    /// counts as dead.
     pub fn owners(&self, nodes: &[UniqueNodeId]) -> Result<Vec<PortOwner>, IpcError> {
+        if nodes.is_empty() {
+            return Ok(Vec::new());
+        }
         let mut owners: Vec<PortOwner> = nodes
             .iter()
             .map(|id| PortOwner {
@@ -429,12 +430,13 @@ impl IpcConfig {
         Ok(owners)
     }
 
-    /// Who publishes and who subscribes on `T`'s topic (opening the
-    /// service, creating no port).
-    pub fn topic_ports<T: TopicPayload>(
+    /// The payload type name of `T`'s topic and the nodes of its
+    /// publishers and of its subscribers (opening the service, creating no
+    /// port).
+    fn port_nodes<T: TopicPayload>(
         &self,
         node: &Node<ipc::Service>,
-    ) -> Result<TopicPorts, IpcError> {
+    ) -> Result<(String, Vec<UniqueNodeId>, Vec<UniqueNodeId>), IpcError> {
         let service = self.open::<T>(node)?;
         let (mut publishers, mut subscribers) = (Vec::new(), Vec::new());
         let dynamic = service.dynamic_config();
@@ -446,34 +448,30 @@ impl IpcConfig {
             subscribers.push(s.node_id);
             CallbackProgression::Continue
         });
+        let payload = &service.static_config().message_type_details().payload;
+        Ok((payload.type_name().to_string(), publishers, subscribers))
+    }
+
+    /// Who publishes and who subscribes on `T`'s topic.
+    pub fn topic_ports<T: TopicPayload>(
+        &self,
+        node: &Node<ipc::Service>,
+    ) -> Result<TopicPorts, IpcError> {
+        let (payload_type, publishers, subscribers) = self.port_nodes::<T>(node)?;
         Ok(TopicPorts {
-            payload_type: service
-                .static_config()
-                .message_type_details()
-                .payload
-                .type_name()
-                .to_string(),
+            payload_type,
             publishers: self.owners(&publishers)?,
             subscribers: self.owners(&subscribers)?,
         })
     }
 
     /// How many live processes publish on `T`'s topic: what a reader that
-    /// has received nothing yet tells its user ([`PublisherWatch`]). The
-    /// node registry is read only when the service lists a publisher.
+    /// has received nothing yet tells its user ([`PublisherWatch`]).
     pub fn live_publishers<T: TopicPayload>(
         &self,
         node: &Node<ipc::Service>,
     ) -> Result<usize, IpcError> {
-        let service = self.open::<T>(node)?;
-        let mut publishers = Vec::new();
-        service.dynamic_config().list_publishers(|p| {
-            publishers.push(p.node_id);
-            CallbackProgression::Continue
-        });
-        if publishers.is_empty() {
-            return Ok(0);
-        }
+        let (_, publishers, _) = self.port_nodes::<T>(node)?;
         Ok(self.owners(&publishers)?.iter().filter(|o| o.alive).count())
     }
 
