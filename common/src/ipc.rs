@@ -548,7 +548,7 @@ pub struct OwnerProcess {
 }
 
 impl core::fmt::Display for PortOwner {
-    /// "pid 4242 (filter_process)", "node <id>" without details, and
+    /// "pid 4242 (filter_process)", "node `<id>`" without details, and
     /// " (dead)" after a process that is gone.
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         match &self.process {
