@@ -2,7 +2,9 @@
 //! (see [`StatusMsg`]).
 //!
 //! The publisher fills the fields every role shares (seq, stamp, run id,
-//! pid, role, dropped log lines); the role fills the rest. Status is for
+//! pid, role, dropped log lines) and paces them: it says when a status is
+//! [`due`](StatusPublisher::due) and derives the window and the rate from
+//! the role's running total; the role fills the rest. Status is for
 //! people and watchdogs, never on a real-time path: the filter publishes it
 //! from its monitor thread.
 
@@ -11,6 +13,8 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::ipc;
 use thiserror::Error;
+
+use std::time::{Duration, Instant};
 
 use crate::clock::now_ns;
 use crate::ipc::{IpcConfig, IpcError, Topic};
@@ -36,6 +40,9 @@ pub struct StatusPublisher {
     seq: u64,
     publisher: Publisher<ipc::Service, StatusMsg, ()>,
     notifier: Notifier<ipc::Service>,
+    /// When the last status went out (or the publisher opened), and the
+    /// role's total then: the window of the next status.
+    last: (Instant, u64),
 }
 
 impl std::fmt::Debug for StatusPublisher {
@@ -55,12 +62,31 @@ impl StatusPublisher {
             seq: 0,
             publisher: ipc.publisher::<StatusMsg>(node)?,
             notifier: ipc.notifier(node, Topic::Status)?,
+            last: (Instant::now(), 0),
         })
     }
 
-    /// Publishes `status` with the shared fields filled in. A subscriber
-    /// that cannot be woken is not an error (status is best effort).
+    /// Whether a status period has passed since the last status.
+    pub fn due(&self) -> bool {
+        self.last.0.elapsed() >= Duration::from_nanos(STATUS_PERIOD_NS)
+    }
+
+    /// The role's total at the last status (0 before the first).
+    pub fn last_total(&self) -> u64 {
+        self.last.1
+    }
+
+    /// Publishes `status` with the shared fields filled in, and its window
+    /// and rate: the time since the last status and `status.total`'s growth
+    /// over it. The window restarts even when sending fails, so a failing
+    /// status is retried next period, not at once. A subscriber that cannot
+    /// be woken is not an error (status is best effort).
     pub fn publish(&mut self, mut status: StatusMsg) -> Result<(), StatusPublishError> {
+        let (since, total_then) = std::mem::replace(&mut self.last, (Instant::now(), status.total));
+        let window = since.elapsed();
+        status.window_ns = window.as_nanos() as u64;
+        status.rate_hz = (status.total.saturating_sub(total_then) as f64
+            / window.as_secs_f64().max(1e-9)) as f32;
         self.seq += 1;
         status.seq = self.seq;
         status.stamp_ns = now_ns();

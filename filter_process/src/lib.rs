@@ -28,7 +28,7 @@ use common::net::kernels::KernelPath;
 use common::net::model::Params;
 use common::report::one_line;
 use common::shutdown::Shutdown;
-use common::status::{STATUS_PERIOD_NS, StatusPublisher};
+use common::status::StatusPublisher;
 use common::weights;
 
 use filter::Snapshot;
@@ -267,13 +267,9 @@ fn log_first_rejections(
     }
 }
 
-/// The `status` message of a board reading, rates over `window` since `previous`.
-fn status_msg(
-    now: &status::StatusSnapshot,
-    previous: &status::StatusSnapshot,
-    window: Duration,
-) -> StatusMsg {
-    let waiting = now.steps == previous.steps;
+/// The `status` message of a board reading; `waiting` when no scan was
+/// answered since the last status.
+fn status_msg(now: &status::StatusSnapshot, waiting: bool) -> StatusMsg {
     StatusMsg {
         state: if waiting {
             RoleState::Waiting
@@ -281,8 +277,6 @@ fn status_msg(
             RoleState::Running
         } as u32,
         realtime: u32::from(now.realtime),
-        window_ns: window.as_nanos() as u64,
-        rate_hz: ((now.steps - previous.steps) as f64 / window.as_secs_f64().max(1e-9)) as f32,
         total: now.steps,
         step_p50_ns: (now.p50_us * 1e3) as u64,
         step_p99_ns: (now.p99_us * 1e3) as u64,
@@ -317,9 +311,6 @@ fn monitor(
     let mut next_status = Instant::now() + status_every;
     let mut previous = board.snapshot();
     let mut previous_at = Instant::now();
-    let status_period = Duration::from_nanos(STATUS_PERIOD_NS);
-    let mut next_published = Instant::now();
-    let mut published = (previous, Instant::now());
     let mut spare: Option<Box<Snapshot>> = None;
     // (trainer run id, version) of the last snapshot handled: versions
     // restart with every trainer run, so the pair names a snapshot.
@@ -382,21 +373,19 @@ fn monitor(
             previous_at = Instant::now();
             next_status += status_every;
         }
-        if Instant::now() >= next_published {
+        if status_publisher.due() {
             let now = board.snapshot();
-            let status = status_msg(&now, &published.0, published.1.elapsed());
-            if let Err(e) = status_publisher.publish(status) {
+            let waiting = now.steps == status_publisher.last_total();
+            if let Err(e) = status_publisher.publish(status_msg(&now, waiting)) {
                 common::log_line!("filter: {e}");
             }
-            published = (now, Instant::now());
-            next_published += status_period;
         }
         common::ipc::wait_for_notification(&weights_listener, Duration::from_millis(50))
             .context("Unable to wait for weights")?;
     }
     let last = StatusMsg {
         state: RoleState::Stopping as u32,
-        ..status_msg(&board.snapshot(), &published.0, published.1.elapsed())
+        ..status_msg(&board.snapshot(), false)
     };
     if let Err(e) = status_publisher.publish(last) {
         common::log_line!("filter: {e}");

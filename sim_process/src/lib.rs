@@ -24,7 +24,7 @@ use common::latency::LatencyHistogram;
 use common::msg::{GridGeometry, Role, RoleState, SCAN_FLAG_RESET, ScanMsg, StatusMsg, TruthMsg};
 use common::shutdown::Shutdown;
 use common::sim::Simulator;
-use common::status::{STATUS_PERIOD_NS, StatusPublisher};
+use common::status::StatusPublisher;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::*;
@@ -192,8 +192,6 @@ struct Status {
     last_at: Instant,
     last_step: u64,
     publisher: StatusPublisher,
-    /// When the last `status` went out, and the step count then.
-    published: (Instant, u64),
     /// Wake-up time minus deadline.
     lateness: LatencyHistogram,
     /// Scan, truth, publishing and the world step.
@@ -229,17 +227,12 @@ impl Status {
     /// Publishes the `status` message if a status period has passed; a
     /// failure is logged, never fatal (status is for watchers).
     fn maybe_publish(&mut self, step: u64, overruns: u64) {
-        let window = self.published.0.elapsed();
-        if window.as_nanos() < u128::from(STATUS_PERIOD_NS) {
+        if !self.publisher.due() {
             return;
         }
         let work = self.work.percentiles();
-        let done = step - self.published.1;
-        self.published = (Instant::now(), step);
         let status = StatusMsg {
             state: RoleState::Running as u32,
-            window_ns: window.as_nanos() as u64,
-            rate_hz: (done as f64 / window.as_secs_f64()) as f32,
             total: step,
             step_p50_ns: (work.p50 * 1e3) as u64,
             step_p99_ns: (work.p99 * 1e3) as u64,
@@ -291,7 +284,6 @@ fn publish_loop(
         last_at: started,
         last_step: 0,
         publisher,
-        published: (started, 0),
         lateness: LatencyHistogram::new(),
         work: LatencyHistogram::new(),
     };

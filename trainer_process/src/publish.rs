@@ -23,7 +23,7 @@ use common::geometry::GridSpec;
 use common::ipc::{IpcConfig, Topic};
 use common::msg::{Role, RoleState, StatusMsg, WeightsMsg};
 use common::net::model::Params;
-use common::status::{STATUS_PERIOD_NS, StatusPublisher};
+use common::status::StatusPublisher;
 use common::weights;
 use iceoryx2::node::Node;
 use iceoryx2::port::notifier::Notifier;
@@ -37,8 +37,6 @@ pub struct SnapshotPublisher {
     publisher: Publisher<ipc::Service, WeightsMsg, ()>,
     notifier: Notifier<ipc::Service>,
     status: StatusPublisher,
-    /// When the last status went out, and the iteration count then.
-    status_at: (std::time::Instant, u64),
     grid: GridSpec,
     version: u64,
 }
@@ -65,7 +63,6 @@ impl SnapshotPublisher {
             publisher,
             notifier,
             status,
-            status_at: (std::time::Instant::now(), 0),
             grid,
             version: last_version,
         })
@@ -109,14 +106,9 @@ impl SnapshotPublisher {
     /// the last: `iteration` iterations done, `waiting` for live data. Best
     /// effort: callers log an error and train on.
     pub fn report_status(&mut self, iteration: u64, waiting: bool) -> Result<()> {
-        let (at, at_iteration) = self.status_at;
-        let window = at.elapsed();
-        if window.as_nanos() < u128::from(STATUS_PERIOD_NS) {
+        if !self.status.due() {
             return Ok(());
         }
-        let done = iteration.saturating_sub(at_iteration);
-        // Set first: a status that fails is retried next period, not next iteration.
-        self.status_at = (std::time::Instant::now(), iteration);
         self.status
             .publish(StatusMsg {
                 state: if waiting {
@@ -124,8 +116,6 @@ impl SnapshotPublisher {
                 } else {
                     RoleState::Running
                 } as u32,
-                window_ns: window.as_nanos() as u64,
-                rate_hz: (done as f64 / window.as_secs_f64()) as f32,
                 total: iteration,
                 weights_version: self.version,
                 weights_run_id: common::run::run_id(),
