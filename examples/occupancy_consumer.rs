@@ -26,12 +26,12 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use common::clock::now_ns;
 use common::geometry::GridSpec;
 use common::ipc::{IpcArgs, IpcConfig, PublisherWatch, Topic, wait_for_notification};
 use common::msg::OccupancyMsg;
-use common::shutdown::Shutdown;
 use glam::Vec2;
+use runtime::clock::now_ns;
+use runtime::shutdown::Shutdown;
 
 #[derive(Debug, Parser)]
 struct Args {
@@ -85,7 +85,7 @@ fn main() -> ExitCode {
     // A reader of stdout that went away (`| head`) is a quiet success.
     match consume(&Args::parse()) {
         Ok(()) => ExitCode::SUCCESS,
-        Err(e) => common::log::tool_exit("occupancy_consumer", &*e),
+        Err(e) => runtime::log::tool_exit("occupancy_consumer", &*e),
     }
 }
 
@@ -100,7 +100,7 @@ fn consume(args: &Args) -> Result<()> {
     let answers = ipc.subscriber::<OccupancyMsg>(&node)?;
     let wake = ipc.listener(&node, Topic::Occupancy)?;
     let shutdown = Shutdown::install().context("Unable to install the signal handlers")?;
-    common::log_line!(
+    runtime::log_line!(
         "occupancy_consumer: ready on {}",
         ipc.service_path(Topic::Occupancy)
     );
@@ -119,13 +119,13 @@ fn consume(args: &Args) -> Result<()> {
             if let Some((last_seq, last_run)) = last {
                 let restarted = answer.run_id != last_run;
                 if restarted {
-                    common::log_line!(
+                    runtime::log_line!(
                         "filter restarted: run id {last_run:016x} -> {:016x}",
                         answer.run_id
                     );
                 }
                 if answer.seq > last_seq.saturating_add(1) {
-                    common::log_line!(
+                    runtime::log_line!(
                         "gap: {} answers after seq {last_seq} were dropped{}",
                         answer.seq - last_seq - 1,
                         if restarted {
@@ -142,7 +142,7 @@ fn consume(args: &Args) -> Result<()> {
             let grid = match answer.geometry.spec() {
                 Ok(grid) => grid,
                 Err(e) => {
-                    common::log_line!(
+                    runtime::log_line!(
                         "seq {}: skipped, its grid geometry is unusable: {e}",
                         answer.seq
                     );
@@ -159,7 +159,7 @@ fn consume(args: &Args) -> Result<()> {
                     n.probability
                 )
             });
-            common::out_line!(
+            runtime::out_line!(
                 "seq {} age {age_ms:.2} ms weights v{} occupied {count} cells nearest {nearest}",
                 answer.seq,
                 answer.weights_version

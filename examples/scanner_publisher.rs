@@ -24,11 +24,11 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use common::clock::now_ns;
 use common::ipc::{IpcArgs, IpcConfig, Topic};
 use common::msg::{MAX_BEAMS, ScanMsg};
-use common::shutdown::Shutdown;
 use glam::Vec2;
+use runtime::clock::now_ns;
+use runtime::shutdown::Shutdown;
 
 #[derive(Debug, Parser)]
 struct Args {
@@ -95,7 +95,7 @@ fn main() -> ExitCode {
     // Errors as one line (never anyhow's `{:?}` with a backtrace).
     match publish(&Args::parse()) {
         Ok(()) => ExitCode::SUCCESS,
-        Err(e) => common::log::tool_exit("scanner_publisher", &*e),
+        Err(e) => runtime::log::tool_exit("scanner_publisher", &*e),
     }
 }
 
@@ -155,6 +155,6 @@ fn publish(args: &Args) -> Result<()> {
         let next = start + period.mul_f64(seq as f64);
         std::thread::sleep(next.saturating_duration_since(Instant::now()));
     }
-    common::log_line!("scanner_publisher: sent {seq} scans");
+    runtime::log_line!("scanner_publisher: sent {seq} scans");
     Ok(())
 }

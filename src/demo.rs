@@ -37,7 +37,7 @@ use crate::view::ViewArgs;
 use anyhow::{Context, Result};
 use clap::Parser;
 use common::ipc::{IpcConfig, remove_shm_files, shm_files};
-use common::shutdown::Shutdown;
+use runtime::shutdown::Shutdown;
 
 #[derive(Debug, Parser)]
 pub struct DemoArgs {
@@ -102,7 +102,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let pid = std::process::id();
     let removed = remove_leftovers_of_dead_demos(Path::new("/dev/shm"), &std::env::temp_dir());
     if removed > 0 {
-        common::log_line!(
+        runtime::log_line!(
             "deeptrack demo: removed {removed} files and directories left by demos that were killed"
         );
     }
@@ -170,11 +170,11 @@ pub fn run(args: DemoArgs) -> Result<()> {
         )
     } else {
         (
-            Arc::new(|who: &str, line: &str| common::log_line!("[{who}] {line}")),
-            Arc::new(|line: &str| common::log_line!("deeptrack demo: {line}")),
+            Arc::new(|who: &str, line: &str| runtime::log_line!("[{who}] {line}")),
+            Arc::new(|line: &str| runtime::log_line!("deeptrack demo: {line}")),
         )
     };
-    common::log_line!(
+    runtime::log_line!(
         "deeptrack demo: instance {}; watch it with `deeptrack view --instance {} --iox2-prefix {prefix}`",
         ipc.instance,
         ipc.instance
@@ -214,7 +214,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         watched
     });
     if view {
-        common::log_line!(
+        runtime::log_line!(
             "deeptrack demo: the children's log is {}",
             log_path.display()
         );
@@ -222,7 +222,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     if let Err(e) = std::fs::remove_dir_all(&checkpoints)
         && e.kind() != std::io::ErrorKind::NotFound
     {
-        common::log_line!(
+        runtime::log_line!(
             "deeptrack demo: keeping the trainer's checkpoints {} since they could not be removed: {e}",
             checkpoints.display()
         );
@@ -233,7 +233,9 @@ pub fn run(args: DemoArgs) -> Result<()> {
         left.is_empty(),
         "Unable to remove the demo's shared memory: {left:?} remain"
     );
-    common::log_line!("deeptrack demo: stopped; removed {removed} shared-memory files of {prefix}");
+    runtime::log_line!(
+        "deeptrack demo: stopped; removed {removed} shared-memory files of {prefix}"
+    );
     result
 }
 

@@ -10,7 +10,7 @@ fn main() -> ExitCode {
     match launch() {
         Ok(code) => code,
         // A reader of stdout that went away (`| head`) is a quiet success.
-        Err(e) => common::log::tool_exit("deeptrack", &*e),
+        Err(e) => runtime::log::tool_exit("deeptrack", &*e),
     }
 }
 

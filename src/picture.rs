@@ -8,12 +8,12 @@
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
-use common::atomic_file::write_atomically;
 use image::ImageEncoder;
 use image::codecs::png::PngEncoder;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::FontStyle;
+use runtime::atomic_file::write_atomically;
 use thiserror::Error;
 
 /// The font family name every picture uses for its text.

@@ -13,8 +13,8 @@ use anyhow::{Context, Result, anyhow};
 use clap::Args;
 use common::geometry::GridSpec;
 use common::grid::{Observation, Occupancy};
-use common::sim::EVAL_SEED_BASE;
 use plotters::prelude::*;
+use simulator::EVAL_SEED_BASE;
 
 use crate::eval::{Episode, ModelPredictor, Predictor};
 use crate::panels::{DROPPED, NAMED_COLOURS, NO_DATA, Panel, Rgb, TITLES};
@@ -250,7 +250,7 @@ pub fn run(args: RenderArgs) -> Result<()> {
     }
     let gif_path = args.out.join(GIF_FILE);
     write_file(&gif_path, &gif.finish()?)?;
-    common::log_line!(
+    runtime::log_line!(
         "render: {} frames of {width}x{height} px (seed {}, weights {}) in {}: {}..{} and {}",
         args.steps,
         args.seed,

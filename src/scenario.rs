@@ -3,9 +3,9 @@
 //! spells them).
 
 use clap::Args;
-use common::cli::WorldArgs;
 use common::geometry::GridSpec;
-use common::sim::{ScannerConfig, SimConfig, SimConfigError};
+use simulator::cli::WorldArgs;
+use simulator::{ScannerConfig, SimConfig, SimConfigError};
 
 use crate::eval::schedule::{FrameSchedule, NothingShown};
 

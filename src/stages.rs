@@ -7,7 +7,7 @@ use std::path::Path;
 
 use anyhow::Context;
 use common::ipc::IpcConfig;
-use common::weights::WeightFileMeta;
+use network::weights::WeightFileMeta;
 
 /// The core the filter's step thread is pinned to.
 pub const FILTER_CORE: usize = 0;
@@ -113,8 +113,8 @@ pub fn resumable_trainer_args(checkpoint_dir: &Path) -> Vec<String> {
 pub fn live_trainer_args(ipc: &IpcConfig, weights: Option<&Path>) -> anyhow::Result<Vec<String>> {
     let (_, meta) = match weights {
         // The error names the file.
-        Some(path) => common::weights::load(path)?,
-        None => common::weights::load_default().context("Unable to read the shipped weights")?,
+        Some(path) => network::weights::load(path)?,
+        None => network::weights::load_default().context("Unable to read the shipped weights")?,
     };
     let mut args = pipeline_args(ipc);
     args.extend(
@@ -131,7 +131,7 @@ pub fn live_trainer_args(ipc: &IpcConfig, weights: Option<&Path>) -> anyhow::Res
     args.extend(fine_tune_args(&meta));
     let init = weights.map_or("default".to_string(), |w| w.display().to_string());
     args.extend(["--init-weights".to_string(), init]);
-    if common::rt::core_count() > TRAINER_CORE {
+    if runtime::rt::core_count() > TRAINER_CORE {
         args.extend(["--core".to_string(), TRAINER_CORE.to_string()]);
     }
     Ok(args)

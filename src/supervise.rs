@@ -346,7 +346,7 @@ impl Supervisor {
                 Ok(())
             }
             Err(e) => {
-                let how = format!("could not be started: {}", common::report::one_line(&*e));
+                let how = format!("could not be started: {}", runtime::report::one_line(&*e));
                 self.failed(i, &how, now)
             }
         }
@@ -482,7 +482,7 @@ impl Supervisor {
             };
             match child.stop(Duration::from_secs(5)) {
                 Ok(status) => (self.say)(&format!("{} {}", child.name, describe_exit(status))),
-                Err(e) => (self.say)(&common::report::one_line(&*e)),
+                Err(e) => (self.say)(&runtime::report::one_line(&*e)),
             }
             let summary = child.stdout();
             if !summary.trim().is_empty() {

@@ -9,12 +9,12 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
-use common::clock::now_ns;
 use common::ipc::{IpcArgs, IpcConfig, PortOwner, PublisherWatch, Topic, TopicPayload};
 use common::msg::{OccupancyMsg, ScanMsg, ScanRejection, StatusMsg, TruthMsg, WeightsMsg};
-use common::shutdown::Shutdown;
 use iceoryx2::prelude::*;
 use iceoryx2::service::static_config::messaging_pattern::MessagingPattern;
+use runtime::clock::now_ns;
+use runtime::shutdown::Shutdown;
 use serde_json::{Value, json};
 
 #[derive(Debug, Subcommand)]
@@ -299,9 +299,9 @@ fn services(cfg: &IpcConfig, all: bool) -> Result<BTreeMap<String, Option<String
 fn list(cfg: &IpcConfig, all: bool, types: bool) -> Result<()> {
     for (name, payload) in services(cfg, all)? {
         match (types, payload) {
-            (true, Some(t)) => common::out_line!("{name} [{t}]")?,
-            (true, None) => common::out_line!("{name} [event only]")?,
-            (false, _) => common::out_line!("{name}")?,
+            (true, Some(t)) => runtime::out_line!("{name} [{t}]")?,
+            (true, None) => runtime::out_line!("{name} [event only]")?,
+            (false, _) => runtime::out_line!("{name}")?,
         }
     }
     Ok(())
@@ -311,13 +311,13 @@ fn info<T: Header>(cfg: &IpcConfig) -> Result<()> {
     let node = cfg.node("deeptrack_topic")?;
     let ports = cfg.topic_ports::<T>(&node)?;
     let q = T::QOS;
-    common::out_line!("topic: {}", cfg.service_path(T::TOPIC))?;
-    common::out_line!("type: {}", ports.payload_type)?;
-    common::out_line!(
+    runtime::out_line!("topic: {}", cfg.service_path(T::TOPIC))?;
+    runtime::out_line!("type: {}", ports.payload_type)?;
+    runtime::out_line!(
         "payload: {} B per message (fixed-size samples)",
         size_of::<T>()
     )?;
-    common::out_line!(
+    runtime::out_line!(
         "qos: buffer {}, history {}, max publishers {}, max subscribers {}, a full buffer drops its oldest sample",
         q.buffer,
         q.history,
@@ -328,9 +328,9 @@ fn info<T: Header>(cfg: &IpcConfig) -> Result<()> {
         ("publishers", &ports.publishers),
         ("subscribers", &ports.subscribers),
     ] {
-        common::out_line!("{what}: {}", owners.len())?;
+        runtime::out_line!("{what}: {}", owners.len())?;
         for owner in owners {
-            common::out_line!("  {}", describe(owner))?;
+            runtime::out_line!("  {}", describe(owner))?;
         }
     }
     Ok(())
@@ -427,7 +427,7 @@ fn echo<T: Header>(a: &EchoArgs) -> Result<()> {
         &a.ipc,
         None,
         |m| {
-            common::out_line!("{}", format_fields(m, &fields, a.json))?;
+            runtime::out_line!("{}", format_fields(m, &fields, a.json))?;
             n += 1;
             Ok(a.count == 0 || n < a.count)
         },
@@ -576,7 +576,7 @@ fn measure<T: Header>(a: &MeterArgs, report: Report) -> Result<()> {
             },
             |_| Ok(()),
         )?;
-        common::out_line!(
+        runtime::out_line!(
             "{topic}: {} messages in {:.1} s, {}",
             meter.total,
             start.elapsed().as_secs_f64(),
@@ -605,9 +605,9 @@ fn measure<T: Header>(a: &MeterArgs, report: Report) -> Result<()> {
             next_line += Duration::from_secs(1);
             let mut meter = meter.borrow_mut();
             if meter.fresh == 0 {
-                common::out_line!("{topic}: no new messages")?;
+                runtime::out_line!("{topic}: no new messages")?;
             } else {
-                common::out_line!(
+                runtime::out_line!(
                     "{topic}: {} over {} messages",
                     meter.figures(report, size),
                     meter.arrivals.len()

@@ -1,12 +1,12 @@
 //! The weight file a tool runs: `--weights PATH`, or the shipped default
 //! weights — `weights/default.safetensors`, compiled into every binary
-//! ([`common::weights::DEFAULT_WEIGHTS`]), so the tools need no file beside
+//! ([`network::weights::DEFAULT_WEIGHTS`]), so the tools need no file beside
 //! them.
 
 use std::path::{Path, PathBuf};
 
-use common::net::model::Params;
-use common::weights::{self, WeightFileError, WeightFileMeta};
+use network::model::Params;
+use network::weights::{self, WeightFileError, WeightFileMeta};
 
 /// How the shipped weights are named in reports.
 pub const DEFAULT_NAME: &str =

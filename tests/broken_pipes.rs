@@ -21,11 +21,11 @@ use std::process::{Command, ExitStatus, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use common::clock::now_ns;
 use common::geometry::GridSpec;
 use common::ipc::Topic;
 use common::msg::{GridGeometry, OccupancyMsg, ScanMsg, WeightsMsg};
-use common::sim::{SimConfig, Simulator};
+use runtime::clock::now_ns;
+use simulator::{SimConfig, Simulator};
 use support::{Pipeline, ScratchDir};
 
 /// Bound on every wait (against hangs, not a synchronisation delay).
@@ -382,7 +382,7 @@ fn trainer_keeps_training(tag: &str, closed: Closed) {
     assert_clean_stop(&pipeline, "trainer_process", status, &open);
     // Its last act on SIGTERM: the final weights, a loadable file.
     let (_, meta) =
-        common::weights::load(&out).unwrap_or_else(|e| panic!("--out was written: {e}\n{open}"));
+        network::weights::load(&out).unwrap_or_else(|e| panic!("--out was written: {e}\n{open}"));
     assert!(meta.iteration >= 20, "iteration {}", meta.iteration);
 }
 

@@ -6,12 +6,12 @@ mod support;
 use std::process::{Command, Output};
 
 use common::geometry::GridSpec;
-use common::sim::EVAL_SEED_BASE;
 use deeptrack::eval::plot::PLOT_SIZE;
 use deeptrack::eval::{EvalConfig, Protocol, evaluate_weights};
 use deeptrack::panels::UNSEEN;
 use deeptrack::render::{FrameLayout, GIF_FILE, frame_file};
 use serde_json::Value;
+use simulator::EVAL_SEED_BASE;
 use support::{ScratchDir, write_untrained_weights};
 
 fn deeptrack(args: &[&str]) -> Output {

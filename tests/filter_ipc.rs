@@ -7,15 +7,15 @@ mod support;
 
 use std::time::{Duration, Instant};
 
-use common::clock::now_ns;
 use common::geometry::GridSpec;
 use common::ipc::{IpcConfig, Topic};
 use common::msg::{OccupancyMsg, SCAN_FLAG_RESET, ScanMsg, WeightsMsg};
-use common::net::model::Params;
-use common::weights::write_snapshot;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
+use network::model::Params;
+use network::weights::write_snapshot;
+use runtime::clock::now_ns;
 use support::{Child, Pipeline};
 
 /// The filter under test in a pipeline of its own; dropping it stops the

@@ -14,13 +14,13 @@ mod support;
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
-use common::clock::now_ns;
 use common::ipc::{IpcConfig, Topic};
 use common::msg::{MAX_BEAMS, OccupancyMsg, Role, ScanMsg, ScanRejection, StatusMsg};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
+use runtime::clock::now_ns;
 use support::{Child, Pipeline};
 
 use std::f32::consts::{PI, TAU};

@@ -10,10 +10,10 @@ mod support;
 use std::sync::OnceLock;
 use std::time::Duration;
 
-use common::sim::EVAL_SEED_BASE;
 use deeptrack::eval::{EvalConfig, EvalReport, evaluate_weights};
 use deeptrack::stages::fine_tune_args;
 use deeptrack::weights_file::WeightsSource;
+use simulator::EVAL_SEED_BASE;
 use support::{Child, ScratchDir};
 
 /// A few held-out sequences (never training seeds), short enough for the suite.
@@ -64,7 +64,7 @@ fn the_live_fine_tune_recipe_keeps_what_the_shipped_weights_learned() {
     let out = scratch.join("tuned.safetensors");
     // The demo's trainer recipe on simulated sequences instead of the live
     // stream: 150 iterations, what the demo runs in its first half minute.
-    let (_, meta) = common::weights::load_default().unwrap();
+    let (_, meta) = network::weights::load_default().unwrap();
     let mut args = fine_tune_args(&meta);
     args.extend(
         [

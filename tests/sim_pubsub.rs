@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 
 use common::ipc::Topic;
 use common::msg::{ScanMsg, TruthMsg};
-use common::sim::{SimConfig, Simulator};
+use simulator::{SimConfig, Simulator};
 use support::{Child, Pipeline};
 
 const STEPS: u64 = 500;

@@ -9,16 +9,16 @@ mod support;
 
 use std::time::{Duration, Instant};
 
-use common::clock::now_ns;
 use common::geometry::GridSpec;
 use common::ipc::{IpcConfig, Topic};
 use common::msg::{OccupancyMsg, ScanMsg, WeightsMsg};
-use common::net::model::Params;
-use common::weights::write_snapshot;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
+use network::model::Params;
+use network::weights::write_snapshot;
+use runtime::clock::now_ns;
 use support::{Child, Pipeline};
 
 fn filter_args(pipeline: &Pipeline) -> Vec<String> {

@@ -13,12 +13,12 @@ use std::time::{Duration, Instant};
 use common::geometry::GridSpec;
 use common::ipc::{IpcConfig, Topic};
 use common::msg::{SCAN_FLAG_RESET, ScanMsg, WeightsMsg};
-use common::net::model::Params;
-use common::sim::{SimConfig, Simulator};
-use common::weights::{SnapshotInfo, read_snapshot};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
+use network::model::Params;
+use network::weights::{SnapshotInfo, read_snapshot};
+use simulator::{SimConfig, Simulator};
 use support::{Child, Pipeline};
 
 /// Bound on every wait (against hangs, not a synchronisation delay).
@@ -200,7 +200,7 @@ impl ScanSource {
             msg.angle_increment = g.angle_increment;
             msg.range_min = g.range_min;
             msg.range_max = g.range_max;
-            msg.stamp_ns = common::clock::now_ns();
+            msg.stamp_ns = runtime::clock::now_ns();
             self.sim.scan_into(&mut msg.ranges).unwrap();
             // SAFETY: initialised above.
             unsafe { sample.assume_init() }.send().unwrap();

@@ -8,11 +8,11 @@ use std::io::Read;
 use std::process::{Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
-use common::clock::now_ns;
 use common::geometry::GridSpec;
 use common::ipc::Topic;
 use common::msg::{GridGeometry, OccupancyMsg, ScanMsg};
-use common::sim::{SimConfig, Simulator};
+use runtime::clock::now_ns;
+use simulator::{SimConfig, Simulator};
 use support::{Child, Pipeline};
 
 /// A running `deeptrack view`; killed if the test fails before it exits.

@@ -1,7 +1,7 @@
-//! Command-line pieces every process spells the same way.
+//! The grid flags every process spells the same way (the world's flags
+//! live with the simulator: `simulator::cli`).
 
 use crate::geometry::{GridSpec, GridSpecError};
-use crate::sim::{ScannerConfig, ShapeMode, SimConfig};
 
 /// Grid geometry flags (defaults: the paper's 50×50 grid of 1 m cells, robot
 /// at row 45, column 25).
@@ -36,43 +36,5 @@ impl GridArgs {
         };
         g.validate()?;
         Ok(g)
-    }
-}
-
-/// The simulated world's flags, spelled the same by `sim_process`, the
-/// trainer's simulator source and the launcher's `eval`/`render`.
-#[derive(Debug, Clone, clap::Args)]
-pub struct WorldArgs {
-    /// Object shapes: circles (the paper), axis-aligned squares, or both.
-    #[arg(long, value_enum, default_value_t = ShapeMode::Circle)]
-    pub shape: ShapeMode,
-    /// Probability in [0, 1] that a beam returns a uniformly random range
-    /// (paper: 0.01).
-    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
-    pub noise: f32,
-    /// Fewest objects in the world; below it, arrivals are forced.
-    #[arg(long, default_value_t = 2)]
-    pub min_objects: usize,
-    /// Most objects in the world (at most 32).
-    #[arg(long, default_value_t = 12)]
-    pub max_objects: usize,
-}
-
-impl WorldArgs {
-    /// The simulator configuration on `grid` with `scanner` (its noise set
-    /// from `--noise`), not yet validated: each caller names the flag at
-    /// fault its own way.
-    pub fn sim_config(&self, grid: GridSpec, scanner: ScannerConfig) -> SimConfig {
-        SimConfig {
-            grid,
-            shape: self.shape,
-            min_objects: self.min_objects,
-            max_objects: self.max_objects,
-            scanner: ScannerConfig {
-                noise: self.noise,
-                ..scanner
-            },
-            ..SimConfig::default()
-        }
     }
 }

@@ -20,7 +20,7 @@
 //!   refused, naming the process that holds the topic. `status` has one
 //!   writer per role process.
 //! * Nodes are created with iceoryx2's signal handling **disabled**; every
-//!   process stops on [`crate::shutdown::Shutdown`] instead (don't poll
+//!   process stops on [`runtime::shutdown::Shutdown`] instead (don't poll
 //!   `node.wait()` for termination: it never reports it).
 
 use core::fmt::Debug;
@@ -607,7 +607,7 @@ impl<T: TopicPayload> PublisherWatch<T> {
         }
         self.next_check = now + Self::GRACE;
         if self.cfg.live_publishers::<T>(node)? == 0 {
-            crate::log_line!("no publisher on {} yet", self.cfg.service_path(T::TOPIC));
+            runtime::log_line!("no publisher on {} yet", self.cfg.service_path(T::TOPIC));
             self.settled = true;
         }
         Ok(())
@@ -615,7 +615,7 @@ impl<T: TopicPayload> PublisherWatch<T> {
 }
 
 /// Waits at most `timeout` for a notification on `listener`. A signal that
-/// interrupts the wait (SIGINT/SIGTERM for [`crate::shutdown::Shutdown`])
+/// interrupts the wait (SIGINT/SIGTERM for [`runtime::shutdown::Shutdown`])
 /// counts as a wake-up: the caller checks its stop flag next.
 pub fn wait_for_notification(
     listener: &iceoryx2::port::listener::Listener<ipc::Service>,

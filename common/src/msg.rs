@@ -9,15 +9,21 @@
 //! Publishers write in place into a loaned sample (see [`crate::ipc`]), so the
 //! unused tail costs shared memory, not copying.
 //!
-//! Timestamps are `CLOCK_MONOTONIC` nanoseconds ([`crate::clock::now_ns`]),
+//! Timestamps are `CLOCK_MONOTONIC` nanoseconds ([`runtime::clock::now_ns`]),
 //! comparable between processes on one machine.
 
 use iceoryx2::prelude::ZeroCopySend;
 
 use crate::geometry::{GridSpec, GridSpecError, MAX_CELLS};
-use crate::net::model::{BELIEF_CHANNELS, PARAMETER_COUNT};
 
 /// Most beams a `scan` can carry.
+/// Convolution parameters a weights snapshot carries: the network crate's
+/// `model::PARAMETER_COUNT`, which checks at compile time that the two agree
+/// (the contract fixes the message size; the model must fit it).
+pub const PARAMETER_COUNT: usize = 11_193;
+/// Belief channels of a snapshot's initial belief (`model::BELIEF_CHANNELS`,
+/// checked the same way).
+pub const BELIEF_CHANNELS: usize = 16;
 pub const MAX_BEAMS: usize = 2048;
 /// Most objects a `truth` message lists.
 pub const MAX_OBJECTS: usize = 32;
@@ -151,7 +157,7 @@ pub struct TruthMsg {
 #[type_name("deeptrack::OccupancyMsg")]
 #[repr(C)]
 pub struct OccupancyMsg {
-    /// The [`run_id`](crate::run::run_id) of the filter process that
+    /// The [`run_id`](runtime::run::run_id) of the filter process that
     /// answered: a consumer tells a filter restart (new id, seq from the
     /// scanner) from lost answers.
     pub run_id: u64,
@@ -183,7 +189,7 @@ pub struct OccupancyMsg {
 #[type_name("deeptrack::WeightsMsg")]
 #[repr(C)]
 pub struct WeightsMsg {
-    /// The [`run_id`](crate::run::run_id) of the trainer process that
+    /// The [`run_id`](runtime::run::run_id) of the trainer process that
     /// published it: `(run_id, version)` names a snapshot, so a restarted
     /// trainer's v1 is not mistaken for the v1 seen before.
     pub run_id: u64,
@@ -199,7 +205,8 @@ pub struct WeightsMsg {
     pub checksum: u32,
     /// Must equal [`PARAMETER_COUNT`].
     pub parameter_count: u32,
-    /// The convolution parameters, flattened in [`crate::net::model`]'s canonical order.
+    /// The convolution parameters, flattened in the network's canonical order
+    /// (`network::model::TENSOR_NAMES`).
     pub parameters: [f32; PARAMETER_COUNT],
     /// Initial belief, `[16, height, width]` row-major, `16 * width * height` used.
     pub initial_belief: [f32; BELIEF_CHANNELS * MAX_CELLS],
@@ -371,7 +378,7 @@ pub struct StatusMsg {
     /// published (trainer).
     pub weights_version: u64,
     pub weights_run_id: u64,
-    /// Log lines this process could not write ([`crate::log::dropped_lines`]).
+    /// Log lines this process could not write ([`runtime::log::dropped_lines`]).
     pub log_lines_dropped: u64,
 }
 

@@ -16,9 +16,9 @@ use thiserror::Error;
 
 use std::time::{Duration, Instant};
 
-use crate::clock::now_ns;
 use crate::ipc::{IpcConfig, IpcError, Topic};
 use crate::msg::{Role, StatusMsg};
+use runtime::clock::now_ns;
 
 /// How often roles publish their status, ns.
 pub const STATUS_PERIOD_NS: u64 = 1_000_000_000;
@@ -90,10 +90,10 @@ impl StatusPublisher {
         self.seq += 1;
         status.seq = self.seq;
         status.stamp_ns = now_ns();
-        status.run_id = crate::run::run_id();
+        status.run_id = runtime::run::run_id();
         status.pid = std::process::id();
         status.role = self.role as u32;
-        status.log_lines_dropped = crate::log::dropped_lines();
+        status.log_lines_dropped = runtime::log::dropped_lines();
         let sample = self
             .publisher
             .loan_uninit()

@@ -10,10 +10,9 @@ use common::msg::{MAX_BEAMS, ScanMsg};
 use common::scan::{ScanDecoder, ScanError, ScanGeometry};
 
 mod decode_support;
-mod support;
 
 use decode_support::{cell, check_against_reference, scan_msg};
-use support::allocations_during;
+use test_support::allocations_during;
 
 // ---- helpers ----
 

@@ -8,7 +8,6 @@
 //! reference.
 
 mod decode_support;
-mod support;
 
 use std::f32::consts::{PI, TAU};
 

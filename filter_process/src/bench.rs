@@ -1,17 +1,21 @@
 //! `filter_process bench`: times whole steps (decode + network, plus the
-//! forecast if asked) on a pinned core with realistic simulator input, and
-//! prints the percentiles; `--json` prints one object for scripts.
+//! forecast if asked) on a pinned core, and prints the percentiles; `--json`
+//! prints one object for scripts.
+//!
+//! The input is a synthetic scan stream (`SyntheticScans`), not the
+//! simulator: a step's cost depends on the grid and the beam count, never on
+//! the ranges (decoding is a per-cell table lookup, the network is dense), so
+//! the real-time filter need not link a simulator to measure itself.
 
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use common::cli::GridArgs;
-use common::clock::now_ns;
-use common::latency::LatencyHistogram;
 use common::msg::ScanMsg;
-use common::net::kernels::KernelPath;
-use common::rt::{RtRequest, prepare_current_thread};
-use common::sim::{SimConfig, Simulator};
+use network::kernels::KernelPath;
+use runtime::clock::now_ns;
+use runtime::latency::LatencyHistogram;
+use runtime::rt::{RtRequest, prepare_current_thread};
 
 use crate::filter::Filter;
 
@@ -36,7 +40,7 @@ pub struct BenchArgs {
     /// Also time an n-step forecast per step.
     #[arg(long, default_value_t = 0)]
     pub predict_ahead: u32,
-    /// Simulator seed of the input stream.
+    /// Seed of the synthetic input's object layout.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     #[command(flatten)]
@@ -59,29 +63,21 @@ pub fn run(args: BenchArgs) -> Result<()> {
         lock_memory: false,
     });
     for refusal in &rt.refusals {
-        common::log_line!("bench: {refusal}; continuing without it");
+        runtime::log_line!("bench: {refusal}; continuing without it");
     }
     let mut filter = Filter::new(grid, &params, path, args.predict_ahead)?;
-    let mut sim = Simulator::new(
-        SimConfig {
-            grid,
-            ..SimConfig::default()
-        },
-        args.seed,
-    )?;
-    // A heap scan message, filled like sim_process fills its samples.
+    let input = SyntheticScans::new(&grid, args.seed);
+    // A heap scan message, filled in place like a publisher fills its samples.
     // SAFETY: all-zero bytes are a valid ScanMsg (integers and floats only).
     let mut scan: Box<ScanMsg> = unsafe { Box::new_zeroed().assume_init() };
     let mut hist = LatencyHistogram::new();
     let mut total_ns = 0u64;
     for i in 0..WARMUP_STEPS + args.steps {
-        sim.step();
-        sim.scan_into_msg(&mut scan);
-        scan.seq = i;
+        input.scan_into(i, &mut scan);
         let t0 = now_ns();
         filter
             .step(&scan)
-            .context("Unable to step on a simulated scan")?;
+            .context("Unable to step on a synthetic scan")?;
         let dt = now_ns() - t0;
         if i >= WARMUP_STEPS {
             hist.record_ns(dt);
@@ -91,7 +87,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
     let p = hist.percentiles();
     let mean_us = total_ns as f64 / args.steps as f64 / 1e3;
     if args.json {
-        common::log::result_line(format_args!(
+        runtime::log::result_line(format_args!(
             "{}",
             serde_json::json!({
                 "p50_us": p.p50, "p99_us": p.p99, "p999_us": p.p999, "max_us": p.max,
@@ -101,7 +97,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
             })
         ));
     } else {
-        common::log::result_line(format_args!(
+        runtime::log::result_line(format_args!(
             "whole step (decode + network{}), {} steps, {}x{} grid, kernels {path}, core {:?}:\n  {p}, mean {mean_us:.1} us",
             if args.predict_ahead > 0 {
                 format!(" + {}-step forecast", args.predict_ahead)
@@ -115,4 +111,60 @@ pub fn run(args: BenchArgs) -> Result<()> {
         ));
     }
     Ok(())
+}
+
+/// A full-circle scanner (720 beams from −π, like the simulator's default)
+/// watching discs circle the robot at their own radii and speeds.
+struct SyntheticScans {
+    range_max: f32,
+    /// (distance m, bearing at step 0 rad, rad per step, half-width rad).
+    discs: [(f32, f32, f32, f32); 4],
+}
+
+impl SyntheticScans {
+    const BEAMS: usize = 720;
+
+    fn new(grid: &common::geometry::GridSpec, seed: u64) -> Self {
+        let range_max = grid.width.max(grid.height) as f32 * grid.resolution;
+        // splitmix64: a few well-spread numbers from the seed.
+        let mut state = seed;
+        let mut unit = || {
+            state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            let mut z = state;
+            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            ((z ^ (z >> 31)) >> 40) as f32 / (1u64 << 24) as f32
+        };
+        let discs = std::array::from_fn(|_| {
+            let distance = range_max * (0.1 + 0.6 * unit());
+            let bearing = std::f32::consts::TAU * unit();
+            let speed = (unit() - 0.5) * 0.05;
+            let half_width = (grid.resolution / distance).atan();
+            (distance, bearing, speed, half_width)
+        });
+        Self { range_max, discs }
+    }
+
+    /// Step `i`'s scan into `msg` (`seq` = `i`).
+    fn scan_into(&self, i: u64, msg: &mut ScanMsg) {
+        use std::f32::consts::{PI, TAU};
+        msg.seq = i;
+        msg.beam_count = Self::BEAMS as u32;
+        msg.angle_min = -PI;
+        msg.angle_increment = TAU / Self::BEAMS as f32;
+        msg.range_min = 0.0;
+        msg.range_max = self.range_max;
+        msg.time_increment = 0.0;
+        for (b, range) in msg.ranges[..Self::BEAMS].iter_mut().enumerate() {
+            let bearing = msg.angle_min + b as f32 * msg.angle_increment;
+            *range = f32::INFINITY;
+            for &(distance, start, speed, half_width) in &self.discs {
+                let at = start + speed * i as f32;
+                let off = (bearing - at + PI).rem_euclid(TAU) - PI;
+                if off.abs() < half_width {
+                    *range = range.min(distance);
+                }
+            }
+        }
+    }
 }

@@ -6,10 +6,10 @@
 use common::geometry::GridSpec;
 use common::grid::{Observation, Occupancy};
 use common::msg::{GridGeometry, OccupancyMsg, ScanMsg, ScanRejection};
-use common::net::forward::{Belief, Network, ParamsError, ShapeError, Workspace};
-use common::net::kernels::KernelPath;
-use common::net::model::Params;
 use common::scan::{ScanDecoder, ScanError, ScanGeometry};
+use network::forward::{Belief, Network, ParamsError, ShapeError, Workspace};
+use network::kernels::KernelPath;
+use network::model::Params;
 use thiserror::Error;
 
 /// Why one scan got no answer. The step thread keeps the first one for the
@@ -114,7 +114,7 @@ impl Filter {
             predict_ahead,
             weights_version: 0,
             weights_run_id: 0,
-            run_id: common::run::run_id(),
+            run_id: runtime::run::run_id(),
             last: None,
         })
     }
@@ -220,7 +220,7 @@ impl Filter {
                 let fc = core::ptr::addr_of_mut!((*out).forecast) as *mut f32;
                 core::ptr::copy_nonoverlapping(self.forecast.as_slice().as_ptr(), fc, n);
             }
-            (*out).publish_stamp_ns = common::clock::now_ns();
+            (*out).publish_stamp_ns = runtime::clock::now_ns();
         }
     }
 }

@@ -24,12 +24,12 @@ use anyhow::{Context, Result};
 use common::cli::GridArgs;
 use common::ipc::{IpcArgs, IpcConfig};
 use common::msg::{Role, RoleState, ScanRejection, StatusMsg, WeightsMsg};
-use common::net::kernels::KernelPath;
-use common::net::model::Params;
-use common::report::one_line;
-use common::shutdown::Shutdown;
 use common::status::StatusPublisher;
-use common::weights;
+use network::kernels::KernelPath;
+use network::model::Params;
+use network::weights;
+use runtime::report::one_line;
+use runtime::shutdown::Shutdown;
 
 use filter::Snapshot;
 use mailbox::Mailbox;
@@ -77,7 +77,7 @@ pub fn main_from(args: impl IntoIterator<Item = String>) -> std::process::ExitCo
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
-            common::log_line!("filter_process: error: {}", one_line(&*e));
+            runtime::log_line!("filter_process: error: {}", one_line(&*e));
             std::process::ExitCode::FAILURE
         }
     }
@@ -200,7 +200,7 @@ pub fn run(args: RunArgs) -> Result<()> {
     let grid = args.grid.spec()?;
     let path = kernel_path(args.simd)?;
     let (params, source) = load_params(args.weights.as_deref(), args.untrained, &grid)?;
-    common::log_line!(
+    runtime::log_line!(
         "filter: weights: {source}; kernels: {path}; grid {}x{}",
         grid.width,
         grid.height
@@ -240,8 +240,8 @@ pub fn run(args: RunArgs) -> Result<()> {
         .join()
         .map_err(|_| anyhow::anyhow!("Unable to finish since the step thread panicked"))??;
     monitor?;
-    common::log::result_line(format_args!("{summary}"));
-    common::log_line!("filter: stopped: {summary}");
+    runtime::log::result_line(format_args!("{summary}"));
+    runtime::log_line!("filter: stopped: {summary}");
     Ok(())
 }
 
@@ -258,7 +258,7 @@ fn log_first_rejections(
             && let Some(e) = step_loop::first_scan_error(i)
         {
             logged[i] = true;
-            common::log_line!(
+            runtime::log_line!(
                 "filter: rejected {} scans for {} so far; first: {e}",
                 now.rejections[i],
                 reason.name()
@@ -344,7 +344,7 @@ fn monitor(
                 }
                 Err(e) => {
                     StatusBoard::add(&board.rejected_snapshots, 1);
-                    common::log_line!(
+                    runtime::log_line!(
                         "filter: rejected weights snapshot: {e}; keeping weights v{}",
                         board.snapshot().weights_version
                     );
@@ -354,7 +354,7 @@ fn monitor(
         }
         if Instant::now() >= next_status {
             let now = board.snapshot();
-            common::log_line!(
+            runtime::log_line!(
                 "{}",
                 now.line(&previous, previous_at.elapsed().as_secs_f64())
             );
@@ -363,7 +363,7 @@ fn monitor(
                 && let Some((seq, stamp, at)) = step_loop::first_flagged_stamp()
             {
                 flagged_stamp_logged = true;
-                common::log_line!(
+                runtime::log_line!(
                     "filter: scan seq {seq} has stamp {stamp} ns, outside [now - {} s, now + {} ms] of this host's CLOCK_MONOTONIC (now {at} ns): answered, but its age cannot be judged; counted as stamps flagged",
                     step_loop::STAMP_PAST_WINDOW_NS / 1_000_000_000,
                     step_loop::STAMP_FUTURE_SLACK_NS / 1_000_000
@@ -377,7 +377,7 @@ fn monitor(
             let now = board.snapshot();
             let waiting = now.steps == status_publisher.last_total();
             if let Err(e) = status_publisher.publish(status_msg(&now, waiting)) {
-                common::log_line!("filter: {e}");
+                runtime::log_line!("filter: {e}");
             }
         }
         common::ipc::wait_for_notification(&weights_listener, Duration::from_millis(50))
@@ -388,7 +388,7 @@ fn monitor(
         ..status_msg(&board.snapshot(), false)
     };
     if let Err(e) = status_publisher.publish(last) {
-        common::log_line!("filter: {e}");
+        runtime::log_line!("filter: {e}");
     }
     Ok(())
 }

@@ -4,8 +4,8 @@
 
 use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
 
-use common::latency::Percentiles;
 use common::msg::{SCAN_REJECTION_REASONS, ScanRejection};
+use runtime::latency::Percentiles;
 
 #[derive(Debug, Default)]
 pub struct StatusBoard {

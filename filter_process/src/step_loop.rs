@@ -5,15 +5,15 @@ use std::sync::{Arc, OnceLock};
 use std::time::Duration;
 
 use anyhow::{Context, Result};
-use common::clock::now_ns;
 use common::geometry::GridSpec;
 use common::ipc::{IpcConfig, Topic};
-use common::latency::LatencyHistogram;
 use common::msg::{OccupancyMsg, SCAN_REJECTION_REASONS, ScanMsg};
-use common::net::kernels::KernelPath;
-use common::net::model::Params;
-use common::rt::{RtRequest, prepare_current_thread};
-use common::shutdown::Shutdown;
+use network::kernels::KernelPath;
+use network::model::Params;
+use runtime::clock::now_ns;
+use runtime::latency::LatencyHistogram;
+use runtime::rt::{RtRequest, prepare_current_thread};
+use runtime::shutdown::Shutdown;
 
 use crate::WaitMode;
 use crate::filter::{Filter, Snapshot, StepError};
@@ -84,11 +84,11 @@ fn run(cfg: StepConfig) -> Result<String> {
     let mut fifo_priority = cfg.fifo_priority;
     if cfg.wait == WaitMode::Spin
         && fifo_priority.is_some()
-        && let Some((runtime, period)) = common::rt::rt_throttling()
+        && let Some((runtime, period)) = runtime::rt::rt_throttling()
     {
         // Measured (docs/DESIGN-DECISIONS.md): spinning under SCHED_FIFO with
         // throttling on stalls the thread for tens of ms every second.
-        common::log_line!(
+        runtime::log_line!(
             "filter: --wait spin: not using SCHED_FIFO since real-time throttling is on (sched_rt_runtime_us {runtime} of {period}): a spinning FIFO thread would be stalled for {} ms every second; spin at FIFO only on an isolated core with kernel.sched_rt_runtime_us=-1",
             (period - runtime) / 1000
         );
@@ -100,7 +100,7 @@ fn run(cfg: StepConfig) -> Result<String> {
         lock_memory: true,
     });
     for refusal in &rt.refusals {
-        common::log_line!("filter: {refusal}; continuing without it");
+        runtime::log_line!("filter: {refusal}; continuing without it");
     }
     let realtime = rt.pinned_core.is_some() == cfg.core.is_some()
         && rt.fifo_priority.is_some() == fifo_priority.is_some()
@@ -126,13 +126,13 @@ fn run(cfg: StepConfig) -> Result<String> {
     // (mlockall's MCL_FUTURE applied to it); what the process maps from here
     // on is other processes' segments, locked page by page as touched.
     if rt.memory_locked
-        && let Err(e) = common::rt::lock_later_mappings_on_fault()
+        && let Err(e) = runtime::rt::lock_later_mappings_on_fault()
     {
-        common::log_line!(
+        runtime::log_line!(
             "filter: Unable to lock later mappings on fault since {e}; a new scan publisher's first scan will wait while its segment is prefaulted"
         );
     }
-    common::log_line!(
+    runtime::log_line!(
         "filter: ready (wait {:?}, budget {:.1} ms)",
         cfg.wait,
         cfg.budget_ns as f64 / 1e6
@@ -234,7 +234,7 @@ fn run(cfg: StepConfig) -> Result<String> {
         s.rejected(),
         s.rejections_json(),
         s.stamps_flagged,
-        common::log::dropped_lines(),
+        runtime::log::dropped_lines(),
         s.rejected_snapshots,
         s.weights_version,
         filter.kernel_path(),

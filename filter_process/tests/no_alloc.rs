@@ -4,10 +4,10 @@
 use assert_no_alloc::{AllocDisabler, assert_no_alloc, violation_count};
 use common::geometry::GridSpec;
 use common::msg::{OccupancyMsg, ScanMsg};
-use common::net::kernels::KernelPath;
-use common::net::model::Params;
-use common::sim::{SimConfig, Simulator};
 use filter_process::filter::{Filter, Snapshot};
+use network::kernels::KernelPath;
+use network::model::Params;
+use simulator::{SimConfig, Simulator};
 
 #[global_allocator]
 static GLOBAL: AllocDisabler = AllocDisabler;

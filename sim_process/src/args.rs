@@ -2,11 +2,12 @@
 
 use anyhow::{Result, anyhow};
 use clap::Parser;
-use common::cli::{GridArgs, WorldArgs};
+use common::cli::GridArgs;
 use common::geometry::GridSpecError;
 use common::ipc::IpcArgs;
 use common::scan::ScanError;
-use common::sim::{ScannerConfig, ScannerConfigError, SimConfig, SimConfigError};
+use simulator::cli::WorldArgs;
+use simulator::{ScannerConfig, ScannerConfigError, SimConfig, SimConfigError};
 
 /// The simulated world and laser scanner of deeptrack: publishes `scan` (raw
 /// ranges, as a real scanner would) and `truth` (the ground-truth occupancy
@@ -152,7 +153,7 @@ fn flag_of(e: &SimConfigError) -> &'static str {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use common::sim::ShapeMode;
+    use simulator::ShapeMode;
 
     fn parse(extra: &[&str]) -> Args {
         Args::try_parse_from(std::iter::once("sim_process").chain(extra.iter().copied())).unwrap()

@@ -1,5 +1,5 @@
 //! `sim_process`: the simulated world and laser scanner as a process. Each
-//! step it takes a scan of the [`common::sim::Simulator`], publishes it on
+//! step it takes a scan of the [`simulator::Simulator`], publishes it on
 //! `scan` and the matching ground truth (same `seq`) on `truth`, notifies
 //! both topics' event services, and advances the world — paced to absolute
 //! deadlines ([`pacer`]).
@@ -18,16 +18,16 @@ pub mod pacer;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use common::clock::now_ns;
 use common::ipc::{IpcConfig, Topic};
-use common::latency::LatencyHistogram;
 use common::msg::{GridGeometry, Role, RoleState, SCAN_FLAG_RESET, ScanMsg, StatusMsg, TruthMsg};
-use common::shutdown::Shutdown;
-use common::sim::Simulator;
 use common::status::StatusPublisher;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::*;
+use runtime::clock::now_ns;
+use runtime::latency::LatencyHistogram;
+use runtime::shutdown::Shutdown;
+use simulator::Simulator;
 
 pub use args::{Args, Plan};
 use pacer::Pacer;
@@ -214,7 +214,7 @@ impl Status {
         }
         let rate = (step - self.last_step) as f64 / elapsed;
         let (late, work) = (self.lateness.percentiles(), self.work.percentiles());
-        common::log_line!(
+        runtime::log_line!(
             "sim_process: step {step} episode {episode} rate {rate:.2} Hz (target {target_hz}) objects {objects} subscribers {subscribers} overruns {overruns} late p99 {:.0} us work p50 {:.1} us max {:.0} us",
             late.p99,
             work.p50,
@@ -241,7 +241,7 @@ impl Status {
             ..StatusMsg::default()
         };
         if let Err(e) = self.publisher.publish(status) {
-            common::log_line!("sim_process: {e}");
+            runtime::log_line!("sim_process: {e}");
         }
     }
 }
@@ -255,7 +255,7 @@ pub fn run(args: Args) -> Result<Summary> {
     let node = ipc.node("sim_process")?;
     let outputs = Outputs::open(&ipc, &node, plan.rate_hz)?;
     let mut sim = Simulator::new(plan.sim.clone(), episode_seed(plan.seed, 0))?;
-    common::log_line!(
+    runtime::log_line!(
         "sim_process: publishing {} and {} at {} Hz (seed {}, {} beams)",
         ipc.service_path(Topic::Scan),
         ipc.service_path(Topic::Truth),
@@ -266,7 +266,7 @@ pub fn run(args: Args) -> Result<Summary> {
 
     let status = StatusPublisher::open(&ipc, &node, Role::Sim)?;
     let summary = publish_loop(&plan, &shutdown, &outputs, &mut sim, status)?;
-    common::log_line!("{summary}");
+    runtime::log_line!("{summary}");
     Ok(summary)
 }
 
@@ -355,7 +355,7 @@ pub fn main_from(args: impl IntoIterator<Item = String>) -> std::process::ExitCo
         Ok(_summary) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             // One line, the whole cause chain: "Unable to X since Y: Z".
-            common::log_line!("sim_process: error: {}", common::report::one_line(&*e));
+            runtime::log_line!("sim_process: error: {}", runtime::report::one_line(&*e));
             std::process::ExitCode::FAILURE
         }
     }

@@ -12,7 +12,7 @@
 //! µs) is a sizeable part of the period, so the pacer sleeps to
 //! `deadline − spin` and spins the rest.
 
-use common::clock::now_ns;
+use runtime::clock::now_ns;
 
 /// Rates from which the last [`SPIN_NS`] before a deadline are spun.
 pub const SPIN_FROM_HZ: f64 = 1000.0;

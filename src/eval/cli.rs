@@ -99,16 +99,16 @@ pub fn run(args: EvalArgs) -> Result<()> {
     let config = args.run.config(args.seeds.clone(), source.meta.grid)?;
     let started = Instant::now();
     let report = evaluate(&config, &params)?;
-    common::log_line!(
+    runtime::log_line!(
         "eval: {} sequences x {} steps in {:.1} s",
         report.sequences,
         config.steps,
         started.elapsed().as_secs_f64()
     );
     if args.json {
-        common::out_line!("{}", report::to_json(&report, &config, &source))?;
+        runtime::out_line!("{}", report::to_json(&report, &config, &source))?;
     } else {
-        common::log::write_stdout(format_args!(
+        runtime::log::write_stdout(format_args!(
             "{}",
             report::to_table(&report, &config, &source)
         ))?;
@@ -128,7 +128,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
         );
         let png = plot::horizon_plot_png(&report, &title)?;
         write_file(path, &png).with_context(|| "Unable to write the --plot file")?;
-        common::log_line!("eval: plot written to {}", path.display());
+        runtime::log_line!("eval: plot written to {}", path.display());
     }
     Ok(())
 }

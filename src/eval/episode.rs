@@ -9,7 +9,7 @@
 use common::geometry::GridSpec;
 use common::grid::Observation;
 use common::scan::{ScanDecoder, ScanError};
-use common::sim::{SimConfig, SimConfigError, Simulator, truth};
+use simulator::{SimConfig, SimConfigError, Simulator, truth};
 use thiserror::Error;
 
 /// One step of a sequence.

@@ -66,12 +66,12 @@ pub mod validate;
 use std::ops::Range;
 use std::path::Path;
 
-use common::net::forward::{ParamsError, ShapeError};
-use common::net::model::Params;
-use common::sim::{EVAL_SEED_BASE, SimConfig};
+use network::forward::{ParamsError, ShapeError};
+use network::model::Params;
+use simulator::{EVAL_SEED_BASE, SimConfig};
 use thiserror::Error;
 
-use common::weights::WeightFileError;
+use network::weights::WeightFileError;
 
 use crate::weights_file::{self, WeightsSource};
 

@@ -6,9 +6,9 @@
 //! [`super::baselines`].
 
 use common::grid::{Observation, Occupancy};
-use common::net::forward::{Belief, Network, ParamsError, ShapeError, Workspace};
-use common::net::kernels::KernelPath;
-use common::net::model::Params;
+use network::forward::{Belief, Network, ParamsError, ShapeError, Workspace};
+use network::kernels::KernelPath;
+use network::model::Params;
 
 /// A filter under evaluation.
 pub trait Predictor {

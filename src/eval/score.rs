@@ -4,7 +4,7 @@
 //! the same cells and frames.
 
 use common::grid::{Observation, Occupancy};
-use common::net::forward::ShapeError;
+use network::forward::ShapeError;
 
 use super::episode::Episode;
 use super::metrics::{HiddenObjects, Split};

@@ -33,8 +33,8 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use common::sim::EVAL_SEED_BASE;
 use serde_json::{Value, json};
+use simulator::EVAL_SEED_BASE;
 use trainer_process::checkpoint;
 
 use super::cli::{RunArgs, parse_seeds};
@@ -387,11 +387,11 @@ pub fn to_table(v: &Validation) -> String {
 
 pub fn run(args: ValidateArgs) -> Result<()> {
     let paths = find(&args.checkpoints, args.every)?;
-    let v = validate(&args, &paths, &mut |line| common::log_line!("{line}"))?;
+    let v = validate(&args, &paths, &mut |line| runtime::log_line!("{line}"))?;
     if args.json {
-        common::out_line!("{}", to_json(&v))?;
+        runtime::out_line!("{}", to_json(&v))?;
     } else {
-        common::log::write_stdout(format_args!("{}", to_table(&v)))?;
+        runtime::log::write_stdout(format_args!("{}", to_table(&v)))?;
     }
     if let Some(path) = &args.plot {
         let title = format!(
@@ -401,7 +401,7 @@ pub fn run(args: ValidateArgs) -> Result<()> {
         );
         let png = plot::validation_plot_png(&v, &title)?;
         write_file(path, &png).with_context(|| "Unable to write the --plot file")?;
-        common::log_line!("validate: plot written to {}", path.display());
+        runtime::log_line!("validate: plot written to {}", path.display());
     }
     Ok(())
 }

@@ -135,7 +135,7 @@ impl LoadtestArgs {
 pub fn run(args: LoadtestArgs) -> Result<()> {
     args.validate()?;
     let log: LineSink = if args.verbose {
-        Arc::new(|who: &str, line: &str| common::log_line!("[{who}] {line}"))
+        Arc::new(|who: &str, line: &str| runtime::log_line!("[{who}] {line}"))
     } else {
         Arc::new(|_: &str, _: &str| {})
     };
@@ -170,7 +170,7 @@ pub fn run(args: LoadtestArgs) -> Result<()> {
             seed: 1,
             log: Arc::clone(&log),
         };
-        common::log_line!(
+        runtime::log_line!(
             "loadtest: row {}: {} Hz, trainer {}, {} scans, budget {} ms",
             n + 1,
             cfg.rate_hz.map_or("max".into(), |r| r.to_string()),
@@ -182,21 +182,21 @@ pub fn run(args: LoadtestArgs) -> Result<()> {
         remove_shm_files(&prefix).context("Unable to clean /dev/shm after a row")?;
         let row = row.with_context(|| format!("Unable to run load-test row {}", n + 1))?;
         if !args.json {
-            common::log_line!("{}", table_line(&row));
+            runtime::log_line!("{}", table_line(&row));
         }
         rows.push(row);
     }
     if args.json {
         let rows: Vec<_> = rows.iter().map(Row::to_json).collect();
-        common::out_line!("{}", serde_json::json!({ "rows": rows }))?;
+        runtime::out_line!("{}", serde_json::json!({ "rows": rows }))?;
     } else {
-        common::out_line!("{}", table(&rows))?;
+        runtime::out_line!("{}", table(&rows))?;
     }
     if let Some(path) = &args.plot {
         let budget_us = args.budget_at(Rate::Max) * 1e3;
         let png = super::plot::latency_plot_png(&rows, budget_us)?;
         write_file(path, &png).context("Unable to write the --plot file")?;
-        common::log_line!("loadtest: plot written to {}", path.display());
+        runtime::log_line!("loadtest: plot written to {}", path.display());
     }
     Ok(())
 }

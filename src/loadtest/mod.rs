@@ -33,12 +33,12 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
-use common::clock::now_ns;
 use common::ipc::{IpcConfig, Topic};
-use common::latency::{LatencyHistogram, Percentiles};
 use common::msg::OccupancyMsg;
-use common::rt::{RtRequest, prepare_current_thread};
 use filter_process::WaitMode;
+use runtime::clock::now_ns;
+use runtime::latency::{LatencyHistogram, Percentiles};
+use runtime::rt::{RtRequest, prepare_current_thread};
 
 use crate::procs::{LineSink, Managed, binary, describe_exit};
 use crate::stages;

@@ -23,13 +23,13 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use clap::Args;
 use common::cli::GridArgs;
-use common::clock::now_ns;
 use common::geometry::GridSpec;
 use common::grid::Observation;
 use common::ipc::{IpcArgs, IpcConfig, PublisherWatch, Topic};
 use common::msg::{OccupancyMsg, ScanMsg, TruthMsg};
 use common::scan::{ScanDecoder, ScanGeometry};
-use common::shutdown::Shutdown;
+use runtime::clock::now_ns;
+use runtime::shutdown::Shutdown;
 
 use state::{LiveState, OccupancyFrame};
 
@@ -204,7 +204,7 @@ pub fn watch(args: &ViewArgs, keep_going: &mut dyn FnMut() -> Result<bool>) -> R
         let now = Instant::now();
         if args.plain {
             if now.duration_since(last_status) >= status_every {
-                common::out_line!("view: {}", state.status(now))?;
+                runtime::out_line!("view: {}", state.status(now))?;
                 last_status = now;
             }
         } else if now.duration_since(last_draw) >= redraw_every && state.take_dirty() {
@@ -215,7 +215,7 @@ pub fn watch(args: &ViewArgs, keep_going: &mut dyn FnMut() -> Result<bool>) -> R
                 decoder.bad
             );
             term::draw(state.grid(), &shown.panels, &status, &mut screen);
-            common::log::write_stdout(format_args!("{screen}"))?;
+            runtime::log::write_stdout(format_args!("{screen}"))?;
             last_draw = now;
         }
         if done(&state) {
@@ -228,7 +228,7 @@ pub fn watch(args: &ViewArgs, keep_going: &mut dyn FnMut() -> Result<bool>) -> R
             .context("Unable to wait for a notification")?;
     }
     drop(guard);
-    common::out_line!(
+    runtime::out_line!(
         "view: {} bad_scans={}",
         state.status(Instant::now()),
         decoder.bad

@@ -157,8 +157,8 @@ pub fn write_untrained_weights(
     grid: &common::geometry::GridSpec,
     seed: u64,
 ) {
-    let params = common::net::model::Params::init(grid, seed);
-    let meta = common::weights::WeightFileMeta {
+    let params = network::model::Params::init(grid, seed);
+    let meta = network::weights::WeightFileMeta {
         iteration: 0,
         loss: 0.0,
         seed,
@@ -167,5 +167,5 @@ pub fn write_untrained_weights(
         grid: *grid,
         note: "untrained (Params::init), written by a test".into(),
     };
-    common::weights::save(path, &params, &meta).expect("the weights save");
+    network::weights::save(path, &params, &meta).expect("the weights save");
 }

@@ -3,8 +3,8 @@
 //! kernel path: `cargo bench -p trainer_process --bench train`.
 
 use common::geometry::GridSpec;
-use common::net::model::Params;
 use criterion::{Criterion, criterion_group, criterion_main};
+use network::model::Params;
 use rand::SeedableRng;
 use rand_pcg::Pcg64Mcg;
 use trainer_process::bench::random_sequence;

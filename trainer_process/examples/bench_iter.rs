@@ -3,7 +3,7 @@
 //!
 //! `cargo run --release -p trainer_process --example bench_iter -- BATCH SEQ_LEN ITERATIONS [PATH]`
 //! (PATH: portable, avx2 or avx512; default the fastest this CPU runs).
-use common::net::kernels::KernelPath;
+use network::kernels::KernelPath;
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();

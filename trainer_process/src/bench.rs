@@ -6,8 +6,8 @@ use std::time::Instant;
 
 use common::geometry::GridSpec;
 use common::grid::{OCCUPIED, Observation, VISIBLE};
-use common::net::kernels::KernelPath;
-use common::net::model::Params;
+use network::kernels::KernelPath;
+use network::model::Params;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use serde::Serialize;
@@ -102,10 +102,13 @@ pub fn bench_iterations_on(
     let mut wall = Vec::with_capacity(iterations);
     let mut cpu = Vec::with_capacity(iterations);
     for _ in 0..iterations.max(1) {
-        let (start, start_cpu) = (Instant::now(), thread_cpu_ms());
+        let (start, start_cpu) = (
+            Instant::now(),
+            (runtime::clock::thread_cpu_ns() as f64 * 1e-6),
+        );
         trainer.train_iteration(&sequences)?;
         wall.push(start.elapsed().as_secs_f64() * 1e3);
-        cpu.push(thread_cpu_ms() - start_cpu);
+        cpu.push((runtime::clock::thread_cpu_ns() as f64 * 1e-6) - start_cpu);
     }
     let median = median(&mut wall);
     Ok(BenchResult {
@@ -130,15 +133,4 @@ fn median(values: &mut [f64]) -> f64 {
     } else {
         (values[n / 2 - 1] + values[n / 2]) / 2.0
     }
-}
-
-/// This thread's CPU time, milliseconds (`CLOCK_THREAD_CPUTIME_ID`).
-fn thread_cpu_ms() -> f64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid timespec to write to.
-    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
-    ts.tv_sec as f64 * 1e3 + ts.tv_nsec as f64 * 1e-6
 }

@@ -35,7 +35,7 @@
 //!
 //! A writer killed mid-write leaves a temp file
 //! (`.checkpoint-….safetensors.tmp-<pid>-<n>`, see
-//! [`common::atomic_file`]); opening the directory ([`check_writable`]) and
+//! [`runtime::atomic_file`]); opening the directory ([`check_writable`]) and
 //! writing into it ([`save`]) remove those whose writer is gone.
 //!
 //! Loading refuses a path that is not a regular file or is larger than
@@ -46,13 +46,13 @@ use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
 
-use common::atomic_file::{ReadError, read_bounded, remove_orphans, write_atomically};
 use common::geometry::{GridSpec, GridSpecError};
-use common::metadata::{self, MetadataError};
-use common::net::model::{Params, TENSOR_NAMES};
-use common::weights::{
+use network::metadata::{self, MetadataError};
+use network::model::{Params, TENSOR_NAMES};
+use network::weights::{
     MAX_HEADER_BYTES, MAX_MODEL_BYTES, ParamsError, model_shapes, validate_params,
 };
+use runtime::atomic_file::{ReadError, read_bounded, remove_orphans, write_atomically};
 use safetensors::tensor::{Dtype, SafeTensorError, SafeTensors, TensorView};
 use thiserror::Error;
 
@@ -325,7 +325,7 @@ pub fn latest(dir: &Path) -> Result<Option<PathBuf>, LatestError> {
             Err(e) => {
                 log.line(format_args!(
                     "skipping a checkpoint that does not load: {}",
-                    common::report::one_line(&e)
+                    runtime::report::one_line(&e)
                 ));
                 newest_error.get_or_insert(e);
             }
@@ -769,10 +769,10 @@ mod tests {
         }
         // A weight file is not a checkpoint.
         let weights = dir.join("w.safetensors");
-        common::weights::save(
+        network::weights::save(
             &weights,
             &Params::init(&grid(), 1),
-            &common::weights::WeightFileMeta {
+            &network::weights::WeightFileMeta {
                 iteration: 0,
                 loss: 0.0,
                 seed: 0,

@@ -5,13 +5,14 @@ use std::time::Duration;
 
 use anyhow::{Result, anyhow};
 use clap::{Args, Parser, Subcommand, ValueEnum};
-use common::cli::{GridArgs, WorldArgs};
+use common::cli::GridArgs;
 use common::geometry::{GridSpec, GridSpecError};
 use common::ipc::{IpcArgs, IpcConfig};
-use common::net::backward::BackwardOptions;
-use common::net::kernels::KernelPath;
-use common::net::loss::is_loss_weight;
-use common::sim::{EVAL_SEED_BASE, ScannerConfig, ScannerConfigError, SimConfig, SimConfigError};
+use network::backward::BackwardOptions;
+use network::kernels::KernelPath;
+use network::loss::is_loss_weight;
+use simulator::cli::WorldArgs;
+use simulator::{EVAL_SEED_BASE, ScannerConfig, ScannerConfigError, SimConfig, SimConfigError};
 
 use crate::dropout::{DropoutConfigError, DropoutSchedule, RandomDropout};
 use crate::optim::OptimiserConfig;

@@ -11,10 +11,10 @@ use crate::run::{run, sim_sequence_time};
 use anyhow::{Context, Result};
 use clap::Parser;
 use common::geometry::GridSpec;
-use common::report::one_line;
-use common::rt::{RtRequest, prepare_current_thread};
-use common::shutdown::Shutdown;
-use common::weights::{self, WeightFileMeta};
+use network::weights::{self, WeightFileMeta};
+use runtime::report::one_line;
+use runtime::rt::{RtRequest, prepare_current_thread};
+use runtime::shutdown::Shutdown;
 
 /// Sequences timed for the simulator figure of `bench`.
 const SIM_SEQUENCES: usize = 20;
@@ -47,9 +47,9 @@ fn bench(args: &BenchArgs) -> Result<()> {
         let mut json = serde_json::to_value(&result)?;
         json["sim_sequence_ms_median"] = serde_json::json!(sim_ms);
         json["iterations"] = serde_json::json!(args.iterations);
-        common::log::result_line(format_args!("{json}"));
+        runtime::log::result_line(format_args!("{json}"));
     } else {
-        common::log::result_line(format_args!(
+        runtime::log::result_line(format_args!(
             "training iteration ({} x {} steps, {} thread(s), {}): median {:.2} ms, min {:.2} ms, {:.2} ms per sequence",
             result.batch,
             result.seq_len,
@@ -59,7 +59,7 @@ fn bench(args: &BenchArgs) -> Result<()> {
             result.iteration_ms_min,
             result.per_sequence_ms
         ));
-        common::log::result_line(format_args!(
+        runtime::log::result_line(format_args!(
             "simulator: {:.2} ms per {}-step sequence (median of {SIM_SEQUENCES})",
             sim_ms, args.seq_len
         ));

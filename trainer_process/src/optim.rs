@@ -18,7 +18,7 @@
 //! is exposed so that checkpoints can save it and [`Optimiser::restore`]
 //! can bring it back.
 
-use common::net::model::Params;
+use network::model::Params;
 use thiserror::Error;
 
 /// An optimiser and its hyperparameters.

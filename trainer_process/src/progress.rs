@@ -28,7 +28,7 @@ impl Log {
     pub fn line(&self, message: impl Display) {
         match &self.bar {
             Some(bar) => bar.println(format!("{PREFIX} {message}")),
-            None => common::log_line!("{PREFIX} {message}"),
+            None => runtime::log_line!("{PREFIX} {message}"),
         }
     }
 }

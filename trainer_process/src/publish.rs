@@ -22,14 +22,14 @@ use anyhow::{Context, Result};
 use common::geometry::GridSpec;
 use common::ipc::{IpcConfig, Topic};
 use common::msg::{Role, RoleState, StatusMsg, WeightsMsg};
-use common::net::model::Params;
 use common::status::StatusPublisher;
-use common::weights;
 use iceoryx2::node::Node;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::ipc;
+use network::model::Params;
+use network::weights;
 
 /// The `weights` publisher of a training run.
 pub struct SnapshotPublisher {
@@ -89,7 +89,7 @@ impl SnapshotPublisher {
             loss,
         )
         .with_context(|| format!("Unable to write weights snapshot v{version}"))?
-        .run_id = common::run::run_id();
+        .run_id = runtime::run::run_id();
         // SAFETY: write_snapshot initialised every byte of the payload.
         let sample = unsafe { sample.assume_init() };
         sample
@@ -118,7 +118,7 @@ impl SnapshotPublisher {
                 } as u32,
                 total: iteration,
                 weights_version: self.version,
-                weights_run_id: common::run::run_id(),
+                weights_run_id: runtime::run::run_id(),
                 ..StatusMsg::default()
             })
             .context("Unable to publish the trainer's status")?;

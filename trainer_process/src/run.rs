@@ -15,15 +15,15 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow, bail};
-use common::atomic_file::write_atomically;
 use common::geometry::GridSpec;
 use common::grid::{Observation, Occupancy};
-use common::net::model::Params;
-use common::rt::{RtRequest, prepare_current_thread};
-use common::shutdown::Shutdown;
-use common::weights::{self, WeightFileMeta};
+use network::model::Params;
+use network::weights::{self, WeightFileMeta};
 use rand::{RngCore, SeedableRng};
 use rand_pcg::Pcg64Mcg;
+use runtime::atomic_file::write_atomically;
+use runtime::rt::{RtRequest, prepare_current_thread};
+use runtime::shutdown::Shutdown;
 
 use crate::checkpoint::{self, Checkpoint, CheckpointRef, RunState};
 use crate::cli::{Plan, SourcePlan};
@@ -464,7 +464,7 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
                             .update_connections()
                             .and_then(|()| p.report_status(state.iteration, true))
                     {
-                        log.line(common::report::one_line(&*e));
+                        log.line(runtime::report::one_line(&*e));
                     }
                 })?;
                 if filled == Filled::Stopped {
@@ -507,7 +507,7 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
                 p.update_connections()?;
             }
             if let Err(e) = p.report_status(state.iteration, false) {
-                log.line(common::report::one_line(&*e));
+                log.line(runtime::report::one_line(&*e));
             }
         }
         progress.iteration(&Status {
@@ -539,9 +539,9 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
 /// Median time to generate one `steps`-step sequence with the default
 /// scenario on `grid`, over `count` sequences of random draws.
 pub fn sim_sequence_time(grid: GridSpec, steps: usize, count: usize) -> Result<Duration> {
-    let config = common::sim::SimConfig {
+    let config = simulator::SimConfig {
         grid,
-        ..common::sim::SimConfig::default()
+        ..simulator::SimConfig::default()
     };
     let mut source = SimSource::new(config, 10_000)?;
     let mut observations = vec![Observation::empty(&grid); steps];

@@ -11,11 +11,11 @@
 
 use common::geometry::GridSpec;
 use common::grid::{Observation, Occupancy};
-use common::net::backward::BackwardOptions;
-use common::net::backward::fast::{SequenceError, SequenceWorkspace};
-use common::net::kernels::KernelPath;
-use common::net::loss::{StepTarget, is_loss_weight};
-use common::net::model::Params;
+use network::backward::BackwardOptions;
+use network::backward::fast::{SequenceError, SequenceWorkspace};
+use network::kernels::KernelPath;
+use network::loss::{StepTarget, is_loss_weight};
+use network::model::Params;
 use rand::SeedableRng;
 use rand_pcg::Pcg64Mcg;
 use thiserror::Error;

@@ -5,8 +5,8 @@
 mod support;
 
 use common::geometry::GridSpec;
-use common::net::model::Params;
-use common::weights::{self, WeightFileMeta};
+use network::model::Params;
+use network::weights::{self, WeightFileMeta};
 use support::*;
 
 #[test]

@@ -3,17 +3,17 @@
 //! give an error naming the file, never a panic, and no allocation beyond a
 //! small multiple of the file's real size.
 
-#[path = "../../common/tests/hostile_files/mod.rs"]
+#[path = "../../network/tests/hostile_files/mod.rs"]
 mod hostile_files;
 
 use std::path::PathBuf;
 
-use common::metadata;
-use common::net::model::TENSOR_NAMES;
 use hostile_files::{
     Template, allocation_bound, grid, hostile_file, hostile_grid_entries,
     largest_allocation_during, with_grid,
 };
+use network::metadata;
+use network::model::TENSOR_NAMES;
 use proptest::prelude::*;
 use trainer_process::checkpoint::{self, FORMAT_VERSION, LoadError};
 
@@ -24,7 +24,7 @@ fn template() -> Template {
     let g = grid();
     let mut tensors = Vec::new();
     for prefix in std::iter::once("params".to_string()).chain(SLOTS.map(|s| format!("optim.{s}"))) {
-        for (name, shape) in TENSOR_NAMES.iter().zip(common::weights::model_shapes(&g)) {
+        for (name, shape) in TENSOR_NAMES.iter().zip(network::weights::model_shapes(&g)) {
             tensors.push((format!("{prefix}.{name}"), shape));
         }
     }

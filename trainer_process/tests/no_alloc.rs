@@ -4,7 +4,7 @@
 
 use assert_no_alloc::{AllocDisabler, assert_no_alloc, violation_count};
 use common::geometry::GridSpec;
-use common::net::model::Params;
+use network::model::Params;
 use rand::SeedableRng;
 use rand_pcg::Pcg64Mcg;
 use trainer_process::bench::random_sequence;

@@ -4,7 +4,7 @@
 
 mod support;
 
-use common::weights;
+use network::weights;
 use support::*;
 use trainer_process::checkpoint::{self, Checkpoint};
 

@@ -5,9 +5,9 @@
 
 use common::geometry::GridSpec;
 use common::grid::Observation;
-use common::net::model::Params;
 use common::scan::ScanDecoder;
-use common::sim::{EVAL_SEED_BASE, SimConfig, Simulator};
+use network::model::Params;
+use simulator::{EVAL_SEED_BASE, SimConfig, Simulator};
 use trainer_process::dropout::DropoutSchedule;
 use trainer_process::optim::OptimiserConfig;
 use trainer_process::train::{Sequence, Trainer, TrainerConfig};

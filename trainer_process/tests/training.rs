@@ -4,10 +4,10 @@
 
 use common::geometry::GridSpec;
 use common::grid::{OCCUPIED, Observation, VISIBLE};
-use common::net::backward::{BackwardOptions, reference};
-use common::net::kernels::KernelPath;
-use common::net::loss::StepTarget;
-use common::net::model::{Params, TENSOR_NAMES};
+use network::backward::{BackwardOptions, reference};
+use network::kernels::KernelPath;
+use network::loss::StepTarget;
+use network::model::{Params, TENSOR_NAMES};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use trainer_process::bench::random_sequence;

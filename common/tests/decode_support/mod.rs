@@ -12,7 +12,7 @@ use common::grid::Observation;
 use common::msg::ScanMsg;
 use common::scan::{HALF_DIAGONAL, ScanDecoder, ScanGeometry};
 
-use crate::support::boxed_filled;
+use test_support::boxed_filled;
 
 /// Bearings this close (radians) to a tie between two beams, or to the edge
 /// of the field of view, are left out of the comparison: the decoder's own

@@ -32,12 +32,12 @@ use common::grid::Observation;
 use common::ipc::{IpcConfig, Topic};
 use common::msg::{ScanMsg, TruthMsg};
 use common::scan::{ScanDecoder, ScanGeometry};
-use common::shutdown::Shutdown;
 use iceoryx2::node::Node;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::ipc;
 use rand::Rng;
+use runtime::shutdown::Shutdown;
 
 use super::pairing::Pairing;
 use super::ring::{Ring, StepId, binary_bytes};
@@ -296,7 +296,7 @@ fn receive(
     let _guard = ExitGuard { shared, stop };
     let mut receiver = Receiver::new(&config, log.clone());
     if let Err(e) = receiver.run(&ports, shared, stop) {
-        shared.fail(common::report::one_line(&*e));
+        shared.fail(runtime::report::one_line(&*e));
     }
 }
 

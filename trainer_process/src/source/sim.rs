@@ -18,8 +18,8 @@
 
 use common::grid::{Observation, Occupancy};
 use common::scan::{ScanDecoder, ScanError};
-use common::sim::{EVAL_SEED_BASE, SimConfig, SimConfigError, Simulator};
 use rand::Rng;
+use simulator::{EVAL_SEED_BASE, SimConfig, SimConfigError, Simulator};
 use thiserror::Error;
 
 /// Burn-in drawn uniformly from `0..BURN_IN_STEPS` before a sequence starts.

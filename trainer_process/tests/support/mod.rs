@@ -10,7 +10,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use common::net::model::Params;
+use network::model::Params;
 use trainer_process::checkpoint::{self, Checkpoint};
 
 /// Bound on every wait for the binary (against hangs, not a synchronisation delay).

@@ -1,0 +1,703 @@
+//! Weight files (safetensors) and weight snapshots (`weights` topic).
+//!
+//! # Files
+//!
+//! f32 little-endian tensors with PyTorch's names and shapes, so that
+//! `module.load_state_dict(safetensors.torch.load_file(path))` works on the
+//! obvious 3-conv module ([`crate::model`]):
+//!
+//! | tensor | shape |
+//! |---|---|
+//! | `encoder.weight` | `[8, 2, 7, 7]` (input channels visible, occupied) |
+//! | `encoder.bias` | `[8]` |
+//! | `tracker.weight` | `[16, 24, 5, 5]` (input channels 8 encoder, then 16 belief) |
+//! | `tracker.bias` | `[16]` |
+//! | `decoder.weight` | `[1, 16, 7, 7]` |
+//! | `decoder.bias` | `[1]` |
+//! | `initial_belief` | `[16, height, width]` |
+//!
+//! and these `__metadata__` strings (safetensors metadata is string → string):
+//!
+//! | key | value |
+//! |---|---|
+//! | `format` | [`FORMAT_VERSION`] |
+//! | `channels` | [`CHANNEL_ORDER`], the observation channel order |
+//! | `grid.width`, `grid.height`, `grid.robot_row`, `grid.robot_col` | decimal integers |
+//! | `grid.resolution` | metres, decimal (Rust's shortest round-trip form) |
+//! | `iteration`, `seed` | decimal integers |
+//! | `loss` | decimal |
+//! | `loss.positive_weight` | decimal, > 0: the weight of occupied targets the file was trained with (optional on load: 1, the paper's loss) |
+//! | `loss.target_occupied` | `official` or `behind`: the occupied rule of the unsupervised loss's target (optional on load: `official`) |
+//! | `note` | free text, e.g. the command that reproduces the run (optional on load) |
+//!
+//! Loading is strict, like PyTorch's `load_state_dict(strict=True)`: a
+//! missing tensor, an *extra* tensor (most likely a file of another model,
+//! or optimiser state saved by mistake), a dtype other than F32, a wrong
+//! shape, a NaN/inf value, missing or unparsable metadata, another format
+//! version or channel order, and an initial belief that does not match the
+//! metadata grid are all rejected, each with its own [`WeightFileError`].
+//! Saving checks the same things first, so it never writes a file that
+//! loading would reject.
+//!
+//! A path given as a weight file may name anything: [`load`] refuses a
+//! FIFO, a directory, a device or a file larger than [`MAX_FILE_BYTES`]
+//! before reading it, and no header field (a declared length, a shape, the
+//! metadata grid) makes loading allocate more than the file's own size:
+//! every tensor is checked against the bytes actually present before the
+//! parameters are allocated.
+//!
+//! # Snapshots
+//!
+//! [`write_snapshot`] fills a [`WeightsMsg`] in place (a loaned ~1 MB
+//! shared-memory sample; never built on the stack) and [`read_snapshot`]
+//! validates one and copies it into a [`Params`], without allocating when
+//! the `Params` already has the grid's shape.
+
+use std::collections::HashMap;
+use std::mem::MaybeUninit;
+use std::path::{Path, PathBuf};
+
+use safetensors::tensor::{Dtype, SafeTensorError, SafeTensors, TensorView};
+use thiserror::Error;
+
+use crate::metadata::{self, MetadataError};
+use crate::model::{
+    BELIEF_CHANNELS, DECODER_WEIGHT_SHAPE, ENCODER_CHANNELS, ENCODER_WEIGHT_SHAPE, PARAMETER_COUNT,
+    Params, TENSOR_NAMES, TRACKER_WEIGHT_SHAPE,
+};
+use common::geometry::{GridSpec, GridSpecError, MAX_CELLS};
+use common::msg::{GridGeometry, WeightsMsg};
+use runtime::atomic_file::{ReadError, read_bounded, write_atomically};
+
+/// The `format` metadata value this module writes and accepts.
+pub const FORMAT_VERSION: &str = "deeptrack-weights/1";
+/// The `channels` metadata value: the order of the observation channels the
+/// encoder weights expect.
+pub const CHANNEL_ORDER: &str = "visible,occupied";
+
+/// Bytes of the model's tensors on the largest grid ([`MAX_CELLS`]), as f32.
+pub const MAX_MODEL_BYTES: usize = 4 * (PARAMETER_COUNT + BELIEF_CHANNELS * MAX_CELLS);
+/// Allowance for a file's header (tensor table and metadata, the note
+/// included) on top of its tensors: a real header is a few kilobytes.
+pub const MAX_HEADER_BYTES: usize = 1 << 20;
+/// The largest weight file [`load`] reads: the model on the largest grid
+/// plus [`MAX_HEADER_BYTES`]. [`save`] refuses to write a larger one.
+pub const MAX_FILE_BYTES: usize = MAX_MODEL_BYTES + MAX_HEADER_BYTES;
+
+/// Metadata keys.
+mod key {
+    pub const FORMAT: &str = "format";
+    pub const CHANNELS: &str = "channels";
+    pub const ITERATION: &str = "iteration";
+    pub const LOSS: &str = "loss";
+    pub const SEED: &str = "seed";
+    pub const NOTE: &str = "note";
+    pub const POSITIVE_WEIGHT: &str = "loss.positive_weight";
+    pub const TARGET_OCCUPIED: &str = "loss.target_occupied";
+}
+
+/// What a weight file says about itself besides the tensors.
+#[derive(Debug, Clone, PartialEq)]
+pub struct WeightFileMeta {
+    /// Training iteration the weights were taken at.
+    pub iteration: u64,
+    /// Training loss at that iteration.
+    pub loss: f32,
+    /// Seed of the training run.
+    pub seed: u64,
+    /// The weight of occupied targets in the loss the weights were trained
+    /// with (1 = the paper's loss; see `StepTarget::with_positive_weight`).
+    /// It sets what the output's 0.5 level means, so whoever fine-tunes the
+    /// file should train with the same weight.
+    pub positive_weight: f32,
+    /// Whether the unsupervised loss's targets marked only the cells at or
+    /// beyond each beam's end (`ScanDecoder::decode_behind`, `--target-occupied
+    /// behind`) rather than the input's official rule; like the positive
+    /// weight, it sets what the output means, so a fine-tune should match it.
+    pub behind_targets: bool,
+    /// The grid the initial belief (and the training data) belongs to.
+    pub grid: GridSpec,
+    /// Free text, e.g. the command that reproduces the run.
+    pub note: String,
+}
+
+/// Why a set of tensors does not fit the model on a grid.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum ParamsError {
+    /// The grid is invalid.
+    #[error("Unable to use the weights since their grid is invalid: {0}")]
+    BadGrid(#[from] GridSpecError),
+    /// A convolution tensor has the wrong shape.
+    #[error(
+        "Unable to use the weights since tensor `{name}` has shape {found:?}, expected {expected:?}"
+    )]
+    WrongShape {
+        name: &'static str,
+        expected: Vec<usize>,
+        found: Vec<usize>,
+    },
+    /// The initial belief is not `[16, height, width]` of the grid.
+    #[error(
+        "Unable to use the weights since tensor `initial_belief` has shape {found:?} but the {width}x{height} grid needs [16, {height}, {width}]"
+    )]
+    BeliefGrid {
+        found: Vec<usize>,
+        width: usize,
+        height: usize,
+    },
+    /// A value is NaN or infinite.
+    #[error("Unable to use the weights since tensor `{name}` holds {value} at index {index}")]
+    NonFinite {
+        name: &'static str,
+        index: usize,
+        value: f32,
+    },
+}
+
+/// Why a weight file cannot be saved or loaded.
+#[derive(Debug, Error)]
+pub enum WeightFileError {
+    /// The file cannot be read, or is refused before reading: not a
+    /// regular file (a FIFO, a directory, a device) or larger than
+    /// [`MAX_FILE_BYTES`].
+    #[error("Unable to read the weight file {} since {source}", path.display())]
+    Read { path: PathBuf, source: ReadError },
+    /// The contents of the file at `path` are refused ([`load`]; `source`
+    /// is the reason [`load_bytes`] gives).
+    #[error("Unable to load the weight file {}: {source}", path.display())]
+    InFile {
+        path: PathBuf,
+        source: Box<WeightFileError>,
+    },
+    /// The file would be larger than [`MAX_FILE_BYTES`], which loading refuses
+    /// (a note of about a megabyte).
+    #[error(
+        "Unable to save the weights since the file would hold {0} bytes, more than the {MAX_FILE_BYTES} a weight file may"
+    )]
+    TooLarge(usize),
+    /// The file cannot be written (it is left as it was).
+    #[error("Unable to write the weight file {} since {source}", path.display())]
+    Write {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    /// The bytes are not a complete safetensors file (including truncation).
+    #[error("Unable to load the weights since the bytes are not a valid safetensors file: {0}")]
+    Format(#[source] SafeTensorError),
+    /// A model tensor is absent.
+    #[error("Unable to load the weights since tensor `{0}` is missing")]
+    MissingTensor(&'static str),
+    /// The file holds a tensor the model does not have.
+    #[error(
+        "Unable to load the weights since the file holds tensor `{0}`, which the model does not have"
+    )]
+    UnexpectedTensor(String),
+    /// A tensor is not f32.
+    #[error("Unable to load the weights since tensor `{name}` is {found:?}, not F32")]
+    WrongDtype { name: &'static str, found: Dtype },
+    /// The file has no `__metadata__` at all (e.g. a bare PyTorch state dict).
+    #[error(
+        "Unable to load the weights since the file has no metadata (expected format {FORMAT_VERSION})"
+    )]
+    NoMetadata,
+    /// A required metadata entry is absent or does not parse.
+    #[error("Unable to load the weights since {0}")]
+    Metadata(#[from] MetadataError),
+    /// The file is of another format or format version.
+    #[error("Unable to load the weights since the format is {0:?}, expected {FORMAT_VERSION:?}")]
+    WrongFormat(String),
+    /// The encoder expects another observation channel order.
+    #[error(
+        "Unable to load the weights since the channel order is {0:?}, expected {CHANNEL_ORDER:?}"
+    )]
+    WrongChannelOrder(String),
+    /// The tensors do not fit the model on the metadata's grid.
+    #[error(transparent)]
+    Params(#[from] ParamsError),
+}
+
+/// Why a weight snapshot is refused (the filter keeps its current weights).
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum SnapshotError {
+    /// `parameter_count` is not [`PARAMETER_COUNT`]: another model.
+    #[error(
+        "Unable to accept weights snapshot v{version} since it carries {found} parameters, expected {PARAMETER_COUNT}"
+    )]
+    ParameterCount { version: u64, found: u32 },
+    /// The snapshot's geometry is invalid.
+    #[error("Unable to accept weights snapshot v{version} since its geometry is invalid: {source}")]
+    Geometry { version: u64, source: GridSpecError },
+    /// The snapshot is for another grid than the filter's.
+    #[error(
+        "Unable to accept weights snapshot v{version} since it is for grid {found:?}, not {expected:?}"
+    )]
+    WrongGrid {
+        version: u64,
+        found: GridSpec,
+        expected: GridSpec,
+    },
+    /// The checksum does not match the contents: corrupted or torn.
+    #[error(
+        "Unable to accept weights snapshot v{version} since its checksum is {stored:#010x} but the contents give {computed:#010x}"
+    )]
+    Checksum {
+        version: u64,
+        stored: u32,
+        computed: u32,
+    },
+    /// A value is NaN or infinite.
+    #[error(
+        "Unable to accept weights snapshot v{version} since tensor `{name}` holds {value} at index {index}"
+    )]
+    NonFinite {
+        version: u64,
+        name: &'static str,
+        index: usize,
+        value: f32,
+    },
+}
+
+/// What a snapshot says about itself.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SnapshotInfo {
+    pub version: u64,
+    pub iteration: u64,
+    pub loss: f32,
+}
+
+// ---- shapes and values ----
+
+/// A tensor shape of rank ≤ 4, without allocating.
+#[derive(Debug, Clone, Copy)]
+struct Shape {
+    dims: [usize; 4],
+    rank: usize,
+}
+
+impl Shape {
+    fn new(dims: &[usize]) -> Self {
+        let mut all = [0; 4];
+        all[..dims.len()].copy_from_slice(dims);
+        Self {
+            dims: all,
+            rank: dims.len(),
+        }
+    }
+
+    fn dims(&self) -> &[usize] {
+        &self.dims[..self.rank]
+    }
+
+    fn len(&self) -> usize {
+        self.dims().iter().product()
+    }
+}
+
+/// The shapes of the convolution tensors, in [`TENSOR_NAMES`] order.
+fn conv_shapes() -> [Shape; 6] {
+    [
+        Shape::new(&ENCODER_WEIGHT_SHAPE),
+        Shape::new(&[ENCODER_CHANNELS]),
+        Shape::new(&TRACKER_WEIGHT_SHAPE),
+        Shape::new(&[BELIEF_CHANNELS]),
+        Shape::new(&DECODER_WEIGHT_SHAPE),
+        Shape::new(&[1]),
+    ]
+}
+
+/// The shape of every tensor on `grid`, in [`TENSOR_NAMES`] order.
+fn tensor_shapes(grid: &GridSpec) -> [Shape; 7] {
+    let [a, b, c, d, e, f] = conv_shapes();
+    let belief = Shape::new(&[BELIEF_CHANNELS, grid.height, grid.width]);
+    [a, b, c, d, e, f, belief]
+}
+
+/// The shape of every tensor of the model on `grid`, in [`TENSOR_NAMES`]
+/// order: what a file must declare before its tensors are allocated.
+pub fn model_shapes(grid: &GridSpec) -> [Vec<usize>; 7] {
+    tensor_shapes(grid).map(|s| s.dims().to_vec())
+}
+
+/// Index of `initial_belief` in [`TENSOR_NAMES`].
+const BELIEF: usize = 6;
+
+/// Checks that tensor `index` (of [`TENSOR_NAMES`]) has the shape the model
+/// on `grid` needs.
+fn check_shape(index: usize, found: &[usize], grid: &GridSpec) -> Result<(), ParamsError> {
+    let expected = tensor_shapes(grid)[index];
+    if found == expected.dims() {
+        return Ok(());
+    }
+    Err(if index == BELIEF {
+        ParamsError::BeliefGrid {
+            found: found.to_vec(),
+            width: grid.width,
+            height: grid.height,
+        }
+    } else {
+        ParamsError::WrongShape {
+            name: TENSOR_NAMES[index],
+            expected: expected.dims().to_vec(),
+            found: found.to_vec(),
+        }
+    })
+}
+
+/// The first NaN or infinite value of `values`, as (index, value).
+fn first_non_finite(values: &[f32]) -> Option<(usize, f32)> {
+    values
+        .iter()
+        .position(|v| !v.is_finite())
+        .map(|i| (i, values[i]))
+}
+
+/// The first NaN or infinite value of named tensors, as (name, index, value).
+fn first_non_finite_tensor<'a>(
+    tensors: impl IntoIterator<Item = &'a [f32]>,
+) -> Option<(&'static str, usize, f32)> {
+    tensors
+        .into_iter()
+        .zip(TENSOR_NAMES)
+        .find_map(|(t, name)| first_non_finite(t).map(|(i, v)| (name, i, v)))
+}
+
+/// Checks that `params` is the model on `grid`: valid grid, every shape
+/// right, every value finite. Saving and snapshot writing run this first.
+pub fn validate_params(params: &Params, grid: &GridSpec) -> Result<(), ParamsError> {
+    grid.validate()?;
+    for (index, found) in params.shapes().into_iter().enumerate() {
+        check_shape(index, found, grid)?;
+    }
+    match first_non_finite_tensor(params.tensors()) {
+        Some((name, index, value)) => Err(ParamsError::NonFinite { name, index, value }),
+        None => Ok(()),
+    }
+}
+
+/// True if `params` already has every shape of the model on `grid`.
+fn has_shapes(params: &Params, grid: &GridSpec) -> bool {
+    params
+        .shapes()
+        .into_iter()
+        .zip(tensor_shapes(grid))
+        .all(|(found, expected)| found == expected.dims())
+}
+
+// ---- files ----
+
+/// Serialises `params` and `meta` to the bytes of a weight file.
+pub fn to_bytes(params: &Params, meta: &WeightFileMeta) -> Result<Vec<u8>, WeightFileError> {
+    validate_params(params, &meta.grid)?;
+    check_positive_weight(meta.positive_weight)?;
+    let le_bytes: Vec<Vec<u8>> = params
+        .tensors()
+        .iter()
+        .map(|t| t.iter().flat_map(|v| v.to_le_bytes()).collect())
+        .collect();
+    let mut views = Vec::with_capacity(TENSOR_NAMES.len());
+    for ((name, shape), bytes) in TENSOR_NAMES.iter().zip(params.shapes()).zip(&le_bytes) {
+        let view =
+            TensorView::new(Dtype::F32, shape.to_vec(), bytes).map_err(WeightFileError::Format)?;
+        views.push((*name, view));
+    }
+    let metadata: HashMap<String, String> = [
+        (key::FORMAT, FORMAT_VERSION.to_string()),
+        (key::CHANNELS, CHANNEL_ORDER.to_string()),
+        (key::ITERATION, meta.iteration.to_string()),
+        (key::LOSS, meta.loss.to_string()),
+        (key::SEED, meta.seed.to_string()),
+        (key::POSITIVE_WEIGHT, meta.positive_weight.to_string()),
+        (
+            key::TARGET_OCCUPIED,
+            if meta.behind_targets {
+                "behind"
+            } else {
+                "official"
+            }
+            .to_string(),
+        ),
+        (key::NOTE, meta.note.clone()),
+    ]
+    .into_iter()
+    .chain(metadata::grid_entries(&meta.grid))
+    .map(|(k, v)| (k.to_string(), v))
+    .collect();
+    let bytes = safetensors::serialize(views, Some(metadata)).map_err(WeightFileError::Format)?;
+    if bytes.len() > MAX_FILE_BYTES {
+        return Err(WeightFileError::TooLarge(bytes.len()));
+    }
+    Ok(bytes)
+}
+
+/// Writes a weight file atomically: readers see the old file or the new
+/// one, never a mix; on error the old file is untouched.
+pub fn save(path: &Path, params: &Params, meta: &WeightFileMeta) -> Result<(), WeightFileError> {
+    let bytes = to_bytes(params, meta)?;
+    write_atomically(path, &bytes).map_err(|source| WeightFileError::Write {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
+/// Reads and validates a weight file; every error names `path`.
+pub fn load(path: &Path) -> Result<(Params, WeightFileMeta), WeightFileError> {
+    let bytes =
+        read_bounded(path, MAX_FILE_BYTES as u64).map_err(|source| WeightFileError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+    load_bytes(&bytes).map_err(|source| WeightFileError::InFile {
+        path: path.to_path_buf(),
+        source: Box::new(source),
+    })
+}
+
+/// Validates the bytes of a weight file and decodes them.
+pub fn load_bytes(bytes: &[u8]) -> Result<(Params, WeightFileMeta), WeightFileError> {
+    // `SafeTensors` keeps the metadata block private, so the header is
+    // parsed once more for it (it is a few hundred bytes).
+    let (_, header) = SafeTensors::read_metadata(bytes).map_err(WeightFileError::Format)?;
+    let tensors = SafeTensors::deserialize(bytes).map_err(WeightFileError::Format)?;
+    let meta = parse_meta(header.metadata().as_ref())?;
+    if let Some(name) = TENSOR_NAMES.iter().find(|n| tensors.tensor(n).is_err()) {
+        return Err(WeightFileError::MissingTensor(name));
+    }
+    let mut extra: Vec<&str> = tensors
+        .names()
+        .into_iter()
+        .filter(|n| !TENSOR_NAMES.contains(n))
+        .collect();
+    extra.sort_unstable();
+    if let Some(name) = extra.first() {
+        return Err(WeightFileError::UnexpectedTensor(name.to_string()));
+    }
+    // Every tensor is checked before the parameters are allocated: the
+    // metadata grid alone (up to the largest grid) must not size an
+    // allocation that the file's bytes do not back.
+    let mut views = Vec::with_capacity(TENSOR_NAMES.len());
+    for (index, name) in TENSOR_NAMES.iter().enumerate() {
+        let view = tensors
+            .tensor(name)
+            .map_err(|_| WeightFileError::MissingTensor(name))?;
+        if view.dtype() != Dtype::F32 {
+            return Err(WeightFileError::WrongDtype {
+                name,
+                found: view.dtype(),
+            });
+        }
+        check_shape(index, view.shape(), &meta.grid)?;
+        views.push(view);
+    }
+    let mut params = Params::zeros(&meta.grid);
+    for (dst, view) in params.tensors_mut().into_iter().zip(&views) {
+        // safetensors checked that the byte length matches shape × dtype.
+        for (v, b) in dst.iter_mut().zip(view.data().chunks_exact(4)) {
+            *v = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
+        }
+    }
+    if let Some((name, index, value)) = first_non_finite_tensor(params.tensors()) {
+        return Err(ParamsError::NonFinite { name, index, value }.into());
+    }
+    Ok((params, meta))
+}
+
+/// Reads and checks the metadata block.
+fn parse_meta(
+    metadata: Option<&HashMap<String, String>>,
+) -> Result<WeightFileMeta, WeightFileError> {
+    let m = metadata.ok_or(WeightFileError::NoMetadata)?;
+    let format = metadata::text(m, key::FORMAT)?;
+    if format != FORMAT_VERSION {
+        return Err(WeightFileError::WrongFormat(format.to_string()));
+    }
+    let channels = metadata::text(m, key::CHANNELS)?;
+    if channels != CHANNEL_ORDER {
+        return Err(WeightFileError::WrongChannelOrder(channels.to_string()));
+    }
+    let grid = metadata::grid(m)?;
+    grid.validate().map_err(ParamsError::from)?;
+    // Files written before the entry existed were trained with the plain loss.
+    let positive_weight = match m.contains_key(key::POSITIVE_WEIGHT) {
+        true => metadata::value(m, key::POSITIVE_WEIGHT)?,
+        false => 1.0,
+    };
+    check_positive_weight(positive_weight)?;
+    let behind_targets = match m.get(key::TARGET_OCCUPIED).map(String::as_str) {
+        None | Some("official") => false,
+        Some("behind") => true,
+        Some(other) => {
+            return Err(MetadataError::Bad {
+                key: key::TARGET_OCCUPIED,
+                value: other.to_string(),
+                expected: "occupied rule (official or behind)",
+            }
+            .into());
+        }
+    };
+    Ok(WeightFileMeta {
+        behind_targets,
+        iteration: metadata::value(m, key::ITERATION)?,
+        loss: metadata::value(m, key::LOSS)?,
+        seed: metadata::value(m, key::SEED)?,
+        positive_weight,
+        grid,
+        note: m.get(key::NOTE).cloned().unwrap_or_default(),
+    })
+}
+
+/// A loss weight must be positive and finite; saving checks it as loading does.
+fn check_positive_weight(positive_weight: f32) -> Result<(), MetadataError> {
+    if crate::loss::is_loss_weight(positive_weight) {
+        return Ok(());
+    }
+    Err(MetadataError::Bad {
+        key: key::POSITIVE_WEIGHT,
+        value: positive_weight.to_string(),
+        expected: "positive, finite weight",
+    })
+}
+
+// ---- snapshots ----
+
+/// CRC-32 (IEEE) over the little-endian bytes of `parameters` then
+/// `belief`, as [`WeightsMsg::checksum`] documents. Converts through a small
+/// stack buffer: portable to big-endian hosts and allocation-free.
+fn snapshot_checksum(parameters: &[f32], belief: &[f32]) -> u32 {
+    const CHUNK: usize = 1024;
+    let mut hasher = crc32fast::Hasher::new();
+    let mut buffer = [0u8; 4 * CHUNK];
+    for values in parameters.chunks(CHUNK).chain(belief.chunks(CHUNK)) {
+        for (dst, v) in buffer.chunks_exact_mut(4).zip(values) {
+            dst.copy_from_slice(&v.to_le_bytes());
+        }
+        hasher.update(&buffer[..4 * values.len()]);
+    }
+    hasher.finalize()
+}
+
+/// The convolution part of a flat parameter vector, split into tensors in
+/// [`TENSOR_NAMES`] order.
+fn split_flat(mut flat: &[f32]) -> [&[f32]; 6] {
+    let mut parts: [&[f32]; 6] = [&[]; 6];
+    for (part, shape) in parts.iter_mut().zip(conv_shapes()) {
+        let (head, tail) = flat.split_at(shape.len());
+        *part = head;
+        flat = tail;
+    }
+    parts
+}
+
+/// Fills a `weights` message in place (typically a loaned shared-memory
+/// sample) and returns it initialised.
+///
+/// The whole message is zeroed first, so the unused tail of
+/// `initial_belief` and the padding are defined bytes, then the fields are
+/// written; nothing of its ~1 MB passes through the stack. Refuses
+/// parameters that [`read_snapshot`] would refuse.
+pub fn write_snapshot<'a>(
+    dst: &'a mut MaybeUninit<WeightsMsg>,
+    params: &Params,
+    grid: &GridSpec,
+    version: u64,
+    iteration: u64,
+    loss: f32,
+) -> Result<&'a mut WeightsMsg, ParamsError> {
+    validate_params(params, grid)?;
+    // SAFETY: WeightsMsg is `repr(C)` integers and floats (no references,
+    // no niches), so the all-zero bit pattern is a valid value; write_bytes
+    // initialises every byte of it in place.
+    let msg = unsafe {
+        std::ptr::write_bytes(dst.as_mut_ptr(), 0, 1);
+        dst.assume_init_mut()
+    };
+    msg.version = version;
+    msg.iteration = iteration;
+    msg.loss = loss;
+    msg.geometry = GridGeometry::from(grid);
+    msg.parameter_count = PARAMETER_COUNT as u32;
+    let mut rest = &mut msg.parameters[..];
+    for t in &params.tensors()[..BELIEF] {
+        let (head, tail) = rest.split_at_mut(t.len());
+        head.copy_from_slice(t);
+        rest = tail;
+    }
+    let belief = params.tensors()[BELIEF];
+    msg.initial_belief[..belief.len()].copy_from_slice(belief);
+    msg.checksum = snapshot_checksum(&msg.parameters, &msg.initial_belief[..belief.len()]);
+    Ok(msg)
+}
+
+/// Validates a `weights` message against the filter's grid and copies it
+/// into `into`.
+///
+/// Checks, in order: parameter count, geometry (valid and equal to
+/// `expected`), checksum, finite values. `into` is only written once all
+/// checks passed, so on error it still holds the weights in use. If `into`
+/// already has the grid's shapes nothing is allocated.
+pub fn read_snapshot(
+    msg: &WeightsMsg,
+    expected: &GridSpec,
+    into: &mut Params,
+) -> Result<SnapshotInfo, SnapshotError> {
+    let version = msg.version;
+    if msg.parameter_count as usize != PARAMETER_COUNT {
+        return Err(SnapshotError::ParameterCount {
+            version,
+            found: msg.parameter_count,
+        });
+    }
+    let found = msg
+        .geometry
+        .spec()
+        .map_err(|source| SnapshotError::Geometry { version, source })?;
+    if found != *expected {
+        return Err(SnapshotError::WrongGrid {
+            version,
+            found,
+            expected: *expected,
+        });
+    }
+    let parameters = &msg.parameters[..];
+    let belief = &msg.initial_belief[..BELIEF_CHANNELS * found.cells()];
+    let computed = snapshot_checksum(parameters, belief);
+    if computed != msg.checksum {
+        return Err(SnapshotError::Checksum {
+            version,
+            stored: msg.checksum,
+            computed,
+        });
+    }
+    let [a, b, c, d, e, f] = split_flat(parameters);
+    if let Some((name, index, value)) = first_non_finite_tensor([a, b, c, d, e, f, belief]) {
+        return Err(SnapshotError::NonFinite {
+            version,
+            name,
+            index,
+            value,
+        });
+    }
+    if !has_shapes(into, expected) {
+        *into = Params::zeros(expected);
+    }
+    into.set_flat_parameters(parameters);
+    into.tensors_mut()[BELIEF].copy_from_slice(belief);
+    Ok(SnapshotInfo {
+        version,
+        iteration: msg.iteration,
+        loss: msg.loss,
+    })
+}
+
+/// The shipped default weights (`weights/default.safetensors` at the
+/// repository root), compiled into every binary so that a deployed filter
+/// needs no file beside it. They are trained unsupervised; how, and with
+/// which command, is in their `note` metadata and in the README.
+pub const DEFAULT_WEIGHTS: &[u8] = include_bytes!(concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../weights/default.safetensors"
+));
+
+/// Loads [`DEFAULT_WEIGHTS`].
+pub fn load_default() -> Result<(Params, WeightFileMeta), WeightFileError> {
+    load_bytes(DEFAULT_WEIGHTS)
+}
