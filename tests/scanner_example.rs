@@ -1,4 +1,4 @@
-//! The README's "real scanner" path end to end, through the two examples:
+//! The README's "Bring your own scanner" path end to end, through the two examples:
 //! `examples/scanner_publisher` (a stand-in driver, no simulator, no truth)
 //! feeds the real filter, and `examples/occupancy_consumer` (what a planner
 //! downstream does) reads every answer, in order, and finds the person the

@@ -37,7 +37,7 @@ use thiserror::Error;
 
 use crate::msg::{OccupancyMsg, ScanMsg, StatusMsg, TruthMsg, WeightsMsg};
 
-/// Every topic of the pipeline (DESIGN.md, "Messages and services").
+/// Every topic of the pipeline (docs/ARCHITECTURE.md#topics).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, clap::ValueEnum)]
 pub enum Topic {
     Scan,

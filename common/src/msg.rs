@@ -1,5 +1,5 @@
 //! The iceoryx2 payload types: the one definition of every message that
-//! crosses a process boundary (DESIGN.md, "Messages and services").
+//! crosses a process boundary (docs/ARCHITECTURE.md#topics).
 //!
 //! Every payload is `#[repr(C)]`, fixed-size and self-contained (no pointers)
 //! so it can live in shared memory, and carries an explicit `#[type_name]` so

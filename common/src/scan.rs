@@ -1,5 +1,5 @@
-//! Scan → observation decoding: the official code's v1.1 rule (DESIGN.md,
-//! "Geometry and the observation") with REP 117 semantics for bad ranges.
+//! Scan → observation decoding: the official code's v1.1 rule
+//! (docs/ARCHITECTURE.md#scan-decoding) with REP 117 semantics for bad ranges.
 //!
 //! Every cell of the grid takes the beam whose bearing is nearest the bearing
 //! of the cell centre in the robot frame. With `r` the distance of the cell

@@ -1,5 +1,6 @@
 //! Scan → observation decoding against hand-built scans and a brute-force
-//! reference that applies DESIGN.md's rule literally (nearest beam found by
+//! reference that applies the rule of
+//! docs/ARCHITECTURE.md#scan-decoding literally (nearest beam found by
 //! trying every beam, angles wrapped with `rem_euclid`).
 
 use std::f64::consts::PI;

@@ -691,7 +691,7 @@ pub fn read_snapshot(
 /// The shipped default weights (`weights/default.safetensors` at the
 /// repository root), compiled into every binary so that a deployed filter
 /// needs no file beside it. They are trained unsupervised; how, and with
-/// which command, is in their `note` metadata and in the README.
+/// which command, is in their `note` metadata and in docs/TRAINING-LOG.md#the-shipped-recipe.
 pub const DEFAULT_WEIGHTS: &[u8] = include_bytes!(concat!(
     env!("CARGO_MANIFEST_DIR"),
     "/../weights/default.safetensors"

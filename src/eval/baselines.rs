@@ -1,4 +1,4 @@
-//! The two baselines of DESIGN.md ("Quality"), fed exactly the input the
+//! The two baselines of docs/ARCHITECTURE.md#quality-baselines-and-targets, fed exactly the input the
 //! network gets (dropped frames are all-unobserved for them too):
 //!
 //! * [`ObservationOnly`] — what is seen now and nothing else: `p` is the

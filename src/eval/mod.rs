@@ -1,5 +1,5 @@
 //! Evaluation of a weight file against ground truth on held-out simulator
-//! sequences, beside two baselines (DESIGN.md, "Quality").
+//! sequences, beside two baselines (docs/ARCHITECTURE.md#quality-baselines-and-targets).
 //!
 //! # Protocol
 //!

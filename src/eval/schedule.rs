@@ -1,5 +1,5 @@
 //! Which input frames the evaluated filter is shown: the official training
-//! schedule (DESIGN.md, "Training"), `shown` frames shown then `blanked`
+//! schedule (docs/ARCHITECTURE.md#input-dropout), `shown` frames shown then `blanked`
 //! frames blanked, repeating from step 0 — the trainer's
 //! `DropoutSchedule::Periodic` with phase 0.
 

@@ -49,8 +49,8 @@ pub const VALIDATION_SEEDS: Range<u64> = EVAL_SEED_BASE + 100_000..EVAL_SEED_BAS
 /// The blind step `k` the rule ranks by.
 pub const SELECT_K: usize = 5;
 
-/// The quality targets a checkpoint is ranked by (DESIGN.md, "Quality"; the
-/// evaluation issue), each on the validation seeds.
+/// The quality targets a checkpoint is ranked by (docs/ARCHITECTURE.md#quality-baselines-and-targets;
+/// the evaluation issue), each on the validation seeds.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Targets {
     /// Occluded-cell F1 at least this…

@@ -10,7 +10,7 @@
 //! biases, not the initial belief — shrink by `θ ← θ·(1 − lr·λ)`. It was
 //! added to test the paper's remark that a *regularised* network finds the
 //! simplest explanation (whole objects rather than their visible faces); at
-//! λ = 0.1 it did not (README, "Shipped weights").
+//! λ = 0.1 it did not (docs/TRAINING-LOG.md#sessions-24-the-first-runs).
 //!
 //! The updates are PyTorch's (`torch.optim.SGD`, `Adagrad`, `Adam` without
 //! weight decay), so hyperparameters carry over. The state — the step count

@@ -5,7 +5,7 @@
 //! A constant rate is the paper's and the official code's. A decay was
 //! added because lowering Adam's rate late in a run held the tracking
 //! metrics steadier from checkpoint to checkpoint than the constant rate
-//! (README, "Shipped weights").
+//! (docs/TRAINING-LOG.md#what-was-tried-in-short).
 
 use std::f64::consts::PI;
 

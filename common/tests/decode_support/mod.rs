@@ -1,6 +1,7 @@
 //! The brute-force decoding reference shared by the decoding tests (the
 //! hand-built cases in `decode.rs`, the property tests over arbitrary
-//! headers in `scan_header_properties.rs`): DESIGN.md's rule applied literally,
+//! headers in `scan_header_properties.rs`): the rule of
+//! docs/ARCHITECTURE.md#scan-decoding applied literally,
 //! nearest beam found by trying every beam, angles wrapped with
 //! `rem_euclid`. Test binaries that include it include `support` too.
 #![allow(dead_code)] // each test binary uses its own subset
@@ -49,7 +50,7 @@ pub fn reference_nearest(geometry: &ScanGeometry, bearing: f64) -> (usize, f64, 
     (best.0, best.1, second)
 }
 
-/// What DESIGN.md says a cell at distance `r` on a beam of range `range` is.
+/// What docs/ARCHITECTURE.md#scan-decoding says a cell at distance `r` on a beam of range `range` is.
 fn reference_cell(range: f32, r: f32, geometry: &ScanGeometry, res: f32) -> (f32, f32) {
     let h = HALF_DIAGONAL * res;
     let b = |x: bool| if x { 1.0 } else { 0.0 };
