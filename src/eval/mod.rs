@@ -58,6 +58,7 @@ pub mod episode;
 pub mod metrics;
 pub mod plot;
 pub mod predictor;
+pub mod recorded;
 pub mod report;
 pub mod schedule;
 pub mod score;
