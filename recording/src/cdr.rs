@@ -8,6 +8,10 @@
 //! the bytes and the NUL; a sequence is a `u32` element count followed by
 //! the elements; a fixed array is its elements alone.
 //!
+//! ROS 1 serializes the same primitives little-endian with no alignment,
+//! no encapsulation header and strings without the NUL;
+//! [`CdrWriter::ros1`] and [`CdrReader::ros1`] speak that variant.
+//!
 //! The reader checks every length against the bytes left before it reads,
 //! so a hostile or damaged message gives a [`CdrError`] naming the field and
 //! its offset, never a panic or an allocation larger than the message.
@@ -63,8 +67,8 @@ pub enum CdrError {
         field: &'static str,
         offset: usize,
     },
-    /// Bytes are left after the last field beyond the at most 3 bytes of
-    /// alignment padding a writer may append.
+    /// Bytes are left after the last field beyond the alignment padding
+    /// (at most 3 bytes, CDR only) a writer may append.
     #[error(
         "Unable to decode {type_name} since {trailing} bytes follow its last field at byte {offset} (a message of this type ends there)"
     )]
@@ -87,6 +91,8 @@ pub enum CdrError {
 /// Writes one message: the encapsulation header, then fields in order.
 pub struct CdrWriter {
     buf: Vec<u8>,
+    /// Where alignment counts from; `None` for ROS 1 (no alignment).
+    align_base: Option<usize>,
 }
 
 impl Default for CdrWriter {
@@ -99,6 +105,15 @@ impl CdrWriter {
     pub fn new() -> Self {
         Self {
             buf: ENCAPSULATION_LE.to_vec(),
+            align_base: Some(ENCAPSULATION_LE.len()),
+        }
+    }
+
+    /// A writer of ROS 1 serialization (no header, no alignment, no NULs).
+    pub fn ros1() -> Self {
+        Self {
+            buf: Vec::new(),
+            align_base: None,
         }
     }
 
@@ -108,8 +123,10 @@ impl CdrWriter {
     }
 
     fn align(&mut self, n: usize) {
-        while !(self.buf.len() - ENCAPSULATION_LE.len()).is_multiple_of(n) {
-            self.buf.push(0);
+        if let Some(base) = self.align_base {
+            while !(self.buf.len() - base).is_multiple_of(n) {
+                self.buf.push(0);
+            }
         }
     }
 
@@ -152,9 +169,12 @@ impl CdrWriter {
     }
 
     pub fn string(&mut self, s: &str) {
-        self.count(s.len() + 1);
+        let nul = self.align_base.is_some();
+        self.count(s.len() + nul as usize);
         self.buf.extend_from_slice(s.as_bytes());
-        self.buf.push(0);
+        if nul {
+            self.buf.push(0);
+        }
     }
 
     pub fn f32_seq(&mut self, v: &[f32]) {
@@ -191,6 +211,10 @@ pub struct CdrReader<'a> {
     /// The bytes after the encapsulation header.
     body: &'a [u8],
     pos: usize,
+    /// Length of the header before `body` (4 for CDR, 0 for ROS 1).
+    header_len: usize,
+    /// CDR: aligned primitives, NUL-terminated strings; ROS 1: neither.
+    cdr: bool,
 }
 
 impl<'a> CdrReader<'a> {
@@ -203,6 +227,8 @@ impl<'a> CdrReader<'a> {
                 type_name,
                 body,
                 pos: 0,
+                header_len: ENCAPSULATION_LE.len(),
+                cdr: true,
             }),
             _ => Err(CdrError::BadEncapsulation {
                 type_name,
@@ -211,9 +237,20 @@ impl<'a> CdrReader<'a> {
         }
     }
 
+    /// A reader of a ROS 1 serialized message of `type_name`.
+    pub fn ros1(type_name: &'static str, bytes: &'a [u8]) -> Self {
+        Self {
+            type_name,
+            body: bytes,
+            pos: 0,
+            header_len: 0,
+            cdr: false,
+        }
+    }
+
     /// Offset of the read position from the start of the message.
     pub fn offset(&self) -> usize {
-        self.pos + ENCAPSULATION_LE.len()
+        self.pos + self.header_len
     }
 
     fn remaining(&self) -> usize {
@@ -221,7 +258,9 @@ impl<'a> CdrReader<'a> {
     }
 
     fn align(&mut self, n: usize) {
-        self.pos = self.pos.next_multiple_of(n);
+        if self.cdr {
+            self.pos = self.pos.next_multiple_of(n);
+        }
     }
 
     fn take(&mut self, field: &'static str, n: usize) -> Result<&'a [u8], CdrError> {
@@ -229,7 +268,7 @@ impl<'a> CdrReader<'a> {
             return Err(CdrError::Truncated {
                 type_name: self.type_name,
                 field,
-                offset: self.offset().min(self.body.len() + ENCAPSULATION_LE.len()),
+                offset: self.offset().min(self.body.len() + self.header_len),
                 needed: n,
                 available: self.remaining(),
             });
@@ -312,12 +351,17 @@ impl<'a> CdrReader<'a> {
             field,
             offset,
         };
-        match bytes.split_last() {
-            Some((0, text)) => std::str::from_utf8(text)
-                .map(str::to_owned)
-                .map_err(|_| bad()),
-            _ => Err(bad()),
-        }
+        let text = if self.cdr {
+            match bytes.split_last() {
+                Some((0, text)) => text,
+                _ => return Err(bad()),
+            }
+        } else {
+            bytes
+        };
+        std::str::from_utf8(text)
+            .map(str::to_owned)
+            .map_err(|_| bad())
     }
 
     pub fn f32_seq(&mut self, field: &'static str) -> Result<Vec<f32>, CdrError> {
@@ -358,10 +402,11 @@ impl<'a> CdrReader<'a> {
         }
     }
 
-    /// Checks that nothing but alignment padding follows the last field.
+    /// Checks that nothing but alignment padding (CDR: up to 3 bytes)
+    /// follows the last field.
     pub fn finish(self) -> Result<(), CdrError> {
         let trailing = self.remaining();
-        if trailing > 3 {
+        if trailing > if self.cdr { 3 } else { 0 } {
             return Err(CdrError::TrailingBytes {
                 type_name: self.type_name,
                 offset: self.offset(),

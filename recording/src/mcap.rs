@@ -41,7 +41,8 @@ use thiserror::Error;
 
 use crate::cdr::CdrError;
 use crate::ros2::{CdrMessage, LaserScan};
-use crate::scan::{LaserScanError, RecordedScan};
+pub use crate::scan::ReadEnd;
+use crate::scan::{LaserScanError, RecordedScan, TopicError, TopicInfo, choose_scan_topic};
 
 /// The 8 bytes every MCAP file starts (and ends) with.
 pub const MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
@@ -213,29 +214,6 @@ impl McapWriter {
     }
 }
 
-/// How a read ended.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum ReadEnd {
-    /// The file is whole (it reached the data end or footer record).
-    Complete,
-    /// The file stops early (a recorder killed or a copy cut short):
-    /// everything before `offset` was read, the record starting there is
-    /// incomplete or missing.
-    Truncated { offset: u64, file_len: u64 },
-}
-
-impl std::fmt::Display for ReadEnd {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            ReadEnd::Complete => write!(f, "complete"),
-            ReadEnd::Truncated { offset, file_len } => write!(
-                f,
-                "truncated at byte {offset} of {file_len}: every complete record before it was read"
-            ),
-        }
-    }
-}
-
 /// Why an MCAP recording cannot be read.
 #[derive(Debug, Error)]
 pub enum ReadError {
@@ -267,35 +245,9 @@ pub enum ReadError {
         offset: u64,
         channel: u16,
     },
-    /// The chosen topic is not in the file.
-    #[error(
-        "Unable to read topic `{topic}` from {path} since the file has no such topic (its LaserScan topics: {available})"
-    )]
-    NoSuchTopic {
-        path: PathBuf,
-        topic: String,
-        available: String,
-    },
-    /// The chosen topic carries something other than CDR LaserScans.
-    #[error(
-        "Unable to read scans from topic `{topic}` of {path} since it carries `{schema}` in `{encoding}` (expected {} in {MESSAGE_ENCODING})",
-        LaserScan::TYPE_NAME
-    )]
-    WrongType {
-        path: PathBuf,
-        topic: String,
-        schema: String,
-        encoding: String,
-    },
-    /// No topic was chosen and the file has no LaserScan topic.
-    #[error(
-        "Unable to read scans from {path} since it has no {} topic in {MESSAGE_ENCODING} (its topics: {available})",
-        LaserScan::TYPE_NAME
-    )]
-    NoScanTopic { path: PathBuf, available: String },
-    /// No topic was chosen and the file has several LaserScan topics.
-    #[error("Unable to choose a scan topic of {path} since it has several ({topics}): name one")]
-    SeveralScanTopics { path: PathBuf, topics: String },
+    /// No scan topic could be chosen.
+    #[error(transparent)]
+    Topic(#[from] TopicError),
     /// A scan message does not decode.
     #[error(
         "Unable to decode scan {index} of topic `{topic}` in {path} (message at byte {offset}) since {source}"
@@ -315,17 +267,6 @@ pub enum ReadError {
         index: u64,
         source: LaserScanError,
     },
-}
-
-/// One topic of a recording.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct TopicInfo {
-    pub topic: String,
-    /// The schema name (the message type), empty without a schema.
-    pub type_name: String,
-    pub message_encoding: String,
-    /// Messages read on it (up to the truncation point of a truncated file).
-    pub message_count: u64,
 }
 
 /// A channel as the reader knows it.
@@ -582,15 +523,6 @@ pub fn topics(path: &Path) -> Result<(Vec<TopicInfo>, ReadEnd), ReadError> {
     ))
 }
 
-fn list(topics: impl Iterator<Item = String>) -> String {
-    let names: Vec<String> = topics.collect();
-    if names.is_empty() {
-        "none".to_owned()
-    } else {
-        names.join(", ")
-    }
-}
-
 /// The scans of one `sensor_msgs/msg/LaserScan` topic of an MCAP file, in
 /// log-time order within each chunk and in file order across chunks (the
 /// order a recorder writes them).
@@ -607,49 +539,13 @@ impl McapScans {
     /// Opens `path` and chooses `topic`, or its only LaserScan topic.
     pub fn open(path: &Path, topic: Option<&str>) -> Result<Self, ReadError> {
         let (all, _) = topics(path)?;
-        let scans: Vec<&TopicInfo> = all
-            .iter()
-            .filter(|t| {
-                t.type_name == LaserScan::TYPE_NAME && t.message_encoding == MESSAGE_ENCODING
-            })
-            .collect();
-        let topic = match topic {
-            Some(topic) => match all.iter().find(|t| t.topic == topic) {
-                None => {
-                    return Err(ReadError::NoSuchTopic {
-                        path: path.to_owned(),
-                        topic: topic.to_owned(),
-                        available: list(scans.iter().map(|t| t.topic.clone())),
-                    });
-                }
-                Some(t) if !scans.contains(&t) => {
-                    return Err(ReadError::WrongType {
-                        path: path.to_owned(),
-                        topic: topic.to_owned(),
-                        schema: t.type_name.clone(),
-                        encoding: t.message_encoding.clone(),
-                    });
-                }
-                Some(t) => t.topic.clone(),
-            },
-            None => match scans.as_slice() {
-                [] => {
-                    return Err(ReadError::NoScanTopic {
-                        path: path.to_owned(),
-                        available: list(
-                            all.iter().map(|t| format!("{} ({})", t.topic, t.type_name)),
-                        ),
-                    });
-                }
-                [only] => only.topic.clone(),
-                several => {
-                    return Err(ReadError::SeveralScanTopics {
-                        path: path.to_owned(),
-                        topics: list(several.iter().map(|t| t.topic.clone())),
-                    });
-                }
-            },
-        };
+        let topic = choose_scan_topic(
+            path,
+            topic,
+            &all,
+            |t| t.type_name == LaserScan::TYPE_NAME && t.message_encoding == MESSAGE_ENCODING,
+            "sensor_msgs/msg/LaserScan in cdr",
+        )?;
         Ok(Self {
             walker: RecordWalker::open(path)?,
             topic,

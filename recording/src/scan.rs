@@ -1,6 +1,8 @@
 //! The format-agnostic scan every reader yields, and its conversion into
 //! the pipeline's [`ScanMsg`].
 
+use std::path::{Path, PathBuf};
+
 use common::msg::{MAX_BEAMS, ScanMsg};
 use thiserror::Error;
 
@@ -211,5 +213,132 @@ impl RecordedScan {
             };
         }
         Ok(())
+    }
+}
+
+/// One topic of a recording (CARMEN: one message name).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TopicInfo {
+    pub topic: String,
+    /// The message type (`sensor_msgs/msg/LaserScan`, `sensor_msgs/LaserScan`,
+    /// `FLASER`, ...), empty when the file names none.
+    pub type_name: String,
+    /// How its messages are serialized (`cdr`, `ros1`, `carmen`).
+    pub message_encoding: String,
+    /// Messages on it (up to the truncation point of a truncated file).
+    pub message_count: u64,
+}
+
+/// Why no scan topic of a recording could be chosen.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum TopicError {
+    /// The chosen topic is not in the file.
+    #[error(
+        "Unable to read topic `{topic}` from {path} since the file has no such topic (its scan topics: {available})"
+    )]
+    NoSuchTopic {
+        path: PathBuf,
+        topic: String,
+        available: String,
+    },
+    /// The chosen topic carries something other than scans.
+    #[error(
+        "Unable to read scans from topic `{topic}` of {path} since it carries `{found}` (expected {expected})"
+    )]
+    WrongType {
+        path: PathBuf,
+        topic: String,
+        found: String,
+        expected: &'static str,
+    },
+    /// No topic was chosen and the file has no scan topic.
+    #[error(
+        "Unable to read scans from {path} since it has no {expected} topic (its topics: {available})"
+    )]
+    NoScanTopic {
+        path: PathBuf,
+        expected: &'static str,
+        available: String,
+    },
+    /// No topic was chosen and the file has several scan topics.
+    #[error("Unable to choose a scan topic of {path} since it has several ({topics}): name one")]
+    SeveralScanTopics { path: PathBuf, topics: String },
+}
+
+fn list<'a>(names: impl Iterator<Item = &'a TopicInfo>, with_type: bool) -> String {
+    let names: Vec<String> = names
+        .map(|t| match with_type {
+            true => format!("{} ({})", t.topic, t.type_name),
+            false => t.topic.clone(),
+        })
+        .collect();
+    match names.is_empty() {
+        true => "none".to_owned(),
+        false => names.join(", "),
+    }
+}
+
+/// The topic to read scans from: `topic` when given (it must be a scan
+/// topic), else the file's only scan topic. `is_scan` tells scan topics,
+/// `expected` names what they carry.
+pub fn choose_scan_topic(
+    path: &Path,
+    topic: Option<&str>,
+    topics: &[TopicInfo],
+    is_scan: impl Fn(&TopicInfo) -> bool,
+    expected: &'static str,
+) -> Result<String, TopicError> {
+    let scans = || topics.iter().filter(|t| is_scan(t));
+    match topic {
+        Some(topic) => match topics.iter().find(|t| t.topic == topic) {
+            None => Err(TopicError::NoSuchTopic {
+                path: path.to_owned(),
+                topic: topic.to_owned(),
+                available: list(scans(), false),
+            }),
+            Some(t) if !is_scan(t) => Err(TopicError::WrongType {
+                path: path.to_owned(),
+                topic: topic.to_owned(),
+                found: format!("{} in {}", t.type_name, t.message_encoding),
+                expected,
+            }),
+            Some(t) => Ok(t.topic.clone()),
+        },
+        None => match scans().count() {
+            0 => Err(TopicError::NoScanTopic {
+                path: path.to_owned(),
+                expected,
+                available: list(topics.iter(), true),
+            }),
+            1 => Ok(scans().map(|t| t.topic.clone()).collect()),
+            _ => Err(TopicError::SeveralScanTopics {
+                path: path.to_owned(),
+                topics: list(scans(), false),
+            }),
+        },
+    }
+}
+
+/// How a read ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ReadEnd {
+    /// The file is whole (it reached the data end or footer record).
+    Complete,
+    /// The file stops early (a recorder killed or a copy cut short):
+    /// everything before byte `offset` of `file_len` was read, the record
+    /// starting there is incomplete or missing. (A gzip CARMEN log counts
+    /// both in decompressed text.)
+    Truncated { offset: u64, file_len: u64 },
+}
+
+impl std::fmt::Display for ReadEnd {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            ReadEnd::Complete => write!(f, "complete"),
+            ReadEnd::Truncated { offset, file_len } => write!(
+                f,
+                "truncated at byte {offset} of {file_len}: every complete record before it was read"
+            ),
+        }
     }
 }
