@@ -423,7 +423,7 @@ pub struct CarmenScans {
 impl CarmenScans {
     /// Opens `path` and chooses the laser message `topic`, or its only one.
     pub fn open(path: &Path, topic: Option<&str>) -> Result<Self, CarmenError> {
-        let (mut all, _) = topics(path)?;
+        let (mut all, end) = topics(path)?;
         // A chosen message the log lacks, or one that is no laser, is named as such.
         if let Some(t) = topic.filter(|t| !all.iter().any(|i| i.topic == *t)) {
             if !LASER_MESSAGES.contains(&t) && has_message(path, t)? {
@@ -438,7 +438,7 @@ impl CarmenScans {
         let topic = choose_scan_topic(
             path,
             topic,
-            &all,
+            (&all, end),
             |t| LASER_MESSAGES.contains(&t.type_name.as_str()),
             "FLASER, RLASER or ROBOTLASER1",
         )?;

@@ -538,11 +538,11 @@ pub struct McapScans {
 impl McapScans {
     /// Opens `path` and chooses `topic`, or its only LaserScan topic.
     pub fn open(path: &Path, topic: Option<&str>) -> Result<Self, ReadError> {
-        let (all, _) = topics(path)?;
+        let (all, end) = topics(path)?;
         let topic = choose_scan_topic(
             path,
             topic,
-            &all,
+            (&all, end),
             |t| t.type_name == LaserScan::TYPE_NAME && t.message_encoding == MESSAGE_ENCODING,
             "sensor_msgs/msg/LaserScan in cdr",
         )?;

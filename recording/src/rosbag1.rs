@@ -552,11 +552,11 @@ pub struct BagScans {
 impl BagScans {
     /// Opens `path` and chooses `topic`, or its only LaserScan topic.
     pub fn open(path: &Path, topic: Option<&str>) -> Result<Self, BagError> {
-        let (all, _) = topics(path)?;
+        let (all, end) = topics(path)?;
         let topic = choose_scan_topic(
             path,
             topic,
-            &all,
+            (&all, end),
             |t| t.type_name == LASER_SCAN_TYPE,
             "sensor_msgs/LaserScan",
         )?;

@@ -234,12 +234,13 @@ pub struct TopicInfo {
 pub enum TopicError {
     /// The chosen topic is not in the file.
     #[error(
-        "Unable to read topic `{topic}` from {path} since the file has no such topic (its scan topics: {available})"
+        "Unable to read topic `{topic}` from {path} since the file has no such topic (its scan topics: {available}; file {end})"
     )]
     NoSuchTopic {
         path: PathBuf,
         topic: String,
         available: String,
+        end: ReadEnd,
     },
     /// The chosen topic carries something other than scans.
     #[error(
@@ -253,12 +254,13 @@ pub enum TopicError {
     },
     /// No topic was chosen and the file has no scan topic.
     #[error(
-        "Unable to read scans from {path} since it has no {expected} topic (its topics: {available})"
+        "Unable to read scans from {path} since it has no {expected} topic (its topics: {available}; file {end})"
     )]
     NoScanTopic {
         path: PathBuf,
         expected: &'static str,
         available: String,
+        end: ReadEnd,
     },
     /// No topic was chosen and the file has several scan topics.
     #[error("Unable to choose a scan topic of {path} since it has several ({topics}): name one")]
@@ -280,11 +282,12 @@ fn list<'a>(names: impl Iterator<Item = &'a TopicInfo>, with_type: bool) -> Stri
 
 /// The topic to read scans from: `topic` when given (it must be a scan
 /// topic), else the file's only scan topic. `is_scan` tells scan topics,
-/// `expected` names what they carry.
+/// `expected` names what they carry; `end` (how listing `topics` ended)
+/// is quoted when none is found, since a file cut short may have lost it.
 pub fn choose_scan_topic(
     path: &Path,
     topic: Option<&str>,
-    topics: &[TopicInfo],
+    (topics, end): (&[TopicInfo], ReadEnd),
     is_scan: impl Fn(&TopicInfo) -> bool,
     expected: &'static str,
 ) -> Result<String, TopicError> {
@@ -295,6 +298,7 @@ pub fn choose_scan_topic(
                 path: path.to_owned(),
                 topic: topic.to_owned(),
                 available: list(scans(), false),
+                end,
             }),
             Some(t) if !is_scan(t) => Err(TopicError::WrongType {
                 path: path.to_owned(),
@@ -309,6 +313,7 @@ pub fn choose_scan_topic(
                 path: path.to_owned(),
                 expected,
                 available: list(topics.iter(), true),
+                end,
             }),
             1 => Ok(scans().map(|t| t.topic.clone()).collect()),
             _ => Err(TopicError::SeveralScanTopics {
