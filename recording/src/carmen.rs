@@ -160,6 +160,17 @@ impl<'a> Fields<'a> {
         Ok(n)
     }
 
+    /// Checks that exactly `n` fields are left, given what they are.
+    fn expect_left(&self, n: usize, what: &str) -> Result<(), String> {
+        let left = self.tokens.len() - self.next;
+        if left != n {
+            return Err(format!(
+                "{left} fields follow its {what} where {n} are due (beam count mismatch)"
+            ));
+        }
+        Ok(())
+    }
+
     fn pose(&mut self, what: &str) -> Result<Pose2, String> {
         Ok(Pose2 {
             x: self.f64(what)?,
@@ -226,6 +237,10 @@ fn parse_laser(name: &str, rest: &str, old_max: f32) -> Result<CarmenScan, Strin
         (start, f32::NAN, old_max)
     };
     let n = f.count("readings")?;
+    if !robot {
+        // n readings, laser pose, odometry, timestamp host logger_timestamp.
+        f.expect_left(n + 9, &format!("{n} readings count"))?;
+    }
     let ranges = (0..n)
         .map(|_| f.f32("reading").map(|r| rep117(r, max_range)))
         .collect::<Result<Vec<f32>, String>>()?;
@@ -236,6 +251,8 @@ fn parse_laser(name: &str, rest: &str, old_max: f32) -> Result<CarmenScan, Strin
     };
     let (pose, odometry) = if robot {
         let m = f.count("remissions")?;
+        // m remissions, two poses, five velocities and safeties, the trailer.
+        f.expect_left(m + 14, &format!("{m} remissions count"))?;
         for _ in 0..m {
             f.f64("remission")?;
         }
