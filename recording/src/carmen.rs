@@ -74,7 +74,7 @@ pub enum CarmenError {
     },
     /// No scan message could be chosen.
     #[error(transparent)]
-    Topic(#[from] TopicError),
+    Topic(Box<TopicError>),
 }
 
 /// One laser line: the scan and the odometry recorded with it.
@@ -442,15 +442,16 @@ impl CarmenScans {
     pub fn open(path: &Path, topic: Option<&str>) -> Result<Self, CarmenError> {
         let (mut all, end) = topics(path)?;
         // A chosen message the log lacks, or one that is no laser, is named as such.
-        if let Some(t) = topic.filter(|t| !all.iter().any(|i| i.topic == *t)) {
-            if !LASER_MESSAGES.contains(&t) && has_message(path, t)? {
-                all.push(TopicInfo {
-                    topic: t.to_owned(),
-                    type_name: t.to_owned(),
-                    message_encoding: "carmen".to_owned(),
-                    message_count: 0,
-                });
-            }
+        if let Some(t) = topic.filter(|t| !all.iter().any(|i| i.topic == *t))
+            && !LASER_MESSAGES.contains(&t)
+            && has_message(path, t)?
+        {
+            all.push(TopicInfo {
+                topic: t.to_owned(),
+                type_name: t.to_owned(),
+                message_encoding: "carmen".to_owned(),
+                message_count: 0,
+            });
         }
         let topic = choose_scan_topic(
             path,
@@ -458,7 +459,8 @@ impl CarmenScans {
             (&all, end),
             |t| LASER_MESSAGES.contains(&t.type_name.as_str()),
             "FLASER, RLASER or ROBOTLASER1",
-        )?;
+        )
+        .map_err(|e| CarmenError::Topic(Box::new(e)))?;
         Ok(Self {
             lines: LineReader::open(path)?,
             topic,

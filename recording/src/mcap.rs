@@ -247,7 +247,7 @@ pub enum ReadError {
     },
     /// No scan topic could be chosen.
     #[error(transparent)]
-    Topic(#[from] TopicError),
+    Topic(Box<TopicError>),
     /// A scan message does not decode.
     #[error(
         "Unable to decode scan {index} of topic `{topic}` in {path} (message at byte {offset}) since {source}"
@@ -257,7 +257,7 @@ pub enum ReadError {
         topic: String,
         index: u64,
         offset: u64,
-        source: CdrError,
+        source: Box<CdrError>,
     },
     /// A scan decodes but its fields disagree.
     #[error("Unable to use scan {index} of topic `{topic}` in {path} since {source}")]
@@ -545,7 +545,8 @@ impl McapScans {
             (&all, end),
             |t| t.type_name == LaserScan::TYPE_NAME && t.message_encoding == MESSAGE_ENCODING,
             "sensor_msgs/msg/LaserScan in cdr",
-        )?;
+        )
+        .map_err(|e| ReadError::Topic(Box::new(e)))?;
         Ok(Self {
             walker: RecordWalker::open(path)?,
             topic,
@@ -587,7 +588,7 @@ impl McapScans {
             topic: self.topic.clone(),
             index,
             offset: message.offset,
-            source,
+            source: Box::new(source),
         })?;
         RecordedScan::from_laser_scan(&scan)
             .map(Some)

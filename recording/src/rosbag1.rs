@@ -87,7 +87,7 @@ pub enum BagError {
     },
     /// No scan topic could be chosen.
     #[error(transparent)]
-    Topic(#[from] TopicError),
+    Topic(Box<TopicError>),
     /// The chosen topic's connection says `sensor_msgs/LaserScan` but with
     /// another definition (MD5).
     #[error(
@@ -107,7 +107,7 @@ pub enum BagError {
         topic: String,
         index: u64,
         offset: u64,
-        source: CdrError,
+        source: Box<CdrError>,
     },
     /// A scan deserializes but its fields disagree.
     #[error("Unable to use scan {index} of topic `{topic}` in {path} since {source}")]
@@ -559,7 +559,8 @@ impl BagScans {
             (&all, end),
             |t| t.type_name == LASER_SCAN_TYPE,
             "sensor_msgs/LaserScan",
-        )?;
+        )
+        .map_err(|e| BagError::Topic(Box::new(e)))?;
         Ok(Self {
             walker: BagWalker::open(path)?,
             topic,
@@ -602,7 +603,7 @@ impl BagScans {
                     topic: self.topic.clone(),
                     index,
                     offset: m.offset,
-                    source,
+                    source: Box::new(source),
                 })?;
                 return RecordedScan::from_laser_scan(&scan)
                     .map(Some)

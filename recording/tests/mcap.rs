@@ -251,7 +251,7 @@ fn a_recorder_killed_mid_file_reads_to_its_last_complete_chunk() {
                 .err()
                 .unwrap()
                 .to_string();
-            assert!(msg.contains(&format!("file truncated at byte")), "{msg}");
+            assert!(msg.contains("file truncated at byte"), "{msg}");
             continue;
         }
         let (output, end) = read_all(cut_file.path());
