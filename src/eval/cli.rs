@@ -34,6 +34,8 @@ pub struct EvalArgs {
     /// Also write a PNG of F1 against prediction horizon to this path.
     #[arg(long)]
     pub plot: Option<PathBuf>,
+    #[command(flatten)]
+    pub recorded: super::recorded::RecordedArgs,
 }
 
 /// How each sequence is run and scored: the flags `eval` and `validate`
@@ -95,6 +97,9 @@ pub fn parse_seeds(s: &str) -> Result<Range<u64>, String> {
 
 pub fn run(args: EvalArgs) -> Result<()> {
     let (params, source) = weights_file::load(args.weights.as_deref())?;
+    if !args.recorded.recording.is_empty() {
+        return super::recorded::run(&args.recorded, args.json, &params, &source);
+    }
     // The scenario runs on the grid the weights were trained for.
     let config = args.run.config(args.seeds.clone(), source.meta.grid)?;
     let started = Instant::now();

@@ -23,12 +23,22 @@
 //! Cells scan `t` does not see are not scored: nothing says what is there.
 //! Ratios with a zero denominator are 0 ([`super::metrics`]).
 
-use common::grid::{Observation, Occupancy};
-use network::forward::ShapeError;
+use std::path::{Path, PathBuf};
 
+use anyhow::{Context, Result};
+use common::geometry::GridSpec;
+use common::grid::{Observation, Occupancy};
+use common::msg::ScanMsg;
+use common::scan::{ScanDecoder, ScanGeometry};
+use network::forward::ShapeError;
+use network::model::Params;
+use serde::{Deserialize, Serialize};
+
+use super::baselines::{LastSeen, ObservationOnly};
 use super::metrics::{Confusion, THRESHOLD};
-use super::predictor::Predictor;
+use super::predictor::{ModelPredictor, Predictor};
 use super::schedule::FrameSchedule;
+use crate::weights_file::WeightsSource;
 
 /// The scores of one predictor on one or more recorded sequences; sequences
 /// merge by adding counts.
@@ -129,13 +139,293 @@ fn score_frame(
     }
 }
 
+/// Flags of `deeptrack eval --recording` (and `validate`'s recordings).
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct RecordedArgs {
+    /// Score on recorded real scans instead of simulated seeds: MCAP
+    /// (ROS 2 LaserScan), ROS 1 bags or CARMEN logs, each file its own
+    /// sequence, figures per file and over all of them.
+    #[arg(long, num_args = 1.., value_name = "FILE")]
+    pub recording: Vec<PathBuf>,
+    /// The LaserScan topic of each recording (default: its only one).
+    #[arg(long, requires = "recording")]
+    pub topic: Option<String>,
+    /// Score only scans at or after this many seconds from each recording's
+    /// first scan.
+    #[arg(long, requires = "recording")]
+    pub start: Option<f64>,
+    /// Score only scans before this many seconds from each recording's first
+    /// scan (with --start: a held-back span).
+    #[arg(long, requires = "recording")]
+    pub end: Option<f64>,
+    /// Cell side in metres the scans are decoded at, overriding the weights'
+    /// grid resolution (the network is convolutional: only the cell counts
+    /// are fixed by the weights).
+    #[arg(long, requires = "recording")]
+    pub resolution: Option<f32>,
+}
+
+/// The scans of one recording decoded onto the grid, as a sequence.
+#[derive(Debug)]
+pub struct RecordedSequence {
+    pub frames: Vec<Observation>,
+    /// Scans read in the span that the filter's decoder refused (each
+    /// becomes an unobserved frame, as the filter would leave it).
+    pub rejected: u64,
+    pub format: &'static str,
+    pub topic: String,
+    /// How the read ended: a cut-short file plays what is complete.
+    pub end: recording::ReadEnd,
+}
+
+/// Reads `path`'s scans of `topic` within `[start, end)` seconds from the
+/// first scan and decodes each onto `grid` with the filter's rule.
+pub fn load_sequence(
+    path: &Path,
+    topic: Option<&str>,
+    span: (Option<f64>, Option<f64>),
+    grid: &GridSpec,
+) -> Result<RecordedSequence> {
+    let mut reader = recording::open(path, topic)?;
+    let (format, topic) = (reader.format().name(), reader.topic().to_string());
+    // SAFETY: all-zero bytes are a valid ScanMsg (integers and floats only).
+    let mut msg: Box<ScanMsg> = unsafe { Box::new_zeroed().assume_init() };
+    let mut decoder: Option<ScanDecoder> = None;
+    let mut frames = Vec::new();
+    let (mut rejected, mut first_stamp) = (0u64, None);
+    let mut index = 0u64;
+    for scan in reader.by_ref() {
+        let scan = scan?;
+        let first = *first_stamp.get_or_insert(scan.stamp_ns);
+        let at = scan.stamp_ns.saturating_sub(first) as f64 * 1e-9;
+        index += 1;
+        if span.0.is_some_and(|s| at < s) || span.1.is_some_and(|e| at >= e) {
+            continue;
+        }
+        let mut frame = Observation::empty(grid);
+        let decoded = scan
+            .to_scan_msg(index - 1, index - 1, &mut msg)
+            .map_err(|e| e.to_string())
+            .and_then(|()| {
+                let geometry = ScanGeometry::from(&*msg);
+                match &mut decoder {
+                    Some(d) => d.ensure_geometry(&geometry).map_err(|e| e.to_string())?,
+                    None => {
+                        decoder =
+                            Some(ScanDecoder::new(grid, &geometry).map_err(|e| e.to_string())?)
+                    }
+                }
+                let d = decoder.as_mut().expect("set just above");
+                d.decode_msg(&msg, &mut frame).map_err(|e| e.to_string())
+            });
+        if let Err(why) = decoded {
+            if rejected == 0 {
+                runtime::log_line!(
+                    "eval: {}: scan {} refused ({why}); refused scans count as unobserved frames",
+                    path.display(),
+                    index - 1
+                );
+            }
+            rejected += 1;
+            frame.clear();
+        }
+        frames.push(frame);
+    }
+    let end = reader.end().unwrap_or(recording::ReadEnd::Complete);
+    if let recording::ReadEnd::Truncated { .. } = end {
+        runtime::log_line!("eval: {}: {end}", path.display());
+    }
+    Ok(RecordedSequence {
+        frames,
+        rejected,
+        format,
+        topic,
+        end,
+    })
+}
+
+/// One predictor's figures, as `--json` prints them.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RecordedFigures {
+    pub blind_precision: f64,
+    pub blind_recall: f64,
+    pub blind_f1: f64,
+    /// F1 in blanked frame k, index k − 1.
+    pub f1_by_k: Vec<f64>,
+    pub moved_in_recall: f64,
+    /// Moved-in cells counted (the recall's denominator).
+    pub moved_in_cells: u64,
+    /// Cells scored in blanked frames.
+    pub blind_cells: u64,
+}
+
+impl From<&RecordedScore> for RecordedFigures {
+    fn from(s: &RecordedScore) -> Self {
+        let blind = s.blind();
+        Self {
+            blind_precision: blind.precision(),
+            blind_recall: blind.recall(),
+            blind_f1: blind.f1(),
+            f1_by_k: s.by_k.iter().map(Confusion::f1).collect(),
+            moved_in_recall: s.moved_in.recall(),
+            moved_in_cells: s.moved_in.tp + s.moved_in.fn_,
+            blind_cells: blind.cells(),
+        }
+    }
+}
+
+/// The three predictors' figures on one set of frames.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RecordedSystems {
+    pub network: RecordedFigures,
+    pub last_seen: RecordedFigures,
+    pub observation_only: RecordedFigures,
+}
+
+/// One recording's line of the report.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RecordedFile {
+    pub path: String,
+    pub format: String,
+    pub topic: String,
+    pub frames: u64,
+    pub rejected: u64,
+    pub read_end: String,
+    pub scores: RecordedSystems,
+}
+
+/// `deeptrack eval --recording --json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RecordedReport {
+    pub weights: String,
+    /// `WIDTHxHEIGHT@RESOLUTION` the scans were decoded at.
+    pub grid: String,
+    pub shown: usize,
+    pub blanked: usize,
+    pub files: Vec<RecordedFile>,
+    /// Every file's counts added up.
+    pub all: RecordedSystems,
+}
+
+/// Runs `deeptrack eval --recording`.
+pub fn run(args: &RecordedArgs, json: bool, params: &Params, source: &WeightsSource) -> Result<()> {
+    let mut grid = source.meta.grid;
+    if let Some(r) = args.resolution {
+        grid.resolution = r;
+        grid.validate()
+            .with_context(|| format!("Unable to decode the recordings at --resolution {r}"))?;
+    }
+    let schedule = FrameSchedule::OFFICIAL;
+    let mut network =
+        ModelPredictor::new(params).context("Unable to build the network of the weights")?;
+    let mut last_seen = LastSeen::new(&grid);
+    let mut out = Occupancy::zeros(&grid);
+    let mut files = Vec::new();
+    let mut totals: Option<[RecordedScore; 3]> = None;
+    for path in &args.recording {
+        let seq = load_sequence(path, args.topic.as_deref(), (args.start, args.end), &grid)?;
+        let scores = [
+            score_recorded(&mut network, &seq.frames, schedule, &mut out)?,
+            score_recorded(&mut last_seen, &seq.frames, schedule, &mut out)?,
+            score_recorded(&mut ObservationOnly, &seq.frames, schedule, &mut out)?,
+        ];
+        match &mut totals {
+            Some(t) => t.iter_mut().zip(&scores).for_each(|(t, s)| t.merge(s)),
+            None => totals = Some(scores.clone()),
+        }
+        files.push(RecordedFile {
+            path: path.display().to_string(),
+            format: seq.format.to_string(),
+            topic: seq.topic,
+            frames: seq.frames.len() as u64,
+            rejected: seq.rejected,
+            read_end: seq.end.to_string(),
+            scores: systems(&scores),
+        });
+    }
+    let totals = totals.expect("clap requires at least one --recording");
+    let report = RecordedReport {
+        weights: source.name(),
+        grid: format!("{}x{}@{}", grid.width, grid.height, grid.resolution),
+        shown: schedule.shown(),
+        blanked: schedule.blanked(),
+        files,
+        all: systems(&totals),
+    };
+    if json {
+        runtime::out_line!("{}", serde_json::to_string(&report)?)?;
+    } else {
+        runtime::log::write_stdout(format_args!("{}", table(&report)))?;
+    }
+    Ok(())
+}
+
+fn systems(scores: &[RecordedScore; 3]) -> RecordedSystems {
+    RecordedSystems {
+        network: (&scores[0]).into(),
+        last_seen: (&scores[1]).into(),
+        observation_only: (&scores[2]).into(),
+    }
+}
+
+/// The report for a terminal: per file and over all, blind P/R/F1, F1 at
+/// k = 1, 5, 10 and moved-in recall per predictor.
+fn table(report: &RecordedReport) -> String {
+    use std::fmt::Write as _;
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "deeptrack eval --recording: weights {}, grid {}, {} shown / {} blanked; scored against each blanked frame's real scan on the cells it sees",
+        report.weights, report.grid, report.shown, report.blanked
+    );
+    let _ = writeln!(
+        out,
+        "{:<28} {:<17} {:>6} {:>6} {:>6} {:>6} {:>6} {:>6} {:>8}",
+        "file", "system", "P", "R", "F1", "F1@1", "F1@5", "F1@10", "moved-in"
+    );
+    let rows = report
+        .files
+        .iter()
+        .map(|f| {
+            let name = Path::new(&f.path)
+                .file_name()
+                .map_or_else(|| f.path.clone(), |n| n.to_string_lossy().into_owned());
+            (name, &f.scores)
+        })
+        .chain(std::iter::once(("all".to_string(), &report.all)));
+    for (name, s) in rows {
+        for (system, fig) in [
+            ("network", &s.network),
+            ("last seen", &s.last_seen),
+            ("observation only", &s.observation_only),
+        ] {
+            let at = |k: usize| fig.f1_by_k.get(k - 1).copied().unwrap_or(0.0);
+            let _ = writeln!(
+                out,
+                "{name:<28} {system:<17} {:>6.3} {:>6.3} {:>6.3} {:>6.3} {:>6.3} {:>6.3} {:>8.3}",
+                fig.blind_precision,
+                fig.blind_recall,
+                fig.blind_f1,
+                at(1),
+                at(5),
+                at(10),
+                fig.moved_in_recall
+            );
+        }
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use common::geometry::GridSpec;
 
     use common::grid::{OCCUPIED, VISIBLE};
 
-    use super::super::baselines::{LastSeen, ObservationOnly};
     use super::*;
 
     fn grid() -> GridSpec {
