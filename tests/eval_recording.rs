@@ -1,0 +1,150 @@
+//! `deeptrack eval --recording` as a user runs it: the real binary on CARMEN
+//! logs this test writes (a static half-room seen by a 180° front laser, with
+//! a mover appearing while the input is blank), a log cut short, and files
+//! that are not recordings. The counting itself is checked against
+//! hand-computed figures in `src/eval/recorded.rs`.
+
+mod support;
+
+use std::fmt::Write as _;
+use std::process::{Command, Output};
+
+use deeptrack::eval::recorded::RecordedReport;
+use support::ScratchDir;
+
+fn deeptrack(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_deeptrack"))
+        .args(args)
+        .output()
+        .expect("the deeptrack binary runs")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// Scans in the log: two cycles of the official 10 shown / 10 blanked.
+const SCANS: usize = 40;
+/// Beams of CARMEN's 180° front laser at 1°, beam 0 at −90°.
+const BEAMS: usize = 180;
+
+/// A CARMEN log: every beam ends on a wall 5 m away, except that in scans
+/// 13..17 (blanked frames k = 4..7 of the first cycle) a mover stands 3 m
+/// ahead across beams 80..100 — cells that the last shown scan (9) saw free.
+fn log_text(scans: usize) -> String {
+    let mut text =
+        String::from("# written by tests/eval_recording.rs\nPARAM robot_front_laser_max 8.0\n");
+    for i in 0..scans {
+        let _ = write!(text, "FLASER {BEAMS}");
+        for b in 0..BEAMS {
+            let mover = (13..17).contains(&i) && (80..100).contains(&b);
+            let _ = write!(text, " {}", if mover { "3.00" } else { "5.00" });
+        }
+        let t = i as f64 * 0.1;
+        let _ = writeln!(text, " 0 0 0 0 0 0 {t:.3} testhost {t:.3}");
+    }
+    text
+}
+
+fn eval_json(args: &[&str]) -> RecordedReport {
+    let o = deeptrack(args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    serde_json::from_slice(&o.stdout).expect("eval --recording --json prints its report")
+}
+
+#[test]
+fn a_mover_in_blanked_frames_is_missed_by_last_seen_and_counted_as_moved_in() {
+    let dir = ScratchDir::new("eval-recording");
+    let log = dir.join("room.log");
+    std::fs::write(&log, log_text(SCANS)).unwrap();
+    let report = eval_json(&["eval", "--recording", log.to_str().unwrap(), "--json"]);
+    assert_eq!(report.files.len(), 1);
+    let file = &report.files[0];
+    assert_eq!((file.frames, file.rejected), (SCANS as u64, 0));
+    assert_eq!(file.format, "CARMEN log");
+    assert_eq!(file.read_end, "complete");
+    assert_eq!((report.shown, report.blanked), (10, 10));
+    let last_seen = &file.scores.last_seen;
+    // The wall never moves: whatever last seen calls occupied still is.
+    assert_eq!(last_seen.blind_precision, 1.0);
+    // The mover's cells are occupied in the blanked scans and last seen says free.
+    assert!(last_seen.blind_recall < 1.0, "{last_seen:?}");
+    assert!(last_seen.moved_in_cells > 0, "{last_seen:?}");
+    assert_eq!(last_seen.moved_in_recall, 0.0);
+    // Before the mover (k = 1..3) and after it (k = 8..10) the scene is the
+    // last shown one exactly.
+    for k in [1, 2, 3, 8, 9, 10] {
+        assert_eq!(last_seen.f1_by_k[k - 1], 1.0, "k = {k}: {last_seen:?}");
+    }
+    assert!(last_seen.f1_by_k[4] < 1.0);
+    // Observation only sees nothing in a blanked frame.
+    let observation_only = &file.scores.observation_only;
+    assert_eq!(observation_only.blind_recall, 0.0);
+    assert_eq!(observation_only.moved_in_cells, last_seen.moved_in_cells);
+    // One file: the pooled figures are that file's.
+    assert_eq!(report.all, file.scores);
+    assert_eq!(report.all.network.f1_by_k.len(), 10);
+}
+
+#[test]
+fn spans_files_and_a_log_cut_short_are_each_accounted() {
+    let dir = ScratchDir::new("eval-recording-spans");
+    let whole = dir.join("whole.log");
+    std::fs::write(&whole, log_text(SCANS)).unwrap();
+    // Cut in the middle of scan 25's line: 25 complete scans remain.
+    let text = log_text(SCANS);
+    let line_starts: Vec<usize> = text.match_indices("FLASER").map(|(i, _)| i).collect();
+    let cut = dir.join("cut.log");
+    std::fs::write(&cut, &text[..line_starts[25] + 40]).unwrap();
+    let report = eval_json(&[
+        "eval",
+        "--recording",
+        whole.to_str().unwrap(),
+        cut.to_str().unwrap(),
+        "--json",
+    ]);
+    assert_eq!(report.files[1].frames, 25);
+    assert!(
+        report.files[1].read_end.contains("truncated"),
+        "{:?}",
+        report.files[1]
+    );
+    let pooled = report.all.last_seen.blind_cells;
+    let each: u64 = report
+        .files
+        .iter()
+        .map(|f| f.scores.last_seen.blind_cells)
+        .sum();
+    assert_eq!(pooled, each);
+    // A held-back span: scans at 1.0 s (index 10) up to 2.0 s.
+    let span = eval_json(&[
+        "eval",
+        "--recording",
+        whole.to_str().unwrap(),
+        "--start",
+        "1.0",
+        "--end",
+        "2.0",
+        "--json",
+    ]);
+    assert_eq!(span.files[0].frames, 10);
+}
+
+#[test]
+fn a_file_that_is_no_recording_is_one_line_naming_it() {
+    let dir = ScratchDir::new("eval-recording-bad");
+    let bad = dir.join("notes.bin");
+    std::fs::write(&bad, [0u8, 1, 2, 3, 0xff, 0xfe]).unwrap();
+    let o = deeptrack(&["eval", "--recording", bad.to_str().unwrap()]);
+    assert!(!o.status.success());
+    let err = stderr(&o);
+    assert!(
+        err.contains("notes.bin") && err.contains("no known recording format"),
+        "{err}"
+    );
+    assert!(!err.contains("panicked"), "{err}");
+    let missing = dir.join("missing.bag");
+    let o = deeptrack(&["eval", "--recording", missing.to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("missing.bag"), "{}", stderr(&o));
+}
