@@ -5,7 +5,10 @@
 //! * [`live`] — random windows of the most recent steps of the live `scan`
 //!   (and `truth`) stream, kept in a bounded ring (`ring`), with scans and
 //!   truths paired by `seq` for supervised training (`pairing`).
+//! * [`recording`] — windows of recorded real scans (MCAP, ROS 1 bags,
+//!   CARMEN logs), with a held-back time span per recording.
 pub mod live;
 mod pairing;
+pub mod recording;
 mod ring;
 pub mod sim;
