@@ -1,43 +1,229 @@
-//! The simulated world's command-line flags, shared by every tool that simulates.
+//! The simulated world's command-line flags, shared by every tool that
+//! simulates, and the named presets.
+//!
+//! * `--world paper` (default): the paper's scenario, exactly as it always
+//!   was — circles (or `--shape`) crossing an empty grid, the tool's own
+//!   scanner flags, the grid flags' defaults (50 × 50 cells of 1 m).
+//! * `--world people-indoor`: [`SimConfig::people_indoor`] — rooms,
+//!   corridors and clutter, people and pairs walking at 0.3–1.8 m/s, the
+//!   legtracker scanner (768 beams over 269.6°, 0.03–11 m, "0 = no
+//!   return", dropouts and errors).
+//!
+//! **The grid stays the grid flags'** (or the weights' for `eval`/`render`):
+//! a preset does not change them, since the grid is the contract between
+//! the simulator, the filter and the weights. Instead the people-indoor
+//! world refuses cells too coarse for its people
+//! ([`SimConfigError::CellsTooCoarse`], naming its grid: `--resolution 0.2
+//! --grid-width 80 --grid-height 80 --robot-row 40 --robot-col 40`), so it
+//! can never run silently at the paper's 1 m cells.
 
+use clap::ValueEnum;
 use common::geometry::GridSpec;
+use thiserror::Error;
 
-use crate::{ScannerConfig, ShapeMode, SimConfig};
+use crate::{Motion, ScannerConfig, ShapeMode, SimConfig, SimConfigError};
+
+/// A named world.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum WorldPreset {
+    /// The paper's scenario: objects crossing an empty grid.
+    Paper,
+    /// Rooms, corridors and clutter with people walking, seen by the
+    /// legtracker scanner; needs cells of at most 0.212 m (its grid: 80x80
+    /// cells of 0.2 m, robot at row 40, column 40).
+    PeopleIndoor,
+}
+
+/// A named scanner.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ScannerPreset {
+    /// The tool's own scanner flags (sim_process: --beams, --fov-deg; the
+    /// others: 720 beams over 360°), REP 117 infinities, no dropouts.
+    Paper,
+    /// The legtracker recordings' device: 768 beams from -135° over 269.6°,
+    /// 0.03-11 m, 0 for no return, 5% dropouts, 0.1% NaN errors.
+    Legtracker,
+}
 
 /// The simulated world's flags, spelled the same by `sim_process`, the
 /// trainer's simulator source and the launcher's `eval`/`render`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct WorldArgs {
-    /// Object shapes: circles (the paper), axis-aligned squares, or both.
-    #[arg(long, value_enum, default_value_t = ShapeMode::Circle)]
-    pub shape: ShapeMode,
+    /// The simulated world: `paper` (the paper's scenario) or
+    /// `people-indoor` (walls, boxes and people; pass its grid:
+    /// --resolution 0.2 --grid-width 80 --grid-height 80 --robot-row 40
+    /// --robot-col 40).
+    #[arg(long, value_enum, default_value_t = WorldPreset::Paper)]
+    pub world: WorldPreset,
+    /// Object shapes of the paper's world: circles (the paper), axis-aligned
+    /// squares, or both [default: circle].
+    #[arg(long, value_enum)]
+    pub shape: Option<ShapeMode>,
     /// Probability in [0, 1] that a beam returns a uniformly random range
     /// (paper: 0.01).
     #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
     pub noise: f32,
-    /// Fewest objects in the world; below it, arrivals are forced.
-    #[arg(long, default_value_t = 2)]
-    pub min_objects: usize,
-    /// Most objects in the world (at most 32).
-    #[arg(long, default_value_t = 12)]
-    pub max_objects: usize,
+    /// Fewest objects in the world; below it, arrivals are forced
+    /// [default: 2; people-indoor: 1].
+    #[arg(long)]
+    pub min_objects: Option<usize>,
+    /// Most objects in the world, at most 32 (a pair counts twice)
+    /// [default: 12; people-indoor: 8].
+    #[arg(long)]
+    pub max_objects: Option<usize>,
+    /// Scans per second of the people-indoor world, which turns its walking
+    /// speeds (m/s) into metres per step [default: 7.5, the legtracker
+    /// recordings' rate]. `sim_process` paces publishing by its own
+    /// --rate-hz: pass the same value for people to walk in real time.
+    #[arg(long)]
+    pub scan_hz: Option<f32>,
+    /// Boxes per 100 m² of floor in the people-indoor world [default: 3].
+    #[arg(long)]
+    pub clutter: Option<f32>,
+    /// The scanner [default: the world's: paper for paper, legtracker for
+    /// people-indoor].
+    #[arg(long, value_enum)]
+    pub scanner: Option<ScannerPreset>,
+}
+
+/// A flag that the chosen world does not have.
+#[derive(Debug, Clone, PartialEq, Error)]
+#[error("Unable to use {flag} with --world {world} since {why}")]
+pub struct WorldFlagError {
+    pub flag: &'static str,
+    pub world: String,
+    pub why: &'static str,
+}
+
+/// Why the world flags give no usable simulator configuration.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum WorldError {
+    /// A flag the chosen world does not have.
+    #[error(transparent)]
+    Flag(#[from] WorldFlagError),
+    /// The resulting configuration is invalid.
+    #[error(transparent)]
+    Config(#[from] SimConfigError),
+}
+
+/// The name clap shows for a value.
+fn value_name(v: impl ValueEnum) -> String {
+    v.to_possible_value()
+        .expect("no skipped values")
+        .get_name()
+        .to_string()
 }
 
 impl WorldArgs {
-    /// The simulator configuration on `grid` with `scanner` (its noise set
-    /// from `--noise`), not yet validated: each caller names the flag at
-    /// fault its own way.
-    pub fn sim_config(&self, grid: GridSpec, scanner: ScannerConfig) -> SimConfig {
-        SimConfig {
-            grid,
-            shape: self.shape,
-            min_objects: self.min_objects,
-            max_objects: self.max_objects,
-            scanner: ScannerConfig {
-                noise: self.noise,
-                ..scanner
-            },
-            ..SimConfig::default()
+    /// The simulator configuration on `grid`; `scanner` (its noise set
+    /// from `--noise`) is used by `--scanner paper`. Not yet validated: each
+    /// caller names the flag at fault its own way ([`SimConfig::validate`]).
+    pub fn sim_config(
+        &self,
+        grid: GridSpec,
+        scanner: ScannerConfig,
+    ) -> Result<SimConfig, WorldFlagError> {
+        let refuse = |flag, why| WorldFlagError {
+            flag,
+            world: value_name(self.world),
+            why,
+        };
+        let mut config = match self.world {
+            WorldPreset::Paper => {
+                if self.scan_hz.is_some() {
+                    return Err(refuse(
+                        "--scan-hz",
+                        "its speeds are in cells per step, not metres per second",
+                    ));
+                }
+                if self.clutter.is_some() {
+                    return Err(refuse("--clutter", "it has no structure"));
+                }
+                SimConfig {
+                    grid,
+                    shape: self.shape.unwrap_or(ShapeMode::Circle),
+                    ..SimConfig::default()
+                }
+            }
+            WorldPreset::PeopleIndoor => {
+                if self.shape.is_some() {
+                    return Err(refuse("--shape", "its people are circles"));
+                }
+                let mut config = SimConfig::people_indoor(grid);
+                if let Motion::People(people) = &mut config.motion {
+                    if let Some(hz) = self.scan_hz {
+                        people.scan_hz = hz;
+                    }
+                    if let Some(clutter) = self.clutter {
+                        people.structure.clutter_per_100m2 = clutter;
+                    }
+                }
+                config
+            }
+        };
+        if let Some(n) = self.min_objects {
+            config.min_objects = n;
         }
+        if let Some(n) = self.max_objects {
+            config.max_objects = n;
+        }
+        let world_scanner = match self.world {
+            WorldPreset::Paper => ScannerPreset::Paper,
+            WorldPreset::PeopleIndoor => ScannerPreset::Legtracker,
+        };
+        config.scanner = match self.scanner.unwrap_or(world_scanner) {
+            ScannerPreset::Paper => scanner,
+            ScannerPreset::Legtracker => ScannerConfig::legtracker(),
+        };
+        config.scanner.noise = self.noise;
+        Ok(config)
+    }
+
+    /// [`Self::sim_config`], validated.
+    pub fn validated_config(
+        &self,
+        grid: GridSpec,
+        scanner: ScannerConfig,
+    ) -> Result<SimConfig, WorldError> {
+        let config = self.sim_config(grid, scanner)?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// `(flag, value)` of every world setting that decides a training
+    /// trajectory, for the trainer's recipe. The paper's world lists
+    /// exactly what it always did (so its checkpoints still resume); other
+    /// worlds add their name and settings.
+    pub fn recipe(&self) -> Vec<(&'static str, String)> {
+        let mut recipe = Vec::new();
+        if self.world != WorldPreset::Paper {
+            recipe.push(("world", value_name(self.world)));
+        } else {
+            recipe.push(("shape", value_name(self.shape.unwrap_or(ShapeMode::Circle))));
+        }
+        let preset = match self.world {
+            WorldPreset::Paper => SimConfig::default(),
+            WorldPreset::PeopleIndoor => SimConfig::people_indoor(GridSpec::default()),
+        };
+        recipe.extend([
+            ("noise", self.noise.to_string()),
+            (
+                "min-objects",
+                self.min_objects.unwrap_or(preset.min_objects).to_string(),
+            ),
+            (
+                "max-objects",
+                self.max_objects.unwrap_or(preset.max_objects).to_string(),
+            ),
+        ]);
+        for (flag, value) in [("scan-hz", self.scan_hz), ("clutter", self.clutter)] {
+            if let Some(v) = value {
+                recipe.push((flag, v.to_string()));
+            }
+        }
+        if let Some(s) = self.scanner {
+            recipe.push(("scanner", value_name(s)));
+        }
+        recipe
     }
 }

@@ -1,13 +1,25 @@
-//! The simulator of the paper's scenario (§Experimental Results): a static
-//! robot at the robot-frame origin with a 2D laser scanner, and a varying
-//! number of circles and/or axis-aligned squares moving past it at constant
-//! velocities without ever colliding.
+//! The simulator: a static robot at the robot-frame origin with a 2D laser
+//! scanner, and objects moving around it. Two motion models:
 //!
-//! * [`world`] — objects, arrivals, departures and the collision-free
-//!   look-ahead;
-//! * [`scanner`] — analytic ray casting with REP 117 ranges and noise;
+//! * the paper's scenario (§Experimental Results, the default, [`Motion::Crossing`]):
+//!   a varying number of circles and/or axis-aligned squares crossing an
+//!   empty grid at constant velocities without ever colliding;
+//! * people ([`Motion::People`]): people and pairs walking, stopping and
+//!   turning among walls and boxes drawn per episode (rooms, corridors,
+//!   clutter), at the scale of a real scanner.
+//!
+//! Modules:
+//!
+//! * [`world`] — the paper's objects, arrivals, departures and the
+//!   collision-free look-ahead;
+//! * [`structure`] — walls and boxes, the scene kinds, exact ray/segment
+//!   intersection and the structure's truth rule;
+//! * [`people`] — the people motion model;
+//! * [`scanner`] — analytic ray casting with REP 117 ranges, noise and
+//!   device quirks;
 //! * [`truth`] — the ground-truth raster (a cell is occupied iff its centre
-//!   lies inside an object).
+//!   lies inside an object, or structure occupies it);
+//! * [`cli`] — the named presets (`--world paper`, `--world people-indoor`).
 //!
 //! **Determinism.** A [`Simulator`] is a pure function of its config and
 //! seed: the same seed gives bit-identical scans and truth on every run and
@@ -16,14 +28,22 @@
 //! scanner noise, so the world's evolution does not depend on whether, how
 //! often, or with how much noise it is scanned.
 //!
-//! **Cost.** Nothing allocates after construction: the object list has room
-//! for `max_objects`, and scans and truth are written into caller buffers.
+//! The structure of an episode is drawn from the world stream first, before
+//! any mover.
+//!
+//! **Cost.** Nothing allocates after construction, `reset` included: the
+//! object and structure lists have their room from the start, and scans and
+//! truth are written into caller buffers. The scanner does not move, so the
+//! structure's beam ranges and raster are computed once per episode and each
+//! step only adds the movers.
 //!
 //! One step of the paper's scenario, in order: every object moves, objects
 //! past the departure margin leave, and at most one new object may arrive.
 
 pub mod cli;
+pub mod people;
 pub mod scanner;
+pub mod structure;
 pub mod truth;
 pub mod world;
 
@@ -35,7 +55,9 @@ use common::geometry::{GridSpec, GridSpecError};
 use common::msg::{MAX_OBJECTS, ObjectState, ScanMsg};
 use common::scan::ScanGeometry;
 
-pub use scanner::{Scanner, ScannerConfig, ScannerConfigError};
+pub use people::{PeopleConfig, PeopleConfigError};
+pub use scanner::{NoReturn, Scanner, ScannerConfig, ScannerConfigError};
+pub use structure::{Structure, StructureConfig, StructureConfigError};
 pub use world::{Object, Shape};
 
 /// First episode seed of held-out evaluation. Training draws its episodes
@@ -55,33 +77,47 @@ pub enum ShapeMode {
     Mixed,
 }
 
-/// Everything that defines a simulated scenario; sizes are in cells (scaled
-/// by the grid resolution) so a scenario keeps its look on any grid.
-/// `Default` is the paper's scenario.
+/// How the objects move.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Motion {
+    /// The paper's: straight lines across an empty grid, sizes in cells and
+    /// speeds in cells per step (the `*_cells` fields of [`SimConfig`]).
+    Crossing,
+    /// People among static structure, in metres and metres per second.
+    People(PeopleConfig),
+}
+
+/// Everything that defines a simulated scenario. `Default` is the paper's
+/// scenario, whose sizes are in cells (scaled by the grid resolution) so it
+/// keeps its look on any grid; [`Motion::People`] is in metres.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SimConfig {
     pub grid: GridSpec,
+    /// How objects move; the fields below marked "crossing" apply only to
+    /// [`Motion::Crossing`].
+    pub motion: Motion,
+    /// Crossing: which shapes.
     pub shape: ShapeMode,
     /// Fewest objects: below it an arrival is attempted every step.
     pub min_objects: usize,
     /// Most objects, at most [`MAX_OBJECTS`] (what a `truth` message lists).
     pub max_objects: usize,
-    /// Range of the radius of a circle / half side of a square, cells, drawn uniformly.
+    /// Crossing: range of the radius of a circle / half side of a square, cells, drawn uniformly.
     pub radius_cells: (f32, f32),
-    /// Range of the speed, cells per step, drawn uniformly. Must be positive
+    /// Crossing: range of the speed, cells per step, drawn uniformly. Must be positive
     /// so that every object eventually leaves.
     pub speed_cells: (f32, f32),
     /// Per-step probability of an arrival with `min_objects` present; it falls
     /// linearly to 0 at `max_objects`.
     pub arrival_probability: f32,
-    /// How far outside the grid border (cells) an object's centre must be
+    /// Crossing: how far outside the grid border (cells) an object's centre must be
     /// before it leaves; must exceed the largest bounding radius so that
     /// objects leave (and arrive) fully outside the grid.
     pub departure_margin_cells: f32,
-    /// No object's bounding circle ever comes within this distance (cells) of
+    /// Crossing: no object's bounding circle ever comes within this distance (cells) of
     /// the robot.
     pub robot_radius_cells: f32,
-    /// Extra gap (cells) kept between the bounding circles of any two objects.
+    /// Crossing: extra gap (cells) kept between the bounding circles of any two objects.
     pub clearance_cells: f32,
     /// Candidates drawn per attempted spawn before giving up until the next step.
     pub spawn_attempts: u32,
@@ -92,6 +128,7 @@ impl Default for SimConfig {
     fn default() -> Self {
         Self {
             grid: GridSpec::default(),
+            motion: Motion::Crossing,
             shape: ShapeMode::Circle,
             min_objects: 2,
             max_objects: 12,
@@ -103,6 +140,37 @@ impl Default for SimConfig {
             clearance_cells: 0.1,
             spawn_attempts: 32,
             scanner: ScannerConfig::default(),
+        }
+    }
+}
+
+/// The grid the people-indoor world is made for: 80 × 80 cells of 0.2 m
+/// (16 m × 16 m) with the robot at the centre, as suits a 270° scanner of
+/// 11 m range. 0.2 m is the coarsest common resolution at which the
+/// smallest person (radius 0.15 m) always covers a cell centre.
+pub const PEOPLE_INDOOR_GRID: GridSpec = GridSpec {
+    width: 80,
+    height: 80,
+    resolution: 0.2,
+    robot_row: 40,
+    robot_col: 40,
+};
+
+impl SimConfig {
+    /// The people-indoor world on `grid` (normally [`PEOPLE_INDOOR_GRID`]):
+    /// rooms, corridors and clutter ([`StructureConfig::default`]), 1–8
+    /// people ([`PeopleConfig::default`]: 0.15–0.35 m, 0.3–1.8 m/s at
+    /// 7.5 Hz, stops, pairs), arrivals at 5% per step at the minimum, and the
+    /// legtracker scanner ([`ScannerConfig::legtracker`]).
+    pub fn people_indoor(grid: GridSpec) -> Self {
+        Self {
+            grid,
+            motion: Motion::People(PeopleConfig::default()),
+            min_objects: 1,
+            max_objects: 8,
+            arrival_probability: 0.05,
+            scanner: ScannerConfig::legtracker(),
+            ..Self::default()
         }
     }
 }
@@ -151,6 +219,21 @@ pub enum SimConfigError {
     /// `spawn_attempts` is zero.
     #[error("Unable to spawn objects since spawn_attempts is 0")]
     SpawnAttempts,
+    /// The people motion model is invalid.
+    #[error(transparent)]
+    People(#[from] PeopleConfigError),
+    /// The structure the people walk among is invalid.
+    #[error(transparent)]
+    Structure(#[from] StructureConfigError),
+    /// The grid's cells are too coarse for the smallest person.
+    #[error(
+        "Unable to simulate people of radius {radius} m on cells of {resolution} m since a person must cover a cell centre wherever it stands (cells of at most {max} m; the people-indoor grid is 80x80 cells of 0.2 m with the robot at row 40, column 40)"
+    )]
+    CellsTooCoarse {
+        radius: f32,
+        resolution: f32,
+        max: f32,
+    },
 }
 
 impl SimConfig {
@@ -158,6 +241,9 @@ impl SimConfig {
     pub fn validate(&self) -> Result<(), SimConfigError> {
         self.grid.validate()?;
         self.scanner.resolve(&self.grid)?;
+        if let Motion::People(people) = &self.motion {
+            return self.validate_people(people);
+        }
         if self.min_objects > self.max_objects {
             return Err(SimConfigError::ObjectCounts {
                 min: self.min_objects,
@@ -205,6 +291,37 @@ impl SimConfig {
         }
         Ok(())
     }
+
+    /// The checks of the people model: its own parameters and structure,
+    /// the counts and arrival probability shared with the paper's, and a
+    /// grid fine enough that every person covers a cell centre wherever it
+    /// stands (radius ≥ half a cell diagonal), so no person is ever absent
+    /// from truth.
+    fn validate_people(&self, people: &PeopleConfig) -> Result<(), SimConfigError> {
+        people.validate()?;
+        people.structure.validate()?;
+        if self.min_objects > self.max_objects {
+            return Err(SimConfigError::ObjectCounts {
+                min: self.min_objects,
+                max: self.max_objects,
+            });
+        }
+        if self.max_objects > MAX_OBJECTS {
+            return Err(SimConfigError::TooManyObjects(self.max_objects));
+        }
+        if !(0.0..=1.0).contains(&self.arrival_probability) {
+            return Err(SimConfigError::ArrivalProbability(self.arrival_probability));
+        }
+        let max = people.radius_m.0 * std::f32::consts::SQRT_2;
+        if self.grid.resolution > max {
+            return Err(SimConfigError::CellsTooCoarse {
+                radius: people.radius_m.0,
+                resolution: self.grid.resolution,
+                max,
+            });
+        }
+        Ok(())
+    }
 }
 
 /// A caller's buffer is shorter than the data to write.
@@ -215,13 +332,33 @@ pub struct BufferTooSmall {
     pub got: usize,
 }
 
+/// The movers of either motion model.
+#[derive(Debug, Clone)]
+enum Movers {
+    Crossing(world::World),
+    People(people::PeopleWorld),
+}
+
+impl Movers {
+    fn objects(&self) -> &[Object] {
+        match self {
+            Movers::Crossing(w) => w.objects(),
+            Movers::People(w) => w.objects(),
+        }
+    }
+}
+
 /// The world plus its scanner, stepping one scan period at a time.
 #[derive(Debug, Clone)]
 pub struct Simulator {
     config: SimConfig,
     scanner: Scanner,
-    world: world::World,
+    movers: Movers,
     sensor_rng: Pcg64Mcg,
+    /// Raw beam ranges to the episode's structure (`+inf` where none).
+    structure_ranges: Vec<f32>,
+    /// The structure's truth raster.
+    structure_cells: Vec<u8>,
 }
 
 /// The independent world and sensor streams of a seed.
@@ -239,36 +376,78 @@ impl Simulator {
         config.validate()?;
         let scanner = Scanner::new(&config.scanner, &config.grid)?;
         let (world_rng, sensor_rng) = streams(seed);
-        let world = world::World::new(&config, world_rng);
-        Ok(Self {
+        let movers = match &config.motion {
+            Motion::Crossing => Movers::Crossing(world::World::new(&config, world_rng)),
+            Motion::People(people) => {
+                Movers::People(people::PeopleWorld::new(&config, people, world_rng))
+            }
+        };
+        let mut sim = Self {
+            structure_ranges: vec![f32::INFINITY; scanner.geometry().beam_count],
+            structure_cells: vec![0; config.grid.cells()],
             config,
             scanner,
-            world,
+            movers,
             sensor_rng,
-        })
+        };
+        sim.bake_structure();
+        Ok(sim)
     }
 
     /// Starts the episode of `seed` at step 0, exactly as [`Simulator::new`]
     /// would, reusing the buffers.
     pub fn reset(&mut self, seed: u64) {
         let (world_rng, sensor_rng) = streams(seed);
-        self.world.reset(world_rng);
+        match &mut self.movers {
+            Movers::Crossing(w) => w.reset(world_rng),
+            Movers::People(w) => w.reset(world_rng),
+        }
         self.sensor_rng = sensor_rng;
+        self.bake_structure();
+    }
+
+    /// Computes the episode's structure ranges and raster (once per
+    /// episode: neither the scanner nor the structure moves).
+    fn bake_structure(&mut self) {
+        let Movers::People(w) = &self.movers else {
+            // The paper's world never has structure: the buffers stay as built.
+            return;
+        };
+        self.scanner
+            .structure_ranges_into(w.structure(), &mut self.structure_ranges)
+            .expect("sized for the scanner");
+        self.structure_cells.fill(0);
+        structure::rasterise_structure(&self.config.grid, w.structure(), &mut self.structure_cells);
     }
 
     /// Advances one step: move, depart, arrive.
     pub fn step(&mut self) {
-        self.world.advance();
+        match &mut self.movers {
+            Movers::Crossing(w) => w.advance(),
+            Movers::People(w) => w.advance(),
+        }
     }
 
     /// Steps since the episode started (0 right after `new`/`reset`).
     pub fn step_index(&self) -> u64 {
-        self.world.step_index()
+        match &self.movers {
+            Movers::Crossing(w) => w.step_index(),
+            Movers::People(w) => w.step_index(),
+        }
     }
 
     /// The objects at the current step, in order of arrival.
     pub fn objects(&self) -> &[Object] {
-        self.world.objects()
+        self.movers.objects()
+    }
+
+    /// The static structure of the episode (`None` for the paper's world,
+    /// which has none).
+    pub fn structure(&self) -> Option<&Structure> {
+        match &self.movers {
+            Movers::Crossing(_) => None,
+            Movers::People(w) => Some(w.structure()),
+        }
     }
 
     pub fn config(&self) -> &SimConfig {
@@ -283,8 +462,10 @@ impl Simulator {
     /// Scans the current step into the first `beam_count` entries of
     /// `ranges`, with noise drawn from the sensor stream.
     pub fn scan_into(&mut self, ranges: &mut [f32]) -> Result<(), BufferTooSmall> {
-        self.scanner.cast_into(self.world.objects(), ranges)?;
+        self.scanner
+            .cast_onto_into(&self.structure_ranges, self.movers.objects(), ranges)?;
         self.scanner.add_noise(&mut self.sensor_rng, ranges);
+        self.scanner.add_quirks(&mut self.sensor_rng, ranges);
         Ok(())
     }
 
@@ -307,15 +488,22 @@ impl Simulator {
     }
 
     /// The ground-truth raster of the current step into the first
-    /// `grid.cells()` entries of `cells` (see [`truth`] for the rule).
+    /// `grid.cells()` entries of `cells` (see [`truth`] for the rule):
+    /// structure and movers.
     pub fn truth_into(&self, cells: &mut [u8]) -> Result<(), BufferTooSmall> {
-        truth::rasterise_into(&self.config.grid, self.world.objects(), cells)
+        truth::rasterise_onto(
+            &self.config.grid,
+            &self.structure_cells,
+            self.movers.objects(),
+            cells,
+        )
     }
 
-    /// Writes the current objects as message states into `out`, returning
+    /// Writes the current movers as message states into `out`, returning
     /// how many were written (all of them if `out` has `max_objects` room).
+    /// Structure is static and not listed: it is in the truth raster only.
     pub fn object_states_into(&self, out: &mut [ObjectState]) -> usize {
-        let objects = self.world.objects();
+        let objects = self.movers.objects();
         let n = objects.len().min(out.len());
         for (state, object) in out.iter_mut().zip(objects) {
             *state = object.state();

@@ -1,5 +1,7 @@
-//! The simulated 2D laser scanner: analytic ray casting against the objects,
-//! with REP 117 range semantics and an optional random-range noise.
+//! The simulated 2D laser scanner: analytic ray casting against the objects
+//! and the static structure, with REP 117 range semantics, an optional
+//! random-range noise and the quirks of real devices (dropouts, errors, the
+//! "0 = no return" convention).
 //!
 //! Beam `i` leaves the robot-frame origin at bearing
 //! `angle_min + i · angle_increment` (counter-clockwise from `+x`) and
@@ -7,6 +9,20 @@
 //! ray–circle intersection for circles, the slab test for axis-aligned
 //! squares. A beam that hits nothing within `range_max` returns `+inf` ("no
 //! return"); a hit closer than `range_min` returns `-inf` ("too close").
+//!
+//! Walls and box sides are intersected exactly ([`crate::structure::ray_segment`]);
+//! the scanner does not move, so their ranges are computed once per episode
+//! ([`Scanner::structure_ranges_into`]) and each scan starts from them, the
+//! objects lowering a beam's range where they are nearer (nearest hit wins,
+//! so objects and walls occlude each other).
+//!
+//! **Quirks**, applied after the noise, each from the sensor stream and only
+//! when its rate is non-zero (so the paper's scans are unchanged):
+//! `dropout` turns a beam into "no return" (dark, glancing or glass
+//! surfaces), `error_rate` into NaN (a measurement error), and
+//! [`NoReturn::Zero`] reports every no-return and too-close beam as `0`, as
+//! the Hokuyo ROS drivers do (0 is below `range_min`, so the decoder reads it
+//! as "says nothing", exactly as it reads the real device).
 //!
 //! Only the beams whose bearing falls inside an object's angular extent (as
 //! seen from the robot, widened by one beam on each side) are intersected
@@ -20,6 +36,7 @@ use rand::Rng;
 use thiserror::Error;
 
 use super::BufferTooSmall;
+use super::structure::{Structure, ray_segment};
 use super::world::{Object, Shape};
 use common::geometry::GridSpec;
 use common::scan::{ScanError, ScanGeometry};
@@ -42,6 +59,22 @@ pub struct ScannerConfig {
     /// Probability in `[0, 1]` that a beam returns a uniformly random range in
     /// `[range_min, range_max]` instead of its true one (paper: 0.01).
     pub noise: f32,
+    /// Probability in `[0, 1]` that a beam returns no echo at all.
+    pub dropout: f32,
+    /// Probability in `[0, 1]` that a beam reports a measurement error (NaN).
+    pub error_rate: f32,
+    /// How the scanner reports "no return" and "too close".
+    pub no_return: NoReturn,
+}
+
+/// How a scanner reports a beam without a usable echo.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum NoReturn {
+    /// REP 117: `+inf` when nothing is within `range_max`, `-inf` when the
+    /// echo is closer than `range_min` (the paper's simulator).
+    Infinity,
+    /// `0` for both, as the Hokuyo ROS drivers send (below `range_min`).
+    Zero,
 }
 
 impl Default for ScannerConfig {
@@ -68,6 +101,32 @@ impl ScannerConfig {
             range_min: 0.05,
             range_max: None,
             noise: 0.0,
+            dropout: 0.0,
+            error_rate: 0.0,
+            no_return: NoReturn::Infinity,
+        }
+    }
+
+    /// The scanner of the legtracker recordings the team measures on (a
+    /// Hokuyo behind the leg_tracker bags, see docs/DESIGN-DECISIONS.md):
+    /// 768 beams from -135° over 269.6° (beam 767 at +134.6°), 0.03–11 m,
+    /// "0 = no return", 5% dropouts and 0.1% errors.
+    ///
+    /// The recordings show 11% zeros and 0.2% `+inf`; most zeros of a real
+    /// room are beams that leave through doors and windows beyond 11 m,
+    /// which the simulator produces by geometry, so only the rest is drawn
+    /// as dropouts.
+    pub fn legtracker() -> Self {
+        Self {
+            beam_count: 768,
+            angle_min: (-135.0f32).to_radians(),
+            angle_increment: (269.6f32 / 767.0).to_radians(),
+            range_min: 0.03,
+            range_max: Some(11.0),
+            noise: 0.0,
+            dropout: 0.05,
+            error_rate: 0.001,
+            no_return: NoReturn::Zero,
         }
     }
 
@@ -87,6 +146,12 @@ impl ScannerConfig {
         if !(0.0..=1.0).contains(&self.noise) {
             return Err(ScannerConfigError::Noise(self.noise));
         }
+        if !(0.0..=1.0).contains(&self.dropout) {
+            return Err(ScannerConfigError::Dropout(self.dropout));
+        }
+        if !(0.0..=1.0).contains(&self.error_rate) {
+            return Err(ScannerConfigError::ErrorRate(self.error_rate));
+        }
         Ok(geometry)
     }
 }
@@ -100,6 +165,12 @@ pub enum ScannerConfigError {
     /// The noise probability is outside `[0, 1]` (or NaN).
     #[error("Unable to use a scan noise of {0} since it is a probability in [0, 1]")]
     Noise(f32),
+    /// The dropout probability is outside `[0, 1]` (or NaN).
+    #[error("Unable to use a beam dropout of {0} since it is a probability in [0, 1]")]
+    Dropout(f32),
+    /// The error probability is outside `[0, 1]` (or NaN).
+    #[error("Unable to use a beam error rate of {0} since it is a probability in [0, 1]")]
+    ErrorRate(f32),
 }
 
 /// Bearing of beam `i`, radians (in `f64` so that the last beam of a long
@@ -113,6 +184,9 @@ fn bearing(g: &ScanGeometry, i: usize) -> f64 {
 pub struct Scanner {
     geometry: ScanGeometry,
     noise: f32,
+    dropout: f32,
+    error_rate: f32,
+    no_return: NoReturn,
     /// Unit direction of every beam, robot frame.
     directions: Vec<Vec2>,
 }
@@ -129,6 +203,9 @@ impl Scanner {
         Ok(Self {
             geometry,
             noise: config.noise,
+            dropout: config.dropout,
+            error_rate: config.error_rate,
+            no_return: config.no_return,
             directions,
         })
     }
@@ -140,12 +217,55 @@ impl Scanner {
     /// The noise-free ranges of all beams against `objects`, written to the
     /// first `beam_count` entries of `ranges`.
     pub fn cast_into(&self, objects: &[Object], ranges: &mut [f32]) -> Result<(), BufferTooSmall> {
-        let n = self.geometry.beam_count;
-        let got = ranges.len();
-        let out = ranges
-            .get_mut(..n)
-            .ok_or(BufferTooSmall { needed: n, got })?;
+        let out = self.prefix(ranges)?;
         out.fill(f32::INFINITY);
+        self.cast_objects(objects, out);
+        Ok(())
+    }
+
+    /// As [`Self::cast_into`], starting from the raw ranges of the static
+    /// structure (from [`Self::structure_ranges_into`]) instead of nothing.
+    pub fn cast_onto_into(
+        &self,
+        structure_ranges: &[f32],
+        objects: &[Object],
+        ranges: &mut [f32],
+    ) -> Result<(), BufferTooSmall> {
+        let out = self.prefix(ranges)?;
+        out.copy_from_slice(&structure_ranges[..out.len()]);
+        self.cast_objects(objects, out);
+        Ok(())
+    }
+
+    /// The raw (unclipped) distance along every beam to the nearest wall or
+    /// box side of `structure`, `+inf` where none: what
+    /// [`Self::cast_onto_into`] starts from.
+    pub fn structure_ranges_into(
+        &self,
+        structure: &Structure,
+        ranges: &mut [f32],
+    ) -> Result<(), BufferTooSmall> {
+        let out = self.prefix(ranges)?;
+        for (r, &dir) in out.iter_mut().zip(&self.directions) {
+            *r = structure
+                .edges()
+                .iter()
+                .map(|s| ray_segment(dir, s))
+                .fold(f32::INFINITY, f32::min);
+        }
+        Ok(())
+    }
+
+    /// The first `beam_count` entries of `ranges`.
+    fn prefix<'a>(&self, ranges: &'a mut [f32]) -> Result<&'a mut [f32], BufferTooSmall> {
+        let (needed, got) = (self.geometry.beam_count, ranges.len());
+        ranges
+            .get_mut(..needed)
+            .ok_or(BufferTooSmall { needed, got })
+    }
+
+    /// Lowers `out` where objects are nearer, then applies REP 117's limits.
+    fn cast_objects(&self, objects: &[Object], out: &mut [f32]) {
         for object in objects {
             self.cast_object(object, out);
         }
@@ -157,37 +277,31 @@ impl Scanner {
                 *r = f32::NEG_INFINITY;
             }
         }
-        Ok(())
     }
 
     /// Replaces each of the first `beam_count` ranges, independently with
     /// probability `noise`, by a uniform random range in
     /// `[range_min, range_max]`.
-    ///
-    /// Rather than one draw per beam, it draws the gap to the next noisy
-    /// beam (geometric: `P(gap = k) = (1 − p)^k · p`), so a scan costs two
-    /// draws per noisy beam — about 15 at the paper's 1% of 720 beams — and
-    /// none at all without noise. Beams are visited in order, so the draws
-    /// are reproducible.
     pub fn add_noise<R: Rng>(&self, rng: &mut R, ranges: &mut [f32]) {
-        if self.noise <= 0.0 {
-            return;
-        }
         let (lo, hi) = (self.geometry.range_min, self.geometry.range_max);
         let n = self.geometry.beam_count.min(ranges.len());
-        // ln(1 − p) < 0, accurate for tiny p; −inf for p = 1 makes every gap 0.
-        let log_keep = (-f64::from(self.noise)).ln_1p();
-        let mut next = 0usize;
-        loop {
-            // 1 − U ∈ (0, 1], so the logarithm is finite and ≤ 0 and the
-            // gap a non-negative number (never NaN).
-            let gap = ((1.0 - rng.random::<f64>()).ln() / log_keep).floor();
-            if gap >= (n - next) as f64 {
-                return;
-            }
-            let i = next + gap as usize;
+        for_each_chosen(rng, self.noise, n, |rng, i| {
             ranges[i] = rng.random_range(lo..=hi);
-            next = i + 1;
+        });
+    }
+
+    /// The device's quirks, in order: dropouts (no return), errors (NaN),
+    /// then the no-return convention. Draws nothing for a zero rate.
+    pub fn add_quirks<R: Rng>(&self, rng: &mut R, ranges: &mut [f32]) {
+        let n = self.geometry.beam_count.min(ranges.len());
+        for_each_chosen(rng, self.dropout, n, |_, i| ranges[i] = f32::INFINITY);
+        for_each_chosen(rng, self.error_rate, n, |_, i| ranges[i] = f32::NAN);
+        if self.no_return == NoReturn::Zero {
+            for r in &mut ranges[..n] {
+                if r.is_infinite() {
+                    *r = 0.0;
+                }
+            }
         }
     }
 
@@ -218,6 +332,34 @@ impl Scanner {
             2.0 * half_width,
             hit,
         );
+    }
+}
+
+/// Calls `f(rng, i)` for each `i` in `0..n` chosen independently with
+/// probability `p`, in increasing order.
+///
+/// Rather than one draw per beam, it draws the gap to the next chosen beam
+/// (geometric: `P(gap = k) = (1 − p)^k · p`), so a scan costs one draw per
+/// chosen beam plus whatever `f` draws — about 15 at the paper's 1% of 720
+/// beams — and none at all for `p = 0`. Beams are visited in order, so the
+/// draws are reproducible.
+fn for_each_chosen<R: Rng>(rng: &mut R, p: f32, n: usize, mut f: impl FnMut(&mut R, usize)) {
+    if p <= 0.0 {
+        return;
+    }
+    // ln(1 − p) < 0, accurate for tiny p; −inf for p = 1 makes every gap 0.
+    let log_keep = (-f64::from(p)).ln_1p();
+    let mut next = 0usize;
+    loop {
+        // 1 − U ∈ (0, 1], so the logarithm is finite and ≤ 0 and the
+        // gap a non-negative number (never NaN).
+        let gap = ((1.0 - rng.random::<f64>()).ln() / log_keep).floor();
+        if gap >= (n - next) as f64 {
+            return;
+        }
+        let i = next + gap as usize;
+        f(rng, i);
+        next = i + 1;
     }
 }
 

@@ -6,6 +6,10 @@
 //! scanner beam through the cell centre would agree with, and it makes the
 //! raster of a shape independent of the other shapes around it.
 //!
+//! Static structure (walls and boxes) is rasterised by its own rule, once
+//! per episode ([`crate::structure::rasterise_structure`]: cells a wall
+//! touches, and box interiors), and the movers are drawn on top.
+//!
 //! Only the cells inside each object's bounding box (in cells) are tested,
 //! so the cost is one clear of the grid plus the objects' areas.
 
@@ -20,11 +24,36 @@ pub fn rasterise_into(
     objects: &[Object],
     cells: &mut [u8],
 ) -> Result<(), BufferTooSmall> {
-    let (needed, got) = (grid.cells(), cells.len());
-    let out = cells
-        .get_mut(..needed)
-        .ok_or(BufferTooSmall { needed, got })?;
+    let out = prefix(grid, cells)?;
     out.fill(0);
+    draw_objects(grid, objects, out);
+    Ok(())
+}
+
+/// As [`rasterise_into`], on top of the static structure's raster
+/// `structure_cells` (see [`crate::structure::rasterise_structure`]) instead
+/// of an empty grid.
+pub fn rasterise_onto(
+    grid: &GridSpec,
+    structure_cells: &[u8],
+    objects: &[Object],
+    cells: &mut [u8],
+) -> Result<(), BufferTooSmall> {
+    let out = prefix(grid, cells)?;
+    out.copy_from_slice(&structure_cells[..out.len()]);
+    draw_objects(grid, objects, out);
+    Ok(())
+}
+
+fn prefix<'a>(grid: &GridSpec, cells: &'a mut [u8]) -> Result<&'a mut [u8], BufferTooSmall> {
+    let (needed, got) = (grid.cells(), cells.len());
+    cells
+        .get_mut(..needed)
+        .ok_or(BufferTooSmall { needed, got })
+}
+
+/// Sets the cells whose centre lies inside an object.
+fn draw_objects(grid: &GridSpec, objects: &[Object], out: &mut [u8]) {
     for object in objects {
         let reach = object.bounding_radius();
         // Cell (row, col) has its centre at x = (robot_row - row)·res,
@@ -55,12 +84,11 @@ pub fn rasterise_into(
             }
         }
     }
-    Ok(())
 }
 
 /// The indices `k` in `0..len` whose coordinate `(robot - k)·res` may lie
 /// within `reach` of `centre`, widened by one on each side; `None` if none.
-fn index_span(
+pub(crate) fn index_span(
     robot: usize,
     centre: f32,
     reach: f32,

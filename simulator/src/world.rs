@@ -111,12 +111,28 @@ impl Object {
         }
     }
 
+    /// A walking person of the people model, born at `birth_step`; when it
+    /// leaves is decided as it walks, so `depart_step` is `u64::MAX`.
+    pub(crate) fn walking(
+        id: u32,
+        centre: Vec2,
+        velocity: Vec2,
+        size: f32,
+        birth_step: u64,
+    ) -> Self {
+        Self {
+            birth_step,
+            ..Self::new(id, Shape::Circle, centre, velocity, size)
+        }
+    }
+
     /// The step at which the object appeared.
     pub fn birth_step(&self) -> u64 {
         self.birth_step
     }
 
-    /// The first step at which the object is gone.
+    /// The first step at which the object is gone (`u64::MAX` for people,
+    /// whose departures are not known in advance).
     pub fn depart_step(&self) -> u64 {
         self.depart_step
     }
@@ -142,14 +158,27 @@ fn bounding_radius(shape: Shape, size: f32) -> f32 {
 
 /// An axis-aligned rectangle in the robot frame.
 #[derive(Debug, Clone, Copy)]
-struct Rect {
-    lo: Vec2,
-    hi: Vec2,
+pub(crate) struct Rect {
+    pub(crate) lo: Vec2,
+    pub(crate) hi: Vec2,
 }
 
 impl Rect {
+    /// Whether `p` lies inside or on the border.
+    pub(crate) fn contains(&self, p: Vec2) -> bool {
+        p.cmpge(self.lo).all() && p.cmple(self.hi).all()
+    }
+
+    /// A uniform point of the rectangle.
+    pub(crate) fn sample(&self, rng: &mut Pcg64Mcg) -> Vec2 {
+        Vec2::new(
+            rng.random_range(self.lo.x..=self.hi.x),
+            rng.random_range(self.lo.y..=self.hi.y),
+        )
+    }
+
     /// The outer border of the grid, in the robot frame.
-    fn of_grid(grid: &GridSpec) -> Self {
+    pub(crate) fn of_grid(grid: &GridSpec) -> Self {
         let res = grid.resolution;
         let hi = Vec2::new(
             (grid.robot_row as f32 + 0.5) * res,
@@ -159,7 +188,7 @@ impl Rect {
         Self { lo, hi }
     }
 
-    fn grown(&self, by: f32) -> Self {
+    pub(crate) fn grown(&self, by: f32) -> Self {
         Self {
             lo: self.lo - by,
             hi: self.hi + by,
@@ -405,10 +434,7 @@ impl World {
     }
 
     fn draw_point_in(&mut self, r: Rect) -> Vec2 {
-        Vec2::new(
-            self.rng.random_range(r.lo.x..=r.hi.x),
-            self.rng.random_range(r.lo.y..=r.hi.y),
-        )
+        r.sample(&mut self.rng)
     }
 
     /// A candidate for step 0: anywhere in the grid, any direction.

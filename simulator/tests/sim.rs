@@ -313,7 +313,7 @@ fn one_beam(bearing: f32) -> ScannerConfig {
         angle_increment: 0.01,
         range_min: 0.05,
         range_max: Some(100.0),
-        noise: 0.0,
+        ..ScannerConfig::default()
     }
 }
 
