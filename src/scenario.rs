@@ -4,8 +4,8 @@
 
 use clap::Args;
 use common::geometry::GridSpec;
-use simulator::cli::WorldArgs;
-use simulator::{ScannerConfig, SimConfig, SimConfigError};
+use simulator::cli::{WorldArgs, WorldError};
+use simulator::{ScannerConfig, SimConfig};
 
 use crate::eval::schedule::{FrameSchedule, NothingShown};
 
@@ -25,10 +25,8 @@ pub struct ScenarioArgs {
 
 impl ScenarioArgs {
     /// The validated simulator configuration on `grid`.
-    pub fn sim_config(&self, grid: GridSpec) -> Result<SimConfig, SimConfigError> {
-        let config = self.world.sim_config(grid, ScannerConfig::default());
-        config.validate()?;
-        Ok(config)
+    pub fn sim_config(&self, grid: GridSpec) -> Result<SimConfig, WorldError> {
+        self.world.validated_config(grid, ScannerConfig::default())
     }
 
     pub fn schedule(&self) -> Result<FrameSchedule, NothingShown> {

@@ -118,7 +118,7 @@ impl Args {
         let sim = self.world.sim_config(
             grid,
             ScannerConfig::field_of_view(self.beams, self.fov_deg.to_radians()),
-        );
+        )?;
         sim.validate().map_err(|e| invalid(flag_of(&e), e))?;
         Ok(Plan {
             sim,
@@ -141,9 +141,10 @@ fn flag_of(e: &SimConfigError) -> &'static str {
         SimConfigError::Scanner(ScannerConfigError::Geometry(ScanError::RangeLimits {
             ..
         })) => "--grid-width/--grid-height/--resolution",
-        SimConfigError::Grid(_) => {
+        SimConfigError::Grid(_) | SimConfigError::CellsTooCoarse { .. } => {
             "--grid-width/--grid-height/--resolution/--robot-row/--robot-col"
         }
+        SimConfigError::People(_) | SimConfigError::Structure(_) => "--world/--scan-hz/--clutter",
         // The remaining settings are not on the command line: defaults that
         // cannot fail, or a beam layout derived from --beams and --fov-deg.
         _ => "--beams/--fov-deg",

@@ -430,9 +430,10 @@ fn sim_flag(e: &SimConfigError) -> &'static str {
         SimConfigError::ObjectCounts { .. } => "--min-objects/--max-objects",
         SimConfigError::TooManyObjects(_) => "--max-objects",
         SimConfigError::Scanner(ScannerConfigError::Noise(_)) => "--noise",
-        SimConfigError::Grid(_) | SimConfigError::Scanner(_) => {
-            "--grid-width/--grid-height/--resolution"
-        }
+        SimConfigError::Grid(_)
+        | SimConfigError::Scanner(_)
+        | SimConfigError::CellsTooCoarse { .. } => "--grid-width/--grid-height/--resolution",
+        SimConfigError::People(_) | SimConfigError::Structure(_) => "--world/--scan-hz/--clutter",
         // Not on the command line: defaults that cannot fail.
         _ => "--shape",
     }
@@ -572,15 +573,10 @@ impl TrainArgs {
                         ),
                     ));
                 }
-                let config = self.world.sim_config(grid, ScannerConfig::default());
+                let config = self.world.sim_config(grid, ScannerConfig::default())?;
                 config.validate().map_err(|e| invalid(sim_flag(&e), e))?;
-                recipe.extend([
-                    ("dataset-size", self.dataset_size.to_string()),
-                    ("shape", value_name(self.world.shape)),
-                    ("noise", self.world.noise.to_string()),
-                    ("min-objects", self.world.min_objects.to_string()),
-                    ("max-objects", self.world.max_objects.to_string()),
-                ]);
+                recipe.push(("dataset-size", self.dataset_size.to_string()));
+                recipe.extend(self.world.recipe());
                 SourcePlan::Sim {
                     config,
                     dataset_size: self.dataset_size,
