@@ -613,52 +613,26 @@ pub fn segment_distance(p: &Segment, q: &Segment) -> f32 {
         .min(point_segment_distance(q.b, p))
 }
 
-/// Whether segment `s` touches the closed axis-aligned square `[lo, hi]`
-/// (Liang–Barsky clipping).
-pub fn segment_touches_square(s: &Segment, lo: Vec2, hi: Vec2) -> bool {
-    let d = s.b - s.a;
-    let (mut t0, mut t1) = (0.0f32, 1.0f32);
-    for (p, q) in [
-        (-d.x, s.a.x - lo.x),
-        (d.x, hi.x - s.a.x),
-        (-d.y, s.a.y - lo.y),
-        (d.y, hi.y - s.a.y),
-    ] {
-        if p == 0.0 {
-            if q < 0.0 {
-                return false;
-            }
-        } else {
-            let r = q / p;
-            if p < 0.0 {
-                t0 = t0.max(r);
-            } else {
-                t1 = t1.min(r);
-            }
-            if t0 > t1 {
-                return false;
-            }
-        }
-    }
-    true
-}
-
-/// The static part of the truth raster: a cell is occupied iff a wall or a
-/// box side touches its closed square, or its centre lies strictly inside
-/// a box. Writes `1` over the first `grid.cells()` entries of `cells` where
-/// occupied and leaves the rest.
+/// The static part of the truth raster: a cell is occupied iff its centre
+/// lies within half a cell diagonal (`h = 0.7071 · resolution`, strictly)
+/// of a wall or box side, or strictly inside a box. Writes `1` over the
+/// first `grid.cells()` entries of `cells` where occupied and leaves the
+/// rest.
 ///
-/// *Why touching, not centre-inside, for walls:* a wall is a line without
-/// thickness, so no cell centre is ever inside it. The decoder marks
-/// occupied the cell in which a beam's end point falls; every end point on
-/// a wall lies in a cell the wall touches, so every cell a noise-free scan
-/// shows occupied on structure is occupied in truth, and a wall is never
-/// absent from truth. The price is a band one to two cells wide (two where
-/// the wall runs along a cell border or diagonally across corners).
-/// Boxes add their interior by the movers' centre-inside rule.
+/// *Why this rule for walls:* a wall is a line without thickness, so no
+/// cell centre is ever inside it, and the movers' centre-inside rule would
+/// leave it out of truth. `h` is the decoder's own tolerance (a cell is
+/// observed occupied iff its centre is within `h` of the beam's end along
+/// the beam, docs/ARCHITECTURE.md#scan-decoding), so every cell a
+/// noise-free scan shows occupied on structure is occupied in truth, up to
+/// the beams' lateral spacing (tested: `scanned_structure_is_in_truth`);
+/// it also contains every cell the wall passes through, so no wall is ever
+/// absent. A stricter rule (only the cells the wall touches) left 5% of the
+/// scanned structure cells free in truth. The price is a band one to two
+/// cells wide.
 pub fn rasterise_structure(grid: &GridSpec, structure: &Structure, cells: &mut [u8]) {
     let res = grid.resolution;
-    let half = Vec2::splat(res / 2.0);
+    let h = std::f32::consts::FRAC_1_SQRT_2 * res;
     // (row, col) span of the cells a point range may touch, clipped to the grid.
     let span = |lo: Vec2, hi: Vec2| {
         let rows = crate::truth::index_span(
@@ -683,8 +657,7 @@ pub fn rasterise_structure(grid: &GridSpec, structure: &Structure, cells: &mut [
         };
         for row in r0..=r1 {
             for col in c0..=c1 {
-                let c = grid.robot_from_cell(row, col);
-                if segment_touches_square(s, c - half, c + half) {
+                if point_segment_distance(grid.robot_from_cell(row, col), s) < h {
                     cells[grid.index(row, col)] = 1;
                 }
             }
@@ -727,45 +700,6 @@ mod tests {
             b: Vec2::new(3.0, 5.0),
         };
         assert_eq!(segment_distance(&s, &above), 2.0);
-    }
-
-    #[test]
-    fn squares_touched_by_a_segment() {
-        let s = Segment {
-            a: Vec2::new(0.0, 0.0),
-            b: Vec2::new(2.0, 2.0),
-        };
-        assert!(segment_touches_square(
-            &s,
-            Vec2::new(0.5, 0.5),
-            Vec2::new(1.5, 1.5)
-        ));
-        assert!(!segment_touches_square(
-            &s,
-            Vec2::new(1.5, 0.0),
-            Vec2::new(2.0, 0.4)
-        ));
-        // Touching a corner counts (closed square).
-        assert!(segment_touches_square(
-            &s,
-            Vec2::new(1.0, -1.0),
-            Vec2::new(2.0, 1.0)
-        ));
-        // Axis-parallel segment outside one slab.
-        let h = Segment {
-            a: Vec2::new(-5.0, 3.0),
-            b: Vec2::new(5.0, 3.0),
-        };
-        assert!(!segment_touches_square(
-            &h,
-            Vec2::new(0.0, 0.0),
-            Vec2::new(1.0, 2.9)
-        ));
-        assert!(segment_touches_square(
-            &h,
-            Vec2::new(0.0, 0.0),
-            Vec2::new(1.0, 3.0)
-        ));
     }
 
     #[test]
