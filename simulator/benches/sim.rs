@@ -1,13 +1,16 @@
-//! One full simulator step at the paper's scenario — motion, departures,
-//! arrivals, a 720-beam scan and the 50×50 truth raster — the unit the
-//! trainer repeats millions of times when generating sequences in-process.
+//! One full simulator step — motion, departures, arrivals, a scan and the
+//! truth raster — the unit the trainer repeats millions of times when
+//! generating sequences in-process: the paper's scenario (720 beams, 50×50
+//! grid) and people-indoor (768 beams with quirks, 80×80 grid of 0.2 m,
+//! structure), plus a people-indoor episode reset (new structure, its beam
+//! ranges and raster).
 
 use std::hint::black_box;
 
 use common::geometry::MAX_CELLS;
 use common::msg::MAX_BEAMS;
 use criterion::{Criterion, criterion_group, criterion_main};
-use simulator::{ScannerConfig, ShapeMode, SimConfig, Simulator};
+use simulator::{PEOPLE_INDOOR_GRID, ScannerConfig, ShapeMode, SimConfig, Simulator};
 
 fn bench_step(c: &mut Criterion) {
     let scenarios = [
@@ -22,6 +25,10 @@ fn bench_step(c: &mut Criterion) {
                 },
                 ..SimConfig::default()
             },
+        ),
+        (
+            "people_indoor",
+            SimConfig::people_indoor(PEOPLE_INDOOR_GRID),
         ),
     ];
     let mut group = c.benchmark_group("sim_step");
@@ -42,6 +49,15 @@ fn bench_step(c: &mut Criterion) {
             })
         });
     }
+    let mut sim = Simulator::new(SimConfig::people_indoor(PEOPLE_INDOOR_GRID), 1).expect("valid");
+    let mut seed = 0;
+    group.bench_function("people_indoor_reset", |b| {
+        b.iter(|| {
+            seed += 1;
+            sim.reset(seed);
+            black_box(sim.objects());
+        })
+    });
     group.finish();
 }
 

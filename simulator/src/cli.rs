@@ -227,3 +227,128 @@ impl WorldArgs {
         recipe
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    use super::*;
+    use crate::PEOPLE_INDOOR_GRID;
+
+    #[derive(Debug, Parser)]
+    struct Cli {
+        #[command(flatten)]
+        world: WorldArgs,
+    }
+
+    fn world(args: &[&str]) -> WorldArgs {
+        Cli::try_parse_from(std::iter::once("sim").chain(args.iter().copied()))
+            .unwrap()
+            .world
+    }
+
+    #[test]
+    fn the_default_is_the_papers_scenario_with_its_old_recipe() {
+        let w = world(&[]);
+        let config = w
+            .validated_config(GridSpec::default(), ScannerConfig::default())
+            .unwrap();
+        assert_eq!(config, SimConfig::default());
+        let recipe: Vec<_> = w
+            .recipe()
+            .into_iter()
+            .map(|(k, v)| format!("{k}={v}"))
+            .collect();
+        assert_eq!(
+            recipe,
+            ["shape=circle", "noise=0", "min-objects=2", "max-objects=12"]
+        );
+        // The caller's scanner is the paper world's.
+        let front = ScannerConfig::field_of_view(181, std::f32::consts::PI);
+        let config = world(&["--shape", "mixed", "--noise", "0.01"])
+            .sim_config(GridSpec::default(), front)
+            .unwrap();
+        assert_eq!(config.shape, ShapeMode::Mixed);
+        assert_eq!(config.scanner.beam_count, 181);
+        assert_eq!(config.scanner.noise, 0.01);
+    }
+
+    #[test]
+    fn people_indoor_has_its_scanner_and_settings() {
+        let w = world(&[
+            "--world",
+            "people-indoor",
+            "--scan-hz",
+            "10",
+            "--clutter",
+            "0",
+        ]);
+        let config = w
+            .validated_config(PEOPLE_INDOOR_GRID, ScannerConfig::default())
+            .unwrap();
+        assert_eq!(config.scanner, ScannerConfig::legtracker());
+        let Motion::People(people) = config.motion else {
+            panic!("{:?}", config.motion)
+        };
+        assert_eq!(people.scan_hz, 10.0);
+        assert_eq!(people.structure.clutter_per_100m2, 0.0);
+        let keys: Vec<_> = w.recipe().into_iter().map(|(k, _)| k).collect();
+        assert_eq!(
+            keys,
+            [
+                "world",
+                "noise",
+                "min-objects",
+                "max-objects",
+                "scan-hz",
+                "clutter"
+            ]
+        );
+        // The paper's scanner on request, and the legtracker one for the paper's world.
+        let paper_scanner = world(&["--world", "people-indoor", "--scanner", "paper"])
+            .sim_config(PEOPLE_INDOOR_GRID, ScannerConfig::default())
+            .unwrap();
+        assert_eq!(paper_scanner.scanner, ScannerConfig::default());
+        let legtracker = world(&["--scanner", "legtracker"])
+            .sim_config(GridSpec::default(), ScannerConfig::default())
+            .unwrap();
+        assert_eq!(legtracker.scanner, ScannerConfig::legtracker());
+        assert_eq!(legtracker.motion, Motion::Crossing);
+    }
+
+    #[test]
+    fn flags_the_world_lacks_and_coarse_cells_are_refused() {
+        for (args, flag) in [
+            (&["--scan-hz", "10"][..], "--scan-hz"),
+            (&["--clutter", "2"][..], "--clutter"),
+            (
+                &["--world", "people-indoor", "--shape", "square"][..],
+                "--shape",
+            ),
+        ] {
+            let e = world(args)
+                .sim_config(PEOPLE_INDOOR_GRID, ScannerConfig::default())
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.starts_with(&format!("Unable to use {flag} with --world")),
+                "{e}"
+            );
+            assert!(e.contains(" since "), "{e}");
+        }
+        let coarse = world(&["--world", "people-indoor"])
+            .validated_config(GridSpec::default(), ScannerConfig::default())
+            .unwrap_err();
+        assert!(
+            matches!(
+                coarse,
+                WorldError::Config(SimConfigError::CellsTooCoarse { .. })
+            ),
+            "{coarse:?}"
+        );
+        let slow = world(&["--world", "people-indoor", "--scan-hz", "0"])
+            .validated_config(PEOPLE_INDOOR_GRID, ScannerConfig::default())
+            .unwrap_err();
+        assert!(slow.to_string().contains("0 Hz"), "{slow}");
+    }
+}
