@@ -78,13 +78,14 @@ pub enum ShapeMode {
 }
 
 /// How the objects move.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub enum Motion {
     /// The paper's: straight lines across an empty grid, sizes in cells and
     /// speeds in cells per step (the `*_cells` fields of [`SimConfig`]).
     Crossing,
-    /// People among static structure, in metres and metres per second.
-    People(PeopleConfig),
+    /// People among static structure, in metres and metres per second
+    /// (boxed: it is large, and a `SimConfig` travels in plans and sources).
+    People(Box<PeopleConfig>),
 }
 
 /// Everything that defines a simulated scenario. `Default` is the paper's
@@ -165,7 +166,7 @@ impl SimConfig {
     pub fn people_indoor(grid: GridSpec) -> Self {
         Self {
             grid,
-            motion: Motion::People(PeopleConfig::default()),
+            motion: Motion::People(Box::default()),
             min_objects: 1,
             max_objects: 8,
             arrival_probability: 0.05,
@@ -332,11 +333,12 @@ pub struct BufferTooSmall {
     pub got: usize,
 }
 
-/// The movers of either motion model.
+/// The movers of either motion model (the people's world, with its
+/// structure, boxed: it is twice the size of the paper's).
 #[derive(Debug, Clone)]
 enum Movers {
     Crossing(world::World),
-    People(people::PeopleWorld),
+    People(Box<people::PeopleWorld>),
 }
 
 impl Movers {
@@ -378,9 +380,9 @@ impl Simulator {
         let (world_rng, sensor_rng) = streams(seed);
         let movers = match &config.motion {
             Motion::Crossing => Movers::Crossing(world::World::new(&config, world_rng)),
-            Motion::People(people) => {
-                Movers::People(people::PeopleWorld::new(&config, people, world_rng))
-            }
+            Motion::People(people) => Movers::People(Box::new(people::PeopleWorld::new(
+                &config, people, world_rng,
+            ))),
         };
         let mut sim = Self {
             structure_ranges: vec![f32::INFINITY; scanner.geometry().beam_count],

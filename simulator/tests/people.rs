@@ -14,8 +14,8 @@ fn people_indoor() -> SimConfig {
 }
 
 fn people(config: &SimConfig) -> PeopleConfig {
-    match config.motion {
-        Motion::People(p) => p,
+    match &config.motion {
+        Motion::People(p) => **p,
         Motion::Crossing => panic!("not a people world"),
     }
 }
@@ -93,18 +93,19 @@ fn people_walk_at_the_configured_speeds_stop_and_come_in_pairs() {
                         // Only the last, partial step of a leg is slower.
                         short += 1;
                     }
-                    if let Some((_, v)) = previous.iter().find(|(id, _)| *id == o.id) {
-                        if *v != Vec2::ZERO && v.angle_to(o.velocity).abs() > 0.3 {
-                            turns += 1;
-                        }
+                    if let Some((_, v)) = previous.iter().find(|(id, _)| *id == o.id)
+                        && *v != Vec2::ZERO
+                        && v.angle_to(o.velocity).abs() > 0.3
+                    {
+                        turns += 1;
                     }
                 }
                 // Pairs: consecutive ids moving with the same velocity, side by side.
-                if let Some(partner) = sim.objects().iter().find(|b| b.id == o.id + 1) {
-                    if partner.velocity == o.velocity && (partner.centre - o.centre).length() < 1.2
-                    {
-                        pairs += 1;
-                    }
+                if let Some(partner) = sim.objects().iter().find(|b| b.id == o.id + 1)
+                    && partner.velocity == o.velocity
+                    && (partner.centre - o.centre).length() < 1.2
+                {
+                    pairs += 1;
                 }
             }
             previous = sim.objects().iter().map(|o| (o.id, o.velocity)).collect();

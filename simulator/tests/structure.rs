@@ -54,7 +54,7 @@ fn rays_meet_segments_at_the_analytic_distance() {
             rng.random_range(-8.0..8.0),
             rng.random_range(-8.0..8.0),
         );
-        let dir = Vec2::from_angle(rng.random_range(-3.14..3.14));
+        let dir = Vec2::from_angle(rng.random_range(-std::f32::consts::PI..std::f32::consts::PI));
         let t = ray_segment(dir, &s);
         // Independent check: where does the segment's line cross the ray's line?
         let e = s.b - s.a;
