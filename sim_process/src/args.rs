@@ -27,9 +27,10 @@ pub struct Args {
 
     /// Scans published per second, Hz. Steps are paced to absolute
     /// deadlines (step k at start + k/RATE); from 1000 Hz up the last 100 µs
-    /// before each deadline are spun.
-    #[arg(long, default_value_t = 10.0, allow_negative_numbers = true)]
-    pub rate_hz: f64,
+    /// before each deadline are spun [default: 10]. With --world
+    /// people-indoor the default is its --scan-hz, so people walk in real time.
+    #[arg(long, allow_negative_numbers = true)]
+    pub rate_hz: Option<f64>,
 
     /// Seed of the first episode; episode e > 0 uses a seed derived from it
     /// (see --episode-steps). The same seed gives the same scans and truth.
@@ -83,13 +84,14 @@ fn invalid(flag: &str, why: impl std::fmt::Display) -> anyhow::Error {
 impl Args {
     /// Checks every argument; the error names the flag at fault.
     pub fn plan(&self) -> Result<Plan> {
-        if !(self.rate_hz.is_finite() && self.rate_hz > 0.0) {
+        let rate_hz = self
+            .rate_hz
+            .or(self.world.scan_hz().map(f64::from))
+            .unwrap_or(10.0);
+        if !(rate_hz.is_finite() && rate_hz > 0.0) {
             return Err(invalid(
                 "--rate-hz",
-                format!(
-                    "{} is not a positive, finite number of scans per second",
-                    self.rate_hz
-                ),
+                format!("{rate_hz} is not a positive, finite number of scans per second"),
             ));
         }
         if !(self.status_interval.is_finite() && self.status_interval > 0.0) {
@@ -122,7 +124,7 @@ impl Args {
         sim.validate().map_err(|e| invalid(flag_of(&e), e))?;
         Ok(Plan {
             sim,
-            rate_hz: self.rate_hz,
+            rate_hz,
             seed: self.seed,
             steps: self.steps,
             episode_steps: self.episode_steps,
@@ -165,6 +167,34 @@ mod tests {
         let plan = parse(&[]).plan().unwrap();
         assert_eq!(plan.sim, SimConfig::default());
         assert_eq!(plan.rate_hz, 10.0);
+    }
+
+    #[test]
+    fn people_indoor_paces_at_its_scan_rate() {
+        let grid = [
+            "--world",
+            "people-indoor",
+            "--resolution",
+            "0.2",
+            "--grid-width",
+            "80",
+            "--grid-height",
+            "80",
+            "--robot-row",
+            "40",
+            "--robot-col",
+            "40",
+        ];
+        let plan = parse(&grid).plan().unwrap();
+        assert_eq!(plan.rate_hz, 7.5);
+        assert_eq!(plan.sim.scanner.beam_count, 768);
+        let faster = [&grid[..], &["--scan-hz", "10"]].concat();
+        assert_eq!(parse(&faster).plan().unwrap().rate_hz, 10.0);
+        let paced = [&grid[..], &["--rate-hz", "20"]].concat();
+        assert_eq!(parse(&paced).plan().unwrap().rate_hz, 20.0);
+        // On the paper's grid the error names the grid flags.
+        let e = parse(&grid[..2]).plan().unwrap_err().to_string();
+        assert!(e.contains("--resolution") && e.contains("0.2 m"), "{e}");
     }
 
     #[test]

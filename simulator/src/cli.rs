@@ -73,8 +73,8 @@ pub struct WorldArgs {
     pub max_objects: Option<usize>,
     /// Scans per second of the people-indoor world, which turns its walking
     /// speeds (m/s) into metres per step [default: 7.5, the legtracker
-    /// recordings' rate]. `sim_process` paces publishing by its own
-    /// --rate-hz: pass the same value for people to walk in real time.
+    /// recordings' rate]. `sim_process` publishes at this rate unless its
+    /// --rate-hz says otherwise.
     #[arg(long)]
     pub scan_hz: Option<f32>,
     /// Boxes per 100 m² of floor in the people-indoor world [default: 3].
@@ -177,6 +177,18 @@ impl WorldArgs {
         };
         config.scanner.noise = self.noise;
         Ok(config)
+    }
+
+    /// The scan rate the world's motion is defined at: `--scan-hz` or the
+    /// people-indoor default; `None` for the paper's world (speeds per step).
+    pub fn scan_hz(&self) -> Option<f32> {
+        match self.world {
+            WorldPreset::Paper => None,
+            WorldPreset::PeopleIndoor => Some(
+                self.scan_hz
+                    .unwrap_or(crate::PeopleConfig::default().scan_hz),
+            ),
+        }
     }
 
     /// [`Self::sim_config`], validated.
