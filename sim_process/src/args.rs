@@ -139,6 +139,8 @@ fn flag_of(e: &SimConfigError) -> &'static str {
         SimConfigError::ObjectCounts { .. } => "--min-objects/--max-objects",
         SimConfigError::TooManyObjects(_) => "--max-objects",
         SimConfigError::Scanner(ScannerConfigError::Noise(_)) => "--noise",
+        SimConfigError::Scanner(ScannerConfigError::Dropout(_)) => "--dropout",
+        SimConfigError::Scanner(ScannerConfigError::ErrorRate(_)) => "--error-rate",
         SimConfigError::Scanner(ScannerConfigError::Geometry(ScanError::BeamCount(_))) => "--beams",
         SimConfigError::Scanner(ScannerConfigError::Geometry(ScanError::RangeLimits {
             ..
@@ -146,7 +148,8 @@ fn flag_of(e: &SimConfigError) -> &'static str {
         SimConfigError::Grid(_) | SimConfigError::CellsTooCoarse { .. } => {
             "--grid-width/--grid-height/--resolution/--robot-row/--robot-col"
         }
-        SimConfigError::People(_) | SimConfigError::Structure(_) => "--world/--scan-hz/--clutter",
+        SimConfigError::People(_) => "--world/--scan-hz/--person-radius/--person-speed",
+        SimConfigError::Structure(_) => "--world/--clutter",
         // The remaining settings are not on the command line: defaults that
         // cannot fail, or a beam layout derived from --beams and --fov-deg.
         _ => "--beams/--fov-deg",
@@ -205,6 +208,8 @@ mod tests {
             (&["--rate-hz", "NaN"], "--rate-hz"),
             (&["--noise", "1.5"], "--noise"),
             (&["--noise", "-0.1"], "--noise"),
+            (&["--dropout", "2"], "--dropout"),
+            (&["--error-rate", "-1"], "--error-rate"),
             (
                 &["--min-objects", "5", "--max-objects", "4"],
                 "--min-objects",

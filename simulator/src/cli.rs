@@ -80,6 +80,22 @@ pub struct WorldArgs {
     /// Boxes per 100 m² of floor in the people-indoor world [default: 3].
     #[arg(long)]
     pub clutter: Option<f32>,
+    /// Range of a person's radius in the people-indoor world, metres, as
+    /// LO,HI [default: 0.15,0.35].
+    #[arg(long, value_parser = parse_range)]
+    pub person_radius: Option<(f32, f32)>,
+    /// Range of a walking speed in the people-indoor world, metres per
+    /// second, as LO,HI [default: 0.3,1.8].
+    #[arg(long, value_parser = parse_range)]
+    pub person_speed: Option<(f32, f32)>,
+    /// Probability in [0, 1] that a beam returns no echo [default: the
+    /// scanner's: 0 for paper, 0.05 for legtracker].
+    #[arg(long, allow_negative_numbers = true)]
+    pub dropout: Option<f32>,
+    /// Probability in [0, 1] that a beam reports an error, NaN [default:
+    /// the scanner's: 0 for paper, 0.001 for legtracker].
+    #[arg(long, allow_negative_numbers = true)]
+    pub error_rate: Option<f32>,
     /// The scanner [default: the world's: paper for paper, legtracker for
     /// people-indoor].
     #[arg(long, value_enum)]
@@ -104,6 +120,20 @@ pub enum WorldError {
     /// The resulting configuration is invalid.
     #[error(transparent)]
     Config(#[from] SimConfigError),
+}
+
+/// `LO,HI` as two numbers (their order and sign are checked with the
+/// rest of the configuration).
+fn parse_range(s: &str) -> Result<(f32, f32), String> {
+    let (lo, hi) = s
+        .split_once(',')
+        .ok_or_else(|| format!("{s:?} is not of the form LO,HI"))?;
+    let number = |x: &str| {
+        x.trim()
+            .parse::<f32>()
+            .map_err(|e| format!("{x:?} is not a number: {e}"))
+    };
+    Ok((number(lo)?, number(hi)?))
 }
 
 /// The name clap shows for a value.
@@ -139,6 +169,12 @@ impl WorldArgs {
                 if self.clutter.is_some() {
                     return Err(refuse("--clutter", "it has no structure"));
                 }
+                if self.person_radius.is_some() || self.person_speed.is_some() {
+                    return Err(refuse(
+                        "--person-radius/--person-speed",
+                        "it has no people (its sizes and speeds are in cells)",
+                    ));
+                }
                 SimConfig {
                     grid,
                     shape: self.shape.unwrap_or(ShapeMode::Circle),
@@ -156,6 +192,12 @@ impl WorldArgs {
                     }
                     if let Some(clutter) = self.clutter {
                         people.structure.clutter_per_100m2 = clutter;
+                    }
+                    if let Some(radius) = self.person_radius {
+                        people.radius_m = radius;
+                    }
+                    if let Some(speed) = self.person_speed {
+                        people.speed_mps = speed;
                     }
                 }
                 config
@@ -176,6 +218,12 @@ impl WorldArgs {
             ScannerPreset::Legtracker => ScannerConfig::legtracker(),
         };
         config.scanner.noise = self.noise;
+        if let Some(p) = self.dropout {
+            config.scanner.dropout = p;
+        }
+        if let Some(p) = self.error_rate {
+            config.scanner.error_rate = p;
+        }
         Ok(config)
     }
 
@@ -228,9 +276,22 @@ impl WorldArgs {
                 self.max_objects.unwrap_or(preset.max_objects).to_string(),
             ),
         ]);
-        for (flag, value) in [("scan-hz", self.scan_hz), ("clutter", self.clutter)] {
+        for (flag, value) in [
+            ("scan-hz", self.scan_hz),
+            ("clutter", self.clutter),
+            ("dropout", self.dropout),
+            ("error-rate", self.error_rate),
+        ] {
             if let Some(v) = value {
                 recipe.push((flag, v.to_string()));
+            }
+        }
+        for (flag, range) in [
+            ("person-radius", self.person_radius),
+            ("person-speed", self.person_speed),
+        ] {
+            if let Some((lo, hi)) = range {
+                recipe.push((flag, format!("{lo},{hi}")));
             }
         }
         if let Some(s) = self.scanner {
@@ -294,16 +355,32 @@ mod tests {
             "10",
             "--clutter",
             "0",
+            "--person-radius",
+            "0.2,0.3",
+            "--person-speed",
+            "0.5, 1.5",
+            "--dropout",
+            "0.1",
         ]);
         let config = w
             .validated_config(PEOPLE_INDOOR_GRID, ScannerConfig::default())
             .unwrap();
-        assert_eq!(config.scanner, ScannerConfig::legtracker());
+        assert_eq!(
+            config.scanner,
+            ScannerConfig {
+                dropout: 0.1,
+                ..ScannerConfig::legtracker()
+            }
+        );
         let Motion::People(people) = config.motion else {
             panic!("{:?}", config.motion)
         };
         assert_eq!(people.scan_hz, 10.0);
         assert_eq!(people.structure.clutter_per_100m2, 0.0);
+        assert_eq!(
+            (people.radius_m, people.speed_mps),
+            ((0.2, 0.3), (0.5, 1.5))
+        );
         let keys: Vec<_> = w.recipe().into_iter().map(|(k, _)| k).collect();
         assert_eq!(
             keys,
@@ -313,7 +390,10 @@ mod tests {
                 "min-objects",
                 "max-objects",
                 "scan-hz",
-                "clutter"
+                "clutter",
+                "dropout",
+                "person-radius",
+                "person-speed"
             ]
         );
         // The paper's scanner on request, and the legtracker one for the paper's world.
@@ -333,6 +413,10 @@ mod tests {
         for (args, flag) in [
             (&["--scan-hz", "10"][..], "--scan-hz"),
             (&["--clutter", "2"][..], "--clutter"),
+            (
+                &["--person-speed", "1,2"][..],
+                "--person-radius/--person-speed",
+            ),
             (
                 &["--world", "people-indoor", "--shape", "square"][..],
                 "--shape",
@@ -362,5 +446,22 @@ mod tests {
             .validated_config(PEOPLE_INDOOR_GRID, ScannerConfig::default())
             .unwrap_err();
         assert!(slow.to_string().contains("0 Hz"), "{slow}");
+        let backwards = world(&["--world", "people-indoor", "--person-speed", "2,1"])
+            .validated_config(PEOPLE_INDOOR_GRID, ScannerConfig::default())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            backwards.starts_with("Unable to draw the speeds"),
+            "{backwards}"
+        );
+        let bad_rate = world(&["--dropout", "1.5"])
+            .validated_config(GridSpec::default(), ScannerConfig::default())
+            .unwrap_err()
+            .to_string();
+        assert!(bad_rate.contains("dropout of 1.5"), "{bad_rate}");
+        assert!(
+            Cli::try_parse_from(["sim", "--person-radius", "0.2"]).is_err(),
+            "a single number is not a range"
+        );
     }
 }

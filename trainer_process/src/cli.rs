@@ -430,10 +430,13 @@ fn sim_flag(e: &SimConfigError) -> &'static str {
         SimConfigError::ObjectCounts { .. } => "--min-objects/--max-objects",
         SimConfigError::TooManyObjects(_) => "--max-objects",
         SimConfigError::Scanner(ScannerConfigError::Noise(_)) => "--noise",
+        SimConfigError::Scanner(ScannerConfigError::Dropout(_)) => "--dropout",
+        SimConfigError::Scanner(ScannerConfigError::ErrorRate(_)) => "--error-rate",
         SimConfigError::Grid(_)
         | SimConfigError::Scanner(_)
         | SimConfigError::CellsTooCoarse { .. } => "--grid-width/--grid-height/--resolution",
-        SimConfigError::People(_) | SimConfigError::Structure(_) => "--world/--scan-hz/--clutter",
+        SimConfigError::People(_) => "--world/--scan-hz/--person-radius/--person-speed",
+        SimConfigError::Structure(_) => "--world/--clutter",
         // Not on the command line: defaults that cannot fail.
         _ => "--shape",
     }
