@@ -26,7 +26,7 @@ fn people_never_enter_structure_the_robot_or_each_other() {
     let p = people(&config);
     let mut kinds = [0usize; 3];
     let mut bodies = 0usize;
-    for seed in 0..40u64 {
+    for seed in 0..100u64 {
         let mut sim = Simulator::new(config.clone(), seed).unwrap();
         let structure = sim.structure().unwrap().clone();
         kinds[match structure.kind() {
@@ -34,7 +34,7 @@ fn people_never_enter_structure_the_robot_or_each_other() {
             SceneKind::Corridor => 1,
             SceneKind::Open => 2,
         }] += 1;
-        for _ in 0..400 {
+        for _ in 0..500 {
             let objects = sim.objects();
             assert!(objects.len() <= config.max_objects);
             for (i, a) in objects.iter().enumerate() {
@@ -64,8 +64,8 @@ fn people_never_enter_structure_the_robot_or_each_other() {
         }
     }
     // Every scene kind occurs, and people were there to check.
-    assert!(kinds.iter().all(|&k| k > 3), "scene kinds {kinds:?}");
-    assert!(bodies > 40 * 400, "only {bodies} person-steps");
+    assert!(kinds.iter().all(|&k| k > 10), "scene kinds {kinds:?}");
+    assert!(bodies > 100 * 500, "only {bodies} person-steps");
 }
 
 #[test]
@@ -157,6 +157,22 @@ fn same_seed_same_scene_scans_and_truth() {
         sim.structure().unwrap().edges(),
         fresh.structure().unwrap().edges()
     );
+}
+
+#[test]
+fn the_world_does_not_depend_on_scanning() {
+    let config = people_indoor();
+    let mut scanned = Simulator::new(config.clone(), 12).unwrap();
+    let mut unscanned = Simulator::new(config, 12).unwrap();
+    let mut ranges = vec![0.0f32; MAX_BEAMS];
+    for k in 0..500 {
+        if k % 3 != 0 {
+            scanned.scan_into(&mut ranges).unwrap();
+        }
+        assert_eq!(scanned.objects(), unscanned.objects());
+        scanned.step();
+        unscanned.step();
+    }
 }
 
 #[test]
