@@ -120,7 +120,7 @@ pub struct SimConfig {
     pub robot_radius_cells: f32,
     /// Crossing: extra gap (cells) kept between the bounding circles of any two objects.
     pub clearance_cells: f32,
-    /// Candidates drawn per attempted spawn before giving up until the next step.
+    /// Crossing: candidates drawn per attempted spawn before giving up until the next step.
     pub spawn_attempts: u32,
     pub scanner: ScannerConfig,
 }

@@ -256,9 +256,6 @@ impl Structure {
     pub fn kind(&self) -> SceneKind {
         self.kind
     }
-    pub fn walls(&self) -> &[Segment] {
-        &self.walls
-    }
     pub fn blocks(&self) -> &[Block] {
         &self.blocks
     }
@@ -268,9 +265,6 @@ impl Structure {
     /// Walls and box sides.
     pub fn edges(&self) -> &[Segment] {
         &self.edges
-    }
-    pub fn is_empty(&self) -> bool {
-        self.edges.is_empty()
     }
 
     /// Whether a disc of `radius` at `p` is clear of the structure: further
