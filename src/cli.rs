@@ -5,7 +5,7 @@
 
 use clap::{Parser, Subcommand};
 
-use crate::{eval, loadtest, render, view};
+use crate::{eval, loadtest, render, replay, view};
 
 /// Deep Tracking: a recurrent network that filters raw 2D laser scans into a
 /// full, un-occluded occupancy grid.
@@ -44,4 +44,8 @@ pub enum Command {
     /// Watch a running pipeline live in the terminal (24-bit colour):
     /// observation | prediction | truth, with a status line.
     View(view::ViewArgs),
+    /// Publish a recording's scans (MCAP, ROS 1 bag or CARMEN log) on an
+    /// instance's scan topic: at the recorded timing, --rate-hz N, or --max
+    /// (as fast as the filter answers).
+    Replay(replay::ReplayArgs),
 }
