@@ -362,3 +362,68 @@ fn damaged_files_name_the_file_and_what_was_expected() {
         .collect();
     assert_eq!(rear.len(), 1);
 }
+
+/// The child side of the `kill -9` test: writes scan `i` (every range `i`)
+/// to `path` until it is killed (or, bounded, a million scans).
+fn write_until_killed(path: &std::path::Path) {
+    let mut w = McapWriter::create(path, &uncompressed(4096)).unwrap();
+    let template = &scans(1, 64)[0];
+    for i in 0..1_000_000u64 {
+        let scan = RecordedScan {
+            stamp_ns: 1_000 + i,
+            ranges: vec![i as f32; 64],
+            ..template.clone()
+        };
+        w.write_scan("/scan", &scan).unwrap();
+    }
+}
+
+#[test]
+fn a_writer_killed_with_sigkill_leaves_its_complete_chunks_readable() {
+    const CHILD: &str = "DT_REC_SIGKILL_CHILD";
+    if let Some(path) = std::env::var_os(CHILD) {
+        write_until_killed(std::path::Path::new(&path));
+        return;
+    }
+    let file = Scratch::new("killed.mcap");
+    let mut child = std::process::Command::new(std::env::current_exe().unwrap())
+        .args([
+            "--exact",
+            "a_writer_killed_with_sigkill_leaves_its_complete_chunks_readable",
+            "--nocapture",
+        ])
+        .env(CHILD, file.path())
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    // Wait (bounded) until the writer has put a good part of a file down.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
+    while std::fs::metadata(file.path()).map_or(0, |m| m.len()) < 200_000 {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the writer wrote too little"
+        );
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the writer ended early"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    let len = std::fs::metadata(file.path()).unwrap().len();
+    let (got, end) = read_all(file.path());
+    assert!(got.len() > 100, "{} scans", got.len());
+    for (i, s) in got.iter().enumerate() {
+        assert_eq!(s.stamp_ns, 1_000 + i as u64);
+        assert!(s.ranges.iter().all(|r| *r == i as f32), "scan {i}");
+    }
+    match end {
+        Some(ReadEnd::Truncated { offset, file_len }) => {
+            assert_eq!(file_len, len);
+            // At most one chunk (4 KiB of records and its indexes) is lost.
+            assert!(len - offset < 16 * 1024, "stopped at {offset} of {len}");
+        }
+        other => panic!("{other:?}"),
+    }
+}
