@@ -16,7 +16,7 @@ use deeptrack::cli::{Cli, Command};
 use deeptrack::replay::{ReplayArgs, replay};
 use recording::mcap::{McapWriter, WriterOptions};
 use recording::{ReadEnd, RecordedScan, ScanGeometry};
-use support::Pipeline;
+use support::{Child, Pipeline};
 
 /// `n` scans with distinct ranges, some below range_min and some +inf.
 fn recorded(n: usize) -> Vec<RecordedScan> {
@@ -248,5 +248,31 @@ fn start_end_and_loop_replay_a_span_again_as_new_episodes() {
         assert_eq!(msg.episode, (k / 10) as u64);
         assert_eq!(msg.is_reset(), k % 10 == 0);
     }
+    std::fs::remove_file(&file).unwrap();
+}
+
+#[test]
+fn the_real_filter_fed_by_replay_max_answers_every_scan_in_order() {
+    let pipeline = Pipeline::new("replay_filter");
+    let mut filter_args = pipeline.args();
+    filter_args.extend(["--untrained", "--budget-ms", "1000"].map(String::from));
+    let filter = Child::spawn("filter_process", &filter_args);
+    filter.wait_for_line("filter: ready", Duration::from_secs(30));
+    let file = std::env::temp_dir().join(format!("{}filter.mcap", pipeline.prefix));
+    // More scans than the occupancy topic buffers (16) and the scan topic (64).
+    let input = recorded(200);
+    write_mcap(&file, &input);
+    let summary = replay(&args(&pipeline, &file, &["--max"]), &|| false).unwrap();
+    assert_eq!(summary.scans, 200);
+    // Replay waited for the answer to each scan before the next; the
+    // filter's status says it stepped all 200, none missing or rejected.
+    let status = filter.wait_for_line("steps 200,", Duration::from_secs(30));
+    assert!(
+        status.contains("gaps 0,")
+            && status.contains("bad scans 0,")
+            && status.contains("resets 1,"),
+        "{status}"
+    );
+    drop(filter);
     std::fs::remove_file(&file).unwrap();
 }
