@@ -5,7 +5,9 @@ mod support;
 
 use common::msg::{MAX_BEAMS, ScanMsg};
 use recording::mcap::{McapWriter, WriterOptions};
-use recording::{Format, ReadEnd, RecordedScan, RecordingError, detect, open, topics};
+use recording::{
+    Format, ReadEnd, RecordedScan, RecordingError, ScanGeometry, detect, open, topics,
+};
 use support::{Conn, Scratch, bag, bits, flaser, scan_msgs, scans};
 
 fn zeroed_scan_msg() -> Box<ScanMsg> {
@@ -153,4 +155,17 @@ fn scans_become_scan_msgs_with_rep117_and_beam_limits() {
     scan.ranges = vec![2.5; MAX_BEAMS];
     scan.to_scan_msg(19, 0, &mut msg).unwrap();
     assert_eq!(msg.ranges().len(), MAX_BEAMS);
+    // And back, as a recorder takes a pipeline scan.
+    let back = RecordedScan::from_scan_msg(&msg, "laser");
+    assert_eq!(
+        back.geometry,
+        ScanGeometry {
+            beam_count: MAX_BEAMS,
+            ..scan.geometry
+        }
+    );
+    assert_eq!(
+        (back.stamp_ns, back.ranges.len()),
+        (scan.stamp_ns, MAX_BEAMS)
+    );
 }
