@@ -7,6 +7,7 @@ use std::path::Path;
 
 use anyhow::Context;
 use common::ipc::IpcConfig;
+use network::loss::TargetOccupied;
 use network::weights::WeightFileMeta;
 
 /// The core the filter's step thread is pinned to.
@@ -75,8 +76,11 @@ pub fn fine_tune_args(meta: &WeightFileMeta) -> Vec<String> {
         "--positive-weight".to_string(),
         meta.positive_weight.to_string(),
     ]);
-    if meta.behind_targets {
-        args.extend(["--target-occupied".to_string(), "behind".to_string()]);
+    if meta.target_occupied != TargetOccupied::Official {
+        args.extend([
+            "--target-occupied".to_string(),
+            meta.target_occupied.name().to_string(),
+        ]);
     }
     args
 }

@@ -155,7 +155,7 @@ fn the_live_trainer_fine_tunes_with_the_weight_files_own_positive_weight() {
     assert_eq!(weight_after(&shipped), meta.positive_weight.to_string());
     assert_eq!(
         shipped.iter().any(|a| a == "--target-occupied"),
-        meta.behind_targets,
+        meta.target_occupied.separate_targets(),
         "{shipped:?}"
     );
     // A file trained with the plain loss is fine-tuned with the plain loss.
@@ -169,7 +169,7 @@ fn the_live_trainer_fine_tunes_with_the_weight_files_own_positive_weight() {
     let (params, meta) = network::weights::load(&plain).unwrap();
     let behind = dir.join("behind.safetensors");
     let meta = network::weights::WeightFileMeta {
-        behind_targets: true,
+        target_occupied: network::loss::TargetOccupied::Behind,
         positive_weight: 6.0,
         ..meta
     };

@@ -1,5 +1,6 @@
 //! The grid flags every process spells the same way (the world's flags
-//! live with the simulator: `simulator::cli`).
+//! live with the simulator: `simulator::cli`), and [`named_values!`], the
+//! one way a choice is spelled on command lines, in metadata and in messages.
 
 use crate::geometry::{GridSpec, GridSpecError};
 
@@ -37,4 +38,97 @@ impl GridArgs {
         g.validate()?;
         Ok(g)
     }
+}
+
+/// clap, for [`named_values!`] in crates that do not depend on it.
+#[doc(hidden)]
+pub use clap as __clap;
+
+/// Declares a choice (a `Copy` enum of unit variants) whose every spelling
+/// comes from one place: each variant's `=> "name"` is its `name()`, the value
+/// clap accepts and lists in `--help`, what metadata, recipes and JSON
+/// record, and what messages say; `from_name` reads it back. The variants'
+/// doc comments are their `--help` text (one paragraph, its final period
+/// dropped, as clap's derive does); a variant may carry a discriminant
+/// (`Sim = 1 => "sim"`, for a wire value), and further attributes (a
+/// `#[repr]`, more derives) pass through. So a concept spelled in a weight file
+/// and on a command line can never drift apart.
+///
+/// ```
+/// common::named_values! {
+///     /// How a test runs.
+///     pub enum Speed {
+///         /// As fast as possible.
+///         Fast => "fast",
+///         /// Slowly.
+///         Slow => "slow",
+///     }
+/// }
+/// assert_eq!(Speed::Fast.name(), "fast");
+/// assert_eq!(Speed::from_name("slow"), Some(Speed::Slow));
+/// assert_eq!(Speed::ALL.len(), 2);
+/// ```
+#[macro_export]
+macro_rules! named_values {
+    (
+        $(#[$meta:meta])*
+        $vis:vis enum $ty:ident {
+            $(
+                $(#[doc = $doc:literal])*
+                $variant:ident $(= $discriminant:literal)? => $name:literal
+            ),+ $(,)?
+        }
+    ) => {
+        $(#[$meta])*
+        #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+        $vis enum $ty {
+            $( $(#[doc = $doc])* $variant $(= $discriminant)?, )+
+        }
+
+        impl $ty {
+            /// Every value, in declaration order (clap lists them so).
+            pub const ALL: [$ty; [$(stringify!($variant)),+].len()] = [$($ty::$variant),+];
+
+            /// The one spelling of this value: command line, metadata, messages.
+            pub fn name(self) -> &'static str {
+                match self {
+                    $( $ty::$variant => $name, )+
+                }
+            }
+
+            /// The value spelled `name` ([`Self::name`]), `None` for another spelling.
+            pub fn from_name(name: &str) -> Option<$ty> {
+                Self::ALL.into_iter().find(|v| v.name() == name)
+            }
+
+            /// The value's `--help` text: its doc comment.
+            fn help(self) -> &'static str {
+                let doc = match self {
+                    $( $ty::$variant => concat!($($doc),*), )+
+                };
+                let doc = doc.trim();
+                doc.strip_suffix('.').unwrap_or(doc)
+            }
+        }
+
+        impl ::std::fmt::Display for $ty {
+            fn fmt(&self, f: &mut ::std::fmt::Formatter<'_>) -> ::std::fmt::Result {
+                f.write_str(self.name())
+            }
+        }
+
+        impl $crate::cli::__clap::ValueEnum for $ty {
+            fn value_variants<'a>() -> &'a [Self] {
+                &Self::ALL
+            }
+
+            fn to_possible_value(&self) -> Option<$crate::cli::__clap::builder::PossibleValue> {
+                let value = $crate::cli::__clap::builder::PossibleValue::new(self.name());
+                Some(match self.help() {
+                    "" => value,
+                    help => value.help(help),
+                })
+            }
+        }
+    };
 }

@@ -37,34 +37,15 @@ use thiserror::Error;
 
 use crate::msg::{OccupancyMsg, ScanMsg, StatusMsg, TruthMsg, WeightsMsg};
 
-/// Every topic of the pipeline (docs/ARCHITECTURE.md#topics).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, clap::ValueEnum)]
-pub enum Topic {
-    Scan,
-    Truth,
-    Occupancy,
-    Weights,
-    Status,
-}
-
-impl Topic {
-    pub const ALL: [Topic; 5] = [
-        Topic::Scan,
-        Topic::Truth,
-        Topic::Occupancy,
-        Topic::Weights,
-        Topic::Status,
-    ];
-
-    /// The last component of the service name.
-    pub fn name(self) -> &'static str {
-        match self {
-            Topic::Scan => "scan",
-            Topic::Truth => "truth",
-            Topic::Occupancy => "occupancy",
-            Topic::Weights => "weights",
-            Topic::Status => "status",
-        }
+crate::named_values! {
+    /// Every topic of the pipeline (docs/ARCHITECTURE.md#topics); its name
+    /// is the last component of the service name.
+    pub enum Topic {
+        Scan => "scan",
+        Truth => "truth",
+        Occupancy => "occupancy",
+        Weights => "weights",
+        Status => "status",
     }
 }
 

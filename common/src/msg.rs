@@ -268,56 +268,40 @@ impl ScanRejection {
 /// How many [`ScanRejection`] reasons there are.
 pub const SCAN_REJECTION_REASONS: usize = 7;
 
-/// Which process a [`StatusMsg`] is about ([`StatusMsg::role`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, clap::ValueEnum)]
-#[repr(u32)]
-pub enum Role {
-    Sim = 1,
-    Filter = 2,
-    Trainer = 3,
+crate::named_values! {
+    /// Which process a [`StatusMsg`] is about ([`StatusMsg::role`]; the
+    /// discriminant is the wire value).
+    #[repr(u32)]
+    pub enum Role {
+        Sim = 1 => "sim",
+        Filter = 2 => "filter",
+        Trainer = 3 => "trainer",
+    }
 }
 
 impl Role {
-    pub const ALL: [Role; 3] = [Role::Sim, Role::Filter, Role::Trainer];
-
-    pub fn name(self) -> &'static str {
-        match self {
-            Role::Sim => "sim",
-            Role::Filter => "filter",
-            Role::Trainer => "trainer",
-        }
-    }
-
     /// The role of a [`StatusMsg::role`] value, `None` for an unknown one.
     pub fn from_wire(value: u32) -> Option<Role> {
         Role::ALL.into_iter().find(|r| *r as u32 == value)
     }
 }
 
-/// What a role is doing ([`StatusMsg::state`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-#[repr(u32)]
-pub enum RoleState {
-    /// Doing its work: scans published, answered, iterations run.
-    Running = 1,
-    /// Up, but its input has not come for a status window (no scans for the
-    /// filter, no live data for the trainer).
-    Waiting = 2,
-    /// Shutting down.
-    Stopping = 3,
+crate::named_values! {
+    /// What a role is doing ([`StatusMsg::state`]; the discriminant is the
+    /// wire value).
+    #[repr(u32)]
+    pub enum RoleState {
+        /// Doing its work: scans published, answered, iterations run.
+        Running = 1 => "running",
+        /// Up, but its input has not come for a status window (no scans for the
+        /// filter, no live data for the trainer).
+        Waiting = 2 => "waiting",
+        /// Shutting down.
+        Stopping = 3 => "stopping",
+    }
 }
 
 impl RoleState {
-    pub const ALL: [RoleState; 3] = [RoleState::Running, RoleState::Waiting, RoleState::Stopping];
-
-    pub fn name(self) -> &'static str {
-        match self {
-            RoleState::Running => "running",
-            RoleState::Waiting => "waiting",
-            RoleState::Stopping => "stopping",
-        }
-    }
-
     /// The state of a [`StatusMsg::state`] value, `None` for an unknown one.
     pub fn from_wire(value: u32) -> Option<RoleState> {
         RoleState::ALL.into_iter().find(|s| *s as u32 == value)

@@ -7,7 +7,7 @@ use common::geometry::GridSpec;
 use common::grid::{Observation, Occupancy};
 use common::msg::{GridGeometry, OccupancyMsg, ScanMsg, ScanRejection};
 use common::scan::{ScanDecoder, ScanError, ScanGeometry};
-use network::forward::{Belief, Network, ParamsError, ShapeError, Workspace};
+use network::forward::{Belief, Network, NetworkError, ShapeError, Workspace};
 use network::kernels::KernelPath;
 use network::model::Params;
 use thiserror::Error;
@@ -45,7 +45,7 @@ pub enum FilterBuildError {
     #[error(transparent)]
     Scan(#[from] ScanError),
     #[error(transparent)]
-    Params(#[from] ParamsError),
+    Params(#[from] NetworkError),
     #[error(transparent)]
     Shape(#[from] ShapeError),
 }
@@ -135,7 +135,7 @@ impl Filter {
     /// allocation). The belief carries over: live snapshots change the
     /// weights slowly, and a reset would blank the output for the warm-up.
     /// On error the running weights stay.
-    pub fn swap_weights(&mut self, snapshot: &Snapshot) -> Result<(), ParamsError> {
+    pub fn swap_weights(&mut self, snapshot: &Snapshot) -> Result<(), NetworkError> {
         self.network.set_params(&snapshot.params)?;
         self.weights_version = snapshot.version;
         self.weights_run_id = snapshot.run_id;

@@ -83,14 +83,15 @@ pub fn main_from(args: impl IntoIterator<Item = String>) -> std::process::ExitCo
     }
 }
 
-/// How the step thread waits for the next scan.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum WaitMode {
-    /// Sleep on the scan topic's iceoryx2 event until the publisher notifies:
-    /// frees the core between scans, costs a wake-up (tens of µs).
-    Block,
-    /// Busy-poll the subscriber: lowest latency, burns the whole core.
-    Spin,
+common::named_values! {
+    /// How the step thread waits for the next scan (`--wait`).
+    pub enum WaitMode {
+        /// Sleep on the scan topic's iceoryx2 event until the publisher notifies:
+        /// frees the core between scans, costs a wake-up (tens of µs).
+        Block => "block",
+        /// Busy-poll the subscriber: lowest latency, burns the whole core.
+        Spin => "spin",
+    }
 }
 
 /// Flags of the filter's main job.

@@ -33,28 +33,20 @@ use super::kernels::{
 };
 use super::model::{
     BELIEF_CHANNELS, DECODER_WEIGHT_SHAPE, ENCODER_CHANNELS, ENCODER_WEIGHT_SHAPE, INPUT_CHANNELS,
-    Params, TRACKER_WEIGHT_SHAPE,
+    Params, ParamsError, TRACKER_WEIGHT_SHAPE,
 };
 use common::grid::{Observation, Occupancy};
 
 /// Why [`Network::new`] or [`Network::set_params`] refused parameters.
-#[derive(Debug, Clone, PartialEq, Eq, Error)]
-pub enum ParamsError {
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum NetworkError {
     /// The requested kernels cannot run on this CPU.
     #[error(transparent)]
     PathUnavailable(#[from] PathUnavailable),
-    /// A tensor has the wrong shape (hand-built or corrupt parameters).
-    #[error(
-        "Unable to use the parameters since {tensor} has shape {found:?} instead of {expected:?}"
-    )]
-    Shape {
-        tensor: &'static str,
-        expected: Vec<usize>,
-        found: Vec<usize>,
-    },
-    /// The initial belief covers no cells.
-    #[error("Unable to use the parameters since the initial belief's grid is {height}x{width}")]
-    EmptyGrid { height: usize, width: usize },
+    /// The tensors are not the model: a wrong shape (hand-built or corrupt
+    /// parameters) or an empty grid.
+    #[error(transparent)]
+    Params(#[from] ParamsError),
     /// `set_params` got parameters for another grid than the network's.
     #[error(
         "Unable to swap in parameters for a {found_h}x{found_w} grid since the network runs a {height}x{width} grid"
@@ -217,7 +209,7 @@ pub struct Network {
 
 impl Network {
     /// Repacks `params` for `path` and the grid of `params.initial_belief`.
-    pub fn new(params: &Params, path: KernelPath) -> Result<Self, ParamsError> {
+    pub fn new(params: &Params, path: KernelPath) -> Result<Self, NetworkError> {
         let kernels = Kernels::new(path)?;
         check_params(params)?;
         let (height, width) = params.grid_size();
@@ -249,17 +241,17 @@ impl Network {
     }
 
     /// [`Network::new`] with the fastest path this CPU runs.
-    pub fn with_best_path(params: &Params) -> Result<Self, ParamsError> {
+    pub fn with_best_path(params: &Params) -> Result<Self, NetworkError> {
         Self::new(params, KernelPath::detect())
     }
 
     /// Swaps in new parameters for the same grid, repacking in place without
     /// allocating. On error the network keeps its previous parameters.
-    pub fn set_params(&mut self, params: &Params) -> Result<(), ParamsError> {
+    pub fn set_params(&mut self, params: &Params) -> Result<(), NetworkError> {
         check_params(params)?;
         let (h, w) = params.grid_size();
         if (h, w) != (self.height, self.width) {
-            return Err(ParamsError::GridChanged {
+            return Err(NetworkError::GridChanged {
                 height: self.height,
                 width: self.width,
                 found_h: h,
@@ -583,8 +575,8 @@ fn check_params(params: &Params) -> Result<(), ParamsError> {
     ];
     for (tensor, found, expected) in expect {
         if found != expected {
-            return Err(ParamsError::Shape {
-                tensor,
+            return Err(ParamsError::WrongShape {
+                name: tensor,
                 expected: expected.to_vec(),
                 found: found.to_vec(),
             });

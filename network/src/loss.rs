@@ -36,6 +36,33 @@ pub fn is_loss_weight(weight: f32) -> bool {
     weight.is_finite() && weight > 0.0
 }
 
+common::named_values! {
+    /// Which cells of a scan the unsupervised loss's target counts as
+    /// occupied: the trainer's `--target-occupied`, a weight file's
+    /// `loss.target_occupied` and the launcher's fine-tune all spell it by
+    /// [`TargetOccupied::name`]. The input is always decoded by the official
+    /// rule; like the positive weight, the rule sets what the output means,
+    /// so a fine-tune should keep the one its weights were trained with.
+    pub enum TargetOccupied {
+        /// The input's own decoding (the paper: the target is the input),
+        /// |R − r| < 0.7071 cells, which also marks cell centres just in front
+        /// of the hit.
+        Official => "official",
+        /// Only the cells whose centre lies at or beyond the beam's end,
+        /// R ≤ r < R + 0.7071 cells (the beam showed the ones before it free).
+        Behind => "behind",
+    }
+}
+
+impl TargetOccupied {
+    /// Whether the targets are decoded from the scans apart from the input
+    /// (by [`common::scan::ScanDecoder::decode_behind`]); under the official
+    /// rule they are the input's own observations.
+    pub fn separate_targets(self) -> bool {
+        self == TargetOccupied::Behind
+    }
+}
+
 /// What one step's output is compared with: two `H·W` row-major slices.
 #[derive(Debug, Clone, Copy)]
 pub struct StepTarget<'a> {

@@ -15,7 +15,8 @@ use ndarray::{Array1, Array3, Array4};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 
-use common::geometry::GridSpec;
+use common::geometry::{GridSpec, GridSpecError};
+use thiserror::Error;
 
 /// Channels of the observation `x_t` ({visible, occupied}).
 pub const INPUT_CHANNELS: usize = 2;
@@ -71,6 +72,44 @@ pub const TENSOR_NAMES: [&str; 7] = [
     "decoder.bias",
     "initial_belief",
 ];
+
+/// Why a set of tensors is not the model (on a grid): the one answer of
+/// every check of a [`Params`] — a weight file's, a snapshot's, a
+/// [`crate::forward::Network`]'s.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum ParamsError {
+    /// The grid is invalid.
+    #[error("Unable to use the weights since their grid is invalid: {0}")]
+    BadGrid(#[from] GridSpecError),
+    /// A convolution tensor has the wrong shape.
+    #[error(
+        "Unable to use the weights since tensor `{name}` has shape {found:?}, expected {expected:?}"
+    )]
+    WrongShape {
+        name: &'static str,
+        expected: Vec<usize>,
+        found: Vec<usize>,
+    },
+    /// The initial belief is not `[16, height, width]` of the grid.
+    #[error(
+        "Unable to use the weights since tensor `initial_belief` has shape {found:?} but the {width}x{height} grid needs [16, {height}, {width}]"
+    )]
+    BeliefGrid {
+        found: Vec<usize>,
+        width: usize,
+        height: usize,
+    },
+    /// The initial belief covers no cells.
+    #[error("Unable to use the parameters since the initial belief's grid is {height}x{width}")]
+    EmptyGrid { height: usize, width: usize },
+    /// A value is NaN or infinite.
+    #[error("Unable to use the weights since tensor `{name}` holds {value} at index {index}")]
+    NonFinite {
+        name: &'static str,
+        index: usize,
+        value: f32,
+    },
+}
 
 /// All learnable tensors of the network. Also used for their gradients and
 /// for optimiser state, which have the same shapes.

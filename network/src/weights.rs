@@ -60,10 +60,11 @@ use std::path::{Path, PathBuf};
 use safetensors::tensor::{Dtype, SafeTensorError, SafeTensors, TensorView};
 use thiserror::Error;
 
+use crate::loss::TargetOccupied;
 use crate::metadata::{self, MetadataError};
 use crate::model::{
     BELIEF_CHANNELS, DECODER_WEIGHT_SHAPE, ENCODER_CHANNELS, ENCODER_WEIGHT_SHAPE, PARAMETER_COUNT,
-    Params, TENSOR_NAMES, TRACKER_WEIGHT_SHAPE,
+    Params, ParamsError, TENSOR_NAMES, TRACKER_WEIGHT_SHAPE,
 };
 use common::geometry::{GridSpec, GridSpecError, MAX_CELLS};
 use common::msg::{GridGeometry, WeightsMsg};
@@ -110,48 +111,14 @@ pub struct WeightFileMeta {
     /// It sets what the output's 0.5 level means, so whoever fine-tunes the
     /// file should train with the same weight.
     pub positive_weight: f32,
-    /// Whether the unsupervised loss's targets marked only the cells at or
-    /// beyond each beam's end (`ScanDecoder::decode_behind`, `--target-occupied
-    /// behind`) rather than the input's official rule; like the positive
-    /// weight, it sets what the output means, so a fine-tune should match it.
-    pub behind_targets: bool,
+    /// The occupied rule of the unsupervised loss's targets; like the
+    /// positive weight, it sets what the output means, so a fine-tune should
+    /// match it.
+    pub target_occupied: TargetOccupied,
     /// The grid the initial belief (and the training data) belongs to.
     pub grid: GridSpec,
     /// Free text, e.g. the command that reproduces the run.
     pub note: String,
-}
-
-/// Why a set of tensors does not fit the model on a grid.
-#[derive(Debug, Clone, PartialEq, Error)]
-pub enum ParamsError {
-    /// The grid is invalid.
-    #[error("Unable to use the weights since their grid is invalid: {0}")]
-    BadGrid(#[from] GridSpecError),
-    /// A convolution tensor has the wrong shape.
-    #[error(
-        "Unable to use the weights since tensor `{name}` has shape {found:?}, expected {expected:?}"
-    )]
-    WrongShape {
-        name: &'static str,
-        expected: Vec<usize>,
-        found: Vec<usize>,
-    },
-    /// The initial belief is not `[16, height, width]` of the grid.
-    #[error(
-        "Unable to use the weights since tensor `initial_belief` has shape {found:?} but the {width}x{height} grid needs [16, {height}, {width}]"
-    )]
-    BeliefGrid {
-        found: Vec<usize>,
-        width: usize,
-        height: usize,
-    },
-    /// A value is NaN or infinite.
-    #[error("Unable to use the weights since tensor `{name}` holds {value} at index {index}")]
-    NonFinite {
-        name: &'static str,
-        index: usize,
-        value: f32,
-    },
 }
 
 /// Why a weight file cannot be saved or loaded.
@@ -409,12 +376,7 @@ pub fn to_bytes(params: &Params, meta: &WeightFileMeta) -> Result<Vec<u8>, Weigh
         (key::POSITIVE_WEIGHT, meta.positive_weight.to_string()),
         (
             key::TARGET_OCCUPIED,
-            if meta.behind_targets {
-                "behind"
-            } else {
-                "official"
-            }
-            .to_string(),
+            meta.target_occupied.name().to_string(),
         ),
         (key::NOTE, meta.note.clone()),
     ]
@@ -522,20 +484,17 @@ fn parse_meta(
         false => 1.0,
     };
     check_positive_weight(positive_weight)?;
-    let behind_targets = match m.get(key::TARGET_OCCUPIED).map(String::as_str) {
-        None | Some("official") => false,
-        Some("behind") => true,
-        Some(other) => {
-            return Err(MetadataError::Bad {
-                key: key::TARGET_OCCUPIED,
-                value: other.to_string(),
-                expected: "occupied rule (official or behind)",
-            }
-            .into());
-        }
+    // Likewise, files written before this entry used the official rule.
+    let target_occupied = match m.get(key::TARGET_OCCUPIED) {
+        None => TargetOccupied::Official,
+        Some(name) => TargetOccupied::from_name(name).ok_or_else(|| MetadataError::Bad {
+            key: key::TARGET_OCCUPIED,
+            value: name.to_string(),
+            expected: "occupied rule (official or behind)",
+        })?,
     };
     Ok(WeightFileMeta {
-        behind_targets,
+        target_occupied,
         iteration: metadata::value(m, key::ITERATION)?,
         loss: metadata::value(m, key::LOSS)?,
         seed: metadata::value(m, key::SEED)?,

@@ -8,11 +8,12 @@ mod net_support;
 use common::grid::{Observation, Occupancy};
 use ndarray::{Array1, Array2, Array3, Array4, Axis};
 use net_support::*;
-use network::forward::{Belief, Network, ParamsError, Workspace};
+use network::forward::{Belief, Network, NetworkError, Workspace};
 use network::kernels::{
     Activation, ConvWeights, KernelPath, Kernels, PaddedHwc, WinogradScratch, WinogradWeights,
 };
 use network::model::Params;
+use network::model::ParamsError;
 use network::reference::{self, conv2d_same, sigmoid};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
@@ -506,16 +507,16 @@ fn mismatched_shapes_are_errors_not_panics() {
     };
     assert!(matches!(
         swapped.set_params(&params(&wrong, 1, 1.0)),
-        Err(ParamsError::GridChanged { .. })
+        Err(NetworkError::GridChanged { .. })
     ));
     let mut bad = p.clone();
     bad.tracker_bias = Array1::zeros(15);
     assert!(matches!(
         swapped.set_params(&bad),
-        Err(ParamsError::Shape {
-            tensor: "tracker.bias",
+        Err(NetworkError::Params(ParamsError::WrongShape {
+            name: "tracker.bias",
             ..
-        })
+        }))
     ));
     let mut after = Occupancy::zeros(&g);
     swapped

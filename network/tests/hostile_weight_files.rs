@@ -14,8 +14,9 @@ use hostile_files::{
     largest_allocation_during, with_grid,
 };
 use network::metadata;
+use network::model::ParamsError;
 use network::model::TENSOR_NAMES;
-use network::weights::{self, CHANNEL_ORDER, FORMAT_VERSION, ParamsError, WeightFileError};
+use network::weights::{self, CHANNEL_ORDER, FORMAT_VERSION, WeightFileError};
 use proptest::prelude::*;
 use runtime::atomic_file::ReadError;
 
@@ -235,7 +236,7 @@ fn the_largest_valid_file_is_within_the_limit() {
         loss: f32::MAX,
         seed: u64::MAX,
         positive_weight: 1.0,
-        behind_targets: true,
+        target_occupied: network::loss::TargetOccupied::Behind,
         grid: claim,
         note: "n".repeat(100_000),
     };

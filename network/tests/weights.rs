@@ -9,10 +9,9 @@ use std::path::{Path, PathBuf};
 use common::geometry::GridSpec;
 use common::msg::{GridGeometry, WeightsMsg};
 use network::metadata::MetadataError;
-use network::model::{PARAMETER_COUNT, Params, TENSOR_NAMES};
+use network::model::{PARAMETER_COUNT, Params, ParamsError, TENSOR_NAMES};
 use network::weights::{
-    self, CHANNEL_ORDER, FORMAT_VERSION, ParamsError, SnapshotError, WeightFileError,
-    WeightFileMeta,
+    self, CHANNEL_ORDER, FORMAT_VERSION, SnapshotError, WeightFileError, WeightFileMeta,
 };
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
@@ -47,7 +46,7 @@ fn meta(grid: &GridSpec) -> WeightFileMeta {
         loss: 0.123_456_79,
         seed: u64::MAX - 5,
         positive_weight: 2.5,
-        behind_targets: true,
+        target_occupied: network::loss::TargetOccupied::Behind,
         grid: *grid,
         note: "deeptrack train --seed 18446744073709551610 --optimiser adam \"quoted\" ünïcode"
             .to_string(),
@@ -231,7 +230,10 @@ fn the_note_and_the_positive_weight_are_optional_on_load() {
     let (_, m) = weights::load_bytes(&file.bytes()).unwrap();
     assert_eq!(m.note, "");
     // Files from before the entries existed were trained with the plain loss.
-    assert_eq!((m.positive_weight, m.behind_targets), (1.0, false));
+    assert_eq!(
+        (m.positive_weight, m.target_occupied),
+        (1.0, network::loss::TargetOccupied::Official)
+    );
 }
 
 #[test]

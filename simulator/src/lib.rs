@@ -44,15 +44,16 @@ pub use world::{Object, Shape};
 /// network was trained on.
 pub const EVAL_SEED_BASE: u64 = 1_000_000_000;
 
-/// Which shapes the simulator creates.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum ShapeMode {
-    /// Only circles (the paper's scenario).
-    Circle,
-    /// Only axis-aligned squares.
-    Square,
-    /// Each object is a circle or a square with equal probability.
-    Mixed,
+common::named_values! {
+    /// Which shapes the simulator creates (`--shape`).
+    pub enum ShapeMode {
+        /// Only circles (the paper's scenario).
+        Circle => "circle",
+        /// Only axis-aligned squares.
+        Square => "square",
+        /// Each object is a circle or a square with equal probability.
+        Mixed => "mixed",
+    }
 }
 
 /// Everything that defines a simulated scenario; sizes are in cells (scaled

@@ -66,7 +66,7 @@ pub mod validate;
 use std::ops::Range;
 use std::path::Path;
 
-use network::forward::{ParamsError, ShapeError};
+use network::forward::{NetworkError, ShapeError};
 use network::model::Params;
 use simulator::{EVAL_SEED_BASE, SimConfig};
 use thiserror::Error;
@@ -142,7 +142,7 @@ pub enum EvalError {
     },
     /// The parameters do not make a network.
     #[error(transparent)]
-    Params(#[from] ParamsError),
+    Params(#[from] NetworkError),
     /// A sequence cannot be generated.
     #[error(transparent)]
     Episode(#[from] EpisodeError),

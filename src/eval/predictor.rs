@@ -6,7 +6,7 @@
 //! [`super::baselines`].
 
 use common::grid::{Observation, Occupancy};
-use network::forward::{Belief, Network, ParamsError, ShapeError, Workspace};
+use network::forward::{Belief, Network, NetworkError, ShapeError, Workspace};
 use network::kernels::KernelPath;
 use network::model::Params;
 
@@ -42,7 +42,7 @@ pub struct ModelPredictor {
 
 impl ModelPredictor {
     /// The network of `params` on the fastest kernels this CPU runs.
-    pub fn new(params: &Params) -> Result<Self, ParamsError> {
+    pub fn new(params: &Params) -> Result<Self, NetworkError> {
         let network = Network::new(params, KernelPath::detect())?;
         Ok(Self {
             workspace: Workspace::new(&network),

@@ -2,7 +2,6 @@
 
 use std::fmt::Write as _;
 
-use clap::ValueEnum;
 use serde_json::{Value, json};
 
 use super::metrics::{Split, THRESHOLD};
@@ -34,15 +33,6 @@ pub fn scores_json(s: &Scores) -> Value {
     })
 }
 
-/// The shape mode as spelled on the command line.
-pub fn shape_name(config: &EvalConfig) -> String {
-    config
-        .sim
-        .shape
-        .to_possible_value()
-        .map_or_else(String::new, |v| v.get_name().to_string())
-}
-
 /// What `config` runs: seeds, steps, protocol, world and grid.
 pub fn scenario_json(config: &EvalConfig, sequences: usize) -> Value {
     let g = &config.sim.grid;
@@ -59,7 +49,7 @@ pub fn scenario_json(config: &EvalConfig, sequences: usize) -> Value {
         },
         "horizon": config.protocol.horizon,
         "threshold": THRESHOLD,
-        "shape": shape_name(config),
+        "shape": config.sim.shape.name(),
         "noise": config.sim.scanner.noise,
         "min_objects": config.sim.min_objects,
         "max_objects": config.sim.max_objects,
@@ -109,7 +99,7 @@ pub fn to_table(report: &EvalReport, config: &EvalConfig, weights: &WeightsSourc
         p.warmup,
         p.schedule.shown(),
         p.schedule.blanked(),
-        shape_name(config),
+        config.sim.shape.name(),
         config.sim.scanner.noise,
     );
     let _ = writeln!(

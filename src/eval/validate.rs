@@ -38,7 +38,7 @@ use simulator::EVAL_SEED_BASE;
 use trainer_process::checkpoint;
 
 use super::cli::{RunArgs, parse_seeds};
-use super::report::{scenario_json, scores_json, shape_name};
+use super::report::{scenario_json, scores_json};
 use super::{EvalConfig, Scores, evaluate, plot};
 use crate::picture::write_file;
 
@@ -326,7 +326,7 @@ pub fn to_table(v: &Validation) -> String {
         c.seeds.start,
         c.seeds.end,
         c.steps,
-        shape_name(c),
+        c.sim.shape.name(),
         c.sim.scanner.noise
     );
     let _ = writeln!(

@@ -5,11 +5,11 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 use anyhow::{Context, Result};
-use clap::{Args, ValueEnum};
+use clap::Args;
 use common::ipc::{IpcConfig, remove_shm_files};
 use filter_process::WaitMode;
 
-use super::{Row, RowConfig, run_row, wait_name};
+use super::{Row, RowConfig, run_row};
 use crate::picture::write_file;
 use crate::procs::LineSink;
 
@@ -36,13 +36,14 @@ impl std::str::FromStr for Rate {
     }
 }
 
-/// Which trainer settings to run each rate with.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum TrainerRows {
-    /// Each rate with the trainer loading the other core, then without.
-    Both,
-    On,
-    Off,
+common::named_values! {
+    /// Which trainer settings to run each rate with.
+    pub enum TrainerRows {
+        /// Each rate with the trainer loading the other core, then without.
+        Both => "both",
+        On => "on",
+        Off => "off",
+    }
 }
 
 /// Flags of `deeptrack loadtest`.
@@ -208,7 +209,7 @@ fn table_line(r: &Row) -> String {
         "{:>6} {:>7} {:<5} {:>8.1} | {:>10.0} {:>5.0} {:>6.0} {:>6.0} | {:>10.0} {:>5.0} {:>6.0} {:>6.0} | {:>6} {:>4} {:>7} | {:>4.0} {:>5.1} ({:.1}..{:.1})",
         r.rate_hz.map_or("max".into(), |x| format!("{x}")),
         if r.trainer { "on" } else { "off" },
-        wait_name(r.wait),
+        r.wait.name(),
         r.achieved_hz,
         r.step_us.p50,
         r.step_us.p99,

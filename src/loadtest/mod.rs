@@ -124,7 +124,7 @@ impl Row {
         serde_json::json!({
             "rate_hz": self.rate_hz,
             "trainer": self.trainer,
-            "wait": wait_name(self.wait),
+            "wait": self.wait.name(),
             "fifo_priority": self.fifo_priority,
             "steps": self.steps,
             "answered": self.answered,
@@ -142,14 +142,6 @@ impl Row {
             "filter_rss_end_kb": self.filter_rss_end_kb,
             "weights_version": self.weights_version,
         })
-    }
-}
-
-/// The flag value of a wait mode.
-pub fn wait_name(wait: WaitMode) -> &'static str {
-    match wait {
-        WaitMode::Block => "block",
-        WaitMode::Spin => "spin",
     }
 }
 
@@ -181,7 +173,7 @@ pub fn run_row(cfg: &RowConfig) -> Result<Row> {
             "--budget-ms",
             &budget,
             "--wait",
-            wait_name(cfg.wait),
+            cfg.wait.name(),
             "--status-every",
             "1",
             "--fifo-priority",

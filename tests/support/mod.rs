@@ -163,7 +163,7 @@ pub fn write_untrained_weights(
         loss: 0.0,
         seed,
         positive_weight: 1.0,
-        behind_targets: false,
+        target_occupied: network::loss::TargetOccupied::Official,
         grid: *grid,
         note: "untrained (Params::init), written by a test".into(),
     };

@@ -48,15 +48,13 @@ use std::str::FromStr;
 
 use common::geometry::{GridSpec, GridSpecError};
 use network::metadata::{self, MetadataError};
-use network::model::{Params, TENSOR_NAMES};
-use network::weights::{
-    MAX_HEADER_BYTES, MAX_MODEL_BYTES, ParamsError, model_shapes, validate_params,
-};
+use network::model::{Params, ParamsError, TENSOR_NAMES};
+use network::weights::{MAX_HEADER_BYTES, MAX_MODEL_BYTES, model_shapes, validate_params};
 use runtime::atomic_file::{ReadError, read_bounded, remove_orphans, write_atomically};
 use safetensors::tensor::{Dtype, SafeTensorError, SafeTensors, TensorView};
 use thiserror::Error;
 
-use crate::optim::Optimiser;
+use crate::optim::Optimizer;
 use crate::progress::Log;
 
 /// The `format` metadata value this module writes and accepts.
@@ -79,8 +77,8 @@ mod key {
     pub const ITERATION: &str = "iteration";
     pub const SNAPSHOT_VERSION: &str = "snapshot_version";
     pub const RUNNING_LOSS: &str = "running_loss";
-    pub const OPTIMISER_STEPS: &str = "optimiser.steps";
-    pub const OPTIMISER_SLOTS: &str = "optimiser.slots";
+    pub const OPTIMIZER_STEPS: &str = "optimiser.steps";
+    pub const OPTIMIZER_SLOTS: &str = "optimiser.slots";
     pub const NOTE: &str = "note";
 }
 
@@ -101,7 +99,7 @@ pub struct RunState {
 pub struct CheckpointRef<'a> {
     pub grid: &'a GridSpec,
     pub params: &'a Params,
-    pub optimiser: &'a Optimiser,
+    pub optimizer: &'a Optimizer,
     pub state: RunState,
     /// `(flag, value)` of every setting that decides the trajectory.
     pub recipe: &'a [(String, String)],
@@ -114,7 +112,7 @@ pub struct Checkpoint {
     pub path: PathBuf,
     pub grid: GridSpec,
     pub params: Params,
-    pub optimiser_steps: u64,
+    pub optimizer_steps: u64,
     /// Optimiser slots, in the saved order.
     pub slots: Vec<(String, Params)>,
     pub state: RunState,
@@ -368,7 +366,7 @@ fn le_bytes(values: &[f32]) -> Vec<u8> {
 pub fn to_bytes(c: &CheckpointRef) -> Result<Vec<u8>, SaveError> {
     validate_params(c.params, c.grid)?;
     let mut sets: Vec<(String, &Params)> = vec![("params".to_string(), c.params)];
-    for (name, slot) in c.optimiser.slot_names().iter().zip(c.optimiser.slots()) {
+    for (name, slot) in c.optimizer.slot_names().iter().zip(c.optimizer.slots()) {
         validate_params(slot, c.grid)?;
         sets.push((format!("optim.{name}"), slot));
     }
@@ -391,8 +389,8 @@ pub fn to_bytes(c: &CheckpointRef) -> Result<Vec<u8>, SaveError> {
         (key::ITERATION, c.state.iteration.to_string()),
         (key::SNAPSHOT_VERSION, c.state.snapshot_version.to_string()),
         (key::RUNNING_LOSS, c.state.running_loss.to_string()),
-        (key::OPTIMISER_STEPS, c.optimiser.steps().to_string()),
-        (key::OPTIMISER_SLOTS, c.optimiser.slot_names().join(",")),
+        (key::OPTIMIZER_STEPS, c.optimizer.steps().to_string()),
+        (key::OPTIMIZER_SLOTS, c.optimizer.slot_names().join(",")),
         (key::NOTE, c.note.to_string()),
     ]
     .into_iter()
@@ -463,7 +461,7 @@ impl Loader<'_> {
             path: self.path(),
             source,
         })?;
-        let slot_list = self.text(m, key::OPTIMISER_SLOTS)?;
+        let slot_list = self.text(m, key::OPTIMIZER_SLOTS)?;
         let slot_names: Vec<&str> = slot_list.split(',').filter(|s| !s.is_empty()).collect();
         let mut expected: Vec<String> = Vec::new();
         let params = self.params(&tensors, "params", &grid, &mut expected)?;
@@ -492,7 +490,7 @@ impl Loader<'_> {
             path: self.path(),
             grid,
             params,
-            optimiser_steps: self.value(m, key::OPTIMISER_STEPS)?,
+            optimizer_steps: self.value(m, key::OPTIMIZER_STEPS)?,
             slots,
             state: RunState {
                 iteration: self.value(m, key::ITERATION)?,
@@ -584,7 +582,7 @@ impl Loader<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::optim::OptimiserConfig;
+    use crate::optim::OptimizerConfig;
 
     fn grid() -> GridSpec {
         GridSpec {
@@ -604,8 +602,8 @@ mod tests {
     }
 
     /// An Adam optimiser with non-trivial state.
-    fn trained(params: &mut Params) -> Optimiser {
-        let mut o = Optimiser::new(OptimiserConfig::adam(1e-2), Some(5.0), params).unwrap();
+    fn trained(params: &mut Params) -> Optimizer {
+        let mut o = Optimizer::new(OptimizerConfig::adam(1e-2), Some(5.0), params).unwrap();
         for k in 0..3 {
             let mut g = Params::init(&grid(), 100 + k);
             o.step(params, &mut g);
@@ -620,17 +618,17 @@ mod tests {
         ]
     }
 
-    fn write(dir: &Path, iteration: u64) -> (PathBuf, Params, Optimiser) {
+    fn write(dir: &Path, iteration: u64) -> (PathBuf, Params, Optimizer) {
         let mut params = Params::init(&grid(), 1);
         params.initial_belief.fill(0.25);
-        let optimiser = trained(&mut params);
+        let optimizer = trained(&mut params);
         let r = recipe();
         let path = save(
             dir,
             &CheckpointRef {
                 grid: &grid(),
                 params: &params,
-                optimiser: &optimiser,
+                optimizer: &optimizer,
                 state: RunState {
                     iteration,
                     snapshot_version: 7,
@@ -641,21 +639,21 @@ mod tests {
             },
         )
         .unwrap();
-        (path, params, optimiser)
+        (path, params, optimizer)
     }
 
     #[test]
     fn round_trip_is_exact() {
         let dir = scratch("rt");
-        let (path, params, optimiser) = write(&dir, 42);
+        let (path, params, optimizer) = write(&dir, 42);
         assert_eq!(path, dir.join("checkpoint-0000000042.safetensors"));
         let c = load(&path).unwrap();
         assert_eq!(c.grid, grid());
         assert_eq!(c.params, params);
-        assert_eq!(c.optimiser_steps, 3);
+        assert_eq!(c.optimizer_steps, 3);
         let names: Vec<&str> = c.slots.iter().map(|(n, _)| n.as_str()).collect();
-        assert_eq!(names, optimiser.slot_names());
-        for ((_, loaded), saved) in c.slots.iter().zip(optimiser.slots()) {
+        assert_eq!(names, optimizer.slot_names());
+        for ((_, loaded), saved) in c.slots.iter().zip(optimizer.slots()) {
             assert_eq!(loaded, saved);
         }
         assert_eq!(
@@ -692,15 +690,15 @@ mod tests {
     }
 
     #[test]
-    fn the_size_limit_holds_every_optimisers_checkpoint() {
+    fn the_size_limit_holds_every_optimizers_checkpoint() {
         let configs = [
-            OptimiserConfig::PAPER_SGD,
-            OptimiserConfig::Sgd {
+            OptimizerConfig::PAPER_SGD,
+            OptimizerConfig::Sgd {
                 learning_rate: 0.1,
                 momentum: 0.9,
             },
-            OptimiserConfig::OFFICIAL_ADAGRAD,
-            OptimiserConfig::adam(1e-3),
+            OptimizerConfig::OFFICIAL_ADAGRAD,
+            OptimizerConfig::adam(1e-3),
         ];
         for config in configs {
             // The weights take one set and each optimiser slot one more.
@@ -777,7 +775,7 @@ mod tests {
                 loss: 0.0,
                 seed: 0,
                 positive_weight: 1.0,
-                behind_targets: false,
+                target_occupied: network::loss::TargetOccupied::Official,
                 grid: grid(),
                 note: String::new(),
             },
@@ -798,14 +796,14 @@ mod tests {
     fn non_finite_parameters_are_not_saved() {
         let dir = scratch("nan");
         let mut params = Params::init(&grid(), 1);
-        let optimiser = Optimiser::new(OptimiserConfig::OFFICIAL_ADAGRAD, None, &params).unwrap();
+        let optimizer = Optimizer::new(OptimizerConfig::OFFICIAL_ADAGRAD, None, &params).unwrap();
         params.decoder_bias[0] = f32::NAN;
         let e = save(
             &dir,
             &CheckpointRef {
                 grid: &grid(),
                 params: &params,
-                optimiser: &optimiser,
+                optimizer: &optimizer,
                 state: RunState {
                     iteration: 1,
                     snapshot_version: 0,

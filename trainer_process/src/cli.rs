@@ -4,18 +4,18 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::{Result, anyhow};
-use clap::{Args, Parser, Subcommand, ValueEnum};
+use clap::{Args, Parser, Subcommand};
 use common::cli::GridArgs;
 use common::geometry::{GridSpec, GridSpecError};
 use common::ipc::{IpcArgs, IpcConfig};
 use network::backward::BackwardOptions;
 use network::kernels::KernelPath;
-use network::loss::is_loss_weight;
+use network::loss::{TargetOccupied, is_loss_weight};
 use simulator::cli::WorldArgs;
 use simulator::{EVAL_SEED_BASE, ScannerConfig, ScannerConfigError, SimConfig, SimConfigError};
 
 use crate::dropout::{DropoutConfigError, DropoutSchedule, RandomDropout};
-use crate::optim::OptimiserConfig;
+use crate::optim::OptimizerConfig;
 use crate::schedule::{Decay, LrSchedule, ScheduleError};
 use crate::train::{Supervision, TrainerConfig};
 
@@ -47,44 +47,36 @@ pub enum Command {
     Export(ExportArgs),
 }
 
-/// Where the training sequences come from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum SourceKind {
-    /// Generated in-process by the simulator, from the seeds of a finite data set.
-    Sim,
-    /// The live scan (and truth) topics of the pipeline.
-    Live,
+common::named_values! {
+    /// Where the training sequences come from.
+    pub enum SourceKind {
+        /// Generated in-process by the simulator, from the seeds of a finite data set.
+        Sim => "sim",
+        /// The live scan (and truth) topics of the pipeline.
+        Live => "live",
+    }
 }
 
-/// How the unsupervised loss's target marks a scan's occupied cells.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum TargetOccupied {
-    /// The input's own decoding (the paper: the target is the input),
-    /// |R − r| < 0.7071 cells, which also marks cell centres just in front
-    /// of the hit.
-    Official,
-    /// Only the cells whose centre lies at or beyond the beam's end,
-    /// R ≤ r < R + 0.7071 cells (the beam showed the ones before it free).
-    Behind,
+common::named_values! {
+    /// What the network is trained to predict.
+    pub enum Mode {
+        /// The paper's method: the un-dropped raw scans, weighted by visibility.
+        Unsupervised => "unsupervised",
+        /// The ground-truth occupancy (simulator truth or the truth topic).
+        Supervised => "supervised",
+    }
 }
 
-/// What the network is trained to predict.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum Mode {
-    /// The paper's method: the un-dropped raw scans, weighted by visibility.
-    Unsupervised,
-    /// The ground-truth occupancy (simulator truth or the truth topic).
-    Supervised,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum OptimizerKind {
-    /// Plain SGD (the paper; default lr 0.9).
-    Sgd,
-    /// Adagrad (the official code; default lr 0.01).
-    Adagrad,
-    /// Adam, beta 0.9/0.999 (default lr 0.001).
-    Adam,
+common::named_values! {
+    /// The optimiser (`--optimizer`).
+    pub enum OptimizerKind {
+        /// Plain SGD (the paper; default lr 0.9).
+        Sgd => "sgd",
+        /// Adagrad (the official code; default lr 0.01).
+        Adagrad => "adagrad",
+        /// Adam, beta 0.9/0.999 (default lr 0.001).
+        Adam => "adam",
+    }
 }
 
 impl OptimizerKind {
@@ -96,39 +88,42 @@ impl OptimizerKind {
         }
     }
 
-    fn config(self, lr: f32) -> OptimiserConfig {
+    fn config(self, lr: f32) -> OptimizerConfig {
         match self {
-            Self::Sgd => OptimiserConfig::Sgd {
+            Self::Sgd => OptimizerConfig::Sgd {
                 learning_rate: lr,
                 momentum: 0.0,
             },
-            Self::Adagrad => OptimiserConfig::OFFICIAL_ADAGRAD.with_learning_rate(lr),
-            Self::Adam => OptimiserConfig::adam(lr),
+            Self::Adagrad => OptimizerConfig::OFFICIAL_ADAGRAD.with_learning_rate(lr),
+            Self::Adam => OptimizerConfig::adam(lr),
         }
     }
 }
 
-/// How the learning rate changes over the run.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum LrDecayKind {
-    /// A constant rate (the paper, the official code).
-    None,
-    /// A straight line from --lr down to --lr-final.
-    Linear,
-    /// Half a cosine from --lr down to --lr-final.
-    Cosine,
+common::named_values! {
+    /// How the learning rate changes over the run.
+    pub enum LrDecayKind {
+        /// A constant rate (the paper, the official code).
+        None => "none",
+        /// A straight line from --lr down to --lr-final.
+        Linear => "linear",
+        /// Half a cosine from --lr down to --lr-final.
+        Cosine => "cosine",
+    }
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum DropoutKind {
-    /// The official schedule: 10 frames shown, 10 blanked, repeating.
-    Official,
-    /// The paper's: random blanked blocks (half the frames, 5-15 long) and
-    /// random square patches (--patch-side, 3 by default) over a fraction
-    /// of the cells of shown frames (--patch-fraction, 10% by default).
-    Random,
-    /// Every frame shown (e.g. a supervised baseline).
-    None,
+common::named_values! {
+    /// The input dropout schedule (`--dropout`).
+    pub enum DropoutKind {
+        /// The official schedule: 10 frames shown, 10 blanked, repeating.
+        Official => "official",
+        /// The paper's: random blanked blocks (half the frames, 5-15 long) and
+        /// random square patches (--patch-side, 3 by default) over a fraction
+        /// of the cells of shown frames (--patch-fraction, 10% by default).
+        Random => "random",
+        /// Every frame shown (e.g. a supervised baseline).
+        None => "none",
+    }
 }
 
 impl DropoutKind {
@@ -141,12 +136,14 @@ impl DropoutKind {
     }
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum InitialBelief {
-    /// b_0 is a learned tensor (the paper).
-    Learned,
-    /// b_0 stays as initialised, zeros for a new run (the official code).
-    Fixed,
+common::named_values! {
+    /// Whether the initial belief is trained (`--initial-belief`).
+    pub enum InitialBelief {
+        /// b_0 is a learned tensor (the paper).
+        Learned => "learned",
+        /// b_0 stays as initialised, zeros for a new run (the official code).
+        Fixed => "fixed",
+    }
 }
 
 /// The training run's flags.
@@ -375,8 +372,8 @@ pub struct Plan {
     pub grid: GridSpec,
     pub source: SourcePlan,
     pub trainer: TrainerConfig,
-    /// Whether the unsupervised targets are decoded by the behind rule.
-    pub behind_targets: bool,
+    /// The occupied rule of the unsupervised loss's targets.
+    pub target_occupied: TargetOccupied,
     pub seq_len: usize,
     pub batch: usize,
     /// Target iteration count (0 = until stopped).
@@ -402,14 +399,6 @@ pub struct Plan {
 /// "Unable to start since --FLAG is invalid: WHY": every error names the flag.
 fn invalid(flag: &str, why: impl std::fmt::Display) -> anyhow::Error {
     anyhow!("Unable to start since {flag} is invalid: {why}")
-}
-
-/// The name clap shows for a value.
-fn value_name(v: impl ValueEnum) -> String {
-    v.to_possible_value()
-        .expect("no skipped values")
-        .get_name()
-        .to_string()
 }
 
 /// The grid flags, validated; the error names the flags at fault.
@@ -504,18 +493,18 @@ impl TrainArgs {
             ));
         }
         let mut recipe: Vec<(&str, String)> = vec![
-            ("source", value_name(self.source)),
-            ("mode", value_name(self.mode)),
+            ("source", self.source.name().to_string()),
+            ("mode", self.mode.name().to_string()),
             ("seq-len", self.seq_len.to_string()),
             ("batch", self.batch.to_string()),
-            ("optimizer", value_name(self.optimizer)),
+            ("optimizer", self.optimizer.name().to_string()),
             ("lr", lr.to_string()),
             (
                 "clip-norm",
                 self.clip_norm.map_or("none".into(), |c| c.to_string()),
             ),
-            ("dropout", value_name(self.dropout)),
-            ("initial-belief", value_name(self.initial_belief)),
+            ("dropout", self.dropout.name().to_string()),
+            ("initial-belief", self.initial_belief.name().to_string()),
             ("seed", self.seed.to_string()),
         ];
         if !(self.weight_decay.is_finite() && self.weight_decay >= 0.0) {
@@ -555,7 +544,7 @@ impl TrainArgs {
         // with it (a resumed run with another end would change every rate).
         if let Some(s) = &lr_schedule {
             recipe.extend([
-                ("lr-decay", value_name(self.lr_decay)),
+                ("lr-decay", self.lr_decay.name().to_string()),
                 ("lr-final", s.last().to_string()),
                 ("lr-decay-from", s.from().to_string()),
                 ("iterations", self.iterations.to_string()),
@@ -576,7 +565,7 @@ impl TrainArgs {
                 config.validate().map_err(|e| invalid(sim_flag(&e), e))?;
                 recipe.extend([
                     ("dataset-size", self.dataset_size.to_string()),
-                    ("shape", value_name(self.world.shape)),
+                    ("shape", self.world.shape.name().to_string()),
                     ("noise", self.world.noise.to_string()),
                     ("min-objects", self.world.min_objects.to_string()),
                     ("max-objects", self.world.max_objects.to_string()),
@@ -602,8 +591,7 @@ impl TrainArgs {
                 }
             }
         };
-        let behind_targets = self.target_occupied == TargetOccupied::Behind;
-        if behind_targets {
+        if self.target_occupied.separate_targets() {
             if self.mode != Mode::Unsupervised {
                 return Err(invalid(
                     "--target-occupied",
@@ -611,10 +599,10 @@ impl TrainArgs {
                 ));
             }
             // Recorded only when set, so older checkpoints still resume.
-            recipe.push(("target-occupied", value_name(self.target_occupied)));
+            recipe.push(("target-occupied", self.target_occupied.name().to_string()));
         }
         let trainer = TrainerConfig {
-            optimiser: self.optimizer.config(lr),
+            optimizer: self.optimizer.config(lr),
             clip_norm: self.clip_norm,
             weight_decay: self.weight_decay,
             lr_schedule,
@@ -638,7 +626,7 @@ impl TrainArgs {
             grid,
             source,
             trainer,
-            behind_targets,
+            target_occupied: self.target_occupied,
             seq_len: self.seq_len,
             batch: self.batch,
             iterations: self.iterations,
@@ -689,7 +677,7 @@ impl TrainArgs {
                         flag,
                         format!(
                             "patches are part of --dropout random, not --dropout {}",
-                            value_name(self.dropout)
+                            self.dropout.name().to_string()
                         ),
                     ));
                 }
@@ -766,7 +754,7 @@ mod tests {
     #[test]
     fn defaults_are_the_official_setup() {
         let p = parse(&[]).unwrap();
-        assert_eq!(p.trainer.optimiser, OptimiserConfig::OFFICIAL_ADAGRAD);
+        assert_eq!(p.trainer.optimizer, OptimizerConfig::OFFICIAL_ADAGRAD);
         assert_eq!(p.trainer.dropout, DropoutSchedule::OFFICIAL);
         assert_eq!(p.trainer.supervision, Supervision::Unsupervised);
         assert!(p.trainer.backward.learn_initial_belief);
@@ -785,11 +773,11 @@ mod tests {
     }
 
     #[test]
-    fn learning_rates_default_per_optimiser() {
-        let lr = |args: &[&str]| match parse(args).unwrap().trainer.optimiser {
-            OptimiserConfig::Sgd { learning_rate, .. }
-            | OptimiserConfig::Adagrad { learning_rate, .. }
-            | OptimiserConfig::Adam { learning_rate, .. } => learning_rate,
+    fn learning_rates_default_per_optimizer() {
+        let lr = |args: &[&str]| match parse(args).unwrap().trainer.optimizer {
+            OptimizerConfig::Sgd { learning_rate, .. }
+            | OptimizerConfig::Adagrad { learning_rate, .. }
+            | OptimizerConfig::Adam { learning_rate, .. } => learning_rate,
         };
         assert_eq!(lr(&["--optimizer", "sgd"]), 0.9);
         assert_eq!(lr(&["--optimizer", "adagrad"]), 0.01);
@@ -955,17 +943,17 @@ mod tests {
     #[test]
     fn behind_targets_are_planned_and_recorded_only_when_asked_for() {
         let plain = parse(&[]).unwrap();
-        assert!(!plain.behind_targets);
+        assert_eq!(plain.target_occupied, TargetOccupied::Official);
         assert!(plain.recipe.iter().all(|(k, _)| k != "target-occupied"));
         let p = parse(&["--target-occupied", "behind"]).unwrap();
-        assert!(p.behind_targets);
+        assert_eq!(p.target_occupied, TargetOccupied::Behind);
         assert!(
             p.recipe
                 .contains(&("target-occupied".into(), "behind".into()))
         );
         // The live source decodes them too.
         let live = parse(&["--target-occupied", "behind", "--source", "live"]).unwrap();
-        assert!(live.behind_targets);
+        assert_eq!(live.target_occupied, TargetOccupied::Behind);
     }
 
     #[test]

@@ -11,6 +11,7 @@ use crate::run::{run, sim_sequence_time};
 use anyhow::{Context, Result};
 use clap::Parser;
 use common::geometry::GridSpec;
+use network::loss::TargetOccupied;
 use network::weights::{self, WeightFileMeta};
 use runtime::report::one_line;
 use runtime::rt::{RtRequest, prepare_current_thread};
@@ -86,12 +87,22 @@ fn export(args: &ExportArgs) -> Result<()> {
         })?,
         None => 1.0,
     };
+    // Recorded only when not the official rule.
+    let target_occupied = match c.recipe.get("target-occupied") {
+        Some(name) => TargetOccupied::from_name(name).with_context(|| {
+            format!(
+                "Unable to export {} since its recipe's target-occupied {name:?} is not an occupied rule (official or behind)",
+                args.checkpoint.display()
+            )
+        })?,
+        None => TargetOccupied::Official,
+    };
     let meta = WeightFileMeta {
         iteration: c.state.iteration,
         loss: c.state.running_loss,
         seed,
         positive_weight,
-        behind_targets: c.recipe.get("target-occupied").map(String::as_str) == Some("behind"),
+        target_occupied,
         grid: c.grid,
         note: format!(
             "iteration {} of the run `{}` (its checkpoint, exported by trainer_process export)",

@@ -14,8 +14,8 @@
 //!
 //! The updates are PyTorch's (`torch.optim.SGD`, `Adagrad`, `Adam` without
 //! weight decay), so hyperparameters carry over. The state — the step count
-//! and one [`Params`]-shaped tensor set per slot ([`Optimiser::slot_names`]) —
-//! is exposed so that checkpoints can save it and [`Optimiser::restore`]
+//! and one [`Params`]-shaped tensor set per slot ([`Optimizer::slot_names`]) —
+//! is exposed so that checkpoints can save it and [`Optimizer::restore`]
 //! can bring it back.
 
 use network::model::Params;
@@ -23,7 +23,7 @@ use thiserror::Error;
 
 /// An optimiser and its hyperparameters.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub enum OptimiserConfig {
+pub enum OptimizerConfig {
     /// `v ← μ·v + g; θ ← θ − lr·v` (plain SGD when `momentum = 0`).
     Sgd { learning_rate: f32, momentum: f32 },
     /// `s ← s + g²; θ ← θ − lr·g / (√s + ε)`.
@@ -38,7 +38,7 @@ pub enum OptimiserConfig {
     },
 }
 
-impl OptimiserConfig {
+impl OptimizerConfig {
     /// The paper's: SGD, learning rate 0.9, no momentum.
     pub const PAPER_SGD: Self = Self::Sgd {
         learning_rate: 0.9,
@@ -104,19 +104,19 @@ impl OptimiserConfig {
         }
     }
 
-    fn validate(&self) -> Result<(), OptimiserError> {
+    fn validate(&self) -> Result<(), OptimizerError> {
         let positive = |name: &'static str, v: f32| {
             if v.is_finite() && v > 0.0 {
                 Ok(())
             } else {
-                Err(OptimiserError::BadHyperparameter { name, value: v })
+                Err(OptimizerError::BadHyperparameter { name, value: v })
             }
         };
         let unit = |name: &'static str, v: f32| {
             if (0.0..1.0).contains(&v) {
                 Ok(())
             } else {
-                Err(OptimiserError::BadHyperparameter { name, value: v })
+                Err(OptimizerError::BadHyperparameter { name, value: v })
             }
         };
         match *self {
@@ -151,7 +151,7 @@ impl OptimiserConfig {
 
 /// Why an optimiser cannot be built or restored.
 #[derive(Debug, Clone, PartialEq, Error)]
-pub enum OptimiserError {
+pub enum OptimizerError {
     /// A learning rate or ε that is not a positive finite number, a momentum
     /// or β outside `[0, 1)`, or a clipping bound that is not positive.
     #[error("Unable to use {name} = {value} since it is out of range")]
@@ -170,8 +170,8 @@ pub enum OptimiserError {
 
 /// An optimiser with its state.
 #[derive(Debug, Clone)]
-pub struct Optimiser {
-    config: OptimiserConfig,
+pub struct Optimizer {
+    config: OptimizerConfig,
     clip_norm: Option<f32>,
     /// Decoupled weight decay λ (0 = none).
     weight_decay: f32,
@@ -211,14 +211,14 @@ fn same_shapes(a: &Params, b: &Params) -> bool {
         && a.grid_size() == b.grid_size()
 }
 
-impl Optimiser {
+impl Optimizer {
     /// A fresh optimiser (zero state, step 0) for parameters shaped like
     /// `params`. `clip_norm`: the global gradient-norm bound, if any.
     pub fn new(
-        config: OptimiserConfig,
+        config: OptimizerConfig,
         clip_norm: Option<f32>,
         params: &Params,
-    ) -> Result<Self, OptimiserError> {
+    ) -> Result<Self, OptimizerError> {
         let mut zero = params.clone();
         for t in zero.tensors_mut() {
             t.fill(0.0);
@@ -228,26 +228,26 @@ impl Optimiser {
     }
 
     /// An optimiser with saved state: `steps` updates done, `slots` in
-    /// [`OptimiserConfig::slot_names`] order, shaped like `params`.
+    /// [`OptimizerConfig::slot_names`] order, shaped like `params`.
     pub fn restore(
-        config: OptimiserConfig,
+        config: OptimizerConfig,
         clip_norm: Option<f32>,
         steps: u64,
         slots: Vec<Params>,
         params: &Params,
-    ) -> Result<Self, OptimiserError> {
+    ) -> Result<Self, OptimizerError> {
         config.validate()?;
         if let Some(c) = clip_norm
             && !(c.is_finite() && c > 0.0)
         {
-            return Err(OptimiserError::BadHyperparameter {
+            return Err(OptimizerError::BadHyperparameter {
                 name: "clip_norm",
                 value: c,
             });
         }
         let names = config.slot_names();
         if slots.len() != names.len() {
-            return Err(OptimiserError::SlotCount {
+            return Err(OptimizerError::SlotCount {
                 found: slots.len(),
                 expected: names.len(),
             });
@@ -257,7 +257,7 @@ impl Optimiser {
             .enumerate()
             .find(|(_, s)| !same_shapes(s, params))
         {
-            return Err(OptimiserError::SlotShape { slot: names[i] });
+            return Err(OptimizerError::SlotShape { slot: names[i] });
         }
         Ok(Self {
             config,
@@ -270,9 +270,9 @@ impl Optimiser {
 
     /// The same optimiser with decoupled weight decay `lambda` (≥ 0, finite)
     /// on the convolution weights.
-    pub fn with_weight_decay(mut self, lambda: f32) -> Result<Self, OptimiserError> {
+    pub fn with_weight_decay(mut self, lambda: f32) -> Result<Self, OptimizerError> {
         if !(lambda.is_finite() && lambda >= 0.0) {
-            return Err(OptimiserError::BadHyperparameter {
+            return Err(OptimizerError::BadHyperparameter {
                 name: "weight_decay",
                 value: lambda,
             });
@@ -286,7 +286,7 @@ impl Optimiser {
         self.weight_decay
     }
 
-    pub fn config(&self) -> &OptimiserConfig {
+    pub fn config(&self) -> &OptimizerConfig {
         &self.config
     }
 
@@ -305,12 +305,12 @@ impl Optimiser {
         self.steps
     }
 
-    /// Names of [`Optimiser::slots`].
+    /// Names of [`Optimizer::slots`].
     pub fn slot_names(&self) -> &'static [&'static str] {
         self.config.slot_names()
     }
 
-    /// The state tensors, in [`Optimiser::slot_names`] order.
+    /// The state tensors, in [`Optimizer::slot_names`] order.
     pub fn slots(&self) -> &[Params] {
         &self.slots
     }
@@ -333,7 +333,7 @@ impl Optimiser {
         }
         let grads = gradient.tensors();
         match self.config {
-            OptimiserConfig::Sgd {
+            OptimizerConfig::Sgd {
                 learning_rate: lr,
                 momentum,
             } => {
@@ -357,7 +357,7 @@ impl Optimiser {
                     }
                 }
             }
-            OptimiserConfig::Adagrad {
+            OptimizerConfig::Adagrad {
                 learning_rate: lr,
                 epsilon,
             } => {
@@ -374,7 +374,7 @@ impl Optimiser {
                     }
                 }
             }
-            OptimiserConfig::Adam {
+            OptimizerConfig::Adam {
                 learning_rate: lr,
                 beta1,
                 beta2,
@@ -441,7 +441,7 @@ mod tests {
     fn sgd_is_theta_minus_lr_g() {
         let mut p = filled(1.0, 2.0);
         let mut g = filled(0.5, -1.0);
-        let mut o = Optimiser::new(OptimiserConfig::PAPER_SGD, None, &p).unwrap();
+        let mut o = Optimizer::new(OptimizerConfig::PAPER_SGD, None, &p).unwrap();
         o.step(&mut p, &mut g);
         assert!(close(p.encoder_weight[[0, 0, 0, 0]], 1.0 - 0.9 * 0.5));
         assert!(close(p.decoder_bias[0], 2.0 + 0.9));
@@ -450,12 +450,12 @@ mod tests {
 
     #[test]
     fn sgd_momentum_accumulates_velocity() {
-        let cfg = OptimiserConfig::Sgd {
+        let cfg = OptimizerConfig::Sgd {
             learning_rate: 0.1,
             momentum: 0.5,
         };
         let mut p = filled(1.0, 0.0);
-        let mut o = Optimiser::new(cfg, None, &p).unwrap();
+        let mut o = Optimizer::new(cfg, None, &p).unwrap();
         o.step(&mut p, &mut filled(2.0, 0.0)); // v = 2,   θ = 1 − 0.2 = 0.8
         o.step(&mut p, &mut filled(2.0, 0.0)); // v = 3,   θ = 0.8 − 0.3 = 0.5
         assert!(close(p.tracker_bias[3], 0.5));
@@ -466,7 +466,7 @@ mod tests {
     #[test]
     fn adagrad_divides_by_root_of_summed_squares() {
         let mut p = filled(1.0, 0.0);
-        let mut o = Optimiser::new(OptimiserConfig::OFFICIAL_ADAGRAD, None, &p).unwrap();
+        let mut o = Optimizer::new(OptimizerConfig::OFFICIAL_ADAGRAD, None, &p).unwrap();
         o.step(&mut p, &mut filled(3.0, 0.0)); // s = 9:  θ = 1 − 0.01·3/3 = 0.99
         o.step(&mut p, &mut filled(4.0, 0.0)); // s = 25: θ = 0.99 − 0.01·4/5 = 0.982
         assert!(close(p.initial_belief[[0, 0, 1]], 0.982));
@@ -478,12 +478,12 @@ mod tests {
     #[test]
     fn weight_decay_shrinks_only_the_convolution_weights() {
         for cfg in [
-            OptimiserConfig::PAPER_SGD,
-            OptimiserConfig::OFFICIAL_ADAGRAD,
-            OptimiserConfig::adam(0.1),
+            OptimizerConfig::PAPER_SGD,
+            OptimizerConfig::OFFICIAL_ADAGRAD,
+            OptimizerConfig::adam(0.1),
         ] {
             let mut p = filled(2.0, 2.0);
-            let mut o = Optimiser::new(cfg, None, &p)
+            let mut o = Optimizer::new(cfg, None, &p)
                 .unwrap()
                 .with_weight_decay(0.5)
                 .unwrap();
@@ -498,13 +498,13 @@ mod tests {
             assert_eq!(p.decoder_bias[0], 2.0);
             assert!(p.initial_belief.iter().all(|&v| v == 2.0));
         }
-        let o = Optimiser::new(OptimiserConfig::adam(0.1), None, &filled(0.0, 0.0)).unwrap();
+        let o = Optimizer::new(OptimizerConfig::adam(0.1), None, &filled(0.0, 0.0)).unwrap();
         assert_eq!(o.weight_decay(), 0.0);
         for bad in [-0.1, f32::NAN, f32::INFINITY] {
             let e = o.clone().with_weight_decay(bad).unwrap_err();
             assert!(matches!(
                 e,
-                OptimiserError::BadHyperparameter {
+                OptimizerError::BadHyperparameter {
                     name: "weight_decay",
                     ..
                 }
@@ -515,7 +515,7 @@ mod tests {
     #[test]
     fn adam_matches_the_hand_computed_update() {
         let mut p = filled(1.0, 0.0);
-        let mut o = Optimiser::new(OptimiserConfig::adam(0.1), None, &p).unwrap();
+        let mut o = Optimizer::new(OptimizerConfig::adam(0.1), None, &p).unwrap();
         // Step 1: m = 0.1·g, v = 0.001·g², m̂ = g, v̂ = g² ⇒ θ −= lr·g/(|g| + ε) ≈ lr.
         o.step(&mut p, &mut filled(2.0, 0.0));
         assert!(close(p.encoder_bias[0], 1.0 - 0.1 * 2.0 / (2.0 + 1e-8)));
@@ -550,8 +550,8 @@ mod tests {
         assert_eq!(small, before);
         // Through the optimiser: SGD moves by lr · clipped gradient.
         let mut p = p0.clone();
-        let mut o = Optimiser::new(
-            OptimiserConfig::Sgd {
+        let mut o = Optimizer::new(
+            OptimizerConfig::Sgd {
                 learning_rate: 1.0,
                 momentum: 0.0,
             },
@@ -567,31 +567,31 @@ mod tests {
     #[test]
     fn restore_checks_slots() {
         let p = filled(0.0, 0.0);
-        let cfg = OptimiserConfig::adam(1e-3);
-        let o = Optimiser::new(cfg, None, &p).unwrap();
-        let ok = Optimiser::restore(cfg, None, 7, o.slots().to_vec(), &p).unwrap();
+        let cfg = OptimizerConfig::adam(1e-3);
+        let o = Optimizer::new(cfg, None, &p).unwrap();
+        let ok = Optimizer::restore(cfg, None, 7, o.slots().to_vec(), &p).unwrap();
         assert_eq!(ok.steps(), 7);
         assert_eq!(
-            Optimiser::restore(cfg, None, 7, vec![p.clone()], &p).unwrap_err(),
-            OptimiserError::SlotCount {
+            Optimizer::restore(cfg, None, 7, vec![p.clone()], &p).unwrap_err(),
+            OptimizerError::SlotCount {
                 found: 1,
                 expected: 2
             }
         );
         let other = Params::zeros(&GridSpec::default());
         assert_eq!(
-            Optimiser::restore(cfg, None, 7, vec![p.clone(), other], &p).unwrap_err(),
-            OptimiserError::SlotShape {
+            Optimizer::restore(cfg, None, 7, vec![p.clone(), other], &p).unwrap_err(),
+            OptimizerError::SlotShape {
                 slot: "second_moment"
             }
         );
         assert!(matches!(
-            Optimiser::new(OptimiserConfig::adam(-1.0), None, &p),
-            Err(OptimiserError::BadHyperparameter { .. })
+            Optimizer::new(OptimizerConfig::adam(-1.0), None, &p),
+            Err(OptimizerError::BadHyperparameter { .. })
         ));
         assert!(matches!(
-            Optimiser::new(cfg, Some(0.0), &p),
-            Err(OptimiserError::BadHyperparameter {
+            Optimizer::new(cfg, Some(0.0), &p),
+            Err(OptimizerError::BadHyperparameter {
                 name: "clip_norm",
                 ..
             })

@@ -27,7 +27,7 @@ use runtime::shutdown::Shutdown;
 
 use crate::checkpoint::{self, Checkpoint, CheckpointRef, RunState};
 use crate::cli::{Plan, SourcePlan};
-use crate::optim::Optimiser;
+use crate::optim::Optimizer;
 use crate::progress::{Log, Progress, Status};
 use crate::publish::SnapshotPublisher;
 use crate::source::live::{Filled, LiveConfig, LiveSource};
@@ -202,7 +202,7 @@ fn start(plan: &Plan, log: &Log) -> Result<(Trainer, RunState)> {
                     &format!("the checkpoint {}", path.display()),
                 )?;
                 check_recipe(&c, plan)?;
-                let names = plan.trainer.optimiser.slot_names();
+                let names = plan.trainer.optimizer.slot_names();
                 let saved: Vec<&str> = c.slots.iter().map(|(n, _)| n.as_str()).collect();
                 if saved != names {
                     bail!(
@@ -211,17 +211,17 @@ fn start(plan: &Plan, log: &Log) -> Result<(Trainer, RunState)> {
                     );
                 }
                 let slots = c.slots.into_iter().map(|(_, s)| s).collect();
-                let trainer = Optimiser::restore(
-                    plan.trainer.optimiser,
+                let trainer = Optimizer::restore(
+                    plan.trainer.optimizer,
                     plan.trainer.clip_norm,
-                    c.optimiser_steps,
+                    c.optimizer_steps,
                     slots,
                     &c.params,
                 )
                 .and_then(|o| o.with_weight_decay(plan.trainer.weight_decay))
                 .map_err(TrainerError::from)
-                .and_then(|optimiser| {
-                    Trainer::resume(c.params, optimiser, c.state.iteration, plan.trainer)
+                .and_then(|optimizer| {
+                    Trainer::resume(c.params, optimizer, c.state.iteration, plan.trainer)
                 })
                 .with_context(|| format!("Unable to resume from {}", path.display()))?;
 
@@ -279,7 +279,8 @@ fn batch_buffers(plan: &Plan) -> Vec<Sequence> {
                 .supervised()
                 .then(|| vec![Occupancy::zeros(&plan.grid); plan.seq_len]),
             targets: plan
-                .behind_targets
+                .target_occupied
+                .separate_targets()
                 .then(|| vec![Observation::empty(&plan.grid); plan.seq_len]),
         })
         .collect()
@@ -308,7 +309,7 @@ impl Outputs<'_> {
             &CheckpointRef {
                 grid: &self.plan.grid,
                 params: trainer.params(),
-                optimiser: trainer.optimiser(),
+                optimizer: trainer.optimizer(),
                 state,
                 recipe: &self.plan.recipe,
                 note: &self.plan.command_line,
@@ -345,7 +346,7 @@ impl Outputs<'_> {
             loss: state.running_loss,
             seed: self.plan.seed,
             positive_weight: self.plan.trainer.positive_weight,
-            behind_targets: self.plan.behind_targets,
+            target_occupied: self.plan.target_occupied,
             grid: self.plan.grid,
             note,
         };
@@ -406,7 +407,7 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
                 grid: plan.grid,
                 capacity: *capacity,
                 supervised: plan.supervised(),
-                behind_targets: plan.behind_targets,
+                target_occupied: plan.target_occupied,
             },
             plan.seq_len,
             log.clone(),

@@ -21,7 +21,7 @@ use rand_pcg::Pcg64Mcg;
 use thiserror::Error;
 
 use crate::dropout::{DropoutConfigError, DropoutMasks, DropoutSchedule, FrameMask};
-use crate::optim::{Optimiser, OptimiserConfig, OptimiserError, global_norm};
+use crate::optim::{Optimizer, OptimizerConfig, OptimizerError, global_norm};
 use crate::schedule::LrSchedule;
 
 /// One training sequence: the raw (un-dropped) observations `x_1..x_T` and,
@@ -50,7 +50,7 @@ pub enum Supervision {
 /// Everything that decides how the trainer learns.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TrainerConfig {
-    pub optimiser: OptimiserConfig,
+    pub optimizer: OptimizerConfig,
     /// Global gradient-norm bound, if any.
     pub clip_norm: Option<f32>,
     /// Decoupled weight decay λ on the convolution weights (0 = none).
@@ -82,7 +82,7 @@ impl TrainerConfig {
     /// unsupervised, `b_0` learned, sequences up to 100 steps, fastest path.
     pub fn official(seed: u64) -> Self {
         Self {
-            optimiser: OptimiserConfig::OFFICIAL_ADAGRAD,
+            optimizer: OptimizerConfig::OFFICIAL_ADAGRAD,
             clip_norm: None,
             weight_decay: 0.0,
             lr_schedule: None,
@@ -105,7 +105,7 @@ pub enum TrainerError {
     #[error(transparent)]
     Sequence(#[from] SequenceError),
     #[error(transparent)]
-    Optimiser(#[from] OptimiserError),
+    Optimizer(#[from] OptimizerError),
     #[error(transparent)]
     Dropout(#[from] DropoutConfigError),
     /// A batch without sequences.
@@ -202,7 +202,7 @@ impl Worker {
 #[derive(Debug, Clone)]
 pub struct Trainer {
     params: Params,
-    optimiser: Optimiser,
+    optimizer: Optimizer,
     /// One per thread, [`TrainerConfig::threads`].
     workers: Vec<Worker>,
     gradient: Params,
@@ -218,20 +218,20 @@ impl Trainer {
     /// A trainer starting from `params` (their grid is the training grid)
     /// with a fresh optimiser.
     pub fn new(params: Params, config: TrainerConfig) -> Result<Self, TrainerError> {
-        let optimiser = Optimiser::new(config.optimiser, config.clip_norm, &params)?
+        let optimizer = Optimizer::new(config.optimizer, config.clip_norm, &params)?
             .with_weight_decay(config.weight_decay)?;
-        Self::resume(params, optimiser, 0, config)
+        Self::resume(params, optimizer, 0, config)
     }
 
     /// A trainer continuing from a checkpoint: `params`, the optimiser with
-    /// its state (see [`Optimiser::restore`]) and the iterations done. The
+    /// its state (see [`Optimizer::restore`]) and the iterations done. The
     /// optimiser's own hyperparameters, clipping bound and weight decay are
-    /// used, not `config.optimiser`/`config.clip_norm`/`config.weight_decay`. Dropout is drawn from a fresh
+    /// used, not `config.optimizer`/`config.clip_norm`/`config.weight_decay`. Dropout is drawn from a fresh
     /// RNG seeded with `config.seed`: resume with another seed to avoid
     /// replaying the masks of the first run.
     pub fn resume(
         params: Params,
-        optimiser: Optimiser,
+        optimizer: Optimizer,
         iterations: u64,
         config: TrainerConfig,
     ) -> Result<Self, TrainerError> {
@@ -247,14 +247,14 @@ impl Trainer {
                 return Err(TrainerError::BadLossWeight { what, value });
             }
         }
-        let optimiser = Optimiser::restore(
-            *optimiser.config(),
-            optimiser.clip_norm(),
-            optimiser.steps(),
-            optimiser.slots().to_vec(),
+        let optimizer = Optimizer::restore(
+            *optimizer.config(),
+            optimizer.clip_norm(),
+            optimizer.steps(),
+            optimizer.slots().to_vec(),
             &params,
         )?
-        .with_weight_decay(optimiser.weight_decay())?;
+        .with_weight_decay(optimizer.weight_decay())?;
         let (height, width) = params.grid_size();
         let grid = GridSpec {
             width,
@@ -282,7 +282,7 @@ impl Trainer {
             t.fill(0.0);
         }
         Ok(Self {
-            optimiser,
+            optimizer,
             workers,
             partial: gradient.clone(),
             gradient,
@@ -305,8 +305,8 @@ impl Trainer {
         &self.params
     }
 
-    pub fn optimiser(&self) -> &Optimiser {
-        &self.optimiser
+    pub fn optimizer(&self) -> &Optimizer {
+        &self.optimizer
     }
 
     pub fn config(&self) -> &TrainerConfig {
@@ -485,7 +485,7 @@ impl Trainer {
     pub fn learning_rate(&self) -> f32 {
         self.config
             .lr_schedule
-            .map_or(self.optimiser.config().learning_rate(), |s| {
+            .map_or(self.optimizer.config().learning_rate(), |s| {
                 s.at(self.iterations)
             })
     }
@@ -504,8 +504,8 @@ impl Trainer {
                 grad_norm: norm,
             });
         }
-        self.optimiser.set_learning_rate(self.learning_rate());
-        let grad_norm = self.optimiser.step(&mut self.params, &mut self.gradient);
+        self.optimizer.set_learning_rate(self.learning_rate());
+        let grad_norm = self.optimizer.step(&mut self.params, &mut self.gradient);
         for worker in &mut self.workers {
             worker.workspace.set_params(&self.params)?;
         }

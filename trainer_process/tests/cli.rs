@@ -115,7 +115,7 @@ fn weights_and_checkpoints_of_another_grid_are_refused() {
         loss: 0.0,
         seed: 0,
         positive_weight: 1.0,
-        behind_targets: false,
+        target_occupied: network::loss::TargetOccupied::Official,
         grid: other,
         note: String::new(),
     };

@@ -9,7 +9,7 @@ use rand::SeedableRng;
 use rand_pcg::Pcg64Mcg;
 use trainer_process::bench::random_sequence;
 use trainer_process::dropout::{DropoutSchedule, RandomDropout};
-use trainer_process::optim::OptimiserConfig;
+use trainer_process::optim::OptimizerConfig;
 use trainer_process::train::{Trainer, TrainerConfig};
 
 #[global_allocator]
@@ -23,7 +23,7 @@ fn train_iteration_allocates_nothing_after_the_first() {
         .map(|_| random_sequence(&grid, 12, &mut rng))
         .collect();
     let config = TrainerConfig {
-        optimiser: OptimiserConfig::adam(1e-3),
+        optimizer: OptimizerConfig::adam(1e-3),
         clip_norm: Some(1.0),
         dropout: DropoutSchedule::Random(RandomDropout::default()),
         max_sequence_len: 12,

@@ -11,7 +11,7 @@ use trainer_process::checkpoint::{self, Checkpoint};
 /// Asserts two checkpoints hold bit-identical training state.
 fn assert_same_state(a: &Checkpoint, b: &Checkpoint) {
     assert_eq!(a.state, b.state);
-    assert_eq!(a.optimiser_steps, b.optimiser_steps);
+    assert_eq!(a.optimizer_steps, b.optimizer_steps);
     assert_bit_identical(&a.params, &b.params, "parameters");
     assert_eq!(a.slots.len(), b.slots.len());
     for ((name, x), (_, y)) in a.slots.iter().zip(&b.slots) {
@@ -289,9 +289,15 @@ fn export_writes_any_checkpoints_weights_and_names_a_bad_one() {
             meta.loss,
             meta.grid,
             meta.positive_weight,
-            meta.behind_targets
+            meta.target_occupied
         ),
-        (2, c.state.running_loss, c.grid, 2.0, true)
+        (
+            2,
+            c.state.running_loss,
+            c.grid,
+            2.0,
+            network::loss::TargetOccupied::Behind
+        )
     );
     assert!(
         meta.note.starts_with("iteration 2 of the run `")

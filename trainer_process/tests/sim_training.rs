@@ -9,7 +9,7 @@ use common::scan::ScanDecoder;
 use network::model::Params;
 use simulator::{EVAL_SEED_BASE, SimConfig, Simulator};
 use trainer_process::dropout::DropoutSchedule;
-use trainer_process::optim::OptimiserConfig;
+use trainer_process::optim::OptimizerConfig;
 use trainer_process::train::{Sequence, Trainer, TrainerConfig};
 
 const STEPS: usize = 20;
@@ -56,7 +56,7 @@ fn sequence(config: &SimConfig, seed: u64) -> Sequence {
 fn a_short_sim_run_lowers_the_held_out_loss_clearly() {
     let config = sim_config();
     let trainer_config = TrainerConfig {
-        optimiser: OptimiserConfig::adam(0.01),
+        optimizer: OptimizerConfig::adam(0.01),
         dropout: DropoutSchedule::Periodic {
             shown: 5,
             blanked: 5,

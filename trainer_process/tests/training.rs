@@ -12,7 +12,7 @@ use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use trainer_process::bench::random_sequence;
 use trainer_process::dropout::DropoutSchedule;
-use trainer_process::optim::OptimiserConfig;
+use trainer_process::optim::OptimizerConfig;
 use trainer_process::schedule::{Decay, LrSchedule};
 use trainer_process::train::{Sequence, Supervision, Trainer, TrainerConfig, TrainerError};
 
@@ -164,7 +164,7 @@ fn a_short_run_on_a_moving_blob_lowers_the_loss_clearly() {
     let g = grid(12, 12);
     let steps = 16;
     let config = TrainerConfig {
-        optimiser: OptimiserConfig::adam(0.01),
+        optimizer: OptimizerConfig::adam(0.01),
         dropout: DropoutSchedule::Periodic {
             shown: 4,
             blanked: 4,
@@ -208,7 +208,7 @@ fn a_short_run_on_a_moving_blob_lowers_the_loss_clearly() {
 fn resumed_from(trainer: &Trainer, config: TrainerConfig) -> Trainer {
     Trainer::resume(
         trainer.params().clone(),
-        trainer.optimiser().clone(),
+        trainer.optimizer().clone(),
         trainer.iterations(),
         config,
     )
@@ -221,7 +221,7 @@ fn a_resumed_trainer_continues_exactly() {
     let mut rng = Pcg64Mcg::seed_from_u64(8);
     let batch = vec![random_sequence(&g, 5, &mut rng)];
     let config = TrainerConfig {
-        optimiser: OptimiserConfig::adam(1e-2),
+        optimizer: OptimizerConfig::adam(1e-2),
         max_sequence_len: 5,
         ..TrainerConfig::official(1)
     };
@@ -235,7 +235,7 @@ fn a_resumed_trainer_continues_exactly() {
     resumed.train_iteration(&batch).unwrap();
     assert_eq!(resumed.params(), straight.params());
     assert_eq!(resumed.iterations(), 2);
-    assert_eq!(resumed.optimiser().steps(), 2);
+    assert_eq!(resumed.optimizer().steps(), 2);
 }
 
 #[test]
@@ -314,7 +314,7 @@ fn a_learning_rate_schedule_sets_each_update_and_resumes_on_the_same_rates() {
     let mut rng = Pcg64Mcg::seed_from_u64(8);
     let batch = vec![random_sequence(&g, 5, &mut rng)];
     let constant = TrainerConfig {
-        optimiser: OptimiserConfig::Sgd {
+        optimizer: OptimizerConfig::Sgd {
             learning_rate: 0.5,
             momentum: 0.0,
         },
@@ -335,7 +335,7 @@ fn a_learning_rate_schedule_sets_each_update_and_resumes_on_the_same_rates() {
         fixed.train_iteration(&batch).unwrap();
         decaying.train_iteration(&batch).unwrap();
         assert_eq!(
-            decaying.optimiser().config().learning_rate(),
+            decaying.optimizer().config().learning_rate(),
             schedule.at(i),
             "update {i}"
         );
@@ -395,7 +395,7 @@ fn same_seed_same_training_and_bad_batches_are_refused() {
         Err(TrainerError::NonFinite { .. })
     ));
     assert_eq!(t.params(), &before);
-    assert_eq!((t.iterations(), t.optimiser().steps()), (0, 0));
+    assert_eq!((t.iterations(), t.optimizer().steps()), (0, 0));
     let supervised = TrainerConfig {
         supervision: Supervision::Supervised,
         ..config

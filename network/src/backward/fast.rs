@@ -39,7 +39,7 @@ use thiserror::Error;
 use super::BackwardOptions;
 use super::wgrad::{KernelShape, PixelGrid, weight_gradient};
 use super::winograd::TrackerWeightGradient;
-use crate::forward::{Network, ParamsError};
+use crate::forward::{Network, NetworkError};
 use crate::kernels::{
     Activation, ConvWeights, KernelPath, PaddedHwc, WinogradScratch, WinogradWeights,
 };
@@ -55,7 +55,7 @@ use common::grid::Observation;
 pub enum SequenceError {
     /// The parameters do not fit the network (shape, grid, CPU).
     #[error(transparent)]
-    Params(#[from] ParamsError),
+    Params(#[from] NetworkError),
     /// More steps than the workspace was built to store.
     #[error("Unable to back-propagate {steps} steps since the workspace stores at most {capacity}")]
     TooLong { steps: usize, capacity: usize },

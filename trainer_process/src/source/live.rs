@@ -36,6 +36,7 @@ use iceoryx2::node::Node;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::ipc;
+use network::loss::TargetOccupied;
 use rand::Rng;
 use runtime::shutdown::Shutdown;
 
@@ -60,9 +61,10 @@ pub struct LiveConfig {
     pub capacity: usize,
     /// Pair every scan with its `truth`.
     pub supervised: bool,
-    /// Also decode every scan by the behind rule, for the loss's targets
-    /// (`--target-occupied behind`; not with `supervised`).
-    pub behind_targets: bool,
+    /// The occupied rule of the loss's targets: under
+    /// [`TargetOccupied::Behind`] every scan is also decoded by it (not with
+    /// `supervised`).
+    pub target_occupied: TargetOccupied,
 }
 
 /// Counters of the stream, for the operator.
@@ -170,7 +172,7 @@ impl LiveSource {
         let cells = config.grid.cells();
         let shared = Arc::new(Shared {
             state: Mutex::new(State {
-                ring: match config.behind_targets {
+                ring: match config.target_occupied.separate_targets() {
                     true => Ring::with_behind_targets(config.capacity, cells),
                     false => Ring::new(config.capacity, cells, config.supervised),
                 },
@@ -353,9 +355,10 @@ impl Receiver {
             decoder: None,
             observation: Observation::empty(&config.grid),
             behind: config
-                .behind_targets
+                .target_occupied
+                .separate_targets()
                 .then(|| Observation::empty(&config.grid)),
-            bytes: vec![0; (2 + usize::from(config.behind_targets)) * cells],
+            bytes: vec![0; (2 + usize::from(config.target_occupied.separate_targets())) * cells],
             truth_bytes: vec![0; cells],
             pairing: config.supervised.then(|| Pairing::new(cells)),
             last_scan: None,
