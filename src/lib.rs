@@ -11,7 +11,7 @@
 //! * [`render`] — PNG frames and GIFs of observation | prediction | truth
 //! * [`view`] — the live terminal view of a running pipeline
 //! * [`panels`] — the colours those pictures share; [`picture`] — fonts and files
-//! * [`scenario`], [`weights_file`] — the flags and weights the tools share
+//! * [`scenario`], [`weights_source`] — the flags and weights the tools share
 pub mod cli;
 pub mod demo;
 pub mod eval;
@@ -25,4 +25,4 @@ pub mod stages;
 pub mod supervise;
 pub mod topic;
 pub mod view;
-pub mod weights_file;
+pub mod weights_source;

@@ -22,7 +22,7 @@ use crate::picture::{
     FONT, GifWriter, PictureError, draw_error, png_bytes, register_font, write_file,
 };
 use crate::scenario::ScenarioArgs;
-use crate::weights_file;
+use crate::weights_source;
 
 /// Flags of `deeptrack render`.
 #[derive(Debug, Clone, Args)]
@@ -191,7 +191,7 @@ pub fn run(args: RenderArgs) -> Result<()> {
         args.scale
     );
     anyhow::ensure!(args.steps > 0, "Unable to render 0 steps");
-    let (params, source) = weights_file::load(args.weights.as_deref())?;
+    let (params, source) = weights_source::load(args.weights.as_deref())?;
     let grid = source.meta.grid;
     let sim = args
         .scenario

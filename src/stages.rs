@@ -8,7 +8,7 @@ use std::path::Path;
 use anyhow::Context;
 use common::ipc::IpcConfig;
 use network::loss::TargetOccupied;
-use network::weights::WeightFileMeta;
+use network::weight_file::WeightFileMeta;
 
 /// The core the filter's step thread is pinned to.
 pub const FILTER_CORE: usize = 0;
@@ -117,8 +117,10 @@ pub fn resumable_trainer_args(checkpoint_dir: &Path) -> Vec<String> {
 pub fn live_trainer_args(ipc: &IpcConfig, weights: Option<&Path>) -> anyhow::Result<Vec<String>> {
     let (_, meta) = match weights {
         // The error names the file.
-        Some(path) => network::weights::load(path)?,
-        None => network::weights::load_default().context("Unable to read the shipped weights")?,
+        Some(path) => network::weight_file::load(path)?,
+        None => {
+            network::weight_file::load_default().context("Unable to read the shipped weights")?
+        }
     };
     let mut args = pipeline_args(ipc);
     args.extend(

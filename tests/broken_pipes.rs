@@ -381,8 +381,8 @@ fn trainer_keeps_training(tag: &str, closed: Closed) {
     let (status, open) = trainer.stop();
     assert_clean_stop(&pipeline, "trainer_process", status, &open);
     // Its last act on SIGTERM: the final weights, a loadable file.
-    let (_, meta) =
-        network::weights::load(&out).unwrap_or_else(|e| panic!("--out was written: {e}\n{open}"));
+    let (_, meta) = network::weight_file::load(&out)
+        .unwrap_or_else(|e| panic!("--out was written: {e}\n{open}"));
     assert!(meta.iteration >= 20, "iteration {}", meta.iteration);
 }
 

@@ -14,7 +14,7 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use network::model::Params;
-use network::weights::write_snapshot;
+use network::snapshot::write_snapshot;
 use runtime::clock::now_ns;
 use support::{Child, Pipeline};
 

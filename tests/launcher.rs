@@ -151,7 +151,7 @@ fn the_live_trainer_fine_tunes_with_the_weight_files_own_positive_weight() {
     };
     // The shipped file's own settings (stage 5: weight 6, behind targets).
     let shipped = deeptrack::stages::live_trainer_args(&ipc, None).unwrap();
-    let (_, meta) = network::weights::load_default().unwrap();
+    let (_, meta) = network::weight_file::load_default().unwrap();
     assert_eq!(weight_after(&shipped), meta.positive_weight.to_string());
     assert_eq!(
         shipped.iter().any(|a| a == "--target-occupied"),
@@ -166,14 +166,14 @@ fn the_live_trainer_fine_tunes_with_the_weight_files_own_positive_weight() {
     assert_eq!(weight_after(&args), "1", "{args:?}");
     assert!(!args.iter().any(|a| a == "--target-occupied"), "{args:?}");
     // A file trained on behind targets is fine-tuned on them.
-    let (params, meta) = network::weights::load(&plain).unwrap();
+    let (params, meta) = network::weight_file::load(&plain).unwrap();
     let behind = dir.join("behind.safetensors");
-    let meta = network::weights::WeightFileMeta {
+    let meta = network::weight_file::WeightFileMeta {
         target_occupied: network::loss::TargetOccupied::Behind,
         positive_weight: 6.0,
         ..meta
     };
-    network::weights::save(&behind, &params, &meta).unwrap();
+    network::weight_file::save(&behind, &params, &meta).unwrap();
     let args = deeptrack::stages::live_trainer_args(&ipc, Some(&behind)).unwrap();
     assert_eq!(weight_after(&args), "6", "{args:?}");
     let at = args.iter().position(|a| a == "--target-occupied").unwrap();

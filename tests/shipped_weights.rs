@@ -12,7 +12,7 @@ use std::time::Duration;
 
 use deeptrack::eval::{EvalConfig, EvalReport, evaluate_weights};
 use deeptrack::stages::fine_tune_args;
-use deeptrack::weights_file::WeightsSource;
+use deeptrack::weights_source::WeightsSource;
 use simulator::EVAL_SEED_BASE;
 use support::{Child, ScratchDir};
 
@@ -64,7 +64,7 @@ fn the_live_fine_tune_recipe_keeps_what_the_shipped_weights_learned() {
     let out = scratch.join("tuned.safetensors");
     // The demo's trainer recipe on simulated sequences instead of the live
     // stream: 150 iterations, what the demo runs in its first half minute.
-    let (_, meta) = network::weights::load_default().unwrap();
+    let (_, meta) = network::weight_file::load_default().unwrap();
     let mut args = fine_tune_args(&meta);
     args.extend(
         [

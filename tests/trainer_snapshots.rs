@@ -17,7 +17,7 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use network::model::Params;
-use network::weights::{SnapshotInfo, read_snapshot};
+use network::snapshot::{SnapshotInfo, read_snapshot};
 use simulator::{SimConfig, Simulator};
 use support::{Child, Pipeline};
 

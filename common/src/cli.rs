@@ -1,5 +1,5 @@
 //! The grid flags every process spells the same way (the world's flags
-//! live with the simulator: `simulator::cli`), and [`named_values!`], the
+//! live with the simulator: `simulator::cli`), and [`named_values!`](crate::named_values), the
 //! one way a choice is spelled on command lines, in metadata and in messages.
 
 use crate::geometry::{GridSpec, GridSpecError};
@@ -40,7 +40,7 @@ impl GridArgs {
     }
 }
 
-/// clap, for [`named_values!`] in crates that do not depend on it.
+/// clap, for [`named_values!`](crate::named_values) in crates that do not depend on it.
 #[doc(hidden)]
 pub use clap as __clap;
 

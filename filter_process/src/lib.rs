@@ -27,7 +27,8 @@ use common::msg::{Role, RoleState, ScanRejection, StatusMsg, WeightsMsg};
 use common::status::StatusPublisher;
 use network::kernels::KernelPath;
 use network::model::Params;
-use network::weights;
+use network::snapshot;
+use network::weight_file;
 use runtime::report::one_line;
 use runtime::shutdown::Shutdown;
 
@@ -151,11 +152,11 @@ pub fn load_params(
     }
     let (params, meta, from) = match weights {
         Some(path) => {
-            let (p, m) = weights::load(path)?;
+            let (p, m) = weight_file::load(path)?;
             (p, m, path.display().to_string())
         }
         None => {
-            let (p, m) = weights::load_default()?;
+            let (p, m) = weight_file::load_default()?;
             (p, m, "the shipped default weights".to_string())
         }
     };
@@ -335,7 +336,7 @@ fn monitor(
                     run_id: 0,
                 })
             });
-            match weights::read_snapshot(&sample, grid, &mut slot.params) {
+            match snapshot::read_snapshot(&sample, grid, &mut slot.params) {
                 Ok(_) => {
                     slot.version = sample.version;
                     slot.run_id = sample.run_id;

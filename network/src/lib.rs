@@ -1,8 +1,8 @@
 //! The Deep Tracking network: shapes and parameters ([`model`]), the plain
 //! reference implementation ([`mod@reference`]), the SIMD layer kernels
 //! ([`kernels`]), the fast, allocation-free forward step ([`forward`]), the
-//! training objective ([`loss`]), weight files and snapshots ([`weights`],
-//! [`metadata`]) and, with the `backward` feature (the trainer's),
+//! training objective ([`loss`]), weight files ([`weight_file`],
+//! [`metadata`]), weight snapshots ([`snapshot`]) and, with the `backward` feature (the trainer's),
 //! back-propagation through time ([`backward`]).
 #[cfg(feature = "backward")]
 pub mod backward;
@@ -12,4 +12,5 @@ pub mod loss;
 pub mod metadata;
 pub mod model;
 pub mod reference;
-pub mod weights;
+pub mod snapshot;
+pub mod weight_file;

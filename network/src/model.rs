@@ -272,3 +272,125 @@ mod tests {
         assert_eq!(a, b);
     }
 }
+
+// ---- shapes and values: the checks every weight file and snapshot runs ----
+
+/// A tensor shape of rank ≤ 4, without allocating.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Shape {
+    dims: [usize; 4],
+    rank: usize,
+}
+
+impl Shape {
+    pub(crate) fn new(dims: &[usize]) -> Self {
+        let mut all = [0; 4];
+        all[..dims.len()].copy_from_slice(dims);
+        Self {
+            dims: all,
+            rank: dims.len(),
+        }
+    }
+
+    pub(crate) fn dims(&self) -> &[usize] {
+        &self.dims[..self.rank]
+    }
+
+    pub(crate) fn len(&self) -> usize {
+        self.dims().iter().product()
+    }
+}
+
+/// The shapes of the convolution tensors, in [`TENSOR_NAMES`] order.
+pub(crate) fn conv_shapes() -> [Shape; 6] {
+    [
+        Shape::new(&ENCODER_WEIGHT_SHAPE),
+        Shape::new(&[ENCODER_CHANNELS]),
+        Shape::new(&TRACKER_WEIGHT_SHAPE),
+        Shape::new(&[BELIEF_CHANNELS]),
+        Shape::new(&DECODER_WEIGHT_SHAPE),
+        Shape::new(&[1]),
+    ]
+}
+
+/// The shape of every tensor on `grid`, in [`TENSOR_NAMES`] order.
+fn tensor_shapes(grid: &GridSpec) -> [Shape; 7] {
+    let [a, b, c, d, e, f] = conv_shapes();
+    let belief = Shape::new(&[BELIEF_CHANNELS, grid.height, grid.width]);
+    [a, b, c, d, e, f, belief]
+}
+
+/// The shape of every tensor of the model on `grid`, in [`TENSOR_NAMES`]
+/// order: what a file must declare before its tensors are allocated.
+pub fn model_shapes(grid: &GridSpec) -> [Vec<usize>; 7] {
+    tensor_shapes(grid).map(|s| s.dims().to_vec())
+}
+
+/// Index of `initial_belief` in [`TENSOR_NAMES`].
+pub(crate) const BELIEF: usize = 6;
+
+/// Checks that tensor `index` (of [`TENSOR_NAMES`]) has the shape the model
+/// on `grid` needs.
+pub(crate) fn check_shape(
+    index: usize,
+    found: &[usize],
+    grid: &GridSpec,
+) -> Result<(), ParamsError> {
+    let expected = tensor_shapes(grid)[index];
+    if found == expected.dims() {
+        return Ok(());
+    }
+    Err(if index == BELIEF {
+        ParamsError::BeliefGrid {
+            found: found.to_vec(),
+            width: grid.width,
+            height: grid.height,
+        }
+    } else {
+        ParamsError::WrongShape {
+            name: TENSOR_NAMES[index],
+            expected: expected.dims().to_vec(),
+            found: found.to_vec(),
+        }
+    })
+}
+
+/// The first NaN or infinite value of `values`, as (index, value).
+fn first_non_finite(values: &[f32]) -> Option<(usize, f32)> {
+    values
+        .iter()
+        .position(|v| !v.is_finite())
+        .map(|i| (i, values[i]))
+}
+
+/// The first NaN or infinite value of named tensors, as (name, index, value).
+pub(crate) fn first_non_finite_tensor<'a>(
+    tensors: impl IntoIterator<Item = &'a [f32]>,
+) -> Option<(&'static str, usize, f32)> {
+    tensors
+        .into_iter()
+        .zip(TENSOR_NAMES)
+        .find_map(|(t, name)| first_non_finite(t).map(|(i, v)| (name, i, v)))
+}
+
+/// Checks that `params` is the model on `grid`: valid grid, every shape
+/// right, every value finite. Saving and snapshot writing run this first.
+pub fn validate_params(params: &Params, grid: &GridSpec) -> Result<(), ParamsError> {
+    grid.validate()?;
+    for (index, found) in params.shapes().into_iter().enumerate() {
+        check_shape(index, found, grid)?;
+    }
+    match first_non_finite_tensor(params.tensors()) {
+        Some((name, index, value)) => Err(ParamsError::NonFinite { name, index, value }),
+        None => Ok(()),
+    }
+}
+
+/// True if `params` already has every shape of the model on `grid`.
+pub(crate) fn has_shapes(params: &Params, grid: &GridSpec) -> bool {
+    params
+        .shapes()
+        .into_iter()
+        .zip(tensor_shapes(grid))
+        .all(|(found, expected)| found == expected.dims())
+}

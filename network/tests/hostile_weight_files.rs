@@ -16,7 +16,7 @@ use hostile_files::{
 use network::metadata;
 use network::model::ParamsError;
 use network::model::TENSOR_NAMES;
-use network::weights::{self, CHANNEL_ORDER, FORMAT_VERSION, WeightFileError};
+use network::weight_file::{self, CHANNEL_ORDER, FORMAT_VERSION, WeightFileError};
 use proptest::prelude::*;
 use runtime::atomic_file::ReadError;
 
@@ -44,7 +44,7 @@ fn template() -> Template {
         tensors: TENSOR_NAMES
             .iter()
             .map(|n| n.to_string())
-            .zip(weights::model_shapes(&g))
+            .zip(network::model::model_shapes(&g))
             .collect(),
         metadata,
     }
@@ -52,7 +52,7 @@ fn template() -> Template {
 
 /// Loads `bytes`, checking the allocation bound and that an error is one.
 fn load_checked(bytes: &[u8]) -> Result<(), TestCaseError> {
-    let (largest, result) = largest_allocation_during(|| weights::load_bytes(bytes));
+    let (largest, result) = largest_allocation_during(|| weight_file::load_bytes(bytes));
     prop_assert!(
         largest <= allocation_bound(bytes.len()),
         "allocated {} bytes at once for a {}-byte file",
@@ -62,7 +62,7 @@ fn load_checked(bytes: &[u8]) -> Result<(), TestCaseError> {
     match result {
         Ok((params, meta)) => {
             prop_assert!(meta.grid.validate().is_ok());
-            prop_assert!(weights::validate_params(&params, &meta.grid).is_ok());
+            prop_assert!(network::model::validate_params(&params, &meta.grid).is_ok());
         }
         Err(e) => prop_assert!(e.to_string().starts_with("Unable to"), "{}", e),
     }
@@ -71,7 +71,7 @@ fn load_checked(bytes: &[u8]) -> Result<(), TestCaseError> {
 
 #[test]
 fn the_template_is_a_valid_weight_file() {
-    let (params, meta) = weights::load_bytes(&template().valid().bytes()).unwrap();
+    let (params, meta) = weight_file::load_bytes(&template().valid().bytes()).unwrap();
     assert_eq!(meta.grid, grid());
     assert!(params.tensors().iter().all(|t| t.iter().all(|&v| v == 1.0)));
 }
@@ -118,7 +118,7 @@ fn a_small_file_claiming_the_largest_grid_is_refused_before_allocating_it() {
         .map(|(k, v)| (k.to_string(), v))
         .collect();
     let bytes = with_grid(template().valid(), entries).bytes();
-    let (largest, result) = largest_allocation_during(|| weights::load_bytes(&bytes));
+    let (largest, result) = largest_allocation_during(|| weight_file::load_bytes(&bytes));
     assert!(
         matches!(
             result,
@@ -156,7 +156,7 @@ fn a_bad_file_is_named_in_the_error() {
     ] {
         let path = dir.join(name);
         std::fs::write(&path, bytes).unwrap();
-        let e = weights::load(&path).unwrap_err();
+        let e = weight_file::load(&path).unwrap_err();
         assert!(
             matches!(&e, WeightFileError::InFile { path: p, source } if *p == path && matches!(**source, WeightFileError::Format(_))),
             "{e}"
@@ -183,7 +183,7 @@ fn fifos_devices_directories_and_huge_files_are_refused_before_reading() {
     let huge = dir.join("huge.safetensors");
     std::fs::File::create(&huge)
         .unwrap()
-        .set_len(weights::MAX_FILE_BYTES as u64 + 1)
+        .set_len(weight_file::MAX_FILE_BYTES as u64 + 1)
         .unwrap();
     let cases = [
         (fifo, "it is a FIFO, not a regular file".to_string()),
@@ -199,13 +199,13 @@ fn fifos_devices_directories_and_huge_files_are_refused_before_reading() {
             huge,
             format!(
                 "it holds {} bytes, more than the limit of {}",
-                weights::MAX_FILE_BYTES + 1,
-                weights::MAX_FILE_BYTES
+                weight_file::MAX_FILE_BYTES + 1,
+                weight_file::MAX_FILE_BYTES
             ),
         ),
     ];
     for (path, why) in cases {
-        let e = weights::load(&path).unwrap_err();
+        let e = weight_file::load(&path).unwrap_err();
         assert!(
             matches!(&e, WeightFileError::Read { path: p, source: ReadError::NotRegular(_) | ReadError::TooLarge { .. } } if *p == path),
             "{e}"
@@ -231,7 +231,7 @@ fn the_largest_valid_file_is_within_the_limit() {
         resolution: 1.0,
     };
     let params = network::model::Params::init(&claim, 1);
-    let meta = weights::WeightFileMeta {
+    let meta = weight_file::WeightFileMeta {
         iteration: u64::MAX,
         loss: f32::MAX,
         seed: u64::MAX,
@@ -240,14 +240,14 @@ fn the_largest_valid_file_is_within_the_limit() {
         grid: claim,
         note: "n".repeat(100_000),
     };
-    let bytes = weights::to_bytes(&params, &meta).unwrap();
-    assert!(bytes.len() <= weights::MAX_FILE_BYTES);
-    let too_long = weights::WeightFileMeta {
-        note: "n".repeat(weights::MAX_HEADER_BYTES + 1),
+    let bytes = weight_file::to_bytes(&params, &meta).unwrap();
+    assert!(bytes.len() <= weight_file::MAX_FILE_BYTES);
+    let too_long = weight_file::WeightFileMeta {
+        note: "n".repeat(weight_file::MAX_HEADER_BYTES + 1),
         ..meta
     };
     assert!(matches!(
-        weights::to_bytes(&params, &too_long),
+        weight_file::to_bytes(&params, &too_long),
         Err(WeightFileError::TooLarge(_))
     ));
 }

@@ -10,9 +10,8 @@ use common::geometry::GridSpec;
 use common::msg::{GridGeometry, WeightsMsg};
 use network::metadata::MetadataError;
 use network::model::{PARAMETER_COUNT, Params, ParamsError, TENSOR_NAMES};
-use network::weights::{
-    self, CHANNEL_ORDER, FORMAT_VERSION, SnapshotError, WeightFileError, WeightFileMeta,
-};
+use network::snapshot::SnapshotError;
+use network::weight_file::{self, CHANNEL_ORDER, FORMAT_VERSION, WeightFileError, WeightFileMeta};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
@@ -90,7 +89,7 @@ struct Crafted {
 impl Crafted {
     /// The parts of a correct file for `params` on `grid`.
     fn valid(params: &Params, grid: &GridSpec) -> Self {
-        let bytes = weights::to_bytes(params, &meta(grid)).unwrap();
+        let bytes = weight_file::to_bytes(params, &meta(grid)).unwrap();
         let (_, header) = SafeTensors::read_metadata(&bytes).unwrap();
         let st = SafeTensors::deserialize(&bytes).unwrap();
         let tensors = TENSOR_NAMES
@@ -137,7 +136,7 @@ impl Crafted {
     }
 
     fn load(&self) -> WeightFileError {
-        weights::load_bytes(&self.bytes()).expect_err("crafted file must be rejected")
+        weight_file::load_bytes(&self.bytes()).expect_err("crafted file must be rejected")
     }
 }
 
@@ -153,12 +152,12 @@ fn save_then_load_is_bit_exact_including_metadata() {
     for grid in [GridSpec::default(), odd_grid()] {
         let params = trained_like(&grid, 42);
         let path = dir.join(format!("w{}.safetensors", grid.width));
-        weights::save(&path, &params, &meta(&grid)).unwrap();
-        let (loaded, loaded_meta) = weights::load(&path).unwrap();
+        weight_file::save(&path, &params, &meta(&grid)).unwrap();
+        let (loaded, loaded_meta) = weight_file::load(&path).unwrap();
         assert_bit_exact(&params, &loaded);
         assert_eq!(loaded_meta, meta(&grid));
         // load_bytes is the same decoder.
-        let (from_bytes, _) = weights::load_bytes(&fs::read(&path).unwrap()).unwrap();
+        let (from_bytes, _) = weight_file::load_bytes(&fs::read(&path).unwrap()).unwrap();
         assert_bit_exact(&params, &from_bytes);
     }
 }
@@ -167,7 +166,7 @@ fn save_then_load_is_bit_exact_including_metadata() {
 fn files_use_pytorch_names_shapes_and_documented_metadata() {
     let grid = odd_grid();
     let params = trained_like(&grid, 1);
-    let bytes = weights::to_bytes(&params, &meta(&grid)).unwrap();
+    let bytes = weight_file::to_bytes(&params, &meta(&grid)).unwrap();
     let st = SafeTensors::deserialize(&bytes).unwrap();
     let mut names = st.names();
     names.sort_unstable();
@@ -227,7 +226,7 @@ fn the_note_and_the_positive_weight_are_optional_on_load() {
         .as_mut()
         .unwrap()
         .remove("loss.target_occupied");
-    let (_, m) = weights::load_bytes(&file.bytes()).unwrap();
+    let (_, m) = weight_file::load_bytes(&file.bytes()).unwrap();
     assert_eq!(m.note, "");
     // Files from before the entries existed were trained with the plain loss.
     assert_eq!(
@@ -246,7 +245,7 @@ fn a_positive_weight_that_loading_would_reject_is_not_saved() {
             positive_weight: bad,
             ..meta(&grid)
         };
-        let err = weights::save(&path, &trained_like(&grid, 3), &m).unwrap_err();
+        let err = weight_file::save(&path, &trained_like(&grid, 3), &m).unwrap_err();
         assert!(
             matches!(&err, WeightFileError::Metadata(MetadataError::Bad { key, .. }) if *key == "loss.positive_weight"),
             "{bad}: {err}"
@@ -467,7 +466,7 @@ fn bad_metadata_is_rejected() {
 #[test]
 fn truncated_and_foreign_bytes_are_rejected() {
     let grid = GridSpec::default();
-    let bytes = weights::to_bytes(&trained_like(&grid, 9), &meta(&grid)).unwrap();
+    let bytes = weight_file::to_bytes(&trained_like(&grid, 9), &meta(&grid)).unwrap();
     let header_len = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
     for cut in [
         0,
@@ -478,7 +477,7 @@ fn truncated_and_foreign_bytes_are_rejected() {
         bytes.len() / 2,
         bytes.len() - 1,
     ] {
-        let err = weights::load_bytes(&bytes[..cut]).unwrap_err();
+        let err = weight_file::load_bytes(&bytes[..cut]).unwrap_err();
         assert!(
             matches!(err, WeightFileError::Format(_)),
             "cut at {cut}: {err}"
@@ -491,7 +490,7 @@ fn truncated_and_foreign_bytes_are_rejected() {
     let mut longer = bytes.clone();
     longer.push(0);
     assert!(matches!(
-        weights::load_bytes(&longer),
+        weight_file::load_bytes(&longer),
         Err(WeightFileError::Format(_))
     ));
     for foreign in [
@@ -500,7 +499,7 @@ fn truncated_and_foreign_bytes_are_rejected() {
         b"{}",
     ] {
         assert!(matches!(
-            weights::load_bytes(foreign),
+            weight_file::load_bytes(foreign),
             Err(WeightFileError::Format(_))
         ));
     }
@@ -509,7 +508,7 @@ fn truncated_and_foreign_bytes_are_rejected() {
 #[test]
 fn unreadable_paths_are_named() {
     let path = scratch_dir("unreadable").join("nope.safetensors");
-    let err = weights::load(&path).unwrap_err();
+    let err = weight_file::load(&path).unwrap_err();
     assert!(matches!(&err, WeightFileError::Read { path: p, .. } if p == &path));
     assert!(err.to_string().contains("nope.safetensors"), "{err}");
 }
@@ -521,11 +520,11 @@ fn saving_replaces_the_file_and_leaves_no_temp_file() {
     let dir = scratch_dir("replace");
     let grid = GridSpec::default();
     let path = dir.join("w.safetensors");
-    weights::save(&path, &trained_like(&grid, 10), &meta(&grid)).unwrap();
+    weight_file::save(&path, &trained_like(&grid, 10), &meta(&grid)).unwrap();
     let newer = trained_like(&grid, 11);
-    weights::save(&path, &newer, &meta(&grid)).unwrap();
+    weight_file::save(&path, &newer, &meta(&grid)).unwrap();
     assert_eq!(dir_entries(&dir), ["w.safetensors"]);
-    assert_bit_exact(&weights::load(&path).unwrap().0, &newer);
+    assert_bit_exact(&weight_file::load(&path).unwrap().0, &newer);
 }
 
 #[test]
@@ -534,13 +533,13 @@ fn a_failed_save_leaves_the_old_file_intact() {
     let grid = GridSpec::default();
     let path = dir.join("w.safetensors");
     let good = trained_like(&grid, 12);
-    weights::save(&path, &good, &meta(&grid)).unwrap();
+    weight_file::save(&path, &good, &meta(&grid)).unwrap();
     let before = fs::read(&path).unwrap();
 
     // Weights that loading would reject are never written.
     let mut broken = trained_like(&grid, 13);
     broken.decoder_weight[[0, 3, 1, 1]] = f32::NAN;
-    let err = weights::save(&path, &broken, &meta(&grid)).unwrap_err();
+    let err = weight_file::save(&path, &broken, &meta(&grid)).unwrap_err();
     assert!(
         matches!(
             err,
@@ -556,7 +555,7 @@ fn a_failed_save_leaves_the_old_file_intact() {
         ..meta(&grid)
     };
     assert!(matches!(
-        weights::save(&path, &good, &other_grid),
+        weight_file::save(&path, &good, &other_grid),
         Err(WeightFileError::Params(ParamsError::BeliefGrid { .. }))
     ));
     assert_eq!(fs::read(&path).unwrap(), before);
@@ -574,7 +573,7 @@ fn a_failed_write_names_the_path_and_cleans_up() {
     let target = dir.join("w.safetensors");
     fs::create_dir(&target).unwrap();
     fs::write(target.join("keep"), b"x").unwrap();
-    let err = weights::save(&target, &params, &meta(&grid)).unwrap_err();
+    let err = weight_file::save(&target, &params, &meta(&grid)).unwrap_err();
     assert!(
         matches!(&err, WeightFileError::Write { path, .. } if path == &target),
         "{err}"
@@ -584,7 +583,7 @@ fn a_failed_write_names_the_path_and_cleans_up() {
     assert_eq!(fs::read(target.join("keep")).unwrap(), b"x");
 
     let nowhere = dir.join("missing-dir").join("w.safetensors");
-    let err = weights::save(&nowhere, &params, &meta(&grid)).unwrap_err();
+    let err = weight_file::save(&nowhere, &params, &meta(&grid)).unwrap_err();
     assert!(
         matches!(&err, WeightFileError::Write { path, .. } if path == &nowhere),
         "{err}"
@@ -602,7 +601,8 @@ fn uninit_msg() -> Box<MaybeUninit<WeightsMsg>> {
 /// A valid snapshot of `params` on `grid`.
 fn snapshot(params: &Params, grid: &GridSpec, version: u64) -> Box<MaybeUninit<WeightsMsg>> {
     let mut msg = uninit_msg();
-    weights::write_snapshot(&mut msg, params, grid, version, 900 + version, 0.25).unwrap();
+    network::snapshot::write_snapshot(&mut msg, params, grid, version, 900 + version, 0.25)
+        .unwrap();
     msg
 }
 
@@ -644,10 +644,10 @@ fn snapshot_round_trip_is_bit_exact() {
         );
 
         let mut into = Params::zeros(&grid);
-        let info = weights::read_snapshot(msg, &grid, &mut into).unwrap();
+        let info = network::snapshot::read_snapshot(msg, &grid, &mut into).unwrap();
         assert_eq!(
             info,
-            weights::SnapshotInfo {
+            network::snapshot::SnapshotInfo {
                 version: 7,
                 iteration: 907,
                 loss: 0.25
@@ -664,17 +664,18 @@ fn reading_a_snapshot_allocates_only_to_reshape() {
     let mut msg = snapshot(&params, &grid, 1);
     let msg = msg_mut(&mut msg);
     let mut into = Params::zeros(&grid);
-    let (allocs, result) = allocations_during(|| weights::read_snapshot(msg, &grid, &mut into));
+    let (allocs, result) =
+        allocations_during(|| network::snapshot::read_snapshot(msg, &grid, &mut into));
     result.unwrap();
     assert_eq!(allocs, 0);
     // Parameters of another grid are reshaped to the snapshot's.
     let mut wrong_shape = Params::zeros(&odd_grid());
-    weights::read_snapshot(msg, &grid, &mut wrong_shape).unwrap();
+    network::snapshot::read_snapshot(msg, &grid, &mut wrong_shape).unwrap();
     assert_bit_exact(&params, &wrong_shape);
     // Writing a snapshot allocates nothing either.
     let mut out = uninit_msg();
     let (allocs, result) = allocations_during(|| {
-        weights::write_snapshot(&mut out, &params, &grid, 2, 0, 0.0).map(|_| ())
+        network::snapshot::write_snapshot(&mut out, &params, &grid, 2, 0, 0.0).map(|_| ())
     });
     result.unwrap();
     assert_eq!(allocs, 0);
@@ -687,7 +688,7 @@ fn bad_snapshots_are_rejected_and_leave_the_weights_alone() {
     let incoming = trained_like(&grid, 31);
     let check = |msg: &WeightsMsg, expected: &GridSpec| -> SnapshotError {
         let mut into = in_use.clone();
-        let err = weights::read_snapshot(msg, expected, &mut into).unwrap_err();
+        let err = network::snapshot::read_snapshot(msg, expected, &mut into).unwrap_err();
         assert_bit_exact(&into, &in_use);
         assert!(
             err.to_string().starts_with(&format!(
@@ -788,12 +789,12 @@ fn snapshots_of_unusable_weights_are_not_written() {
     let mut msg = uninit_msg();
     // Belief of another grid.
     assert!(matches!(
-        weights::write_snapshot(&mut msg, &params, &odd_grid(), 1, 0, 0.0),
+        network::snapshot::write_snapshot(&mut msg, &params, &odd_grid(), 1, 0, 0.0),
         Err(ParamsError::BeliefGrid { .. })
     ));
     params.encoder_bias[2] = f32::NAN;
     assert!(matches!(
-        weights::write_snapshot(&mut msg, &params, &grid, 1, 0, 0.0),
+        network::snapshot::write_snapshot(&mut msg, &params, &grid, 1, 0, 0.0),
         Err(ParamsError::NonFinite {
             name: "encoder.bias",
             index: 2,
@@ -805,14 +806,15 @@ fn snapshots_of_unusable_weights_are_not_written() {
         ..grid
     };
     assert!(matches!(
-        weights::write_snapshot(&mut msg, &trained_like(&grid, 40), &bad_grid, 1, 0, 0.0),
+        network::snapshot::write_snapshot(&mut msg, &trained_like(&grid, 40), &bad_grid, 1, 0, 0.0),
         Err(ParamsError::BadGrid(_))
     ));
 }
 
 #[test]
 fn the_shipped_default_weights_load_and_fit_the_default_grid() {
-    let (params, meta) = network::weights::load_default().expect("the shipped weights are valid");
+    let (params, meta) =
+        network::weight_file::load_default().expect("the shipped weights are valid");
     assert_eq!(meta.grid, common::geometry::GridSpec::default());
     assert!(meta.iteration > 0, "the shipped weights are trained");
     assert!(params.all_finite());

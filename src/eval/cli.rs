@@ -11,7 +11,7 @@ use common::geometry::GridSpec;
 use super::{EvalConfig, Protocol, evaluate, plot, report};
 use crate::picture::write_file;
 use crate::scenario::ScenarioArgs;
-use crate::weights_file;
+use crate::weights_source;
 
 /// Flags of `deeptrack eval`.
 #[derive(Debug, Clone, Args)]
@@ -94,7 +94,7 @@ pub fn parse_seeds(s: &str) -> Result<Range<u64>, String> {
 }
 
 pub fn run(args: EvalArgs) -> Result<()> {
-    let (params, source) = weights_file::load(args.weights.as_deref())?;
+    let (params, source) = weights_source::load(args.weights.as_deref())?;
     // The scenario runs on the grid the weights were trained for.
     let config = args.run.config(args.seeds.clone(), source.meta.grid)?;
     let started = Instant::now();

@@ -71,9 +71,9 @@ use network::model::Params;
 use simulator::{EVAL_SEED_BASE, SimConfig};
 use thiserror::Error;
 
-use network::weights::WeightFileError;
+use network::weight_file::WeightFileError;
 
-use crate::weights_file::{self, WeightsSource};
+use crate::weights_source::{self, WeightsSource};
 
 pub use baselines::{LastSeen, ObservationOnly};
 pub use episode::{Episode, EpisodeError, Frame};
@@ -222,7 +222,7 @@ pub fn evaluate_weights(
     path: Option<&Path>,
     config: &EvalConfig,
 ) -> Result<(EvalReport, WeightsSource), EvalWeightsError> {
-    let (params, source) = weights_file::load(path)?;
+    let (params, source) = weights_source::load(path)?;
     let config = EvalConfig {
         sim: SimConfig {
             grid: source.meta.grid,

@@ -6,7 +6,7 @@ use serde_json::{Value, json};
 
 use super::metrics::{Split, THRESHOLD};
 use super::{EvalConfig, EvalReport, Scores};
-use crate::weights_file::WeightsSource;
+use crate::weights_source::WeightsSource;
 
 fn split_json(s: &Split) -> Value {
     let c = &s.confusion;

@@ -158,7 +158,7 @@ pub fn write_untrained_weights(
     seed: u64,
 ) {
     let params = network::model::Params::init(grid, seed);
-    let meta = network::weights::WeightFileMeta {
+    let meta = network::weight_file::WeightFileMeta {
         iteration: 0,
         loss: 0.0,
         seed,
@@ -167,5 +167,5 @@ pub fn write_untrained_weights(
         grid: *grid,
         note: "untrained (Params::init), written by a test".into(),
     };
-    network::weights::save(path, &params, &meta).expect("the weights save");
+    network::weight_file::save(path, &params, &meta).expect("the weights save");
 }

@@ -49,7 +49,8 @@ use std::str::FromStr;
 use common::geometry::{GridSpec, GridSpecError};
 use network::metadata::{self, MetadataError};
 use network::model::{Params, ParamsError, TENSOR_NAMES};
-use network::weights::{MAX_HEADER_BYTES, MAX_MODEL_BYTES, model_shapes, validate_params};
+use network::model::{model_shapes, validate_params};
+use network::weight_file::{MAX_HEADER_BYTES, MAX_MODEL_BYTES};
 use runtime::atomic_file::{ReadError, read_bounded, remove_orphans, write_atomically};
 use safetensors::tensor::{Dtype, SafeTensorError, SafeTensors, TensorView};
 use thiserror::Error;
@@ -767,10 +768,10 @@ mod tests {
         }
         // A weight file is not a checkpoint.
         let weights = dir.join("w.safetensors");
-        network::weights::save(
+        network::weight_file::save(
             &weights,
             &Params::init(&grid(), 1),
-            &network::weights::WeightFileMeta {
+            &network::weight_file::WeightFileMeta {
                 iteration: 0,
                 loss: 0.0,
                 seed: 0,

@@ -12,7 +12,7 @@ use anyhow::{Context, Result};
 use clap::Parser;
 use common::geometry::GridSpec;
 use network::loss::TargetOccupied;
-use network::weights::{self, WeightFileMeta};
+use network::weight_file::{self, WeightFileMeta};
 use runtime::report::one_line;
 use runtime::rt::{RtRequest, prepare_current_thread};
 use runtime::shutdown::Shutdown;
@@ -109,7 +109,7 @@ fn export(args: &ExportArgs) -> Result<()> {
             c.state.iteration, c.note
         ),
     };
-    weights::save(&args.out, &c.params, &meta)?;
+    weight_file::save(&args.out, &c.params, &meta)?;
     Log::plain().line(format_args!(
         "weights of iteration {} written to {}",
         c.state.iteration,

@@ -1,7 +1,7 @@
 //! Publishing weight snapshots on the `weights` topic for the filter.
 //!
 //! A snapshot is ~1 MB, so it is written in place into a loaned
-//! shared-memory sample ([`weights::write_snapshot`]), never built on the
+//! shared-memory sample ([`snapshot::write_snapshot`]), never built on the
 //! stack, then sent, then the topic's event is notified so a filter blocked
 //! on it wakes up. Versions increase strictly, across resumes too: the last
 //! published version is part of every checkpoint.
@@ -29,7 +29,7 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::ipc;
 use network::model::Params;
-use network::weights;
+use network::snapshot;
 
 /// The `weights` publisher of a training run.
 pub struct SnapshotPublisher {
@@ -80,7 +80,7 @@ impl SnapshotPublisher {
             .publisher
             .loan_uninit()
             .context("Unable to loan a weights sample")?;
-        weights::write_snapshot(
+        snapshot::write_snapshot(
             sample.payload_mut(),
             params,
             &self.grid,

@@ -18,7 +18,7 @@ use anyhow::{Context, Result, anyhow, bail};
 use common::geometry::GridSpec;
 use common::grid::{Observation, Occupancy};
 use network::model::Params;
-use network::weights::{self, WeightFileMeta};
+use network::weight_file::{self, WeightFileMeta};
 use rand::{RngCore, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use runtime::atomic_file::write_atomically;
@@ -241,9 +241,9 @@ fn start(plan: &Plan, log: &Log) -> Result<(Trainer, RunState)> {
     let params = match &plan.init_weights {
         Some(path) => {
             let loaded = if path.as_os_str() == "default" {
-                weights::load_default()
+                weight_file::load_default()
             } else {
-                weights::load(path)
+                weight_file::load(path)
             };
             let (params, meta) = loaded.with_context(|| {
                 format!("Unable to start from --init-weights {}", path.display())
@@ -350,7 +350,7 @@ impl Outputs<'_> {
             grid: self.plan.grid,
             note,
         };
-        weights::save(path, trainer.params(), &meta)?;
+        weight_file::save(path, trainer.params(), &meta)?;
         self.log.line(format_args!(
             "weights of iteration {} written to {}",
             state.iteration,

@@ -6,7 +6,7 @@ mod support;
 
 use common::geometry::GridSpec;
 use network::model::Params;
-use network::weights::{self, WeightFileMeta};
+use network::weight_file::{self, WeightFileMeta};
 use support::*;
 
 #[test]
@@ -119,7 +119,7 @@ fn weights_and_checkpoints_of_another_grid_are_refused() {
         grid: other,
         note: String::new(),
     };
-    weights::save(&path, &Params::init(&other, 1), &meta).unwrap();
+    weight_file::save(&path, &Params::init(&other, 1), &meta).unwrap();
     let line = run_err(&tiny_with(&[
         "--init-weights",
         &path.to_string_lossy(),
@@ -199,7 +199,7 @@ fn sigterm_stops_after_the_iteration_with_a_final_checkpoint() {
         "{done}"
     );
     // The final weights are the checkpoint's.
-    let (params, meta) = weights::load(&scratch.join("final.safetensors")).unwrap();
+    let (params, meta) = weight_file::load(&scratch.join("final.safetensors")).unwrap();
     assert_bit_identical(&params, &c.params, "final weights vs final checkpoint");
     assert_eq!(meta.iteration, c.state.iteration);
     assert!(meta.note.contains("--iterations 0"), "{}", meta.note);
@@ -217,7 +217,7 @@ fn weight_files_carry_their_positive_weight_and_a_fine_tune_with_another_says_so
         "--out",
         &first,
     ]));
-    let (_, meta) = weights::load(&scratch.join("first.safetensors")).unwrap();
+    let (_, meta) = weight_file::load(&scratch.join("first.safetensors")).unwrap();
     assert_eq!(meta.positive_weight, 2.5);
     // Fine-tuned with the plain loss: said once, and recorded as 1.
     let second = scratch.arg("second.safetensors");
@@ -234,7 +234,7 @@ fn weight_files_carry_their_positive_weight_and_a_fine_tune_with_another_says_so
         .filter(|l| l.contains("was trained with --positive-weight 2.5, this run uses 1"))
         .collect();
     assert_eq!(notes.len(), 1, "{lines:#?}");
-    let (_, meta) = weights::load(&scratch.join("second.safetensors")).unwrap();
+    let (_, meta) = weight_file::load(&scratch.join("second.safetensors")).unwrap();
     assert_eq!(meta.positive_weight, 1.0);
     // With the same weight there is nothing to say.
     let lines = run_ok(&tiny_with(&[

@@ -24,7 +24,7 @@ fn template() -> Template {
     let g = grid();
     let mut tensors = Vec::new();
     for prefix in std::iter::once("params".to_string()).chain(SLOTS.map(|s| format!("optim.{s}"))) {
-        for (name, shape) in TENSOR_NAMES.iter().zip(network::weights::model_shapes(&g)) {
+        for (name, shape) in TENSOR_NAMES.iter().zip(network::model::model_shapes(&g)) {
             tensors.push((format!("{prefix}.{name}"), shape));
         }
     }

@@ -4,7 +4,7 @@
 
 mod support;
 
-use network::weights;
+use network::weight_file;
 use support::*;
 use trainer_process::checkpoint::{self, Checkpoint};
 
@@ -84,8 +84,8 @@ fn stop_and_resume(tag: &str, recipe: &[&str], k: u64, n: u64) {
     assert_eq!(resumed.state.iteration, n);
     assert_same_state(&resumed, &reference);
     // The weight files agree too (their notes differ: the command lines).
-    let (a, ma) = weights::load(&scratch.join("resumed.safetensors")).unwrap();
-    let (b, mb) = weights::load(&scratch.join("straight.safetensors")).unwrap();
+    let (a, ma) = weight_file::load(&scratch.join("resumed.safetensors")).unwrap();
+    let (b, mb) = weight_file::load(&scratch.join("straight.safetensors")).unwrap();
     assert_bit_identical(&a, &b, "--out weights");
     assert_eq!((ma.iteration, ma.loss), (mb.iteration, mb.loss));
     assert!(ma.note.contains("--resume") && !mb.note.contains("--resume"));
@@ -281,7 +281,7 @@ fn export_writes_any_checkpoints_weights_and_names_a_bad_one() {
             .any(|l| l.contains("weights of iteration 2 written")),
         "{lines:#?}"
     );
-    let (params, meta) = weights::load(&scratch.join("w2.safetensors")).unwrap();
+    let (params, meta) = weight_file::load(&scratch.join("w2.safetensors")).unwrap();
     assert_bit_identical(&params, &c.params, "exported weights");
     assert_eq!(
         (

@@ -85,10 +85,10 @@ mod avx2;
 #[cfg(target_arch = "x86_64")]
 mod avx512;
 mod buffer;
+mod packed;
 mod portable;
 #[cfg(target_arch = "x86_64")]
 pub(crate) mod vector;
-mod weights;
 mod winograd;
 #[cfg(target_arch = "x86_64")]
 mod x86;
@@ -99,7 +99,7 @@ use std::str::FromStr;
 use thiserror::Error;
 
 pub use buffer::{MAX_KERNEL, PAD, PaddedHwc, SLACK_PIXELS};
-pub use weights::{ConvWeights, Segment};
+pub use packed::{ConvWeights, Segment};
 pub use winograd::{WINOGRAD_KERNEL, WinogradScratch, WinogradWeights};
 
 /// One implementation of every kernel.

@@ -1,12 +1,12 @@
 //! The weight file a tool runs: `--weights PATH`, or the shipped default
 //! weights — `weights/default.safetensors`, compiled into every binary
-//! ([`network::weights::DEFAULT_WEIGHTS`]), so the tools need no file beside
+//! ([`network::weight_file::DEFAULT_WEIGHTS`]), so the tools need no file beside
 //! them.
 
 use std::path::{Path, PathBuf};
 
 use network::model::Params;
-use network::weights::{self, WeightFileError, WeightFileMeta};
+use network::weight_file::{self, WeightFileError, WeightFileMeta};
 
 /// How the shipped weights are named in reports.
 pub const DEFAULT_NAME: &str =
@@ -32,8 +32,8 @@ impl WeightsSource {
 /// Loads `path`, or the shipped default weights if `None`.
 pub fn load(path: Option<&Path>) -> Result<(Params, WeightsSource), WeightFileError> {
     let (params, meta) = match path {
-        Some(p) => weights::load(p)?,
-        None => weights::load_default()?,
+        Some(p) => weight_file::load(p)?,
+        None => weight_file::load_default()?,
     };
     Ok((
         params,
@@ -51,7 +51,7 @@ mod tests {
     #[test]
     fn the_default_is_the_embedded_file() {
         let (params, source) = load(None).unwrap();
-        let (embedded, meta) = weights::load_default().unwrap();
+        let (embedded, meta) = weight_file::load_default().unwrap();
         assert_eq!(params, embedded);
         assert_eq!(source.meta, meta);
         assert_eq!(source.name(), DEFAULT_NAME);

@@ -1,6 +1,5 @@
-//! Weight files (safetensors) and weight snapshots (`weights` topic).
-//!
-//! # Files
+//! Weight files: the model's tensors and what they were trained with, as
+//! safetensors (snapshots on the `weights` topic are [`crate::snapshot`]'s).
 //!
 //! f32 little-endian tensors with PyTorch's names and shapes, so that
 //! `module.load_state_dict(safetensors.torch.load_file(path))` works on the
@@ -45,16 +44,8 @@
 //! metadata grid) makes loading allocate more than the file's own size:
 //! every tensor is checked against the bytes actually present before the
 //! parameters are allocated.
-//!
-//! # Snapshots
-//!
-//! [`write_snapshot`] fills a [`WeightsMsg`] in place (a loaned ~1 MB
-//! shared-memory sample; never built on the stack) and [`read_snapshot`]
-//! validates one and copies it into a [`Params`], without allocating when
-//! the `Params` already has the grid's shape.
 
 use std::collections::HashMap;
-use std::mem::MaybeUninit;
 use std::path::{Path, PathBuf};
 
 use safetensors::tensor::{Dtype, SafeTensorError, SafeTensors, TensorView};
@@ -63,11 +54,10 @@ use thiserror::Error;
 use crate::loss::TargetOccupied;
 use crate::metadata::{self, MetadataError};
 use crate::model::{
-    BELIEF_CHANNELS, DECODER_WEIGHT_SHAPE, ENCODER_CHANNELS, ENCODER_WEIGHT_SHAPE, PARAMETER_COUNT,
-    Params, ParamsError, TENSOR_NAMES, TRACKER_WEIGHT_SHAPE,
+    BELIEF_CHANNELS, PARAMETER_COUNT, Params, ParamsError, TENSOR_NAMES, check_shape,
+    first_non_finite_tensor, validate_params,
 };
-use common::geometry::{GridSpec, GridSpecError, MAX_CELLS};
-use common::msg::{GridGeometry, WeightsMsg};
+use common::geometry::{GridSpec, MAX_CELLS};
 use runtime::atomic_file::{ReadError, read_bounded, write_atomically};
 
 /// The `format` metadata value this module writes and accepts.
@@ -182,175 +172,6 @@ pub enum WeightFileError {
     #[error(transparent)]
     Params(#[from] ParamsError),
 }
-
-/// Why a weight snapshot is refused (the filter keeps its current weights).
-#[derive(Debug, Clone, PartialEq, Error)]
-pub enum SnapshotError {
-    /// `parameter_count` is not [`PARAMETER_COUNT`]: another model.
-    #[error(
-        "Unable to accept weights snapshot v{version} since it carries {found} parameters, expected {PARAMETER_COUNT}"
-    )]
-    ParameterCount { version: u64, found: u32 },
-    /// The snapshot's geometry is invalid.
-    #[error("Unable to accept weights snapshot v{version} since its geometry is invalid: {source}")]
-    Geometry { version: u64, source: GridSpecError },
-    /// The snapshot is for another grid than the filter's.
-    #[error(
-        "Unable to accept weights snapshot v{version} since it is for grid {found:?}, not {expected:?}"
-    )]
-    WrongGrid {
-        version: u64,
-        found: GridSpec,
-        expected: GridSpec,
-    },
-    /// The checksum does not match the contents: corrupted or torn.
-    #[error(
-        "Unable to accept weights snapshot v{version} since its checksum is {stored:#010x} but the contents give {computed:#010x}"
-    )]
-    Checksum {
-        version: u64,
-        stored: u32,
-        computed: u32,
-    },
-    /// A value is NaN or infinite.
-    #[error(
-        "Unable to accept weights snapshot v{version} since tensor `{name}` holds {value} at index {index}"
-    )]
-    NonFinite {
-        version: u64,
-        name: &'static str,
-        index: usize,
-        value: f32,
-    },
-}
-
-/// What a snapshot says about itself.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct SnapshotInfo {
-    pub version: u64,
-    pub iteration: u64,
-    pub loss: f32,
-}
-
-// ---- shapes and values ----
-
-/// A tensor shape of rank ≤ 4, without allocating.
-#[derive(Debug, Clone, Copy)]
-struct Shape {
-    dims: [usize; 4],
-    rank: usize,
-}
-
-impl Shape {
-    fn new(dims: &[usize]) -> Self {
-        let mut all = [0; 4];
-        all[..dims.len()].copy_from_slice(dims);
-        Self {
-            dims: all,
-            rank: dims.len(),
-        }
-    }
-
-    fn dims(&self) -> &[usize] {
-        &self.dims[..self.rank]
-    }
-
-    fn len(&self) -> usize {
-        self.dims().iter().product()
-    }
-}
-
-/// The shapes of the convolution tensors, in [`TENSOR_NAMES`] order.
-fn conv_shapes() -> [Shape; 6] {
-    [
-        Shape::new(&ENCODER_WEIGHT_SHAPE),
-        Shape::new(&[ENCODER_CHANNELS]),
-        Shape::new(&TRACKER_WEIGHT_SHAPE),
-        Shape::new(&[BELIEF_CHANNELS]),
-        Shape::new(&DECODER_WEIGHT_SHAPE),
-        Shape::new(&[1]),
-    ]
-}
-
-/// The shape of every tensor on `grid`, in [`TENSOR_NAMES`] order.
-fn tensor_shapes(grid: &GridSpec) -> [Shape; 7] {
-    let [a, b, c, d, e, f] = conv_shapes();
-    let belief = Shape::new(&[BELIEF_CHANNELS, grid.height, grid.width]);
-    [a, b, c, d, e, f, belief]
-}
-
-/// The shape of every tensor of the model on `grid`, in [`TENSOR_NAMES`]
-/// order: what a file must declare before its tensors are allocated.
-pub fn model_shapes(grid: &GridSpec) -> [Vec<usize>; 7] {
-    tensor_shapes(grid).map(|s| s.dims().to_vec())
-}
-
-/// Index of `initial_belief` in [`TENSOR_NAMES`].
-const BELIEF: usize = 6;
-
-/// Checks that tensor `index` (of [`TENSOR_NAMES`]) has the shape the model
-/// on `grid` needs.
-fn check_shape(index: usize, found: &[usize], grid: &GridSpec) -> Result<(), ParamsError> {
-    let expected = tensor_shapes(grid)[index];
-    if found == expected.dims() {
-        return Ok(());
-    }
-    Err(if index == BELIEF {
-        ParamsError::BeliefGrid {
-            found: found.to_vec(),
-            width: grid.width,
-            height: grid.height,
-        }
-    } else {
-        ParamsError::WrongShape {
-            name: TENSOR_NAMES[index],
-            expected: expected.dims().to_vec(),
-            found: found.to_vec(),
-        }
-    })
-}
-
-/// The first NaN or infinite value of `values`, as (index, value).
-fn first_non_finite(values: &[f32]) -> Option<(usize, f32)> {
-    values
-        .iter()
-        .position(|v| !v.is_finite())
-        .map(|i| (i, values[i]))
-}
-
-/// The first NaN or infinite value of named tensors, as (name, index, value).
-fn first_non_finite_tensor<'a>(
-    tensors: impl IntoIterator<Item = &'a [f32]>,
-) -> Option<(&'static str, usize, f32)> {
-    tensors
-        .into_iter()
-        .zip(TENSOR_NAMES)
-        .find_map(|(t, name)| first_non_finite(t).map(|(i, v)| (name, i, v)))
-}
-
-/// Checks that `params` is the model on `grid`: valid grid, every shape
-/// right, every value finite. Saving and snapshot writing run this first.
-pub fn validate_params(params: &Params, grid: &GridSpec) -> Result<(), ParamsError> {
-    grid.validate()?;
-    for (index, found) in params.shapes().into_iter().enumerate() {
-        check_shape(index, found, grid)?;
-    }
-    match first_non_finite_tensor(params.tensors()) {
-        Some((name, index, value)) => Err(ParamsError::NonFinite { name, index, value }),
-        None => Ok(()),
-    }
-}
-
-/// True if `params` already has every shape of the model on `grid`.
-fn has_shapes(params: &Params, grid: &GridSpec) -> bool {
-    params
-        .shapes()
-        .into_iter()
-        .zip(tensor_shapes(grid))
-        .all(|(found, expected)| found == expected.dims())
-}
-
-// ---- files ----
 
 /// Serialises `params` and `meta` to the bytes of a weight file.
 pub fn to_bytes(params: &Params, meta: &WeightFileMeta) -> Result<Vec<u8>, WeightFileError> {
@@ -513,137 +334,6 @@ fn check_positive_weight(positive_weight: f32) -> Result<(), MetadataError> {
         key: key::POSITIVE_WEIGHT,
         value: positive_weight.to_string(),
         expected: "positive, finite weight",
-    })
-}
-
-// ---- snapshots ----
-
-/// CRC-32 (IEEE) over the little-endian bytes of `parameters` then
-/// `belief`, as [`WeightsMsg::checksum`] documents. Converts through a small
-/// stack buffer: portable to big-endian hosts and allocation-free.
-fn snapshot_checksum(parameters: &[f32], belief: &[f32]) -> u32 {
-    const CHUNK: usize = 1024;
-    let mut hasher = crc32fast::Hasher::new();
-    let mut buffer = [0u8; 4 * CHUNK];
-    for values in parameters.chunks(CHUNK).chain(belief.chunks(CHUNK)) {
-        for (dst, v) in buffer.chunks_exact_mut(4).zip(values) {
-            dst.copy_from_slice(&v.to_le_bytes());
-        }
-        hasher.update(&buffer[..4 * values.len()]);
-    }
-    hasher.finalize()
-}
-
-/// The convolution part of a flat parameter vector, split into tensors in
-/// [`TENSOR_NAMES`] order.
-fn split_flat(mut flat: &[f32]) -> [&[f32]; 6] {
-    let mut parts: [&[f32]; 6] = [&[]; 6];
-    for (part, shape) in parts.iter_mut().zip(conv_shapes()) {
-        let (head, tail) = flat.split_at(shape.len());
-        *part = head;
-        flat = tail;
-    }
-    parts
-}
-
-/// Fills a `weights` message in place (typically a loaned shared-memory
-/// sample) and returns it initialised.
-///
-/// The whole message is zeroed first, so the unused tail of
-/// `initial_belief` and the padding are defined bytes, then the fields are
-/// written; nothing of its ~1 MB passes through the stack. Refuses
-/// parameters that [`read_snapshot`] would refuse.
-pub fn write_snapshot<'a>(
-    dst: &'a mut MaybeUninit<WeightsMsg>,
-    params: &Params,
-    grid: &GridSpec,
-    version: u64,
-    iteration: u64,
-    loss: f32,
-) -> Result<&'a mut WeightsMsg, ParamsError> {
-    validate_params(params, grid)?;
-    // SAFETY: WeightsMsg is `repr(C)` integers and floats (no references,
-    // no niches), so the all-zero bit pattern is a valid value; write_bytes
-    // initialises every byte of it in place.
-    let msg = unsafe {
-        std::ptr::write_bytes(dst.as_mut_ptr(), 0, 1);
-        dst.assume_init_mut()
-    };
-    msg.version = version;
-    msg.iteration = iteration;
-    msg.loss = loss;
-    msg.geometry = GridGeometry::from(grid);
-    msg.parameter_count = PARAMETER_COUNT as u32;
-    let mut rest = &mut msg.parameters[..];
-    for t in &params.tensors()[..BELIEF] {
-        let (head, tail) = rest.split_at_mut(t.len());
-        head.copy_from_slice(t);
-        rest = tail;
-    }
-    let belief = params.tensors()[BELIEF];
-    msg.initial_belief[..belief.len()].copy_from_slice(belief);
-    msg.checksum = snapshot_checksum(&msg.parameters, &msg.initial_belief[..belief.len()]);
-    Ok(msg)
-}
-
-/// Validates a `weights` message against the filter's grid and copies it
-/// into `into`.
-///
-/// Checks, in order: parameter count, geometry (valid and equal to
-/// `expected`), checksum, finite values. `into` is only written once all
-/// checks passed, so on error it still holds the weights in use. If `into`
-/// already has the grid's shapes nothing is allocated.
-pub fn read_snapshot(
-    msg: &WeightsMsg,
-    expected: &GridSpec,
-    into: &mut Params,
-) -> Result<SnapshotInfo, SnapshotError> {
-    let version = msg.version;
-    if msg.parameter_count as usize != PARAMETER_COUNT {
-        return Err(SnapshotError::ParameterCount {
-            version,
-            found: msg.parameter_count,
-        });
-    }
-    let found = msg
-        .geometry
-        .spec()
-        .map_err(|source| SnapshotError::Geometry { version, source })?;
-    if found != *expected {
-        return Err(SnapshotError::WrongGrid {
-            version,
-            found,
-            expected: *expected,
-        });
-    }
-    let parameters = &msg.parameters[..];
-    let belief = &msg.initial_belief[..BELIEF_CHANNELS * found.cells()];
-    let computed = snapshot_checksum(parameters, belief);
-    if computed != msg.checksum {
-        return Err(SnapshotError::Checksum {
-            version,
-            stored: msg.checksum,
-            computed,
-        });
-    }
-    let [a, b, c, d, e, f] = split_flat(parameters);
-    if let Some((name, index, value)) = first_non_finite_tensor([a, b, c, d, e, f, belief]) {
-        return Err(SnapshotError::NonFinite {
-            version,
-            name,
-            index,
-            value,
-        });
-    }
-    if !has_shapes(into, expected) {
-        *into = Params::zeros(expected);
-    }
-    into.set_flat_parameters(parameters);
-    into.tensors_mut()[BELIEF].copy_from_slice(belief);
-    Ok(SnapshotInfo {
-        version,
-        iteration: msg.iteration,
-        loss: msg.loss,
     })
 }
 
