@@ -26,7 +26,7 @@ fn launch() -> Result<ExitCode> {
         Command::Demo(args) => demo::run(args),
         Command::Topic(cmd) => topic::run(cmd),
         Command::Eval(args) => eval::cli::run(args),
-        Command::Validate(args) => eval::validate::run(args),
+        Command::Validate(args) => eval::cli::run_validate(args),
         Command::Render(args) => render::run(args),
         Command::View(args) => view::run(args),
         Command::Loadtest(args) => loadtest::cli::run(args),

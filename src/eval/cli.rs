@@ -1,16 +1,17 @@
-//! `deeptrack eval`: the command line around [`super::evaluate`].
+//! `deeptrack eval` and `deeptrack validate`: the commands around
+//! [`super::evaluate`] and [`super::validate::validate`].
 
 use std::ops::Range;
 use std::path::PathBuf;
 use std::time::Instant;
 
-use anyhow::{Context, Result, anyhow};
+use anyhow::{Context, Result};
 use clap::Args;
-use common::geometry::GridSpec;
 
-use super::{EvalConfig, Protocol, evaluate, plot, report};
+use super::run_args::{RunArgs, parse_seeds};
+use super::validate::{self, ValidateArgs};
+use super::{evaluate, plot, report};
 use crate::picture::write_file;
-use crate::scenario::ScenarioArgs;
 use crate::weights_source;
 
 /// Flags of `deeptrack eval`.
@@ -34,63 +35,6 @@ pub struct EvalArgs {
     /// Also write a PNG of F1 against prediction horizon to this path.
     #[arg(long)]
     pub plot: Option<PathBuf>,
-}
-
-/// How each sequence is run and scored: the flags `eval` and `validate`
-/// share (their seeds differ: held-out test seeds vs validation seeds).
-#[derive(Debug, Clone, Args)]
-pub struct RunArgs {
-    /// Simulator steps per sequence.
-    #[arg(long, default_value_t = 200)]
-    pub steps: usize,
-    /// Steps at the start of each sequence that are run but not scored.
-    #[arg(long, default_value_t = 20)]
-    pub warmup: usize,
-    /// Longest prediction horizon scored, steps.
-    #[arg(long, default_value_t = 10)]
-    pub horizon: usize,
-    #[command(flatten)]
-    pub scenario: ScenarioArgs,
-    /// Threads to spread the sequences over (the result does not depend on it).
-    #[arg(long, default_value_t = 1)]
-    pub jobs: usize,
-}
-
-impl RunArgs {
-    /// The evaluation of `seeds` on the grid of the loaded weights.
-    pub fn config(&self, seeds: Range<u64>, grid: GridSpec) -> Result<EvalConfig> {
-        Ok(EvalConfig {
-            sim: self
-                .scenario
-                .sim_config(grid)
-                .map_err(|e| anyhow!("Unable to set up the scenario since {e}"))?,
-            seeds,
-            steps: self.steps,
-            protocol: Protocol {
-                warmup: self.warmup,
-                schedule: self.scenario.schedule()?,
-                horizon: self.horizon,
-            },
-            jobs: self.jobs,
-        })
-    }
-}
-
-/// `START..END` with `START <= END`.
-pub fn parse_seeds(s: &str) -> Result<Range<u64>, String> {
-    let (a, b) = s
-        .split_once("..")
-        .ok_or_else(|| format!("{s:?} is not of the form START..END"))?;
-    let parse = |x: &str| {
-        x.trim()
-            .parse::<u64>()
-            .map_err(|e| format!("{x:?} is not a seed: {e}"))
-    };
-    let (start, end) = (parse(a)?, parse(b)?);
-    if start > end {
-        return Err(format!("{s:?} ends before it starts"));
-    }
-    Ok(start..end)
 }
 
 pub fn run(args: EvalArgs) -> Result<()> {
@@ -133,8 +77,32 @@ pub fn run(args: EvalArgs) -> Result<()> {
     Ok(())
 }
 
+/// `deeptrack validate`: scores the checkpoints, prints the table or JSON
+/// and writes the plot.
+pub fn run_validate(args: ValidateArgs) -> Result<()> {
+    let paths = validate::find(&args.checkpoints, args.every)?;
+    let v = validate::validate(&args, &paths, &mut |line| runtime::log_line!("{line}"))?;
+    if args.json {
+        runtime::out_line!("{}", validate::to_json(&v))?;
+    } else {
+        runtime::log::write_stdout(format_args!("{}", validate::to_table(&v)))?;
+    }
+    if let Some(path) = &args.plot {
+        let title = format!(
+            "Validation of {}, {} sequences",
+            validate::inputs_name(&args.checkpoints),
+            v.sequences
+        );
+        let png = plot::validation_plot_png(&v, &title)?;
+        write_file(path, &png).with_context(|| "Unable to write the --plot file")?;
+        runtime::log_line!("validate: plot written to {}", path.display());
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
+    use super::super::EvalConfig;
     use super::*;
     use clap::Parser;
 

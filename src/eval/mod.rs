@@ -59,6 +59,7 @@ pub mod metrics;
 pub mod plot;
 pub mod predictor;
 pub mod report;
+pub mod run_args;
 pub mod schedule;
 pub mod score;
 pub mod validate;

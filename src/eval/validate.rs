@@ -31,16 +31,15 @@ use std::ops::Range;
 use std::path::PathBuf;
 use std::time::Instant;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use clap::Args;
 use serde_json::{Value, json};
 use simulator::EVAL_SEED_BASE;
 use trainer_process::checkpoint;
 
-use super::cli::{RunArgs, parse_seeds};
 use super::report::{scenario_json, scores_json};
-use super::{EvalConfig, Scores, evaluate, plot};
-use crate::picture::write_file;
+use super::run_args::{RunArgs, parse_seeds};
+use super::{EvalConfig, Scores, evaluate};
 
 /// Validation seeds: held out from training like the test seeds, and apart
 /// from them (100,000 above their base).
@@ -385,29 +384,8 @@ pub fn to_table(v: &Validation) -> String {
     out
 }
 
-pub fn run(args: ValidateArgs) -> Result<()> {
-    let paths = find(&args.checkpoints, args.every)?;
-    let v = validate(&args, &paths, &mut |line| runtime::log_line!("{line}"))?;
-    if args.json {
-        runtime::out_line!("{}", to_json(&v))?;
-    } else {
-        runtime::log::write_stdout(format_args!("{}", to_table(&v)))?;
-    }
-    if let Some(path) = &args.plot {
-        let title = format!(
-            "Validation of {}, {} sequences",
-            inputs_name(&args.checkpoints),
-            v.sequences
-        );
-        let png = plot::validation_plot_png(&v, &title)?;
-        write_file(path, &png).with_context(|| "Unable to write the --plot file")?;
-        runtime::log_line!("validate: plot written to {}", path.display());
-    }
-    Ok(())
-}
-
 /// The inputs as the user named them: the first, and how many more.
-fn inputs_name(inputs: &[PathBuf]) -> String {
+pub fn inputs_name(inputs: &[PathBuf]) -> String {
     let first = inputs
         .first()
         .map_or_else(String::new, |p| p.display().to_string());
