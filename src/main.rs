@@ -43,7 +43,7 @@ fn run_role(mut args: impl Iterator<Item = String>) -> Result<ExitCode> {
     Ok(match role.as_str() {
         "sim_process" => sim_process::main_from(argv),
         "filter_process" => filter_process::main_from(argv),
-        "trainer_process" => trainer_process::entry::main_from(argv),
+        "trainer_process" => trainer_process::main_from(argv),
         _ => anyhow::bail!(
             "Unable to run the role {role:?} since the roles are {:?}",
             procs::ROLES

@@ -14,7 +14,7 @@ use std::io::Write as _;
 use std::sync::Arc;
 
 use deeptrack::loadtest::{Row, RowConfig, run_row};
-use filter_process::WaitMode;
+use filter_process::cli::WaitMode;
 use support::Pipeline;
 
 /// The paper's per-pass time: every step and every answer must fit in it.

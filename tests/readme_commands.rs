@@ -222,9 +222,9 @@ fn command(program: &str) -> clap::Command {
     use clap::CommandFactory;
     match program {
         "deeptrack" => deeptrack::cli::Cli::command(),
-        "filter_process" => filter_process::command(),
+        "filter_process" => filter_process::cli::Cli::command(),
         "trainer_process" => trainer_process::cli::Cli::command(),
-        "sim_process" => sim_process::Args::command(),
+        "sim_process" => sim_process::cli::Cli::command(),
         other => panic!("a README line runs {other}, which this test cannot parse"),
     }
 }

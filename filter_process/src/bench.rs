@@ -55,8 +55,8 @@ pub fn run(args: BenchArgs) -> Result<()> {
         "Unable to benchmark --steps 0 since at least one step must be timed"
     );
     let grid = args.grid.spec()?;
-    let path = crate::kernel_path(args.simd)?;
-    let (params, source) = crate::load_params(args.weights.as_deref(), false, &grid)?;
+    let path = crate::cli::kernel_path(args.simd)?;
+    let (params, source) = crate::cli::load_params(args.weights.as_deref(), false, &grid)?;
     let rt = prepare_current_thread(RtRequest {
         core: args.core,
         fifo_priority: None,

@@ -15,7 +15,7 @@ use runtime::latency::LatencyHistogram;
 use runtime::rt::{RtRequest, prepare_current_thread};
 use runtime::shutdown::Shutdown;
 
-use crate::WaitMode;
+use crate::cli::WaitMode;
 use crate::filter::{Filter, Snapshot, StepError};
 use crate::mailbox::Mailbox;
 use crate::status::StatusBoard;

@@ -1,4 +1,4 @@
-//! `sim_process`: see the library ([`sim_process::run`]) and `--help`.
+//! `sim_process`: see the library ([`sim_process::main_from`]) and `--help`.
 
 fn main() -> std::process::ExitCode {
     sim_process::main_from(std::env::args())

@@ -7,7 +7,7 @@ use std::sync::Arc;
 use anyhow::{Context, Result};
 use clap::Args;
 use common::ipc::{IpcConfig, remove_shm_files};
-use filter_process::WaitMode;
+use filter_process::cli::WaitMode;
 
 use super::{Row, RowConfig, run_row};
 use crate::picture::write_file;

@@ -35,7 +35,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, bail};
 use common::ipc::{IpcConfig, Topic};
 use common::msg::OccupancyMsg;
-use filter_process::WaitMode;
+use filter_process::cli::WaitMode;
 use runtime::clock::now_ns;
 use runtime::latency::{LatencyHistogram, Percentiles};
 use runtime::rt::{RtRequest, prepare_current_thread};

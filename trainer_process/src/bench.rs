@@ -12,6 +12,12 @@ use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use serde::Serialize;
 
+use anyhow::{Context, Result};
+use runtime::rt::{RtRequest, prepare_current_thread};
+
+use crate::cli::BenchArgs;
+use crate::progress::Log;
+use crate::run::sim_sequence_time;
 use crate::train::{Sequence, Trainer, TrainerConfig, TrainerError};
 
 /// What [`bench_iterations`] measured (printed as JSON by the CLI).
@@ -133,4 +139,56 @@ fn median(values: &mut [f64]) -> f64 {
     } else {
         (values[n / 2 - 1] + values[n / 2]) / 2.0
     }
+}
+/// Sequences timed for the simulator figure of `bench`.
+const SIM_SEQUENCES: usize = 20;
+
+/// The `bench` subcommand: [`bench_iterations`] and the simulator's
+/// sequence time, as a line of text or JSON.
+pub fn run(args: &BenchArgs) -> Result<()> {
+    anyhow::ensure!(
+        args.threads <= 1 || args.core.is_none(),
+        "Unable to benchmark --threads {} since --core pins them all to one core",
+        args.threads
+    );
+    if let Some(core) = args.core {
+        for refusal in prepare_current_thread(RtRequest {
+            core: Some(core),
+            ..RtRequest::default()
+        })
+        .refusals
+        {
+            Log::plain().line(refusal);
+        }
+    }
+    anyhow::ensure!(
+        args.batch > 0 && args.seq_len > 0 && args.iterations > 0 && args.threads > 0,
+        "Unable to benchmark since --batch, --seq-len, --iterations and --threads must be at least 1"
+    );
+    let result = bench_iterations(args.batch, args.seq_len, args.iterations, args.threads)
+        .context("Unable to run the training benchmark")?;
+    let sim = sim_sequence_time(GridSpec::default(), args.seq_len, SIM_SEQUENCES)?;
+    let sim_ms = sim.as_secs_f64() * 1e3;
+    if args.json {
+        let mut json = serde_json::to_value(&result)?;
+        json["sim_sequence_ms_median"] = serde_json::json!(sim_ms);
+        json["iterations"] = serde_json::json!(args.iterations);
+        runtime::log::result_line(format_args!("{json}"));
+    } else {
+        runtime::log::result_line(format_args!(
+            "training iteration ({} x {} steps, {} thread(s), {}): median {:.2} ms, min {:.2} ms, {:.2} ms per sequence",
+            result.batch,
+            result.seq_len,
+            result.threads,
+            result.simd,
+            result.iteration_ms_median,
+            result.iteration_ms_min,
+            result.per_sequence_ms
+        ));
+        runtime::log::result_line(format_args!(
+            "simulator: {:.2} ms per {}-step sequence (median of {SIM_SEQUENCES})",
+            sim_ms, args.seq_len
+        ));
+    }
+    Ok(())
 }

@@ -2,5 +2,5 @@
 //! measures how fast it trains.
 
 fn main() -> std::process::ExitCode {
-    trainer_process::entry::main_from(std::env::args())
+    trainer_process::main_from(std::env::args())
 }

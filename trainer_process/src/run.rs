@@ -17,6 +17,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, anyhow, bail};
 use common::geometry::GridSpec;
 use common::grid::{Observation, Occupancy};
+use network::loss::TargetOccupied;
 use network::model::Params;
 use network::weight_file::{self, WeightFileMeta};
 use rand::{RngCore, SeedableRng};
@@ -26,7 +27,7 @@ use runtime::rt::{RtRequest, prepare_current_thread};
 use runtime::shutdown::Shutdown;
 
 use crate::checkpoint::{self, Checkpoint, CheckpointRef, RunState};
-use crate::cli::{Plan, SourcePlan};
+use crate::cli::{ExportArgs, Plan, SourcePlan, TrainArgs};
 use crate::optim::Optimizer;
 use crate::progress::{Log, Progress, Status};
 use crate::publish::SnapshotPublisher;
@@ -557,6 +558,66 @@ pub fn sim_sequence_time(grid: GridSpec, steps: usize, count: usize) -> Result<D
         .collect();
     times.sort();
     Ok(times[times.len() / 2])
+}
+
+/// Trains: plans `args` (the training flags, with the `command_line` that
+/// gave them, for the metadata) and [`run`]s the plan, printing its summary.
+pub fn train(args: &TrainArgs, command_line: String) -> Result<()> {
+    let plan = args.plan(command_line)?;
+    let shutdown = Shutdown::install().context("Unable to install the SIGINT/SIGTERM handlers")?;
+    let summary = run(&plan, &shutdown)?;
+    Log::plain().line(summary);
+    Ok(())
+}
+
+/// The weights of a checkpoint as a weight file. The note says where they
+/// come from: the checkpoint's iteration and the command of its run.
+pub fn export(args: &ExportArgs) -> Result<()> {
+    let c = checkpoint::load(&args.checkpoint)?;
+    let seed = c
+        .recipe
+        .get("seed")
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0);
+    // Recorded in the recipe only when not 1 (the paper's loss).
+    let positive_weight = match c.recipe.get("positive-weight") {
+        Some(w) => w.parse().with_context(|| {
+            format!(
+                "Unable to export {} since its recipe's positive-weight {w:?} is not a number",
+                args.checkpoint.display()
+            )
+        })?,
+        None => 1.0,
+    };
+    // Recorded only when not the official rule.
+    let target_occupied = match c.recipe.get("target-occupied") {
+        Some(name) => TargetOccupied::from_name(name).with_context(|| {
+            format!(
+                "Unable to export {} since its recipe's target-occupied {name:?} is not an occupied rule (official or behind)",
+                args.checkpoint.display()
+            )
+        })?,
+        None => TargetOccupied::Official,
+    };
+    let meta = WeightFileMeta {
+        iteration: c.state.iteration,
+        loss: c.state.running_loss,
+        seed,
+        positive_weight,
+        target_occupied,
+        grid: c.grid,
+        note: format!(
+            "iteration {} of the run `{}` (its checkpoint, exported by trainer_process export)",
+            c.state.iteration, c.note
+        ),
+    };
+    weight_file::save(&args.out, &c.params, &meta)?;
+    Log::plain().line(format_args!(
+        "weights of iteration {} written to {}",
+        c.state.iteration,
+        args.out.display()
+    ));
+    Ok(())
 }
 
 #[cfg(test)]

@@ -4,7 +4,7 @@ use anyhow::{Result, anyhow};
 use clap::Parser;
 use common::cli::GridArgs;
 use common::geometry::GridSpecError;
-use common::ipc::IpcArgs;
+use common::ipc::{IpcArgs, IpcConfig};
 use common::scan::ScanError;
 use simulator::cli::WorldArgs;
 use simulator::{ScannerConfig, ScannerConfigError, SimConfig, SimConfigError};
@@ -18,7 +18,7 @@ use simulator::{ScannerConfig, ScannerConfigError, SimConfig, SimConfigError};
 /// metres), angles in degrees on the command line, time in seconds.
 #[derive(Debug, Parser)]
 #[command(version)]
-pub struct Args {
+pub struct Cli {
     #[command(flatten)]
     pub ipc: IpcArgs,
 
@@ -67,6 +67,7 @@ pub struct Args {
 /// A validated run.
 #[derive(Debug, Clone)]
 pub struct Plan {
+    pub ipc: IpcConfig,
     pub sim: SimConfig,
     pub rate_hz: f64,
     pub seed: u64,
@@ -80,7 +81,7 @@ fn invalid(flag: &str, why: impl std::fmt::Display) -> anyhow::Error {
     anyhow!("Unable to start since {flag} is invalid: {why}")
 }
 
-impl Args {
+impl Cli {
     /// Checks every argument; the error names the flag at fault.
     pub fn plan(&self) -> Result<Plan> {
         if !(self.rate_hz.is_finite() && self.rate_hz > 0.0) {
@@ -121,6 +122,7 @@ impl Args {
         );
         sim.validate().map_err(|e| invalid(flag_of(&e), e))?;
         Ok(Plan {
+            ipc: IpcConfig::from(&self.ipc),
             sim,
             rate_hz: self.rate_hz,
             seed: self.seed,
@@ -155,8 +157,8 @@ mod tests {
     use super::*;
     use simulator::ShapeMode;
 
-    fn parse(extra: &[&str]) -> Args {
-        Args::try_parse_from(std::iter::once("sim_process").chain(extra.iter().copied())).unwrap()
+    fn parse(extra: &[&str]) -> Cli {
+        Cli::try_parse_from(std::iter::once("sim_process").chain(extra.iter().copied())).unwrap()
     }
 
     #[test]
