@@ -339,33 +339,10 @@ fn trainer_keeps_training(tag: &str, closed: Closed) {
         let node = pipeline.ipc.node("broken_pipes_test").unwrap();
         let snapshots = pipeline.ipc.subscriber::<WeightsMsg>(&node).unwrap();
         let wake = pipeline.ipc.listener(&node, Topic::Weights).unwrap();
-        let trainer = Role::start(
-            "trainer_process",
-            &pipeline,
-            &[
-                "--source",
-                "sim",
-                "--grid-width",
-                "16",
-                "--grid-height",
-                "16",
-                "--robot-row",
-                "13",
-                "--robot-col",
-                "8",
-                "--seq-len",
-                "10",
-                "--iterations",
-                "0",
-                "--publish-every",
-                "1",
-                "--status-interval",
-                "0.05",
-                "--out",
-                out_arg,
-            ],
-            closed,
-        );
+        let mut args = test_support::tiny_trainer_args(1);
+        args.extend(["--source", "sim", "--iterations", "0", "--out", out_arg].map(String::from));
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let trainer = Role::start("trainer_process", &pipeline, &args, closed);
         let (mut received, mut last_version) = (0u64, 0u64);
         keeps_working("trainer_process", 20, || {
             wake.timed_wait(|_| {}, Duration::from_millis(50)).unwrap();

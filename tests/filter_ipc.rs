@@ -16,7 +16,7 @@ use iceoryx2::prelude::*;
 use network::model::Params;
 use network::snapshot::write_snapshot;
 use runtime::clock::now_ns;
-use support::{Child, Pipeline};
+use support::{Child, Pipeline, filter_args};
 
 /// The filter under test in a pipeline of its own; dropping it stops the
 /// filter first, then removes the pipeline's shared memory.
@@ -30,19 +30,7 @@ impl Harness {
     /// waits until it is ready for scans.
     fn start(tag: &str, extra: &[&str]) -> Self {
         let pipeline = Pipeline::new(tag);
-        let mut args = pipeline.args();
-        args.extend(
-            [
-                "--untrained",
-                "--budget-ms",
-                "1000",
-                "--status-every",
-                "0.2",
-            ]
-            .iter()
-            .chain(extra)
-            .map(|s| s.to_string()),
-        );
+        let args = filter_args(&pipeline, extra);
         let filter = Child::spawn("filter_process", &args);
         filter.wait_for_line("filter: ready", Duration::from_secs(30));
         Self { filter, pipeline }

@@ -19,25 +19,10 @@ use iceoryx2::prelude::*;
 use network::model::Params;
 use network::snapshot::write_snapshot;
 use runtime::clock::now_ns;
-use support::{Child, Pipeline};
-
-fn filter_args(pipeline: &Pipeline) -> Vec<String> {
-    let mut args = pipeline.args();
-    args.extend(
-        [
-            "--untrained",
-            "--budget-ms",
-            "1000",
-            "--status-every",
-            "0.2",
-        ]
-        .map(String::from),
-    );
-    args
-}
+use support::{Child, Pipeline, filter_args};
 
 fn start_filter(pipeline: &Pipeline) -> Child {
-    let filter = Child::spawn("filter_process", &filter_args(pipeline));
+    let filter = Child::spawn("filter_process", &filter_args(pipeline, &[]));
     filter.wait_for_line("filter: ready", Duration::from_secs(30));
     filter
 }
@@ -107,7 +92,7 @@ impl Ports {
 fn a_second_filter_is_refused_and_a_killed_ones_restart_takes_over() {
     let pipeline = Pipeline::new("one_filter");
     let mut first = start_filter(&pipeline);
-    let mut second = Child::spawn("filter_process", &filter_args(&pipeline));
+    let mut second = Child::spawn("filter_process", &filter_args(&pipeline, &[]));
     let (code, last) = exit_of(&mut second);
     assert_eq!(code, Some(1), "{last}");
     let occupancy = pipeline.ipc.service_path(Topic::Occupancy);

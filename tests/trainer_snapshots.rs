@@ -10,7 +10,6 @@ mod support;
 
 use std::time::{Duration, Instant};
 
-use common::geometry::GridSpec;
 use common::ipc::{IpcConfig, Topic};
 use common::msg::{SCAN_FLAG_RESET, ScanMsg, WeightsMsg};
 use iceoryx2::port::listener::Listener;
@@ -19,53 +18,11 @@ use iceoryx2::prelude::*;
 use network::model::Params;
 use network::snapshot::{SnapshotInfo, read_snapshot};
 use simulator::{SimConfig, Simulator};
-use support::{Child, Pipeline};
+use support::{Child, Pipeline, trainer_args};
+use test_support::{TINY_SEQ_LEN, tiny_grid};
 
 /// Bound on every wait (against hangs, not a synchronisation delay).
 const TIMEOUT: Duration = Duration::from_secs(60);
-/// Steps per training sequence in these tests.
-const SEQ_LEN: usize = 10;
-
-fn grid() -> GridSpec {
-    GridSpec {
-        width: 16,
-        height: 16,
-        resolution: 1.0,
-        robot_row: 13,
-        robot_col: 8,
-    }
-}
-
-/// The trainer's flags for a tiny, fast, endless run publishing every
-/// `publish_every` iterations.
-fn trainer_args(pipeline: &Pipeline, publish_every: u64, extra: &[&str]) -> Vec<String> {
-    let mut args = pipeline.args();
-    let seq_len = SEQ_LEN.to_string();
-    let publish_every = publish_every.to_string();
-    args.extend(
-        [
-            "--grid-width",
-            "16",
-            "--grid-height",
-            "16",
-            "--robot-row",
-            "13",
-            "--robot-col",
-            "8",
-            "--seq-len",
-            &seq_len,
-            "--publish-every",
-            &publish_every,
-            "--iterations",
-            "0",
-            "--status-interval",
-            "0.05",
-        ]
-        .map(String::from),
-    );
-    args.extend(extra.iter().map(|s| s.to_string()));
-    args
-}
 
 /// A `weights` subscriber of the test, with its wake-up listener.
 struct Snapshots {
@@ -79,7 +36,7 @@ impl Snapshots {
         Self {
             subscriber: ipc.subscriber::<WeightsMsg>(node).unwrap(),
             listener: ipc.listener(node, Topic::Weights).unwrap(),
-            params: Params::zeros(&grid()),
+            params: Params::zeros(&tiny_grid()),
         }
     }
 
@@ -88,7 +45,7 @@ impl Snapshots {
         let deadline = Instant::now() + TIMEOUT;
         loop {
             if let Some(sample) = self.subscriber.receive().unwrap() {
-                return read_snapshot(&sample, &grid(), &mut self.params)
+                return read_snapshot(&sample, &tiny_grid(), &mut self.params)
                     .unwrap_or_else(|e| panic!("invalid snapshot: {e}"));
             }
             assert!(Instant::now() < deadline, "no snapshot within {TIMEOUT:?}");
@@ -104,7 +61,7 @@ impl Snapshots {
     fn drain(&mut self) -> Vec<SnapshotInfo> {
         let mut got = Vec::new();
         while let Some(sample) = self.subscriber.receive().unwrap() {
-            got.push(read_snapshot(&sample, &grid(), &mut self.params).unwrap());
+            got.push(read_snapshot(&sample, &tiny_grid(), &mut self.params).unwrap());
         }
         got
     }
@@ -173,7 +130,7 @@ impl ScanSource {
             notifier: ipc.notifier(node, Topic::Scan).unwrap(),
             sim: Simulator::new(
                 SimConfig {
-                    grid: grid(),
+                    grid: tiny_grid(),
                     ..SimConfig::default()
                 },
                 5,
@@ -227,7 +184,7 @@ fn live_training_follows_the_stream_and_history_reaches_a_late_filter() {
 
         // Exactly one window of data: exactly one iteration, then the
         // trainer waits for the stream (it trains only on fresh data).
-        scans.publish(SEQ_LEN);
+        scans.publish(TINY_SEQ_LEN);
         let s = early.next();
         assert_eq!((s.version, s.iteration), (1, 1));
         trainer.wait_for_line("waiting: live data: scans 10", TIMEOUT);
@@ -333,23 +290,8 @@ fn supervised_training_on_the_live_stream_of_sim_process() {
         );
         trainer.wait_for_line("training from iteration 0", TIMEOUT);
         let mut sim_args = pipeline.args();
-        sim_args.extend(
-            [
-                "--grid-width",
-                "16",
-                "--grid-height",
-                "16",
-                "--robot-row",
-                "13",
-                "--robot-col",
-                "8",
-                "--rate-hz",
-                "200",
-                "--episode-steps",
-                "50",
-            ]
-            .map(String::from),
-        );
+        sim_args.extend(test_support::tiny_grid_args());
+        sim_args.extend(["--rate-hz", "200", "--episode-steps", "50"].map(String::from));
         let _sim = Child::spawn("sim_process", &sim_args);
         // Three snapshots: six iterations on windows of scans paired with their truth.
         let mut last = 0;

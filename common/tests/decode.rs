@@ -15,6 +15,9 @@ mod decode_support;
 use decode_support::{cell, check_against_reference, scan_msg};
 use test_support::allocations_during;
 
+// Counts allocator calls for `allocations_during`.
+test_support::count_allocations!();
+
 // ---- helpers ----
 
 const RANGE_MIN: f32 = 0.1;

@@ -1,4 +1,4 @@
-//! The run: the step thread ([`crate::step_loop`]) and the monitor thread
+//! The run: the step thread (`step_loop`) and the monitor thread
 //! (weight snapshots, status lines, `status` messages).
 
 use std::sync::Arc;

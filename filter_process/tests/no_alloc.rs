@@ -1,16 +1,16 @@
 //! The filter's per-scan work — decode, network step, forecast, writing the
 //! answer, and a weight swap between steps — allocates nothing once built.
 
-use assert_no_alloc::{AllocDisabler, assert_no_alloc, violation_count};
 use common::geometry::GridSpec;
 use common::msg::{OccupancyMsg, ScanMsg};
 use filter_process::filter::{Filter, Snapshot};
 use network::kernels::KernelPath;
 use network::model::Params;
 use simulator::{SimConfig, Simulator};
+use test_support::allocations_during;
 
-#[global_allocator]
-static GLOBAL: AllocDisabler = AllocDisabler;
+// Counts allocator calls for `allocations_during`.
+test_support::count_allocations!();
 
 #[test]
 fn the_step_loop_body_allocates_nothing() {
@@ -43,9 +43,7 @@ fn the_step_loop_body_allocates_nothing() {
             }
         };
         run(5, true); // warm-up
-        let before = violation_count();
-        assert_no_alloc(|| run(30, true));
-        let allocations = violation_count() - before;
+        let (allocations, ()) = allocations_during(|| run(30, true));
         assert_eq!(
             allocations, 0,
             "{path}: the step loop called the allocator {allocations} times"

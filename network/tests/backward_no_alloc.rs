@@ -11,6 +11,9 @@ use network::loss::StepTarget;
 use network::model::Params;
 use test_support::allocations_during;
 
+// Counts allocator calls for `allocations_during`.
+test_support::count_allocations!();
+
 #[test]
 fn backward_allocates_nothing_after_warm_up() {
     let grid = GridSpec::default();

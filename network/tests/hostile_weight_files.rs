@@ -10,8 +10,8 @@ use std::path::{Path, PathBuf};
 
 use common::geometry::GridSpec;
 use hostile_files::{
-    Template, allocation_bound, grid, hostile_file, hostile_grid_entries,
-    largest_allocation_during, with_grid,
+    Template, allocation_bound, hostile_file, hostile_grid_entries, largest_allocation_during,
+    with_grid,
 };
 use network::metadata;
 use network::model::ParamsError;
@@ -19,10 +19,11 @@ use network::model::TENSOR_NAMES;
 use network::weight_file::{self, CHANNEL_ORDER, FORMAT_VERSION, WeightFileError};
 use proptest::prelude::*;
 use runtime::atomic_file::ReadError;
+use test_support::tiny_grid;
 
 /// The layout of a valid weight file on [`grid`].
 fn template() -> Template {
-    let g = grid();
+    let g = tiny_grid();
     let mut metadata: Vec<(String, String)> = [
         ("format", FORMAT_VERSION),
         ("channels", CHANNEL_ORDER),
@@ -72,7 +73,7 @@ fn load_checked(bytes: &[u8]) -> Result<(), TestCaseError> {
 #[test]
 fn the_template_is_a_valid_weight_file() {
     let (params, meta) = weight_file::load_bytes(&template().valid().bytes()).unwrap();
-    assert_eq!(meta.grid, grid());
+    assert_eq!(meta.grid, tiny_grid());
     assert!(params.tensors().iter().all(|t| t.iter().all(|&v| v == 1.0)));
 }
 

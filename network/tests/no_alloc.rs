@@ -10,6 +10,9 @@ use network::forward::{Belief, Network, Workspace};
 use network::kernels::KernelPath;
 use test_support::allocations_during;
 
+// Counts allocator calls for `allocations_during`.
+test_support::count_allocations!();
+
 #[test]
 fn steps_predictions_and_weight_swaps_do_not_allocate() {
     let g = grid(50, 50);

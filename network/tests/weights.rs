@@ -17,6 +17,9 @@ use rand_pcg::Pcg64Mcg;
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use test_support::{allocations_during, boxed_filled};
 
+// Counts allocator calls for `allocations_during`.
+test_support::count_allocations!();
+
 // ---- fixtures ----
 
 fn odd_grid() -> GridSpec {

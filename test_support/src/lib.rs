@@ -1,41 +1,84 @@
-//! Helpers the test suites share: allocator-call counting
-//! (`assert_no_alloc`'s allocator in warn mode) and heap allocation of large
-//! zeroed messages.
+//! What the test suites share, in one place: allocator-call counting
+//! ([`count_allocations!`], [`allocations_during`]), heap allocation of
+//! large zeroed messages ([`boxed_filled`]), the small grid the fast tests
+//! run on ([`tiny_grid`], [`tiny_trainer_args`]), private pipelines ([`Pipeline`]: a unique
+//! iceoryx2 prefix and instance, its `/dev/shm` files removed on drop),
+//! scratch directories ([`ScratchDir`]) and the stderr lines of a child
+//! process ([`LineLog`], [`spawn_logged`]).
+//!
+//! The counting allocator is installed by the test binaries that count
+//! ([`count_allocations!`]), not by linking this crate, so that a test with
+//! an allocator of its own (the hostile weight files' largest-allocation
+//! tracker) can use the rest.
 
-use std::alloc::Layout;
+mod alloc;
+mod lines;
+mod pipeline;
 
-use assert_no_alloc::{AllocDisabler, assert_no_alloc, violation_count};
+pub use alloc::{allocations_during, boxed_filled};
+pub use lines::{LineLog, spawn_logged};
+pub use pipeline::{Pipeline, ScratchDir, unique_name};
 
-#[global_allocator]
-static GLOBAL: AllocDisabler = AllocDisabler;
+#[doc(hidden)]
+pub use assert_no_alloc::AllocDisabler as __AllocDisabler;
 
-/// Allocator calls (allocations and frees) `f` makes on this thread: other
-/// threads (the test harness, parallel tests) are not counted.
-pub fn allocations_during<R>(f: impl FnOnce() -> R) -> (u32, R) {
-    let before = violation_count();
-    let result = assert_no_alloc(f);
-    (violation_count() - before, result)
+use common::geometry::GridSpec;
+
+/// The small grid the fast tests run on: 16×16 cells of 1 m, the robot at
+/// row 13, column 8.
+pub fn tiny_grid() -> GridSpec {
+    GridSpec {
+        width: 16,
+        height: 16,
+        resolution: 1.0,
+        robot_row: 13,
+        robot_col: 8,
+    }
 }
 
-/// A heap `T` whose bytes are all `byte`, never touching the stack (the
-/// message types are up to ~1 MB).
-///
-/// # Safety
-/// All bytes equal to `byte` must be a valid `T` (e.g. `0` for the message
-/// types, which are plain integers and floats, or any byte for
-/// `MaybeUninit<T>`).
-pub unsafe fn boxed_filled<T>(byte: u8) -> Box<T> {
-    let layout = Layout::new::<T>();
-    assert!(layout.size() > 0);
-    // SAFETY: the layout is not zero-sized; the memory comes from the global
-    // allocator with T's layout, as Box::from_raw requires, and the caller
-    // vouches for the bit pattern.
-    unsafe {
-        let ptr = std::alloc::alloc(layout);
-        if ptr.is_null() {
-            std::alloc::handle_alloc_error(layout);
-        }
-        ptr.write_bytes(byte, layout.size());
-        Box::from_raw(ptr.cast::<T>())
-    }
+/// The command-line flags of [`tiny_grid`] (`--grid-width 16 ...`), as every
+/// process spells them.
+pub fn tiny_grid_args() -> Vec<String> {
+    let g = tiny_grid();
+    [
+        ("--grid-width", g.width.to_string()),
+        ("--grid-height", g.height.to_string()),
+        ("--robot-row", g.robot_row.to_string()),
+        ("--robot-col", g.robot_col.to_string()),
+    ]
+    .into_iter()
+    .flat_map(|(flag, value)| [flag.to_string(), value])
+    .collect()
+}
+
+/// Steps per training sequence of the fast trainer runs ([`tiny_trainer_args`]).
+pub const TINY_SEQ_LEN: usize = 10;
+
+/// A small, fast training setup for the real `trainer_process`: the
+/// [`tiny_grid`], [`TINY_SEQ_LEN`]-step sequences, a snapshot every
+/// `publish_every` iterations (0 = none) and progress lines every 50 ms.
+pub fn tiny_trainer_args(publish_every: u64) -> Vec<String> {
+    let mut args = tiny_grid_args();
+    args.extend(
+        [
+            ("--seq-len", TINY_SEQ_LEN.to_string()),
+            ("--publish-every", publish_every.to_string()),
+            ("--status-interval", "0.05".to_string()),
+        ]
+        .into_iter()
+        .flat_map(|(flag, value)| [flag.to_string(), value]),
+    );
+    args
+}
+
+/// Installs the counting allocator ([`allocations_during`] needs it) as the
+/// test binary's global allocator: `assert_no_alloc`'s, in warn mode, which
+/// counts allocator calls on a thread instead of aborting. Once per test
+/// binary, at its top level.
+#[macro_export]
+macro_rules! count_allocations {
+    () => {
+        #[global_allocator]
+        static COUNTING_ALLOCATOR: $crate::__AllocDisabler = $crate::__AllocDisabler;
+    };
 }

@@ -677,7 +677,7 @@ impl TrainArgs {
                         flag,
                         format!(
                             "patches are part of --dropout random, not --dropout {}",
-                            self.dropout.name().to_string()
+                            self.dropout.name()
                         ),
                     ));
                 }

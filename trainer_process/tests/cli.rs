@@ -40,7 +40,7 @@ fn bad_flags_are_named() {
 
 #[test]
 fn an_unwritable_checkpoint_dir_is_refused_before_training() {
-    let scratch = Scratch::new("unwritable");
+    let scratch = ScratchDir::new("unwritable");
     std::fs::write(scratch.join("plain-file"), b"x").unwrap();
     // A directory below a regular file can be neither created nor written,
     // whoever runs the test (root included).
@@ -56,7 +56,7 @@ fn an_unwritable_checkpoint_dir_is_refused_before_training() {
 
 #[test]
 fn resume_skips_damaged_checkpoints_and_refuses_only_when_none_loads() {
-    let scratch = Scratch::new("corrupt");
+    let scratch = ScratchDir::new("corrupt");
     let dir = scratch.arg("ckpt");
     run_ok(&tiny_with(&["--iterations", "2", "--checkpoint-dir", &dir]));
     let written = scratch.join("ckpt/checkpoint-0000000002.safetensors");
@@ -101,7 +101,7 @@ fn resume_skips_damaged_checkpoints_and_refuses_only_when_none_loads() {
 
 #[test]
 fn weights_and_checkpoints_of_another_grid_are_refused() {
-    let scratch = Scratch::new("geometry");
+    let scratch = ScratchDir::new("geometry");
     let other = GridSpec {
         width: 12,
         height: 12,
@@ -143,7 +143,7 @@ fn weights_and_checkpoints_of_another_grid_are_refused() {
 
 #[test]
 fn resuming_with_another_recipe_names_the_flag() {
-    let scratch = Scratch::new("recipe");
+    let scratch = ScratchDir::new("recipe");
     let dir = scratch.arg("ckpt");
     run_ok(&tiny_with(&["--iterations", "1", "--checkpoint-dir", &dir]));
     let line = run_err(&tiny_with(&[
@@ -170,7 +170,7 @@ fn resuming_with_another_recipe_names_the_flag() {
 
 #[test]
 fn sigterm_stops_after_the_iteration_with_a_final_checkpoint() {
-    let scratch = Scratch::new("sigterm");
+    let scratch = ScratchDir::new("sigterm");
     let dir = scratch.arg("ckpt");
     let out = scratch.arg("final.safetensors");
     let mut trainer = Running::spawn(&tiny_with(&[
@@ -207,7 +207,7 @@ fn sigterm_stops_after_the_iteration_with_a_final_checkpoint() {
 
 #[test]
 fn weight_files_carry_their_positive_weight_and_a_fine_tune_with_another_says_so() {
-    let scratch = Scratch::new("positive_weight");
+    let scratch = ScratchDir::new("positive_weight");
     let first = scratch.arg("first.safetensors");
     run_ok(&tiny_with(&[
         "--iterations",
@@ -260,7 +260,7 @@ fn make_fifo(path: &std::path::Path) {
 
 #[test]
 fn fifos_devices_directories_and_huge_files_are_refused_as_weights_and_checkpoints() {
-    let scratch = Scratch::new("special");
+    let scratch = ScratchDir::new("special");
     let fifo = scratch.join("fifo.safetensors");
     make_fifo(&fifo);
     // Sparse: its size is claimed, not written.
@@ -275,7 +275,10 @@ fn fifos_devices_directories_and_huge_files_are_refused_as_weights_and_checkpoin
             std::path::PathBuf::from("/dev/zero"),
             "it is a character device, not a regular file",
         ),
-        (scratch.0.clone(), "it is a directory, not a regular file"),
+        (
+            scratch.path.clone(),
+            "it is a directory, not a regular file",
+        ),
         (huge.clone(), "more than the limit of"),
     ];
     for (path, why) in &cases {

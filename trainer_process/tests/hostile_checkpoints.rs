@@ -6,22 +6,21 @@
 #[path = "../../network/tests/hostile_files/mod.rs"]
 mod hostile_files;
 
-use std::path::PathBuf;
-
 use hostile_files::{
-    Template, allocation_bound, grid, hostile_file, hostile_grid_entries,
-    largest_allocation_during, with_grid,
+    Template, allocation_bound, hostile_file, hostile_grid_entries, largest_allocation_during,
+    with_grid,
 };
 use network::metadata;
 use network::model::TENSOR_NAMES;
 use proptest::prelude::*;
+use test_support::{ScratchDir, tiny_grid};
 use trainer_process::checkpoint::{self, FORMAT_VERSION, LoadError};
 
 const SLOTS: [&str; 2] = ["first_moment", "second_moment"];
 
-/// The layout of a valid Adam checkpoint on [`grid`].
+/// The layout of a valid Adam checkpoint on [`tiny_grid`].
 fn template() -> Template {
-    let g = grid();
+    let g = tiny_grid();
     let mut tensors = Vec::new();
     for prefix in std::iter::once("params".to_string()).chain(SLOTS.map(|s| format!("optim.{s}"))) {
         for (name, shape) in TENSOR_NAMES.iter().zip(network::model::model_shapes(&g)) {
@@ -49,30 +48,13 @@ fn template() -> Template {
     Template { tensors, metadata }
 }
 
-/// A scratch file, removed on drop.
-struct Scratch(PathBuf);
-
-impl Scratch {
-    fn new(tag: &str) -> Self {
-        Self(std::env::temp_dir().join(format!(
-            "dt-hostile-checkpoint-{tag}-{}.safetensors",
-            std::process::id()
-        )))
-    }
-}
-
-impl Drop for Scratch {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_file(&self.0);
-    }
-}
-
 #[test]
 fn the_template_is_a_valid_checkpoint() {
-    let file = Scratch::new("template");
-    std::fs::write(&file.0, template().valid().bytes()).unwrap();
-    let c = checkpoint::load(&file.0).unwrap();
-    assert_eq!(c.grid, grid());
+    let dir = ScratchDir::new("hostile_checkpoint");
+    let file = dir.join("template.safetensors");
+    std::fs::write(&file, template().valid().bytes()).unwrap();
+    let c = checkpoint::load(&file).unwrap();
+    assert_eq!(c.grid, tiny_grid());
     assert_eq!(c.state.iteration, 12);
     let slots: Vec<&str> = c.slots.iter().map(|(n, _)| n.as_str()).collect();
     assert_eq!(slots, SLOTS);
@@ -91,9 +73,10 @@ proptest! {
             None => spec,
         };
         let bytes = spec.bytes();
-        let file = Scratch::new("mutated");
-        std::fs::write(&file.0, &bytes).unwrap();
-        let (largest, result) = largest_allocation_during(|| checkpoint::load(&file.0));
+        let dir = ScratchDir::new("hostile_checkpoint");
+        let file = dir.join("mutated.safetensors");
+        std::fs::write(&file, &bytes).unwrap();
+        let (largest, result) = largest_allocation_during(|| checkpoint::load(&file));
         prop_assert!(
             largest <= allocation_bound(bytes.len()),
             "allocated {} bytes at once for a {}-byte file",
@@ -105,7 +88,7 @@ proptest! {
             Err(e) => {
                 prop_assert!(!matches!(e, LoadError::Read { .. }), "{}", e);
                 let text = e.to_string();
-                let named = format!("Unable to load the checkpoint {}", file.0.display());
+                let named = format!("Unable to load the checkpoint {}", file.display());
                 prop_assert!(text.starts_with(&named), "{}", text);
             }
         }

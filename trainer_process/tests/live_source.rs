@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 
 use common::geometry::GridSpec;
 use common::grid::{Observation, Occupancy};
-use common::ipc::{IpcConfig, Topic, remove_shm_files};
+use common::ipc::{IpcConfig, Topic};
 use common::msg::{GridGeometry, ScanMsg, TruthMsg};
 use common::scan::ScanDecoder;
 use iceoryx2::port::notifier::Notifier;
@@ -18,6 +18,7 @@ use rand::SeedableRng;
 use rand_pcg::Pcg64Mcg;
 use runtime::shutdown::Shutdown;
 use simulator::{SimConfig, Simulator};
+use test_support::Pipeline;
 use trainer_process::progress::Log;
 use trainer_process::source::live::{Filled, LiveConfig, LiveSource, LiveStats};
 use trainer_process::train::Sequence;
@@ -31,27 +32,6 @@ fn grid() -> GridSpec {
         resolution: 1.0,
         robot_row: 9,
         robot_col: 6,
-    }
-}
-
-/// A pipeline of its own; its shared memory is removed on drop.
-struct Isolated(IpcConfig);
-
-impl Isolated {
-    fn new(tag: &str) -> Self {
-        let unique = format!("{tag}_{}", std::process::id());
-        Self(IpcConfig {
-            instance: unique.clone(),
-            prefix: Some(format!("dtl_{unique}_")),
-        })
-    }
-}
-
-impl Drop for Isolated {
-    fn drop(&mut self) {
-        if let Some(p) = &self.0.prefix {
-            let _ = remove_shm_files(p);
-        }
     }
 }
 
@@ -182,11 +162,11 @@ fn batch(n: usize, supervised: bool) -> Vec<Sequence> {
 
 #[test]
 fn behind_targets_are_each_steps_scan_decoded_by_the_behind_rule() {
-    let iso = Isolated::new("live_behind");
-    let node = iso.0.node("live_behind_test").unwrap();
+    let pipeline = Pipeline::new("live_behind");
+    let node = pipeline.ipc.node("live_behind_test").unwrap();
     let live = LiveSource::start(
         LiveConfig {
-            ipc: iso.0.clone(),
+            ipc: pipeline.ipc.clone(),
             grid: grid(),
             capacity: 64,
             supervised: false,
@@ -196,7 +176,7 @@ fn behind_targets_are_each_steps_scan_decoded_by_the_behind_rule() {
         Log::plain(),
     )
     .unwrap();
-    let mut stream = Stream::new(&iso.0, &node);
+    let mut stream = Stream::new(&pipeline.ipc, &node);
     stream.publish(0..10, false, false);
     let mut b = batch(4, false);
     for sequence in &mut b {
@@ -248,10 +228,10 @@ fn start(ipc: &IpcConfig, supervised: bool) -> LiveSource {
 
 #[test]
 fn windows_are_consecutive_decoded_scans_of_one_segment() {
-    let iso = Isolated::new("live_windows");
-    let node = iso.0.node("live_windows_test").unwrap();
-    let live = start(&iso.0, false);
-    let mut stream = Stream::new(&iso.0, &node);
+    let pipeline = Pipeline::new("live_windows");
+    let node = pipeline.ipc.node("live_windows_test").unwrap();
+    let live = start(&pipeline.ipc, false);
+    let mut stream = Stream::new(&pipeline.ipc, &node);
     let shutdown = Shutdown::default();
     let mut rng = Pcg64Mcg::seed_from_u64(1);
     // Two segments: seq 0..8, then a gap, then 20..26.
@@ -285,10 +265,10 @@ fn windows_are_consecutive_decoded_scans_of_one_segment() {
 
 #[test]
 fn supervised_windows_pair_scans_with_their_truth() {
-    let iso = Isolated::new("live_truth");
-    let node = iso.0.node("live_truth_test").unwrap();
-    let live = start(&iso.0, true);
-    let mut stream = Stream::new(&iso.0, &node);
+    let pipeline = Pipeline::new("live_truth");
+    let node = pipeline.ipc.node("live_truth_test").unwrap();
+    let live = start(&pipeline.ipc, true);
+    let mut stream = Stream::new(&pipeline.ipc, &node);
     let shutdown = Shutdown::default();
     let mut rng = Pcg64Mcg::seed_from_u64(2);
     stream.publish(0..6, true, false);
@@ -311,10 +291,10 @@ fn supervised_windows_pair_scans_with_their_truth() {
 
 #[test]
 fn training_waits_for_fresh_data_and_stops_on_request() {
-    let iso = Isolated::new("live_wait");
-    let node = iso.0.node("live_wait_test").unwrap();
-    let live = start(&iso.0, false);
-    let mut stream = Stream::new(&iso.0, &node);
+    let pipeline = Pipeline::new("live_wait");
+    let node = pipeline.ipc.node("live_wait_test").unwrap();
+    let live = start(&pipeline.ipc, false);
+    let mut stream = Stream::new(&pipeline.ipc, &node);
     let mut rng = Pcg64Mcg::seed_from_u64(3);
     let mut b = batch(1, false);
     stream.publish(0..STEPS as u64, false, false);

@@ -1,19 +1,19 @@
 //! After the first iteration, a training iteration calls the allocator not
 //! once (neither allocating nor freeing; counted on the test's thread by
-//! `assert_no_alloc`'s allocator in warn mode).
+//! `test_support::allocations_during`).
 
-use assert_no_alloc::{AllocDisabler, assert_no_alloc, violation_count};
 use common::geometry::GridSpec;
 use network::model::Params;
 use rand::SeedableRng;
 use rand_pcg::Pcg64Mcg;
+use test_support::allocations_during;
 use trainer_process::bench::random_sequence;
 use trainer_process::dropout::{DropoutSchedule, RandomDropout};
 use trainer_process::optim::OptimizerConfig;
 use trainer_process::train::{Trainer, TrainerConfig};
 
-#[global_allocator]
-static GLOBAL: AllocDisabler = AllocDisabler;
+// Counts allocator calls for `allocations_during`.
+test_support::count_allocations!();
 
 #[test]
 fn train_iteration_allocates_nothing_after_the_first() {
@@ -31,15 +31,10 @@ fn train_iteration_allocates_nothing_after_the_first() {
     };
     let mut trainer = Trainer::new(Params::init(&grid, 1), config).unwrap();
     trainer.train_iteration(&batch).unwrap();
-    let before = violation_count();
-    assert_no_alloc(|| {
+    let (allocations, ()) = allocations_during(|| {
         for _ in 0..3 {
             trainer.train_iteration(&batch).unwrap();
         }
     });
-    assert_eq!(
-        violation_count() - before,
-        0,
-        "allocator calls after the first iteration"
-    );
+    assert_eq!(allocations, 0, "allocator calls after the first iteration");
 }

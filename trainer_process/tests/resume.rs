@@ -20,7 +20,7 @@ fn assert_same_state(a: &Checkpoint, b: &Checkpoint) {
 }
 
 /// A straight run of `recipe` to `iterations`; returns its final checkpoint.
-fn straight(scratch: &Scratch, recipe: &[&str], iterations: u64) -> Checkpoint {
+fn straight(scratch: &ScratchDir, recipe: &[&str], iterations: u64) -> Checkpoint {
     let dir = scratch.arg("straight");
     let mut args = tiny_with(recipe);
     args.extend(
@@ -43,7 +43,7 @@ fn straight(scratch: &Scratch, recipe: &[&str], iterations: u64) -> Checkpoint {
 /// Runs `recipe` to `k` (clean stop), resumes it to `n`, compares with a
 /// straight run to `n`.
 fn stop_and_resume(tag: &str, recipe: &[&str], k: u64, n: u64) {
-    let scratch = Scratch::new(tag);
+    let scratch = ScratchDir::new(tag);
     let dir = scratch.arg("interrupted");
     let with = |iterations: u64, resume: bool| {
         let mut args = tiny_with(recipe);
@@ -130,7 +130,7 @@ fn resumption_is_exact_for_adam_supervised_batches_random_dropout_weight_decay_a
 
 #[test]
 fn resuming_with_another_recipe_is_refused_with_the_flag() {
-    let scratch = Scratch::new("recipe");
+    let scratch = ScratchDir::new("recipe");
     let dir = scratch.arg("run");
     let with = |extra: &[&str], resume: bool| {
         let mut args = tiny_with(extra);
@@ -158,7 +158,7 @@ fn resuming_with_another_recipe_is_refused_with_the_flag() {
 
 #[test]
 fn a_decaying_run_resumes_only_towards_the_same_end() {
-    let scratch = Scratch::new("decay");
+    let scratch = ScratchDir::new("decay");
     let dir = scratch.arg("run");
     let with = |iterations: &str, resume: bool| {
         let mut args = tiny_with(&["--lr-decay", "cosine", "--lr-final", "0.001"]);
@@ -202,7 +202,7 @@ fn a_decaying_run_resumes_only_towards_the_same_end() {
 
 #[test]
 fn a_killed_run_resumes_from_its_last_checkpoint_exactly() {
-    let scratch = Scratch::new("sigkill");
+    let scratch = ScratchDir::new("sigkill");
     let dir = scratch.arg("killed");
     let recipe = ["--optimizer", "sgd", "--lr", "0.5"];
     let mut args = tiny_with(&recipe);
@@ -244,7 +244,7 @@ fn a_killed_run_resumes_from_its_last_checkpoint_exactly() {
 
 #[test]
 fn export_writes_any_checkpoints_weights_and_names_a_bad_one() {
-    let scratch = Scratch::new("export");
+    let scratch = ScratchDir::new("export");
     let dir = scratch.arg("run");
     let mut args = tiny_with(&[
         "--lr-decay",
@@ -320,7 +320,7 @@ fn export_writes_any_checkpoints_weights_and_names_a_bad_one() {
 
 #[test]
 fn keep_every_spares_those_checkpoints_from_pruning() {
-    let scratch = Scratch::new("keep");
+    let scratch = ScratchDir::new("keep");
     let dir = scratch.arg("run");
     let mut args = tiny();
     args.extend(
@@ -350,7 +350,7 @@ fn keep_every_spares_those_checkpoints_from_pruning() {
 
 #[test]
 fn a_damaged_newest_checkpoint_resumes_exactly_from_the_one_before_and_orphans_are_cleaned() {
-    let scratch = Scratch::new("fallback");
+    let scratch = ScratchDir::new("fallback");
     let dir = scratch.arg("run");
     let with = |iterations: u64, resume: bool| {
         let mut args = tiny();

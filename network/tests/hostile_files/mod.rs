@@ -13,7 +13,6 @@
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
-use common::geometry::GridSpec;
 use proptest::prelude::*;
 use proptest::sample::select;
 
@@ -65,17 +64,6 @@ unsafe impl GlobalAlloc for TrackLargest {
 
 #[global_allocator]
 static GLOBAL: TrackLargest = TrackLargest;
-
-/// The small grid the hostile files are made for (16×16 cells of 1 m).
-pub fn grid() -> GridSpec {
-    GridSpec {
-        width: 16,
-        height: 16,
-        resolution: 1.0,
-        robot_row: 13,
-        robot_col: 8,
-    }
-}
 
 /// The largest single allocation `f` makes on this thread, and its result.
 pub fn largest_allocation_during<R>(f: impl FnOnce() -> R) -> (usize, R) {

@@ -1,16 +1,16 @@
 //! Running the real `trainer_process` binary in tests: tiny, fast runs
-//! (16×16 grid, 10-step sequences), stderr collected line by line, scratch
-//! directories removed afterwards.
+//! ([`test_support::tiny_trainer_args`]: 16×16 grid, 10-step sequences),
+//! stderr collected line by line ([`test_support::LineLog`]), scratch
+//! directories removed afterwards ([`test_support::ScratchDir`]).
 #![allow(dead_code)] // each test binary uses a different part
 
-use std::io::{BufRead, BufReader};
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Stdio};
-use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::mpsc;
-use std::time::{Duration, Instant};
+use std::path::Path;
+use std::process::{Child, Command, ExitStatus};
+use std::time::Duration;
 
 use network::model::Params;
+use test_support::LineLog;
+pub use test_support::ScratchDir;
 use trainer_process::checkpoint::{self, Checkpoint};
 
 /// Bound on every wait for the binary (against hangs, not a synchronisation delay).
@@ -18,24 +18,7 @@ pub const TIMEOUT: Duration = Duration::from_secs(120);
 
 /// A small, fast training setup: a 16×16 grid, 10-step sequences, no snapshots.
 pub fn tiny() -> Vec<String> {
-    [
-        "--grid-width",
-        "16",
-        "--grid-height",
-        "16",
-        "--robot-row",
-        "13",
-        "--robot-col",
-        "8",
-        "--seq-len",
-        "10",
-        "--publish-every",
-        "0",
-        "--status-interval",
-        "0.05",
-    ]
-    .map(String::from)
-    .to_vec()
+    test_support::tiny_trainer_args(0)
 }
 
 /// `tiny()` plus `extra`.
@@ -45,96 +28,41 @@ pub fn tiny_with(extra: &[&str]) -> Vec<String> {
     args
 }
 
-/// A scratch directory, removed on drop.
-pub struct Scratch(pub PathBuf);
-
-impl Scratch {
-    pub fn new(tag: &str) -> Self {
-        static NEXT: AtomicUsize = AtomicUsize::new(0);
-        let dir = std::env::temp_dir().join(format!(
-            "dt-trainer-{tag}-{}-{}",
-            std::process::id(),
-            NEXT.fetch_add(1, Ordering::Relaxed)
-        ));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        Self(dir)
-    }
-
-    pub fn join(&self, name: &str) -> PathBuf {
-        self.0.join(name)
-    }
-
-    pub fn arg(&self, name: &str) -> String {
-        self.join(name).to_string_lossy().into_owned()
-    }
-}
-
-impl Drop for Scratch {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
-/// The trainer binary, running, with its stderr lines arriving on a channel.
+/// The trainer binary, running, with its stderr lines arriving in a log.
 pub struct Running {
     pub child: Child,
-    lines: mpsc::Receiver<String>,
-    pub seen: Vec<String>,
+    lines: LineLog,
+    /// Lines before this index were matched or passed by a wait already.
+    next: usize,
 }
 
 impl Running {
     pub fn spawn(args: &[String]) -> Self {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_trainer_process"))
-            .args(args)
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .expect("the trainer binary starts");
-        let stderr = child.stderr.take().expect("piped");
-        let (tx, lines) = mpsc::channel();
-        std::thread::spawn(move || {
-            for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-                eprintln!("[trainer] {line}");
-                if tx.send(line).is_err() {
-                    break;
-                }
-            }
-        });
+        let (child, lines) = test_support::spawn_logged(
+            "trainer",
+            Command::new(env!("CARGO_BIN_EXE_trainer_process")).args(args),
+        );
         Self {
             child,
             lines,
-            seen: Vec::new(),
+            next: 0,
         }
     }
 
-    /// Waits for a stderr line containing `needle` and returns it.
+    /// Waits for a stderr line containing `needle` after the lines earlier
+    /// waits went past, and returns it.
     pub fn wait_line(&mut self, needle: &str) -> String {
-        let deadline = Instant::now() + TIMEOUT;
-        loop {
-            let left = deadline.saturating_duration_since(Instant::now());
-            match self.lines.recv_timeout(left) {
-                Ok(line) => {
-                    self.seen.push(line.clone());
-                    if line.contains(needle) {
-                        return line;
-                    }
-                }
-                Err(e) => panic!("no line with {needle:?} ({e}); got {:#?}", self.seen),
-            }
-        }
+        let (at, line) = self.lines.wait_for_from(self.next, needle, TIMEOUT);
+        self.next = at + 1;
+        line
     }
 
     /// Waits for the exit; returns the status and every stderr line.
     pub fn finish(mut self) -> (ExitStatus, Vec<String>) {
-        // The reader thread ends with the pipe, so collecting until the
-        // channel closes gets every line.
-        while let Ok(line) = self.lines.recv_timeout(TIMEOUT) {
-            self.seen.push(line);
-        }
+        // The log closes with the pipe, so waiting for that gets every line.
+        let lines = self.lines.wait_closed(TIMEOUT);
         let status = self.child.wait().expect("the trainer exits");
-        (status, self.seen)
+        (status, lines)
     }
 
     /// Sends `signal` to the trainer.
@@ -144,7 +72,6 @@ impl Running {
         assert_eq!(rc, 0, "kill({signal})");
     }
 }
-
 /// Runs the trainer to completion.
 pub fn run(args: &[String]) -> (ExitStatus, Vec<String>) {
     Running::spawn(args).finish()
