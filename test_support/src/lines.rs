@@ -42,27 +42,25 @@ impl LineLog {
         self.state().lines.clone()
     }
 
-    /// Waits for a line at index `from` or later that contains `needle` and
-    /// returns its index and the line; panics when `timeout` passes or the
-    /// stream ends first (a bound against hanging, not a synchronisation
-    /// delay).
-    pub fn wait_for_from(&self, from: usize, needle: &str, timeout: Duration) -> (usize, String) {
+    /// Waits until `found` returns something for the log's state; panics
+    /// when `timeout` passes first, or the stream ended with nothing
+    /// found (a bound against hanging, not a synchronisation delay).
+    fn wait_until<T>(
+        &self,
+        timeout: Duration,
+        what: &str,
+        mut found: impl FnMut(&State) -> Option<T>,
+    ) -> T {
         let deadline = Instant::now() + timeout;
         let mut state = self.state();
         loop {
-            if let Some((i, line)) = state
-                .lines
-                .iter()
-                .enumerate()
-                .skip(from)
-                .find(|(_, l)| l.contains(needle))
-            {
-                return (i, line.clone());
+            if let Some(t) = found(&state) {
+                return t;
             }
             let left = deadline.saturating_duration_since(Instant::now());
             assert!(
                 !state.closed && !left.is_zero(),
-                "no line containing {needle:?} within {timeout:?}{}; got {:#?}",
+                "{what} within {timeout:?}{}; got {:#?}",
                 if state.closed {
                     " (the stream ended)"
                 } else {
@@ -79,6 +77,25 @@ impl LineLog {
         }
     }
 
+    /// Waits for a line at index `from` or later that contains `needle` and
+    /// returns its index and the line; panics when `timeout` passes or the
+    /// stream ends first.
+    pub fn wait_for_from(&self, from: usize, needle: &str, timeout: Duration) -> (usize, String) {
+        self.wait_until(
+            timeout,
+            &format!("no line containing {needle:?}"),
+            |state| {
+                state
+                    .lines
+                    .iter()
+                    .enumerate()
+                    .skip(from)
+                    .find(|(_, l)| l.contains(needle))
+                    .map(|(i, l)| (i, l.clone()))
+            },
+        )
+    }
+
     /// [`LineLog::wait_for_from`] the first line.
     pub fn wait_for(&self, needle: &str, timeout: Duration) -> String {
         self.wait_for_from(0, needle, timeout).1
@@ -87,23 +104,9 @@ impl LineLog {
     /// Waits until the stream ends and returns every line; panics after
     /// `timeout`.
     pub fn wait_closed(&self, timeout: Duration) -> Vec<String> {
-        let deadline = Instant::now() + timeout;
-        let mut state = self.state();
-        while !state.closed {
-            let left = deadline.saturating_duration_since(Instant::now());
-            assert!(
-                !left.is_zero(),
-                "the stream did not end within {timeout:?}; got {:#?}",
-                state.lines
-            );
-            state = self
-                .shared
-                .1
-                .wait_timeout(state, left)
-                .expect("no panics while holding")
-                .0;
-        }
-        state.lines.clone()
+        self.wait_until(timeout, "the stream did not end", |state| {
+            state.closed.then(|| state.lines.clone())
+        })
     }
 }
 
