@@ -40,6 +40,16 @@ impl GridArgs {
     }
 }
 
+/// The flags a grid error is about, as a message names them
+/// (`--grid-width/--grid-height`, `--resolution`, `--robot-row/--robot-col`).
+pub fn grid_flags(e: &GridSpecError) -> &'static str {
+    match e {
+        GridSpecError::BadSize { .. } => "--grid-width/--grid-height",
+        GridSpecError::BadResolution(_) => "--resolution",
+        GridSpecError::RobotOutside { .. } => "--robot-row/--robot-col",
+    }
+}
+
 /// clap, for [`named_values!`](crate::named_values) in crates that do not depend on it.
 #[doc(hidden)]
 pub use clap as __clap;

@@ -2,8 +2,7 @@
 
 use anyhow::{Result, anyhow};
 use clap::Parser;
-use common::cli::GridArgs;
-use common::geometry::GridSpecError;
+use common::cli::{GridArgs, grid_flags};
 use common::ipc::{IpcArgs, IpcConfig};
 use common::scan::ScanError;
 use simulator::cli::WorldArgs;
@@ -108,14 +107,7 @@ impl Cli {
                 format!("{} is not within (0, 360] degrees", self.fov_deg),
             ));
         }
-        let grid = self.grid.spec().map_err(|e| {
-            let flag = match e {
-                GridSpecError::BadSize { .. } => "--grid-width/--grid-height",
-                GridSpecError::BadResolution(_) => "--resolution",
-                GridSpecError::RobotOutside { .. } => "--robot-row/--robot-col",
-            };
-            invalid(flag, e)
-        })?;
+        let grid = self.grid.spec().map_err(|e| invalid(grid_flags(&e), e))?;
         let sim = self.world.sim_config(
             grid,
             ScannerConfig::field_of_view(self.beams, self.fov_deg.to_radians()),

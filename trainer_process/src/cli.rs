@@ -5,8 +5,8 @@ use std::time::Duration;
 
 use anyhow::{Result, anyhow};
 use clap::{Args, Parser, Subcommand};
-use common::cli::GridArgs;
-use common::geometry::{GridSpec, GridSpecError};
+use common::cli::{GridArgs, grid_flags};
+use common::geometry::GridSpec;
 use common::ipc::{IpcArgs, IpcConfig};
 use network::backward::BackwardOptions;
 use network::kernels::KernelPath;
@@ -403,14 +403,7 @@ fn invalid(flag: &str, why: impl std::fmt::Display) -> anyhow::Error {
 
 /// The grid flags, validated; the error names the flags at fault.
 pub fn grid_spec(grid: &GridArgs) -> Result<GridSpec> {
-    grid.spec().map_err(|e| {
-        let flag = match e {
-            GridSpecError::BadSize { .. } => "--grid-width/--grid-height",
-            GridSpecError::BadResolution(_) => "--resolution",
-            GridSpecError::RobotOutside { .. } => "--robot-row/--robot-col",
-        };
-        invalid(flag, e)
-    })
+    grid.spec().map_err(|e| invalid(grid_flags(&e), e))
 }
 
 /// The command-line flag behind a simulator config error.
