@@ -23,6 +23,7 @@
 //! pre-activation `z` is `w · (p − y) / (T · H · W)`.
 
 use common::grid::{Observation, Occupancy};
+use common::scan::{ScanDecoder, ScanError};
 
 /// Probabilities are clamped to `[PROBABILITY_EPSILON, 1 − PROBABILITY_EPSILON]`
 /// when the loss is computed from probabilities, so that a saturated output
@@ -56,10 +57,26 @@ common::named_values! {
 
 impl TargetOccupied {
     /// Whether the targets are decoded from the scans apart from the input
-    /// (by [`common::scan::ScanDecoder::decode_behind`]); under the official
-    /// rule they are the input's own observations.
+    /// ([`TargetOccupied::decode`]); under the official rule they are the
+    /// input's own observations.
     pub fn separate_targets(self) -> bool {
         self == TargetOccupied::Behind
+    }
+
+    /// Decodes one scan's `ranges` into a target by this rule: the
+    /// official one is the input's decoding ([`ScanDecoder::decode`]), the
+    /// behind one [`ScanDecoder::decode_behind`] (its visible channel is the
+    /// official one).
+    pub fn decode(
+        self,
+        decoder: &ScanDecoder,
+        ranges: &[f32],
+        out: &mut Observation,
+    ) -> Result<(), ScanError> {
+        match self {
+            TargetOccupied::Official => decoder.decode(ranges, out),
+            TargetOccupied::Behind => decoder.decode_behind(ranges, out),
+        }
     }
 }
 

@@ -401,7 +401,11 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
         SourcePlan::Sim {
             config,
             dataset_size,
-        } => Source::Sim(Box::new(SimSource::new(config.clone(), *dataset_size)?)),
+        } => Source::Sim(Box::new(SimSource::new(
+            config.clone(),
+            *dataset_size,
+            plan.target_occupied,
+        )?)),
         SourcePlan::Live { capacity } => Source::Live(LiveSource::start(
             LiveConfig {
                 ipc: plan.ipc.clone(),
@@ -545,7 +549,7 @@ pub fn sim_sequence_time(grid: GridSpec, steps: usize, count: usize) -> Result<D
         grid,
         ..simulator::SimConfig::default()
     };
-    let mut source = SimSource::new(config, 10_000)?;
+    let mut source = SimSource::new(config, 10_000, TargetOccupied::Official)?;
     let mut observations = vec![Observation::empty(&grid); steps];
     let mut rng = iteration_rng(0, 0);
     let mut times: Vec<Duration> = (0..count.max(1))

@@ -335,7 +335,10 @@ struct Receiver {
     grid: GridSpec,
     decoder: Option<ScanDecoder>,
     observation: Observation,
-    /// The scan decoded by the behind rule, with behind targets.
+    /// The loss's target rule.
+    target_occupied: TargetOccupied,
+    /// The scan decoded by the target rule, when the targets are not the
+    /// input ([`TargetOccupied::separate_targets`]).
     behind: Option<Observation>,
     bytes: Vec<u8>,
     truth_bytes: Vec<u8>,
@@ -354,6 +357,7 @@ impl Receiver {
             grid: config.grid,
             decoder: None,
             observation: Observation::empty(&config.grid),
+            target_occupied: config.target_occupied,
             behind: config
                 .target_occupied
                 .separate_targets()
@@ -396,7 +400,7 @@ impl Receiver {
         };
         // The same ranges and geometry, so it fails only where the above did.
         let decoded = match (decoded, &mut self.behind, &self.decoder) {
-            (Ok(()), Some(behind), Some(d)) => d.decode_behind(msg.ranges(), behind),
+            (Ok(()), Some(behind), Some(d)) => self.target_occupied.decode(d, msg.ranges(), behind),
             (result, ..) => result,
         };
         let id = StepId {

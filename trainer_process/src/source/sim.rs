@@ -18,6 +18,7 @@
 
 use common::grid::{Observation, Occupancy};
 use common::scan::{ScanDecoder, ScanError};
+use network::loss::TargetOccupied;
 use rand::Rng;
 use simulator::{EVAL_SEED_BASE, SimConfig, SimConfigError, Simulator};
 use thiserror::Error;
@@ -58,11 +59,18 @@ pub struct SimSource {
     ranges: Vec<f32>,
     cells: Vec<u8>,
     dataset_size: u64,
+    /// The rule [`SimSource::generate`] decodes targets by.
+    target_occupied: TargetOccupied,
 }
 
 impl SimSource {
-    /// A source of the scenario `config` over the seeds `[0, dataset_size)`.
-    pub fn new(config: SimConfig, dataset_size: u64) -> Result<Self, SimSourceError> {
+    /// A source of the scenario `config` over the seeds `[0, dataset_size)`,
+    /// whose targets (when asked for) are decoded by `target_occupied`.
+    pub fn new(
+        config: SimConfig,
+        dataset_size: u64,
+        target_occupied: TargetOccupied,
+    ) -> Result<Self, SimSourceError> {
         if dataset_size == 0 || dataset_size > EVAL_SEED_BASE {
             return Err(SimSourceError::DatasetSize(dataset_size));
         }
@@ -75,6 +83,7 @@ impl SimSource {
             cells: vec![0; grid.cells()],
             sim,
             dataset_size,
+            target_occupied,
         })
     }
 
@@ -93,8 +102,8 @@ impl SimSource {
     }
 
     /// Generates the sequence `draw` into `observations` (one per step) and,
-    /// if given, the same scans decoded by the behind rule into `targets`
-    /// ([`ScanDecoder::decode_behind`]) and its ground truth into `truth`
+    /// if given, the same scans decoded by the source's target rule into
+    /// `targets` ([`TargetOccupied::decode`]) and its ground truth into `truth`
     /// (each as long).
     ///
     /// Step `t` is the scan and truth of episode step `burn_in + t`; the
@@ -124,8 +133,8 @@ impl SimSource {
                 .decode(&self.ranges, observation)
                 .expect("buffers are sized for the decoder's grid and scanner");
             if let Some(targets) = targets.as_deref_mut() {
-                self.decoder
-                    .decode_behind(&self.ranges, &mut targets[t])
+                self.target_occupied
+                    .decode(&self.decoder, &self.ranges, &mut targets[t])
                     .expect("buffers are sized for the decoder's grid and scanner");
             }
             if let Some(truth) = truth.as_deref_mut() {
@@ -175,7 +184,7 @@ mod tests {
 
     #[test]
     fn a_sequence_is_the_episode_of_its_seed_after_the_burn_in() {
-        let mut source = SimSource::new(small(), 10).unwrap();
+        let mut source = SimSource::new(small(), 10, TargetOccupied::Official).unwrap();
         let (obs, truth) = sequence(
             &mut source,
             SequenceDraw {
@@ -210,7 +219,7 @@ mod tests {
 
     #[test]
     fn behind_targets_are_the_same_scans_decoded_by_the_behind_rule() {
-        let mut source = SimSource::new(small(), 10).unwrap();
+        let mut source = SimSource::new(small(), 10, TargetOccupied::Behind).unwrap();
         let draw = SequenceDraw {
             seed: 4,
             burn_in: 3,
@@ -244,8 +253,8 @@ mod tests {
 
     #[test]
     fn generation_is_reproducible_and_independent_of_history() {
-        let mut a = SimSource::new(small(), 100).unwrap();
-        let mut b = SimSource::new(small(), 100).unwrap();
+        let mut a = SimSource::new(small(), 100, TargetOccupied::Official).unwrap();
+        let mut b = SimSource::new(small(), 100, TargetOccupied::Official).unwrap();
         let d = SequenceDraw {
             seed: 42,
             burn_in: 3,
@@ -276,7 +285,7 @@ mod tests {
 
     #[test]
     fn draws_stay_inside_the_training_seeds() {
-        let source = SimSource::new(small(), 5).unwrap();
+        let source = SimSource::new(small(), 5, TargetOccupied::Official).unwrap();
         let mut rng = Pcg64Mcg::seed_from_u64(1);
         let mut seen = [false; 5];
         for _ in 0..500 {
@@ -290,9 +299,9 @@ mod tests {
     #[test]
     fn data_sets_reaching_the_evaluation_seeds_are_refused() {
         for n in [0, EVAL_SEED_BASE + 1] {
-            let e = SimSource::new(small(), n).unwrap_err();
+            let e = SimSource::new(small(), n, TargetOccupied::Official).unwrap_err();
             assert!(matches!(e, SimSourceError::DatasetSize(m) if m == n));
         }
-        SimSource::new(small(), EVAL_SEED_BASE).unwrap();
+        SimSource::new(small(), EVAL_SEED_BASE, TargetOccupied::Official).unwrap();
     }
 }
