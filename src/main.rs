@@ -26,7 +26,7 @@ fn launch() -> Result<ExitCode> {
         Command::Demo(args) => demo::run(args),
         Command::Topic(cmd) => topic::run(cmd),
         Command::Eval(args) => eval::cli::run(args),
-        Command::Validate(args) => eval::validate::run(args),
+        Command::Validate(args) => eval::cli::run_validate(args),
         Command::Render(args) => render::run(args),
         Command::View(args) => view::run(args),
         Command::Loadtest(args) => loadtest::cli::run(args),
@@ -44,7 +44,7 @@ fn run_role(mut args: impl Iterator<Item = String>) -> Result<ExitCode> {
     Ok(match role.as_str() {
         "sim_process" => sim_process::main_from(argv),
         "filter_process" => filter_process::main_from(argv),
-        "trainer_process" => trainer_process::entry::main_from(argv),
+        "trainer_process" => trainer_process::main_from(argv),
         _ => anyhow::bail!(
             "Unable to run the role {role:?} since the roles are {:?}",
             procs::ROLES

@@ -23,6 +23,7 @@
 //! pre-activation `z` is `w · (p − y) / (T · H · W)`.
 
 use common::grid::{Observation, Occupancy};
+use common::scan::{ScanDecoder, ScanError};
 
 /// Probabilities are clamped to `[PROBABILITY_EPSILON, 1 − PROBABILITY_EPSILON]`
 /// when the loss is computed from probabilities, so that a saturated output
@@ -34,6 +35,49 @@ pub const PROBABILITY_EPSILON: f32 = 1e-7;
 /// check this one rule.
 pub fn is_loss_weight(weight: f32) -> bool {
     weight.is_finite() && weight > 0.0
+}
+
+common::named_values! {
+    /// Which cells of a scan the unsupervised loss's target counts as
+    /// occupied: the trainer's `--target-occupied`, a weight file's
+    /// `loss.target_occupied` and the launcher's fine-tune all spell it by
+    /// [`TargetOccupied::name`]. The input is always decoded by the official
+    /// rule; like the positive weight, the rule sets what the output means,
+    /// so a fine-tune should keep the one its weights were trained with.
+    pub enum TargetOccupied {
+        /// The input's own decoding (the paper: the target is the input),
+        /// |R − r| < 0.7071 cells, which also marks cell centres just in front
+        /// of the hit.
+        Official => "official",
+        /// Only the cells whose centre lies at or beyond the beam's end,
+        /// R ≤ r < R + 0.7071 cells (the beam showed the ones before it free).
+        Behind => "behind",
+    }
+}
+
+impl TargetOccupied {
+    /// Whether the targets are decoded from the scans apart from the input
+    /// ([`TargetOccupied::decode`]); under the official rule they are the
+    /// input's own observations.
+    pub fn separate_targets(self) -> bool {
+        self == TargetOccupied::Behind
+    }
+
+    /// Decodes one scan's `ranges` into a target by this rule: the
+    /// official one is the input's decoding ([`ScanDecoder::decode`]), the
+    /// behind one [`ScanDecoder::decode_behind`] (its visible channel is the
+    /// official one).
+    pub fn decode(
+        self,
+        decoder: &ScanDecoder,
+        ranges: &[f32],
+        out: &mut Observation,
+    ) -> Result<(), ScanError> {
+        match self {
+            TargetOccupied::Official => decoder.decode(ranges, out),
+            TargetOccupied::Behind => decoder.decode_behind(ranges, out),
+        }
+    }
 }
 
 /// What one step's output is compared with: two `H·W` row-major slices.

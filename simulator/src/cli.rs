@@ -17,32 +17,33 @@
 //! --grid-width 80 --grid-height 80 --robot-row 40 --robot-col 40`), so it
 //! can never run silently at the paper's 1 m cells.
 
-use clap::ValueEnum;
 use common::geometry::GridSpec;
 use thiserror::Error;
 
 use crate::{Motion, ScannerConfig, ShapeMode, SimConfig, SimConfigError};
 
-/// A named world.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum WorldPreset {
-    /// The paper's scenario: objects crossing an empty grid.
-    Paper,
-    /// Rooms, corridors and clutter with people walking, seen by the
-    /// legtracker scanner; needs cells of at most 0.212 m (its grid: 80x80
-    /// cells of 0.2 m, robot at row 40, column 40).
-    PeopleIndoor,
+common::named_values! {
+    /// A named world.
+    pub enum WorldPreset {
+        /// The paper's scenario: objects crossing an empty grid.
+        Paper => "paper",
+        /// Rooms, corridors and clutter with people walking, seen by the
+        /// legtracker scanner; needs cells of at most 0.212 m (its grid: 80x80
+        /// cells of 0.2 m, robot at row 40, column 40).
+        PeopleIndoor => "people-indoor",
+    }
 }
 
-/// A named scanner.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum ScannerPreset {
-    /// The tool's own scanner flags (sim_process: --beams, --fov-deg; the
-    /// others: 720 beams over 360°), REP 117 infinities, no dropouts.
-    Paper,
-    /// The legtracker recordings' device: 768 beams from -135° over 269.6°,
-    /// 0.03-11 m, 0 for no return, 5% dropouts, 0.1% NaN errors.
-    Legtracker,
+common::named_values! {
+    /// A named scanner.
+    pub enum ScannerPreset {
+        /// The tool's own scanner flags (sim_process: --beams, --fov-deg; the
+        /// others: 720 beams over 360°), REP 117 infinities, no dropouts.
+        Paper => "paper",
+        /// The legtracker recordings' device: 768 beams from -135° over 269.6°,
+        /// 0.03-11 m, 0 for no return, 5% dropouts, 0.1% NaN errors.
+        Legtracker => "legtracker",
+    }
 }
 
 /// The simulated world's flags, spelled the same by `sim_process`, the
@@ -136,14 +137,6 @@ fn parse_range(s: &str) -> Result<(f32, f32), String> {
     Ok((number(lo)?, number(hi)?))
 }
 
-/// The name clap shows for a value.
-fn value_name(v: impl ValueEnum) -> String {
-    v.to_possible_value()
-        .expect("no skipped values")
-        .get_name()
-        .to_string()
-}
-
 impl WorldArgs {
     /// The simulator configuration on `grid`; `scanner` (its noise set
     /// from `--noise`) is used by `--scanner paper`. Not yet validated: each
@@ -155,7 +148,7 @@ impl WorldArgs {
     ) -> Result<SimConfig, WorldFlagError> {
         let refuse = |flag, why| WorldFlagError {
             flag,
-            world: value_name(self.world),
+            world: self.world.name().to_string(),
             why,
         };
         let mut config = match self.world {
@@ -257,9 +250,9 @@ impl WorldArgs {
     pub fn recipe(&self) -> Vec<(&'static str, String)> {
         let mut recipe = Vec::new();
         if self.world != WorldPreset::Paper {
-            recipe.push(("world", value_name(self.world)));
+            recipe.push(("world", self.world.name().to_string()));
         } else {
-            recipe.push(("shape", value_name(self.shape.unwrap_or(ShapeMode::Circle))));
+            recipe.push(("shape", self.shape.unwrap_or(ShapeMode::Circle).name().to_string()));
         }
         let preset = match self.world {
             WorldPreset::Paper => SimConfig::default(),
@@ -295,7 +288,7 @@ impl WorldArgs {
             }
         }
         if let Some(s) = self.scanner {
-            recipe.push(("scanner", value_name(s)));
+            recipe.push(("scanner", s.name().to_string()));
         }
         recipe
     }

@@ -60,6 +60,7 @@ pub mod plot;
 pub mod predictor;
 pub mod recorded;
 pub mod report;
+pub mod run_args;
 pub mod schedule;
 pub mod score;
 pub mod validate;
@@ -67,14 +68,14 @@ pub mod validate;
 use std::ops::Range;
 use std::path::Path;
 
-use network::forward::{ParamsError, ShapeError};
+use network::forward::{NetworkError, ShapeError};
 use network::model::Params;
 use simulator::{EVAL_SEED_BASE, SimConfig};
 use thiserror::Error;
 
-use network::weights::WeightFileError;
+use network::weight_file::WeightFileError;
 
-use crate::weights_file::{self, WeightsSource};
+use crate::weights_source::{self, WeightsSource};
 
 pub use baselines::{LastSeen, ObservationOnly};
 pub use episode::{Episode, EpisodeError, Frame};
@@ -143,7 +144,7 @@ pub enum EvalError {
     },
     /// The parameters do not make a network.
     #[error(transparent)]
-    Params(#[from] ParamsError),
+    Params(#[from] NetworkError),
     /// A sequence cannot be generated.
     #[error(transparent)]
     Episode(#[from] EpisodeError),
@@ -223,7 +224,7 @@ pub fn evaluate_weights(
     path: Option<&Path>,
     config: &EvalConfig,
 ) -> Result<(EvalReport, WeightsSource), EvalWeightsError> {
-    let (params, source) = weights_file::load(path)?;
+    let (params, source) = weights_source::load(path)?;
     let config = EvalConfig {
         sim: SimConfig {
             grid: source.meta.grid,

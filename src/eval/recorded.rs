@@ -38,7 +38,7 @@ use super::baselines::{LastSeen, ObservationOnly};
 use super::metrics::{Confusion, THRESHOLD};
 use super::predictor::{ModelPredictor, Predictor};
 use super::schedule::FrameSchedule;
-use crate::weights_file::WeightsSource;
+use crate::weights_source::WeightsSource;
 
 /// The scores of one predictor on one or more recorded sequences; sequences
 /// merge by adding counts.

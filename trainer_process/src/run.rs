@@ -17,8 +17,9 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, anyhow, bail};
 use common::geometry::GridSpec;
 use common::grid::{Observation, Occupancy};
+use network::loss::TargetOccupied;
 use network::model::Params;
-use network::weights::{self, WeightFileMeta};
+use network::weight_file::{self, WeightFileMeta};
 use rand::{RngCore, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use runtime::atomic_file::write_atomically;
@@ -26,8 +27,8 @@ use runtime::rt::{RtRequest, prepare_current_thread};
 use runtime::shutdown::Shutdown;
 
 use crate::checkpoint::{self, Checkpoint, CheckpointRef, RunState};
-use crate::cli::{Plan, SourcePlan};
-use crate::optim::Optimiser;
+use crate::cli::{ExportArgs, Plan, SourcePlan, TrainArgs};
+use crate::optim::Optimizer;
 use crate::progress::{Log, Progress, Status};
 use crate::publish::SnapshotPublisher;
 use crate::source::live::{Filled, LiveConfig, LiveSource};
@@ -202,7 +203,7 @@ fn start(plan: &Plan, log: &Log) -> Result<(Trainer, RunState)> {
                     &format!("the checkpoint {}", path.display()),
                 )?;
                 check_recipe(&c, plan)?;
-                let names = plan.trainer.optimiser.slot_names();
+                let names = plan.trainer.optimizer.slot_names();
                 let saved: Vec<&str> = c.slots.iter().map(|(n, _)| n.as_str()).collect();
                 if saved != names {
                     bail!(
@@ -211,17 +212,17 @@ fn start(plan: &Plan, log: &Log) -> Result<(Trainer, RunState)> {
                     );
                 }
                 let slots = c.slots.into_iter().map(|(_, s)| s).collect();
-                let trainer = Optimiser::restore(
-                    plan.trainer.optimiser,
+                let trainer = Optimizer::restore(
+                    plan.trainer.optimizer,
                     plan.trainer.clip_norm,
-                    c.optimiser_steps,
+                    c.optimizer_steps,
                     slots,
                     &c.params,
                 )
                 .and_then(|o| o.with_weight_decay(plan.trainer.weight_decay))
                 .map_err(TrainerError::from)
-                .and_then(|optimiser| {
-                    Trainer::resume(c.params, optimiser, c.state.iteration, plan.trainer)
+                .and_then(|optimizer| {
+                    Trainer::resume(c.params, optimizer, c.state.iteration, plan.trainer)
                 })
                 .with_context(|| format!("Unable to resume from {}", path.display()))?;
 
@@ -241,9 +242,9 @@ fn start(plan: &Plan, log: &Log) -> Result<(Trainer, RunState)> {
     let params = match &plan.init_weights {
         Some(path) => {
             let loaded = if path.as_os_str() == "default" {
-                weights::load_default()
+                weight_file::load_default()
             } else {
-                weights::load(path)
+                weight_file::load(path)
             };
             let (params, meta) = loaded.with_context(|| {
                 format!("Unable to start from --init-weights {}", path.display())
@@ -279,7 +280,8 @@ fn batch_buffers(plan: &Plan) -> Vec<Sequence> {
                 .supervised()
                 .then(|| vec![Occupancy::zeros(&plan.grid); plan.seq_len]),
             targets: plan
-                .behind_targets
+                .target_occupied
+                .separate_targets()
                 .then(|| vec![Observation::empty(&plan.grid); plan.seq_len]),
         })
         .collect()
@@ -308,7 +310,7 @@ impl Outputs<'_> {
             &CheckpointRef {
                 grid: &self.plan.grid,
                 params: trainer.params(),
-                optimiser: trainer.optimiser(),
+                optimizer: trainer.optimizer(),
                 state,
                 recipe: &self.plan.recipe,
                 note: &self.plan.command_line,
@@ -345,11 +347,11 @@ impl Outputs<'_> {
             loss: state.running_loss,
             seed: self.plan.seed,
             positive_weight: self.plan.trainer.positive_weight,
-            behind_targets: self.plan.behind_targets,
+            target_occupied: self.plan.target_occupied,
             grid: self.plan.grid,
             note,
         };
-        weights::save(path, trainer.params(), &meta)?;
+        weight_file::save(path, trainer.params(), &meta)?;
         self.log.line(format_args!(
             "weights of iteration {} written to {}",
             state.iteration,
@@ -399,14 +401,18 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
         SourcePlan::Sim {
             config,
             dataset_size,
-        } => Source::Sim(Box::new(SimSource::new(config.clone(), *dataset_size)?)),
+        } => Source::Sim(Box::new(SimSource::new(
+            config.clone(),
+            *dataset_size,
+            plan.target_occupied,
+        )?)),
         SourcePlan::Live { capacity } => Source::Live(LiveSource::start(
             LiveConfig {
                 ipc: plan.ipc.clone(),
                 grid: plan.grid,
                 capacity: *capacity,
                 supervised: plan.supervised(),
-                behind_targets: plan.behind_targets,
+                target_occupied: plan.target_occupied,
             },
             plan.seq_len,
             log.clone(),
@@ -543,7 +549,7 @@ pub fn sim_sequence_time(grid: GridSpec, steps: usize, count: usize) -> Result<D
         grid,
         ..simulator::SimConfig::default()
     };
-    let mut source = SimSource::new(config, 10_000)?;
+    let mut source = SimSource::new(config, 10_000, TargetOccupied::Official)?;
     let mut observations = vec![Observation::empty(&grid); steps];
     let mut rng = iteration_rng(0, 0);
     let mut times: Vec<Duration> = (0..count.max(1))
@@ -556,6 +562,66 @@ pub fn sim_sequence_time(grid: GridSpec, steps: usize, count: usize) -> Result<D
         .collect();
     times.sort();
     Ok(times[times.len() / 2])
+}
+
+/// Trains: plans `args` (the training flags, with the `command_line` that
+/// gave them, for the metadata) and [`run`]s the plan, printing its summary.
+pub fn train(args: &TrainArgs, command_line: String) -> Result<()> {
+    let plan = args.plan(command_line)?;
+    let shutdown = Shutdown::install().context("Unable to install the SIGINT/SIGTERM handlers")?;
+    let summary = run(&plan, &shutdown)?;
+    Log::plain().line(summary);
+    Ok(())
+}
+
+/// The weights of a checkpoint as a weight file. The note says where they
+/// come from: the checkpoint's iteration and the command of its run.
+pub fn export(args: &ExportArgs) -> Result<()> {
+    let c = checkpoint::load(&args.checkpoint)?;
+    let seed = c
+        .recipe
+        .get("seed")
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0);
+    // Recorded in the recipe only when not 1 (the paper's loss).
+    let positive_weight = match c.recipe.get("positive-weight") {
+        Some(w) => w.parse().with_context(|| {
+            format!(
+                "Unable to export {} since its recipe's positive-weight {w:?} is not a number",
+                args.checkpoint.display()
+            )
+        })?,
+        None => 1.0,
+    };
+    // Recorded only when not the official rule.
+    let target_occupied = match c.recipe.get("target-occupied") {
+        Some(name) => TargetOccupied::from_name(name).with_context(|| {
+            format!(
+                "Unable to export {} since its recipe's target-occupied {name:?} is not an occupied rule (official or behind)",
+                args.checkpoint.display()
+            )
+        })?,
+        None => TargetOccupied::Official,
+    };
+    let meta = WeightFileMeta {
+        iteration: c.state.iteration,
+        loss: c.state.running_loss,
+        seed,
+        positive_weight,
+        target_occupied,
+        grid: c.grid,
+        note: format!(
+            "iteration {} of the run `{}` (its checkpoint, exported by trainer_process export)",
+            c.state.iteration, c.note
+        ),
+    };
+    weight_file::save(&args.out, &c.params, &meta)?;
+    Log::plain().line(format_args!(
+        "weights of iteration {} written to {}",
+        c.state.iteration,
+        args.out.display()
+    ));
+    Ok(())
 }
 
 #[cfg(test)]

@@ -4,14 +4,14 @@
 
 mod support;
 
-use network::weights;
+use network::weight_file;
 use support::*;
 use trainer_process::checkpoint::{self, Checkpoint};
 
 /// Asserts two checkpoints hold bit-identical training state.
 fn assert_same_state(a: &Checkpoint, b: &Checkpoint) {
     assert_eq!(a.state, b.state);
-    assert_eq!(a.optimiser_steps, b.optimiser_steps);
+    assert_eq!(a.optimizer_steps, b.optimizer_steps);
     assert_bit_identical(&a.params, &b.params, "parameters");
     assert_eq!(a.slots.len(), b.slots.len());
     for ((name, x), (_, y)) in a.slots.iter().zip(&b.slots) {
@@ -20,7 +20,7 @@ fn assert_same_state(a: &Checkpoint, b: &Checkpoint) {
 }
 
 /// A straight run of `recipe` to `iterations`; returns its final checkpoint.
-fn straight(scratch: &Scratch, recipe: &[&str], iterations: u64) -> Checkpoint {
+fn straight(scratch: &ScratchDir, recipe: &[&str], iterations: u64) -> Checkpoint {
     let dir = scratch.arg("straight");
     let mut args = tiny_with(recipe);
     args.extend(
@@ -43,7 +43,7 @@ fn straight(scratch: &Scratch, recipe: &[&str], iterations: u64) -> Checkpoint {
 /// Runs `recipe` to `k` (clean stop), resumes it to `n`, compares with a
 /// straight run to `n`.
 fn stop_and_resume(tag: &str, recipe: &[&str], k: u64, n: u64) {
-    let scratch = Scratch::new(tag);
+    let scratch = ScratchDir::new(tag);
     let dir = scratch.arg("interrupted");
     let with = |iterations: u64, resume: bool| {
         let mut args = tiny_with(recipe);
@@ -84,8 +84,8 @@ fn stop_and_resume(tag: &str, recipe: &[&str], k: u64, n: u64) {
     assert_eq!(resumed.state.iteration, n);
     assert_same_state(&resumed, &reference);
     // The weight files agree too (their notes differ: the command lines).
-    let (a, ma) = weights::load(&scratch.join("resumed.safetensors")).unwrap();
-    let (b, mb) = weights::load(&scratch.join("straight.safetensors")).unwrap();
+    let (a, ma) = weight_file::load(&scratch.join("resumed.safetensors")).unwrap();
+    let (b, mb) = weight_file::load(&scratch.join("straight.safetensors")).unwrap();
     assert_bit_identical(&a, &b, "--out weights");
     assert_eq!((ma.iteration, ma.loss), (mb.iteration, mb.loss));
     assert!(ma.note.contains("--resume") && !mb.note.contains("--resume"));
@@ -130,7 +130,7 @@ fn resumption_is_exact_for_adam_supervised_batches_random_dropout_weight_decay_a
 
 #[test]
 fn resuming_with_another_recipe_is_refused_with_the_flag() {
-    let scratch = Scratch::new("recipe");
+    let scratch = ScratchDir::new("recipe");
     let dir = scratch.arg("run");
     let with = |extra: &[&str], resume: bool| {
         let mut args = tiny_with(extra);
@@ -158,7 +158,7 @@ fn resuming_with_another_recipe_is_refused_with_the_flag() {
 
 #[test]
 fn a_decaying_run_resumes_only_towards_the_same_end() {
-    let scratch = Scratch::new("decay");
+    let scratch = ScratchDir::new("decay");
     let dir = scratch.arg("run");
     let with = |iterations: &str, resume: bool| {
         let mut args = tiny_with(&["--lr-decay", "cosine", "--lr-final", "0.001"]);
@@ -202,7 +202,7 @@ fn a_decaying_run_resumes_only_towards_the_same_end() {
 
 #[test]
 fn a_killed_run_resumes_from_its_last_checkpoint_exactly() {
-    let scratch = Scratch::new("sigkill");
+    let scratch = ScratchDir::new("sigkill");
     let dir = scratch.arg("killed");
     let recipe = ["--optimizer", "sgd", "--lr", "0.5"];
     let mut args = tiny_with(&recipe);
@@ -244,7 +244,7 @@ fn a_killed_run_resumes_from_its_last_checkpoint_exactly() {
 
 #[test]
 fn export_writes_any_checkpoints_weights_and_names_a_bad_one() {
-    let scratch = Scratch::new("export");
+    let scratch = ScratchDir::new("export");
     let dir = scratch.arg("run");
     let mut args = tiny_with(&[
         "--lr-decay",
@@ -281,7 +281,7 @@ fn export_writes_any_checkpoints_weights_and_names_a_bad_one() {
             .any(|l| l.contains("weights of iteration 2 written")),
         "{lines:#?}"
     );
-    let (params, meta) = weights::load(&scratch.join("w2.safetensors")).unwrap();
+    let (params, meta) = weight_file::load(&scratch.join("w2.safetensors")).unwrap();
     assert_bit_identical(&params, &c.params, "exported weights");
     assert_eq!(
         (
@@ -289,9 +289,15 @@ fn export_writes_any_checkpoints_weights_and_names_a_bad_one() {
             meta.loss,
             meta.grid,
             meta.positive_weight,
-            meta.behind_targets
+            meta.target_occupied
         ),
-        (2, c.state.running_loss, c.grid, 2.0, true)
+        (
+            2,
+            c.state.running_loss,
+            c.grid,
+            2.0,
+            network::loss::TargetOccupied::Behind
+        )
     );
     assert!(
         meta.note.starts_with("iteration 2 of the run `")
@@ -314,7 +320,7 @@ fn export_writes_any_checkpoints_weights_and_names_a_bad_one() {
 
 #[test]
 fn keep_every_spares_those_checkpoints_from_pruning() {
-    let scratch = Scratch::new("keep");
+    let scratch = ScratchDir::new("keep");
     let dir = scratch.arg("run");
     let mut args = tiny();
     args.extend(
@@ -344,7 +350,7 @@ fn keep_every_spares_those_checkpoints_from_pruning() {
 
 #[test]
 fn a_damaged_newest_checkpoint_resumes_exactly_from_the_one_before_and_orphans_are_cleaned() {
-    let scratch = Scratch::new("fallback");
+    let scratch = ScratchDir::new("fallback");
     let dir = scratch.arg("run");
     let with = |iterations: u64, resume: bool| {
         let mut args = tiny();

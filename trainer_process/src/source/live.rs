@@ -36,6 +36,7 @@ use iceoryx2::node::Node;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::ipc;
+use network::loss::TargetOccupied;
 use rand::Rng;
 use runtime::shutdown::Shutdown;
 
@@ -60,9 +61,10 @@ pub struct LiveConfig {
     pub capacity: usize,
     /// Pair every scan with its `truth`.
     pub supervised: bool,
-    /// Also decode every scan by the behind rule, for the loss's targets
-    /// (`--target-occupied behind`; not with `supervised`).
-    pub behind_targets: bool,
+    /// The occupied rule of the loss's targets: under
+    /// [`TargetOccupied::Behind`] every scan is also decoded by it (not with
+    /// `supervised`).
+    pub target_occupied: TargetOccupied,
 }
 
 /// Counters of the stream, for the operator.
@@ -170,7 +172,7 @@ impl LiveSource {
         let cells = config.grid.cells();
         let shared = Arc::new(Shared {
             state: Mutex::new(State {
-                ring: match config.behind_targets {
+                ring: match config.target_occupied.separate_targets() {
                     true => Ring::with_behind_targets(config.capacity, cells),
                     false => Ring::new(config.capacity, cells, config.supervised),
                 },
@@ -333,7 +335,10 @@ struct Receiver {
     grid: GridSpec,
     decoder: Option<ScanDecoder>,
     observation: Observation,
-    /// The scan decoded by the behind rule, with behind targets.
+    /// The loss's target rule.
+    target_occupied: TargetOccupied,
+    /// The scan decoded by the target rule, when the targets are not the
+    /// input ([`TargetOccupied::separate_targets`]).
     behind: Option<Observation>,
     bytes: Vec<u8>,
     truth_bytes: Vec<u8>,
@@ -352,10 +357,12 @@ impl Receiver {
             grid: config.grid,
             decoder: None,
             observation: Observation::empty(&config.grid),
+            target_occupied: config.target_occupied,
             behind: config
-                .behind_targets
+                .target_occupied
+                .separate_targets()
                 .then(|| Observation::empty(&config.grid)),
-            bytes: vec![0; (2 + usize::from(config.behind_targets)) * cells],
+            bytes: vec![0; (2 + usize::from(config.target_occupied.separate_targets())) * cells],
             truth_bytes: vec![0; cells],
             pairing: config.supervised.then(|| Pairing::new(cells)),
             last_scan: None,
@@ -393,7 +400,7 @@ impl Receiver {
         };
         // The same ranges and geometry, so it fails only where the above did.
         let decoded = match (decoded, &mut self.behind, &self.decoder) {
-            (Ok(()), Some(behind), Some(d)) => d.decode_behind(msg.ranges(), behind),
+            (Ok(()), Some(behind), Some(d)) => self.target_occupied.decode(d, msg.ranges(), behind),
             (result, ..) => result,
         };
         let id = StepId {

@@ -2,9 +2,8 @@
 
 use anyhow::{Result, anyhow};
 use clap::Parser;
-use common::cli::GridArgs;
-use common::geometry::GridSpecError;
-use common::ipc::IpcArgs;
+use common::cli::{GridArgs, grid_flags};
+use common::ipc::{IpcArgs, IpcConfig};
 use common::scan::ScanError;
 use simulator::cli::WorldArgs;
 use simulator::{ScannerConfig, ScannerConfigError, SimConfig, SimConfigError};
@@ -18,7 +17,7 @@ use simulator::{ScannerConfig, ScannerConfigError, SimConfig, SimConfigError};
 /// metres), angles in degrees on the command line, time in seconds.
 #[derive(Debug, Parser)]
 #[command(version)]
-pub struct Args {
+pub struct Cli {
     #[command(flatten)]
     pub ipc: IpcArgs,
 
@@ -68,6 +67,7 @@ pub struct Args {
 /// A validated run.
 #[derive(Debug, Clone)]
 pub struct Plan {
+    pub ipc: IpcConfig,
     pub sim: SimConfig,
     pub rate_hz: f64,
     pub seed: u64,
@@ -81,7 +81,7 @@ fn invalid(flag: &str, why: impl std::fmt::Display) -> anyhow::Error {
     anyhow!("Unable to start since {flag} is invalid: {why}")
 }
 
-impl Args {
+impl Cli {
     /// Checks every argument; the error names the flag at fault.
     pub fn plan(&self) -> Result<Plan> {
         let rate_hz = self
@@ -109,20 +109,14 @@ impl Args {
                 format!("{} is not within (0, 360] degrees", self.fov_deg),
             ));
         }
-        let grid = self.grid.spec().map_err(|e| {
-            let flag = match e {
-                GridSpecError::BadSize { .. } => "--grid-width/--grid-height",
-                GridSpecError::BadResolution(_) => "--resolution",
-                GridSpecError::RobotOutside { .. } => "--robot-row/--robot-col",
-            };
-            invalid(flag, e)
-        })?;
+        let grid = self.grid.spec().map_err(|e| invalid(grid_flags(&e), e))?;
         let sim = self.world.sim_config(
             grid,
             ScannerConfig::field_of_view(self.beams, self.fov_deg.to_radians()),
         )?;
         sim.validate().map_err(|e| invalid(flag_of(&e), e))?;
         Ok(Plan {
+            ipc: IpcConfig::from(&self.ipc),
             sim,
             rate_hz,
             seed: self.seed,
@@ -161,8 +155,8 @@ mod tests {
     use super::*;
     use simulator::ShapeMode;
 
-    fn parse(extra: &[&str]) -> Args {
-        Args::try_parse_from(std::iter::once("sim_process").chain(extra.iter().copied())).unwrap()
+    fn parse(extra: &[&str]) -> Cli {
+        Cli::try_parse_from(std::iter::once("sim_process").chain(extra.iter().copied())).unwrap()
     }
 
     #[test]
