@@ -264,11 +264,11 @@ fn filter_keeps_answering(tag: &str, closed: Closed) {
         Closed::Stdout => assert!(open.contains("filter: stopped:"), "{open}"),
         // The summary (JSON) reached stdout.
         Closed::Stderr => {
-            let summary: serde_json::Value = serde_json::from_str(open.trim())
-                .unwrap_or_else(|e| panic!("the summary is JSON: {e}: {open}"));
+            let summary: common::summary::FilterSummary = serde_json::from_str(open.trim())
+                .unwrap_or_else(|e| panic!("the summary is a filter summary: {e}: {open}"));
             assert!(
-                summary["steps"].as_u64().is_some_and(|s| s >= answered),
-                "{answered} answers, summary {summary}"
+                summary.steps >= answered,
+                "{answered} answers, summary {summary:?}"
             );
         }
     }

@@ -16,6 +16,7 @@ use std::time::{Duration, Instant};
 
 use common::ipc::{IpcConfig, Topic};
 use common::msg::{MAX_BEAMS, OccupancyMsg, Role, ScanMsg, ScanRejection, StatusMsg};
+use common::summary::FilterSummary;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -416,7 +417,7 @@ fn the_filter_answers_every_valid_scan_and_counts_every_rejection_by_reason() {
     let exit = filter.process.stop(Duration::from_secs(10)).unwrap();
     assert!(exit.success(), "the filter exits cleanly: {exit:?}");
     let stdout = filter.process.stdout();
-    let summary: serde_json::Value = serde_json::from_str(
+    let summary: FilterSummary = serde_json::from_str(
         stdout
             .lines()
             .rev()
@@ -424,22 +425,22 @@ fn the_filter_answers_every_valid_scan_and_counts_every_rejection_by_reason() {
             .unwrap_or_else(|| panic!("no summary JSON in {stdout:?}")),
     )
     .unwrap();
-    assert_eq!(summary["steps"], answered, "{summary}");
+    assert_eq!(summary.steps, answered, "{summary:?}");
     assert_eq!(
-        summary["misses"], 0,
-        "valid scans answered within the budget: {summary}"
+        summary.misses, 0,
+        "valid scans answered within the budget: {summary:?}"
     );
-    assert_eq!(summary["gaps"], expected_gaps, "{summary}");
-    assert_eq!(summary["resets"], expected_resets, "{summary}");
-    assert_eq!(summary["stamps_flagged"], expected_flagged, "{summary}");
+    assert_eq!(summary.gaps, expected_gaps, "{summary:?}");
+    assert_eq!(summary.resets, expected_resets, "{summary:?}");
+    assert_eq!(summary.stamps_flagged, expected_flagged, "{summary:?}");
     let total_rejected: u64 = expected_rejections.values().sum();
-    assert_eq!(summary["bad_scans"], total_rejected, "{summary}");
+    assert_eq!(summary.bad_scans, total_rejected, "{summary:?}");
     for reason in ScanRejection::ALL {
         let want = expected_rejections.get(reason.name()).copied().unwrap_or(0);
         assert_eq!(
-            summary["rejections"][reason.name()],
+            summary.rejections.get(reason),
             want,
-            "summary rejections for {}: {summary}",
+            "summary rejections for {}: {summary:?}",
             reason.name()
         );
     }

@@ -27,11 +27,8 @@ fn assert_filter_answered(lines: &[String]) {
         .iter()
         .find_map(|l| l.strip_prefix("deeptrack demo: filter_process summary: "))
         .unwrap_or_else(|| panic!("the filter's summary is reported: {lines:#?}"));
-    let summary: serde_json::Value = serde_json::from_str(summary).unwrap();
-    assert!(
-        summary["steps"].as_u64().unwrap() > 0,
-        "the filter answered scans: {summary}"
-    );
+    let summary: common::summary::FilterSummary = serde_json::from_str(summary).unwrap();
+    assert!(summary.steps > 0, "the filter answered scans: {summary:?}");
 }
 
 fn alive(pid: u32) -> bool {

@@ -9,6 +9,8 @@
 //! * [`msg`] — the iceoryx2 payload types; [`ipc`] — nodes, services, naming, QoS;
 //!   [`status`] — publishing each role's health on the `status` topic
 //! * [`cli`] — the grid flags every process spells the same way
+//! * [`summary`] — the JSON a process prints for another program (run
+//!   summaries, bench and load-test output)
 pub mod cli;
 pub mod geometry;
 pub mod grid;
@@ -16,3 +18,4 @@ pub mod ipc;
 pub mod msg;
 pub mod scan;
 pub mod status;
+pub mod summary;

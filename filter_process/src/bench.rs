@@ -1,6 +1,6 @@
 //! `filter_process bench`: times whole steps (decode + network, plus the
 //! forecast if asked) on a pinned core, and prints the percentiles; `--json`
-//! prints one object for scripts.
+//! prints one [`FilterBench`] for scripts.
 //!
 //! The input is a synthetic scan stream (`SyntheticScans`), not the
 //! simulator: a step's cost depends on the grid and the beam count, never on
@@ -12,6 +12,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use common::cli::GridArgs;
 use common::msg::ScanMsg;
+use common::summary::{FilterBench, sorted_keys_json};
 use network::kernels::KernelPath;
 use runtime::clock::now_ns;
 use runtime::latency::LatencyHistogram;
@@ -87,15 +88,21 @@ pub fn run(args: BenchArgs) -> Result<()> {
     let p = hist.percentiles();
     let mean_us = total_ns as f64 / args.steps as f64 / 1e3;
     if args.json {
-        runtime::log::result_line(format_args!(
-            "{}",
-            serde_json::json!({
-                "p50_us": p.p50, "p99_us": p.p99, "p999_us": p.p999, "max_us": p.max,
-                "mean_us": mean_us, "steps": args.steps, "simd": path.to_string(),
-                "core": rt.pinned_core, "grid": format!("{}x{}", grid.width, grid.height),
-                "predict_ahead": args.predict_ahead, "weights": source,
-            })
-        ));
+        let bench = FilterBench {
+            core: rt.pinned_core,
+            grid: format!("{}x{}", grid.width, grid.height),
+            max_us: p.max,
+            mean_us,
+            p50_us: p.p50,
+            p999_us: p.p999,
+            p99_us: p.p99,
+            predict_ahead: args.predict_ahead,
+            simd: path.to_string(),
+            steps: args.steps,
+            weights: source,
+        };
+        let line = sorted_keys_json(&bench).context("Unable to write the benchmark as JSON")?;
+        runtime::log::result_line(format_args!("{line}"));
     } else {
         runtime::log::result_line(format_args!(
             "whole step (decode + network{}), {} steps, {}x{} grid, kernels {path}, core {:?}:\n  {p}, mean {mean_us:.1} us",

@@ -104,15 +104,6 @@ impl StatusSnapshot {
             .join(", ")
     }
 
-    /// The rejections as a JSON object, every reason named.
-    pub fn rejections_json(&self) -> String {
-        let fields: Vec<String> = ScanRejection::ALL
-            .into_iter()
-            .map(|r| format!("\"{}\":{}", r.name(), self.rejections[r.index()]))
-            .collect();
-        format!("{{{}}}", fields.join(","))
-    }
-
     /// The one-line status: rate over `window_s` since `previous`.
     pub fn line(&self, previous: &StatusSnapshot, window_s: f64) -> String {
         let rate = (self.steps - previous.steps) as f64 / window_s.max(1e-9);
@@ -152,7 +143,7 @@ mod tests {
         let s = board.snapshot();
         assert_eq!(s.rejected(), 4);
         assert_eq!(s.rejections_by_reason(), "angle_increment 3, beam_count 1");
-        let json: serde_json::Value = serde_json::from_str(&s.rejections_json()).unwrap();
+        let json = serde_json::to_value(common::summary::RejectionCounts(s.rejections)).unwrap();
         assert_eq!(json["angle_increment"], 3);
         assert_eq!(json["beam_count"], 1);
         assert_eq!(json["range_count"], 0);

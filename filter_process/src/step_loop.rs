@@ -8,6 +8,7 @@ use anyhow::{Context, Result};
 use common::geometry::GridSpec;
 use common::ipc::{IpcConfig, Topic};
 use common::msg::{OccupancyMsg, SCAN_REJECTION_REASONS, ScanMsg};
+use common::summary::{FilterSummary, LatencyUs, RejectionCounts};
 use network::kernels::KernelPath;
 use network::model::Params;
 use runtime::clock::now_ns;
@@ -72,7 +73,8 @@ pub fn first_flagged_stamp() -> Option<(u64, u64, u64)> {
 /// How often the step thread refreshes the status board's percentiles.
 const STATUS_WINDOW_NS: u64 = 1_000_000_000;
 
-/// Starts the step thread; it returns the run's summary line (JSON).
+/// Starts the step thread; it returns the run's summary line, a
+/// [`FilterSummary`] as JSON.
 pub fn spawn(cfg: StepConfig) -> Result<std::thread::JoinHandle<Result<String>>> {
     std::thread::Builder::new()
         .name("filter-step".into())
@@ -225,20 +227,20 @@ fn run(cfg: StepConfig) -> Result<String> {
         }
     }
     let s = board.snapshot();
-    Ok(format!(
-        "{{\"steps\":{},\"misses\":{},\"gaps\":{},\"resets\":{},\"bad_scans\":{},\"rejections\":{},\"stamps_flagged\":{},\"log_lines_dropped\":{},\"rejected_snapshots\":{},\"weights_version\":{},\"simd\":\"{}\",\"step_us\":{},\"e2e_us\":{}}}",
-        s.steps,
-        s.misses,
-        s.gaps,
-        s.resets,
-        s.rejected(),
-        s.rejections_json(),
-        s.stamps_flagged,
-        runtime::log::dropped_lines(),
-        s.rejected_snapshots,
-        s.weights_version,
-        filter.kernel_path(),
-        step_hist.percentiles().to_json(),
-        e2e_hist.percentiles().to_json()
-    ))
+    let summary = FilterSummary {
+        steps: s.steps,
+        misses: s.misses,
+        gaps: s.gaps,
+        resets: s.resets,
+        bad_scans: s.rejected(),
+        rejections: RejectionCounts(s.rejections),
+        stamps_flagged: s.stamps_flagged,
+        log_lines_dropped: runtime::log::dropped_lines(),
+        rejected_snapshots: s.rejected_snapshots,
+        weights_version: s.weights_version,
+        simd: filter.kernel_path().to_string(),
+        step_us: LatencyUs::from(&step_hist.percentiles()),
+        e2e_us: LatencyUs::from(&e2e_hist.percentiles()),
+    };
+    serde_json::to_string(&summary).context("Unable to write the run summary as JSON")
 }

@@ -14,16 +14,6 @@ pub struct Percentiles {
     pub count: u64,
 }
 
-impl Percentiles {
-    /// `{"p50": …, "p99": …, "p999": …, "max": …}` as a JSON fragment.
-    pub fn to_json(&self) -> String {
-        format!(
-            "{{\"p50\":{:.1},\"p99\":{:.1},\"p999\":{:.1},\"max\":{:.1}}}",
-            self.p50, self.p99, self.p999, self.max
-        )
-    }
-}
-
 impl std::fmt::Display for Percentiles {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(

@@ -7,6 +7,7 @@ use std::sync::Arc;
 use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
 use common::ipc::{IpcConfig, remove_shm_files};
+use common::summary::{LoadtestReport, sorted_keys_json};
 use filter_process::WaitMode;
 
 use super::{Row, RowConfig, run_row, wait_name};
@@ -187,8 +188,10 @@ pub fn run(args: LoadtestArgs) -> Result<()> {
         rows.push(row);
     }
     if args.json {
-        let rows: Vec<_> = rows.iter().map(Row::to_json).collect();
-        runtime::out_line!("{}", serde_json::json!({ "rows": rows }))?;
+        let report = LoadtestReport {
+            rows: rows.iter().map(Row::record).collect(),
+        };
+        runtime::out_line!("{}", sorted_keys_json(&report)?)?;
     } else {
         runtime::out_line!("{}", table(&rows))?;
     }

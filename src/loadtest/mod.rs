@@ -35,6 +35,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, bail};
 use common::ipc::{IpcConfig, Topic};
 use common::msg::OccupancyMsg;
+use common::summary::{FilterSummary, LatencyUs, LoadtestRow};
 use filter_process::WaitMode;
 use runtime::clock::now_ns;
 use runtime::latency::{LatencyHistogram, Percentiles};
@@ -113,35 +114,35 @@ pub struct Row {
     pub filter_rss_end_kb: u64,
     /// The weights version the filter ended on (> 0: it swapped in trainer snapshots).
     pub weights_version: u64,
-    /// The filter's whole summary (its last stdout line, JSON).
-    pub filter_summary: serde_json::Value,
+    /// The filter's whole summary (its last stdout line).
+    pub filter_summary: FilterSummary,
 }
 
 impl Row {
-    /// The row as a JSON object (`rate_hz` is `null` for the unpaced row).
-    pub fn to_json(&self) -> serde_json::Value {
-        let p = |p: &Percentiles| serde_json::json!({"p50": p.p50, "p99": p.p99, "p999": p.p999, "max": p.max});
-        serde_json::json!({
-            "rate_hz": self.rate_hz,
-            "trainer": self.trainer,
-            "wait": wait_name(self.wait),
-            "fifo_priority": self.fifo_priority,
-            "steps": self.steps,
-            "answered": self.answered,
-            "achieved_hz": self.achieved_hz,
-            "step_us": p(&self.step_us),
-            "e2e_us": p(&self.e2e_us),
-            "e2e_max_seq": self.e2e_max_seq,
-            "misses": self.misses,
-            "gaps": self.gaps,
-            "dropped": self.dropped,
-            "in_order": self.in_order,
-            "filter_cpu_percent": self.filter_cpu_percent,
-            "filter_rss_kb": self.filter_rss_kb,
-            "filter_rss_start_kb": self.filter_rss_start_kb,
-            "filter_rss_end_kb": self.filter_rss_end_kb,
-            "weights_version": self.weights_version,
-        })
+    /// The row as `loadtest --json` prints it (`rate_hz` is `null` for the
+    /// unpaced row).
+    pub fn record(&self) -> LoadtestRow {
+        LoadtestRow {
+            achieved_hz: self.achieved_hz,
+            answered: self.answered,
+            dropped: self.dropped,
+            e2e_max_seq: self.e2e_max_seq,
+            e2e_us: LatencyUs::from(&self.e2e_us),
+            fifo_priority: self.fifo_priority,
+            filter_cpu_percent: self.filter_cpu_percent,
+            filter_rss_end_kb: self.filter_rss_end_kb,
+            filter_rss_kb: self.filter_rss_kb,
+            filter_rss_start_kb: self.filter_rss_start_kb,
+            gaps: self.gaps,
+            in_order: self.in_order,
+            misses: self.misses,
+            rate_hz: self.rate_hz,
+            step_us: LatencyUs::from(&self.step_us),
+            steps: self.steps,
+            trainer: self.trainer,
+            wait: wait_name(self.wait).to_string(),
+            weights_version: self.weights_version,
+        }
     }
 }
 
@@ -298,7 +299,6 @@ pub fn run_row(cfg: &RowConfig) -> Result<Row> {
         );
     }
     let summary = parse_summary(&filter.stdout())?;
-    let count = |key: &str| summary[key].as_u64().unwrap_or(0);
     let span_s = received.last_ns.saturating_sub(received.first_ns) as f64 / 1e9;
     Ok(Row {
         rate_hz: cfg.rate_hz,
@@ -312,10 +312,10 @@ pub fn run_row(cfg: &RowConfig) -> Result<Row> {
         } else {
             0.0
         },
-        step_us: percentiles_of(&summary["step_us"], count("steps")),
+        step_us: percentiles_of(&summary.step_us, summary.steps),
         e2e_us: received.e2e.percentiles(),
         e2e_max_seq: received.worst.0,
-        misses: count("misses"),
+        misses: summary.misses,
         gaps: received.gaps,
         dropped: cfg.steps.saturating_sub(received.answered),
         in_order: received.in_order,
@@ -323,7 +323,7 @@ pub fn run_row(cfg: &RowConfig) -> Result<Row> {
         filter_rss_kb: rss_max,
         filter_rss_start_kb: rss_start.unwrap_or(rss_end),
         filter_rss_end_kb: rss_end,
-        weights_version: count("weights_version"),
+        weights_version: summary.weights_version,
         filter_summary: summary,
     })
 }
@@ -408,8 +408,9 @@ fn subscribe(
     Ok(r)
 }
 
-/// The filter's final summary: the last JSON line of its stdout.
-fn parse_summary(stdout: &str) -> Result<serde_json::Value> {
+/// The filter's final summary: the last JSON line of its stdout, every key
+/// of [`FilterSummary`] required.
+fn parse_summary(stdout: &str) -> Result<FilterSummary> {
     let line = stdout
         .lines()
         .rev()
@@ -423,14 +424,13 @@ fn parse_summary(stdout: &str) -> Result<serde_json::Value> {
         .with_context(|| format!("Unable to parse the filter's summary {line:?}"))
 }
 
-/// `{"p50":…,"p99":…,"p999":…,"max":…}` back into [`Percentiles`].
-fn percentiles_of(v: &serde_json::Value, count: u64) -> Percentiles {
-    let f = |k: &str| v[k].as_f64().unwrap_or(f64::NAN);
+/// A summary's percentiles back into [`Percentiles`] of `count` values.
+fn percentiles_of(l: &LatencyUs, count: u64) -> Percentiles {
     Percentiles {
-        p50: f("p50"),
-        p99: f("p99"),
-        p999: f("p999"),
-        max: f("max"),
+        p50: l.p50,
+        p99: l.p99,
+        p999: l.p999,
+        max: l.max,
         count,
     }
 }
@@ -441,13 +441,38 @@ pub(crate) mod tests {
 
     #[test]
     fn the_summary_is_the_last_json_line() {
-        let out = "noise\n{\"steps\":1}\n{\"steps\":3000,\"step_us\":{\"p50\":300.5,\"p99\":400.0,\"p999\":450.0,\"max\":500.0}}\n";
-        let s = parse_summary(out).unwrap();
-        assert_eq!(s["steps"], 3000);
-        let p = percentiles_of(&s["step_us"], 3000);
+        let last = FilterSummary {
+            steps: 3000,
+            step_us: LatencyUs {
+                p50: 300.5,
+                p99: 400.0,
+                p999: 450.0,
+                max: 500.0,
+            },
+            ..FilterSummary::default()
+        };
+        let first = FilterSummary {
+            steps: 1,
+            ..FilterSummary::default()
+        };
+        let out = format!(
+            "noise\n{}\n{}\n",
+            serde_json::to_string(&first).unwrap(),
+            serde_json::to_string(&last).unwrap()
+        );
+        let s = parse_summary(&out).unwrap();
+        assert_eq!(s.steps, 3000);
+        let p = percentiles_of(&s.step_us, 3000);
         assert_eq!((p.p50, p.p99, p.p999, p.max), (300.5, 400.0, 450.0, 500.0));
         let e = parse_summary("filter: error\n").unwrap_err().to_string();
         assert!(e.contains("no JSON line"), "{e}");
+        // A summary without a key fails, naming the key, rather than reading 0.
+        let renamed = out.replace("\"misses\"", "\"deadline_misses\"");
+        let e = format!("{:#}", parse_summary(&renamed).unwrap_err());
+        assert!(e.contains("unknown field `deadline_misses`"), "{e}");
+        let missing = out.replace("\"misses\":0,", "");
+        let e = format!("{:#}", parse_summary(&missing).unwrap_err());
+        assert!(e.contains("missing field `misses`"), "{e}");
     }
 
     /// A row as a test needs one: `rate_hz` paced (or unpaced), trainer
@@ -479,13 +504,14 @@ pub(crate) mod tests {
             filter_rss_start_kb: 19000,
             filter_rss_end_kb: 20000,
             weights_version: 0,
-            filter_summary: serde_json::Value::Null,
+            filter_summary: FilterSummary::default(),
         }
     }
 
     #[test]
     fn an_unpaced_row_has_a_null_rate_in_json() {
-        let j = test_row(None, true, 0.0).to_json();
+        let record = test_row(None, true, 0.0).record();
+        let j = serde_json::to_value(&record).unwrap();
         assert!(j["rate_hz"].is_null());
         assert_eq!(j["wait"], "spin");
         for key in ["step_us", "e2e_us"] {
@@ -493,5 +519,6 @@ pub(crate) mod tests {
                 assert!(j[key][p].is_number(), "{key}.{p}");
             }
         }
+        assert_eq!(serde_json::from_value::<LoadtestRow>(j).unwrap(), record);
     }
 }
