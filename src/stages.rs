@@ -15,10 +15,11 @@ pub const FILTER_CORE: usize = 0;
 pub const TRAINER_CORE: usize = 1;
 
 /// The stderr line `filter_process` prints once it subscribes and is ready
-/// for scans.
-pub const FILTER_READY: &str = "filter: ready";
-/// The stderr line `trainer_process` prints once its sources are open.
-pub const TRAINER_READY: &str = "training from iteration";
+/// for scans (spelled by the filter).
+pub const FILTER_READY: &str = filter_process::READY_LINE;
+/// The stderr line `trainer_process` prints once its sources are open
+/// (spelled by the trainer).
+pub const TRAINER_READY: &str = trainer_process::run::READY_LINE;
 
 /// `--instance I [--iox2-prefix P]`: the flags that put a process into the
 /// pipeline `ipc`.

@@ -44,7 +44,7 @@ impl Harness {
             .map(|s| s.to_string()),
         );
         let filter = Child::spawn("filter_process", &args);
-        filter.wait_for_line("filter: ready", Duration::from_secs(30));
+        filter.wait_for_line(filter_process::READY_LINE, Duration::from_secs(30));
         Self { filter, pipeline }
     }
 

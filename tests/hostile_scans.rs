@@ -325,7 +325,7 @@ fn the_filter_answers_every_valid_scan_and_counts_every_rejection_by_reason() {
     let mut args = pipeline.args();
     args.extend(["--untrained", "--budget-ms", "100", "--status-every", "0.2"].map(String::from));
     let mut filter = Child::spawn("filter_process", &args);
-    filter.wait_for_line("filter: ready", Duration::from_secs(30));
+    filter.wait_for_line(filter_process::READY_LINE, Duration::from_secs(30));
     let ports = Ports::open(&pipeline.ipc);
 
     let cases = cases();

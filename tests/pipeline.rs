@@ -21,7 +21,7 @@ fn every_scan_gets_exactly_one_answer_with_its_seq() {
     let mut filter_args = pipeline.args();
     filter_args.extend(["--untrained", "--wait", "block", "--budget-ms", "100"].map(String::from));
     let filter = Child::spawn("filter_process", &filter_args);
-    filter.wait_for_line("filter: ready", Duration::from_secs(30));
+    filter.wait_for_line(filter_process::READY_LINE, Duration::from_secs(30));
 
     let mut sim_args = pipeline.args();
     sim_args.extend(

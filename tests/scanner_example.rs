@@ -48,7 +48,7 @@ fn the_example_publisher_drives_the_filter_and_the_example_consumer_reads_it() {
     let mut filter_args = pipeline.args();
     filter_args.extend(["--budget-ms", "1000"].map(String::from));
     let filter = Child::spawn("filter_process", &filter_args);
-    filter.wait_for_line("filter: ready", Duration::from_secs(30));
+    filter.wait_for_line(filter_process::READY_LINE, Duration::from_secs(30));
 
     let mut consumer_args = pipeline.args();
     consumer_args.extend(["--count", &SCANS.to_string()].map(String::from));

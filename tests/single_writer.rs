@@ -38,7 +38,7 @@ fn filter_args(pipeline: &Pipeline) -> Vec<String> {
 
 fn start_filter(pipeline: &Pipeline) -> Child {
     let filter = Child::spawn("filter_process", &filter_args(pipeline));
-    filter.wait_for_line("filter: ready", Duration::from_secs(30));
+    filter.wait_for_line(filter_process::READY_LINE, Duration::from_secs(30));
     filter
 }
 
@@ -155,7 +155,7 @@ fn a_second_scanner_is_refused() {
     let mut sim_args = pipeline.args();
     sim_args.extend(["--rate-hz", "50"].map(String::from));
     let first = Child::spawn("sim_process", &sim_args);
-    first.wait_for_line("sim_process: publishing", Duration::from_secs(30));
+    first.wait_for_line(sim_process::READY_LINE, Duration::from_secs(30));
     let mut second = Child::spawn("sim_process", &sim_args);
     let (code, last) = exit_of(&mut second);
     assert_eq!(code, Some(1), "{last}");

@@ -24,7 +24,7 @@ fn every_role_publishes_its_health_and_topic_echo_reads_it() {
         &stages::live_trainer_args(ipc, None).unwrap(),
     );
     let sim = Child::spawn("sim_process", &stages::sim_args(ipc, 50.0, 3, 0));
-    sim.wait_for_line("sim_process: publishing", Duration::from_secs(60));
+    sim.wait_for_line(sim_process::READY_LINE, Duration::from_secs(60));
 
     let mut echo_args = vec!["topic".to_string(), "echo".into(), "status".into()];
     echo_args.extend(pipeline.args());

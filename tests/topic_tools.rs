@@ -68,7 +68,7 @@ fn the_topic_tools_describe_a_running_pipeline() {
     let filter = Child::spawn("filter_process", &stages::filter_args(ipc, None, &[]));
     filter.wait_for_line(stages::FILTER_READY, TIMEOUT);
     let sim = Child::spawn("sim_process", &stages::sim_args(ipc, RATE_HZ, 5, 0));
-    sim.wait_for_line("sim_process: publishing", TIMEOUT);
+    sim.wait_for_line(sim_process::READY_LINE, TIMEOUT);
     // This test's own subscriber, for `topic info` to find; waiting for an
     // answer on it also makes sure the filter answers before measuring.
     let node = ipc.node("topic_tools_test").unwrap();

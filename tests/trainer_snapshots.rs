@@ -222,7 +222,7 @@ fn live_training_follows_the_stream_and_history_reaches_a_late_filter() {
             &trainer_args(&pipeline, 1, &["--source", "live", "--live-capacity", "64"]),
         );
         // Subscribed to scan once the run has started.
-        trainer.wait_for_line("training from iteration 0", TIMEOUT);
+        trainer.wait_for_line(&format!("{} 0 ", trainer_process::run::READY_LINE), TIMEOUT);
         let mut scans = ScanSource::new(&pipeline.ipc, &node);
 
         // Exactly one window of data: exactly one iteration, then the
@@ -331,7 +331,7 @@ fn supervised_training_on_the_live_stream_of_sim_process() {
             "trainer_process",
             &trainer_args(&pipeline, 2, &["--source", "live", "--mode", "supervised"]),
         );
-        trainer.wait_for_line("training from iteration 0", TIMEOUT);
+        trainer.wait_for_line(&format!("{} 0 ", trainer_process::run::READY_LINE), TIMEOUT);
         let mut sim_args = pipeline.args();
         sim_args.extend(
             [

@@ -82,7 +82,7 @@ fn view_reports_live_occluded_f1_from_the_real_simulator_and_filter() {
     let mut args = pipeline.args();
     args.extend(["--untrained", "--fifo-priority", "0", "--budget-ms", "1000"].map(String::from));
     let filter = Child::spawn("filter_process", &args);
-    filter.wait_for_line("filter: ready", Duration::from_secs(30));
+    filter.wait_for_line(filter_process::READY_LINE, Duration::from_secs(30));
     let view = View::start(&pipeline, &["--plain", "--frames", "30"]);
     let mut args = pipeline.args();
     args.extend(["--rate-hz", "100", "--steps", "0"].map(String::from));

@@ -165,7 +165,11 @@ pub struct OccupancyMsg {
     pub seq: u64,
     /// `stamp_ns` of the scan this answers.
     pub scan_stamp_ns: u64,
-    /// When this message was published, `CLOCK_MONOTONIC` ns.
+    /// When the filter finished writing this answer, just before sending
+    /// it, `CLOCK_MONOTONIC` ns (the "written" stamp of
+    /// `filter_process::deadline`): a stamp carried in the message cannot be
+    /// taken after the send, so the filter judges its deadline on a later
+    /// stamp, taken once `send()` and `notify()` have returned.
     pub publish_stamp_ns: u64,
     pub episode: u64,
     /// Version of the weights that produced it (0 = the weights the filter started with).
@@ -173,7 +177,8 @@ pub struct OccupancyMsg {
     /// Run id of the trainer that published those weights (0 = the weights
     /// the filter started with).
     pub weights_run_id: u64,
-    /// Decode + network step, ns.
+    /// Decode + network step, ns: from the scan received to the step
+    /// returned (`filter_process::deadline`).
     pub compute_ns: u64,
     pub geometry: GridGeometry,
     /// Steps ahead of `forecast` (0 = no forecast).

@@ -167,37 +167,48 @@ pub struct FilterBench {
     pub weights: String,
 }
 
-/// `trainer_process bench --json`: whole training iterations and the
-/// simulator's sequence generation.
+/// What timing training iterations measured
+/// (`trainer_process::bench::bench_iterations`); the fields in the order
+/// the `bench_iter` example has always printed them.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct TrainerBench {
-    /// Bytes of activations the backward pass stores for one sequence
-    /// (`seq_len` steps; the workspace is reused across the batch).
-    pub activation_bytes_per_sequence: usize,
+pub struct TrainingIterations {
+    /// Median wall time of one iteration, milliseconds.
+    pub iteration_ms_median: f64,
+    /// Fastest iteration, milliseconds.
+    pub iteration_ms_min: f64,
     /// Sequences per iteration.
     pub batch: usize,
+    /// Steps per sequence.
+    pub seq_len: usize,
+    /// `iteration_ms_median / batch`.
+    pub per_sequence_ms: f64,
+    /// Threads sharing the batch.
+    pub threads: usize,
     /// Median CPU time of the calling thread per iteration, milliseconds:
     /// what the iteration costs when the core is not shared (wall time on
     /// a shared machine also counts other processes' time slices). With
     /// several threads, the calling thread's share only.
     pub iteration_cpu_ms_median: f64,
-    /// Median wall time of one iteration, milliseconds.
-    pub iteration_ms_median: f64,
-    /// Fastest iteration, milliseconds.
-    pub iteration_ms_min: f64,
-    /// Timed iterations (after one warm-up iteration).
-    pub iterations: u64,
-    /// `iteration_ms_median / batch`.
-    pub per_sequence_ms: f64,
-    /// Steps per sequence.
-    pub seq_len: usize,
-    /// Median time the simulator takes for one `seq_len`-step sequence, milliseconds.
-    pub sim_sequence_ms_median: f64,
+    /// Bytes of activations the backward pass stores for one sequence
+    /// (`seq_len` steps; the workspace is reused across the batch).
+    pub activation_bytes_per_sequence: usize,
     /// The kernel path that ran (`portable`, `avx2`, `avx512`).
     pub simd: String,
-    /// Threads sharing the batch.
-    pub threads: usize,
+}
+
+/// `trainer_process bench --json`: the training iterations' timings and the
+/// simulator's sequence generation, in one flat object. Every key is
+/// required; an unknown one is not refused (serde cannot refuse them beside
+/// a flattened struct).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainerBench {
+    #[serde(flatten)]
+    pub training: TrainingIterations,
+    /// Timed iterations (after one warm-up iteration).
+    pub iterations: usize,
+    /// Median time the simulator takes for one `seq_len`-step sequence, milliseconds.
+    pub sim_sequence_ms_median: f64,
 }
 
 /// `deeptrack loadtest --json`: one object `{"rows": […]}`.
@@ -401,17 +412,19 @@ mod tests {
     #[test]
     fn the_trainer_bench_keeps_sorted_keys_and_round_trips() {
         let b = TrainerBench {
-            activation_bytes_per_sequence: 1_710_720,
-            batch: 1,
-            iteration_cpu_ms_median: 5.557280999999998,
-            iteration_ms_median: 5.560124,
-            iteration_ms_min: 5.560124,
+            training: TrainingIterations {
+                iteration_ms_median: 5.560124,
+                iteration_ms_min: 5.560124,
+                batch: 1,
+                seq_len: 5,
+                per_sequence_ms: 5.560124,
+                threads: 1,
+                iteration_cpu_ms_median: 5.557280999999998,
+                activation_bytes_per_sequence: 1_710_720,
+                simd: "avx512".into(),
+            },
             iterations: 1,
-            per_sequence_ms: 5.560124,
-            seq_len: 5,
             sim_sequence_ms_median: 0.014345,
-            simd: "avx512".into(),
-            threads: 1,
         };
         let line = sorted_keys_json(&b).unwrap();
         assert_eq!(
@@ -423,6 +436,14 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("missing field `iterations`"), "{e}");
+        let e = serde_json::from_str::<TrainerBench>(&line.replace("\"batch\":1,", ""))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("missing field `batch`"), "{e}");
+        let e = serde_json::from_str::<TrainerBench>(&line.replace("\"threads\"", "\"thread\""))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("missing field `threads`"), "{e}");
     }
 
     #[test]

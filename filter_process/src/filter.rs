@@ -195,7 +195,8 @@ impl Filter {
         &self.occupancy
     }
 
-    /// Writes the answer to the last stepped scan into a loaned sample.
+    /// Writes the answer to the last stepped scan into a loaned sample,
+    /// `publish_stamp_ns` last (the "written" stamp of [`crate::deadline`]).
     ///
     /// # Safety
     /// `out` must point to writable memory for one `OccupancyMsg` (a loaned,
@@ -220,6 +221,8 @@ impl Filter {
                 let fc = core::ptr::addr_of_mut!((*out).forecast) as *mut f32;
                 core::ptr::copy_nonoverlapping(self.forecast.as_slice().as_ptr(), fc, n);
             }
+            // The written stamp (crate::deadline): the answer is complete,
+            // not yet sent; the deadline is judged after send and notify.
             (*out).publish_stamp_ns = runtime::clock::now_ns();
         }
     }

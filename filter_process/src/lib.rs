@@ -11,10 +11,13 @@
 //!   the status line.
 
 pub mod bench;
+pub mod deadline;
 pub mod filter;
 pub mod mailbox;
 pub mod status;
 mod step_loop;
+
+pub use step_loop::READY_LINE;
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -365,8 +368,8 @@ fn monitor(
                 flagged_stamp_logged = true;
                 runtime::log_line!(
                     "filter: scan seq {seq} has stamp {stamp} ns, outside [now - {} s, now + {} ms] of this host's CLOCK_MONOTONIC (now {at} ns): answered, but its age cannot be judged; counted as stamps flagged",
-                    step_loop::STAMP_PAST_WINDOW_NS / 1_000_000_000,
-                    step_loop::STAMP_FUTURE_SLACK_NS / 1_000_000
+                    deadline::STAMP_PAST_WINDOW_NS / 1_000_000_000,
+                    deadline::STAMP_FUTURE_SLACK_NS / 1_000_000
                 );
             }
             previous = now;

@@ -17,6 +17,7 @@ use runtime::rt::{RtRequest, prepare_current_thread};
 use runtime::shutdown::Shutdown;
 
 use crate::WaitMode;
+use crate::deadline::{Deadline, Verdict};
 use crate::filter::{Filter, Snapshot, StepError};
 use crate::mailbox::Mailbox;
 use crate::status::StatusBoard;
@@ -48,27 +49,17 @@ pub fn first_scan_error(reason: usize) -> Option<&'static StepError> {
     FIRST_SCAN_ERRORS[reason].get()
 }
 
-/// A scan stamp is judged against this host's `CLOCK_MONOTONIC`: one later
-/// than `now + STAMP_FUTURE_SLACK_NS` or earlier than `now −
-/// STAMP_PAST_WINDOW_NS` (0 included) comes from another clock or a broken
-/// driver, and an age computed from it means nothing (a stamp from the
-/// future would make every late answer look on time).
-pub const STAMP_FUTURE_SLACK_NS: u64 = 100_000_000;
-pub const STAMP_PAST_WINDOW_NS: u64 = 60_000_000_000;
-
-/// Whether `stamp_ns` lies in the sane window around `now_ns`.
-pub fn stamp_is_sane(stamp_ns: u64, now_ns: u64) -> bool {
-    stamp_ns != 0
-        && stamp_ns <= now_ns.saturating_add(STAMP_FUTURE_SLACK_NS)
-        && now_ns.saturating_sub(stamp_ns) <= STAMP_PAST_WINDOW_NS
-}
-
-/// The first scan whose stamp was not sane: `(seq, stamp_ns, now_ns)`.
+/// The first scan whose stamp was not sane: `(seq, stamp_ns, sent_ns)`.
 static FIRST_FLAGGED_STAMP: OnceLock<(u64, u64, u64)> = OnceLock::new();
 
 pub fn first_flagged_stamp() -> Option<(u64, u64, u64)> {
     FIRST_FLAGGED_STAMP.get().copied()
 }
+
+/// The start of the stderr line the filter prints once its ports are open
+/// and it waits for scans: the launcher, the load test and the tests wait
+/// for it.
+pub const READY_LINE: &str = "filter: ready";
 
 /// How often the step thread refreshes the status board's percentiles.
 const STATUS_WINDOW_NS: u64 = 1_000_000_000;
@@ -118,6 +109,7 @@ fn run(cfg: StepConfig) -> Result<String> {
     let notifier = cfg.ipc.notifier(&node, Topic::Occupancy)?;
 
     let board = &cfg.board;
+    let deadline = Deadline::new(cfg.budget_ns);
     let mut window = LatencyHistogram::new();
     let mut step_hist = LatencyHistogram::new();
     let mut e2e_hist = LatencyHistogram::new();
@@ -135,7 +127,7 @@ fn run(cfg: StepConfig) -> Result<String> {
         );
     }
     runtime::log_line!(
-        "filter: ready (wait {:?}, budget {:.1} ms)",
+        "{READY_LINE} (wait {:?}, budget {:.1} ms)",
         cfg.wait,
         cfg.budget_ns as f64 / 1e6
     );
@@ -170,7 +162,8 @@ fn run(cfg: StepConfig) -> Result<String> {
             }
             continue;
         };
-        let t0 = now_ns();
+        // The stamps of crate::deadline: received (the step starts) ...
+        let received_ns = now_ns();
         match filter.step(&sample) {
             Ok(ev) => {
                 StatusBoard::add(&board.gaps, ev.gap);
@@ -183,44 +176,48 @@ fn run(cfg: StepConfig) -> Result<String> {
                 continue;
             }
         }
-        let compute_ns = now_ns() - t0;
+        // ... computed (the step ends) ...
+        let compute_ns = now_ns() - received_ns;
         let mut out = publisher
             .loan_uninit()
             .context("Unable to loan an occupancy sample")?;
         // SAFETY: the loaned sample is valid for writes of one OccupancyMsg;
         // shared memory is zero-initialised, so the unused tail of the arrays
-        // holds old or zero values, never uninitialised bytes.
+        // holds old or zero values, never uninitialised bytes. (write_answer
+        // takes the written stamp, publish_stamp_ns.)
         let out = unsafe {
             filter.write_answer(&sample, compute_ns, out.payload_mut().as_mut_ptr());
             out.assume_init()
         };
-        let publish_ns = out.publish_stamp_ns;
         out.send().context("Unable to send occupancy")?;
         notifier
             .notify()
             .context("Unable to notify occupancy subscribers")?;
+        // ... and sent, after send and notify: the deadline is judged here.
         let stamp_ns = sample.stamp_ns;
+        let (sent_ns, verdict) = deadline.judge_sent(stamp_ns);
         let seq = sample.seq;
         drop(sample);
 
         window.record_ns(compute_ns);
         step_hist.record_ns(compute_ns);
-        if stamp_is_sane(stamp_ns, publish_ns) {
-            let e2e_ns = publish_ns.saturating_sub(stamp_ns);
-            e2e_hist.record_ns(e2e_ns);
-            if e2e_ns > cfg.budget_ns {
+        match verdict {
+            Verdict::OnTime { e2e_ns } => e2e_hist.record_ns(e2e_ns),
+            Verdict::Missed { e2e_ns } => {
+                e2e_hist.record_ns(e2e_ns);
                 StatusBoard::add(&board.misses, 1);
             }
-        } else {
-            StatusBoard::add(&board.stamps_flagged, 1);
-            let _ = FIRST_FLAGGED_STAMP.set((seq, stamp_ns, publish_ns));
+            Verdict::StampFlagged => {
+                StatusBoard::add(&board.stamps_flagged, 1);
+                let _ = FIRST_FLAGGED_STAMP.set((seq, stamp_ns, sent_ns));
+            }
         }
         StatusBoard::add(&board.steps, 1);
         answered += 1;
-        if publish_ns >= window_end {
+        if sent_ns >= window_end {
             board.set_step_percentiles(&window.percentiles());
             window.reset();
-            window_end = publish_ns + STATUS_WINDOW_NS;
+            window_end = sent_ns + STATUS_WINDOW_NS;
         }
         if cfg.max_steps > 0 && answered >= cfg.max_steps {
             break 'outer;

@@ -30,6 +30,11 @@ use runtime::shutdown::Shutdown;
 use simulator::Simulator;
 
 pub use args::{Args, Plan};
+
+/// The start of the stderr line `sim_process` prints once its publishers
+/// are open, before the first scan: a test that must not miss scans waits
+/// for it.
+pub const READY_LINE: &str = "sim_process: publishing";
 use pacer::Pacer;
 
 /// The seed of episode `episode` of a run started with `seed`: the seed
@@ -256,7 +261,7 @@ pub fn run(args: Args) -> Result<Summary> {
     let outputs = Outputs::open(&ipc, &node, plan.rate_hz)?;
     let mut sim = Simulator::new(plan.sim.clone(), episode_seed(plan.seed, 0))?;
     runtime::log_line!(
-        "sim_process: publishing {} and {} at {} Hz (seed {}, {} beams)",
+        "{READY_LINE} {} and {} at {} Hz (seed {}, {} beams)",
         ipc.service_path(Topic::Scan),
         ipc.service_path(Topic::Truth),
         plan.rate_hz,

@@ -1,5 +1,5 @@
 //! Stand-in for the `bench` subcommand until the CLI exists: prints one
-//! [`trainer_process::bench::BenchResult`] as JSON.
+//! [`common::summary::TrainingIterations`] as JSON.
 //!
 //! `cargo run --release -p trainer_process --example bench_iter -- BATCH SEQ_LEN ITERATIONS [PATH]`
 //! (PATH: portable, avx2 or avx512; default the fastest this CPU runs).

@@ -6,40 +6,13 @@ use std::time::Instant;
 
 use common::geometry::GridSpec;
 use common::grid::{OCCUPIED, Observation, VISIBLE};
+use common::summary::TrainingIterations;
 use network::kernels::KernelPath;
 use network::model::Params;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
-use serde::Serialize;
 
 use crate::train::{Sequence, Trainer, TrainerConfig, TrainerError};
-
-/// What [`bench_iterations`] measured (printed as JSON by the CLI).
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct BenchResult {
-    /// Median wall time of one iteration, milliseconds.
-    pub iteration_ms_median: f64,
-    /// Fastest iteration, milliseconds.
-    pub iteration_ms_min: f64,
-    /// Sequences per iteration.
-    pub batch: usize,
-    /// Steps per sequence.
-    pub seq_len: usize,
-    /// `iteration_ms_median / batch`.
-    pub per_sequence_ms: f64,
-    /// Threads sharing the batch.
-    pub threads: usize,
-    /// Median CPU time of the calling thread per iteration, milliseconds:
-    /// what the iteration costs when the core is not shared (wall time on
-    /// this 2-core machine also counts other processes' time slices). With
-    /// several threads, the calling thread's share only.
-    pub iteration_cpu_ms_median: f64,
-    /// Bytes of activations the backward pass stores for one sequence
-    /// (`seq_len` steps; the workspace is reused across the batch).
-    pub activation_bytes_per_sequence: usize,
-    /// The kernel path that ran (`portable`, `avx2`, `avx512`).
-    pub simd: &'static str,
-}
 
 /// A sequence of random binary observations on `grid`: each cell visible
 /// with probability 0.6 and, if visible, occupied with probability 0.1.
@@ -68,13 +41,14 @@ pub fn random_sequence(grid: &GridSpec, steps: usize, rng: &mut impl Rng) -> Seq
 
 /// Times `iterations` training iterations of `batch` sequences of
 /// `seq_len` steps on a 50×50 grid with the official configuration on the
-/// fastest kernel path, after one untimed warm-up iteration.
+/// fastest kernel path, after one untimed warm-up iteration. The CLI
+/// prints it inside a [`common::summary::TrainerBench`].
 pub fn bench_iterations(
     batch: usize,
     seq_len: usize,
     iterations: usize,
     threads: usize,
-) -> Result<BenchResult, TrainerError> {
+) -> Result<TrainingIterations, TrainerError> {
     bench_iterations_on(KernelPath::detect(), batch, seq_len, iterations, threads)
 }
 
@@ -85,7 +59,7 @@ pub fn bench_iterations_on(
     seq_len: usize,
     iterations: usize,
     threads: usize,
-) -> Result<BenchResult, TrainerError> {
+) -> Result<TrainingIterations, TrainerError> {
     let grid = GridSpec::default();
     let mut rng = Pcg64Mcg::seed_from_u64(1);
     let sequences: Vec<Sequence> = (0..batch)
@@ -111,7 +85,7 @@ pub fn bench_iterations_on(
         cpu.push((runtime::clock::thread_cpu_ns() as f64 * 1e-6) - start_cpu);
     }
     let median = median(&mut wall);
-    Ok(BenchResult {
+    Ok(TrainingIterations {
         iteration_ms_median: median,
         iteration_ms_min: wall[0],
         batch,
@@ -120,7 +94,7 @@ pub fn bench_iterations_on(
         per_sequence_ms: median / batch as f64,
         iteration_cpu_ms_median: self::median(&mut cpu),
         activation_bytes_per_sequence: trainer.stored_bytes_per_step() * seq_len,
-        simd: trainer.path().name(),
+        simd: trainer.path().name().to_string(),
     })
 }
 

@@ -11,6 +11,7 @@ use crate::run::{run, sim_sequence_time};
 use anyhow::{Context, Result};
 use clap::Parser;
 use common::geometry::GridSpec;
+use common::summary::{TrainerBench, sorted_keys_json};
 use network::weights::{self, WeightFileMeta};
 use runtime::report::one_line;
 use runtime::rt::{RtRequest, prepare_current_thread};
@@ -44,10 +45,12 @@ fn bench(args: &BenchArgs) -> Result<()> {
     let sim = sim_sequence_time(GridSpec::default(), args.seq_len, SIM_SEQUENCES)?;
     let sim_ms = sim.as_secs_f64() * 1e3;
     if args.json {
-        let mut json = serde_json::to_value(&result)?;
-        json["sim_sequence_ms_median"] = serde_json::json!(sim_ms);
-        json["iterations"] = serde_json::json!(args.iterations);
-        runtime::log::result_line(format_args!("{json}"));
+        let bench = TrainerBench {
+            training: result,
+            iterations: args.iterations,
+            sim_sequence_ms_median: sim_ms,
+        };
+        runtime::log::result_line(format_args!("{}", sorted_keys_json(&bench)?));
     } else {
         runtime::log::result_line(format_args!(
             "training iteration ({} x {} steps, {} thread(s), {}): median {:.2} ms, min {:.2} ms, {:.2} ms per sequence",

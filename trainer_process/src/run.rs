@@ -34,6 +34,11 @@ use crate::source::live::{Filled, LiveConfig, LiveSource};
 use crate::source::sim::SimSource;
 use crate::train::{Sequence, Trainer, TrainerError};
 
+/// The start of the line the trainer logs once its sources are open and it
+/// starts training ("training from iteration N to M on … kernels: recipe"):
+/// the launcher and the load test wait for it.
+pub const READY_LINE: &str = "training from iteration";
+
 /// SplitMix64's finaliser: a bijective mix of all 64 bits.
 fn mix(mut z: u64) -> u64 {
     z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
@@ -418,7 +423,7 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
         .map(|(k, v)| format!("{k}={v}"))
         .collect();
     log.line(format_args!(
-        "training from iteration {} to {} on {} kernels: {}",
+        "{READY_LINE} {} to {} on {} kernels: {}",
         state.iteration,
         if plan.iterations == 0 {
             "SIGINT/SIGTERM".to_string()
