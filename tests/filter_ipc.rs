@@ -32,7 +32,7 @@ impl Harness {
         let pipeline = Pipeline::new(tag);
         let args = filter_args(&pipeline, extra);
         let filter = Child::spawn("filter_process", &args);
-        filter.wait_for_line("filter: ready", Duration::from_secs(30));
+        filter.wait_for_line(filter_process::READY_LINE, Duration::from_secs(30));
         Self { filter, pipeline }
     }
 

@@ -257,7 +257,7 @@ fn the_real_filter_fed_by_replay_max_answers_every_scan_in_order() {
     let mut filter_args = pipeline.args();
     filter_args.extend(["--untrained", "--budget-ms", "1000"].map(String::from));
     let filter = Child::spawn("filter_process", &filter_args);
-    filter.wait_for_line("filter: ready", Duration::from_secs(30));
+    filter.wait_for_line(filter_process::READY_LINE, Duration::from_secs(30));
     let file = std::env::temp_dir().join(format!("{}filter.mcap", pipeline.prefix));
     // More scans than the occupancy topic buffers (16) and the scan topic (64).
     let input = recorded(200);

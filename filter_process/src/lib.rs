@@ -15,11 +15,14 @@
 
 pub mod bench;
 pub mod cli;
+pub mod deadline;
 pub mod filter;
 pub mod mailbox;
 pub mod run;
 pub mod status;
 mod step_loop;
+
+pub use step_loop::READY_LINE;
 
 use runtime::report::one_line;
 

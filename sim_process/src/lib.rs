@@ -20,6 +20,8 @@ pub mod cli;
 pub mod pacer;
 pub mod run;
 
+pub use run::READY_LINE;
+
 /// Runs `sim_process` with `args` (the first is the program name): the
 /// binary's `main`, also run by the launcher from its own executable when
 /// the `sim_process` binary is not installed beside it.

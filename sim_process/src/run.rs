@@ -18,6 +18,11 @@ use simulator::Simulator;
 use crate::cli::Plan;
 use crate::pacer::Pacer;
 
+/// The start of the stderr line `sim_process` prints once its publishers
+/// are open, before the first scan: a test that must not miss scans waits
+/// for it.
+pub const READY_LINE: &str = "sim_process: publishing";
+
 /// The seed of episode `episode` of a run started with `seed`: the seed
 /// itself for episode 0 (so a one-episode run reproduces
 /// `Simulator::new(config, seed)` exactly), a SplitMix64 mix after that.
@@ -241,7 +246,7 @@ pub fn run(plan: &Plan) -> Result<Summary> {
     let outputs = Outputs::open(ipc, &node, plan.rate_hz)?;
     let mut sim = Simulator::new(plan.sim.clone(), episode_seed(plan.seed, 0))?;
     runtime::log_line!(
-        "sim_process: publishing {} and {} at {} Hz (seed {}, {} beams)",
+        "{READY_LINE} {} and {} at {} Hz (seed {}, {} beams)",
         ipc.service_path(Topic::Scan),
         ipc.service_path(Topic::Truth),
         plan.rate_hz,
