@@ -252,7 +252,10 @@ impl WorldArgs {
         if self.world != WorldPreset::Paper {
             recipe.push(("world", self.world.name().to_string()));
         } else {
-            recipe.push(("shape", self.shape.unwrap_or(ShapeMode::Circle).name().to_string()));
+            recipe.push((
+                "shape",
+                self.shape.unwrap_or(ShapeMode::Circle).name().to_string(),
+            ));
         }
         let preset = match self.world {
             WorldPreset::Paper => SimConfig::default(),

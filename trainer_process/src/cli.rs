@@ -54,6 +54,9 @@ common::named_values! {
         Sim => "sim",
         /// The live scan (and truth) topics of the pipeline.
         Live => "live",
+        /// Recorded real scans (MCAP, ROS 1 bag, CARMEN log) given by
+        /// --recording, the last --validation-fraction of each held back.
+        Recording => "recording",
     }
 }
 
@@ -309,6 +312,22 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = 4096)]
     pub live_capacity: usize,
 
+    /// Recording: the files to train on (`--source recording`), each read
+    /// once and decoded onto the grid flags' grid.
+    #[arg(long, num_args = 1.., value_name = "FILE")]
+    pub recording: Vec<PathBuf>,
+
+    /// Recording: the LaserScan topic to read (MCAP, ROS 1 bag) [default:
+    /// each file's only one].
+    #[arg(long)]
+    pub topic: Option<String>,
+
+    /// Recording: the fraction of each recording's frames, at its end, held
+    /// back as one whole time span: never trained on, its loss logged at
+    /// every checkpoint, for choosing one.
+    #[arg(long, default_value_t = 0.1)]
+    pub validation_fraction: f64,
+
     /// Seconds between progress lines when stderr is not a terminal.
     #[arg(long, default_value_t = 5.0, allow_negative_numbers = true)]
     pub status_interval: f64,
@@ -362,6 +381,11 @@ pub enum SourcePlan {
     },
     Live {
         capacity: usize,
+    },
+    Recording {
+        paths: Vec<PathBuf>,
+        topic: Option<String>,
+        validation_fraction: f64,
     },
 }
 
@@ -582,7 +606,51 @@ impl TrainArgs {
                     capacity: self.live_capacity,
                 }
             }
+            SourceKind::Recording => {
+                if self.recording.is_empty() {
+                    return Err(invalid(
+                        "--recording",
+                        "--source recording needs at least one file to train on",
+                    ));
+                }
+                if self.mode == Mode::Supervised {
+                    return Err(invalid(
+                        "--mode",
+                        "recordings carry no ground truth to supervise with; train them unsupervised",
+                    ));
+                }
+                if !(0.0..1.0).contains(&self.validation_fraction) {
+                    return Err(invalid(
+                        "--validation-fraction",
+                        format!("{} is not within [0, 1)", self.validation_fraction),
+                    ));
+                }
+                let files: Vec<String> = self
+                    .recording
+                    .iter()
+                    .map(|p| p.display().to_string())
+                    .collect();
+                recipe.push(("recording", files.join(",")));
+                if let Some(topic) = &self.topic {
+                    recipe.push(("topic", topic.clone()));
+                }
+                recipe.push(("validation-fraction", self.validation_fraction.to_string()));
+                SourcePlan::Recording {
+                    paths: self.recording.clone(),
+                    topic: self.topic.clone(),
+                    validation_fraction: self.validation_fraction,
+                }
+            }
         };
+        if self.source != SourceKind::Recording && !self.recording.is_empty() {
+            return Err(invalid(
+                "--recording",
+                format!(
+                    "files are read only with --source recording, not --source {}",
+                    self.source.name()
+                ),
+            ));
+        }
         if self.target_occupied.separate_targets() {
             if self.mode != Mode::Unsupervised {
                 return Err(invalid(
@@ -760,7 +828,9 @@ mod tests {
                 assert_eq!(config, SimConfig::default());
                 assert_eq!(dataset_size, 10_000);
             }
-            SourcePlan::Live { .. } => panic!("default source is sim"),
+            SourcePlan::Live { .. } | SourcePlan::Recording { .. } => {
+                panic!("default source is sim")
+            }
         }
     }
 

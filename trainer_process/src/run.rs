@@ -32,6 +32,7 @@ use crate::optim::Optimizer;
 use crate::progress::{Log, Progress, Status};
 use crate::publish::SnapshotPublisher;
 use crate::source::live::{Filled, LiveConfig, LiveSource};
+use crate::source::recording::RecordingSource;
 use crate::source::sim::SimSource;
 use crate::train::{Sequence, Trainer, TrainerError};
 
@@ -116,6 +117,59 @@ impl std::fmt::Display for Summary {
 enum Source {
     Sim(Box<SimSource>),
     Live(LiveSource),
+    Recording(Box<RecordingSource>),
+}
+
+/// The seed of the held-back span's dropout masks: the same at every
+/// checkpoint, so the held-back losses of a run compare like with like.
+const HELD_BACK_SEED: u64 = 0x4845_4C44_4241_434B;
+
+/// The mean loss of the recordings' held-back windows
+/// ([`RecordingSource::held_back`]), scored `batch.len()` windows at a time
+/// through the training batch's buffers; `None` when no held-back span holds
+/// a whole window.
+fn held_back_loss(
+    trainer: &mut Trainer,
+    source: &RecordingSource,
+    batch: &mut [Sequence],
+    seq_len: usize,
+) -> Result<Option<(f32, usize)>> {
+    let windows = source.held_back(seq_len);
+    let mut sum = 0.0f64;
+    for (chunk_index, chunk) in windows.chunks(batch.len()).enumerate() {
+        let sequences = &mut batch[..chunk.len()];
+        for (sequence, &draw) in sequences.iter_mut().zip(chunk) {
+            source.fill(
+                draw,
+                &mut sequence.observations,
+                sequence.targets.as_deref_mut(),
+            );
+        }
+        let loss = trainer
+            .held_out_loss(sequences, HELD_BACK_SEED ^ chunk_index as u64)
+            .context("Unable to score the held-back span")?;
+        sum += f64::from(loss) * chunk.len() as f64;
+    }
+    Ok((!windows.is_empty()).then(|| ((sum / windows.len() as f64) as f32, windows.len())))
+}
+
+/// Logs the held-back loss at `iteration` when training on recordings.
+fn log_held_back(
+    source: &Source,
+    trainer: &mut Trainer,
+    batch: &mut [Sequence],
+    seq_len: usize,
+    log: &Log,
+    iteration: u64,
+) -> Result<()> {
+    if let Source::Recording(recordings) = source
+        && let Some((loss, windows)) = held_back_loss(trainer, recordings, batch, seq_len)?
+    {
+        log.line(format_args!(
+            "held-back loss {loss:.6} over {windows} windows at iteration {iteration}"
+        ));
+    }
+    Ok(())
 }
 
 /// Checks that a file can be created next to `path` (the directory is
@@ -422,6 +476,23 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
             plan.seq_len,
             log.clone(),
         )?),
+        SourcePlan::Recording {
+            paths,
+            topic,
+            validation_fraction,
+        } => {
+            let source = RecordingSource::load(
+                paths,
+                topic.as_deref(),
+                plan.grid,
+                plan.seq_len,
+                *validation_fraction,
+                plan.target_occupied,
+                |line| log.line(line),
+            )?;
+            log.line(format_args!("recordings: {}", source.summary()));
+            Source::Recording(Box::new(source))
+        }
     };
     let recipe: Vec<String> = plan
         .recipe
@@ -440,6 +511,14 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
         recipe.join(" ")
     ));
     let mut batch = batch_buffers(plan);
+    log_held_back(
+        &source,
+        &mut trainer,
+        &mut batch,
+        plan.seq_len,
+        &log,
+        state.iteration,
+    )?;
     let start_iteration = state.iteration;
     let mut loss = RunningLoss {
         value: state.running_loss,
@@ -482,6 +561,16 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
                     break StopReason::Signal;
                 }
             }
+            Source::Recording(recordings) => {
+                for sequence in &mut batch {
+                    let draw = recordings.draw(&mut rng);
+                    recordings.fill(
+                        draw,
+                        &mut sequence.observations,
+                        sequence.targets.as_deref_mut(),
+                    );
+                }
+            }
         }
         let data = data_started.elapsed();
         let train_started = Instant::now();
@@ -509,6 +598,14 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
                 ..state
             };
             outputs.checkpoint(&trainer, recorded)?;
+            log_held_back(
+                &source,
+                &mut trainer,
+                &mut batch,
+                plan.seq_len,
+                &log,
+                state.iteration,
+            )?;
         }
         if let Some(p) = &mut publisher {
             if state.iteration.is_multiple_of(plan.publish_every) {

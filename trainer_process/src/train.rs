@@ -490,6 +490,16 @@ impl Trainer {
             })
     }
 
+    /// The batch's mean sequence loss at the current parameters under a
+    /// dropout drawn from `seed` (so two calls with the same seed score the
+    /// same masks): a held-out score. The gradient it leaves is overwritten
+    /// by the next [`Trainer::train_iteration`]; parameters and optimiser
+    /// state are untouched.
+    pub fn held_out_loss(&mut self, batch: &[Sequence], seed: u64) -> Result<f32, TrainerError> {
+        self.reseed(seed);
+        self.batch_gradient(batch)
+    }
+
     /// One iteration: [`Trainer::batch_gradient`], then one optimiser step
     /// (at the scheduled learning rate, if [`TrainerConfig::lr_schedule`] is set)
     /// — unless the loss or gradient is not finite, in which case the

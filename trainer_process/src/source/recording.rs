@@ -2,8 +2,9 @@
 //! FILE…`): MCAP, ROS 1 bags and CARMEN logs, through `recording::open`.
 //!
 //! Each recording is read once, every scan decoded onto the training grid by
-//! the filter's rule (the input) and, for `--target-occupied behind`, by the
-//! behind rule (the loss's target), exactly as [`super::sim`] decodes the
+//! the filter's rule (the input) and, when the loss's target is decoded apart
+//! (`--target-occupied behind`), by the target rule
+//! ([`TargetOccupied::decode`]), exactly as [`super::sim`] decodes the
 //! simulated scans. A scan the decoder refuses becomes an all-unobserved
 //! frame, as the filter would leave it, and is counted.
 //!
@@ -15,7 +16,7 @@
 //! gives the held-back windows for scoring a checkpoint.
 //!
 //! **Memory.** Decoded frames are kept as one byte per cell (bit 0 visible,
-//! bit 1 occupied, bits 2–3 the same by the behind rule) and expanded into
+//! bit 1 occupied, bits 2–3 the same by the target rule) and expanded into
 //! the batch's float grids on draw: the seven legtracker bags at 80×80 cells
 //! are ≈ 16 MB, not 250 MB of floats.
 
@@ -25,14 +26,15 @@ use common::geometry::GridSpec;
 use common::grid::{OCCUPIED, Observation, VISIBLE};
 use common::msg::ScanMsg;
 use common::scan::{ScanDecoder, ScanGeometry};
+use network::loss::TargetOccupied;
 use rand::Rng;
 use recording::RecordingError;
 use thiserror::Error;
 
 const INPUT_VISIBLE: u8 = 1;
 const INPUT_OCCUPIED: u8 = 2;
-const BEHIND_VISIBLE: u8 = 4;
-const BEHIND_OCCUPIED: u8 = 8;
+const TARGET_VISIBLE: u8 = 4;
+const TARGET_OCCUPIED: u8 = 8;
 
 /// Why the recordings cannot be used for training.
 #[derive(Debug, Error)]
@@ -111,13 +113,15 @@ pub struct RecordingSource {
 
 impl RecordingSource {
     /// Reads and decodes `paths` (scan topic `topic`, or each file's only
-    /// one), holding back the last `validation_fraction` of each.
+    /// one), holding back the last `validation_fraction` of each; targets
+    /// are decoded by `target_occupied` when it sets them apart from the input.
     pub fn load(
         paths: &[PathBuf],
         topic: Option<&str>,
         grid: GridSpec,
         seq_len: usize,
         validation_fraction: f64,
+        target_occupied: TargetOccupied,
         mut log: impl FnMut(String),
     ) -> Result<Self, RecordingSourceError> {
         if !(0.0..1.0).contains(&validation_fraction) {
@@ -126,7 +130,14 @@ impl RecordingSource {
         let mut recordings = Vec::new();
         let mut refused_scans = 0;
         for path in paths {
-            let (decoded, refused) = decode(path, topic, &grid, validation_fraction, &mut log)?;
+            let (decoded, refused) = decode(
+                path,
+                topic,
+                &grid,
+                validation_fraction,
+                target_occupied,
+                &mut log,
+            )?;
             refused_scans += refused;
             recordings.push(decoded);
         }
@@ -194,7 +205,8 @@ impl RecordingSource {
     }
 
     /// Expands window `draw` into `observations` (one per frame, as many as
-    /// given) and, if given, the behind-rule targets.
+    /// given) and, if given, the targets (decoded by the rule `load` was
+    /// given; only meaningful when it sets them apart).
     pub fn fill(
         &self,
         draw: WindowDraw,
@@ -207,7 +219,7 @@ impl RecordingSource {
             let frame = &r.frames[(draw.start + t) * cells..][..cells];
             expand(frame, INPUT_VISIBLE, INPUT_OCCUPIED, observation);
             if let Some(targets) = targets.as_deref_mut() {
-                expand(frame, BEHIND_VISIBLE, BEHIND_OCCUPIED, &mut targets[t]);
+                expand(frame, TARGET_VISIBLE, TARGET_OCCUPIED, &mut targets[t]);
             }
         }
     }
@@ -243,6 +255,7 @@ fn decode(
     topic: Option<&str>,
     grid: &GridSpec,
     validation_fraction: f64,
+    target_occupied: TargetOccupied,
     log: &mut impl FnMut(String),
 ) -> Result<(Decoded, u64), RecordingSourceError> {
     let mut reader = recording::open(path, topic)?;
@@ -272,14 +285,20 @@ fn decode(
                 let d = decoder.as_ref().expect("set just above");
                 d.decode(msg.ranges(), &mut input)
                     .map_err(|e| e.to_string())?;
-                d.decode_behind(msg.ranges(), &mut target)
-                    .map_err(|e| e.to_string())
+                if target_occupied.separate_targets() {
+                    target_occupied
+                        .decode(d, msg.ranges(), &mut target)
+                        .map_err(|e| e.to_string())?;
+                }
+                Ok(())
             });
         match decoded {
             Ok(()) => {
                 let frame = &mut frames[start..];
                 pack(&input, INPUT_VISIBLE, INPUT_OCCUPIED, frame);
-                pack(&target, BEHIND_VISIBLE, BEHIND_OCCUPIED, frame);
+                if target_occupied.separate_targets() {
+                    pack(&target, TARGET_VISIBLE, TARGET_OCCUPIED, frame);
+                }
             }
             Err(why) => {
                 if refused == 0 {
@@ -354,9 +373,15 @@ mod tests {
         write_log(&a, 50);
         write_log(&b, 12);
         let mut lines = Vec::new();
-        let source = RecordingSource::load(&[a.clone(), b.clone()], None, grid(), 10, 0.2, |l| {
-            lines.push(l)
-        })
+        let source = RecordingSource::load(
+            &[a.clone(), b.clone()],
+            None,
+            grid(),
+            10,
+            0.2,
+            TargetOccupied::Behind,
+            |l| lines.push(l),
+        )
         .unwrap();
         let s = source.summary();
         assert_eq!((s.recordings, s.frames), (2, 62));
@@ -391,8 +416,16 @@ mod tests {
         let path = temp("c.log");
         write_log(&path, 20);
         let g = grid();
-        let source =
-            RecordingSource::load(std::slice::from_ref(&path), None, g, 4, 0.0, |_| {}).unwrap();
+        let source = RecordingSource::load(
+            std::slice::from_ref(&path),
+            None,
+            g,
+            4,
+            0.0,
+            TargetOccupied::Behind,
+            |_| {},
+        )
+        .unwrap();
         let mut observations = vec![Observation::empty(&g); 4];
         let mut targets = vec![Observation::empty(&g); 4];
         source.fill(
@@ -424,14 +457,39 @@ mod tests {
     fn bad_fractions_and_short_recordings_are_refused() {
         let path = temp("d.log");
         write_log(&path, 5);
-        let e = RecordingSource::load(std::slice::from_ref(&path), None, grid(), 10, 0.0, |_| {})
-            .unwrap_err();
+        let e = RecordingSource::load(
+            std::slice::from_ref(&path),
+            None,
+            grid(),
+            10,
+            0.0,
+            TargetOccupied::Official,
+            |_| {},
+        )
+        .unwrap_err();
         assert!(e.to_string().contains("longest: 5 frames"), "{e}");
-        let e = RecordingSource::load(std::slice::from_ref(&path), None, grid(), 2, 1.0, |_| {})
-            .unwrap_err();
+        let e = RecordingSource::load(
+            std::slice::from_ref(&path),
+            None,
+            grid(),
+            2,
+            1.0,
+            TargetOccupied::Official,
+            |_| {},
+        )
+        .unwrap_err();
         assert!(e.to_string().contains("within [0, 1)"), "{e}");
         let missing = temp("missing.bag");
-        let e = RecordingSource::load(&[missing], None, grid(), 2, 0.1, |_| {}).unwrap_err();
+        let e = RecordingSource::load(
+            &[missing],
+            None,
+            grid(),
+            2,
+            0.1,
+            TargetOccupied::Official,
+            |_| {},
+        )
+        .unwrap_err();
         assert!(e.to_string().contains("missing.bag"), "{e}");
         let _ = std::fs::remove_file(&path);
     }

@@ -1,0 +1,149 @@
+//! `trainer_process --source recording`: a recording the test writes (a
+//! simulated run recorded to MCAP, as `deeptrack record` would) trains the
+//! network, and the loss of the held-back time span, logged at every
+//! checkpoint, falls clearly below its value at the untrained start.
+
+use std::path::Path;
+use std::process::Command;
+
+use common::msg::ScanMsg;
+use recording::RecordedScan;
+use recording::mcap::{McapWriter, WriterOptions};
+use simulator::{SimConfig, Simulator};
+use test_support::{ScratchDir, tiny_grid, tiny_grid_args};
+
+const FRAMES: usize = 600;
+
+/// `FRAMES` scans of one simulated run on the tiny grid, as an MCAP file.
+fn write_recording(path: &Path) {
+    let config = SimConfig {
+        grid: tiny_grid(),
+        min_objects: 1,
+        max_objects: 3,
+        ..SimConfig::default()
+    };
+    let mut sim = Simulator::new(config, 7).unwrap();
+    // SAFETY: all-zero bytes are a valid ScanMsg (integers and floats only).
+    let mut msg: Box<ScanMsg> = unsafe { test_support::boxed_filled(0) };
+    let mut writer = McapWriter::create(path, &WriterOptions::default()).unwrap();
+    for i in 0..FRAMES as u64 {
+        sim.step();
+        sim.scan_into_msg(&mut msg);
+        msg.stamp_ns = 1_000_000_000 + i * 100_000_000;
+        writer
+            .write_scan("/scan", &RecordedScan::from_scan_msg(&msg, "laser"))
+            .unwrap();
+    }
+    writer.finish().unwrap();
+}
+
+/// The `held-back loss L over N windows at iteration I` lines: `(I, L, N)`.
+fn held_back_losses(stderr: &str) -> Vec<(u64, f32, usize)> {
+    stderr
+        .lines()
+        .filter_map(|line| {
+            let rest = line.split("held-back loss ").nth(1)?;
+            let words: Vec<&str> = rest.split_whitespace().collect();
+            // "L over N windows at iteration I"
+            Some((
+                words.get(6)?.parse().ok()?,
+                words.first()?.parse().ok()?,
+                words.get(2)?.parse().ok()?,
+            ))
+        })
+        .collect()
+}
+
+#[test]
+fn training_on_a_recording_lowers_the_loss_of_its_held_back_span() {
+    let dir = ScratchDir::new("recording-training");
+    let recording = dir.join("run.mcap");
+    write_recording(&recording);
+    let output = Command::new(env!("CARGO_BIN_EXE_trainer_process"))
+        .args(tiny_grid_args())
+        .args(["--source", "recording", "--recording"])
+        .arg(&recording)
+        .args([
+            "--validation-fraction",
+            "0.2",
+            "--seq-len",
+            "20",
+            "--batch",
+            "2",
+            "--optimizer",
+            "adam",
+            "--lr",
+            "0.01",
+            "--dropout",
+            "official",
+            "--iterations",
+            "200",
+            "--publish-every",
+            "0",
+            "--checkpoint-every",
+            "100",
+            "--checkpoint-dir",
+        ])
+        .arg(dir.join("checkpoints"))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(output.status.success(), "trainer failed:\n{stderr}");
+    assert!(
+        stderr.contains("recordings: 1 recordings, 600 frames (480 for training, 120 held back)"),
+        "{stderr}"
+    );
+    let losses = held_back_losses(&stderr);
+    let iterations: Vec<u64> = losses.iter().map(|l| l.0).collect();
+    assert_eq!(iterations, [0, 100, 200], "{stderr}");
+    // 120 held-back frames hold six 20-step windows.
+    assert!(losses.iter().all(|l| l.2 == 6), "{losses:?}");
+    let (first, last) = (losses[0].1, losses[2].1);
+    assert!(
+        last.is_finite() && last < 0.7 * first,
+        "held-back loss {first} -> {last}: not clearly lower\n{stderr}"
+    );
+}
+
+#[test]
+fn recording_flags_are_checked_before_training() {
+    let dir = ScratchDir::new("recording-flags");
+    let trainer = |args: &[&str]| {
+        let output = Command::new(env!("CARGO_BIN_EXE_trainer_process"))
+            .args(tiny_grid_args())
+            .args(["--publish-every", "0"])
+            .args(args)
+            .output()
+            .unwrap();
+        assert!(!output.status.success(), "{args:?} was accepted");
+        String::from_utf8_lossy(&output.stderr).into_owned()
+    };
+    let missing = dir.arg("missing.mcap");
+    assert!(trainer(&["--source", "recording"]).contains("--recording is invalid"));
+    assert!(trainer(&["--recording", &missing]).contains("only with --source recording"));
+    assert!(
+        trainer(&[
+            "--source",
+            "recording",
+            "--recording",
+            &missing,
+            "--validation-fraction",
+            "1"
+        ])
+        .contains("--validation-fraction is invalid")
+    );
+    assert!(
+        trainer(&[
+            "--source",
+            "recording",
+            "--recording",
+            &missing,
+            "--mode",
+            "supervised"
+        ])
+        .contains("no ground truth")
+    );
+    let unreadable = trainer(&["--source", "recording", "--recording", &missing]);
+    assert!(unreadable.contains("missing.mcap"), "{unreadable}");
+    assert_eq!(unreadable.lines().count(), 1, "{unreadable}");
+}
