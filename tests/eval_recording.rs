@@ -148,3 +148,105 @@ fn a_file_that_is_no_recording_is_one_line_naming_it() {
     assert!(!o.status.success());
     assert!(stderr(&o).contains("missing.bag"), "{}", stderr(&o));
 }
+
+/// `deeptrack validate --recording --held-back`: every checkpoint of a run
+/// trained on the log is scored on the span the trainer held back, the same
+/// frames `eval --recording --held-back` scores (so its last-seen figures are
+/// eval's), and the pick is the best blind F1.
+#[test]
+fn validate_scores_each_checkpoint_on_the_held_back_span() {
+    let dir = ScratchDir::new("validate-recording");
+    let log = dir.join("room.log");
+    std::fs::write(&log, log_text(100)).unwrap();
+    let checkpoints = dir.join("checkpoints");
+    let trainer = support::binary("trainer_process");
+    let trained = Command::new(&trainer.path)
+        .args(&trainer.leading_args)
+        .args(["--source", "recording", "--recording"])
+        .arg(&log)
+        .args([
+            "--validation-fraction",
+            "0.4",
+            "--seq-len",
+            "20",
+            "--batch",
+            "1",
+        ])
+        .args([
+            "--iterations",
+            "4",
+            "--publish-every",
+            "0",
+            "--checkpoint-every",
+            "2",
+        ])
+        .arg("--checkpoint-dir")
+        .arg(&checkpoints)
+        .output()
+        .unwrap();
+    assert!(trained.status.success(), "{}", stderr(&trained));
+    let o = deeptrack(&[
+        "validate",
+        checkpoints.to_str().unwrap(),
+        "--every",
+        "0",
+        "--recording",
+        log.to_str().unwrap(),
+        "--held-back",
+        "0.4",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: deeptrack::eval::validate_recorded::RecordedValidation =
+        serde_json::from_slice(&o.stdout).expect("validate --recording --json prints its report");
+    let iterations: Vec<u64> = v.checkpoints.iter().map(|c| c.iteration).collect();
+    assert_eq!(iterations, [2, 4]);
+    assert_eq!(v.frames, 40, "the last 40% of 100 scans");
+    // The best blind F1; among equals the earlier iteration.
+    let top = v
+        .checkpoints
+        .iter()
+        .map(|c| c.figures.blind_f1)
+        .fold(f64::MIN, f64::max);
+    let best = v
+        .checkpoints
+        .iter()
+        .find(|c| c.figures.blind_f1 == top)
+        .unwrap();
+    assert_eq!(v.best, best.path);
+    // The same frames as eval's held-back span, where last seen scores the same.
+    let report = eval_json(&[
+        "eval",
+        "--recording",
+        log.to_str().unwrap(),
+        "--held-back",
+        "0.4",
+        "--json",
+    ]);
+    assert_eq!(report.files[0].frames, 40);
+    assert_eq!(report.all.last_seen, v.last_seen);
+    // The flags that do not apply to recordings are refused in one line.
+    let plot = deeptrack(&[
+        "validate",
+        checkpoints.to_str().unwrap(),
+        "--recording",
+        log.to_str().unwrap(),
+        "--plot",
+        dir.join("p.png").to_str().unwrap(),
+    ]);
+    assert!(!plot.status.success());
+    assert!(stderr(&plot).contains("--plot"), "{}", stderr(&plot));
+    let fraction = deeptrack(&[
+        "eval",
+        "--recording",
+        log.to_str().unwrap(),
+        "--held-back",
+        "1.5",
+    ]);
+    assert!(!fraction.status.success());
+    assert!(
+        stderr(&fraction).contains("--held-back 1.5"),
+        "{}",
+        stderr(&fraction)
+    );
+}

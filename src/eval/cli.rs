@@ -5,7 +5,7 @@ use std::ops::Range;
 use std::path::PathBuf;
 use std::time::Instant;
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use clap::Args;
 
 use super::run_args::{RunArgs, parse_seeds};
@@ -86,6 +86,22 @@ pub fn run(args: EvalArgs) -> Result<()> {
 /// and writes the plot.
 pub fn run_validate(args: ValidateArgs) -> Result<()> {
     let paths = validate::find(&args.checkpoints, args.every)?;
+    if !args.recorded.recording.is_empty() {
+        if args.plot.is_some() {
+            bail!(
+                "Unable to plot a validation on recordings since --plot draws the simulator's curves"
+            );
+        }
+        let v = super::validate_recorded::validate(&args.recorded, &paths, &mut |line| {
+            runtime::log_line!("{line}")
+        })?;
+        if args.json {
+            runtime::out_line!("{}", serde_json::to_string(&v)?)?;
+        } else {
+            runtime::log::write_stdout(format_args!("{}", super::validate_recorded::to_table(&v)))?;
+        }
+        return Ok(());
+    }
     let v = validate::validate(&args, &paths, &mut |line| runtime::log_line!("{line}"))?;
     if args.json {
         runtime::out_line!("{}", validate::to_json(&v))?;

@@ -64,6 +64,7 @@ pub mod run_args;
 pub mod schedule;
 pub mod score;
 pub mod validate;
+pub mod validate_recorded;
 
 use std::ops::Range;
 use std::path::Path;

@@ -25,7 +25,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use common::geometry::GridSpec;
 use common::grid::{Observation, Occupancy};
 use common::msg::ScanMsg;
@@ -158,11 +158,51 @@ pub struct RecordedArgs {
     /// scan (with --start: a held-back span).
     #[arg(long, requires = "recording")]
     pub end: Option<f64>,
+    /// Score only the last FRACTION of each recording's frames: the span
+    /// `trainer_process --source recording --validation-fraction FRACTION`
+    /// held back (ceil(frames × FRACTION) frames), so a checkpoint is chosen
+    /// on frames it was not trained on.
+    #[arg(long, requires = "recording", conflicts_with_all = ["start", "end"])]
+    pub held_back: Option<f64>,
     /// Cell side in metres the scans are decoded at, overriding the weights'
     /// grid resolution (the network is convolutional: only the cell counts
     /// are fixed by the weights).
     #[arg(long, requires = "recording")]
     pub resolution: Option<f32>,
+}
+
+impl RecordedArgs {
+    /// The grid the recordings are decoded on: the weights' `grid`, at
+    /// `--resolution` if given.
+    pub fn grid(&self, mut grid: GridSpec) -> Result<GridSpec> {
+        if let Some(r) = self.resolution {
+            grid.resolution = r;
+            grid.validate()
+                .with_context(|| format!("Unable to decode the recordings at --resolution {r}"))?;
+        }
+        Ok(grid)
+    }
+
+    /// Every `--recording` decoded onto `grid`, within `--start/--end` or
+    /// `--held-back`.
+    pub fn load(&self, grid: &GridSpec) -> Result<Vec<(PathBuf, RecordedSequence)>> {
+        if let Some(f) = self.held_back
+            && !(f > 0.0 && f <= 1.0)
+        {
+            bail!("Unable to score a held-back span since --held-back {f} is not within (0, 1]");
+        }
+        self.recording
+            .iter()
+            .map(|path| {
+                let mut seq =
+                    load_sequence(path, self.topic.as_deref(), (self.start, self.end), grid)?;
+                if let Some(fraction) = self.held_back {
+                    seq.keep_last(fraction);
+                }
+                Ok((path.clone(), seq))
+            })
+            .collect()
+    }
 }
 
 /// The scans of one recording decoded onto the grid, as a sequence.
@@ -172,6 +212,8 @@ pub struct RecordedSequence {
     /// Scans read in the span that the filter's decoder refused (each
     /// becomes an unobserved frame, as the filter would leave it).
     pub rejected: u64,
+    /// The indices in `frames` of those refused scans.
+    rejected_at: Vec<usize>,
     pub format: &'static str,
     pub topic: String,
     /// How the read ended: a cut-short file plays what is complete.
@@ -193,6 +235,7 @@ pub fn load_sequence(
     let mut decoder: Option<ScanDecoder> = None;
     let mut frames = Vec::new();
     let (mut rejected, mut first_stamp) = (0u64, None);
+    let mut rejected_at = Vec::new();
     let mut index = 0u64;
     for scan in reader.by_ref() {
         let scan = scan?;
@@ -227,6 +270,7 @@ pub fn load_sequence(
                 );
             }
             rejected += 1;
+            rejected_at.push(frames.len());
             frame.clear();
         }
         frames.push(frame);
@@ -241,7 +285,21 @@ pub fn load_sequence(
         format,
         topic,
         end,
+        rejected_at,
     })
+}
+
+impl RecordedSequence {
+    /// Keeps only the last `ceil(frames × fraction)` frames: the trainer's
+    /// held-back span (`trainer_process::source::recording`).
+    pub fn keep_last(&mut self, fraction: f64) {
+        let len = self.frames.len();
+        let cut = len - ((len as f64 * fraction).ceil() as usize).min(len);
+        self.frames.drain(..cut);
+        self.rejected_at.retain(|&i| i >= cut);
+        self.rejected_at.iter_mut().for_each(|i| *i -= cut);
+        self.rejected = self.rejected_at.len() as u64;
+    }
 }
 
 /// One predictor's figures, as `--json` prints them.
@@ -313,12 +371,7 @@ pub struct RecordedReport {
 
 /// Runs `deeptrack eval --recording`.
 pub fn run(args: &RecordedArgs, json: bool, params: &Params, source: &WeightsSource) -> Result<()> {
-    let mut grid = source.meta.grid;
-    if let Some(r) = args.resolution {
-        grid.resolution = r;
-        grid.validate()
-            .with_context(|| format!("Unable to decode the recordings at --resolution {r}"))?;
-    }
+    let grid = args.grid(source.meta.grid)?;
     let schedule = FrameSchedule::OFFICIAL;
     let mut network =
         ModelPredictor::new(params).context("Unable to build the network of the weights")?;
@@ -326,8 +379,7 @@ pub fn run(args: &RecordedArgs, json: bool, params: &Params, source: &WeightsSou
     let mut out = Occupancy::zeros(&grid);
     let mut files = Vec::new();
     let mut totals: Option<[RecordedScore; 3]> = None;
-    for path in &args.recording {
-        let seq = load_sequence(path, args.topic.as_deref(), (args.start, args.end), &grid)?;
+    for (path, seq) in args.load(&grid)? {
         let scores = [
             score_recorded(&mut network, &seq.frames, schedule, &mut out)?,
             score_recorded(&mut last_seen, &seq.frames, schedule, &mut out)?,
@@ -427,6 +479,29 @@ mod tests {
     use common::grid::{OCCUPIED, VISIBLE};
 
     use super::*;
+
+    #[test]
+    fn the_held_back_span_is_the_trainers_last_frames_with_their_refusals() {
+        let g = GridSpec {
+            width: 1,
+            height: 1,
+            resolution: 1.0,
+            robot_row: 0,
+            robot_col: 0,
+        };
+        let mut seq = RecordedSequence {
+            frames: (0..10).map(|_| Observation::empty(&g)).collect(),
+            rejected: 3,
+            rejected_at: vec![1, 7, 9],
+            format: "test",
+            topic: String::new(),
+            end: recording::ReadEnd::Complete,
+        };
+        // ceil(10 × 0.25) = 3 frames: 7, 8, 9 (the trainer's rule).
+        seq.keep_last(0.25);
+        assert_eq!(seq.frames.len(), 3);
+        assert_eq!((seq.rejected, seq.rejected_at.clone()), (2, vec![0, 2]));
+    }
 
     fn grid() -> GridSpec {
         GridSpec {

@@ -104,6 +104,10 @@ pub struct ValidateArgs {
     /// Also write a PNG of the validation curves to this path.
     #[arg(long)]
     pub plot: Option<PathBuf>,
+    /// Score on recorded real scans instead of the validation seeds
+    /// (`super::validate_recorded`: its own rule, the best blind F1).
+    #[command(flatten)]
+    pub recorded: super::recorded::RecordedArgs,
 }
 
 /// One checkpoint's scores.
