@@ -40,6 +40,44 @@ impl GridArgs {
     }
 }
 
+/// The same grid flags without defaults, for a process whose grid comes
+/// from its weight file (the filter): each flag given replaces that value
+/// of the file's grid, and a grid without flags is the file's.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct GridOverrideArgs {
+    /// Grid width in cells [default: the weights' grid].
+    #[arg(long)]
+    pub grid_width: Option<usize>,
+    /// Grid height in cells [default: the weights' grid].
+    #[arg(long)]
+    pub grid_height: Option<usize>,
+    /// Cell side in metres [default: the weights' grid].
+    #[arg(long)]
+    pub resolution: Option<f32>,
+    /// Row of the robot's cell (rows count from the top; forward is up)
+    /// [default: the weights' grid].
+    #[arg(long)]
+    pub robot_row: Option<usize>,
+    /// Column of the robot's cell [default: the weights' grid].
+    #[arg(long)]
+    pub robot_col: Option<usize>,
+}
+
+impl GridOverrideArgs {
+    /// `base` with every given flag applied, validated.
+    pub fn spec(&self, base: GridSpec) -> Result<GridSpec, GridSpecError> {
+        let g = GridSpec {
+            width: self.grid_width.unwrap_or(base.width),
+            height: self.grid_height.unwrap_or(base.height),
+            resolution: self.resolution.unwrap_or(base.resolution),
+            robot_row: self.robot_row.unwrap_or(base.robot_row),
+            robot_col: self.robot_col.unwrap_or(base.robot_col),
+        };
+        g.validate()?;
+        Ok(g)
+    }
+}
+
 /// The flags a grid error is about, as a message names them
 /// (`--grid-width/--grid-height`, `--resolution`, `--robot-row/--robot-col`).
 pub fn grid_flags(e: &GridSpecError) -> &'static str {

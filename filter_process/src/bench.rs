@@ -10,7 +10,7 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use common::cli::GridArgs;
+use common::cli::GridOverrideArgs;
 use common::msg::ScanMsg;
 use common::summary::{FilterBench, sorted_keys_json};
 use network::kernels::KernelPath;
@@ -44,8 +44,9 @@ pub struct BenchArgs {
     /// Seed of the synthetic input's object layout.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// The grid (the weights' unless flags replace parts of it).
     #[command(flatten)]
-    pub grid: GridArgs,
+    pub grid: GridOverrideArgs,
 }
 
 const WARMUP_STEPS: u64 = 200;
@@ -55,9 +56,9 @@ pub fn run(args: BenchArgs) -> Result<()> {
         args.steps > 0,
         "Unable to benchmark --steps 0 since at least one step must be timed"
     );
-    let grid = args.grid.spec()?;
     let path = crate::cli::kernel_path(args.simd)?;
-    let (params, source) = crate::cli::load_params(args.weights.as_deref(), false, &grid)?;
+    let (grid, params, source) =
+        crate::cli::load_params(args.weights.as_deref(), false, &args.grid)?;
     let rt = prepare_current_thread(RtRequest {
         core: args.core,
         fifo_priority: None,

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::Result;
-use common::cli::GridArgs;
+use common::cli::{GridOverrideArgs, grid_flags};
 use common::geometry::GridSpec;
 use common::ipc::{IpcArgs, IpcConfig};
 use network::kernels::KernelPath;
@@ -52,8 +52,10 @@ common::named_values! {
 pub struct RunArgs {
     #[command(flatten)]
     pub ipc: IpcArgs,
+    /// The grid: the weights' own unless flags replace parts of it (only
+    /// the resolution and the robot's cell can differ from the weights').
     #[command(flatten)]
-    pub grid: GridArgs,
+    pub grid: GridOverrideArgs,
     /// Weight file (safetensors). Default: the shipped default weights.
     #[arg(long)]
     pub weights: Option<PathBuf>,
@@ -122,9 +124,9 @@ impl RunArgs {
             "Unable to use --status-every {} since it must be a positive number",
             self.status_every
         );
-        let grid = self.grid.spec()?;
         let path = kernel_path(self.simd)?;
-        let (params, weights_source) = load_params(self.weights.as_deref(), self.untrained, &grid)?;
+        let (grid, params, weights_source) =
+            load_params(self.weights.as_deref(), self.untrained, &self.grid)?;
         Ok(Plan {
             ipc: IpcConfig::from(&self.ipc),
             grid,
@@ -142,20 +144,29 @@ impl RunArgs {
     }
 }
 
-/// Loads the starting weights and says where they came from.
+/// Loads the starting weights and the grid they run on, and says where
+/// they came from. The grid is the weight file's (the default grid for
+/// `--untrained`) with the flags given applied. The weights fix the cell
+/// counts (their learned initial belief has that shape), so other
+/// `--grid-width/--grid-height` are refused; the network is convolutional,
+/// so another resolution or robot cell runs, with a note in the source.
 pub fn load_params(
     weights: Option<&std::path::Path>,
     untrained: bool,
-    grid: &GridSpec,
-) -> Result<(Params, String)> {
-    let untrained_params = || {
-        (
-            Params::init(grid, 0),
-            "UNTRAINED deterministic initialisation (seed 0): outputs are meaningless".to_string(),
-        )
+    flags: &GridOverrideArgs,
+) -> Result<(GridSpec, Params, String)> {
+    let grid_of = |base: GridSpec| {
+        flags.spec(base).map_err(|e| {
+            anyhow::anyhow!("Unable to start since {} is invalid: {e}", grid_flags(&e))
+        })
     };
     if untrained {
-        return Ok(untrained_params());
+        let grid = grid_of(GridSpec::default())?;
+        return Ok((
+            grid,
+            Params::init(&grid, 0),
+            "UNTRAINED deterministic initialisation (seed 0): outputs are meaningless".to_string(),
+        ));
     }
     let (params, meta, from) = match weights {
         Some(path) => {
@@ -167,19 +178,36 @@ pub fn load_params(
             (p, m, "the shipped default weights".to_string())
         }
     };
+    let trained = meta.grid;
+    let grid = grid_of(trained)?;
     anyhow::ensure!(
-        meta.grid == *grid,
-        "Unable to run the weights from {from} since they were trained for {:?} and the filter runs {:?}",
-        meta.grid,
-        grid
+        (grid.width, grid.height) == (trained.width, trained.height),
+        "Unable to run the weights from {from} on a {}x{} grid since they were trained for {}x{} cells \
+         (their initial belief has that shape): drop --grid-width/--grid-height to run their grid, \
+         or pass weights trained for {}x{}",
+        grid.width,
+        grid.height,
+        trained.width,
+        trained.height,
+        grid.width,
+        grid.height
     );
-    Ok((
-        params,
-        format!(
-            "{from} (iteration {}, loss {:.4})",
-            meta.iteration, meta.loss
-        ),
-    ))
+    let mut source = format!(
+        "{from} (iteration {}, loss {:.4})",
+        meta.iteration, meta.loss
+    );
+    if grid != trained {
+        source.push_str(&format!(
+            ", trained at {} m cells with the robot at row {}, col {}, run at {} m, row {}, col {}",
+            trained.resolution,
+            trained.robot_row,
+            trained.robot_col,
+            grid.resolution,
+            grid.robot_row,
+            grid.robot_col
+        ));
+    }
+    Ok((grid, params, source))
 }
 
 /// Picks the kernel path: `--simd` if this CPU supports it, else the best.
@@ -191,5 +219,90 @@ pub fn kernel_path(requested: Option<KernelPath>) -> Result<KernelPath> {
             "Unable to use --simd {p} since this CPU supports only {:?}",
             KernelPath::available()
         ),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn flags(args: &[&str]) -> GridOverrideArgs {
+        #[derive(clap::Parser)]
+        struct Cli {
+            #[command(flatten)]
+            grid: GridOverrideArgs,
+        }
+        let argv = std::iter::once("filter_process").chain(args.iter().copied());
+        <Cli as clap::Parser>::try_parse_from(argv).unwrap().grid
+    }
+
+    #[test]
+    fn without_grid_flags_the_filter_runs_the_weights_grid() {
+        let (_, meta) = weight_file::load_default().unwrap();
+        let (grid, _, source) = load_params(None, false, &flags(&[])).unwrap();
+        assert_eq!(grid, meta.grid);
+        assert!(!source.contains("run at"), "{source}");
+        // The same values spelled out change nothing.
+        let g = meta.grid;
+        let (same, ..) = load_params(
+            None,
+            false,
+            &flags(&[
+                "--grid-width",
+                &g.width.to_string(),
+                "--grid-height",
+                &g.height.to_string(),
+                "--resolution",
+                &g.resolution.to_string(),
+            ]),
+        )
+        .unwrap();
+        assert_eq!(same, g);
+    }
+
+    #[test]
+    fn another_resolution_or_robot_cell_runs_with_a_note_and_other_cell_counts_are_refused() {
+        let (_, meta) = weight_file::load_default().unwrap();
+        let (grid, _, source) = load_params(
+            None,
+            false,
+            &flags(&["--resolution", "0.25", "--robot-row", "25"]),
+        )
+        .unwrap();
+        assert_eq!((grid.resolution, grid.robot_row), (0.25, 25));
+        assert_eq!(
+            (grid.width, grid.height),
+            (meta.grid.width, meta.grid.height)
+        );
+        assert!(source.contains("run at 0.25 m, row 25"), "{source}");
+        let e = load_params(None, false, &flags(&["--grid-width", "40"])).unwrap_err();
+        let e = e.to_string();
+        assert!(
+            e.contains("40x50 grid") && e.contains("drop --grid-width/--grid-height"),
+            "{e}"
+        );
+        let e = load_params(None, false, &flags(&["--robot-row", "99"])).unwrap_err();
+        assert!(e.to_string().contains("--robot-row/--robot-col"), "{e}");
+    }
+
+    #[test]
+    fn untrained_weights_take_the_flags_over_the_default_grid() {
+        let (grid, params, _) = load_params(
+            None,
+            true,
+            &flags(&[
+                "--grid-width",
+                "16",
+                "--grid-height",
+                "16",
+                "--robot-row",
+                "13",
+                "--robot-col",
+                "8",
+            ]),
+        )
+        .unwrap();
+        assert_eq!((grid.width, grid.height, grid.robot_row), (16, 16, 13));
+        assert_eq!(params.grid_size(), (16, 16));
     }
 }
