@@ -5,7 +5,7 @@
 
 use clap::{Parser, Subcommand};
 
-use crate::{eval, loadtest, render, replay, view};
+use crate::{eval, loadtest, record, render, replay, view};
 
 /// Deep Tracking: a recurrent network that filters raw 2D laser scans into a
 /// full, un-occluded occupancy grid.
@@ -48,4 +48,8 @@ pub enum Command {
     /// instance's scan topic: at the recorded timing, --rate-hz N, or --max
     /// (as fast as the filter answers).
     Replay(replay::ReplayArgs),
+    /// Record an instance's topics to MCAP in standard ROS 2 encodings
+    /// (LaserScan, OccupancyGrid, deeptrack_msgs), until --seconds or
+    /// Ctrl-C; a killed recording is readable up to its last flushed chunk.
+    Record(record::RecordArgs),
 }

@@ -10,7 +10,8 @@
 //! * [`eval`] — scoring weights against ground truth beside two baselines
 //! * [`render`] — PNG frames and GIFs of observation | prediction | truth
 //! * [`view`] — the live terminal view of a running pipeline
-//! * [`replay`] — a recording's scans published on an instance
+//! * [`replay`] — a recording's scans published on an instance;
+//!   [`record`] — an instance's topics written to MCAP
 //! * [`panels`] — the colours those pictures share; [`picture`] — fonts and files
 //! * [`scenario`], [`weights_source`] — the flags and weights the tools share
 pub mod cli;
@@ -20,6 +21,7 @@ pub mod loadtest;
 pub mod panels;
 pub mod picture;
 pub mod procs;
+pub mod record;
 pub mod render;
 pub mod replay;
 pub mod scenario;

@@ -4,7 +4,7 @@ use std::process::ExitCode;
 use anyhow::Result;
 use clap::Parser;
 use deeptrack::cli::{Cli, Command};
-use deeptrack::{demo, eval, loadtest, procs, render, replay, topic, view};
+use deeptrack::{demo, eval, loadtest, procs, record, render, replay, topic, view};
 
 fn main() -> ExitCode {
     match launch() {
@@ -31,6 +31,7 @@ fn launch() -> Result<ExitCode> {
         Command::View(args) => view::run(args),
         Command::Loadtest(args) => loadtest::cli::run(args),
         Command::Replay(args) => replay::run(args),
+        Command::Record(args) => record::run(args),
     }?;
     Ok(ExitCode::SUCCESS)
 }
