@@ -219,8 +219,7 @@ fn subscribe<T: TopicPayload>(
     };
     node.try_cleanup_dead_nodes();
     let service = ipc.open::<T>(node)?;
-    if service.dynamic_config().number_of_subscribers()
-        >= service.static_config().max_subscribers()
+    if service.dynamic_config().number_of_subscribers() >= service.static_config().max_subscribers()
     {
         return Err(full());
     }
@@ -284,7 +283,9 @@ impl Recorder {
     /// Counts a message whose geometry no consumer can use; says so once.
     fn skip(&mut self, topic: Topic, why: impl std::fmt::Display) {
         if self.skipped == 0 {
-            runtime::log_line!("record: skipping a {topic} message since {why} (counted as skipped)");
+            runtime::log_line!(
+                "record: skipping a {topic} message since {why} (counted as skipped)"
+            );
         }
         self.skipped += 1;
     }
@@ -411,7 +412,11 @@ pub fn record(args: &RecordArgs, stop: &dyn Fn() -> bool) -> Result<RecordSummar
     let mut any_scan = false;
     runtime::log_line!(
         "{READY_LINE} {} of deeptrack/{} to {}",
-        topics.iter().map(|t| t.name()).collect::<Vec<_>>().join(","),
+        topics
+            .iter()
+            .map(|t| t.name())
+            .collect::<Vec<_>>()
+            .join(","),
         ipc.instance,
         args.out.display()
     );
@@ -481,6 +486,11 @@ fn wait(waitset: &WaitSet<ipc::Service>, ports: &Ports, timeout: Duration) -> Re
 
 fn file_len(path: &Path) -> Result<u64> {
     Ok(std::fs::metadata(path)
-        .with_context(|| format!("Unable to read the size of the recording {}", path.display()))?
+        .with_context(|| {
+            format!(
+                "Unable to read the size of the recording {}",
+                path.display()
+            )
+        })?
         .len())
 }

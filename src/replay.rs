@@ -18,16 +18,16 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
-use runtime::clock::now_ns;
 use common::ipc::{IpcArgs, IpcConfig, Topic, wait_for_notification};
 use common::msg::{OccupancyMsg, SCAN_FLAG_RESET, ScanMsg};
-use runtime::shutdown::Shutdown;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use recording::{ReadEnd, RecordedScan};
+use runtime::clock::now_ns;
+use runtime::shutdown::Shutdown;
 
 /// The `replay` command line.
 #[derive(Debug, Clone, clap::Args)]
