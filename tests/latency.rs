@@ -33,6 +33,7 @@ fn row(pipeline: &Pipeline, wait: WaitMode, trainer: bool) -> Row {
         fifo_priority: 50,
         weights: None,
         seed: 7,
+        record: None,
         log: Arc::new(|who: &str, line: &str| {
             // Keep the log readable: the children's errors and summaries only.
             if line.contains("error") || line.contains("refus") || line.contains("stopped") {

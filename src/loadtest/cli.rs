@@ -90,6 +90,10 @@ pub struct LoadtestArgs {
     /// Show the children's log lines.
     #[arg(long)]
     pub verbose: bool,
+    /// Also record every topic of each row with `deeptrack record`, into
+    /// DIR/row-N.mcap (what recording costs the filter).
+    #[arg(long, value_name = "DIR")]
+    pub record: Option<PathBuf>,
 }
 
 /// The paper's per-pass time, the budget when the scan period is longer.
@@ -170,6 +174,10 @@ pub fn run(args: LoadtestArgs) -> Result<()> {
             fifo_priority: args.fifo_priority,
             weights: args.weights.clone(),
             seed: 1,
+            record: args
+                .record
+                .as_ref()
+                .map(|dir| dir.join(format!("row-{}.mcap", n + 1))),
             log: Arc::clone(&log),
         };
         runtime::log_line!(

@@ -81,6 +81,9 @@ pub struct RowConfig {
     pub weights: Option<PathBuf>,
     /// Simulator seed.
     pub seed: u64,
+    /// Also run `deeptrack record` on the row's pipeline, writing this
+    /// file: what recording costs the filter.
+    pub record: Option<PathBuf>,
     /// Where the children's stderr lines go.
     pub log: LineSink,
 }
@@ -222,6 +225,25 @@ pub fn run_row(cfg: &RowConfig) -> Result<Row> {
         .recv()
         .context("Unable to start the subscriber since its thread ended")??;
 
+    // Subscribed before the first scan, like the measuring subscriber.
+    let recorder = match &cfg.record {
+        Some(out) => {
+            let mut args = vec![
+                "record".to_string(),
+                "--out".into(),
+                out.display().to_string(),
+            ];
+            args.extend(stages::pipeline_args(&cfg.ipc));
+            Some(start(
+                "deeptrack",
+                &args,
+                cfg,
+                Some(crate::record::READY_LINE),
+            )?)
+        }
+        None => None,
+    };
+
     let pid = filter.pid();
     // Until the first answer the filter is still connecting to the
     // simulator's (and the trainer's) segments; "start" is the first
@@ -280,6 +302,15 @@ pub fn run_row(cfg: &RowConfig) -> Result<Row> {
         t.stop(Duration::from_secs(10))?;
     }
     sim.stop(Duration::from_secs(5))?;
+    if let Some(mut r) = recorder {
+        let status = r.stop(Duration::from_secs(10))?;
+        anyhow::ensure!(
+            status.success(),
+            "Unable to record the row since deeptrack record {}; its last line was: {}",
+            describe_exit(status),
+            r.last_line()
+        );
+    }
     let filter_status = filter.stop(Duration::from_secs(5))?;
     watched?;
     let received = received??;
