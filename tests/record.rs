@@ -525,3 +525,156 @@ fn the_command_line_defaults_to_every_topic() {
     assert_eq!(args.topics, common::ipc::Topic::ALL.to_vec());
     assert_eq!((args.seconds, args.flush_every), (None, 1.0));
 }
+
+/// The Python oracle of `recording/tests/oracle.rs` (`DEEPTRACK_PYORACLE`
+/// names a Python with `mcap` and `mcap-ros2-support`; `.ci/run` sets it
+/// up), or `None` after saying the test is skipped.
+fn python() -> Option<String> {
+    match std::env::var("DEEPTRACK_PYORACLE") {
+        Ok(p) if !p.is_empty() => Some(p),
+        _ => {
+            println!("SKIPPED: DEEPTRACK_PYORACLE is not set (see .ci/run)");
+            None
+        }
+    }
+}
+
+/// Publishes one weights snapshot header (`run_id`, `version`; the
+/// tensors zero) on `ipc`, as a trainer would; returns the publisher,
+/// whose samples go when it goes.
+fn publish_weights(ipc: &IpcConfig, run_id: u64, version: u64) -> impl Drop {
+    let node = ipc.node("record_test_trainer").unwrap();
+    let publisher = ipc.publisher::<WeightsMsg>(&node).unwrap();
+    let notifier = ipc.notifier(&node, common::ipc::Topic::Weights).unwrap();
+    let mut sample = publisher.loan_uninit().unwrap();
+    // SAFETY: the slot is ours and sized for a WeightsMsg; all-zero bytes
+    // are a valid WeightsMsg (integers and floats).
+    let msg = unsafe {
+        sample.payload_mut().as_mut_ptr().write_bytes(0, 1);
+        sample.payload_mut().assume_init_mut()
+    };
+    msg.run_id = run_id;
+    msg.version = version;
+    msg.geometry = common::msg::GridGeometry::from(&tiny_grid());
+    // SAFETY: fully initialised above.
+    unsafe { sample.assume_init() }.send().unwrap();
+    notifier.notify().unwrap();
+    publisher
+}
+
+#[test]
+fn python_mcap_ros2_decodes_every_channel_the_recorder_writes() {
+    let Some(python) = python() else { return };
+    const N: usize = 30;
+    let pipeline = Pipeline::new("rec_oracle");
+    let dir = ScratchDir::new("rec_oracle");
+    let out = dir.join("all.mcap");
+    let grid_flags = tiny_grid_args();
+    let grid_flags: Vec<&str> = grid_flags.iter().map(String::as_str).collect();
+    let filter = Child::spawn("filter_process", &filter_args(&pipeline, &grid_flags));
+    filter.wait_for_line(filter_process::READY_LINE, LONG);
+    let recorder = start_recorder(&pipeline, &out, &[]);
+    let stop = Arc::new(AtomicBool::new(false));
+    let live = collect(
+        &pipeline.ipc,
+        live_answer,
+        |got: &[_]| got.len() >= N,
+        Arc::clone(&stop),
+    );
+    let statuses = collect(
+        &pipeline.ipc,
+        |m: &common::msg::StatusMsg| m.pid,
+        |got: &[_]| !got.is_empty(),
+        stop,
+    );
+    let _trainer = publish_weights(&pipeline.ipc, 0xabc, 3);
+    let _sim = start_sim(&pipeline, N as u64);
+    let live = live.join().unwrap();
+    statuses.join().unwrap();
+    let summary = stop_recorder(recorder, libc::SIGTERM);
+
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("recording/tests/oracle/oracle.py");
+    let decoded = Command::new(&python)
+        .arg(script)
+        .arg("decode")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        decoded.status.success(),
+        "{}",
+        String::from_utf8_lossy(&decoded.stderr)
+    );
+    let items: Vec<serde_json::Value> = serde_json::from_slice(&decoded.stdout).unwrap();
+    let on = |channel: &str| -> Vec<&serde_json::Value> {
+        items.iter().filter(|m| m["topic"] == channel).collect()
+    };
+    use deeptrack::record::{STATUS_CHANNEL, WEIGHTS_CHANNEL};
+    for (channel, schema) in [
+        (SCAN_CHANNEL, "sensor_msgs/msg/LaserScan"),
+        (OCCUPANCY_GRID_CHANNEL, "nav_msgs/msg/OccupancyGrid"),
+        (OCCUPANCY_CHANNEL, "deeptrack_msgs/msg/Occupancy"),
+        (TRUTH_CHANNEL, "deeptrack_msgs/msg/Truth"),
+        (WEIGHTS_CHANNEL, "deeptrack_msgs/msg/WeightsVersion"),
+        (STATUS_CHANNEL, "deeptrack_msgs/msg/Status"),
+    ] {
+        let messages = on(channel);
+        assert!(!messages.is_empty(), "nothing decoded on {channel}");
+        assert!(
+            summary.contains(&format!("{channel}={} ", messages.len())),
+            "{channel}: {} decoded; {summary}",
+            messages.len()
+        );
+        assert!(
+            messages
+                .iter()
+                .all(|m| m["schema"] == schema && m["encoding"] == "cdr")
+        );
+    }
+    for (channel, n) in [
+        (SCAN_CHANNEL, N),
+        (TRUTH_CHANNEL, N),
+        (OCCUPANCY_CHANNEL, N),
+    ] {
+        assert_eq!(on(channel).len(), n, "{channel}");
+    }
+    let truth_seqs: Vec<u64> = on(TRUTH_CHANNEL)
+        .iter()
+        .map(|m| m["seq"].as_u64().unwrap())
+        .collect();
+    assert_eq!(truth_seqs, (0..N as u64).collect::<Vec<_>>());
+    let full = on(OCCUPANCY_CHANNEL);
+    for answer in &live {
+        let m = full.iter().find(|m| m["seq"] == answer.seq).unwrap();
+        let expect: Vec<serde_json::Value> = answer
+            .probabilities
+            .iter()
+            .map(|p| {
+                if p.is_nan() {
+                    "nan".into()
+                } else {
+                    p.to_bits().into()
+                }
+            })
+            .collect();
+        assert_eq!(
+            m["probabilities"],
+            serde_json::Value::Array(expect),
+            "answer {}",
+            answer.seq
+        );
+    }
+    let weights = on(WEIGHTS_CHANNEL);
+    assert_eq!(
+        (
+            weights[0]["run_id"].as_u64(),
+            weights[0]["version"].as_u64()
+        ),
+        (Some(0xabc), Some(3))
+    );
+    assert!(
+        on(STATUS_CHANNEL)
+            .iter()
+            .any(|m| m["pid"] == filter.process.pid())
+    );
+}

@@ -71,6 +71,17 @@ def decode(path):
                     width=msg.geometry.width,
                     probabilities=[f32_bits(p) for p in msg.probabilities],
                 )
+            elif schema.name == "deeptrack_msgs/msg/Truth":
+                item.update(
+                    seq=msg.seq,
+                    episode=msg.episode,
+                    objects=[o.id for o in msg.objects],
+                    cells=[int(c) for c in msg.cells],
+                )
+            elif schema.name == "deeptrack_msgs/msg/WeightsVersion":
+                item.update(run_id=msg.run_id, version=msg.version, checksum=msg.checksum)
+            elif schema.name == "deeptrack_msgs/msg/Status":
+                item.update(role=msg.role, pid=msg.pid, seq=msg.seq, total=msg.total)
             out.append(item)
     print(json.dumps(out))
 
