@@ -284,7 +284,7 @@ impl Recorder {
     fn skip(&mut self, topic: Topic, why: impl std::fmt::Display) {
         if self.skipped == 0 {
             runtime::log_line!(
-                "record: skipping a {topic} message since {why} (counted as skipped)"
+                "record: skipping a message on {topic} since {why} (counted as skipped)"
             );
         }
         self.skipped += 1;

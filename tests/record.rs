@@ -678,3 +678,48 @@ fn python_mcap_ros2_decodes_every_channel_the_recorder_writes() {
             .any(|m| m["pid"] == filter.process.pid())
     );
 }
+
+#[test]
+fn an_answer_whose_geometry_no_consumer_can_use_is_skipped_and_counted() {
+    let pipeline = Pipeline::new("rec_skip");
+    let dir = ScratchDir::new("rec_skip");
+    let out = dir.join("skip.mcap");
+    let recorder = start_recorder(&pipeline, &out, &["--topics", "occupancy"]);
+    let node = pipeline.ipc.node("record_test_bad_filter").unwrap();
+    let answers = pipeline.ipc.publisher::<OccupancyMsg>(&node).unwrap();
+    let notifier = pipeline
+        .ipc
+        .notifier(&node, common::ipc::Topic::Occupancy)
+        .unwrap();
+    for (seq, geometry) in [
+        (0, common::msg::GridGeometry::from(&tiny_grid())),
+        // Zero width: no grid.
+        (
+            1,
+            common::msg::GridGeometry {
+                width: 0,
+                ..common::msg::GridGeometry::from(&tiny_grid())
+            },
+        ),
+        (2, common::msg::GridGeometry::from(&tiny_grid())),
+    ] {
+        let mut sample = answers.loan_uninit().unwrap();
+        // SAFETY: the slot is ours and sized for an OccupancyMsg; all-zero
+        // bytes are a valid OccupancyMsg (integers and floats).
+        let msg = unsafe {
+            sample.payload_mut().as_mut_ptr().write_bytes(0, 1);
+            sample.payload_mut().assume_init_mut()
+        };
+        msg.seq = seq;
+        msg.geometry = geometry;
+        // SAFETY: fully initialised above.
+        unsafe { sample.assume_init() }.send().unwrap();
+        notifier.notify().unwrap();
+    }
+    recorder.wait_for_line("record: skipping a message on occupancy since", LONG);
+    let summary = stop_recorder(recorder, libc::SIGTERM);
+    assert!(
+        summary.contains(&format!("{OCCUPANCY_CHANNEL}=2 skipped=1 ")),
+        "{summary}"
+    );
+}
