@@ -259,6 +259,18 @@ pub enum ReadError {
         offset: u64,
         source: Box<CdrError>,
     },
+    /// A message of another type than a scan does not decode.
+    #[error(
+        "Unable to decode message {index} ({type_name}) of topic `{topic}` in {path} (at byte {offset}) since {source}"
+    )]
+    DecodeMessage {
+        path: PathBuf,
+        topic: String,
+        type_name: &'static str,
+        index: u64,
+        offset: u64,
+        source: Box<CdrError>,
+    },
     /// A scan decodes but its fields disagree.
     #[error("Unable to use scan {index} of topic `{topic}` in {path} since {source}")]
     Scan {
@@ -280,7 +292,12 @@ struct ChannelInfo {
 
 impl ChannelInfo {
     fn is_laser_scan(&self) -> bool {
-        self.schema_name == LaserScan::TYPE_NAME
+        self.is::<LaserScan>()
+    }
+
+    /// Whether the channel carries `M` in CDR with its ros2msg schema.
+    fn is<M: CdrMessage>(&self) -> bool {
+        self.schema_name == M::TYPE_NAME
             && self.schema_encoding == SCHEMA_ENCODING
             && self.message_encoding == MESSAGE_ENCODING
     }
@@ -521,6 +538,29 @@ pub fn topics(path: &Path) -> Result<(Vec<TopicInfo>, ReadEnd), ReadError> {
         seen.into_values().collect(),
         walker.end.unwrap_or(ReadEnd::Complete),
     ))
+}
+
+/// Every message of type `M` in an MCAP file, whatever its topic, in the
+/// order [`McapScans`] reads scans (a simulated run recorded by `deeptrack
+/// record` holds its ground truth as `deeptrack_msgs/msg/Truth`), and how
+/// the read ended: a truncated file gives what its complete part holds.
+pub fn messages<M: CdrMessage>(path: &Path) -> Result<(Vec<M>, ReadEnd), ReadError> {
+    let mut walker = RecordWalker::open(path)?;
+    let mut out = Vec::new();
+    while let Some(batch) = walker.next_batch(&mut |c| c.is::<M>())? {
+        for m in batch {
+            let decoded = M::decode(&m.data).map_err(|source| ReadError::DecodeMessage {
+                path: walker.path.clone(),
+                topic: m.topic.to_string(),
+                type_name: M::TYPE_NAME,
+                index: out.len() as u64,
+                offset: m.offset,
+                source: Box::new(source),
+            })?;
+            out.push(decoded);
+        }
+    }
+    Ok((out, walker.end.unwrap_or(ReadEnd::Complete)))
 }
 
 /// The scans of one `sensor_msgs/msg/LaserScan` topic of an MCAP file, in

@@ -15,6 +15,8 @@ use simulator::{
     NoReturn, Object, PEOPLE_INDOOR_GRID, Scanner, ScannerConfig, Shape, SimConfig, Simulator,
 };
 
+test_support::count_allocations!();
+
 fn seg(ax: f32, ay: f32, bx: f32, by: f32) -> Segment {
     Segment {
         a: Vec2::new(ax, ay),

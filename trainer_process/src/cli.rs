@@ -54,8 +54,9 @@ common::named_values! {
         Sim => "sim",
         /// The live scan (and truth) topics of the pipeline.
         Live => "live",
-        /// Recorded real scans (MCAP, ROS 1 bag, CARMEN log) given by
-        /// --recording, the last --validation-fraction of each held back.
+        /// Recorded scans (MCAP, ROS 1 bag, CARMEN log) given by
+        /// --recording, the last --validation-fraction of each held back;
+        /// --mode supervised needs the truth of a simulated run recorded to MCAP.
         Recording => "recording",
     }
 }
@@ -611,12 +612,6 @@ impl TrainArgs {
                     return Err(invalid(
                         "--recording",
                         "--source recording needs at least one file to train on",
-                    ));
-                }
-                if self.mode == Mode::Supervised {
-                    return Err(invalid(
-                        "--mode",
-                        "recordings carry no ground truth to supervise with; train them unsupervised",
                     ));
                 }
                 if !(0.0..1.0).contains(&self.validation_fraction) {

@@ -143,6 +143,7 @@ fn held_back_loss(
                 draw,
                 &mut sequence.observations,
                 sequence.targets.as_deref_mut(),
+                sequence.truth.as_deref_mut(),
             );
         }
         let loss = trainer
@@ -488,6 +489,7 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
                 plan.seq_len,
                 *validation_fraction,
                 plan.target_occupied,
+                plan.supervised(),
                 |line| log.line(line),
             )?;
             log.line(format_args!("recordings: {}", source.summary()));
@@ -568,6 +570,7 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
                         draw,
                         &mut sequence.observations,
                         sequence.targets.as_deref_mut(),
+                        sequence.truth.as_deref_mut(),
                     );
                 }
             }

@@ -1,21 +1,24 @@
 //! `trainer_process --source recording`: a recording the test writes (a
-//! simulated run recorded to MCAP, as `deeptrack record` would) trains the
-//! network, and the loss of the held-back time span, logged at every
-//! checkpoint, falls clearly below its value at the untrained start.
+//! simulated run recorded to MCAP, as `deeptrack record` would, with its
+//! ground truth) trains the network unsupervised and supervised, and the loss
+//! of the held-back time span, logged at every checkpoint, falls clearly below
+//! its value at the untrained start.
 
 use std::path::Path;
 use std::process::Command;
 
-use common::msg::ScanMsg;
+use common::msg::{GridGeometry, ScanMsg};
 use recording::RecordedScan;
 use recording::mcap::{McapWriter, WriterOptions};
+use recording::ros2::{Header, Time, Truth};
 use simulator::{SimConfig, Simulator};
 use test_support::{ScratchDir, tiny_grid, tiny_grid_args};
 
 const FRAMES: usize = 600;
 
-/// `FRAMES` scans of one simulated run on the tiny grid, as an MCAP file.
-fn write_recording(path: &Path) {
+/// `FRAMES` scans of one simulated run on the tiny grid, as an MCAP file,
+/// with each scan's truth on `/deeptrack/truth` when `with_truth`.
+fn write_recording(path: &Path, with_truth: bool) {
     let config = SimConfig {
         grid: tiny_grid(),
         min_objects: 1,
@@ -33,6 +36,24 @@ fn write_recording(path: &Path) {
         writer
             .write_scan("/scan", &RecordedScan::from_scan_msg(&msg, "laser"))
             .unwrap();
+        if with_truth {
+            let mut cells = vec![0u8; tiny_grid().cells()];
+            sim.truth_into(&mut cells).unwrap();
+            let truth = Truth {
+                header: Header {
+                    stamp: Time::from_ns(msg.stamp_ns),
+                    frame_id: "laser".into(),
+                },
+                seq: i,
+                episode: 0,
+                geometry: GridGeometry::from(&tiny_grid()),
+                objects: Vec::new(),
+                cells,
+            };
+            writer
+                .write("/deeptrack/truth", msg.stamp_ns, msg.stamp_ns, &truth)
+                .unwrap();
+        }
     }
     writer.finish().unwrap();
 }
@@ -54,14 +75,15 @@ fn held_back_losses(stderr: &str) -> Vec<(u64, f32, usize)> {
         .collect()
 }
 
-#[test]
-fn training_on_a_recording_lowers_the_loss_of_its_held_back_span() {
-    let dir = ScratchDir::new("recording-training");
+/// Trains 200 iterations on a recorded run in `mode` and checks the
+/// held-back loss falls to below 0.7 of its start.
+fn held_back_loss_falls(mode: &str) {
+    let dir = ScratchDir::new(&format!("recording-training-{mode}"));
     let recording = dir.join("run.mcap");
-    write_recording(&recording);
+    write_recording(&recording, true);
     let output = Command::new(env!("CARGO_BIN_EXE_trainer_process"))
         .args(tiny_grid_args())
-        .args(["--source", "recording", "--recording"])
+        .args(["--source", "recording", "--mode", mode, "--recording"])
         .arg(&recording)
         .args([
             "--validation-fraction",
@@ -106,6 +128,16 @@ fn training_on_a_recording_lowers_the_loss_of_its_held_back_span() {
 }
 
 #[test]
+fn training_on_a_recording_lowers_the_loss_of_its_held_back_span() {
+    held_back_loss_falls("unsupervised");
+}
+
+#[test]
+fn supervised_training_on_a_recorded_simulation_lowers_its_held_back_loss() {
+    held_back_loss_falls("supervised");
+}
+
+#[test]
 fn recording_flags_are_checked_before_training() {
     let dir = ScratchDir::new("recording-flags");
     let trainer = |args: &[&str]| {
@@ -132,16 +164,20 @@ fn recording_flags_are_checked_before_training() {
         ])
         .contains("--validation-fraction is invalid")
     );
+    let no_truth = dir.join("no-truth.mcap");
+    write_recording(&no_truth, false);
+    let supervised = trainer(&[
+        "--source",
+        "recording",
+        "--recording",
+        no_truth.to_str().unwrap(),
+        "--mode",
+        "supervised",
+    ]);
     assert!(
-        trainer(&[
-            "--source",
-            "recording",
-            "--recording",
-            &missing,
-            "--mode",
-            "supervised"
-        ])
-        .contains("no ground truth")
+        supervised.contains("no-truth.mcap")
+            && supervised.contains("holds no deeptrack_msgs/msg/Truth"),
+        "{supervised}"
     );
     let unreadable = trainer(&["--source", "recording", "--recording", &missing]);
     assert!(unreadable.contains("missing.mcap"), "{unreadable}");

@@ -20,21 +20,24 @@
 //! the batch's float grids on draw: the seven legtracker bags at 80×80 cells
 //! are ≈ 16 MB, not 250 MB of floats.
 
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use common::geometry::GridSpec;
-use common::grid::{OCCUPIED, Observation, VISIBLE};
+use common::grid::{OCCUPIED, Observation, Occupancy, VISIBLE};
 use common::msg::ScanMsg;
 use common::scan::{ScanDecoder, ScanGeometry};
 use network::loss::TargetOccupied;
 use rand::Rng;
 use recording::RecordingError;
+use recording::ros2::Truth;
 use thiserror::Error;
 
 const INPUT_VISIBLE: u8 = 1;
 const INPUT_OCCUPIED: u8 = 2;
 const TARGET_VISIBLE: u8 = 4;
 const TARGET_OCCUPIED: u8 = 8;
+const TRUTH_OCCUPIED: u8 = 16;
 
 /// Why the recordings cannot be used for training.
 #[derive(Debug, Error)]
@@ -45,6 +48,20 @@ pub enum RecordingSourceError {
     /// `--validation-fraction` outside `[0, 1)`.
     #[error("Unable to hold back a fraction {0} of each recording since it must be within [0, 1)")]
     Fraction(f64),
+    /// `--mode supervised` on a recording without ground truth for every scan.
+    #[error(
+        "Unable to train --mode supervised on {path} since {why} (only a simulated run recorded by `deeptrack record` carries deeptrack_msgs/msg/Truth for every scan)"
+    )]
+    NoTruth { path: PathBuf, why: String },
+    /// The recorded truth is on another grid than the training grid.
+    #[error(
+        "Unable to train --mode supervised on {path} since its truth is a {found} grid and the grid flags give {expected}"
+    )]
+    TruthGrid {
+        path: PathBuf,
+        found: String,
+        expected: String,
+    },
     /// No recording has a training span of `seq_len` frames.
     #[error(
         "Unable to draw {seq_len}-step training windows since no recording has that many frames before its held-back span (longest: {longest} frames)"
@@ -114,7 +131,10 @@ pub struct RecordingSource {
 impl RecordingSource {
     /// Reads and decodes `paths` (scan topic `topic`, or each file's only
     /// one), holding back the last `validation_fraction` of each; targets
-    /// are decoded by `target_occupied` when it sets them apart from the input.
+    /// are decoded by `target_occupied` when it sets them apart from the
+    /// input, and with `supervised` every scan's recorded truth is kept
+    /// (paired by stamp; a recording without it is refused).
+    #[allow(clippy::too_many_arguments)]
     pub fn load(
         paths: &[PathBuf],
         topic: Option<&str>,
@@ -122,6 +142,7 @@ impl RecordingSource {
         seq_len: usize,
         validation_fraction: f64,
         target_occupied: TargetOccupied,
+        supervised: bool,
         mut log: impl FnMut(String),
     ) -> Result<Self, RecordingSourceError> {
         if !(0.0..1.0).contains(&validation_fraction) {
@@ -130,12 +151,16 @@ impl RecordingSource {
         let mut recordings = Vec::new();
         let mut refused_scans = 0;
         for path in paths {
+            let truth = supervised
+                .then(|| truth_by_stamp(path, &grid))
+                .transpose()?;
             let (decoded, refused) = decode(
                 path,
                 topic,
                 &grid,
                 validation_fraction,
                 target_occupied,
+                truth.as_ref(),
                 &mut log,
             )?;
             refused_scans += refused;
@@ -206,12 +231,14 @@ impl RecordingSource {
 
     /// Expands window `draw` into `observations` (one per frame, as many as
     /// given) and, if given, the targets (decoded by the rule `load` was
-    /// given; only meaningful when it sets them apart).
+    /// given; only meaningful when it sets them apart) and the truth (only
+    /// meaningful when `load` was `supervised`).
     pub fn fill(
         &self,
         draw: WindowDraw,
         observations: &mut [Observation],
         mut targets: Option<&mut [Observation]>,
+        mut truth: Option<&mut [Occupancy]>,
     ) {
         let r = &self.recordings[draw.recording];
         let cells = self.grid.cells();
@@ -220,6 +247,11 @@ impl RecordingSource {
             expand(frame, INPUT_VISIBLE, INPUT_OCCUPIED, observation);
             if let Some(targets) = targets.as_deref_mut() {
                 expand(frame, TARGET_VISIBLE, TARGET_OCCUPIED, &mut targets[t]);
+            }
+            if let Some(truth) = truth.as_deref_mut() {
+                for (cell, &b) in truth[t].as_slice_mut().iter_mut().zip(frame) {
+                    *cell = f32::from(u8::from(b & TRUTH_OCCUPIED != 0));
+                }
             }
         }
     }
@@ -249,6 +281,47 @@ fn pack(observation: &Observation, visible_bit: u8, occupied_bit: u8, frame: &mu
     }
 }
 
+/// The recorded ground truth of an MCAP file (`deeptrack_msgs/msg/Truth`),
+/// each raster by its stamp, checked to lie on `grid`.
+fn truth_by_stamp(
+    path: &Path,
+    grid: &GridSpec,
+) -> Result<HashMap<u64, Vec<u8>>, RecordingSourceError> {
+    let no_truth = |why: String| RecordingSourceError::NoTruth {
+        path: path.to_owned(),
+        why,
+    };
+    if recording::detect(path)? != recording::Format::Mcap {
+        return Err(no_truth("it is not an MCAP file".into()));
+    }
+    let (truths, _) = recording::mcap::messages::<Truth>(path).map_err(RecordingError::from)?;
+    if truths.is_empty() {
+        return Err(no_truth("it holds no deeptrack_msgs/msg/Truth".into()));
+    }
+    let mut by_stamp = HashMap::with_capacity(truths.len());
+    for truth in truths {
+        let found = truth.geometry.spec().ok();
+        if found.as_ref() != Some(grid) {
+            return Err(RecordingSourceError::TruthGrid {
+                path: path.to_owned(),
+                found: found.map_or_else(|| "invalid".into(), |g| describe(&g)),
+                expected: describe(grid),
+            });
+        }
+        let stamp = truth.header.stamp.to_ns().unwrap_or(0);
+        by_stamp.insert(stamp, truth.cells);
+    }
+    Ok(by_stamp)
+}
+
+/// `WxH of R m cells, robot at row R, col C`.
+fn describe(g: &GridSpec) -> String {
+    format!(
+        "{}x{} of {} m cells with the robot at row {}, col {}",
+        g.width, g.height, g.resolution, g.robot_row, g.robot_col
+    )
+}
+
 /// Reads and decodes one recording; returns it and the scans refused.
 fn decode(
     path: &Path,
@@ -256,6 +329,7 @@ fn decode(
     grid: &GridSpec,
     validation_fraction: f64,
     target_occupied: TargetOccupied,
+    truth: Option<&HashMap<u64, Vec<u8>>>,
     log: &mut impl FnMut(String),
 ) -> Result<(Decoded, u64), RecordingSourceError> {
     let mut reader = recording::open(path, topic)?;
@@ -270,6 +344,20 @@ fn decode(
         let scan = scan?;
         let start = frames.len();
         frames.resize(start + cells, 0u8);
+        if let Some(truth) = truth {
+            let raster =
+                truth
+                    .get(&scan.stamp_ns)
+                    .ok_or_else(|| RecordingSourceError::NoTruth {
+                        path: path.to_owned(),
+                        why: format!("scan {index} (stamp {} ns) has no truth", scan.stamp_ns),
+                    })?;
+            for (b, &t) in frames[start..].iter_mut().zip(raster) {
+                if t != 0 {
+                    *b |= TRUTH_OCCUPIED;
+                }
+            }
+        }
         let decoded = scan
             .to_scan_msg(index, index, &mut msg)
             .map_err(|e| e.to_string())
@@ -380,6 +468,7 @@ mod tests {
             10,
             0.2,
             TargetOccupied::Behind,
+            false,
             |l| lines.push(l),
         )
         .unwrap();
@@ -423,6 +512,7 @@ mod tests {
             4,
             0.0,
             TargetOccupied::Behind,
+            false,
             |_| {},
         )
         .unwrap();
@@ -435,6 +525,7 @@ mod tests {
             },
             &mut observations,
             Some(&mut targets),
+            None,
         );
         // Frame 7 + t is scan 7 + t, decoded directly.
         let mut scans = recording::open(&path, None).unwrap();
@@ -464,6 +555,7 @@ mod tests {
             10,
             0.0,
             TargetOccupied::Official,
+            false,
             |_| {},
         )
         .unwrap_err();
@@ -475,6 +567,7 @@ mod tests {
             2,
             1.0,
             TargetOccupied::Official,
+            false,
             |_| {},
         )
         .unwrap_err();
@@ -487,10 +580,124 @@ mod tests {
             2,
             0.1,
             TargetOccupied::Official,
+            false,
             |_| {},
         )
         .unwrap_err();
         assert!(e.to_string().contains("missing.bag"), "{e}");
         let _ = std::fs::remove_file(&path);
+    }
+
+    /// An MCAP file of `scans` CARMEN-like scans (180 beams over 180°) with
+    /// a truth raster per scan whose cell `i % cells` is the one occupied.
+    fn write_mcap_with_truth(path: &Path, scans: usize, g: &GridSpec) {
+        use recording::mcap::{McapWriter, WriterOptions};
+        use recording::ros2::{Header, Time};
+        let mut writer = McapWriter::create(path, &WriterOptions::default()).unwrap();
+        for i in 0..scans {
+            let stamp_ns = 1_000_000_000 + i as u64 * 100_000_000;
+            let scan = recording::RecordedScan {
+                stamp_ns,
+                frame_id: "laser".into(),
+                geometry: recording::ScanGeometry {
+                    beam_count: 180,
+                    angle_min: -std::f32::consts::FRAC_PI_2,
+                    angle_increment: std::f32::consts::PI / 180.0,
+                    range_min: 0.1,
+                    range_max: 8.0,
+                    scan_time: 0.0,
+                    time_increment: 0.0,
+                },
+                ranges: vec![3.0 + (i % 3) as f32; 180],
+                pose: None,
+            };
+            writer.write_scan("/scan", &scan).unwrap();
+            let mut cells = vec![0u8; g.cells()];
+            cells[i % g.cells()] = 1;
+            let truth = Truth {
+                header: Header {
+                    stamp: Time::from_ns(stamp_ns),
+                    frame_id: "laser".into(),
+                },
+                seq: i as u64,
+                episode: 0,
+                geometry: common::msg::GridGeometry::from(g),
+                objects: Vec::new(),
+                cells,
+            };
+            writer
+                .write("/deeptrack/truth", stamp_ns, stamp_ns, &truth)
+                .unwrap();
+        }
+        writer.finish().unwrap();
+    }
+
+    #[test]
+    fn supervised_windows_carry_each_scans_recorded_truth() {
+        let path = temp("truth.mcap");
+        let g = grid();
+        write_mcap_with_truth(&path, 30, &g);
+        let source = RecordingSource::load(
+            std::slice::from_ref(&path),
+            None,
+            g,
+            5,
+            0.0,
+            TargetOccupied::Official,
+            true,
+            |_| {},
+        )
+        .unwrap();
+        let mut observations = vec![Observation::empty(&g); 5];
+        let mut truth = vec![Occupancy::zeros(&g); 5];
+        source.fill(
+            WindowDraw {
+                recording: 0,
+                start: 11,
+            },
+            &mut observations,
+            None,
+            Some(&mut truth),
+        );
+        for (t, frame) in truth.iter().enumerate() {
+            let occupied: Vec<usize> = (0..g.cells())
+                .filter(|&c| frame.as_slice()[c] == 1.0)
+                .collect();
+            assert_eq!(occupied, [11 + t], "frame {t}");
+        }
+        // Truth on another grid than the flags' is refused, naming both.
+        let other = GridSpec {
+            resolution: 0.5,
+            ..g
+        };
+        let e = RecordingSource::load(
+            std::slice::from_ref(&path),
+            None,
+            other,
+            5,
+            0.0,
+            TargetOccupied::Official,
+            true,
+            |_| {},
+        )
+        .unwrap_err();
+        assert!(matches!(e, RecordingSourceError::TruthGrid { .. }), "{e}");
+        // A CARMEN log has no truth to supervise with.
+        let log = temp("no-truth.log");
+        write_log(&log, 10);
+        let e = RecordingSource::load(
+            std::slice::from_ref(&log),
+            None,
+            g,
+            5,
+            0.0,
+            TargetOccupied::Official,
+            true,
+            |_| {},
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("not an MCAP file"), "{e}");
+        let _ = std::fs::remove_file(&path);
+        let _ = std::fs::remove_file(&log);
     }
 }
