@@ -2,7 +2,8 @@
 //! reference implementation ([`mod@reference`]), the SIMD layer kernels
 //! ([`kernels`]), the fast, allocation-free forward step ([`forward`]), the
 //! training objective ([`loss`]), weight files ([`weight_file`],
-//! [`metadata`]), weight snapshots ([`snapshot`]) and, with the `backward` feature (the trainer's),
+//! [`metadata`]), weight snapshots ([`snapshot`]), the scoring of a filter on
+//! recorded scans and beside baselines ([`score`]) and, with the `backward` feature (the trainer's),
 //! back-propagation through time ([`backward`]).
 #[cfg(feature = "backward")]
 pub mod backward;
@@ -12,5 +13,6 @@ pub mod loss;
 pub mod metadata;
 pub mod model;
 pub mod reference;
+pub mod score;
 pub mod snapshot;
 pub mod weight_file;

@@ -52,19 +52,19 @@
 //! several threads ([`EvalConfig::jobs`]); their scores are merged in seed
 //! order, so the result does not depend on the number of threads.
 
-pub mod baselines;
 pub mod cli;
 pub mod episode;
-pub mod metrics;
 pub mod plot;
-pub mod predictor;
 pub mod recorded;
 pub mod report;
 pub mod run_args;
-pub mod schedule;
 pub mod score;
 pub mod validate;
 pub mod validate_recorded;
+
+// The scoring pieces the trainer's snapshot gate shares live in the network
+// crate, below both (docs/ARCHITECTURE.md#crates); their paths here stay.
+pub use network::score::{baselines, metrics, predictor, schedule};
 
 use std::ops::Range;
 use std::path::Path;

@@ -1,27 +1,7 @@
-//! Scoring on recorded real scans, where no ground truth exists: by what the
-//! unsupervised objective means.
-//!
-//! # Protocol
-//!
-//! A recording is one sequence of observations, each a real scan decoded onto
-//! the weights' grid (the filter's own decoding rule). Every predictor is
-//! reset at the start and fed frame `t` if the [`FrameSchedule`] shows it
-//! (official: 10 shown, 10 blanked), else an all-unobserved grid — exactly
-//! the input the trainer's dropout gives the network. In each blanked frame
-//! `t`, `k` steps after the last shown frame `s` (`k = 1..=blanked`), the
-//! prediction (`p ≥ 0.5`) is scored against the real scan of frame `t` that
-//! the predictor was not shown:
-//!
-//! * **`by_k[k − 1]`** — precision, recall and F1 over the cells scan `t`
-//!   sees (visible channel 1), its occupied channel as the label; **`blind`**
-//!   merges `k = 1..=blanked`.
-//! * **`moved_in`** — the cells scan `t` shows occupied that scan `s` saw
-//!   free (visible and not occupied): where moving objects went while the
-//!   input was blank. Only recall is meaningful there (every such cell is
-//!   occupied), so the figure is `tp / (tp + fn)`.
-//!
-//! Cells scan `t` does not see are not scored: nothing says what is there.
-//! Ratios with a zero denominator are 0 ([`super::metrics`]).
+//! `deeptrack eval --recording`: recorded real scans decoded onto the weights'
+//! grid and scored, beside the baselines, by the protocol of
+//! [`network::score::recorded`] (re-exported here: [`score_recorded`],
+//! [`RecordedScore`]).
 
 use std::path::{Path, PathBuf};
 
@@ -30,114 +10,15 @@ use common::geometry::GridSpec;
 use common::grid::{Observation, Occupancy};
 use common::msg::ScanMsg;
 use common::scan::{ScanDecoder, ScanGeometry};
-use network::forward::ShapeError;
 use network::model::Params;
+pub use network::score::recorded::{RecordedScore, score_recorded};
 use serde::{Deserialize, Serialize};
 
 use super::baselines::{LastSeen, ObservationOnly};
-use super::metrics::{Confusion, THRESHOLD};
-use super::predictor::{ModelPredictor, Predictor};
+use super::metrics::Confusion;
+use super::predictor::ModelPredictor;
 use super::schedule::FrameSchedule;
 use crate::weights_source::WeightsSource;
-
-/// The scores of one predictor on one or more recorded sequences; sequences
-/// merge by adding counts.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct RecordedScore {
-    /// Blanked frames `k` steps after the last shown one, index `k − 1`.
-    pub by_k: Vec<Confusion>,
-    /// Cells that became occupied while the input was blank.
-    pub moved_in: Confusion,
-}
-
-impl RecordedScore {
-    fn new(blanked: usize) -> Self {
-        Self {
-            by_k: vec![Confusion::default(); blanked],
-            moved_in: Confusion::default(),
-        }
-    }
-
-    /// Every blanked frame, `k = 1..=blanked`.
-    pub fn blind(&self) -> Confusion {
-        self.by_k.iter().fold(Confusion::default(), |mut all, c| {
-            all.merge(c);
-            all
-        })
-    }
-
-    /// Adds another sequence's counts (same schedule).
-    pub fn merge(&mut self, other: &RecordedScore) {
-        for (mine, theirs) in self.by_k.iter_mut().zip(&other.by_k) {
-            mine.merge(theirs);
-        }
-        self.moved_in.merge(&other.moved_in);
-    }
-}
-
-/// Scores `predictor` on the recorded sequence `frames` under `schedule`.
-/// `out` is the predictor's output buffer, on the frames' grid.
-pub fn score_recorded(
-    predictor: &mut dyn Predictor,
-    frames: &[Observation],
-    schedule: FrameSchedule,
-    out: &mut Occupancy,
-) -> Result<RecordedScore, ShapeError> {
-    let mut score = RecordedScore::new(schedule.blanked());
-    let Some(first) = frames.first() else {
-        return Ok(score);
-    };
-    let mut empty = first.clone();
-    empty.clear();
-    predictor.reset();
-    let mut last_shown: Option<&Observation> = None;
-    for (t, frame) in frames.iter().enumerate() {
-        match schedule.blind_step(t) {
-            None => {
-                predictor.step(frame, out)?;
-                last_shown = Some(frame);
-            }
-            Some(k) => {
-                predictor.step(&empty, out)?;
-                if let Some(shown) = last_shown {
-                    score_frame(
-                        out,
-                        frame,
-                        shown,
-                        &mut score.by_k[k - 1],
-                        &mut score.moved_in,
-                    );
-                }
-            }
-        }
-    }
-    Ok(score)
-}
-
-/// Counts one blanked frame: `out` against `scan` on the cells `scan` sees,
-/// and the moved-in cells relative to the last `shown` scan.
-fn score_frame(
-    out: &Occupancy,
-    scan: &Observation,
-    shown: &Observation,
-    confusion: &mut Confusion,
-    moved_in: &mut Confusion,
-) {
-    let cells = out.data.len();
-    let (visible, occupied) = scan.as_slice().split_at(cells);
-    let (was_visible, was_occupied) = shown.as_slice().split_at(cells);
-    for (i, &p) in out.as_slice().iter().enumerate() {
-        if visible[i] < 0.5 {
-            continue;
-        }
-        let predicted = p >= THRESHOLD;
-        let is_occupied = occupied[i] >= 0.5;
-        confusion.add(predicted, is_occupied);
-        if is_occupied && was_visible[i] >= 0.5 && was_occupied[i] < 0.5 {
-            moved_in.add(predicted, true);
-        }
-    }
-}
 
 /// Flags of `deeptrack eval --recording` (and `validate`'s recordings).
 #[derive(Debug, Clone, Default, clap::Args)]
@@ -476,8 +357,6 @@ fn table(report: &RecordedReport) -> String {
 mod tests {
     use common::geometry::GridSpec;
 
-    use common::grid::{OCCUPIED, VISIBLE};
-
     use super::*;
 
     #[test]
@@ -501,112 +380,5 @@ mod tests {
         seq.keep_last(0.25);
         assert_eq!(seq.frames.len(), 3);
         assert_eq!((seq.rejected, seq.rejected_at.clone()), (2, vec![0, 2]));
-    }
-
-    fn grid() -> GridSpec {
-        GridSpec {
-            width: 3,
-            height: 1,
-            resolution: 1.0,
-            robot_row: 0,
-            robot_col: 1,
-        }
-    }
-
-    /// A 1×3 frame from (visible, occupied) per cell.
-    fn frame(cells: [(u8, u8); 3]) -> Observation {
-        let mut o = Observation::empty(&grid());
-        for (x, (v, occ)) in cells.into_iter().enumerate() {
-            o.data[[VISIBLE, 0, x]] = f32::from(v);
-            o.data[[OCCUPIED, 0, x]] = f32::from(occ);
-        }
-        o
-    }
-
-    /// Two shown frames then two blanked ones: the figures below are counted
-    /// by hand from the four frames.
-    fn recording() -> Vec<Observation> {
-        vec![
-            frame([(1, 1), (1, 0), (0, 0)]),
-            // Last shown: cell 0 occupied, cell 1 free, cell 2 unseen.
-            frame([(1, 1), (1, 0), (0, 0)]),
-            // k = 1: something moved into cell 1; cell 2 seen free.
-            frame([(1, 1), (1, 1), (1, 0)]),
-            // k = 2: cell 0 unseen, cell 1 still occupied, cell 2 occupied
-            // (it was unseen in the last shown frame: not moved in).
-            frame([(0, 0), (1, 1), (1, 1)]),
-        ]
-    }
-
-    #[test]
-    fn last_seen_is_scored_on_the_cells_each_blanked_scan_sees() {
-        let schedule = FrameSchedule::new(2, 2).unwrap();
-        let mut out = Occupancy::zeros(&grid());
-        let score = score_recorded(
-            &mut LastSeen::new(&grid()),
-            &recording(),
-            schedule,
-            &mut out,
-        )
-        .unwrap();
-        // Last seen holds [1, 0, 0] through both blanked frames.
-        // k = 1, cells 0..3 seen, labels [1, 1, 0]: tp 1 (cell 0), fn 1 (cell 1), tn 1.
-        assert_eq!(
-            score.by_k[0],
-            Confusion {
-                tp: 1,
-                fp: 0,
-                fn_: 1,
-                tn: 1
-            }
-        );
-        // k = 2, cells 1 and 2 seen, labels [1, 1], predictions [0, 0]: fn 2.
-        assert_eq!(
-            score.by_k[1],
-            Confusion {
-                tp: 0,
-                fp: 0,
-                fn_: 2,
-                tn: 0
-            }
-        );
-        // Moved in: cell 1 at k = 1 and cell 1 at k = 2 (seen free at the
-        // last shown frame, occupied now), both missed.
-        assert_eq!(score.moved_in.fn_, 2);
-        assert_eq!(score.moved_in.tp, 0);
-        assert_eq!(score.moved_in.recall(), 0.0);
-        let blind = score.blind();
-        assert_eq!((blind.tp, blind.fn_, blind.tn), (1, 3, 1));
-        // F1 = 2·tp / (2·tp + fp + fn) = 2 / 5.
-        assert!((blind.f1() - 0.4).abs() < 1e-12);
-    }
-
-    #[test]
-    fn observation_only_predicts_nothing_in_blanked_frames() {
-        let schedule = FrameSchedule::new(2, 2).unwrap();
-        let mut out = Occupancy::zeros(&grid());
-        let score = score_recorded(&mut ObservationOnly, &recording(), schedule, &mut out).unwrap();
-        let blind = score.blind();
-        assert_eq!((blind.tp, blind.fp, blind.fn_, blind.tn), (0, 0, 4, 1));
-        assert_eq!(blind.f1(), 0.0);
-    }
-
-    #[test]
-    fn sequences_merge_by_adding_counts() {
-        let schedule = FrameSchedule::new(2, 2).unwrap();
-        let mut out = Occupancy::zeros(&grid());
-        let one = score_recorded(
-            &mut LastSeen::new(&grid()),
-            &recording(),
-            schedule,
-            &mut out,
-        )
-        .unwrap();
-        let mut two = one.clone();
-        two.merge(&one);
-        assert_eq!(two.blind().fn_, 2 * one.blind().fn_);
-        assert_eq!(two.moved_in.fn_, 4);
-        let nothing = score_recorded(&mut LastSeen::new(&grid()), &[], schedule, &mut out).unwrap();
-        assert_eq!(nothing.blind().cells(), 0);
     }
 }

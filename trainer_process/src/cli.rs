@@ -15,6 +15,7 @@ use simulator::cli::WorldArgs;
 use simulator::{EVAL_SEED_BASE, ScannerConfig, ScannerConfigError, SimConfig, SimConfigError};
 
 use crate::dropout::{DropoutConfigError, DropoutSchedule, RandomDropout};
+use crate::gate::GateConfig;
 use crate::optim::OptimizerConfig;
 use crate::schedule::{Decay, LrSchedule, ScheduleError};
 use crate::train::{Supervision, TrainerConfig};
@@ -57,6 +58,17 @@ common::named_values! {
         /// Recorded real scans (MCAP, ROS 1 bag, CARMEN log) given by
         /// --recording, the last --validation-fraction of each held back.
         Recording => "recording",
+    }
+}
+
+common::named_values! {
+    /// Whether a snapshot must pass the gate to be published (`--gate`).
+    pub enum GateMode {
+        /// Scored against the weights the filter runs on held-back recent
+        /// data (--source live, recording) and published only if no worse.
+        On => "on",
+        /// Every snapshot due is published.
+        Off => "off",
     }
 }
 
@@ -263,6 +275,34 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = 100)]
     pub publish_every: u64,
 
+    /// Snapshot gate: with `on`, every snapshot due is scored by `eval
+    /// --recording`'s protocol (official dropout) on held-back data beside
+    /// the weights the filter runs (the last published, or the starting
+    /// weights) and published only if it passes every --gate-* test; the
+    /// rest are counted and their reasons logged. Applies to --source live
+    /// and recording (not sim).
+    #[arg(long, value_enum, default_value_t = GateMode::On)]
+    pub gate: GateMode,
+
+    /// Gate: steps scored. Live: the newest N steps of the ring, never
+    /// trained on; recording: the first N frames of each held-back span.
+    #[arg(long, default_value_t = GateConfig::DEFAULT_WINDOW)]
+    pub gate_window: usize,
+
+    /// Gate: blind F1 a snapshot may lose against the weights the filter runs.
+    #[arg(long, default_value_t = GateConfig::DEFAULT_F1_TOLERANCE)]
+    pub gate_tolerance: f64,
+
+    /// Gate: moved-in recall a snapshot may lose against the weights the filter runs.
+    #[arg(long, default_value_t = GateConfig::DEFAULT_MOVED_IN_TOLERANCE)]
+    pub gate_moved_in_tolerance: f64,
+
+    /// Gate: the fraction of unseen cells a snapshot may call occupied
+    /// (p >= 0.5) regardless of the weights it replaces; above it, at most 3x
+    /// theirs.
+    #[arg(long, default_value_t = GateConfig::DEFAULT_MAX_OCCUPIED)]
+    pub gate_max_occupied: f64,
+
     /// Directory for checkpoints (created if missing; the newest 3 are kept).
     #[arg(long)]
     pub checkpoint_dir: Option<PathBuf>,
@@ -404,6 +444,10 @@ pub struct Plan {
     pub iterations: u64,
     pub seed: u64,
     pub publish_every: u64,
+    /// The snapshot gate; `None`: every snapshot due is published (--gate
+    /// off, --source sim, a recording run holding nothing back, or no
+    /// snapshots at all).
+    pub gate: Option<GateConfig>,
     pub checkpoint_dir: Option<PathBuf>,
     pub checkpoint_every: u64,
     /// Checkpoints at multiples of this are never pruned (0 = none).
@@ -470,6 +514,38 @@ pub fn command_line(args: impl IntoIterator<Item = String>) -> String {
 }
 
 impl TrainArgs {
+    /// The gate's flags, validated; `None` with --gate off or no snapshots.
+    fn gate_config(&self) -> Result<Option<GateConfig>> {
+        if self.gate == GateMode::Off || self.publish_every == 0 {
+            return Ok(None);
+        }
+        // One official cycle (10 shown, 10 blanked) holds the first blanked frames.
+        if self.gate_window < 20 {
+            return Err(invalid(
+                "--gate-window",
+                format!(
+                    "{} steps hold no whole 10 shown / 10 blanked cycle to score (at least 20)",
+                    self.gate_window
+                ),
+            ));
+        }
+        for (flag, value) in [
+            ("--gate-tolerance", self.gate_tolerance),
+            ("--gate-moved-in-tolerance", self.gate_moved_in_tolerance),
+            ("--gate-max-occupied", self.gate_max_occupied),
+        ] {
+            if !(0.0..=1.0).contains(&value) {
+                return Err(invalid(flag, format!("{value} is not within [0, 1]")));
+            }
+        }
+        Ok(Some(GateConfig {
+            window: self.gate_window,
+            f1_tolerance: self.gate_tolerance,
+            moved_in_tolerance: self.gate_moved_in_tolerance,
+            max_occupied: self.gate_max_occupied,
+        }))
+    }
+
     /// Checks every argument; the error names the flag at fault.
     pub fn plan(&self, command_line: String) -> Result<Plan> {
         let grid = grid_spec(&self.grid)?;
@@ -571,6 +647,7 @@ impl TrainArgs {
                 ("iterations", self.iterations.to_string()),
             ]);
         }
+        let gate = self.gate_config()?;
         let source = match self.source {
             SourceKind::Sim => {
                 if self.dataset_size == 0 || self.dataset_size > EVAL_SEED_BASE {
@@ -592,11 +669,16 @@ impl TrainArgs {
                 }
             }
             SourceKind::Live => {
-                if self.live_capacity < self.seq_len {
+                let held_back = gate.map_or(0, |g| g.window);
+                if self.live_capacity < self.seq_len + held_back {
+                    let beside = match held_back {
+                        0 => String::new(),
+                        w => format!(" beside the --gate-window {w} steps held back"),
+                    };
                     return Err(invalid(
                         "--live-capacity",
                         format!(
-                            "{} steps cannot hold one sequence of --seq-len {}",
+                            "{} steps cannot hold one sequence of --seq-len {}{beside}",
                             self.live_capacity, self.seq_len
                         ),
                     ));
@@ -692,6 +774,11 @@ impl TrainArgs {
             iterations: self.iterations,
             seed: self.seed,
             publish_every: self.publish_every,
+            gate: gate.filter(|_| match self.source {
+                SourceKind::Sim => false,
+                SourceKind::Live => true,
+                SourceKind::Recording => self.validation_fraction > 0.0,
+            }),
             checkpoint_dir: self.checkpoint_dir.clone(),
             checkpoint_every: self.checkpoint_every,
             keep_every: self.keep_every,

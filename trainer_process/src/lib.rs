@@ -19,11 +19,14 @@
 //! * [`source`] — training sequences from the simulator or the live stream;
 //! * [`mod@run`] — the iteration loop, exact resumption, the outputs;
 //! * [`checkpoint`] — checkpoint files; [`publish`] — weight snapshots;
+//! * [`gate`] — which snapshots may reach the filter: no worse than the
+//!   weights it runs on held-back recent data;
 //! * [`progress`] — the progress bar or log lines.
 pub mod bench;
 pub mod checkpoint;
 pub mod cli;
 pub mod dropout;
+pub mod gate;
 pub mod optim;
 pub mod progress;
 pub mod publish;

@@ -35,7 +35,7 @@ impl Log {
 
 /// The state of training after one iteration.
 #[derive(Debug, Clone, Copy)]
-pub struct Status {
+pub struct Status<'a> {
     /// Iterations done.
     pub iteration: u64,
     /// Running mean of the loss.
@@ -50,6 +50,9 @@ pub struct Status {
     pub scheduled_lr: Option<f32>,
     /// This iteration's gradient norm, before clipping.
     pub grad_norm: f32,
+    /// Snapshots the gate did not publish, and the last one's reason.
+    pub rejected_snapshots: u64,
+    pub last_rejection: Option<&'a str>,
 }
 
 /// When plain lines are due, and the iteration rate: the clock-driven part
@@ -194,7 +197,7 @@ impl Progress {
 
     /// Reports an iteration: the bar moves every time, a plain line comes
     /// at most once per interval (the first at once).
-    pub fn iteration(&mut self, s: &Status) {
+    pub fn iteration(&mut self, s: &Status<'_>) {
         self.max_grad_norm = self.max_grad_norm.max(s.grad_norm);
         let due = self.pacing.iteration(s.iteration, s.data, Instant::now());
         let rate = self
@@ -210,6 +213,13 @@ impl Progress {
         );
         if let Some(lr) = s.scheduled_lr {
             fields.push_str(&format!(" lr {lr:.3e}"));
+        }
+        if s.rejected_snapshots > 0 {
+            fields.push_str(&format!(
+                " rejected_snapshots {} (last: {})",
+                s.rejected_snapshots,
+                s.last_rejection.unwrap_or("-")
+            ));
         }
         // The bar shows this iteration's; a line, the largest since the last.
         match self.bar {

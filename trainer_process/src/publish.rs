@@ -103,9 +103,10 @@ impl SnapshotPublisher {
     }
 
     /// Publishes the trainer's `status` if a status period has passed since
-    /// the last: `iteration` iterations done, `waiting` for live data. Best
+    /// the last: `iteration` iterations done, `waiting` for live data,
+    /// `rejected` snapshots held back by the gate (`crate::gate`). Best
     /// effort: callers log an error and train on.
-    pub fn report_status(&mut self, iteration: u64, waiting: bool) -> Result<()> {
+    pub fn report_status(&mut self, iteration: u64, waiting: bool, rejected: u64) -> Result<()> {
         if !self.status.due() {
             return Ok(());
         }
@@ -117,6 +118,7 @@ impl SnapshotPublisher {
                     RoleState::Running
                 } as u32,
                 total: iteration,
+                rejected_snapshots: rejected,
                 weights_version: self.version,
                 weights_run_id: runtime::run::run_id(),
                 ..StatusMsg::default()

@@ -28,6 +28,7 @@ use runtime::shutdown::Shutdown;
 
 use crate::checkpoint::{self, Checkpoint, CheckpointRef, RunState};
 use crate::cli::{ExportArgs, Plan, SourcePlan, TrainArgs};
+use crate::gate::{Gate, HeldBack, Verdict};
 use crate::optim::Optimizer;
 use crate::progress::{Log, Progress, Status};
 use crate::publish::SnapshotPublisher;
@@ -470,6 +471,7 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
                 ipc: plan.ipc.clone(),
                 grid: plan.grid,
                 capacity: *capacity,
+                held_back: plan.gate.map_or(0, |g| g.window),
                 supervised: plan.supervised(),
                 target_occupied: plan.target_occupied,
             },
@@ -493,6 +495,29 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
             log.line(format_args!("recordings: {}", source.summary()));
             Source::Recording(Box::new(source))
         }
+    };
+    // The weights the filter runs before this run publishes: its starting
+    // weights (after a resume, the checkpoint's).
+    let mut gated = match plan.gate {
+        Some(config) => {
+            let held_back = match &source {
+                Source::Recording(recordings) => recordings.held_back_frames(config.window),
+                _ => HeldBack::new(&plan.grid, config.window),
+            };
+            log.line(format_args!(
+                "snapshot gate on: each snapshot is scored on {} held-back steps against the weights the filter runs and published only if blind F1 >= theirs - {}, moved-in recall >= theirs - {}, unseen cells called occupied <= max({}, {} x theirs)",
+                match &source {
+                    Source::Recording(_) => held_back.frames.len(),
+                    _ => config.window,
+                },
+                config.f1_tolerance,
+                config.moved_in_tolerance,
+                config.max_occupied,
+                crate::gate::OCCUPIED_FACTOR
+            ));
+            Some((Gate::new(config, trainer.params(), &plan.grid)?, held_back))
+        }
+        None => None,
     };
     let recipe: Vec<String> = plan
         .recipe
@@ -534,6 +559,7 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
         let mut rng = iteration_rng(plan.seed, state.iteration);
         trainer.reseed(rng.next_u64());
         let data_started = Instant::now();
+        let rejected = gated.as_ref().map_or(0, |(g, _)| g.rejected());
         match &mut source {
             Source::Sim(sim) => {
                 for sequence in &mut batch {
@@ -552,7 +578,7 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
                     if let Some(p) = &mut publisher
                         && let Err(e) = p
                             .update_connections()
-                            .and_then(|()| p.report_status(state.iteration, true))
+                            .and_then(|()| p.report_status(state.iteration, true, rejected))
                     {
                         log.line(runtime::report::one_line(&*e));
                     }
@@ -585,9 +611,32 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
         state.iteration += 1;
         loss.update(stats.loss);
         state.running_loss = loss.value;
-        let publish = publisher
-            .as_ref()
-            .filter(|_| state.iteration.is_multiple_of(plan.publish_every));
+        // A snapshot due is judged first, so that a checkpoint records only
+        // a version that will be sent.
+        let verdict = match &mut gated {
+            Some((gate, held_back))
+                if publisher.is_some() && state.iteration.is_multiple_of(plan.publish_every) =>
+            {
+                if let Source::Live(live) = &source {
+                    // Training ran, so the ring holds the held-back steps.
+                    live.copy_held_back(held_back);
+                }
+                let verdict = gate.check(trainer.params(), held_back)?;
+                if let Verdict::Reject(why) = &verdict
+                    && let Some(line) = gate.rejection_line(state.iteration, why, Instant::now())
+                {
+                    log.line(line);
+                }
+                Some(verdict)
+            }
+            _ => None,
+        };
+        let publish = publisher.as_ref().filter(|_| {
+            state.iteration.is_multiple_of(plan.publish_every)
+                && !matches!(verdict, Some(Verdict::Reject(_)))
+        });
+        let sending = publish.is_some();
+        let rejected = gated.as_ref().map_or(0, |(g, _)| g.rejected());
         if plan.checkpoint_every != 0 && state.iteration.is_multiple_of(plan.checkpoint_every) {
             // A snapshot due now is recorded before it is sent, so a run
             // killed in between resumes past its version instead of sending
@@ -608,13 +657,13 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
             )?;
         }
         if let Some(p) = &mut publisher {
-            if state.iteration.is_multiple_of(plan.publish_every) {
+            if sending {
                 state.snapshot_version =
                     p.publish(trainer.params(), state.iteration, loss.value)?;
             } else {
                 p.update_connections()?;
             }
-            if let Err(e) = p.report_status(state.iteration, false) {
+            if let Err(e) = p.report_status(state.iteration, false, rejected) {
                 log.line(runtime::report::one_line(&*e));
             }
         }
@@ -626,6 +675,8 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
             train,
             scheduled_lr: plan.trainer.lr_schedule.map(|_| trainer.learning_rate()),
             grad_norm: stats.grad_norm,
+            rejected_snapshots: rejected,
+            last_rejection: gated.as_ref().and_then(|(g, _)| g.last_reason()),
         });
     };
     progress.finish();

@@ -12,7 +12,8 @@
 //! do not lose scans.
 //!
 //! The trainer draws random windows of `seq_len` consecutive steps from the
-//! ring. It trains only while the stream runs: an iteration needs at least
+//! ring, never from its newest `--gate-window` steps: those are held back
+//! for the snapshot gate ([`LiveSource::copy_held_back`], `crate::gate`). It trains only while the stream runs: an iteration needs at least
 //! one step received since the previous one, so a stalled sensor pauses
 //! training instead of over-fitting the last minutes of data. While it waits
 //! it blocks on a condition variable with a timeout — no busy-spinning.
@@ -42,6 +43,7 @@ use runtime::shutdown::Shutdown;
 
 use super::pairing::Pairing;
 use super::ring::{Ring, StepId, binary_bytes};
+use crate::gate::HeldBack;
 use crate::progress::Log;
 use crate::train::Sequence;
 
@@ -59,6 +61,8 @@ pub struct LiveConfig {
     pub grid: GridSpec,
     /// Steps kept in the ring.
     pub capacity: usize,
+    /// The newest steps never trained on, for the snapshot gate (0 = none).
+    pub held_back: usize,
     /// Pair every scan with its `truth`.
     pub supervised: bool,
     /// The occupied rule of the loss's targets: under
@@ -175,7 +179,8 @@ impl LiveSource {
                 ring: match config.target_occupied.separate_targets() {
                     true => Ring::with_behind_targets(config.capacity, cells),
                     false => Ring::new(config.capacity, cells, config.supervised),
-                },
+                }
+                .holding_back(config.held_back),
                 stats: LiveStats::default(),
                 failure: None,
             }),
@@ -263,6 +268,20 @@ impl LiveSource {
             debug_assert!(drawn, "a window exists (checked above)");
         }
         Ok(Filled::Batch)
+    }
+}
+
+impl LiveSource {
+    /// Copies the held-back steps (the newest `held_back` of the ring) into
+    /// `held`; false (nothing changed) until the ring holds that many.
+    pub fn copy_held_back(&self, held: &mut HeldBack) -> bool {
+        match self.shared.lock().ring.copy_held_back(&mut held.frames) {
+            Some(pieces) => {
+                held.pieces = pieces;
+                true
+            }
+            None => false,
+        }
     }
 }
 

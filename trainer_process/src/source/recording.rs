@@ -31,6 +31,8 @@ use rand::Rng;
 use recording::RecordingError;
 use thiserror::Error;
 
+use crate::gate::HeldBack;
+
 const INPUT_VISIBLE: u8 = 1;
 const INPUT_OCCUPIED: u8 = 2;
 const TARGET_VISIBLE: u8 = 4;
@@ -202,6 +204,30 @@ impl RecordingSource {
             }
         }
         windows
+    }
+
+    /// The first `window` frames of each recording's held-back span, each
+    /// recording a piece of its own: the snapshot gate's frames.
+    pub fn held_back_frames(&self, window: usize) -> HeldBack {
+        let mut held = HeldBack {
+            frames: Vec::new(),
+            pieces: Vec::new(),
+        };
+        for (recording, r) in self.recordings.iter().enumerate() {
+            let start = held.frames.len();
+            let len = (r.len - r.train_len).min(window);
+            if len == 0 {
+                continue;
+            }
+            held.frames.resize(start + len, Observation::empty(&self.grid));
+            let draw = WindowDraw {
+                recording,
+                start: r.train_len,
+            };
+            self.fill(draw, &mut held.frames[start..], None);
+            held.pieces.push(start..start + len);
+        }
+        held
     }
 
     /// Expands window `draw` into `observations` (one per frame, as many as

@@ -11,6 +11,13 @@
 //! flagged as a reset, at a gap in `seq` (lost scans), and after a step that
 //! could not be used ([`Ring::break_segment`]). Windows never cross a
 //! segment boundary.
+//!
+//! A ring may *hold back* its newest `W` steps ([`Ring::holding_back`]):
+//! windows are drawn only from the steps before them, and
+//! [`Ring::copy_held_back`] copies them out for the snapshot gate
+//! (`crate::gate`). The boundary only moves forward as steps arrive, so a
+//! step among the newest `W` has never been drawable: the gate scores on
+//! steps no snapshot was trained on.
 
 use std::collections::VecDeque;
 
@@ -144,6 +151,8 @@ pub struct Ring {
     broken: bool,
     /// Steps pushed since the last [`Ring::take_fresh`].
     fresh: u64,
+    /// The newest steps never drawn ([`Ring::holding_back`]).
+    held_back: usize,
 }
 
 impl Ring {
@@ -171,7 +180,27 @@ impl Ring {
             dropped: 0,
             broken: false,
             fresh: 0,
+            held_back: 0,
         }
+    }
+
+    /// The ring whose newest `steps` steps are never drawn for training,
+    /// only copied out by [`Ring::copy_held_back`].
+    pub fn holding_back(self, steps: usize) -> Self {
+        Self {
+            held_back: steps,
+            ..self
+        }
+    }
+
+    /// Absolute index one past the newest step windows may be drawn from.
+    fn drawable_end(&self) -> u64 {
+        self.dropped + self.steps.len().saturating_sub(self.held_back) as u64
+    }
+
+    /// The drawable steps of segment `s` (its steps before the held-back ones).
+    fn drawable_len(&self, s: &Segment) -> u64 {
+        (s.first + s.len).min(self.drawable_end()).saturating_sub(s.first)
     }
 
     /// Steps stored.
@@ -231,13 +260,11 @@ impl Ring {
         self.fresh += 1;
     }
 
-    /// Number of distinct windows of `steps` consecutive steps.
+    /// Number of distinct windows of `steps` consecutive drawable steps.
     pub fn window_count(&self, steps: usize) -> u64 {
-        let steps = steps as u64;
         self.segments
             .iter()
-            .filter(|s| s.len >= steps)
-            .map(|s| s.len - steps + 1)
+            .map(|s| (self.drawable_len(s) + 1).saturating_sub(steps as u64))
             .sum()
     }
 
@@ -270,7 +297,7 @@ impl Ring {
         let mut pick = rng.random_range(0..total);
         let mut start = None;
         for s in &self.segments {
-            let windows = (s.len + 1).saturating_sub(steps as u64);
+            let windows = (self.drawable_len(s) + 1).saturating_sub(steps as u64);
             if pick < windows {
                 start = Some(s.first + pick);
                 break;
@@ -280,6 +307,30 @@ impl Ring {
         let start = (start.expect("pick < total") - self.dropped) as usize;
         self.copy_out(start, observations, targets, truth);
         true
+    }
+
+    /// Copies the held-back steps, oldest first, into `frames[..W]` and
+    /// returns the runs of them that are consecutive (split at segment
+    /// boundaries), as ranges of `frames`; `None` (nothing written) until
+    /// the ring holds `W` steps. `frames` holds at least `W`.
+    pub fn copy_held_back(&self, frames: &mut [Observation]) -> Option<Vec<std::ops::Range<usize>>> {
+        let w = self.held_back;
+        if w == 0 || self.steps.len() < w {
+            return None;
+        }
+        let start = self.steps.len() - w;
+        self.copy_out(start, &mut frames[..w], None, None);
+        let first = self.drawable_end();
+        let pieces = self
+            .segments
+            .iter()
+            .filter(|s| s.first + s.len > first)
+            .map(|s| {
+                let from = s.first.max(first) - first;
+                (from as usize)..((s.first + s.len - first) as usize)
+            })
+            .collect();
+        Some(pieces)
     }
 
     /// Copies the steps from position `start` (0 = oldest stored) out.
@@ -503,5 +554,32 @@ mod tests {
         let ring = Ring::new(8, grid().cells(), false);
         let mut o = vec![Observation::empty(&grid()); 2];
         assert!(!ring.draw_window(&mut Pcg64Mcg::seed_from_u64(0), &mut o, None, None));
+    }
+
+    #[test]
+    fn held_back_steps_are_never_drawn_and_come_out_in_consecutive_pieces() {
+        let mut ring = Ring::new(10, grid().cells(), false).holding_back(4);
+        let mut frames = vec![Observation::empty(&grid()); 4];
+        for s in 0..5 {
+            ring.push(id(s), &obs(s), None);
+        }
+        assert_eq!(ring.copy_held_back(&mut frames), Some(vec![0..4]));
+        assert_eq!(frames.iter().map(tag_of).collect::<Vec<_>>(), vec![1, 2, 3, 4]);
+        // Only step 0 is drawable: no window of 2 yet.
+        assert_eq!(ring.window_count(2), 0);
+        // A reset at seq 7 and 11, then the ring overflows: steps 3..=12 stored,
+        // 9..=12 held back, windows only within 3..9 (segments 3..7 and 7..9).
+        for s in 5..13 {
+            let reset = s == 7 || s == 11;
+            ring.push(StepId { reset, ..id(s) }, &obs(s), None);
+        }
+        assert_eq!(ring.copy_held_back(&mut frames), Some(vec![0..2, 2..4]));
+        assert_eq!(frames.iter().map(tag_of).collect::<Vec<_>>(), vec![9, 10, 11, 12]);
+        assert_eq!(ring.window_count(2), 3 + 1);
+        for w in draw_all(&ring, 2, 300) {
+            assert!(w.iter().all(|&t| (3..9).contains(&t)), "drew held-back steps: {w:?}");
+        }
+        // A ring not holding back has nothing to copy.
+        assert_eq!(Ring::new(4, grid().cells(), false).copy_held_back(&mut frames), None);
     }
 }

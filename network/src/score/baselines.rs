@@ -8,10 +8,10 @@
 //!   frame that saw it, 0 until one does. Ahead (no new input) it holds.
 //!
 //! Both output exactly 0 or 1, so their cross-entropy is dominated by the
-//! clamp of [`network::loss::PROBABILITY_EPSILON`]: compare them by F1.
+//! clamp of [`crate::loss::PROBABILITY_EPSILON`]: compare them by F1.
 
 use common::grid::{Observation, Occupancy};
-use network::forward::ShapeError;
+use crate::forward::ShapeError;
 
 use super::predictor::Predictor;
 

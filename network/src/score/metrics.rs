@@ -12,7 +12,7 @@
 //! recall wherever both are defined), is 0 when `tp + fp + fn = 0`. The raw
 //! counts travel with every ratio, so a reader can tell "0 of 0" from "0 of many".
 
-use network::loss::bce_from_probability;
+use crate::loss::bce_from_probability;
 
 /// A cell is predicted occupied when its probability is at least this.
 pub const THRESHOLD: f32 = 0.5;

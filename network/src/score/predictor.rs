@@ -6,9 +6,9 @@
 //! [`super::baselines`].
 
 use common::grid::{Observation, Occupancy};
-use network::forward::{Belief, Network, NetworkError, ShapeError, Workspace};
-use network::kernels::KernelPath;
-use network::model::Params;
+use crate::forward::{Belief, Network, NetworkError, ShapeError, Workspace};
+use crate::kernels::KernelPath;
+use crate::model::Params;
 
 /// A filter under evaluation.
 pub trait Predictor {

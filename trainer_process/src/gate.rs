@@ -1,0 +1,415 @@
+//! The snapshot gate: a snapshot reaches the filter only if it scores no
+//! worse than the weights the filter runs, on recent data it was not
+//! trained on (docs/ARCHITECTURE.md#the-snapshot-gate).
+//!
+//! Why: the unsupervised loss scores only the cells a scan sees and weighs
+//! occupied ones by `--positive-weight`, so a fine-tune can lower it while
+//! teaching the network to call every unseen cell occupied — which costs the
+//! loss nothing and ruins the filter's output. The loss falling says nothing
+//! about that; scoring the output as `deeptrack eval --recording` does, plus
+//! a bound on the unseen cells called occupied, does.
+//!
+//! **The rule** ([`judge`]). Every snapshot due (every `--publish-every`
+//! iterations) is a candidate. The candidate and the incumbent (the last
+//! snapshot published, or the run's starting weights before any) are each
+//! scored by [`score_recorded`] under the official dropout
+//! ([`FrameSchedule::OFFICIAL`]) on the same held-back frames. The candidate
+//! is published iff all of
+//!
+//! * blind F1 ≥ incumbent's − `--gate-tolerance` (default 0.02),
+//! * moved-in recall ≥ incumbent's − `--gate-moved-in-tolerance` (0.05),
+//! * the fraction of unseen cells it calls occupied (`p ≥ 0.5`, every held-back
+//!   frame, [`network::score::recorded::Unseen`]) ≤ max(`--gate-max-occupied` (0.05),
+//!   [`OCCUPIED_FACTOR`] × the incumbent's).
+//!
+//! A rejected candidate is not sent; training goes on from it (the next
+//! candidate may recover), and the incumbent stays what it was.
+//!
+//! **Held-back data.** With `--source live`, the newest `--gate-window`
+//! steps of the live ring are never drawn for training
+//! (`source::ring::Ring::holding_back`): training draws only from steps
+//! older than the newest `W`, and since that boundary only moves forward, a
+//! step inside the newest `W` has never been trainable. With `--source
+//! recording`, the first `--gate-window` frames of each recording's held-back
+//! span. With `--source sim` there is no gate (held-out episodes would have
+//! to be simulated).
+
+use std::ops::Range;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use common::geometry::GridSpec;
+use common::grid::{Observation, Occupancy};
+use network::model::Params;
+use network::score::predictor::ModelPredictor;
+use network::score::recorded::{RecordedScore, score_recorded};
+use network::score::schedule::FrameSchedule;
+
+/// The incumbent's unseen-occupied rate times this is the candidate's
+/// ceiling when it is above `--gate-max-occupied`: the network may call
+/// somewhat more of the unknown occupied than the weights it replaces, not
+/// an order of magnitude more.
+pub const OCCUPIED_FACTOR: f64 = 3.0;
+
+/// At most one rejection line per this long; the others are counted in the
+/// next line and on the status line.
+const LOG_EVERY: Duration = Duration::from_secs(10);
+
+/// The gate's thresholds (`--gate-*`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GateConfig {
+    /// Held-back steps scored (`--gate-window`).
+    pub window: usize,
+    /// Blind F1 the candidate may lose (`--gate-tolerance`).
+    pub f1_tolerance: f64,
+    /// Moved-in recall the candidate may lose (`--gate-moved-in-tolerance`).
+    pub moved_in_tolerance: f64,
+    /// The unseen-occupied rate always allowed (`--gate-max-occupied`).
+    pub max_occupied: f64,
+}
+
+impl GateConfig {
+    pub const DEFAULT_WINDOW: usize = 200;
+    pub const DEFAULT_F1_TOLERANCE: f64 = 0.02;
+    pub const DEFAULT_MOVED_IN_TOLERANCE: f64 = 0.05;
+    pub const DEFAULT_MAX_OCCUPIED: f64 = 0.05;
+}
+
+/// What the gate compares of one set of weights on the held-back frames.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Figures {
+    /// F1 over every blanked frame (`eval --recording`'s blind F1).
+    pub blind_f1: f64,
+    /// Recall of the cells that became occupied while the input was blank.
+    pub moved_in_recall: f64,
+    /// Fraction of unseen cells called occupied.
+    pub unseen_occupied: f64,
+}
+
+impl From<&RecordedScore> for Figures {
+    fn from(s: &RecordedScore) -> Self {
+        Self {
+            blind_f1: s.blind().f1(),
+            moved_in_recall: s.moved_in.recall(),
+            unseen_occupied: s.unseen.rate(),
+        }
+    }
+}
+
+/// Why a candidate was not published: every test it failed, with figures.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Rejection {
+    pub reasons: Vec<String>,
+}
+
+impl std::fmt::Display for Rejection {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.reasons.join("; "))
+    }
+}
+
+/// The rule: `Ok` if `candidate` may replace `incumbent`.
+pub fn judge(config: &GateConfig, candidate: &Figures, incumbent: &Figures) -> Result<(), Rejection> {
+    let mut reasons = Vec::new();
+    let f1_floor = incumbent.blind_f1 - config.f1_tolerance;
+    if candidate.blind_f1 < f1_floor {
+        reasons.push(format!(
+            "blind F1 {:.3} < incumbent {:.3} - {}",
+            candidate.blind_f1, incumbent.blind_f1, config.f1_tolerance
+        ));
+    }
+    if candidate.moved_in_recall < incumbent.moved_in_recall - config.moved_in_tolerance {
+        reasons.push(format!(
+            "moved-in recall {:.3} < incumbent {:.3} - {}",
+            candidate.moved_in_recall, incumbent.moved_in_recall, config.moved_in_tolerance
+        ));
+    }
+    let ceiling = config
+        .max_occupied
+        .max(OCCUPIED_FACTOR * incumbent.unseen_occupied);
+    if candidate.unseen_occupied > ceiling {
+        reasons.push(format!(
+            "it calls {:.1}% of unseen cells occupied > max({:.1}%, {OCCUPIED_FACTOR} x incumbent {:.1}%)",
+            100.0 * candidate.unseen_occupied,
+            100.0 * config.max_occupied,
+            100.0 * incumbent.unseen_occupied
+        ));
+    }
+    if reasons.is_empty() {
+        Ok(())
+    } else {
+        Err(Rejection { reasons })
+    }
+}
+
+/// Held-back frames to score on: `frames[piece]` for each piece is one
+/// sequence (a piece ends where the stream broke: a reset, an episode
+/// change, lost scans), each scored from a reset predictor.
+#[derive(Debug)]
+pub struct HeldBack {
+    pub frames: Vec<Observation>,
+    pub pieces: Vec<Range<usize>>,
+}
+
+impl HeldBack {
+    /// Room for `window` frames of `grid`.
+    pub fn new(grid: &GridSpec, window: usize) -> Self {
+        Self {
+            frames: vec![Observation::empty(grid); window],
+            pieces: Vec::new(),
+        }
+    }
+}
+
+/// The gate of one run: the incumbent and the tallies.
+#[derive(Debug)]
+pub struct Gate {
+    config: GateConfig,
+    incumbent: ModelPredictor,
+    out: Occupancy,
+    /// Candidates rejected so far, and the last one's reason.
+    rejected: u64,
+    last_reason: Option<String>,
+    /// When the last rejection line was logged, and rejections since.
+    last_logged: Option<Instant>,
+    unlogged: u64,
+}
+
+/// A candidate's fate.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Verdict {
+    Publish,
+    Reject(Rejection),
+}
+
+impl Gate {
+    /// A gate whose incumbent is `initial` (the weights the filter runs
+    /// before this run publishes anything).
+    pub fn new(config: GateConfig, initial: &Params, grid: &GridSpec) -> Result<Self> {
+        Ok(Self {
+            config,
+            incumbent: predictor(initial)?,
+            out: Occupancy::zeros(grid),
+            rejected: 0,
+            last_reason: None,
+            last_logged: None,
+            unlogged: 0,
+        })
+    }
+
+    pub fn config(&self) -> &GateConfig {
+        &self.config
+    }
+
+    /// Candidates rejected so far.
+    pub fn rejected(&self) -> u64 {
+        self.rejected
+    }
+
+    /// The last rejection's reason.
+    pub fn last_reason(&self) -> Option<&str> {
+        self.last_reason.as_deref()
+    }
+
+    /// Scores `candidate` and the incumbent on `held_back` and judges; a
+    /// published candidate becomes the incumbent.
+    pub fn check(&mut self, candidate: &Params, held_back: &HeldBack) -> Result<Verdict> {
+        let mut model = predictor(candidate)?;
+        let theirs = Figures::from(&score(&mut model, held_back, &mut self.out)?);
+        let ours = Figures::from(&score(&mut self.incumbent, held_back, &mut self.out)?);
+        match judge(&self.config, &theirs, &ours) {
+            Ok(()) => {
+                self.incumbent = model;
+                Ok(Verdict::Publish)
+            }
+            Err(rejection) => {
+                self.rejected += 1;
+                self.last_reason = Some(rejection.to_string());
+                Ok(Verdict::Reject(rejection))
+            }
+        }
+    }
+
+    /// The line to log for a rejection of the snapshot at `iteration`, if
+    /// one is due (the first, then at most one per [`LOG_EVERY`]).
+    pub fn rejection_line(&mut self, iteration: u64, rejection: &Rejection, now: Instant) -> Option<String> {
+        if self
+            .last_logged
+            .is_some_and(|t| now.saturating_duration_since(t) < LOG_EVERY)
+        {
+            self.unlogged += 1;
+            return None;
+        }
+        self.last_logged = Some(now);
+        let more = match std::mem::take(&mut self.unlogged) {
+            0 => String::new(),
+            n => format!(" ({n} more rejected since the last such line)"),
+        };
+        Some(format!(
+            "snapshot at iteration {iteration} not published since {rejection}{more}"
+        ))
+    }
+}
+
+/// `model`'s score over every piece of `held_back`, pieces merged.
+fn score(
+    model: &mut ModelPredictor,
+    held_back: &HeldBack,
+    out: &mut Occupancy,
+) -> Result<RecordedScore> {
+    let schedule = FrameSchedule::OFFICIAL;
+    let mut total = RecordedScore::new(schedule.blanked());
+    for piece in &held_back.pieces {
+        let frames = &held_back.frames[piece.clone()];
+        let score = score_recorded(model, frames, schedule, out)
+            .context("Unable to score a snapshot on the held-back frames")?;
+        total.merge(&score);
+    }
+    Ok(total)
+}
+
+fn predictor(params: &Params) -> Result<ModelPredictor> {
+    ModelPredictor::new(params).context("Unable to build the network of a snapshot for the gate")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const CONFIG: GateConfig = GateConfig {
+        window: 200,
+        f1_tolerance: 0.02,
+        moved_in_tolerance: 0.05,
+        max_occupied: 0.05,
+    };
+
+    fn figures(blind_f1: f64, moved_in_recall: f64, unseen_occupied: f64) -> Figures {
+        Figures {
+            blind_f1,
+            moved_in_recall,
+            unseen_occupied,
+        }
+    }
+
+    #[test]
+    fn a_candidate_within_every_tolerance_is_published() {
+        let incumbent = figures(0.70, 0.40, 0.01);
+        // Better, equal, and worse by less than each tolerance.
+        for candidate in [
+            figures(0.75, 0.50, 0.0),
+            incumbent,
+            figures(0.685, 0.36, 0.04),
+        ] {
+            assert_eq!(judge(&CONFIG, &candidate, &incumbent), Ok(()), "{candidate:?}");
+        }
+    }
+
+    #[test]
+    fn a_blind_f1_drop_beyond_the_tolerance_is_rejected_with_its_figures() {
+        let e = judge(&CONFIG, &figures(0.61, 0.40, 0.01), &figures(0.70, 0.40, 0.01)).unwrap_err();
+        assert_eq!(e.reasons, vec!["blind F1 0.610 < incumbent 0.700 - 0.02"]);
+    }
+
+    #[test]
+    fn a_moved_in_recall_drop_beyond_its_tolerance_is_rejected() {
+        let e = judge(&CONFIG, &figures(0.70, 0.30, 0.01), &figures(0.70, 0.40, 0.01)).unwrap_err();
+        assert_eq!(e.reasons, vec!["moved-in recall 0.300 < incumbent 0.400 - 0.05"]);
+    }
+
+    #[test]
+    fn calling_the_unseen_occupied_is_bounded_by_the_larger_of_the_floor_and_the_factor() {
+        let low = figures(0.70, 0.40, 0.01);
+        // Under the 5% floor: allowed although 5x the incumbent's 1%.
+        assert_eq!(judge(&CONFIG, &figures(0.70, 0.40, 0.05), &low), Ok(()));
+        // The case: 13% when the incumbent called 1% occupied, while
+        // blind F1 and moved-in recall rose.
+        let e = judge(&CONFIG, &figures(0.80, 0.90, 0.13), &low).unwrap_err();
+        assert_eq!(
+            e.reasons,
+            vec!["it calls 13.0% of unseen cells occupied > max(5.0%, 3 x incumbent 1.0%)"]
+        );
+        // An incumbent at 10%: up to 30% is allowed, not more.
+        let high = figures(0.70, 0.40, 0.10);
+        assert_eq!(judge(&CONFIG, &figures(0.70, 0.40, 0.30), &high), Ok(()));
+        assert!(judge(&CONFIG, &figures(0.70, 0.40, 0.31), &high).is_err());
+    }
+
+    #[test]
+    fn every_failed_test_is_named() {
+        let e = judge(&CONFIG, &figures(0.1, 0.0, 0.9), &figures(0.70, 0.40, 0.01)).unwrap_err();
+        assert_eq!(e.reasons.len(), 3, "{e}");
+        assert_eq!(e.to_string().matches("; ").count(), 2);
+    }
+
+    #[test]
+    fn rejection_lines_come_at_most_once_per_interval_and_count_the_rest() {
+        let grid = GridSpec {
+            width: 4,
+            height: 4,
+            robot_row: 3,
+            robot_col: 2,
+            ..GridSpec::default()
+        };
+        let mut gate = Gate::new(CONFIG, &Params::init(&grid, 0), &grid).unwrap();
+        let why = Rejection {
+            reasons: vec!["blind F1 0.610 < incumbent 0.700 - 0.02".into()],
+        };
+        let t0 = Instant::now();
+        assert_eq!(
+            gate.rejection_line(20, &why, t0).as_deref(),
+            Some("snapshot at iteration 20 not published since blind F1 0.610 < incumbent 0.700 - 0.02")
+        );
+        assert_eq!(gate.rejection_line(40, &why, t0 + Duration::from_secs(1)), None);
+        assert_eq!(gate.rejection_line(60, &why, t0 + Duration::from_secs(2)), None);
+        let line = gate.rejection_line(80, &why, t0 + LOG_EVERY).unwrap();
+        assert!(line.starts_with("snapshot at iteration 80 not published"), "{line}");
+        assert!(line.ends_with("(2 more rejected since the last such line)"), "{line}");
+    }
+
+    /// Frames of a 8x8 grid: the robot sees the bottom half, a wall across
+    /// row 4 occupied, the rest of the seen half free.
+    fn held_back(grid: &GridSpec, frames: usize) -> HeldBack {
+        let mut h = HeldBack::new(grid, frames);
+        for frame in &mut h.frames {
+            let (w, cells) = (grid.width, grid.cells());
+            let data = frame.as_slice_mut();
+            for c in cells / 2..cells {
+                data[c] = 1.0;
+                data[cells + c] = f32::from(u8::from(c / w == 4));
+            }
+        }
+        h.pieces = vec![0..frames / 2, frames / 2..frames];
+        h
+    }
+
+    #[test]
+    fn a_network_that_calls_everything_occupied_is_kept_from_the_filter() {
+        let grid = GridSpec {
+            width: 8,
+            height: 8,
+            robot_row: 7,
+            robot_col: 4,
+            ..GridSpec::default()
+        };
+        // A decoder bias of -50 makes p ≈ 0 in every cell: blind F1 0.
+        let mut initial = Params::init(&grid, 1);
+        initial.decoder_bias.fill(-50.0);
+        let mut gate = Gate::new(CONFIG, &initial, &grid).unwrap();
+        let h = held_back(&grid, 80);
+        // The same weights pass.
+        assert_eq!(gate.check(&initial, &h).unwrap(), Verdict::Publish);
+        // +50 makes p ≈ 1 everywhere: the wall is found (blind F1 up) and
+        // every unseen cell called occupied.
+        let mut bad = initial.clone();
+        bad.decoder_bias.fill(50.0);
+        let Verdict::Reject(why) = gate.check(&bad, &h).unwrap() else {
+            panic!("an all-occupied network was published");
+        };
+        assert_eq!(why.reasons.len(), 1, "{why}");
+        assert!(why.reasons[0].starts_with("it calls 100.0% of unseen cells occupied"), "{why}");
+        assert_eq!(gate.rejected(), 1);
+        assert_eq!(gate.last_reason(), Some(why.to_string().as_str()));
+        // The incumbent is still the initial weights: they pass again.
+        assert_eq!(gate.check(&initial, &h).unwrap(), Verdict::Publish);
+    }
+}
