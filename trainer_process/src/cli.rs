@@ -935,6 +935,42 @@ mod tests {
     }
 
     #[test]
+    fn the_gate_is_on_for_live_and_held_back_recordings_only() {
+        let gate = |args: &[&str]| parse(args).unwrap().gate;
+        let defaults = GateConfig {
+            window: 200,
+            f1_tolerance: 0.02,
+            moved_in_tolerance: 0.05,
+            max_occupied: 0.05,
+        };
+        assert_eq!(gate(&["--source", "live"]), Some(defaults));
+        assert_eq!(gate(&["--source", "live", "--gate", "off"]), None);
+        assert_eq!(gate(&["--source", "live", "--publish-every", "0"]), None);
+        assert_eq!(gate(&[]), None, "no gate with --source sim");
+        let rec = ["--source", "recording", "--recording", "r.log"];
+        // (The files are read when the run starts, not when it is planned.)
+        assert_eq!(gate(&rec), Some(defaults));
+        let none_held = [&rec[..], &["--validation-fraction", "0"]].concat();
+        assert_eq!(gate(&none_held), None);
+        let tuned = gate(&[
+            "--source",
+            "live",
+            "--gate-window",
+            "40",
+            "--gate-tolerance",
+            "0.1",
+            "--gate-max-occupied",
+            "0.2",
+        ])
+        .unwrap();
+        assert_eq!((tuned.window, tuned.f1_tolerance, tuned.max_occupied), (40, 0.1, 0.2));
+        // The held-back steps come on top of a training window.
+        let e = parse(&["--source", "live", "--live-capacity", "250"]).unwrap_err();
+        assert!(e.to_string().contains("beside the --gate-window 200 steps held back"), "{e}");
+        assert!(parse(&["--source", "live", "--live-capacity", "300"]).is_ok());
+    }
+
+    #[test]
     fn resume_falls_back_to_the_init_weights() {
         let p = parse(&["--resume", "--checkpoint-dir", "d", "--init-weights", "w"]).unwrap();
         assert!(p.resume);
@@ -984,6 +1020,11 @@ mod tests {
                 &["--source", "live", "--live-capacity", "10"],
                 "--live-capacity",
             ),
+            (&["--gate-window", "19"], "--gate-window"),
+            (&["--gate-tolerance=-0.1"], "--gate-tolerance"),
+            (&["--gate-moved-in-tolerance", "2"], "--gate-moved-in-tolerance"),
+            (&["--gate-max-occupied", "NaN"], "--gate-max-occupied"),
+            (&["--gate", "maybe"], "--gate"),
             (&["--optimizer", "rmsprop"], "--optimizer"),
             (&["--resume"], "--checkpoint-dir"),
             (&["--checkpoint-every", "5"], "--checkpoint-dir"),
