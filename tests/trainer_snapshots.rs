@@ -176,7 +176,13 @@ fn live_training_follows_the_stream_and_history_reaches_a_late_filter() {
         let mut early = Snapshots::new(&pipeline.ipc, &node);
         let mut trainer = Child::spawn(
             "trainer_process",
-            &trainer_args(&pipeline, 1, &["--source", "live", "--live-capacity", "64"]),
+            // Without the snapshot gate (tests/snapshot_gate.rs): every
+            // iteration's snapshot is sent, and one window of data suffices.
+            &trainer_args(
+                &pipeline,
+                1,
+                &["--source", "live", "--live-capacity", "64", "--gate", "off"],
+            ),
         );
         // Subscribed to scan once the run has started.
         trainer.wait_for_line(&format!("{} 0 ", trainer_process::run::READY_LINE), TIMEOUT);
@@ -286,7 +292,12 @@ fn supervised_training_on_the_live_stream_of_sim_process() {
         let mut snapshots = Snapshots::new(&pipeline.ipc, &node);
         let trainer = Child::spawn(
             "trainer_process",
-            &trainer_args(&pipeline, 2, &["--source", "live", "--mode", "supervised"]),
+            // Every second iteration's snapshot, ungated (tests/snapshot_gate.rs).
+            &trainer_args(
+                &pipeline,
+                2,
+                &["--source", "live", "--mode", "supervised", "--gate", "off"],
+            ),
         );
         trainer.wait_for_line(&format!("{} 0 ", trainer_process::run::READY_LINE), TIMEOUT);
         let mut sim_args = pipeline.args();

@@ -963,10 +963,17 @@ mod tests {
             "0.2",
         ])
         .unwrap();
-        assert_eq!((tuned.window, tuned.f1_tolerance, tuned.max_occupied), (40, 0.1, 0.2));
+        assert_eq!(
+            (tuned.window, tuned.f1_tolerance, tuned.max_occupied),
+            (40, 0.1, 0.2)
+        );
         // The held-back steps come on top of a training window.
         let e = parse(&["--source", "live", "--live-capacity", "250"]).unwrap_err();
-        assert!(e.to_string().contains("beside the --gate-window 200 steps held back"), "{e}");
+        assert!(
+            e.to_string()
+                .contains("beside the --gate-window 200 steps held back"),
+            "{e}"
+        );
         assert!(parse(&["--source", "live", "--live-capacity", "300"]).is_ok());
     }
 
@@ -1022,7 +1029,10 @@ mod tests {
             ),
             (&["--gate-window", "19"], "--gate-window"),
             (&["--gate-tolerance=-0.1"], "--gate-tolerance"),
-            (&["--gate-moved-in-tolerance", "2"], "--gate-moved-in-tolerance"),
+            (
+                &["--gate-moved-in-tolerance", "2"],
+                "--gate-moved-in-tolerance",
+            ),
             (&["--gate-max-occupied", "NaN"], "--gate-max-occupied"),
             (&["--gate", "maybe"], "--gate"),
             (&["--optimizer", "rmsprop"], "--optimizer"),

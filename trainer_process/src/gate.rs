@@ -109,7 +109,11 @@ impl std::fmt::Display for Rejection {
 }
 
 /// The rule: `Ok` if `candidate` may replace `incumbent`.
-pub fn judge(config: &GateConfig, candidate: &Figures, incumbent: &Figures) -> Result<(), Rejection> {
+pub fn judge(
+    config: &GateConfig,
+    candidate: &Figures,
+    incumbent: &Figures,
+) -> Result<(), Rejection> {
     let mut reasons = Vec::new();
     let f1_floor = incumbent.blind_f1 - config.f1_tolerance;
     if candidate.blind_f1 < f1_floor {
@@ -232,7 +236,12 @@ impl Gate {
 
     /// The line to log for a rejection of the snapshot at `iteration`, if
     /// one is due (the first, then at most one per [`LOG_EVERY`]).
-    pub fn rejection_line(&mut self, iteration: u64, rejection: &Rejection, now: Instant) -> Option<String> {
+    pub fn rejection_line(
+        &mut self,
+        iteration: u64,
+        rejection: &Rejection,
+        now: Instant,
+    ) -> Option<String> {
         if self
             .last_logged
             .is_some_and(|t| now.saturating_duration_since(t) < LOG_EVERY)
@@ -300,20 +309,37 @@ mod tests {
             incumbent,
             figures(0.685, 0.36, 0.04),
         ] {
-            assert_eq!(judge(&CONFIG, &candidate, &incumbent), Ok(()), "{candidate:?}");
+            assert_eq!(
+                judge(&CONFIG, &candidate, &incumbent),
+                Ok(()),
+                "{candidate:?}"
+            );
         }
     }
 
     #[test]
     fn a_blind_f1_drop_beyond_the_tolerance_is_rejected_with_its_figures() {
-        let e = judge(&CONFIG, &figures(0.61, 0.40, 0.01), &figures(0.70, 0.40, 0.01)).unwrap_err();
+        let e = judge(
+            &CONFIG,
+            &figures(0.61, 0.40, 0.01),
+            &figures(0.70, 0.40, 0.01),
+        )
+        .unwrap_err();
         assert_eq!(e.reasons, vec!["blind F1 0.610 < incumbent 0.700 - 0.02"]);
     }
 
     #[test]
     fn a_moved_in_recall_drop_beyond_its_tolerance_is_rejected() {
-        let e = judge(&CONFIG, &figures(0.70, 0.30, 0.01), &figures(0.70, 0.40, 0.01)).unwrap_err();
-        assert_eq!(e.reasons, vec!["moved-in recall 0.300 < incumbent 0.400 - 0.05"]);
+        let e = judge(
+            &CONFIG,
+            &figures(0.70, 0.30, 0.01),
+            &figures(0.70, 0.40, 0.01),
+        )
+        .unwrap_err();
+        assert_eq!(
+            e.reasons,
+            vec!["moved-in recall 0.300 < incumbent 0.400 - 0.05"]
+        );
     }
 
     #[test]
@@ -357,13 +383,27 @@ mod tests {
         let t0 = Instant::now();
         assert_eq!(
             gate.rejection_line(20, &why, t0).as_deref(),
-            Some("snapshot at iteration 20 not published since blind F1 0.610 < incumbent 0.700 - 0.02")
+            Some(
+                "snapshot at iteration 20 not published since blind F1 0.610 < incumbent 0.700 - 0.02"
+            )
         );
-        assert_eq!(gate.rejection_line(40, &why, t0 + Duration::from_secs(1)), None);
-        assert_eq!(gate.rejection_line(60, &why, t0 + Duration::from_secs(2)), None);
+        assert_eq!(
+            gate.rejection_line(40, &why, t0 + Duration::from_secs(1)),
+            None
+        );
+        assert_eq!(
+            gate.rejection_line(60, &why, t0 + Duration::from_secs(2)),
+            None
+        );
         let line = gate.rejection_line(80, &why, t0 + LOG_EVERY).unwrap();
-        assert!(line.starts_with("snapshot at iteration 80 not published"), "{line}");
-        assert!(line.ends_with("(2 more rejected since the last such line)"), "{line}");
+        assert!(
+            line.starts_with("snapshot at iteration 80 not published"),
+            "{line}"
+        );
+        assert!(
+            line.ends_with("(2 more rejected since the last such line)"),
+            "{line}"
+        );
     }
 
     /// Frames of a 8x8 grid: the robot sees the bottom half, a wall across
@@ -406,7 +446,10 @@ mod tests {
             panic!("an all-occupied network was published");
         };
         assert_eq!(why.reasons.len(), 1, "{why}");
-        assert!(why.reasons[0].starts_with("it calls 100.0% of unseen cells occupied"), "{why}");
+        assert!(
+            why.reasons[0].starts_with("it calls 100.0% of unseen cells occupied"),
+            "{why}"
+        );
         assert_eq!(gate.rejected(), 1);
         assert_eq!(gate.last_reason(), Some(why.to_string().as_str()));
         // The incumbent is still the initial weights: they pass again.

@@ -10,8 +10,8 @@
 //! Both output exactly 0 or 1, so their cross-entropy is dominated by the
 //! clamp of [`crate::loss::PROBABILITY_EPSILON`]: compare them by F1.
 
-use common::grid::{Observation, Occupancy};
 use crate::forward::ShapeError;
+use common::grid::{Observation, Occupancy};
 
 use super::predictor::Predictor;
 

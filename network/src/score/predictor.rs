@@ -5,10 +5,10 @@
 //! [`ModelPredictor`] runs the network; the baselines are in
 //! [`super::baselines`].
 
-use common::grid::{Observation, Occupancy};
 use crate::forward::{Belief, Network, NetworkError, ShapeError, Workspace};
 use crate::kernels::KernelPath;
 use crate::model::Params;
+use common::grid::{Observation, Occupancy};
 
 /// A filter under evaluation.
 pub trait Predictor {

@@ -219,7 +219,8 @@ impl RecordingSource {
             if len == 0 {
                 continue;
             }
-            held.frames.resize(start + len, Observation::empty(&self.grid));
+            held.frames
+                .resize(start + len, Observation::empty(&self.grid));
             let draw = WindowDraw {
                 recording,
                 start: r.train_len,

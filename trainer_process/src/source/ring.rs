@@ -200,7 +200,9 @@ impl Ring {
 
     /// The drawable steps of segment `s` (its steps before the held-back ones).
     fn drawable_len(&self, s: &Segment) -> u64 {
-        (s.first + s.len).min(self.drawable_end()).saturating_sub(s.first)
+        (s.first + s.len)
+            .min(self.drawable_end())
+            .saturating_sub(s.first)
     }
 
     /// Steps stored.
@@ -313,7 +315,10 @@ impl Ring {
     /// returns the runs of them that are consecutive (split at segment
     /// boundaries), as ranges of `frames`; `None` (nothing written) until
     /// the ring holds `W` steps. `frames` holds at least `W`.
-    pub fn copy_held_back(&self, frames: &mut [Observation]) -> Option<Vec<std::ops::Range<usize>>> {
+    pub fn copy_held_back(
+        &self,
+        frames: &mut [Observation],
+    ) -> Option<Vec<std::ops::Range<usize>>> {
         let w = self.held_back;
         if w == 0 || self.steps.len() < w {
             return None;
@@ -564,7 +569,10 @@ mod tests {
             ring.push(id(s), &obs(s), None);
         }
         assert_eq!(ring.copy_held_back(&mut frames), Some(vec![0..4]));
-        assert_eq!(frames.iter().map(tag_of).collect::<Vec<_>>(), vec![1, 2, 3, 4]);
+        assert_eq!(
+            frames.iter().map(tag_of).collect::<Vec<_>>(),
+            vec![1, 2, 3, 4]
+        );
         // Only step 0 is drawable: no window of 2 yet.
         assert_eq!(ring.window_count(2), 0);
         // A reset at seq 7 and 11, then the ring overflows: steps 3..=12 stored,
@@ -574,12 +582,21 @@ mod tests {
             ring.push(StepId { reset, ..id(s) }, &obs(s), None);
         }
         assert_eq!(ring.copy_held_back(&mut frames), Some(vec![0..2, 2..4]));
-        assert_eq!(frames.iter().map(tag_of).collect::<Vec<_>>(), vec![9, 10, 11, 12]);
+        assert_eq!(
+            frames.iter().map(tag_of).collect::<Vec<_>>(),
+            vec![9, 10, 11, 12]
+        );
         assert_eq!(ring.window_count(2), 3 + 1);
         for w in draw_all(&ring, 2, 300) {
-            assert!(w.iter().all(|&t| (3..9).contains(&t)), "drew held-back steps: {w:?}");
+            assert!(
+                w.iter().all(|&t| (3..9).contains(&t)),
+                "drew held-back steps: {w:?}"
+            );
         }
         // A ring not holding back has nothing to copy.
-        assert_eq!(Ring::new(4, grid().cells(), false).copy_held_back(&mut frames), None);
+        assert_eq!(
+            Ring::new(4, grid().cells(), false).copy_held_back(&mut frames),
+            None
+        );
     }
 }
