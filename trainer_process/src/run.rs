@@ -389,6 +389,19 @@ impl Outputs<'_> {
         Ok(())
     }
 
+    /// The metadata of this run's weights at `state`, with `note`.
+    fn meta(&self, state: RunState, note: String) -> WeightFileMeta {
+        WeightFileMeta {
+            iteration: state.iteration,
+            loss: state.running_loss,
+            seed: self.plan.seed,
+            positive_weight: self.plan.trainer.positive_weight,
+            target_occupied: self.plan.target_occupied,
+            grid: self.plan.grid,
+            note,
+        }
+    }
+
     fn final_weights(&self, trainer: &Trainer, state: RunState) -> Result<()> {
         let Some(path) = &self.plan.out else {
             return Ok(());
@@ -402,22 +415,60 @@ impl Outputs<'_> {
             ),
             None => self.plan.command_line.clone(),
         };
-        let meta = WeightFileMeta {
-            iteration: state.iteration,
-            loss: state.running_loss,
-            seed: self.plan.seed,
-            positive_weight: self.plan.trainer.positive_weight,
-            target_occupied: self.plan.target_occupied,
-            grid: self.plan.grid,
-            note,
-        };
-        weight_file::save(path, trainer.params(), &meta)?;
+        weight_file::save(path, trainer.params(), &self.meta(state, note))?;
         self.log.line(format_args!(
             "weights of iteration {} written to {}",
             state.iteration,
             path.display()
         ));
         Ok(())
+    }
+
+    /// Records the snapshot just published as the gate's incumbent for a
+    /// resumed run ([`PUBLISHED_FILE`] in the checkpoint directory).
+    fn published(&self, trainer: &Trainer, state: RunState) -> Result<()> {
+        let Some(dir) = &self.plan.checkpoint_dir else {
+            return Ok(());
+        };
+        let note = format!(
+            "snapshot v{} (iteration {}) of `{}`: the weights the filter runs, for the snapshot gate of a resumed run",
+            state.snapshot_version, state.iteration, self.plan.command_line
+        );
+        weight_file::save(&dir.join(PUBLISHED_FILE), trainer.params(), &self.meta(state, note))?;
+        Ok(())
+    }
+}
+
+/// The last published snapshot's weights, in the checkpoint directory of a
+/// gated run: a resumed run's gate compares against them, since they are what
+/// the filter runs (the checkpoint's own weights may be a rejected candidate's).
+pub const PUBLISHED_FILE: &str = "published.safetensors";
+
+/// The gate's first incumbent: the weights the filter runs before this run
+/// publishes. A new run's are its starting weights; a resumed run's, the last
+/// snapshot published before it stopped ([`PUBLISHED_FILE`]), or, before any
+/// was, the checkpoint's.
+fn first_incumbent(plan: &Plan, trainer: &Trainer, resumed: bool, log: &Log) -> Params {
+    let published = plan.checkpoint_dir.as_ref().map(|d| d.join(PUBLISHED_FILE));
+    match published.filter(|p| resumed && p.exists()) {
+        Some(path) => match weight_file::load(&path) {
+            Ok((params, meta)) if meta.grid == plan.grid => params,
+            Ok(_) => {
+                log.line(format_args!(
+                    "gate: {} is for another grid; judging against the checkpoint's weights",
+                    path.display()
+                ));
+                trainer.params().clone()
+            }
+            Err(e) => {
+                log.line(format_args!(
+                    "gate: judging against the checkpoint's weights since {}",
+                    runtime::report::one_line(&e)
+                ));
+                trainer.params().clone()
+            }
+        },
+        None => trainer.params().clone(),
     }
 }
 
@@ -496,8 +547,6 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
             Source::Recording(Box::new(source))
         }
     };
-    // The weights the filter runs before this run publishes: its starting
-    // weights (after a resume, the checkpoint's).
     let mut gated = match plan.gate {
         Some(config) => {
             let held_back = match &source {
@@ -515,7 +564,8 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
                 config.max_occupied,
                 crate::gate::OCCUPIED_FACTOR
             ));
-            Some((Gate::new(config, trainer.params(), &plan.grid)?, held_back))
+            let incumbent = first_incumbent(plan, &trainer, outputs.resumed_at.is_some(), &log);
+            Some((Gate::new(config, &incumbent, &plan.grid)?, held_back))
         }
         None => None,
     };
@@ -660,6 +710,9 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
             if sending {
                 state.snapshot_version =
                     p.publish(trainer.params(), state.iteration, loss.value)?;
+                if gated.is_some() {
+                    outputs.published(&trainer, state)?;
+                }
             } else {
                 p.update_connections()?;
             }
