@@ -361,7 +361,8 @@ pub struct StatusMsg {
     /// (zero, from the future, or far in the past): answered, but their
     /// age could not be judged.
     pub stamps_flagged: u64,
-    /// Weight snapshots refused (filter).
+    /// Weight snapshots refused (filter: invalid on arrival) or held back
+    /// (trainer: rejected by its snapshot gate).
     pub rejected_snapshots: u64,
     /// Version and trainer run id of the weights in use (filter) or last
     /// published (trainer).

@@ -434,7 +434,11 @@ impl Outputs<'_> {
             "snapshot v{} (iteration {}) of `{}`: the weights the filter runs, for the snapshot gate of a resumed run",
             state.snapshot_version, state.iteration, self.plan.command_line
         );
-        weight_file::save(&dir.join(PUBLISHED_FILE), trainer.params(), &self.meta(state, note))?;
+        weight_file::save(
+            &dir.join(PUBLISHED_FILE),
+            trainer.params(),
+            &self.meta(state, note),
+        )?;
         Ok(())
     }
 }
@@ -668,8 +672,13 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
                 if publisher.is_some() && state.iteration.is_multiple_of(plan.publish_every) =>
             {
                 if let Source::Live(live) = &source {
-                    // Training ran, so the ring holds the held-back steps.
-                    live.copy_held_back(held_back);
+                    // Training drew a window from before the held-back
+                    // steps, so the ring holds them all.
+                    let copied = live.copy_held_back(held_back);
+                    debug_assert!(
+                        copied,
+                        "an iteration ran, so the ring holds the held-back steps"
+                    );
                 }
                 let verdict = gate.check(trainer.params(), held_back)?;
                 if let Verdict::Reject(why) = &verdict

@@ -147,3 +147,98 @@ fn recording_flags_are_checked_before_training() {
     assert!(unreadable.contains("missing.mcap"), "{unreadable}");
     assert_eq!(unreadable.lines().count(), 1, "{unreadable}");
 }
+
+/// Runs `trainer_process --source recording` on `recording` (20-step
+/// windows, 20% held back) with `args`; returns its stderr, failing the
+/// test if it fails.
+fn train_on(recording: &Path, args: &[&str]) -> String {
+    let output = Command::new(env!("CARGO_BIN_EXE_trainer_process"))
+        .args(tiny_grid_args())
+        .args(["--source", "recording", "--recording"])
+        .arg(recording)
+        .args(["--validation-fraction", "0.2", "--seq-len", "20"])
+        .args(args)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr).into_owned();
+    assert!(output.status.success(), "trainer failed:\n{stderr}");
+    stderr
+}
+
+#[test]
+fn the_gate_scores_snapshots_on_the_held_back_span_and_keeps_bad_ones_back() {
+    let dir = ScratchDir::new("recording-gate");
+    let recording = dir.join("run.mcap");
+    write_recording(&recording);
+    let good = dir.join("good.safetensors");
+    let good_arg = good.to_str().unwrap();
+    // The incumbent: trained on the recording, published nowhere.
+    let args = ["--optimizer", "adam", "--lr", "0.01", "--iterations", "200"];
+    train_on(
+        &recording,
+        &[&args[..], &["--publish-every", "0", "--out", good_arg]].concat(),
+    );
+
+    let pipeline = test_support::Pipeline::new("recording_gate");
+    let ipc = pipeline.args();
+    let ipc: Vec<&str> = ipc.iter().map(String::as_str).collect();
+    let gated = [
+        &ipc[..],
+        &["--init-weights", good_arg, "--publish-every", "10"],
+    ]
+    .concat();
+    // Gone bad on purpose: every snapshot calls the unseen occupied.
+    let bad = train_on(
+        &recording,
+        &[
+            &gated[..],
+            &[
+                "--optimizer",
+                "adam",
+                "--lr",
+                "0.01",
+                "--positive-weight",
+                "1000",
+                "--iterations",
+                "60",
+            ],
+        ]
+        .concat(),
+    );
+    // 120 held-back frames, all within the default 200-step window.
+    assert!(
+        bad.contains("snapshot gate on: each snapshot is scored on 120 held-back steps"),
+        "{bad}"
+    );
+    assert!(
+        bad.contains("snapshot at iteration 10 not published since"),
+        "{bad}"
+    );
+    assert!(bad.contains("snapshot_version=0"), "{bad}");
+    // The benign recipe from the same weights: published, and its last
+    // snapshot kept for a resumed run's gate.
+    let checkpoints = dir.join("checkpoints");
+    let benign = train_on(
+        &recording,
+        &[
+            &gated[..],
+            &[
+                "--optimizer",
+                "adam",
+                "--lr",
+                "0.00001",
+                "--iterations",
+                "20",
+                "--checkpoint-dir",
+            ],
+            &[checkpoints.to_str().unwrap()],
+        ]
+        .concat(),
+    );
+    assert!(!benign.contains("not published"), "{benign}");
+    assert!(benign.contains("snapshot_version=2"), "{benign}");
+    let (_, meta) =
+        network::weight_file::load(&checkpoints.join(trainer_process::run::PUBLISHED_FILE))
+            .unwrap();
+    assert_eq!(meta.iteration, 20);
+}

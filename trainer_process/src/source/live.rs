@@ -13,8 +13,9 @@
 //!
 //! The trainer draws random windows of `seq_len` consecutive steps from the
 //! ring, never from its newest `--gate-window` steps: those are held back
-//! for the snapshot gate ([`LiveSource::copy_held_back`], `crate::gate`). It trains only while the stream runs: an iteration needs at least
-//! one step received since the previous one, so a stalled sensor pauses
+//! for the snapshot gate ([`LiveSource::copy_held_back`], `crate::gate`).
+//! It trains only while the stream runs: an iteration needs at least one
+//! step received since the previous one, so a stalled sensor pauses
 //! training instead of over-fitting the last minutes of data. While it waits
 //! it blocks on a condition variable with a timeout — no busy-spinning.
 //!
@@ -220,6 +221,18 @@ impl LiveSource {
         self.shared.lock().stats
     }
 
+    /// Copies the held-back steps (the newest `held_back` of the ring) into
+    /// `held`; false (nothing changed) until the ring holds that many.
+    pub fn copy_held_back(&self, held: &mut HeldBack) -> bool {
+        match self.shared.lock().ring.copy_held_back(&mut held.frames) {
+            Some(pieces) => {
+                held.pieces = pieces;
+                true
+            }
+            None => false,
+        }
+    }
+
     /// Fills every sequence of `batch` with a random window, once the ring
     /// holds at least one window and a step arrived since the previous
     /// batch. While waiting, calls `idle` with the stream's counters about
@@ -268,20 +281,6 @@ impl LiveSource {
             debug_assert!(drawn, "a window exists (checked above)");
         }
         Ok(Filled::Batch)
-    }
-}
-
-impl LiveSource {
-    /// Copies the held-back steps (the newest `held_back` of the ring) into
-    /// `held`; false (nothing changed) until the ring holds that many.
-    pub fn copy_held_back(&self, held: &mut HeldBack) -> bool {
-        match self.shared.lock().ring.copy_held_back(&mut held.frames) {
-            Some(pieces) => {
-                held.pieces = pieces;
-                true
-            }
-            None => false,
-        }
     }
 }
 
