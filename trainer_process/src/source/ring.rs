@@ -568,7 +568,9 @@ mod tests {
         for s in 0..5 {
             ring.push(id(s), &obs(s), None);
         }
-        assert_eq!(ring.copy_held_back(&mut frames), Some(vec![0..4]));
+        // One piece: all four frames.
+        let pieces = ring.copy_held_back(&mut frames).unwrap();
+        assert_eq!((pieces.len(), pieces[0].clone()), (1, 0..4));
         assert_eq!(
             frames.iter().map(tag_of).collect::<Vec<_>>(),
             vec![1, 2, 3, 4]
