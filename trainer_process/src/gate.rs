@@ -235,7 +235,7 @@ impl Gate {
     }
 
     /// The line to log for a rejection of the snapshot at `iteration`, if
-    /// one is due (the first, then at most one per [`LOG_EVERY`]).
+    /// one is due (the first, then at most one per 10 s).
     pub fn rejection_line(
         &mut self,
         iteration: u64,
