@@ -18,6 +18,10 @@
 //!
 //! * blind F1 ≥ incumbent's − `--gate-tolerance` (default 0.02),
 //! * moved-in recall ≥ incumbent's − `--gate-moved-in-tolerance` (0.05),
+//!   judged only when the held-back frames hold at least
+//!   [`MIN_MOVED_IN_CELLS`] moved-in cells (the same cells for both: they
+//!   depend on the scans only) — over fewer, a few cells near `p = 0.5`
+//!   flipping moves the recall by more than any tolerance,
 //! * the fraction of unseen cells it calls occupied (`p ≥ 0.5`, every held-back
 //!   frame, [`network::score::recorded::Unseen`]) ≤ max(`--gate-max-occupied` (0.05),
 //!   [`OCCUPIED_FACTOR`] × the incumbent's).
@@ -51,6 +55,12 @@ use network::score::schedule::FrameSchedule;
 /// an order of magnitude more.
 pub const OCCUPIED_FACTOR: f64 = 3.0;
 
+/// Moved-in cells the held-back frames must hold for moved-in recall to be
+/// judged. Measured: on 200 frames of a CARMEN log with 55 moved-in cells, a
+/// candidate 20 iterations of Adam 1e-5 away from the shipped weights lost
+/// 3 of them (recall 0.255 → 0.200).
+pub const MIN_MOVED_IN_CELLS: u64 = 200;
+
 /// At most one rejection line per this long; the others are counted in the
 /// next line and on the status line.
 const LOG_EVERY: Duration = Duration::from_secs(10);
@@ -82,6 +92,8 @@ pub struct Figures {
     pub blind_f1: f64,
     /// Recall of the cells that became occupied while the input was blank.
     pub moved_in_recall: f64,
+    /// Those cells counted (the recall's denominator).
+    pub moved_in_cells: u64,
     /// Fraction of unseen cells called occupied.
     pub unseen_occupied: f64,
 }
@@ -91,6 +103,7 @@ impl From<&RecordedScore> for Figures {
         Self {
             blind_f1: s.blind().f1(),
             moved_in_recall: s.moved_in.recall(),
+            moved_in_cells: s.moved_in.tp + s.moved_in.fn_,
             unseen_occupied: s.unseen.rate(),
         }
     }
@@ -122,7 +135,9 @@ pub fn judge(
             candidate.blind_f1, incumbent.blind_f1, config.f1_tolerance
         ));
     }
-    if candidate.moved_in_recall < incumbent.moved_in_recall - config.moved_in_tolerance {
+    if candidate.moved_in_cells >= MIN_MOVED_IN_CELLS
+        && candidate.moved_in_recall < incumbent.moved_in_recall - config.moved_in_tolerance
+    {
         reasons.push(format!(
             "moved-in recall {:.3} < incumbent {:.3} - {}",
             candidate.moved_in_recall, incumbent.moved_in_recall, config.moved_in_tolerance
@@ -153,6 +168,9 @@ pub fn judge(
 pub struct HeldBack {
     pub frames: Vec<Observation>,
     pub pieces: Vec<Range<usize>>,
+    /// Changes whenever the frames do, so that the incumbent's score on
+    /// unchanged frames (a recording's span) is computed once.
+    pub generation: u64,
 }
 
 impl HeldBack {
@@ -161,6 +179,7 @@ impl HeldBack {
         Self {
             frames: vec![Observation::empty(grid); window],
             pieces: Vec::new(),
+            generation: 0,
         }
     }
 }
@@ -170,6 +189,8 @@ impl HeldBack {
 pub struct Gate {
     config: GateConfig,
     incumbent: ModelPredictor,
+    /// The incumbent's figures on the held-back frames of a generation.
+    incumbent_figures: Option<(u64, Figures)>,
     out: Occupancy,
     /// Candidates rejected so far, and the last one's reason.
     rejected: u64,
@@ -193,6 +214,7 @@ impl Gate {
         Ok(Self {
             config,
             incumbent: predictor(initial)?,
+            incumbent_figures: None,
             out: Occupancy::zeros(grid),
             rejected: 0,
             last_reason: None,
@@ -220,10 +242,15 @@ impl Gate {
     pub fn check(&mut self, candidate: &Params, held_back: &HeldBack) -> Result<Verdict> {
         let mut model = predictor(candidate)?;
         let theirs = Figures::from(&score(&mut model, held_back, &mut self.out)?);
-        let ours = Figures::from(&score(&mut self.incumbent, held_back, &mut self.out)?);
+        let ours = match self.incumbent_figures {
+            Some((generation, figures)) if generation == held_back.generation => figures,
+            _ => Figures::from(&score(&mut self.incumbent, held_back, &mut self.out)?),
+        };
+        self.incumbent_figures = Some((held_back.generation, ours));
         match judge(&self.config, &theirs, &ours) {
             Ok(()) => {
                 self.incumbent = model;
+                self.incumbent_figures = Some((held_back.generation, theirs));
                 Ok(Verdict::Publish)
             }
             Err(rejection) => {
@@ -296,6 +323,7 @@ mod tests {
         Figures {
             blind_f1,
             moved_in_recall,
+            moved_in_cells: MIN_MOVED_IN_CELLS,
             unseen_occupied,
         }
     }
@@ -340,6 +368,12 @@ mod tests {
             e.reasons,
             vec!["moved-in recall 0.300 < incumbent 0.400 - 0.05"]
         );
+        // Over too few moved-in cells the recall is not judged.
+        let few = |recall| Figures {
+            moved_in_cells: MIN_MOVED_IN_CELLS - 1,
+            ..figures(0.70, recall, 0.01)
+        };
+        assert_eq!(judge(&CONFIG, &few(0.0), &few(0.40)), Ok(()));
     }
 
     #[test]

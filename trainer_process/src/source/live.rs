@@ -227,6 +227,7 @@ impl LiveSource {
         match self.shared.lock().ring.copy_held_back(&mut held.frames) {
             Some(pieces) => {
                 held.pieces = pieces;
+                held.generation += 1;
                 true
             }
             None => false,

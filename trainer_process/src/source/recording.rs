@@ -212,6 +212,7 @@ impl RecordingSource {
         let mut held = HeldBack {
             frames: Vec::new(),
             pieces: Vec::new(),
+            generation: 0,
         };
         for (recording, r) in self.recordings.iter().enumerate() {
             let start = held.frames.len();
