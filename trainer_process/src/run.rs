@@ -559,10 +559,7 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
             };
             log.line(format_args!(
                 "snapshot gate on: each snapshot is scored on {} held-back steps against the weights the filter runs and published only if blind F1 >= theirs - {}, moved-in recall >= theirs - {}, unseen cells called occupied <= max({}, {} x theirs)",
-                match &source {
-                    Source::Recording(_) => held_back.frames.len(),
-                    _ => config.window,
-                },
+                held_back.frames.len(),
                 config.f1_tolerance,
                 config.moved_in_tolerance,
                 config.max_occupied,
