@@ -15,6 +15,7 @@ use simulator::cli::WorldArgs;
 use simulator::{EVAL_SEED_BASE, ScannerConfig, ScannerConfigError, SimConfig, SimConfigError};
 
 use crate::dropout::{DropoutConfigError, DropoutSchedule, RandomDropout};
+use crate::gate::GateConfig;
 use crate::optim::OptimizerConfig;
 use crate::schedule::{Decay, LrSchedule, ScheduleError};
 use crate::train::{Supervision, TrainerConfig};
@@ -58,6 +59,17 @@ common::named_values! {
         /// --recording, the last --validation-fraction of each held back;
         /// --mode supervised needs the truth of a simulated run recorded to MCAP.
         Recording => "recording",
+    }
+}
+
+common::named_values! {
+    /// Whether a snapshot must pass the gate to be published (`--gate`).
+    pub enum GateMode {
+        /// Scored against the weights the filter runs on held-back recent
+        /// data (--source live, recording) and published only if no worse.
+        On => "on",
+        /// Every snapshot due is published.
+        Off => "off",
     }
 }
 
@@ -264,6 +276,34 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = 100)]
     pub publish_every: u64,
 
+    /// Snapshot gate: with `on`, every snapshot due is scored by `eval
+    /// --recording`'s protocol (official dropout) on held-back data beside
+    /// the weights the filter runs (the last published, or the starting
+    /// weights) and published only if it passes every --gate-* test; the
+    /// rest are counted and their reasons logged. Applies to --source live
+    /// and recording (not sim).
+    #[arg(long, value_enum, default_value_t = GateMode::On)]
+    pub gate: GateMode,
+
+    /// Gate: steps scored. Live: the newest N steps of the ring, never
+    /// trained on; recording: the first N frames of each held-back span.
+    #[arg(long, default_value_t = GateConfig::DEFAULT_WINDOW)]
+    pub gate_window: usize,
+
+    /// Gate: blind F1 a snapshot may lose against the weights the filter runs.
+    #[arg(long, default_value_t = GateConfig::DEFAULT_F1_TOLERANCE)]
+    pub gate_tolerance: f64,
+
+    /// Gate: moved-in recall a snapshot may lose against the weights the filter runs.
+    #[arg(long, default_value_t = GateConfig::DEFAULT_MOVED_IN_TOLERANCE)]
+    pub gate_moved_in_tolerance: f64,
+
+    /// Gate: the fraction of unseen cells a snapshot may call occupied
+    /// (p >= 0.5) regardless of the weights it replaces; above it, at most 3x
+    /// theirs.
+    #[arg(long, default_value_t = GateConfig::DEFAULT_MAX_OCCUPIED)]
+    pub gate_max_occupied: f64,
+
     /// Directory for checkpoints (created if missing; the newest 3 are kept).
     #[arg(long)]
     pub checkpoint_dir: Option<PathBuf>,
@@ -405,6 +445,10 @@ pub struct Plan {
     pub iterations: u64,
     pub seed: u64,
     pub publish_every: u64,
+    /// The snapshot gate; `None`: every snapshot due is published (--gate
+    /// off, --source sim, a recording run holding nothing back, or no
+    /// snapshots at all).
+    pub gate: Option<GateConfig>,
     pub checkpoint_dir: Option<PathBuf>,
     pub checkpoint_every: u64,
     /// Checkpoints at multiples of this are never pruned (0 = none).
@@ -471,6 +515,38 @@ pub fn command_line(args: impl IntoIterator<Item = String>) -> String {
 }
 
 impl TrainArgs {
+    /// The gate's flags, validated; `None` with --gate off or no snapshots.
+    fn gate_config(&self) -> Result<Option<GateConfig>> {
+        if self.gate == GateMode::Off || self.publish_every == 0 {
+            return Ok(None);
+        }
+        // One official cycle (10 shown, 10 blanked) holds the first blanked frames.
+        if self.gate_window < 20 {
+            return Err(invalid(
+                "--gate-window",
+                format!(
+                    "{} steps hold no whole 10 shown / 10 blanked cycle to score (at least 20)",
+                    self.gate_window
+                ),
+            ));
+        }
+        for (flag, value) in [
+            ("--gate-tolerance", self.gate_tolerance),
+            ("--gate-moved-in-tolerance", self.gate_moved_in_tolerance),
+            ("--gate-max-occupied", self.gate_max_occupied),
+        ] {
+            if !(0.0..=1.0).contains(&value) {
+                return Err(invalid(flag, format!("{value} is not within [0, 1]")));
+            }
+        }
+        Ok(Some(GateConfig {
+            window: self.gate_window,
+            f1_tolerance: self.gate_tolerance,
+            moved_in_tolerance: self.gate_moved_in_tolerance,
+            max_occupied: self.gate_max_occupied,
+        }))
+    }
+
     /// Checks every argument; the error names the flag at fault.
     pub fn plan(&self, command_line: String) -> Result<Plan> {
         let grid = grid_spec(&self.grid)?;
@@ -572,6 +648,7 @@ impl TrainArgs {
                 ("iterations", self.iterations.to_string()),
             ]);
         }
+        let gate = self.gate_config()?;
         let source = match self.source {
             SourceKind::Sim => {
                 if self.dataset_size == 0 || self.dataset_size > EVAL_SEED_BASE {
@@ -593,11 +670,16 @@ impl TrainArgs {
                 }
             }
             SourceKind::Live => {
-                if self.live_capacity < self.seq_len {
+                let held_back = gate.map_or(0, |g| g.window);
+                if self.live_capacity < self.seq_len + held_back {
+                    let beside = match held_back {
+                        0 => String::new(),
+                        w => format!(" beside the --gate-window {w} steps held back"),
+                    };
                     return Err(invalid(
                         "--live-capacity",
                         format!(
-                            "{} steps cannot hold one sequence of --seq-len {}",
+                            "{} steps cannot hold one sequence of --seq-len {}{beside}",
                             self.live_capacity, self.seq_len
                         ),
                     ));
@@ -687,6 +769,11 @@ impl TrainArgs {
             iterations: self.iterations,
             seed: self.seed,
             publish_every: self.publish_every,
+            gate: gate.filter(|_| match self.source {
+                SourceKind::Sim => false,
+                SourceKind::Live => true,
+                SourceKind::Recording => self.validation_fraction > 0.0,
+            }),
             checkpoint_dir: self.checkpoint_dir.clone(),
             checkpoint_every: self.checkpoint_every,
             keep_every: self.keep_every,
@@ -843,6 +930,49 @@ mod tests {
     }
 
     #[test]
+    fn the_gate_is_on_for_live_and_held_back_recordings_only() {
+        let gate = |args: &[&str]| parse(args).unwrap().gate;
+        let defaults = GateConfig {
+            window: 200,
+            f1_tolerance: 0.02,
+            moved_in_tolerance: 0.05,
+            max_occupied: 0.05,
+        };
+        assert_eq!(gate(&["--source", "live"]), Some(defaults));
+        assert_eq!(gate(&["--source", "live", "--gate", "off"]), None);
+        assert_eq!(gate(&["--source", "live", "--publish-every", "0"]), None);
+        assert_eq!(gate(&[]), None, "no gate with --source sim");
+        let rec = ["--source", "recording", "--recording", "r.log"];
+        // (The files are read when the run starts, not when it is planned.)
+        assert_eq!(gate(&rec), Some(defaults));
+        let none_held = [&rec[..], &["--validation-fraction", "0"]].concat();
+        assert_eq!(gate(&none_held), None);
+        let tuned = gate(&[
+            "--source",
+            "live",
+            "--gate-window",
+            "40",
+            "--gate-tolerance",
+            "0.1",
+            "--gate-max-occupied",
+            "0.2",
+        ])
+        .unwrap();
+        assert_eq!(
+            (tuned.window, tuned.f1_tolerance, tuned.max_occupied),
+            (40, 0.1, 0.2)
+        );
+        // The held-back steps come on top of a training window.
+        let e = parse(&["--source", "live", "--live-capacity", "250"]).unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("beside the --gate-window 200 steps held back"),
+            "{e}"
+        );
+        assert!(parse(&["--source", "live", "--live-capacity", "300"]).is_ok());
+    }
+
+    #[test]
     fn resume_falls_back_to_the_init_weights() {
         let p = parse(&["--resume", "--checkpoint-dir", "d", "--init-weights", "w"]).unwrap();
         assert!(p.resume);
@@ -892,6 +1022,14 @@ mod tests {
                 &["--source", "live", "--live-capacity", "10"],
                 "--live-capacity",
             ),
+            (&["--gate-window", "19"], "--gate-window"),
+            (&["--gate-tolerance=-0.1"], "--gate-tolerance"),
+            (
+                &["--gate-moved-in-tolerance", "2"],
+                "--gate-moved-in-tolerance",
+            ),
+            (&["--gate-max-occupied", "NaN"], "--gate-max-occupied"),
+            (&["--gate", "maybe"], "--gate"),
             (&["--optimizer", "rmsprop"], "--optimizer"),
             (&["--resume"], "--checkpoint-dir"),
             (&["--checkpoint-every", "5"], "--checkpoint-dir"),

@@ -28,6 +28,7 @@ use runtime::shutdown::Shutdown;
 
 use crate::checkpoint::{self, Checkpoint, CheckpointRef, RunState};
 use crate::cli::{ExportArgs, Plan, SourcePlan, TrainArgs};
+use crate::gate::{Gate, HeldBack, Verdict};
 use crate::optim::Optimizer;
 use crate::progress::{Log, Progress, Status};
 use crate::publish::SnapshotPublisher;
@@ -389,6 +390,19 @@ impl Outputs<'_> {
         Ok(())
     }
 
+    /// The metadata of this run's weights at `state`, with `note`.
+    fn meta(&self, state: RunState, note: String) -> WeightFileMeta {
+        WeightFileMeta {
+            iteration: state.iteration,
+            loss: state.running_loss,
+            seed: self.plan.seed,
+            positive_weight: self.plan.trainer.positive_weight,
+            target_occupied: self.plan.target_occupied,
+            grid: self.plan.grid,
+            note,
+        }
+    }
+
     fn final_weights(&self, trainer: &Trainer, state: RunState) -> Result<()> {
         let Some(path) = &self.plan.out else {
             return Ok(());
@@ -402,22 +416,64 @@ impl Outputs<'_> {
             ),
             None => self.plan.command_line.clone(),
         };
-        let meta = WeightFileMeta {
-            iteration: state.iteration,
-            loss: state.running_loss,
-            seed: self.plan.seed,
-            positive_weight: self.plan.trainer.positive_weight,
-            target_occupied: self.plan.target_occupied,
-            grid: self.plan.grid,
-            note,
-        };
-        weight_file::save(path, trainer.params(), &meta)?;
+        weight_file::save(path, trainer.params(), &self.meta(state, note))?;
         self.log.line(format_args!(
             "weights of iteration {} written to {}",
             state.iteration,
             path.display()
         ));
         Ok(())
+    }
+
+    /// Records the snapshot just published as the gate's incumbent for a
+    /// resumed run ([`PUBLISHED_FILE`] in the checkpoint directory).
+    fn published(&self, trainer: &Trainer, state: RunState) -> Result<()> {
+        let Some(dir) = &self.plan.checkpoint_dir else {
+            return Ok(());
+        };
+        let note = format!(
+            "snapshot v{} (iteration {}) of `{}`: the weights the filter runs, for the snapshot gate of a resumed run",
+            state.snapshot_version, state.iteration, self.plan.command_line
+        );
+        weight_file::save(
+            &dir.join(PUBLISHED_FILE),
+            trainer.params(),
+            &self.meta(state, note),
+        )?;
+        Ok(())
+    }
+}
+
+/// The last published snapshot's weights, in the checkpoint directory of a
+/// gated run: a resumed run's gate compares against them, since they are what
+/// the filter runs (the checkpoint's own weights may be a rejected candidate's).
+pub const PUBLISHED_FILE: &str = "published.safetensors";
+
+/// The gate's first incumbent: the weights the filter runs before this run
+/// publishes. A new run's are its starting weights; a resumed run's, the last
+/// snapshot published before it stopped ([`PUBLISHED_FILE`]), or, before any
+/// was, the checkpoint's.
+fn first_incumbent(plan: &Plan, trainer: &Trainer, resumed: bool, log: &Log) -> Params {
+    let published = plan.checkpoint_dir.as_ref().map(|d| d.join(PUBLISHED_FILE));
+    match published.filter(|p| resumed && p.exists()) {
+        Some(path) => match weight_file::load(&path) {
+            Ok((params, meta)) if meta.grid == plan.grid => params,
+            Ok(_) => {
+                log.line(format_args!(
+                    "gate: {} is for another grid; judging against the checkpoint's weights",
+                    path.display()
+                ));
+                trainer.params().clone()
+            }
+            Err(e) => {
+                log.line(format_args!(
+                    "gate: judging against the checkpoint's weights since {}",
+                    runtime::report::one_line(&e)
+                ));
+                trainer.params().clone()
+            }
+        },
+        None => trainer.params().clone(),
     }
 }
 
@@ -471,6 +527,7 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
                 ipc: plan.ipc.clone(),
                 grid: plan.grid,
                 capacity: *capacity,
+                held_back: plan.gate.map_or(0, |g| g.window),
                 supervised: plan.supervised(),
                 target_occupied: plan.target_occupied,
             },
@@ -495,6 +552,25 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
             log.line(format_args!("recordings: {}", source.summary()));
             Source::Recording(Box::new(source))
         }
+    };
+    let mut gated = match plan.gate {
+        Some(config) => {
+            let held_back = match &source {
+                Source::Recording(recordings) => recordings.held_back_frames(config.window),
+                _ => HeldBack::new(&plan.grid, config.window),
+            };
+            log.line(format_args!(
+                "snapshot gate on: each snapshot is scored on {} held-back steps against the weights the filter runs and published only if blind F1 >= theirs - {}, moved-in recall >= theirs - {}, unseen cells called occupied <= max({}, {} x theirs)",
+                held_back.frames.len(),
+                config.f1_tolerance,
+                config.moved_in_tolerance,
+                config.max_occupied,
+                crate::gate::OCCUPIED_FACTOR
+            ));
+            let incumbent = first_incumbent(plan, &trainer, outputs.resumed_at.is_some(), &log);
+            Some((Gate::new(config, &incumbent, &plan.grid)?, held_back))
+        }
+        None => None,
     };
     let recipe: Vec<String> = plan
         .recipe
@@ -536,6 +612,7 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
         let mut rng = iteration_rng(plan.seed, state.iteration);
         trainer.reseed(rng.next_u64());
         let data_started = Instant::now();
+        let rejected = gated.as_ref().map_or(0, |(g, _)| g.rejected());
         match &mut source {
             Source::Sim(sim) => {
                 for sequence in &mut batch {
@@ -554,7 +631,7 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
                     if let Some(p) = &mut publisher
                         && let Err(e) = p
                             .update_connections()
-                            .and_then(|()| p.report_status(state.iteration, true))
+                            .and_then(|()| p.report_status(state.iteration, true, rejected))
                     {
                         log.line(runtime::report::one_line(&*e));
                     }
@@ -588,9 +665,37 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
         state.iteration += 1;
         loss.update(stats.loss);
         state.running_loss = loss.value;
-        let publish = publisher
-            .as_ref()
-            .filter(|_| state.iteration.is_multiple_of(plan.publish_every));
+        // A snapshot due is judged first, so that a checkpoint records only
+        // a version that will be sent.
+        let verdict = match &mut gated {
+            Some((gate, held_back))
+                if publisher.is_some() && state.iteration.is_multiple_of(plan.publish_every) =>
+            {
+                if let Source::Live(live) = &source {
+                    // Training drew a window from before the held-back
+                    // steps, so the ring holds them all.
+                    let copied = live.copy_held_back(held_back);
+                    debug_assert!(
+                        copied,
+                        "an iteration ran, so the ring holds the held-back steps"
+                    );
+                }
+                let verdict = gate.check(trainer.params(), held_back)?;
+                if let Verdict::Reject(why) = &verdict
+                    && let Some(line) = gate.rejection_line(state.iteration, why, Instant::now())
+                {
+                    log.line(line);
+                }
+                Some(verdict)
+            }
+            _ => None,
+        };
+        let publish = publisher.as_ref().filter(|_| {
+            state.iteration.is_multiple_of(plan.publish_every)
+                && !matches!(verdict, Some(Verdict::Reject(_)))
+        });
+        let sending = publish.is_some();
+        let rejected = gated.as_ref().map_or(0, |(g, _)| g.rejected());
         if plan.checkpoint_every != 0 && state.iteration.is_multiple_of(plan.checkpoint_every) {
             // A snapshot due now is recorded before it is sent, so a run
             // killed in between resumes past its version instead of sending
@@ -611,13 +716,16 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
             )?;
         }
         if let Some(p) = &mut publisher {
-            if state.iteration.is_multiple_of(plan.publish_every) {
+            if sending {
                 state.snapshot_version =
                     p.publish(trainer.params(), state.iteration, loss.value)?;
+                if gated.is_some() {
+                    outputs.published(&trainer, state)?;
+                }
             } else {
                 p.update_connections()?;
             }
-            if let Err(e) = p.report_status(state.iteration, false) {
+            if let Err(e) = p.report_status(state.iteration, false, rejected) {
                 log.line(runtime::report::one_line(&*e));
             }
         }
@@ -629,6 +737,8 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
             train,
             scheduled_lr: plan.trainer.lr_schedule.map(|_| trainer.learning_rate()),
             grad_norm: stats.grad_norm,
+            rejected_snapshots: rejected,
+            last_rejection: gated.as_ref().and_then(|(g, _)| g.last_reason()),
         });
     };
     progress.finish();
