@@ -205,7 +205,7 @@ fn train_on(recording: &Path, args: &[&str]) -> String {
 fn the_gate_scores_snapshots_on_the_held_back_span_and_keeps_bad_ones_back() {
     let dir = ScratchDir::new("recording-gate");
     let recording = dir.join("run.mcap");
-    write_recording(&recording);
+    write_recording(&recording, false);
     let good = dir.join("good.safetensors");
     let good_arg = good.to_str().unwrap();
     // The incumbent: trained on the recording, published nowhere.

@@ -251,7 +251,7 @@ impl RecordingSource {
                 recording,
                 start: r.train_len,
             };
-            self.fill(draw, &mut held.frames[start..], None);
+            self.fill(draw, &mut held.frames[start..], None, None);
             held.pieces.push(start..start + len);
         }
         held
