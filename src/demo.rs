@@ -7,7 +7,10 @@
 //! `sim_process` publishing scans. On a terminal it shows the live view
 //! (observation | prediction | truth, see [`crate::view`]) with the
 //! children's log lines (and the launcher's own) going to a file; otherwise
-//! (or with `--plain`) it prints them. On Ctrl-C or `--seconds` it stops
+//! (or with `--plain`) it prints them. `--world people-indoor` runs the
+//! simulator's rooms-and-people world instead of the paper's, at its own
+//! scan rate, on the built-in people-indoor weights and their 80x80 grid
+//! (the filter, the trainer and the simulator all on the weights' grid). On Ctrl-C or `--seconds` it stops
 //! them all (SIGTERM, then SIGKILL) and removes the instance's shared-memory
 //! files and the trainer's checkpoints.
 //!
@@ -36,20 +39,34 @@ use crate::supervise::{RestartPolicy, RoleSpec, Say, Supervisor};
 use crate::view::ViewArgs;
 use anyhow::{Context, Result};
 use clap::Parser;
+use common::geometry::GridSpec;
 use common::ipc::{IpcConfig, remove_shm_files, shm_files};
+use network::weight_file::BuiltIn;
 use runtime::shutdown::Shutdown;
+use simulator::SimConfig;
+use simulator::cli::WorldPreset;
+
+use crate::weights_source;
 
 #[derive(Debug, Parser)]
 pub struct DemoArgs {
     /// Stop after this many seconds (default: run until Ctrl-C).
     #[arg(long)]
     pub seconds: Option<f64>,
-    /// Scanner rate, Hz.
-    #[arg(long, default_value_t = 10.0)]
-    pub rate_hz: f64,
-    /// Weight file for the filter and the trainer's starting point
-    /// (default: the shipped default weights).
+    /// The simulated world: `paper` (the paper's scenario) or
+    /// `people-indoor` (rooms, boxes and people seen by the legtracker
+    /// scanner, on its 80x80 grid of 0.2 m cells).
+    #[arg(long, value_enum, default_value_t = WorldPreset::Paper)]
+    pub world: WorldPreset,
+    /// Scanner rate, Hz [default: the world's: 10 for paper, 7.5 (its scan
+    /// rate) for people-indoor].
     #[arg(long)]
+    pub rate_hz: Option<f64>,
+    /// Weights for the filter and the trainer's starting point: a built-in
+    /// name or a safetensors file, on whose grid the whole pipeline runs
+    /// [default: the world's: default for paper, people-indoor for
+    /// people-indoor].
+    #[arg(long, value_name = "default|people-indoor|PATH")]
     pub weights: Option<PathBuf>,
     /// Don't start the live trainer.
     #[arg(long)]
@@ -83,9 +100,43 @@ pub struct DemoArgs {
     pub status_every: f64,
 }
 
+/// The built-in weights a world runs on unless `--weights` is given
+/// (`None`: the shipped default weights, which the filter runs without
+/// `--weights`).
+fn world_weights(world: WorldPreset) -> Option<PathBuf> {
+    match world {
+        WorldPreset::Paper => None,
+        WorldPreset::PeopleIndoor => Some(PathBuf::from(BuiltIn::PEOPLE_INDOOR.name)),
+    }
+}
+
+/// The grid the demo runs on: the weights' (the filter runs it without
+/// grid flags; the simulator and the trainer get it as flags), refused up
+/// front, naming the weights, when the world cannot be simulated on it.
+fn pipeline_grid(world: WorldPreset, weights: Option<&Path>) -> Result<GridSpec> {
+    let (_, source) = weights_source::load(weights)?;
+    let grid = source.meta.grid;
+    if world == WorldPreset::PeopleIndoor {
+        SimConfig::people_indoor(grid).validate().with_context(|| {
+            format!(
+                "Unable to run the demo in --world people-indoor on the {}x{} grid of {} m cells of {}: \
+                 pass --weights people-indoor or weights trained on its grid",
+                grid.width,
+                grid.height,
+                grid.resolution,
+                source.name()
+            )
+        })?;
+    }
+    Ok(grid)
+}
+
 pub fn run(args: DemoArgs) -> Result<()> {
+    let rate_hz = args
+        .rate_hz
+        .unwrap_or_else(|| stages::world_rate_hz(args.world));
     for (flag, value) in [
-        ("--rate-hz", args.rate_hz),
+        ("--rate-hz", rate_hz),
         ("--answer-timeout", args.answer_timeout),
         ("--restart-backoff", args.restart_backoff),
         ("--status-every", args.status_every),
@@ -114,7 +165,9 @@ pub fn run(args: DemoArgs) -> Result<()> {
             .unwrap_or_else(|| format!("demo-{pid}")),
         prefix: Some(prefix.clone()),
     };
-    let weights = args.weights.as_deref();
+    let weights = args.weights.clone().or_else(|| world_weights(args.world));
+    let weights = weights.as_deref();
+    let grid = pipeline_grid(args.world, weights)?;
     let checkpoints = std::env::temp_dir().join(checkpoint_dir_name(pid));
     let mut roles = vec![RoleSpec {
         name: "filter_process",
@@ -140,7 +193,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     roles.push(RoleSpec {
         name: "sim_process",
         program: binary("sim_process")?,
-        args: stages::sim_args(&ipc, args.rate_hz, args.seed, 0),
+        args: stages::world_sim_args(&ipc, args.world, &grid, rate_hz, args.seed, 0),
         ready: None,
         optional: false,
         answers: false,
@@ -298,6 +351,26 @@ fn remove_leftovers_of_dead_demos(shm: &Path, tmp: &Path) -> usize {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn each_world_runs_its_weights_grid_and_people_indoor_refuses_coarse_cells() {
+        assert_eq!(world_weights(WorldPreset::Paper), None);
+        let people = world_weights(WorldPreset::PeopleIndoor);
+        assert_eq!(
+            pipeline_grid(WorldPreset::PeopleIndoor, people.as_deref()).unwrap(),
+            simulator::PEOPLE_INDOOR_GRID
+        );
+        assert_eq!(
+            pipeline_grid(WorldPreset::Paper, None).unwrap(),
+            network::weight_file::load_default().unwrap().1.grid
+        );
+        let e = pipeline_grid(WorldPreset::PeopleIndoor, None).unwrap_err();
+        let e = format!("{e:#}");
+        assert!(
+            e.contains("--world people-indoor") && e.contains("built-in default weights"),
+            "{e}"
+        );
+    }
 
     #[test]
     fn leftovers_of_dead_demos_go_and_those_of_running_ones_stay() {

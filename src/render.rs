@@ -27,8 +27,9 @@ use crate::weights_source;
 /// Flags of `deeptrack render`.
 #[derive(Debug, Clone, Args)]
 pub struct RenderArgs {
-    /// Weight file (safetensors) [default: the shipped weights/default.safetensors].
-    #[arg(long)]
+    /// Weights: a built-in name or a safetensors file [default: the shipped
+    /// weights/default.safetensors].
+    #[arg(long, value_name = "default|people-indoor|PATH")]
     pub weights: Option<PathBuf>,
     /// Simulator seed of the sequence (default: the first held-out evaluation seed).
     #[arg(long, default_value_t = EVAL_SEED_BASE)]

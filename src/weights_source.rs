@@ -1,44 +1,63 @@
-//! The weight file a tool runs: `--weights PATH`, or the shipped default
-//! weights — `weights/default.safetensors`, compiled into every binary
-//! ([`network::weight_file::DEFAULT_WEIGHTS`]), so the tools need no file beside
-//! them.
+//! The weight file a tool runs: `--weights default|people-indoor|PATH`, or
+//! the shipped default weights when none is given. The built-in files are
+//! compiled into every binary ([`network::weight_file::BUILT_IN`]), so the
+//! tools need no file beside them; a built-in name always means the
+//! built-in ([`network::weight_file::resolve`], the rule every tool shares).
 
 use std::path::{Path, PathBuf};
 
 use network::model::Params;
-use network::weight_file::{self, WeightFileError, WeightFileMeta};
+use network::weight_file::{self, BuiltIn, WeightFileError, WeightFileMeta, WeightsArg};
 
-/// How the shipped weights are named in reports.
-pub const DEFAULT_NAME: &str =
-    "the shipped default weights (weights/default.safetensors, embedded)";
-
-/// Where weights came from.
+/// Where weights came from: a file (`path`) or a built-in (`built_in`),
+/// exactly one of them.
 #[derive(Debug, Clone, PartialEq)]
 pub struct WeightsSource {
-    /// The file; `None` for the shipped default weights.
+    /// The file; `None` for a built-in.
     pub path: Option<PathBuf>,
+    /// The built-in; `None` for a file.
+    pub built_in: Option<BuiltIn>,
     pub meta: WeightFileMeta,
 }
 
 impl WeightsSource {
-    /// The file's path, or [`DEFAULT_NAME`].
+    /// The file's path, or the built-in's description.
     pub fn name(&self) -> String {
-        self.path
-            .as_ref()
-            .map_or(DEFAULT_NAME.to_string(), |p| p.display().to_string())
+        self.arg().describe()
+    }
+
+    /// A short name for titles: the file's name, or `built-in NAME weights`.
+    pub fn short_name(&self) -> String {
+        match self.arg() {
+            WeightsArg::File(p) => p.file_name().map_or_else(
+                || p.display().to_string(),
+                |n| n.to_string_lossy().into_owned(),
+            ),
+            WeightsArg::BuiltIn(b) => format!("built-in {} weights", b.name),
+        }
+    }
+
+    fn arg(&self) -> WeightsArg<'_> {
+        match &self.path {
+            Some(p) => WeightsArg::File(p),
+            None => WeightsArg::BuiltIn(self.built_in.unwrap_or(BuiltIn::DEFAULT)),
+        }
     }
 }
 
-/// Loads `path`, or the shipped default weights if `None`.
-pub fn load(path: Option<&Path>) -> Result<(Params, WeightsSource), WeightFileError> {
-    let (params, meta) = match path {
-        Some(p) => weight_file::load(p)?,
-        None => weight_file::load_default()?,
+/// Loads the weights `arg` names, or the shipped default weights if `None`.
+pub fn load(arg: Option<&Path>) -> Result<(Params, WeightsSource), WeightFileError> {
+    let named = arg.map_or(WeightsArg::BuiltIn(BuiltIn::DEFAULT), weight_file::resolve);
+    let (params, meta) = named.load()?;
+    let (path, built_in) = match named {
+        WeightsArg::BuiltIn(b) => (None, Some(b)),
+        WeightsArg::File(p) => (Some(p.to_path_buf()), None),
     };
     Ok((
         params,
         WeightsSource {
-            path: path.map(Path::to_path_buf),
+            path,
+            built_in,
             meta,
         },
     ))
@@ -54,7 +73,18 @@ mod tests {
         let (embedded, meta) = weight_file::load_default().unwrap();
         assert_eq!(params, embedded);
         assert_eq!(source.meta, meta);
-        assert_eq!(source.name(), DEFAULT_NAME);
+        assert_eq!(source.name(), BuiltIn::DEFAULT.describe());
+        assert_eq!(load(Some(Path::new("default"))).unwrap().1, source);
+    }
+
+    #[test]
+    fn a_built_in_name_loads_the_built_in() {
+        let (params, source) = load(Some(Path::new("people-indoor"))).unwrap();
+        let (embedded, meta) = BuiltIn::PEOPLE_INDOOR.load().unwrap();
+        assert_eq!((params, &source.meta), (embedded, &meta));
+        assert_eq!(source.path, None);
+        assert!(source.name().contains("people-indoor"), "{}", source.name());
+        assert_eq!(source.short_name(), "built-in people-indoor weights");
     }
 
     #[test]

@@ -34,9 +34,10 @@ pub struct BenchArgs {
     /// Kernel path (default: the best this CPU supports).
     #[arg(long)]
     pub simd: Option<KernelPath>,
-    /// Weight file (default: the shipped default weights). The step's cost
+    /// Weights: a built-in name (default|people-indoor) or a safetensors
+    /// file (default: the shipped default weights). The step's cost
     /// does not depend on the values; this only makes the run realistic.
-    #[arg(long)]
+    #[arg(long, value_name = "default|people-indoor|PATH")]
     pub weights: Option<PathBuf>,
     /// Also time an n-step forecast per step.
     #[arg(long, default_value_t = 0)]

@@ -56,8 +56,11 @@ pub struct RunArgs {
     /// the resolution and the robot's cell can differ from the weights').
     #[command(flatten)]
     pub grid: GridOverrideArgs,
-    /// Weight file (safetensors). Default: the shipped default weights.
-    #[arg(long)]
+    /// Weights: a built-in name (default|people-indoor, compiled in) or a
+    /// safetensors file; a built-in name always means the built-in (write
+    /// ./default for a file called default). Default: the shipped default
+    /// weights.
+    #[arg(long, value_name = "default|people-indoor|PATH")]
     pub weights: Option<PathBuf>,
     /// Start from the deterministic untrained initialisation instead of weights.
     #[arg(long, conflicts_with = "weights")]
@@ -168,16 +171,12 @@ pub fn load_params(
             "UNTRAINED deterministic initialisation (seed 0): outputs are meaningless".to_string(),
         ));
     }
-    let (params, meta, from) = match weights {
-        Some(path) => {
-            let (p, m) = weight_file::load(path)?;
-            (p, m, path.display().to_string())
-        }
-        None => {
-            let (p, m) = weight_file::load_default()?;
-            (p, m, "the shipped default weights".to_string())
-        }
-    };
+    let named = weights.map_or(
+        weight_file::WeightsArg::BuiltIn(weight_file::BuiltIn::DEFAULT),
+        weight_file::resolve,
+    );
+    let (params, meta) = named.load()?;
+    let from = named.describe();
     let trained = meta.grid;
     let grid = grid_of(trained)?;
     anyhow::ensure!(

@@ -346,7 +346,162 @@ pub const DEFAULT_WEIGHTS: &[u8] = include_bytes!(concat!(
     "/../weights/default.safetensors"
 ));
 
+/// The people-indoor weights (`weights/people-indoor.safetensors`), for the
+/// simulator's `--world people-indoor` on its 80x80 grid of 0.2 m cells;
+/// compiled in like [`DEFAULT_WEIGHTS`] so `deeptrack demo --world
+/// people-indoor` needs no file either. How they were trained is in their
+/// `note` metadata.
+pub const PEOPLE_INDOOR_WEIGHTS: &[u8] = include_bytes!(concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../weights/people-indoor.safetensors"
+));
+
+/// A weight file compiled into every binary, which every flag that takes a
+/// weight file accepts by name.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct BuiltIn {
+    /// The name a command line gives it (`--weights NAME`).
+    pub name: &'static str,
+    /// Its file in the repository, for reports.
+    pub file: &'static str,
+    /// The file's bytes.
+    pub bytes: &'static [u8],
+}
+
+impl BuiltIn {
+    /// The shipped default weights ([`DEFAULT_WEIGHTS`]).
+    pub const DEFAULT: BuiltIn = BuiltIn {
+        name: "default",
+        file: "weights/default.safetensors",
+        bytes: DEFAULT_WEIGHTS,
+    };
+    /// The people-indoor weights ([`PEOPLE_INDOOR_WEIGHTS`]).
+    pub const PEOPLE_INDOOR: BuiltIn = BuiltIn {
+        name: "people-indoor",
+        file: "weights/people-indoor.safetensors",
+        bytes: PEOPLE_INDOOR_WEIGHTS,
+    };
+
+    /// Loads the embedded file.
+    pub fn load(&self) -> Result<(Params, WeightFileMeta), WeightFileError> {
+        load_bytes(self.bytes)
+    }
+
+    /// How reports name it.
+    pub fn describe(&self) -> String {
+        format!(
+            "the built-in {} weights ({}, embedded)",
+            self.name, self.file
+        )
+    }
+}
+
+/// Every built-in weight file, in the order `--help` lists them.
+pub const BUILT_IN: [BuiltIn; 2] = [BuiltIn::DEFAULT, BuiltIn::PEOPLE_INDOOR];
+
+/// The built-in names as the flags' `--help` spells them
+/// (`--weights default|people-indoor|PATH`); a test keeps it equal to
+/// [`BUILT_IN`]'s names.
+pub const BUILT_IN_NAMES: &str = "default|people-indoor";
+
+/// A weight file as a command line names it: a built-in one or a path.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WeightsArg<'a> {
+    /// One of [`BUILT_IN`].
+    BuiltIn(BuiltIn),
+    /// A file on disk.
+    File(&'a Path),
+}
+
+impl WeightsArg<'_> {
+    /// Loads the weights; a file's errors name it.
+    pub fn load(&self) -> Result<(Params, WeightFileMeta), WeightFileError> {
+        match self {
+            WeightsArg::BuiltIn(b) => b.load(),
+            WeightsArg::File(path) => load(path),
+        }
+    }
+
+    /// How reports name the weights: the built-in's description or the path.
+    pub fn describe(&self) -> String {
+        match self {
+            WeightsArg::BuiltIn(b) => b.describe(),
+            WeightsArg::File(path) => path.display().to_string(),
+        }
+    }
+}
+
+/// What a `--weights`/`--init-weights` value names, the one rule every tool
+/// uses: **a built-in name always means the built-in file**, even when a file
+/// of that name exists in the working directory (write `./default` for
+/// that file). So a command means the same weights wherever it is run: a
+/// stray file called `default` cannot change what a deployed filter runs,
+/// and `trainer_process --init-weights default` keeps meaning the shipped
+/// weights, as it always has.
+pub fn resolve(arg: &Path) -> WeightsArg<'_> {
+    BUILT_IN
+        .iter()
+        .find(|b| arg.as_os_str() == b.name)
+        .map_or(WeightsArg::File(arg), |b| WeightsArg::BuiltIn(*b))
+}
+
+/// Loads the weights `arg` names ([`resolve`]).
+pub fn load_arg(arg: &Path) -> Result<(Params, WeightFileMeta), WeightFileError> {
+    resolve(arg).load()
+}
+
 /// Loads [`DEFAULT_WEIGHTS`].
 pub fn load_default() -> Result<(Params, WeightFileMeta), WeightFileError> {
-    load_bytes(DEFAULT_WEIGHTS)
+    BuiltIn::DEFAULT.load()
+}
+
+#[cfg(test)]
+mod built_in_tests {
+    use super::*;
+
+    #[test]
+    fn the_help_spelling_lists_every_built_in_name() {
+        let names: Vec<&str> = BUILT_IN.iter().map(|b| b.name).collect();
+        assert_eq!(BUILT_IN_NAMES, names.join("|"));
+    }
+
+    #[test]
+    fn every_built_in_loads_and_is_named_by_itself() {
+        for b in BUILT_IN {
+            let (params, meta) = b.load().unwrap_or_else(|e| panic!("{}: {e}", b.name));
+            assert_eq!(resolve(Path::new(b.name)), WeightsArg::BuiltIn(b));
+            let (named, named_meta) = load_arg(Path::new(b.name)).unwrap();
+            assert_eq!((named, named_meta), (params, meta));
+        }
+        assert_ne!(
+            BuiltIn::DEFAULT.load().unwrap().1.grid,
+            BuiltIn::PEOPLE_INDOOR.load().unwrap().1.grid,
+            "two built-ins, two grids"
+        );
+    }
+
+    #[test]
+    fn a_name_wins_over_a_file_of_that_name_and_other_values_are_paths() {
+        // A file called `default` (here, in a directory) is reached by a path
+        // that is not exactly the name.
+        let dir = std::env::temp_dir().join(format!("weights-names-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("default");
+        std::fs::write(&file, b"not weights").unwrap();
+        let cwd_relative = Path::new("./default");
+        assert_eq!(resolve(cwd_relative), WeightsArg::File(cwd_relative));
+        assert_eq!(resolve(&file), WeightsArg::File(&file));
+        assert!(load_arg(&file).unwrap_err().to_string().contains("default"));
+        assert_eq!(
+            resolve(Path::new("default")),
+            WeightsArg::BuiltIn(BuiltIn::DEFAULT)
+        );
+        for other in ["Default", "people_indoor", "default.safetensors", ""] {
+            assert_eq!(
+                resolve(Path::new(other)),
+                WeightsArg::File(Path::new(other))
+            );
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }

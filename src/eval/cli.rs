@@ -17,10 +17,10 @@ use crate::weights_source;
 /// Flags of `deeptrack eval`.
 #[derive(Debug, Clone, Args)]
 pub struct EvalArgs {
-    /// Weight file (safetensors) to evaluate [default: the shipped
-    /// weights/default.safetensors]. The scenario runs on the grid the
-    /// weights were trained for.
-    #[arg(long)]
+    /// Weights to evaluate: a built-in name or a safetensors file [default:
+    /// the shipped weights/default.safetensors]. The scenario runs on the
+    /// grid the weights were trained for.
+    #[arg(long, value_name = "default|people-indoor|PATH")]
     pub weights: Option<PathBuf>,
     /// Held-out simulator seeds, one sequence each, as START..END (END
     /// excluded). Training uses seeds below 10000; START must be at least
@@ -66,14 +66,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
         let title = format!(
             "F1 vs prediction horizon, {} held-out sequences ({})",
             report.sequences,
-            source
-                .path
-                .as_ref()
-                .and_then(|p| p.file_name())
-                .map_or_else(
-                    || "shipped default weights".to_string(),
-                    |n| n.to_string_lossy().into_owned()
-                )
+            source.short_name()
         );
         let png = plot::horizon_plot_png(&report, &title)?;
         write_file(path, &png).with_context(|| "Unable to write the --plot file")?;

@@ -78,8 +78,9 @@ pub struct LoadtestArgs {
     /// period, capped at the paper's 10 ms per pass).
     #[arg(long)]
     pub budget_ms: Option<f64>,
-    /// Filter weights (default: the shipped ones).
-    #[arg(long)]
+    /// Filter weights: a built-in name or a safetensors file (default: the
+    /// shipped ones).
+    #[arg(long, value_name = "default|people-indoor|PATH")]
     pub weights: Option<PathBuf>,
     /// Print one JSON object `{"rows": […]}` instead of the table.
     #[arg(long)]

@@ -286,10 +286,12 @@ pub struct TrainArgs {
     #[arg(long, requires = "checkpoint_dir")]
     pub resume: bool,
 
-    /// Start from these weights (a weight file of the same grid) instead of a
-    /// random initialisation; `default` = the shipped default weights. With
-    /// --resume, only when there is no checkpoint to resume from.
-    #[arg(long)]
+    /// Start from these weights (of the same grid) instead of a random
+    /// initialisation: a built-in name (default|people-indoor, compiled in;
+    /// a name always means the built-in, write ./default for a file called
+    /// default) or a safetensors file. With --resume, only when there is no
+    /// checkpoint to resume from.
+    #[arg(long, value_name = "default|people-indoor|PATH")]
     pub init_weights: Option<PathBuf>,
 
     /// Write the final weights to this weight file (with the command line in its metadata).

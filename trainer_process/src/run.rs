@@ -301,12 +301,7 @@ fn start(plan: &Plan, log: &Log) -> Result<(Trainer, RunState)> {
     }
     let params = match &plan.init_weights {
         Some(path) => {
-            let loaded = if path.as_os_str() == "default" {
-                weight_file::load_default()
-            } else {
-                weight_file::load(path)
-            };
-            let (params, meta) = loaded.with_context(|| {
+            let (params, meta) = weight_file::load_arg(path).with_context(|| {
                 format!("Unable to start from --init-weights {}", path.display())
             })?;
             check_grid(
