@@ -53,3 +53,30 @@ pub enum Command {
     /// Ctrl-C; a killed recording is readable up to its last flushed chunk.
     Record(record::RecordArgs),
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::CommandFactory as _;
+
+    /// Every subcommand that takes weights lists the built-in names in its
+    /// `--help`, spelled as `network::weight_file::resolve` accepts them.
+    #[test]
+    fn weights_flags_list_the_built_in_names() {
+        let mut cli = Cli::command();
+        for name in ["demo", "eval", "render", "loadtest"] {
+            let help = cli
+                .find_subcommand_mut(name)
+                .unwrap_or_else(|| panic!("{name}"))
+                .render_long_help()
+                .to_string();
+            assert!(
+                help.contains(&format!(
+                    "--weights <{}|PATH>",
+                    network::weight_file::BUILT_IN_NAMES
+                )),
+                "{name}: {help}"
+            );
+        }
+    }
+}

@@ -182,3 +182,56 @@ fn the_live_trainer_fine_tunes_with_the_weight_files_own_positive_weight() {
     let err = deeptrack::stages::live_trainer_args(&ipc, Some(&bad)).unwrap_err();
     assert!(format!("{err:#}").contains("bad.safetensors"), "{err:#}");
 }
+
+/// `deeptrack demo --world people-indoor`: the filter runs the built-in
+/// people-indoor weights on their 80x80 grid and answers the simulator's
+/// scans of that world, and the live trainer fine-tuning them starts on the
+/// same grid (a trainer on another grid refuses the weights and exits with
+/// an error, which the demo would report and restart).
+#[test]
+fn demo_in_the_people_indoor_world_answers_on_its_grid_with_the_trainer() {
+    let mut launcher = Child::spawn(
+        "deeptrack",
+        &[
+            "demo",
+            "--world",
+            "people-indoor",
+            "--seconds",
+            "4",
+            "--plain",
+        ]
+        .map(String::from),
+    );
+    let status = launcher
+        .process
+        .wait_timeout(Duration::from_secs(120))
+        .unwrap()
+        .expect("the demo ends by itself after --seconds 4");
+    let lines = launcher.lines();
+    assert!(status.success(), "demo failed: {lines:#?}");
+    let grid = simulator::PEOPLE_INDOOR_GRID;
+    assert!(
+        lines
+            .iter()
+            .any(|l| l.starts_with("[filter_process] filter: weights: ")
+                && l.contains("built-in people-indoor weights")
+                && l.ends_with(&format!("grid {}x{}", grid.width, grid.height))),
+        "the filter runs the people-indoor weights on their grid: {lines:#?}"
+    );
+    let children = started_children(&lines);
+    let names: Vec<&str> = children.iter().map(|(n, _)| n.as_str()).collect();
+    assert_eq!(names, ["filter_process", "trainer_process", "sim_process"]);
+    for (name, _) in &children {
+        let ends: Vec<&String> = lines
+            .iter()
+            .filter(|l| l.starts_with(&format!("deeptrack demo: {name} exited")))
+            .collect();
+        assert!(
+            ends.len() == 1 && ends[0].contains("exited with code 0"),
+            "{name} ran once and exited cleanly: {lines:#?}"
+        );
+    }
+    assert_filter_answered(&lines);
+    let left = shm_files(&demo_prefix(&launcher)).unwrap();
+    assert!(left.is_empty(), "shared memory left behind: {left:?}");
+}

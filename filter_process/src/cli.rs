@@ -236,6 +236,22 @@ mod tests {
     }
 
     #[test]
+    fn a_built_in_name_runs_its_own_grid_and_the_help_lists_the_names() {
+        let named = weight_file::BuiltIn::PEOPLE_INDOOR;
+        let (_, meta) = named.load().unwrap();
+        let (grid, params, source) =
+            load_params(Some(std::path::Path::new(named.name)), false, &flags(&[])).unwrap();
+        assert_eq!(grid, meta.grid);
+        assert_eq!(params, named.load().unwrap().0);
+        assert!(source.starts_with(&named.describe()), "{source}");
+        let flag = format!("--weights <{}|PATH>", weight_file::BUILT_IN_NAMES);
+        let mut cli = <Cli as clap::CommandFactory>::command();
+        assert!(cli.render_long_help().to_string().contains(&flag));
+        let bench = cli.find_subcommand_mut("bench").unwrap();
+        assert!(bench.render_long_help().to_string().contains(&flag));
+    }
+
+    #[test]
     fn without_grid_flags_the_filter_runs_the_weights_grid() {
         let (_, meta) = weight_file::load_default().unwrap();
         let (grid, _, source) = load_params(None, false, &flags(&[])).unwrap();

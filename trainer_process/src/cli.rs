@@ -809,6 +809,18 @@ mod tests {
     }
 
     #[test]
+    fn the_help_lists_the_built_in_init_weights() {
+        let help = <Cli as clap::CommandFactory>::command()
+            .render_long_help()
+            .to_string();
+        let flag = format!(
+            "--init-weights <{}|PATH>",
+            network::weight_file::BUILT_IN_NAMES
+        );
+        assert!(help.contains(&flag), "{help}");
+    }
+
+    #[test]
     fn defaults_are_the_official_setup() {
         let p = parse(&[]).unwrap();
         assert_eq!(p.trainer.optimizer, OptimizerConfig::OFFICIAL_ADAGRAD);

@@ -141,6 +141,27 @@ fn weights_and_checkpoints_of_another_grid_are_refused() {
     );
 }
 
+/// `--init-weights NAME` loads the built-in weights of that name (no file
+/// of that name exists here): on the tiny 16x16 grid each is refused for
+/// its own grid, named as given.
+#[test]
+fn init_weights_takes_the_built_in_names() {
+    for built_in in weight_file::BUILT_IN {
+        let grid = built_in.load().unwrap().1.grid;
+        let line = run_err(&tiny_with(&[
+            "--init-weights",
+            built_in.name,
+            "--iterations",
+            "1",
+        ]));
+        assert!(
+            line.contains(&format!("--init-weights {} since", built_in.name))
+                && line.contains(&format!("for a {}x{} grid", grid.width, grid.height)),
+            "{line}"
+        );
+    }
+}
+
 #[test]
 fn resuming_with_another_recipe_names_the_flag() {
     let scratch = ScratchDir::new("recipe");
