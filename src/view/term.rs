@@ -147,4 +147,31 @@ mod tests {
         assert!(!lines[2].contains("\x1b[48;2;"));
         assert!(out.ends_with("STATUS\x1b[K"));
     }
+
+    /// The people-indoor world's 80x80 grid draws like any other: 40 block
+    /// rows of 3 × 80 half blocks (a terminal of 3 × 80 + 2 gaps columns
+    /// shows it whole).
+    #[test]
+    fn the_people_indoor_grid_draws_whole() {
+        let grid = simulator::PEOPLE_INDOOR_GRID;
+        let obs = Observation::empty(&grid);
+        let p = vec![0.5; grid.cells()];
+        let truth = vec![0u8; grid.cells()];
+        let panels = [
+            Panel::Observation(&obs),
+            Panel::Prediction(&p),
+            Panel::Truth(&truth),
+        ];
+        let mut out = String::new();
+        draw(&grid, &panels, "STATUS", &mut out);
+        let lines: Vec<&str> = out.split("\r\n").collect();
+        assert_eq!(lines.len(), 1 + grid.height / 2 + 1);
+        for line in &lines[1..=grid.height / 2] {
+            assert_eq!(line.matches('▀').count(), 3 * grid.width);
+        }
+        assert_eq!(
+            lines[0].chars().count() - "\x1b[H\x1b[K".chars().count(),
+            3 * grid.width + 2 * GAP
+        );
+    }
 }
