@@ -110,24 +110,28 @@ fn world_weights(world: WorldPreset) -> Option<PathBuf> {
     }
 }
 
-/// The grid the demo runs on: the weights' (the filter runs it without
-/// grid flags; the simulator and the trainer get it as flags), refused up
-/// front, naming the weights, when the world cannot be simulated on it.
+/// The grid the simulator runs. The paper's world runs as it always has:
+/// on the simulator's default grid, the weights left to the filter to load
+/// (and to refuse, which the supervisor reports). The people-indoor world
+/// runs the weights' grid (the filter runs it without grid flags; the
+/// simulator and the trainer get it as flags), refused up front, naming the
+/// weights, when the world cannot be simulated on it.
 fn pipeline_grid(world: WorldPreset, weights: Option<&Path>) -> Result<GridSpec> {
+    if world == WorldPreset::Paper {
+        return Ok(GridSpec::default());
+    }
     let (_, source) = weights_source::load(weights)?;
     let grid = source.meta.grid;
-    if world == WorldPreset::PeopleIndoor {
-        SimConfig::people_indoor(grid).validate().with_context(|| {
-            format!(
-                "Unable to run the demo in --world people-indoor on the {}x{} grid of {} m cells of {}: \
-                 pass --weights people-indoor or weights trained on its grid",
-                grid.width,
-                grid.height,
-                grid.resolution,
-                source.name()
-            )
-        })?;
-    }
+    SimConfig::people_indoor(grid).validate().with_context(|| {
+        format!(
+            "Unable to run the demo in --world people-indoor on the {}x{} grid of {} m cells of {}: \
+             pass --weights people-indoor or weights trained on its grid",
+            grid.width,
+            grid.height,
+            grid.resolution,
+            source.name()
+        )
+    })?;
     Ok(grid)
 }
 
@@ -360,9 +364,11 @@ mod tests {
             pipeline_grid(WorldPreset::PeopleIndoor, people.as_deref()).unwrap(),
             simulator::PEOPLE_INDOOR_GRID
         );
+        // The paper's world never reads the weights (the filter does).
+        let missing = Path::new("/nonexistent/w.safetensors");
         assert_eq!(
-            pipeline_grid(WorldPreset::Paper, None).unwrap(),
-            network::weight_file::load_default().unwrap().1.grid
+            pipeline_grid(WorldPreset::Paper, Some(missing)).unwrap(),
+            GridSpec::default()
         );
         let e = pipeline_grid(WorldPreset::PeopleIndoor, None).unwrap_err();
         let e = format!("{e:#}");
