@@ -7,7 +7,7 @@
 //! * [`carmen`] — reading CARMEN logs (`FLASER`, `RLASER`, `ROBOTLASER1`).
 //! * [`open`] — any of them, detected by content, as one stream of
 //!   [`RecordedScan`]s that each keep their own geometry; [`topics`] lists
-//!   what a file holds.
+//!   what a file holds; [`decode::GridScans`] decodes them onto a grid.
 //!
 //! Every reader streams the file in order, so a file cut short (a recorder
 //! killed, a copy interrupted) yields what is complete and then says where
@@ -16,6 +16,7 @@
 
 pub mod carmen;
 pub mod cdr;
+pub mod decode;
 pub mod mcap;
 pub mod ros2;
 pub mod rosbag1;

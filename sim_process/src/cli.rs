@@ -4,9 +4,8 @@ use anyhow::{Result, anyhow};
 use clap::Parser;
 use common::cli::{GridArgs, grid_flags};
 use common::ipc::{IpcArgs, IpcConfig};
-use common::scan::ScanError;
-use simulator::cli::WorldArgs;
-use simulator::{ScannerConfig, ScannerConfigError, SimConfig, SimConfigError};
+use simulator::cli::{WorldArgs, config_flag};
+use simulator::{ScannerConfig, SimConfig};
 
 /// The simulated world and laser scanner of deeptrack: publishes `scan` (raw
 /// ranges, as a real scanner would) and `truth` (the ground-truth occupancy
@@ -114,7 +113,8 @@ impl Cli {
             grid,
             ScannerConfig::field_of_view(self.beams, self.fov_deg.to_radians()),
         )?;
-        sim.validate().map_err(|e| invalid(flag_of(&e), e))?;
+        sim.validate()
+            .map_err(|e| invalid(config_flag(&e, "--beams/--fov-deg"), e))?;
         Ok(Plan {
             ipc: IpcConfig::from(&self.ipc),
             sim,
@@ -124,29 +124,6 @@ impl Cli {
             episode_steps: self.episode_steps,
             status_interval_s: self.status_interval,
         })
-    }
-}
-
-/// The command-line flag behind a config error.
-fn flag_of(e: &SimConfigError) -> &'static str {
-    match e {
-        SimConfigError::ObjectCounts { .. } => "--min-objects/--max-objects",
-        SimConfigError::TooManyObjects(_) => "--max-objects",
-        SimConfigError::Scanner(ScannerConfigError::Noise(_)) => "--noise",
-        SimConfigError::Scanner(ScannerConfigError::Dropout(_)) => "--dropout",
-        SimConfigError::Scanner(ScannerConfigError::ErrorRate(_)) => "--error-rate",
-        SimConfigError::Scanner(ScannerConfigError::Geometry(ScanError::BeamCount(_))) => "--beams",
-        SimConfigError::Scanner(ScannerConfigError::Geometry(ScanError::RangeLimits {
-            ..
-        })) => "--grid-width/--grid-height/--resolution",
-        SimConfigError::Grid(_) | SimConfigError::CellsTooCoarse { .. } => {
-            "--grid-width/--grid-height/--resolution/--robot-row/--robot-col"
-        }
-        SimConfigError::People(_) => "--world/--scan-hz/--person-radius/--person-speed",
-        SimConfigError::Structure(_) => "--world/--clutter",
-        // The remaining settings are not on the command line: defaults that
-        // cannot fail, or a beam layout derived from --beams and --fov-deg.
-        _ => "--beams/--fov-deg",
     }
 }
 

@@ -20,7 +20,9 @@
 use common::geometry::GridSpec;
 use thiserror::Error;
 
-use crate::{Motion, ScannerConfig, ShapeMode, SimConfig, SimConfigError};
+use common::scan::ScanError;
+
+use crate::{Motion, ScannerConfig, ScannerConfigError, ShapeMode, SimConfig, SimConfigError};
 
 common::named_values! {
     /// A named world.
@@ -121,6 +123,32 @@ pub enum WorldError {
     /// The resulting configuration is invalid.
     #[error(transparent)]
     Config(#[from] SimConfigError),
+}
+
+/// The command-line flag behind a configuration error, for every role that
+/// simulates; `beams` names the role's flags for the beam layout (the
+/// trainer derives it from the grid, `sim_process` has `--beams`).
+pub fn config_flag(e: &SimConfigError, beams: &'static str) -> &'static str {
+    match e {
+        SimConfigError::ObjectCounts { .. } => "--min-objects/--max-objects",
+        SimConfigError::TooManyObjects(_) => "--max-objects",
+        SimConfigError::Scanner(ScannerConfigError::Noise(_)) => "--noise",
+        SimConfigError::Scanner(ScannerConfigError::Dropout(_)) => "--dropout",
+        SimConfigError::Scanner(ScannerConfigError::ErrorRate(_)) => "--error-rate",
+        SimConfigError::Scanner(ScannerConfigError::Geometry(ScanError::RangeLimits {
+            ..
+        }))
+        | SimConfigError::Grid(_)
+        | SimConfigError::CellsTooCoarse { .. } => {
+            "--grid-width/--grid-height/--resolution/--robot-row/--robot-col"
+        }
+        SimConfigError::Scanner(ScannerConfigError::Geometry(_)) => beams,
+        SimConfigError::People(_) => "--world/--scan-hz/--person-radius/--person-speed",
+        SimConfigError::Structure(_) => "--world/--clutter",
+        // The rest are not on the command line: the chosen world's defaults,
+        // which cannot fail.
+        _ => "--world/--shape",
+    }
 }
 
 /// `LO,HI` as two numbers (their order and sign are checked with the

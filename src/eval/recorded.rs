@@ -8,10 +8,9 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use common::geometry::GridSpec;
 use common::grid::{Observation, Occupancy};
-use common::msg::ScanMsg;
-use common::scan::{ScanDecoder, ScanGeometry};
 use network::model::Params;
-pub use network::score::recorded::{RecordedScore, score_recorded};
+pub use network::score::recorded::{RecordedScore, score_pooled, score_recorded};
+use recording::decode::GridScans;
 use serde::{Deserialize, Serialize};
 
 use super::baselines::{LastSeen, ObservationOnly};
@@ -111,9 +110,7 @@ pub fn load_sequence(
 ) -> Result<RecordedSequence> {
     let mut reader = recording::open(path, topic)?;
     let (format, topic) = (reader.format().name(), reader.topic().to_string());
-    // SAFETY: all-zero bytes are a valid ScanMsg (integers and floats only).
-    let mut msg: Box<ScanMsg> = unsafe { Box::new_zeroed().assume_init() };
-    let mut decoder: Option<ScanDecoder> = None;
+    let mut scans = GridScans::new(grid);
     let mut frames = Vec::new();
     let (mut rejected, mut first_stamp) = (0u64, None);
     let mut rejected_at = Vec::new();
@@ -127,20 +124,12 @@ pub fn load_sequence(
             continue;
         }
         let mut frame = Observation::empty(grid);
-        let decoded = scan
-            .to_scan_msg(index - 1, index - 1, &mut msg)
+        let decoded = scans
+            .load(&scan, index - 1)
             .map_err(|e| e.to_string())
-            .and_then(|()| {
-                let geometry = ScanGeometry::from(&*msg);
-                match &mut decoder {
-                    Some(d) => d.ensure_geometry(&geometry).map_err(|e| e.to_string())?,
-                    None => {
-                        decoder =
-                            Some(ScanDecoder::new(grid, &geometry).map_err(|e| e.to_string())?)
-                    }
-                }
-                let d = decoder.as_mut().expect("set just above");
-                d.decode_msg(&msg, &mut frame).map_err(|e| e.to_string())
+            .and_then(|(msg, d)| {
+                d.decode(msg.ranges(), &mut frame)
+                    .map_err(|e| e.to_string())
             });
         if let Err(why) = decoded {
             if rejected == 0 {
@@ -259,17 +248,15 @@ pub fn run(args: &RecordedArgs, json: bool, params: &Params, source: &WeightsSou
     let mut last_seen = LastSeen::new(&grid);
     let mut out = Occupancy::zeros(&grid);
     let mut files = Vec::new();
-    let mut totals: Option<[RecordedScore; 3]> = None;
+    let mut totals: [RecordedScore; 3] =
+        std::array::from_fn(|_| RecordedScore::new(schedule.blanked()));
     for (path, seq) in args.load(&grid)? {
         let scores = [
             score_recorded(&mut network, &seq.frames, schedule, &mut out)?,
             score_recorded(&mut last_seen, &seq.frames, schedule, &mut out)?,
             score_recorded(&mut ObservationOnly, &seq.frames, schedule, &mut out)?,
         ];
-        match &mut totals {
-            Some(t) => t.iter_mut().zip(&scores).for_each(|(t, s)| t.merge(s)),
-            None => totals = Some(scores.clone()),
-        }
+        totals.iter_mut().zip(&scores).for_each(|(t, s)| t.merge(s));
         files.push(RecordedFile {
             path: path.display().to_string(),
             format: seq.format.to_string(),
@@ -280,7 +267,6 @@ pub fn run(args: &RecordedArgs, json: bool, params: &Params, source: &WeightsSou
             scores: systems(&scores),
         });
     }
-    let totals = totals.expect("clap requires at least one --recording");
     let report = RecordedReport {
         weights: source.name(),
         grid: format!("{}x{}@{}", grid.width, grid.height, grid.resolution),

@@ -23,7 +23,7 @@ use trainer_process::checkpoint;
 
 use super::baselines::LastSeen;
 use super::predictor::ModelPredictor;
-use super::recorded::{RecordedArgs, RecordedFigures, RecordedScore, score_recorded};
+use super::recorded::{RecordedArgs, RecordedFigures, score_pooled};
 use super::schedule::FrameSchedule;
 
 /// One checkpoint's figures on the recordings.
@@ -64,16 +64,9 @@ pub fn validate(
     let sequences = args.load(&grid)?;
     let schedule = FrameSchedule::OFFICIAL;
     let mut out = Occupancy::zeros(&grid);
-    let mut pooled = |predictor: &mut dyn super::predictor::Predictor| -> Result<RecordedScore> {
-        let mut total: Option<RecordedScore> = None;
-        for (_, seq) in &sequences {
-            let score = score_recorded(predictor, &seq.frames, schedule, &mut out)?;
-            match &mut total {
-                Some(t) => t.merge(&score),
-                None => total = Some(score),
-            }
-        }
-        Ok(total.expect("clap requires at least one --recording"))
+    let mut pooled = |predictor: &mut dyn super::predictor::Predictor| {
+        let frames = sequences.iter().map(|(_, seq)| seq.frames.as_slice());
+        score_pooled(predictor, frames, schedule, &mut out)
     };
     let last_seen = RecordedFigures::from(&pooled(&mut LastSeen::new(&grid))?);
     let mut checkpoints = Vec::new();

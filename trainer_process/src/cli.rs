@@ -11,8 +11,8 @@ use common::ipc::{IpcArgs, IpcConfig};
 use network::backward::BackwardOptions;
 use network::kernels::KernelPath;
 use network::loss::{TargetOccupied, is_loss_weight};
-use simulator::cli::WorldArgs;
-use simulator::{EVAL_SEED_BASE, ScannerConfig, ScannerConfigError, SimConfig, SimConfigError};
+use simulator::cli::{WorldArgs, config_flag};
+use simulator::{EVAL_SEED_BASE, ScannerConfig, SimConfig};
 
 use crate::dropout::{DropoutConfigError, DropoutSchedule, RandomDropout};
 use crate::gate::GateConfig;
@@ -477,24 +477,6 @@ pub fn grid_spec(grid: &GridArgs) -> Result<GridSpec> {
     grid.spec().map_err(|e| invalid(grid_flags(&e), e))
 }
 
-/// The command-line flag behind a simulator config error.
-fn sim_flag(e: &SimConfigError) -> &'static str {
-    match e {
-        SimConfigError::ObjectCounts { .. } => "--min-objects/--max-objects",
-        SimConfigError::TooManyObjects(_) => "--max-objects",
-        SimConfigError::Scanner(ScannerConfigError::Noise(_)) => "--noise",
-        SimConfigError::Scanner(ScannerConfigError::Dropout(_)) => "--dropout",
-        SimConfigError::Scanner(ScannerConfigError::ErrorRate(_)) => "--error-rate",
-        SimConfigError::Grid(_)
-        | SimConfigError::Scanner(_)
-        | SimConfigError::CellsTooCoarse { .. } => "--grid-width/--grid-height/--resolution",
-        SimConfigError::People(_) => "--world/--scan-hz/--person-radius/--person-speed",
-        SimConfigError::Structure(_) => "--world/--clutter",
-        // Not on the command line: defaults that cannot fail.
-        _ => "--shape",
-    }
-}
-
 /// Quotes a command-line argument for a POSIX shell if it needs it.
 fn shell_quote(arg: &str) -> String {
     let plain = !arg.is_empty()
@@ -663,7 +645,12 @@ impl TrainArgs {
                     ));
                 }
                 let config = self.world.sim_config(grid, ScannerConfig::default())?;
-                config.validate().map_err(|e| invalid(sim_flag(&e), e))?;
+                config.validate().map_err(|e| {
+                    invalid(
+                        config_flag(&e, "--grid-width/--grid-height/--resolution"),
+                        e,
+                    )
+                })?;
                 recipe.push(("dataset-size", self.dataset_size.to_string()));
                 recipe.extend(self.world.recipe());
                 SourcePlan::Sim {

@@ -46,7 +46,7 @@ use common::geometry::GridSpec;
 use common::grid::{Observation, Occupancy};
 use network::model::Params;
 use network::score::predictor::ModelPredictor;
-use network::score::recorded::{RecordedScore, score_recorded};
+use network::score::recorded::{RecordedScore, score_pooled};
 use network::score::schedule::FrameSchedule;
 
 /// The incumbent's unseen-occupied rate times this is the candidate's
@@ -293,15 +293,12 @@ fn score(
     held_back: &HeldBack,
     out: &mut Occupancy,
 ) -> Result<RecordedScore> {
-    let schedule = FrameSchedule::OFFICIAL;
-    let mut total = RecordedScore::new(schedule.blanked());
-    for piece in &held_back.pieces {
-        let frames = &held_back.frames[piece.clone()];
-        let score = score_recorded(model, frames, schedule, out)
-            .context("Unable to score a snapshot on the held-back frames")?;
-        total.merge(&score);
-    }
-    Ok(total)
+    let pieces = held_back
+        .pieces
+        .iter()
+        .map(|piece| &held_back.frames[piece.clone()]);
+    score_pooled(model, pieces, FrameSchedule::OFFICIAL, out)
+        .context("Unable to score a snapshot on the held-back frames")
 }
 
 fn predictor(params: &Params) -> Result<ModelPredictor> {

@@ -111,6 +111,21 @@ impl RecordedScore {
     }
 }
 
+/// [`score_recorded`] on each of `sequences` (each from a reset predictor),
+/// counts merged: the pooled figures of several files or held-back spans.
+pub fn score_pooled<'a>(
+    predictor: &mut dyn Predictor,
+    sequences: impl IntoIterator<Item = &'a [Observation]>,
+    schedule: FrameSchedule,
+    out: &mut Occupancy,
+) -> Result<RecordedScore, ShapeError> {
+    let mut total = RecordedScore::new(schedule.blanked());
+    for frames in sequences {
+        total.merge(&score_recorded(predictor, frames, schedule, out)?);
+    }
+    Ok(total)
+}
+
 /// Scores `predictor` on the recorded sequence `frames` under `schedule`.
 /// `out` is the predictor's output buffer, on the frames' grid.
 pub fn score_recorded(

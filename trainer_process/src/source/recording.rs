@@ -25,11 +25,10 @@ use std::path::{Path, PathBuf};
 
 use common::geometry::GridSpec;
 use common::grid::{OCCUPIED, Observation, Occupancy, VISIBLE};
-use common::msg::ScanMsg;
-use common::scan::{ScanDecoder, ScanGeometry};
 use network::loss::TargetOccupied;
 use rand::Rng;
 use recording::RecordingError;
+use recording::decode::GridScans;
 use recording::ros2::Truth;
 use thiserror::Error;
 
@@ -361,9 +360,7 @@ fn decode(
     log: &mut impl FnMut(String),
 ) -> Result<(Decoded, u64), RecordingSourceError> {
     let mut reader = recording::open(path, topic)?;
-    // SAFETY: all-zero bytes are a valid ScanMsg (integers and floats only).
-    let mut msg: Box<ScanMsg> = unsafe { Box::new_zeroed().assume_init() };
-    let mut decoder: Option<ScanDecoder> = None;
+    let mut scans = GridScans::new(grid);
     let (mut input, mut target) = (Observation::empty(grid), Observation::empty(grid));
     let cells = grid.cells();
     let mut frames = Vec::new();
@@ -386,19 +383,10 @@ fn decode(
                 }
             }
         }
-        let decoded = scan
-            .to_scan_msg(index, index, &mut msg)
+        let decoded = scans
+            .load(&scan, index)
             .map_err(|e| e.to_string())
-            .and_then(|()| {
-                let geometry = ScanGeometry::from(&*msg);
-                match &mut decoder {
-                    Some(d) => d.ensure_geometry(&geometry).map_err(|e| e.to_string())?,
-                    None => {
-                        decoder =
-                            Some(ScanDecoder::new(grid, &geometry).map_err(|e| e.to_string())?)
-                    }
-                }
-                let d = decoder.as_ref().expect("set just above");
+            .and_then(|(msg, d)| {
                 d.decode(msg.ranges(), &mut input)
                     .map_err(|e| e.to_string())?;
                 if target_occupied.separate_targets() {
@@ -558,10 +546,8 @@ mod tests {
         // Frame 7 + t is scan 7 + t, decoded directly.
         let mut scans = recording::open(&path, None).unwrap();
         let scan = scans.nth(8).unwrap().unwrap();
-        // SAFETY: all-zero bytes are a valid ScanMsg (integers and floats only).
-        let mut msg: Box<ScanMsg> = unsafe { Box::new_zeroed().assume_init() };
-        scan.to_scan_msg(8, 8, &mut msg).unwrap();
-        let decoder = ScanDecoder::new(&g, &ScanGeometry::from(&*msg)).unwrap();
+        let mut grid_scans = GridScans::new(&g);
+        let (msg, decoder) = grid_scans.load(&scan, 8).unwrap();
         let (mut input, mut behind) = (Observation::empty(&g), Observation::empty(&g));
         decoder.decode(msg.ranges(), &mut input).unwrap();
         decoder.decode_behind(msg.ranges(), &mut behind).unwrap();
