@@ -96,8 +96,9 @@ pub struct DemoArgs {
     pub restart_backoff: f64,
     /// Seconds between the launcher's own status lines (answers per scan,
     /// restarts, and each role's health from the `status` topic).
-    #[arg(long, default_value_t = 10.0)]
-    pub status_every: f64,
+    // `--status-every`: the old spelling, still accepted (hidden).
+    #[arg(long, alias = "status-every", default_value_t = 10.0)]
+    pub status_interval: f64,
 }
 
 /// The built-in weights a world runs on unless `--weights` is given
@@ -143,7 +144,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         ("--rate-hz", rate_hz),
         ("--answer-timeout", args.answer_timeout),
         ("--restart-backoff", args.restart_backoff),
-        ("--status-every", args.status_every),
+        ("--status-interval", args.status_interval),
     ]
     .into_iter()
     .chain(args.seconds.map(|s| ("--seconds", s)))
@@ -247,7 +248,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         answer_timeout,
         sink,
         say,
-        Duration::from_secs_f64(args.status_every),
+        Duration::from_secs_f64(args.status_interval),
     )
     .and_then(|mut supervisor| {
         let mut keep_going = || {

@@ -195,7 +195,7 @@ fn filter_keeps_answering(tag: &str, closed: Closed) {
                 "--untrained",
                 "--budget-ms",
                 "1000",
-                "--status-every",
+                "--status-interval",
                 "0.05",
             ],
             closed,

@@ -48,7 +48,7 @@ fn demo_for_3_seconds_stops_every_child_and_leaves_no_shared_memory() {
             "--seconds".into(),
             "3".into(),
             "--plain".into(),
-            "--status-every".into(),
+            "--status-interval".into(),
             "0.5".into(),
         ],
     );

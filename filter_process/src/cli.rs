@@ -82,8 +82,9 @@ pub struct RunArgs {
     #[arg(long, default_value_t = 50)]
     pub fifo_priority: i32,
     /// Seconds between status lines.
-    #[arg(long, default_value_t = 2.0)]
-    pub status_every: f64,
+    // `--status-every`: the old spelling, still accepted (hidden).
+    #[arg(long, alias = "status-every", default_value_t = 2.0)]
+    pub status_interval: f64,
     /// Stop after answering this many scans (0 = run until SIGINT/SIGTERM).
     #[arg(long, default_value_t = 0)]
     pub steps: u64,
@@ -108,7 +109,7 @@ pub struct Plan {
     pub core: Option<usize>,
     /// SCHED_FIFO priority to request; `None`: don't ask.
     pub fifo_priority: Option<i32>,
-    pub status_every: Duration,
+    pub status_interval: Duration,
     /// Scans to answer before stopping (0 = until SIGINT/SIGTERM).
     pub steps: u64,
 }
@@ -123,9 +124,9 @@ impl RunArgs {
             self.budget_ms
         );
         anyhow::ensure!(
-            self.status_every.is_finite() && self.status_every > 0.0,
-            "Unable to use --status-every {} since it must be a positive number",
-            self.status_every
+            self.status_interval.is_finite() && self.status_interval > 0.0,
+            "Unable to use --status-interval {} since it must be a positive number",
+            self.status_interval
         );
         let path = kernel_path(self.simd)?;
         let (grid, params, weights_source) =
@@ -141,7 +142,7 @@ impl RunArgs {
             wait: self.wait,
             core: self.core,
             fifo_priority: (self.fifo_priority > 0).then_some(self.fifo_priority),
-            status_every: Duration::from_secs_f64(self.status_every),
+            status_interval: Duration::from_secs_f64(self.status_interval),
             steps: self.steps,
         })
     }
@@ -249,6 +250,21 @@ mod tests {
         assert!(cli.render_long_help().to_string().contains(&flag));
         let bench = cli.find_subcommand_mut("bench").unwrap();
         assert!(bench.render_long_help().to_string().contains(&flag));
+    }
+
+    #[test]
+    fn the_status_interval_keeps_its_old_spelling_hidden() {
+        let parse = |argv: &[&str]| {
+            let argv = std::iter::once("filter_process").chain(argv.iter().copied());
+            <Cli as clap::Parser>::try_parse_from(argv).unwrap().run
+        };
+        assert_eq!(parse(&["--status-interval", "0.5"]).status_interval, 0.5);
+        assert_eq!(parse(&["--status-every", "0.25"]).status_interval, 0.25);
+        let help = <Cli as clap::CommandFactory>::command()
+            .render_long_help()
+            .to_string();
+        assert!(help.contains("--status-interval"), "{help}");
+        assert!(!help.contains("--status-every"), "{help}");
     }
 
     #[test]

@@ -57,7 +57,7 @@ pub fn run(plan: Plan) -> Result<()> {
     let monitor = monitor(
         &ipc,
         &grid,
-        plan.status_every,
+        plan.status_interval,
         &board,
         &mailbox,
         &shutdown,
@@ -125,7 +125,7 @@ fn status_msg(now: &status::StatusSnapshot, waiting: bool) -> StatusMsg {
 fn monitor(
     ipc: &IpcConfig,
     grid: &GridSpec,
-    status_every: Duration,
+    status_interval: Duration,
     board: &StatusBoard,
     mailbox: &Mailbox<Snapshot>,
     shutdown: &Shutdown,
@@ -135,7 +135,7 @@ fn monitor(
     let weights_sub = ipc.subscriber::<WeightsMsg>(&node)?;
     let weights_listener = ipc.listener(&node, common::ipc::Topic::Weights)?;
     let mut status_publisher = StatusPublisher::open(ipc, &node, Role::Filter)?;
-    let mut next_status = Instant::now() + status_every;
+    let mut next_status = Instant::now() + status_interval;
     let mut previous = board.snapshot();
     let mut previous_at = Instant::now();
     let mut spare: Option<Box<Snapshot>> = None;
@@ -198,7 +198,7 @@ fn monitor(
             }
             previous = now;
             previous_at = Instant::now();
-            next_status += status_every;
+            next_status += status_interval;
         }
         if status_publisher.due() {
             let now = board.snapshot();

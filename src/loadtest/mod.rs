@@ -178,7 +178,7 @@ pub fn run_row(cfg: &RowConfig) -> Result<Row> {
             &budget,
             "--wait",
             cfg.wait.name(),
-            "--status-every",
+            "--status-interval",
             "1",
             "--fifo-priority",
             &fifo,

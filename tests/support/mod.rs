@@ -101,7 +101,7 @@ pub fn filter_args(pipeline: &Pipeline, extra: &[&str]) -> Vec<String> {
             "--untrained",
             "--budget-ms",
             "1000",
-            "--status-every",
+            "--status-interval",
             "0.2",
         ]
         .iter()
