@@ -207,6 +207,12 @@ impl Header for StatusMsg {
         ("seq", |m| json!(m.seq)),
         ("stamp_ns", |m| json!(m.stamp_ns)),
         ("realtime", |m| json!(m.realtime == 1)),
+        ("pinned", |m| {
+            json!(m.pinned().map_or("unknown", |g| g.name()))
+        }),
+        ("sched_fifo", |m| {
+            json!(m.sched_fifo().map_or("unknown", |g| g.name()))
+        }),
         ("window_s", |m| json!(m.window_ns as f64 / 1e9)),
         ("rate_hz", |m| short(m.rate_hz)),
         ("total", |m| json!(m.total)),
@@ -214,6 +220,8 @@ impl Header for StatusMsg {
         ("step_p99_us", |m| json!(m.step_p99_ns as f64 / 1e3)),
         ("step_max_us", |m| json!(m.step_max_ns as f64 / 1e3)),
         ("misses", |m| json!(m.misses)),
+        ("misses_late_input", |m| json!(m.misses_late_input)),
+        ("misses_slow_step", |m| json!(m.misses_slow_step)),
         ("gaps", |m| json!(m.gaps)),
         ("resets", |m| json!(m.resets)),
         ("rejected", |m| json!(m.rejected())),

@@ -1,7 +1,7 @@
 //! The real filter binary (`filter_process`) against a scan publisher and
 //! an occupancy subscriber in this test: every scan gets exactly one answer with its seq,
-//! weight snapshots are swapped in live, corrupt ones are rejected, and the
-//! belief resets on a new episode.
+//! weight snapshots are swapped in live, corrupt ones are rejected, the
+//! belief resets on a new episode, and misses are told apart by cause.
 
 mod support;
 
@@ -9,7 +9,8 @@ use std::time::{Duration, Instant};
 
 use common::geometry::GridSpec;
 use common::ipc::{IpcConfig, Topic};
-use common::msg::{OccupancyMsg, SCAN_FLAG_RESET, ScanMsg, WeightsMsg};
+use common::msg::{OccupancyMsg, RtGrant, SCAN_FLAG_RESET, ScanMsg, WeightsMsg};
+use common::summary::FilterSummary;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
@@ -49,12 +50,24 @@ fn publish_scan(
     flags: u32,
     hit: f32,
 ) {
+    publish_scan_stamped(p, seq, episode, flags, hit, now_ns());
+}
+
+/// [`publish_scan`] with the scan's stamp given.
+fn publish_scan_stamped(
+    p: &Publisher<ipc::Service, ScanMsg, ()>,
+    seq: u64,
+    episode: u64,
+    flags: u32,
+    hit: f32,
+    stamp_ns: u64,
+) {
     let mut s = p.loan_uninit().unwrap();
     let m = s.payload_mut().as_mut_ptr();
     // SAFETY: every field is written before the sample is sent.
     unsafe {
         (*m).seq = seq;
-        (*m).stamp_ns = now_ns();
+        (*m).stamp_ns = stamp_ns;
         (*m).episode = episode;
         (*m).flags = flags;
         (*m).beam_count = 720;
@@ -225,4 +238,78 @@ fn belief_resets_on_a_new_episode_and_a_backwards_seq() {
         first,
         "the reset flag resets the belief"
     );
+}
+
+#[test]
+fn late_scans_are_late_input_misses_and_the_summary_says_what_was_granted() {
+    // Pinned to core 0 (every machine has it), SCHED_FIFO not asked; the
+    // harness's budget is 1000 ms.
+    let mut h = Harness::start(
+        "filt_misses",
+        &["--wait", "block", "--core", "0", "--fifo-priority", "0"],
+    );
+    let ready = h.try_line(filter_process::READY_LINE).unwrap();
+    assert!(
+        ready.contains("pinned granted, sched_fifo not_asked"),
+        "{ready}"
+    );
+    let ipc = &h.pipeline.ipc;
+    let p = ports(ipc);
+    let notifier = ipc.notifier(&p._node, Topic::Scan).unwrap();
+    let (fresh, late) = (5, 3);
+    for seq in 1..=fresh + late {
+        // The last three were taken 5 s ago: older than the budget before
+        // the filter sees them (within the 60 s a stamp is trusted).
+        let stamp = match seq > fresh {
+            true => now_ns() - 5_000_000_000,
+            false => now_ns(),
+        };
+        publish_scan_stamped(&p.scans, seq, 1, 0, 5.0, stamp);
+        notifier.notify().unwrap();
+        answer(&p.answers, seq);
+    }
+    h.filter.wait_for_line(
+        &format!("misses {late} (late input {late}, slow step 0)"),
+        Duration::from_secs(10),
+    );
+    drop(p);
+    let exit = h.filter.process.stop(Duration::from_secs(10)).unwrap();
+    assert!(exit.success(), "the filter exits cleanly: {exit:?}");
+    let stdout = h.filter.process.stdout();
+    let line = stdout
+        .lines()
+        .rev()
+        .find(|l| l.starts_with('{'))
+        .unwrap_or_else(|| panic!("no summary JSON in {stdout:?}"));
+    let summary: FilterSummary = serde_json::from_str(line).unwrap();
+    assert_eq!(summary.steps, fresh + late, "{summary:?}");
+    assert_eq!(
+        (
+            summary.misses,
+            summary.misses_late_input,
+            summary.misses_slow_step
+        ),
+        (late, late, 0),
+        "{summary:?}"
+    );
+    assert_eq!(
+        (summary.pinned, summary.sched_fifo),
+        (RtGrant::Granted, RtGrant::NotAsked),
+        "{summary:?}"
+    );
+    let json: serde_json::Value = serde_json::from_str(line).unwrap();
+    assert_eq!(json["pinned"], "granted", "{line}");
+    assert_eq!(json["sched_fifo"], "not_asked", "{line}");
+}
+
+#[test]
+fn sched_fifo_is_reported_granted_exactly_when_the_system_allowed_it() {
+    let h = Harness::start("filt_fifo", &["--fifo-priority", "10"]);
+    let ready = h.try_line(filter_process::READY_LINE).unwrap();
+    let refused = h.try_line("Unable to use SCHED_FIFO priority 10");
+    let expected = match refused {
+        Some(_) => "pinned not_asked, sched_fifo refused",
+        None => "pinned not_asked, sched_fifo granted",
+    };
+    assert!(ready.contains(expected), "{ready} (refusal: {refused:?})");
 }

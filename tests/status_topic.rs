@@ -75,6 +75,27 @@ fn every_role_publishes_its_health_and_topic_echo_reads_it() {
         "{filter_status}"
     );
     assert_eq!(filter_status["stamps_flagged"], 0, "{filter_status}");
+    // Misses split by cause (they add up), and the pinning the launcher's
+    // filter flags ask for (`--core`) said granted or refused, the
+    // SCHED_FIFO priority it asks for by default likewise: never "not asked".
+    let misses = |key: &str| filter_status[key].as_u64().unwrap();
+    assert_eq!(
+        misses("misses"),
+        misses("misses_late_input") + misses("misses_slow_step"),
+        "{filter_status}"
+    );
+    for key in ["pinned", "sched_fifo"] {
+        let grant = filter_status[key].as_str().unwrap();
+        assert!(
+            ["granted", "refused"].contains(&grant),
+            "{key}: {filter_status}"
+        );
+    }
+    assert_eq!(
+        filter_status["realtime"],
+        filter_status["pinned"] == "granted" && filter_status["sched_fifo"] == "granted",
+        "{filter_status}"
+    );
     let run_ids: std::collections::BTreeSet<String> = latest
         .values()
         .map(|s| s["run_id"].as_str().unwrap().to_string())

@@ -313,6 +313,49 @@ impl RoleState {
     }
 }
 
+crate::named_values! {
+    /// What became of one real-time setting a role asked for (pinning its
+    /// hot thread to a core, SCHED_FIFO): [`StatusMsg::pinned`] and
+    /// [`StatusMsg::sched_fifo`] (the discriminant is the wire value) and the
+    /// filter's summary. Without it a run on a shared, unprivileged machine
+    /// reads like a run with the guarantees it asked for.
+    #[repr(u32)]
+    pub enum RtGrant {
+        /// Not asked for (`--core` not given, `--fifo-priority 0`).
+        NotAsked = 0 => "not_asked",
+        /// Asked for and in effect.
+        Granted = 1 => "granted",
+        /// Asked for and not in effect: the system refused it, or the role
+        /// did not use it (the filter spinning under real-time throttling);
+        /// the role's log says which.
+        Refused = 2 => "refused",
+    }
+}
+
+/// A summary built before the step thread started asked for nothing yet.
+impl Default for RtGrant {
+    fn default() -> Self {
+        RtGrant::NotAsked
+    }
+}
+
+impl RtGrant {
+    /// The grant of a setting that was asked for (`asked`) and is in effect (`got`).
+    pub fn of(asked: bool, got: bool) -> RtGrant {
+        match (asked, got) {
+            (false, _) => RtGrant::NotAsked,
+            (true, true) => RtGrant::Granted,
+            (true, false) => RtGrant::Refused,
+        }
+    }
+
+    /// The grant of a [`StatusMsg::pinned`]/[`StatusMsg::sched_fifo`] value,
+    /// `None` for an unknown one.
+    pub fn from_wire(value: u32) -> Option<RtGrant> {
+        RtGrant::ALL.into_iter().find(|g| *g as u32 == value)
+    }
+}
+
 /// One role's health, published about once a second on
 /// `deeptrack/<instance>/status` by every role (the topic has several
 /// writers; `role`, `pid` and `run_id` tell them apart). Small and
@@ -349,7 +392,8 @@ pub struct StatusMsg {
     pub step_p50_ns: u64,
     pub step_p99_ns: u64,
     pub step_max_ns: u64,
-    /// Answers later than the budget (filter).
+    /// Answers later than the budget (filter): `misses_late_input +
+    /// misses_slow_step`.
     pub misses: u64,
     /// Scans missing from the stream (filter) or overruns (sim).
     pub gaps: u64,
@@ -370,7 +414,25 @@ pub struct StatusMsg {
     pub weights_run_id: u64,
     /// Log lines this process could not write ([`runtime::log::dropped_lines`]).
     pub log_lines_dropped: u64,
+    /// Misses whose scan was already older than the budget when the filter
+    /// received it: the time went before the step (publisher, transport,
+    /// queued behind earlier scans), not in it (filter).
+    pub misses_late_input: u64,
+    /// Misses whose scan arrived within the budget: the step, send and
+    /// notify took it over (filter).
+    pub misses_slow_step: u64,
+    /// [`RtGrant`] of pinning the step thread to its core (filter).
+    pub pinned: u32,
+    /// [`RtGrant`] of SCHED_FIFO for the step thread (filter).
+    pub sched_fifo: u32,
 }
+
+/// The layout every `status` publisher and subscriber shares. iceoryx2
+/// refuses to connect ports whose payload sizes differ, so a field added
+/// here (208 bytes before the miss causes and grants) keeps processes
+/// built before it off the topic instead of misreading it: change the size
+/// only together with the fields.
+const _: () = assert!(std::mem::size_of::<StatusMsg>() == 232);
 
 impl StatusMsg {
     pub fn role(&self) -> Option<Role> {
@@ -379,6 +441,14 @@ impl StatusMsg {
 
     pub fn state(&self) -> Option<RoleState> {
         RoleState::from_wire(self.state)
+    }
+
+    pub fn pinned(&self) -> Option<RtGrant> {
+        RtGrant::from_wire(self.pinned)
+    }
+
+    pub fn sched_fifo(&self) -> Option<RtGrant> {
+        RtGrant::from_wire(self.sched_fifo)
     }
 
     /// Scans rejected for any reason.

@@ -15,7 +15,26 @@ use serde::de::{self, MapAccess, Visitor};
 use serde::ser::SerializeMap;
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
-use crate::msg::{SCAN_REJECTION_REASONS, ScanRejection};
+use crate::msg::{RtGrant, SCAN_REJECTION_REASONS, ScanRejection};
+
+/// In JSON an [`RtGrant`] is its [`name`](RtGrant::name).
+impl Serialize for RtGrant {
+    fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        serializer.serialize_str(self.name())
+    }
+}
+
+impl<'de> Deserialize<'de> for RtGrant {
+    fn deserialize<D: Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        let name = String::deserialize(deserializer)?;
+        RtGrant::from_name(&name).ok_or_else(|| {
+            de::Error::custom(format_args!(
+                "unknown real-time grant `{name}`, expected one of {}",
+                RtGrant::ALL.map(RtGrant::name).join(", ")
+            ))
+        })
+    }
+}
 
 /// Latency percentiles in microseconds, one decimal, as summaries print them.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
@@ -116,8 +135,15 @@ pub struct FilterSummary {
     /// Scans answered.
     pub steps: u64,
     /// Answers sent later than the budget after their scan's stamp
-    /// (`filter_process::deadline`).
+    /// (`filter_process::deadline`): `misses_late_input + misses_slow_step`.
     pub misses: u64,
+    /// Misses whose scan was already older than the budget when the
+    /// filter received it: the input was late (publisher, transport, or
+    /// queued behind earlier scans), not the step.
+    pub misses_late_input: u64,
+    /// Misses whose scan arrived within the budget: the step, send and
+    /// notify took the answer over it.
+    pub misses_slow_step: u64,
     /// Scans missing between answered ones (`seq` jumps).
     pub gaps: u64,
     /// Belief resets (reset flag, new episode, `seq` going back or jumping far).
@@ -134,6 +160,10 @@ pub struct FilterSummary {
     pub rejected_snapshots: u64,
     /// The weights version the filter ended on (0 = the weights it started with).
     pub weights_version: u64,
+    /// Whether the step thread was pinned to the `--core` asked for.
+    pub pinned: RtGrant,
+    /// Whether the step thread ran at the SCHED_FIFO priority asked for.
+    pub sched_fifo: RtGrant,
     /// The kernel path the step ran (`portable`, `avx2`, `avx512`).
     pub simd: String,
     /// Step compute (decode + network) of every answered scan.
@@ -246,17 +276,33 @@ pub struct LoadtestRow {
     pub gaps: u64,
     /// Whether every answer arrived in `seq` order.
     pub in_order: bool,
+    /// Why the row does not measure the pipeline, one sentence each: the
+    /// machine could not keep the asked rate (achieved far below it, scans
+    /// dropped, scans queued past the budget before the filter got them).
+    /// Empty for a valid row.
+    pub invalid_reasons: Vec<String>,
     /// The filter's deadline misses ([`FilterSummary::misses`]).
     pub misses: u64,
+    /// [`FilterSummary::misses_late_input`].
+    pub misses_late_input: u64,
+    /// [`FilterSummary::misses_slow_step`].
+    pub misses_slow_step: u64,
+    /// Whether the filter's step thread was pinned ([`FilterSummary::pinned`]).
+    pub pinned: RtGrant,
     /// Scans per second asked for (`null`: as fast as possible).
     #[serde(deserialize_with = "required")]
     pub rate_hz: Option<f64>,
+    /// Whether the filter's step thread got SCHED_FIFO ([`FilterSummary::sched_fifo`]).
+    pub sched_fifo: RtGrant,
     /// Step compute, from the filter's summary ([`FilterSummary::step_us`]).
     pub step_us: LatencyUs,
     /// Scans published.
     pub steps: u64,
     /// Whether the live trainer ran on the other core.
     pub trainer: bool,
+    /// Whether the row measures the pipeline: `invalid_reasons` is empty.
+    /// An invalid row's latencies measure a machine that fell behind.
+    pub valid: bool,
     /// How the filter waited for scans (`block`, `spin`).
     pub wait: String,
     /// The weights version the filter ended on.
@@ -288,6 +334,8 @@ mod tests {
         FilterSummary {
             steps: 3000,
             misses: 2,
+            misses_late_input: 1,
+            misses_slow_step: 1,
             gaps: 1,
             resets: 1,
             bad_scans: rejections.total(),
@@ -296,6 +344,8 @@ mod tests {
             log_lines_dropped: 0,
             rejected_snapshots: 1,
             weights_version: 7,
+            pinned: RtGrant::Granted,
+            sched_fifo: RtGrant::Refused,
             simd: "avx2".into(),
             step_us: LatencyUs {
                 p50: 300.5,
@@ -320,7 +370,7 @@ mod tests {
         let line = serde_json::to_string(&s).unwrap();
         assert_eq!(
             line,
-            "{\"steps\":3000,\"misses\":2,\"gaps\":1,\"resets\":1,\"bad_scans\":4,\"rejections\":{\"beam_count\":1,\"angle_min\":0,\"angle_increment\":3,\"arc_too_wide\":0,\"range_limits\":0,\"range_count\":0,\"internal\":0},\"stamps_flagged\":5,\"log_lines_dropped\":0,\"rejected_snapshots\":1,\"weights_version\":7,\"simd\":\"avx2\",\"step_us\":{\"p50\":300.5,\"p99\":400.0,\"p999\":450.0,\"max\":500.0},\"e2e_us\":{\"p50\":320.1,\"p99\":420.0,\"p999\":470.3,\"max\":0.1}}"
+            "{\"steps\":3000,\"misses\":2,\"misses_late_input\":1,\"misses_slow_step\":1,\"gaps\":1,\"resets\":1,\"bad_scans\":4,\"rejections\":{\"beam_count\":1,\"angle_min\":0,\"angle_increment\":3,\"arc_too_wide\":0,\"range_limits\":0,\"range_count\":0,\"internal\":0},\"stamps_flagged\":5,\"log_lines_dropped\":0,\"rejected_snapshots\":1,\"weights_version\":7,\"pinned\":\"granted\",\"sched_fifo\":\"refused\",\"simd\":\"avx2\",\"step_us\":{\"p50\":300.5,\"p99\":400.0,\"p999\":450.0,\"max\":500.0},\"e2e_us\":{\"p50\":320.1,\"p99\":420.0,\"p999\":470.3,\"max\":0.1}}"
         );
         assert_eq!(serde_json::from_str::<FilterSummary>(&line).unwrap(), s);
     }
@@ -341,7 +391,16 @@ mod tests {
     #[test]
     fn a_filter_summary_missing_a_key_is_rejected_naming_it() {
         let line = serde_json::to_string(&summary()).unwrap();
-        for key in ["misses", "weights_version", "range_count", "p999"] {
+        for key in [
+            "misses",
+            "misses_late_input",
+            "misses_slow_step",
+            "pinned",
+            "sched_fifo",
+            "weights_version",
+            "range_count",
+            "p999",
+        ] {
             let e = serde_json::from_str::<FilterSummary>(&without(&line, key))
                 .unwrap_err()
                 .to_string();
@@ -356,6 +415,15 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("unknown scan rejection reason `arc`"), "{e}");
+        let e = serde_json::from_str::<FilterSummary>(&line.replace("\"refused\"", "\"denied\""))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains(
+                "unknown real-time grant `denied`, expected one of not_asked, granted, refused"
+            ),
+            "{e}"
+        );
     }
 
     #[test]
@@ -466,8 +534,13 @@ mod tests {
             filter_rss_start_kb: 37348,
             gaps: 0,
             in_order: true,
+            invalid_reasons: Vec::new(),
             misses: 0,
+            misses_late_input: 0,
+            misses_slow_step: 0,
+            pinned: RtGrant::Granted,
             rate_hz: Some(100.0),
+            sched_fifo: RtGrant::Granted,
             step_us: LatencyUs {
                 p50: 301.9,
                 p99: 374.5,
@@ -476,20 +549,28 @@ mod tests {
             },
             steps: 100,
             trainer: false,
+            valid: true,
             wait: "block".into(),
             weights_version: 0,
         };
         let unpaced = LoadtestRow {
             rate_hz: None,
+            dropped: 12,
+            invalid_reasons: vec!["12 of 100 scans dropped".into()],
+            valid: false,
             ..row.clone()
         };
         let report = LoadtestReport {
             rows: vec![row, unpaced],
         };
         let line = sorted_keys_json(&report).unwrap();
-        let first = "{\"achieved_hz\":100.0188917501263,\"answered\":100,\"dropped\":0,\"e2e_max_seq\":0,\"e2e_us\":{\"max\":565.9,\"p50\":396.5,\"p99\":516.7,\"p999\":565.9},\"fifo_priority\":50,\"filter_cpu_percent\":3.948864081900957,\"filter_rss_end_kb\":37348,\"filter_rss_kb\":37348,\"filter_rss_start_kb\":37348,\"gaps\":0,\"in_order\":true,\"misses\":0,\"rate_hz\":100.0,\"step_us\":{\"max\":382.5,\"p50\":301.9,\"p99\":374.5,\"p999\":382.5},\"steps\":100,\"trainer\":false,\"wait\":\"block\",\"weights_version\":0}";
+        let first = "{\"achieved_hz\":100.0188917501263,\"answered\":100,\"dropped\":0,\"e2e_max_seq\":0,\"e2e_us\":{\"max\":565.9,\"p50\":396.5,\"p99\":516.7,\"p999\":565.9},\"fifo_priority\":50,\"filter_cpu_percent\":3.948864081900957,\"filter_rss_end_kb\":37348,\"filter_rss_kb\":37348,\"filter_rss_start_kb\":37348,\"gaps\":0,\"in_order\":true,\"invalid_reasons\":[],\"misses\":0,\"misses_late_input\":0,\"misses_slow_step\":0,\"pinned\":\"granted\",\"rate_hz\":100.0,\"sched_fifo\":\"granted\",\"step_us\":{\"max\":382.5,\"p50\":301.9,\"p99\":374.5,\"p999\":382.5},\"steps\":100,\"trainer\":false,\"valid\":true,\"wait\":\"block\",\"weights_version\":0}";
         assert!(line.starts_with(&format!("{{\"rows\":[{first},")), "{line}");
         assert!(line.contains("\"rate_hz\":null"), "{line}");
+        assert!(
+            line.contains("\"invalid_reasons\":[\"12 of 100 scans dropped\"]"),
+            "{line}"
+        );
         assert_eq!(
             serde_json::from_str::<LoadtestReport>(&line).unwrap(),
             report

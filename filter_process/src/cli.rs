@@ -82,6 +82,23 @@ pub struct RunArgs {
     #[arg(long, default_value_t = 50)]
     pub fifo_priority: i32,
     /// Seconds between status lines.
+    ///
+    /// A status line, the `status` topic and the summary JSON printed at
+    /// the end count: misses, answers sent later than --budget-ms after
+    /// their scan's stamp, split into late input (the scan was already
+    /// older than the budget when the filter received it: the publisher,
+    /// the transport or a backlog of earlier scans was slow, and no faster
+    /// step helps) and slow step (it arrived in time; decode, network, send
+    /// and notify overran); gaps, scans missing between two answered ones
+    /// (the seq jumped forward); resets, times the belief was reset to its
+    /// learned initial state, forgetting what it tracked: on a scan with the
+    /// reset flag (a new episode, scanner restart or replay rewind, as its
+    /// publisher says), a scan of another episode id, a seq that did not
+    /// move forward (repeated or went back: a restarted publisher), or a
+    /// seq jump of more than 1,000,000 scans (a restarted or foreign
+    /// stream). Rejected scans and weight swaps do not reset it. The ready
+    /// line and the summary say whether the --core pinning and the
+    /// SCHED_FIFO priority were granted.
     // `--status-every`: the old spelling, still accepted (hidden).
     #[arg(long, alias = "status-every", default_value_t = 2.0)]
     pub status_interval: f64,
@@ -265,6 +282,29 @@ mod tests {
             .to_string();
         assert!(help.contains("--status-interval"), "{help}");
         assert!(!help.contains("--status-every"), "{help}");
+    }
+
+    #[test]
+    fn the_help_says_what_misses_and_resets_count() {
+        let help = <Cli as clap::CommandFactory>::command()
+            .render_long_help()
+            .to_string();
+        let help = help.split_whitespace().collect::<Vec<_>>().join(" ");
+        for words in [
+            "split into late input",
+            "and slow step",
+            "resets, times the belief was reset",
+            "a scan with the reset flag",
+            "a seq that did not move forward",
+            "seq jump of more than 1,000,000 scans",
+        ] {
+            assert!(help.contains(words), "{words:?} in {help}");
+        }
+        assert_eq!(
+            crate::filter::MAX_SEQ_GAP,
+            1_000_000,
+            "the help states the limit"
+        );
     }
 
     #[test]

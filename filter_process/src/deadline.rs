@@ -9,7 +9,9 @@
 //!    the acquisition). The deadline runs from here. It comes from another
 //!    process, so it is only trusted inside [`stamp_is_sane`]'s window.
 //! 2. **received** — the step thread, right after `receive()` returned the
-//!    scan: the step starts.
+//!    scan: the step starts. A miss is blamed on the input when the scan
+//!    was already older than the budget here ([`MissCause::LateInput`]),
+//!    on the step otherwise ([`MissCause::SlowStep`]).
 //! 3. **computed** — the step thread, after [`Filter::step`](crate::filter::Filter::step)
 //!    returned (decode, network, forecast). `computed − received` is the step
 //!    compute: [`OccupancyMsg::compute_ns`](common::msg::OccupancyMsg::compute_ns),
@@ -24,6 +26,11 @@
 //!    [`Deadline::judge_sent`] takes it and judges the answer: its end-to-end
 //!    time is `sent − scan stamp` (the summary's `e2e_us`), and it is a
 //!    **miss** when that exceeds the budget.
+//!
+//! The two causes ask for different fixes: a late input is a publisher or a
+//! machine that cannot keep up (or scans queued behind a backlog in the
+//! filter's subscriber), nothing a faster step fixes; a slow step is the
+//! filter's own compute, its wake-up or a preemption while it ran.
 //!
 //! A subscriber measures its own end-to-end time from the scan stamp to its
 //! arrival clock (the load test's `e2e_us`, `tests/latency.rs`): the sent
@@ -53,13 +60,24 @@ pub struct Deadline {
     budget_ns: u64,
 }
 
+/// Why an answer missed its [`Deadline`] (module docs: the stamps).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MissCause {
+    /// The scan was already older than the budget when the step thread
+    /// received it: no step could have answered it in time.
+    LateInput,
+    /// The scan arrived within the budget; decode, network, send and
+    /// notify took the answer over it.
+    SlowStep,
+}
+
 /// How one answer fared against its [`Deadline`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Verdict {
     /// Sent within the budget, `e2e_ns` after its scan's stamp.
     OnTime { e2e_ns: u64 },
-    /// Sent later than the budget: a deadline miss.
-    Missed { e2e_ns: u64 },
+    /// Sent later than the budget: a deadline miss, and why.
+    Missed { e2e_ns: u64, cause: MissCause },
     /// The scan's stamp is outside [`stamp_is_sane`]'s window, so the
     /// answer's age cannot be judged (counted as a flagged stamp).
     StampFlagged,
@@ -74,26 +92,31 @@ impl Deadline {
         self.budget_ns
     }
 
-    /// Judges an answer to the scan stamped `scan_stamp_ns` that was sent
-    /// at `sent_ns`.
-    pub fn judge(&self, scan_stamp_ns: u64, sent_ns: u64) -> Verdict {
+    /// Judges an answer to the scan stamped `scan_stamp_ns`, received by
+    /// the step thread at `received_ns` and sent at `sent_ns`.
+    pub fn judge(&self, scan_stamp_ns: u64, received_ns: u64, sent_ns: u64) -> Verdict {
         if !stamp_is_sane(scan_stamp_ns, sent_ns) {
             return Verdict::StampFlagged;
         }
         let e2e_ns = sent_ns.saturating_sub(scan_stamp_ns);
-        if e2e_ns > self.budget_ns {
-            Verdict::Missed { e2e_ns }
-        } else {
-            Verdict::OnTime { e2e_ns }
+        if e2e_ns <= self.budget_ns {
+            return Verdict::OnTime { e2e_ns };
         }
+        let cause = if received_ns.saturating_sub(scan_stamp_ns) > self.budget_ns {
+            MissCause::LateInput
+        } else {
+            MissCause::SlowStep
+        };
+        Verdict::Missed { e2e_ns, cause }
     }
 
     /// Takes the **sent** stamp now and judges the answer to the scan
-    /// stamped `scan_stamp_ns`: call it once `send()` and `notify()` have
-    /// returned. Returns the sent stamp with the verdict.
-    pub fn judge_sent(&self, scan_stamp_ns: u64) -> (u64, Verdict) {
+    /// stamped `scan_stamp_ns` and received at `received_ns`: call it once
+    /// `send()` and `notify()` have returned. Returns the sent stamp with
+    /// the verdict.
+    pub fn judge_sent(&self, scan_stamp_ns: u64, received_ns: u64) -> (u64, Verdict) {
         let sent_ns = now_ns();
-        (sent_ns, self.judge(scan_stamp_ns, sent_ns))
+        (sent_ns, self.judge(scan_stamp_ns, received_ns, sent_ns))
     }
 }
 
@@ -107,22 +130,62 @@ mod tests {
     fn an_answer_is_judged_from_its_scan_stamp_to_its_send() {
         let deadline = Deadline::new(10 * MS);
         let stamp = 100_000 * MS;
+        let received = stamp + MS;
         assert_eq!(
-            deadline.judge(stamp, stamp + 10 * MS),
+            deadline.judge(stamp, received, stamp + 10 * MS),
             Verdict::OnTime { e2e_ns: 10 * MS },
             "exactly the budget is on time"
         );
         assert_eq!(
-            deadline.judge(stamp, stamp + 10 * MS + 1),
+            deadline.judge(stamp, received, stamp + 10 * MS + 1),
             Verdict::Missed {
-                e2e_ns: 10 * MS + 1
+                e2e_ns: 10 * MS + 1,
+                cause: MissCause::SlowStep
             }
         );
         // A stamp slightly ahead (another core's clock read) is sane, and
         // the answer is not older than 0.
         assert_eq!(
-            deadline.judge(stamp + MS, stamp),
+            deadline.judge(stamp + MS, stamp, stamp),
             Verdict::OnTime { e2e_ns: 0 }
+        );
+    }
+
+    #[test]
+    fn a_miss_is_late_input_when_the_scan_arrived_older_than_the_budget() {
+        let deadline = Deadline::new(10 * MS);
+        let stamp = 100_000 * MS;
+        let missed = |received: u64, sent: u64| match deadline.judge(stamp, received, sent) {
+            Verdict::Missed { e2e_ns, cause } => {
+                assert_eq!(e2e_ns, sent - stamp);
+                cause
+            }
+            other => panic!("received {received}, sent {sent}: {other:?}"),
+        };
+        // Arrived 12 ms old: late before the step began, however fast it was.
+        assert_eq!(
+            missed(stamp + 12 * MS, stamp + 12 * MS + 1),
+            MissCause::LateInput
+        );
+        // Arrived exactly at the budget: still answerable in time in
+        // principle, so the step (and send) is to blame.
+        assert_eq!(
+            missed(stamp + 10 * MS, stamp + 11 * MS),
+            MissCause::SlowStep
+        );
+        assert_eq!(
+            missed(stamp + 10 * MS + 1, stamp + 11 * MS),
+            MissCause::LateInput
+        );
+        // Arrived fresh, a 30 ms step.
+        assert_eq!(missed(stamp + MS / 2, stamp + 31 * MS), MissCause::SlowStep);
+        // A received stamp before the scan's own (clock skew between cores)
+        // is a fresh arrival, not an underflow.
+        assert_eq!(missed(stamp - 1, stamp + 11 * MS), MissCause::SlowStep);
+        // On time is on time whenever it arrived.
+        assert_eq!(
+            deadline.judge(stamp, stamp + 9 * MS, stamp + 10 * MS),
+            Verdict::OnTime { e2e_ns: 10 * MS }
         );
     }
 
@@ -136,7 +199,11 @@ mod tests {
             now - STAMP_PAST_WINDOW_NS - 1,
             u64::MAX,
         ] {
-            assert_eq!(deadline.judge(stamp, now), Verdict::StampFlagged, "{stamp}");
+            assert_eq!(
+                deadline.judge(stamp, now, now),
+                Verdict::StampFlagged,
+                "{stamp}"
+            );
         }
         assert!(stamp_is_sane(now - STAMP_PAST_WINDOW_NS, now));
         assert!(stamp_is_sane(now + STAMP_FUTURE_SLACK_NS, now));
@@ -146,8 +213,8 @@ mod tests {
     fn the_sent_stamp_is_taken_when_judging() {
         let deadline = Deadline::new(10 * MS);
         let stamp = now_ns();
-        let (sent, verdict) = deadline.judge_sent(stamp);
+        let (sent, verdict) = deadline.judge_sent(stamp, stamp);
         assert!(sent >= stamp);
-        assert_eq!(verdict, deadline.judge(stamp, sent));
+        assert_eq!(verdict, deadline.judge(stamp, stamp, sent));
     }
 }

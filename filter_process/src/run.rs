@@ -104,12 +104,16 @@ fn status_msg(now: &status::StatusSnapshot, waiting: bool) -> StatusMsg {
         } else {
             RoleState::Running
         } as u32,
-        realtime: u32::from(now.realtime),
+        realtime: u32::from(now.realtime()),
+        pinned: now.pinned as u32,
+        sched_fifo: now.sched_fifo as u32,
         total: now.steps,
         step_p50_ns: (now.p50_us * 1e3) as u64,
         step_p99_ns: (now.p99_us * 1e3) as u64,
         step_max_ns: (now.max_us * 1e3) as u64,
         misses: now.misses,
+        misses_late_input: now.misses_late_input,
+        misses_slow_step: now.misses_slow_step,
         gaps: now.gaps,
         resets: now.resets,
         rejections: now.rejections,

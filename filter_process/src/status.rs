@@ -2,15 +2,19 @@
 //! and `status` messages: plain relaxed atomics, so the step thread never
 //! locks or does I/O.
 
-use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
+use std::sync::atomic::{AtomicU32, AtomicU64, Ordering::Relaxed};
 
-use common::msg::{SCAN_REJECTION_REASONS, ScanRejection};
+use common::msg::{RtGrant, SCAN_REJECTION_REASONS, ScanRejection};
 use runtime::latency::Percentiles;
+
+use crate::deadline::MissCause;
 
 #[derive(Debug, Default)]
 pub struct StatusBoard {
     pub steps: AtomicU64,
-    pub misses: AtomicU64,
+    /// Deadline misses by [`MissCause`]: late input, slow step.
+    misses_late_input: AtomicU64,
+    misses_slow_step: AtomicU64,
     pub gaps: AtomicU64,
     pub resets: AtomicU64,
     /// Scans rejected, by [`ScanRejection`] index.
@@ -21,8 +25,10 @@ pub struct StatusBoard {
     pub rejected_snapshots: AtomicU64,
     pub weights_version: AtomicU64,
     pub weights_run_id: AtomicU64,
-    /// 1 once the step thread got its core and SCHED_FIFO priority.
-    pub realtime: AtomicU64,
+    /// [`RtGrant`]s of the step thread's core and SCHED_FIFO priority, as
+    /// wire values (set once, when the step thread starts).
+    pinned: AtomicU32,
+    sched_fifo: AtomicU32,
     /// Step compute percentiles of the last status window, in ns.
     p50_ns: AtomicU64,
     p99_ns: AtomicU64,
@@ -33,7 +39,10 @@ pub struct StatusBoard {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StatusSnapshot {
     pub steps: u64,
+    /// All deadline misses: `misses_late_input + misses_slow_step`.
     pub misses: u64,
+    pub misses_late_input: u64,
+    pub misses_slow_step: u64,
     pub gaps: u64,
     pub resets: u64,
     pub rejections: [u64; SCAN_REJECTION_REASONS],
@@ -41,7 +50,8 @@ pub struct StatusSnapshot {
     pub rejected_snapshots: u64,
     pub weights_version: u64,
     pub weights_run_id: u64,
-    pub realtime: bool,
+    pub pinned: RtGrant,
+    pub sched_fifo: RtGrant,
     pub p50_us: f64,
     pub p99_us: f64,
     pub max_us: f64,
@@ -57,6 +67,23 @@ impl StatusBoard {
         Self::add(&self.rejections[reason.index()], 1);
     }
 
+    /// Step thread: one deadline miss, of `cause`.
+    pub fn miss(&self, cause: MissCause) {
+        Self::add(
+            match cause {
+                MissCause::LateInput => &self.misses_late_input,
+                MissCause::SlowStep => &self.misses_slow_step,
+            },
+            1,
+        );
+    }
+
+    /// Step thread: what became of the core and the SCHED_FIFO priority it asked for.
+    pub fn set_grants(&self, pinned: RtGrant, sched_fifo: RtGrant) {
+        self.pinned.store(pinned as u32, Relaxed);
+        self.sched_fifo.store(sched_fifo as u32, Relaxed);
+    }
+
     /// Step thread: the latest window's step percentiles.
     pub fn set_step_percentiles(&self, p: &Percentiles) {
         self.p50_ns.store((p.p50 * 1e3) as u64, Relaxed);
@@ -65,9 +92,18 @@ impl StatusBoard {
     }
 
     pub fn snapshot(&self) -> StatusSnapshot {
+        let (late_input, slow_step) = (
+            self.misses_late_input.load(Relaxed),
+            self.misses_slow_step.load(Relaxed),
+        );
+        // Only set_grants writes them, from RtGrant values.
+        let grant =
+            |g: &AtomicU32| RtGrant::from_wire(g.load(Relaxed)).unwrap_or(RtGrant::NotAsked);
         StatusSnapshot {
             steps: self.steps.load(Relaxed),
-            misses: self.misses.load(Relaxed),
+            misses: late_input + slow_step,
+            misses_late_input: late_input,
+            misses_slow_step: slow_step,
             gaps: self.gaps.load(Relaxed),
             resets: self.resets.load(Relaxed),
             rejections: std::array::from_fn(|i| self.rejections[i].load(Relaxed)),
@@ -75,7 +111,8 @@ impl StatusBoard {
             rejected_snapshots: self.rejected_snapshots.load(Relaxed),
             weights_version: self.weights_version.load(Relaxed),
             weights_run_id: self.weights_run_id.load(Relaxed),
-            realtime: self.realtime.load(Relaxed) == 1,
+            pinned: grant(&self.pinned),
+            sched_fifo: grant(&self.sched_fifo),
             p50_us: self.p50_ns.load(Relaxed) as f64 / 1e3,
             p99_us: self.p99_ns.load(Relaxed) as f64 / 1e3,
             max_us: self.max_ns.load(Relaxed) as f64 / 1e3,
@@ -84,6 +121,13 @@ impl StatusBoard {
 }
 
 impl StatusSnapshot {
+    /// Whether the step thread got every real-time setting it asked for,
+    /// having asked for at least one ([`common::msg::StatusMsg::realtime`]).
+    pub fn realtime(&self) -> bool {
+        let grants = [self.pinned, self.sched_fifo];
+        grants.contains(&RtGrant::Granted) && !grants.contains(&RtGrant::Refused)
+    }
+
     /// Scans rejected for any reason.
     pub fn rejected(&self) -> u64 {
         self.rejections.iter().sum()
@@ -114,12 +158,14 @@ impl StatusSnapshot {
             String::new()
         };
         format!(
-            "filter: {rate:.1} Hz, steps {}, step p50 {:.0} us p99 {:.0} us max {:.0} us, misses {}, gaps {}, resets {}, bad scans {rejected}{by_reason}, stamps flagged {}, weights v{} (rejected {})",
+            "filter: {rate:.1} Hz, steps {}, step p50 {:.0} us p99 {:.0} us max {:.0} us, misses {} (late input {}, slow step {}), gaps {}, resets {}, bad scans {rejected}{by_reason}, stamps flagged {}, weights v{} (rejected {})",
             self.steps,
             self.p50_us,
             self.p99_us,
             self.max_us,
             self.misses,
+            self.misses_late_input,
+            self.misses_slow_step,
             self.gaps,
             self.resets,
             self.stamps_flagged,
@@ -153,5 +199,35 @@ mod tests {
             line.contains("bad scans 4 (angle_increment 3, beam_count 1)"),
             "{line}"
         );
+    }
+
+    #[test]
+    fn misses_are_counted_by_cause_and_grants_say_realtime() {
+        let board = StatusBoard::default();
+        board.miss(MissCause::LateInput);
+        board.miss(MissCause::LateInput);
+        board.miss(MissCause::SlowStep);
+        let s = board.snapshot();
+        assert_eq!(
+            (s.misses, s.misses_late_input, s.misses_slow_step),
+            (3, 2, 1)
+        );
+        let line = s.line(&s, 1.0);
+        assert!(
+            line.contains("misses 3 (late input 2, slow step 1)"),
+            "{line}"
+        );
+        assert!(!s.realtime(), "nothing asked is not real time");
+        for (pinned, fifo, realtime) in [
+            (RtGrant::Granted, RtGrant::Granted, true),
+            (RtGrant::Granted, RtGrant::NotAsked, true),
+            (RtGrant::Granted, RtGrant::Refused, false),
+            (RtGrant::NotAsked, RtGrant::Refused, false),
+        ] {
+            board.set_grants(pinned, fifo);
+            let s = board.snapshot();
+            assert_eq!((s.pinned, s.sched_fifo), (pinned, fifo));
+            assert_eq!(s.realtime(), realtime, "{pinned} {fifo}");
+        }
     }
 }

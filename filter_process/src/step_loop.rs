@@ -7,7 +7,7 @@ use std::time::Duration;
 use anyhow::{Context, Result};
 use common::geometry::GridSpec;
 use common::ipc::{IpcConfig, Topic};
-use common::msg::{OccupancyMsg, SCAN_REJECTION_REASONS, ScanMsg};
+use common::msg::{OccupancyMsg, RtGrant, SCAN_REJECTION_REASONS, ScanMsg};
 use common::summary::{FilterSummary, LatencyUs, RejectionCounts};
 use network::kernels::KernelPath;
 use network::model::Params;
@@ -81,9 +81,13 @@ fn run(cfg: StepConfig) -> Result<String> {
     {
         // Measured (docs/DESIGN-DECISIONS.md): spinning under SCHED_FIFO with
         // throttling on stalls the thread for tens of ms every second.
+        // (The kernel's figures are µs; the line says ms throughout.)
         runtime::log_line!(
-            "filter: --wait spin: not using SCHED_FIFO since real-time throttling is on (sched_rt_runtime_us {runtime} of {period}): a spinning FIFO thread would be stalled for {} ms every second; spin at FIFO only on an isolated core with kernel.sched_rt_runtime_us=-1",
-            (period - runtime) / 1000
+            "filter: --wait spin: not using SCHED_FIFO since real-time throttling is on (real-time threads may run {} ms of every {} ms): a spinning FIFO thread would be stalled for {} ms every {} ms; spin at FIFO only on an isolated core with kernel.sched_rt_runtime_us=-1",
+            runtime / 1000,
+            period / 1000,
+            (period - runtime) / 1000,
+            period / 1000
         );
         fifo_priority = None;
     }
@@ -95,10 +99,11 @@ fn run(cfg: StepConfig) -> Result<String> {
     for refusal in &rt.refusals {
         runtime::log_line!("filter: {refusal}; continuing without it");
     }
-    let realtime = rt.pinned_core.is_some() == cfg.core.is_some()
-        && rt.fifo_priority.is_some() == fifo_priority.is_some()
-        && (cfg.core.is_some() || fifo_priority.is_some());
-    cfg.board.realtime.store(u64::from(realtime), Relaxed);
+    // Judged against what the command line asked for: SCHED_FIFO not used
+    // under throttling is refused, not "not asked".
+    let pinned = RtGrant::of(cfg.core.is_some(), rt.pinned_core.is_some());
+    let sched_fifo = RtGrant::of(cfg.fifo_priority.is_some(), rt.fifo_priority.is_some());
+    cfg.board.set_grants(pinned, sched_fifo);
     let mut filter = Filter::new(cfg.grid, &cfg.params, cfg.path, cfg.predict_ahead)?;
     drop(cfg.params);
 
@@ -127,7 +132,7 @@ fn run(cfg: StepConfig) -> Result<String> {
         );
     }
     runtime::log_line!(
-        "{READY_LINE} (wait {:?}, budget {:.1} ms)",
+        "{READY_LINE} (wait {:?}, budget {:.1} ms, pinned {pinned}, sched_fifo {sched_fifo})",
         cfg.wait,
         cfg.budget_ns as f64 / 1e6
     );
@@ -195,7 +200,7 @@ fn run(cfg: StepConfig) -> Result<String> {
             .context("Unable to notify occupancy subscribers")?;
         // ... and sent, after send and notify: the deadline is judged here.
         let stamp_ns = sample.stamp_ns;
-        let (sent_ns, verdict) = deadline.judge_sent(stamp_ns);
+        let (sent_ns, verdict) = deadline.judge_sent(stamp_ns, received_ns);
         let seq = sample.seq;
         drop(sample);
 
@@ -203,9 +208,9 @@ fn run(cfg: StepConfig) -> Result<String> {
         step_hist.record_ns(compute_ns);
         match verdict {
             Verdict::OnTime { e2e_ns } => e2e_hist.record_ns(e2e_ns),
-            Verdict::Missed { e2e_ns } => {
+            Verdict::Missed { e2e_ns, cause } => {
                 e2e_hist.record_ns(e2e_ns);
-                StatusBoard::add(&board.misses, 1);
+                board.miss(cause);
             }
             Verdict::StampFlagged => {
                 StatusBoard::add(&board.stamps_flagged, 1);
@@ -227,6 +232,8 @@ fn run(cfg: StepConfig) -> Result<String> {
     let summary = FilterSummary {
         steps: s.steps,
         misses: s.misses,
+        misses_late_input: s.misses_late_input,
+        misses_slow_step: s.misses_slow_step,
         gaps: s.gaps,
         resets: s.resets,
         bad_scans: s.rejected(),
@@ -235,6 +242,8 @@ fn run(cfg: StepConfig) -> Result<String> {
         log_lines_dropped: runtime::log::dropped_lines(),
         rejected_snapshots: s.rejected_snapshots,
         weights_version: s.weights_version,
+        pinned: s.pinned,
+        sched_fifo: s.sched_fifo,
         simd: filter.kernel_path().to_string(),
         step_us: LatencyUs::from(&step_hist.percentiles()),
         e2e_us: LatencyUs::from(&e2e_hist.percentiles()),

@@ -760,6 +760,10 @@ pub struct Status {
     pub weights_version: u64,
     pub weights_run_id: u64,
     pub log_lines_dropped: u64,
+    pub misses_late_input: u64,
+    pub misses_slow_step: u64,
+    pub pinned: u32,
+    pub sched_fifo: u32,
 }
 
 impl Status {
@@ -790,6 +794,10 @@ impl Status {
             weights_version: m.weights_version,
             weights_run_id: m.weights_run_id,
             log_lines_dropped: m.log_lines_dropped,
+            misses_late_input: m.misses_late_input,
+            misses_slow_step: m.misses_slow_step,
+            pinned: m.pinned,
+            sched_fifo: m.sched_fifo,
         }
     }
 }
@@ -821,7 +829,12 @@ uint64 stamps_flagged\n\
 uint64 rejected_snapshots\n\
 uint64 weights_version\n\
 uint64 weights_run_id\n\
-uint64 log_lines_dropped\n";
+uint64 log_lines_dropped\n\
+uint64 misses_late_input\n\
+uint64 misses_slow_step\n\
+# 0 not asked, 1 granted, 2 refused\n\
+uint32 pinned\n\
+uint32 sched_fifo\n";
     const DEPENDENCIES: &'static [(&'static str, &'static str)] = &[HEADER, TIME];
 
     fn write(&self, w: &mut CdrWriter) {
@@ -851,9 +864,13 @@ uint64 log_lines_dropped\n";
             self.weights_version,
             self.weights_run_id,
             self.log_lines_dropped,
+            self.misses_late_input,
+            self.misses_slow_step,
         ] {
             w.u64(v);
         }
+        w.u32(self.pinned);
+        w.u32(self.sched_fifo);
     }
 
     fn read(r: &mut CdrReader<'_>) -> Result<Self, CdrError> {
@@ -880,6 +897,10 @@ uint64 log_lines_dropped\n";
             weights_version: r.u64("weights_version")?,
             weights_run_id: r.u64("weights_run_id")?,
             log_lines_dropped: r.u64("log_lines_dropped")?,
+            misses_late_input: r.u64("misses_late_input")?,
+            misses_slow_step: r.u64("misses_slow_step")?,
+            pinned: r.u32("pinned")?,
+            sched_fifo: r.u32("sched_fifo")?,
         })
     }
 }

@@ -216,7 +216,21 @@ pub fn run(args: LoadtestArgs) -> Result<()> {
 
 const HEADER: &str = "  rate  trainer wait  achieved | step us p50   p99  p99.9    max | e2e us p50   p99  p99.9    max | misses gaps dropped | cpu%  rss MB (start..end)";
 
+/// One row of the table; an invalid row ([`Row::invalid_reasons`]) keeps
+/// its rate columns and says why in place of figures that would read as
+/// the pipeline's.
 fn table_line(r: &Row) -> String {
+    let reasons = r.invalid_reasons();
+    if !reasons.is_empty() {
+        return format!(
+            "{:>6} {:>7} {:<5} {:>8.1} | INVALID, the machine could not keep the rate: {}",
+            r.rate_hz.map_or("max".into(), |x| format!("{x}")),
+            if r.trainer { "on" } else { "off" },
+            r.wait.name(),
+            r.achieved_hz,
+            reasons.join("; ")
+        );
+    }
     format!(
         "{:>6} {:>7} {:<5} {:>8.1} | {:>10.0} {:>5.0} {:>6.0} {:>6.0} | {:>10.0} {:>5.0} {:>6.0} {:>6.0} | {:>6} {:>4} {:>7} | {:>4.0} {:>5.1} ({:.1}..{:.1})",
         r.rate_hz.map_or("max".into(), |x| format!("{x}")),

@@ -19,6 +19,10 @@
 //!   the start (the first sample after the first answer, once every segment
 //!   is mapped), the end and the largest sampled.
 //!
+//! A row is **invalid** when the machine could not keep its rate
+//! ([`Row::invalid_reasons`]): its figures then measure a backlog, not the
+//! pipeline, and the table prints why instead of them.
+//!
 //! The latency tests in `tests/latency.rs` run the same rows and assert
 //! them against the real-time budget.
 
@@ -59,6 +63,12 @@ const DRAIN_GRACE: Duration = Duration::from_secs(2);
 
 /// How often the filter's RSS is sampled.
 const RSS_EVERY: Duration = Duration::from_millis(200);
+
+/// A paced row whose answers arrive at less than this fraction of the
+/// asked rate did not run at its rate: the simulator or the filter fell
+/// behind. Above it, the first-to-last span of a short row and the
+/// simulator's pacing jitter (well under 1 % at 100 Hz here) do not trip it.
+pub const MIN_RATE_FRACTION: f64 = 0.9;
 
 /// One row of the load test.
 #[derive(Clone)]
@@ -122,9 +132,44 @@ pub struct Row {
 }
 
 impl Row {
+    /// Why this row's figures do not measure the pipeline, one sentence
+    /// each; empty when they do. The machine could not keep the row's rate
+    /// when (paced rows) answers came far slower than asked
+    /// ([`MIN_RATE_FRACTION`]), when scans were published and never
+    /// answered (any row: the filter's queue overflowed or it stopped), or
+    /// when scans reached the filter already older than the budget
+    /// (late-input misses: they queued, in the simulator, the transport or
+    /// behind a backlog at the filter). An unpaced row is asked for no
+    /// rate, so only drops and queueing count: its achieved rate is its
+    /// result (the table prints it for every row), its latencies are a
+    /// full queue's.
+    pub fn invalid_reasons(&self) -> Vec<String> {
+        let mut reasons = Vec::new();
+        if let Some(asked) = self.rate_hz
+            && self.achieved_hz < MIN_RATE_FRACTION * asked
+        {
+            reasons.push(format!(
+                "achieved {:.1} Hz of the {asked} Hz asked (below {:.0} %)",
+                self.achieved_hz,
+                MIN_RATE_FRACTION * 100.0
+            ));
+        }
+        if self.dropped > 0 {
+            reasons.push(format!("{} of {} scans dropped", self.dropped, self.steps));
+        }
+        let late = self.filter_summary.misses_late_input;
+        if late > 0 {
+            reasons.push(format!(
+                "{late} scans reached the filter already older than the budget (queued)"
+            ));
+        }
+        reasons
+    }
+
     /// The row as `loadtest --json` prints it (`rate_hz` is `null` for the
     /// unpaced row).
     pub fn record(&self) -> LoadtestRow {
+        let invalid_reasons = self.invalid_reasons();
         LoadtestRow {
             achieved_hz: self.achieved_hz,
             answered: self.answered,
@@ -138,8 +183,14 @@ impl Row {
             filter_rss_start_kb: self.filter_rss_start_kb,
             gaps: self.gaps,
             in_order: self.in_order,
+            valid: invalid_reasons.is_empty(),
+            invalid_reasons,
             misses: self.misses,
+            misses_late_input: self.filter_summary.misses_late_input,
+            misses_slow_step: self.filter_summary.misses_slow_step,
+            pinned: self.filter_summary.pinned,
             rate_hz: self.rate_hz,
+            sched_fifo: self.filter_summary.sched_fifo,
             step_us: LatencyUs::from(&self.step_us),
             steps: self.steps,
             trainer: self.trainer,
@@ -498,8 +549,8 @@ pub(crate) mod tests {
         assert!(e.contains("missing field `misses`"), "{e}");
     }
 
-    /// A row as a test needs one: `rate_hz` paced (or unpaced), trainer
-    /// on or off, every end-to-end percentile at `e2e_us`.
+    /// A valid row as a test needs one: `rate_hz` paced (or unpaced),
+    /// trainer on or off, every end-to-end percentile at `e2e_us`.
     pub(crate) fn test_row(rate_hz: Option<f64>, trainer: bool, e2e_us: f64) -> Row {
         Row {
             rate_hz,
@@ -507,11 +558,11 @@ pub(crate) mod tests {
             wait: WaitMode::Spin,
             fifo_priority: 50,
             steps: 10,
-            answered: 9,
+            answered: 10,
             achieved_hz: rate_hz.unwrap_or(2500.0),
             step_us: Percentiles::default(),
             e2e_us: Percentiles {
-                count: 9,
+                count: 10,
                 p50: e2e_us,
                 p99: e2e_us,
                 p999: e2e_us,
@@ -519,8 +570,8 @@ pub(crate) mod tests {
             },
             e2e_max_seq: 0,
             misses: 0,
-            gaps: 1,
-            dropped: 1,
+            gaps: 0,
+            dropped: 0,
             in_order: true,
             filter_cpu_percent: 99.0,
             filter_rss_kb: 20000,
@@ -543,5 +594,69 @@ pub(crate) mod tests {
             }
         }
         assert_eq!(serde_json::from_value::<LoadtestRow>(j).unwrap(), record);
+    }
+
+    #[test]
+    fn a_row_that_could_not_keep_its_rate_is_invalid_saying_why() {
+        let kept = Row {
+            achieved_hz: 99.6,
+            ..test_row(Some(100.0), false, 400.0)
+        };
+        assert_eq!(kept.invalid_reasons(), Vec::<String>::new());
+        let record = kept.record();
+        assert!(record.valid && record.invalid_reasons.is_empty());
+        // Asked 100 Hz, got 70: the figures are a backlog's.
+        let slow = Row {
+            achieved_hz: 70.0,
+            ..kept.clone()
+        };
+        let reasons = slow.invalid_reasons();
+        assert_eq!(
+            reasons,
+            ["achieved 70.0 Hz of the 100 Hz asked (below 90 %)"],
+            "{reasons:?}"
+        );
+        let slow = Row {
+            rate_hz: Some(2000.0),
+            ..slow
+        };
+        assert!(slow.invalid_reasons()[0].contains("of the 2000 Hz asked"));
+        assert!(!slow.record().valid);
+        // Just above the line is kept; just below is not.
+        let edge = |achieved_hz| Row {
+            achieved_hz,
+            ..kept.clone()
+        };
+        assert!(edge(MIN_RATE_FRACTION * 100.0).invalid_reasons().is_empty());
+        assert_eq!(
+            edge(MIN_RATE_FRACTION * 100.0 - 0.1)
+                .invalid_reasons()
+                .len(),
+            1
+        );
+        // Drops and queueing count on their own, each named.
+        let mut queued = Row {
+            dropped: 3,
+            ..kept.clone()
+        };
+        queued.filter_summary.misses_late_input = 5;
+        assert_eq!(
+            queued.invalid_reasons(),
+            [
+                "3 of 10 scans dropped",
+                "5 scans reached the filter already older than the budget (queued)"
+            ]
+        );
+        // Slow steps alone are the pipeline's own misses: the row stays valid.
+        let mut slow_steps = kept.clone();
+        slow_steps.filter_summary.misses_slow_step = 4;
+        assert!(slow_steps.invalid_reasons().is_empty());
+        // An unpaced row has no rate to fall behind.
+        let unpaced = Row {
+            achieved_hz: 1.0,
+            dropped: 1,
+            ..test_row(None, false, 400.0)
+        };
+        assert_eq!(unpaced.invalid_reasons(), ["1 of 10 scans dropped"]);
     }
 }

@@ -26,7 +26,9 @@ fn value(row: &Row, curve: usize) -> f64 {
 /// filled dots, rows without are thin lines with hollow dots; each row sits
 /// at its achieved rate.
 pub fn latency_plot_png(rows: &[Row], budget_us: f64) -> Result<Vec<u8>, PictureError> {
-    let usable = |r: &&Row| r.achieved_hz > 0.0 && r.e2e_us.count > 0;
+    // Invalid rows' latencies are a backlog's, not the pipeline's.
+    let usable =
+        |r: &&Row| r.achieved_hz > 0.0 && r.e2e_us.count > 0 && r.invalid_reasons().is_empty();
     let x_max = rows
         .iter()
         .filter(usable)
@@ -127,6 +129,15 @@ mod tests {
         assert!(
             one > empty && both > one,
             "{empty} < {one} < {both} inked pixels"
+        );
+        let invalid = crate::loadtest::Row {
+            dropped: 5,
+            ..rows[0].clone()
+        };
+        assert_eq!(
+            inked(&latency_plot_png(&[invalid], 10_000.0).unwrap()),
+            empty,
+            "an invalid row's latencies are not drawn"
         );
     }
 }
