@@ -82,8 +82,26 @@ pub struct RunArgs {
     #[arg(long, default_value_t = 50)]
     pub fifo_priority: i32,
     /// Seconds between status lines.
-    #[arg(long, default_value_t = 2.0)]
-    pub status_every: f64,
+    ///
+    /// A status line, the `status` topic and the summary JSON printed at
+    /// the end count: misses, answers sent later than --budget-ms after
+    /// their scan's stamp, split into late input (the scan was already
+    /// older than the budget when the filter received it: the publisher,
+    /// the transport or a backlog of earlier scans was slow, and no faster
+    /// step helps) and slow step (it arrived in time; decode, network, send
+    /// and notify overran); gaps, scans missing between two answered ones
+    /// (the seq jumped forward); resets, times the belief was reset to its
+    /// learned initial state, forgetting what it tracked: on a scan with the
+    /// reset flag (a new episode, scanner restart or replay rewind, as its
+    /// publisher says), a scan of another episode id, a seq that did not
+    /// move forward (repeated or went back: a restarted publisher), or a
+    /// seq jump of more than 1,000,000 scans (a restarted or foreign
+    /// stream). Rejected scans and weight swaps do not reset it. The ready
+    /// line and the summary say whether the --core pinning and the
+    /// SCHED_FIFO priority were granted.
+    // `--status-every`: the old spelling, still accepted (hidden).
+    #[arg(long, alias = "status-every", default_value_t = 2.0)]
+    pub status_interval: f64,
     /// Stop after answering this many scans (0 = run until SIGINT/SIGTERM).
     #[arg(long, default_value_t = 0)]
     pub steps: u64,
@@ -108,7 +126,7 @@ pub struct Plan {
     pub core: Option<usize>,
     /// SCHED_FIFO priority to request; `None`: don't ask.
     pub fifo_priority: Option<i32>,
-    pub status_every: Duration,
+    pub status_interval: Duration,
     /// Scans to answer before stopping (0 = until SIGINT/SIGTERM).
     pub steps: u64,
 }
@@ -123,9 +141,9 @@ impl RunArgs {
             self.budget_ms
         );
         anyhow::ensure!(
-            self.status_every.is_finite() && self.status_every > 0.0,
-            "Unable to use --status-every {} since it must be a positive number",
-            self.status_every
+            self.status_interval.is_finite() && self.status_interval > 0.0,
+            "Unable to use --status-interval {} since it must be a positive number",
+            self.status_interval
         );
         let path = kernel_path(self.simd)?;
         let (grid, params, weights_source) =
@@ -141,7 +159,7 @@ impl RunArgs {
             wait: self.wait,
             core: self.core,
             fifo_priority: (self.fifo_priority > 0).then_some(self.fifo_priority),
-            status_every: Duration::from_secs_f64(self.status_every),
+            status_interval: Duration::from_secs_f64(self.status_interval),
             steps: self.steps,
         })
     }
@@ -249,6 +267,44 @@ mod tests {
         assert!(cli.render_long_help().to_string().contains(&flag));
         let bench = cli.find_subcommand_mut("bench").unwrap();
         assert!(bench.render_long_help().to_string().contains(&flag));
+    }
+
+    #[test]
+    fn the_status_interval_keeps_its_old_spelling_hidden() {
+        let parse = |argv: &[&str]| {
+            let argv = std::iter::once("filter_process").chain(argv.iter().copied());
+            <Cli as clap::Parser>::try_parse_from(argv).unwrap().run
+        };
+        assert_eq!(parse(&["--status-interval", "0.5"]).status_interval, 0.5);
+        assert_eq!(parse(&["--status-every", "0.25"]).status_interval, 0.25);
+        let help = <Cli as clap::CommandFactory>::command()
+            .render_long_help()
+            .to_string();
+        assert!(help.contains("--status-interval"), "{help}");
+        assert!(!help.contains("--status-every"), "{help}");
+    }
+
+    #[test]
+    fn the_help_says_what_misses_and_resets_count() {
+        let help = <Cli as clap::CommandFactory>::command()
+            .render_long_help()
+            .to_string();
+        let help = help.split_whitespace().collect::<Vec<_>>().join(" ");
+        for words in [
+            "split into late input",
+            "and slow step",
+            "resets, times the belief was reset",
+            "a scan with the reset flag",
+            "a seq that did not move forward",
+            "seq jump of more than 1,000,000 scans",
+        ] {
+            assert!(help.contains(words), "{words:?} in {help}");
+        }
+        assert_eq!(
+            crate::filter::MAX_SEQ_GAP,
+            1_000_000,
+            "the help states the limit"
+        );
     }
 
     #[test]

@@ -57,7 +57,7 @@ pub fn run(plan: Plan) -> Result<()> {
     let monitor = monitor(
         &ipc,
         &grid,
-        plan.status_every,
+        plan.status_interval,
         &board,
         &mailbox,
         &shutdown,
@@ -104,12 +104,16 @@ fn status_msg(now: &status::StatusSnapshot, waiting: bool) -> StatusMsg {
         } else {
             RoleState::Running
         } as u32,
-        realtime: u32::from(now.realtime),
+        realtime: u32::from(now.realtime()),
+        pinned: now.pinned as u32,
+        sched_fifo: now.sched_fifo as u32,
         total: now.steps,
         step_p50_ns: (now.p50_us * 1e3) as u64,
         step_p99_ns: (now.p99_us * 1e3) as u64,
         step_max_ns: (now.max_us * 1e3) as u64,
         misses: now.misses,
+        misses_late_input: now.misses_late_input,
+        misses_slow_step: now.misses_slow_step,
         gaps: now.gaps,
         resets: now.resets,
         rejections: now.rejections,
@@ -125,7 +129,7 @@ fn status_msg(now: &status::StatusSnapshot, waiting: bool) -> StatusMsg {
 fn monitor(
     ipc: &IpcConfig,
     grid: &GridSpec,
-    status_every: Duration,
+    status_interval: Duration,
     board: &StatusBoard,
     mailbox: &Mailbox<Snapshot>,
     shutdown: &Shutdown,
@@ -135,7 +139,7 @@ fn monitor(
     let weights_sub = ipc.subscriber::<WeightsMsg>(&node)?;
     let weights_listener = ipc.listener(&node, common::ipc::Topic::Weights)?;
     let mut status_publisher = StatusPublisher::open(ipc, &node, Role::Filter)?;
-    let mut next_status = Instant::now() + status_every;
+    let mut next_status = Instant::now() + status_interval;
     let mut previous = board.snapshot();
     let mut previous_at = Instant::now();
     let mut spare: Option<Box<Snapshot>> = None;
@@ -198,7 +202,7 @@ fn monitor(
             }
             previous = now;
             previous_at = Instant::now();
-            next_status += status_every;
+            next_status += status_interval;
         }
         if status_publisher.due() {
             let now = board.snapshot();
