@@ -93,8 +93,10 @@ trait Header: TopicPayload + Sized {
     const FIELDS: &'static [Field<Self>];
     /// Sequence number (the version, for weights), counted per writer.
     fn seq(&self) -> u64;
-    /// Which writer the message comes from, on topics with several
-    /// (status); sequence gaps are counted per writer.
+    /// Which writer the message comes from: a process's run id on topics
+    /// with several (status) or whose writer may restart with its
+    /// sequence carried on (weights). Sequence gaps are counted, and
+    /// history replays told apart, per writer.
     fn writer(&self) -> u64 {
         0
     }
@@ -190,6 +192,9 @@ impl Header for WeightsMsg {
     ];
     fn seq(&self) -> u64 {
         self.version
+    }
+    fn writer(&self) -> u64 {
+        self.run_id
     }
     fn stamp_ns(&self) -> Option<u64> {
         None
@@ -297,7 +302,16 @@ fn services(cfg: &IpcConfig, all: bool) -> Result<BTreeMap<String, Option<String
 }
 
 fn list(cfg: &IpcConfig, all: bool, types: bool) -> Result<()> {
-    for (name, payload) in services(cfg, all)? {
+    let found = services(cfg, all)?;
+    if found.is_empty() {
+        // On stderr: a script reading the names still reads none.
+        if all {
+            runtime::log_line!("no topics on any instance yet");
+        } else {
+            runtime::log_line!("no topics on instance {} yet", cfg.instance);
+        }
+    }
+    for (name, payload) in found {
         match (types, payload) {
             (true, Some(t)) => runtime::out_line!("{name} [{t}]")?,
             (true, None) => runtime::out_line!("{name} [event only]")?,
@@ -448,6 +462,15 @@ enum Report {
 /// `--window` in the every-second mode.
 struct Meter {
     capacity: usize,
+    /// When the subscriber connected (`CLOCK_MONOTONIC` ns): on a topic
+    /// with history, what was published before is replayed to it then.
+    since_ns: u64,
+    /// Messages replayed from the topic's history: they arrive when this
+    /// reader connects, not when they were published, so they count for
+    /// neither rate nor age (a rate of the weights topic from its replay
+    /// and one fresh snapshot would be the reader's start-up, not the
+    /// trainer's publishing period).
+    replayed: u64,
     /// Arrival time and age (µs, when the message carries a stamp).
     arrivals: VecDeque<(Instant, Option<u64>)>,
     /// Messages since the start, and since the last line.
@@ -459,9 +482,12 @@ struct Meter {
 }
 
 impl Meter {
+    /// Counts from now, the moment before the subscriber is created.
     fn new(capacity: usize) -> Self {
         Self {
             capacity,
+            since_ns: now_ns(),
+            replayed: 0,
             arrivals: VecDeque::new(),
             total: 0,
             fresh: 0,
@@ -471,18 +497,46 @@ impl Meter {
     }
 
     fn record<T: Header>(&mut self, m: &T) {
-        let age_us = m.stamp_ns().map(|s| now_ns().saturating_sub(s) / 1000);
-        if let Some(prev) = self.last_seq.insert(m.writer(), m.seq())
+        let now = now_ns();
+        let prev = self.last_seq.insert(m.writer(), m.seq());
+        if let Some(prev) = prev
             && m.seq() > prev.saturating_add(1)
         {
             self.gaps += m.seq() - prev - 1;
         }
+        if Self::replayed::<T>(m, prev.is_none(), self.since_ns) {
+            self.replayed += 1;
+            return;
+        }
+        let age_us = m.stamp_ns().map(|s| now.saturating_sub(s) / 1000);
         if self.arrivals.len() == self.capacity {
             self.arrivals.pop_front();
         }
         self.arrivals.push_back((Instant::now(), age_us));
         self.total += 1;
         self.fresh += 1;
+    }
+
+    /// Whether `m` is its writer's history replayed to this reader rather
+    /// than a message published since `since_ns`: a stamp says so exactly;
+    /// without one (weights), a writer's `first` message is taken as its
+    /// replay, which costs one interval of the rate when the writer
+    /// started after the reader.
+    fn replayed<T: Header>(m: &T, first: bool, since_ns: u64) -> bool {
+        T::QOS.history > 0 && m.stamp_ns().map_or(first, |s| s < since_ns)
+    }
+
+    /// "2 messages in 2.1 s (1 from history)": what a bounded run saw.
+    fn counted(&self, elapsed: Duration) -> String {
+        let history = match self.replayed {
+            0 => String::new(),
+            n => format!(" ({n} from history)"),
+        };
+        format!(
+            "{} messages in {:.1} s{history}",
+            self.total + self.replayed,
+            elapsed.as_secs_f64()
+        )
     }
 
     /// Messages per second between the first and the last arrival kept;
@@ -515,18 +569,24 @@ impl Meter {
         let rate = self.rate_hz();
         match report {
             Report::Rate => format!(
-                "rate {} Hz, seq gaps {}, {}",
-                rate.map_or("n/a".into(), significant),
+                "rate {}, seq gaps {}, {}",
+                hertz(rate),
                 self.gaps,
                 self.ages()
             ),
             Report::Bandwidth => format!(
-                "{}, {size} B per message, rate {} Hz",
-                rate.map_or("n/a B/s".into(), |r| bytes_per_second(size as f64 * r)),
-                rate.map_or("n/a".into(), significant)
+                "{}, {size} B per message, rate {}",
+                rate.map_or("n/a".into(), |r| bytes_per_second(size as f64 * r)),
+                hertz(rate)
             ),
         }
     }
+}
+
+/// "49.9 Hz", or "n/a" without a rate (a unit after "n/a" would read as
+/// a measurement).
+fn hertz(rate: Option<f64>) -> String {
+    rate.map_or("n/a".into(), |r| format!("{} Hz", significant(r)))
 }
 
 /// Three significant digits below 10, one decimal above: 0.512, 9.87,
@@ -577,9 +637,8 @@ fn measure<T: Header>(a: &MeterArgs, report: Report) -> Result<()> {
             |_| Ok(()),
         )?;
         runtime::out_line!(
-            "{topic}: {} messages in {:.1} s, {}",
-            meter.total,
-            start.elapsed().as_secs_f64(),
+            "{topic}: {}, {}",
+            meter.counted(start.elapsed()),
             meter.figures(report, size)
         )?;
         return Ok(());
@@ -627,7 +686,12 @@ mod tests {
     fn rates_need_an_interval_and_ages_need_stamps() {
         let mut meter = Meter::new(10);
         assert_eq!(meter.rate_hz(), None);
-        assert!(meter.figures(Report::Rate, 8).starts_with("rate n/a Hz"));
+        assert!(
+            meter.figures(Report::Rate, 8).starts_with("rate n/a, "),
+            "{}",
+            meter.figures(Report::Rate, 8)
+        );
+        assert!(meter.figures(Report::Bandwidth, 8).starts_with("n/a, 8 B"));
         let start = Instant::now();
         meter.arrivals.push_back((start, None));
         assert_eq!(meter.rate_hz(), None, "one message has no rate");
@@ -641,6 +705,39 @@ mod tests {
             meter.figures(Report::Bandwidth, 2000),
             "2.00 KB/s, 2000 B per message, rate 1.00 Hz"
         );
+    }
+
+    #[test]
+    fn history_replays_count_for_neither_rate_nor_age() {
+        let mut meter = Meter::new(10);
+        let since = meter.since_ns;
+        // Status is stamped: a stamp from before the reader connected is
+        // the writer's replayed latest, one from after is fresh.
+        let status = |run_id, seq, stamp_ns| StatusMsg {
+            run_id,
+            seq,
+            stamp_ns,
+            ..StatusMsg::default()
+        };
+        meter.record(&status(7, 40, since - 1));
+        meter.record(&status(7, 41, since + 1));
+        assert_eq!((meter.replayed, meter.total, meter.gaps), (1, 1, 0));
+        assert_eq!(meter.rate_hz(), None, "one fresh message has no rate");
+        assert_eq!(
+            meter.counted(Duration::from_millis(2100)),
+            "2 messages in 2.1 s (1 from history)"
+        );
+        // Weights carry no stamp: each writer's first is its replay.
+        let mut meter = Meter::new(10);
+        // SAFETY: all-zero bytes are a valid WeightsMsg (integers, floats).
+        let mut weights = unsafe { test_support::boxed_filled::<WeightsMsg>(0) };
+        for (run_id, version) in [(1, 5), (1, 6), (2, 6), (2, 8)] {
+            weights.run_id = run_id;
+            weights.version = version;
+            meter.record(&*weights);
+        }
+        assert_eq!((meter.replayed, meter.total, meter.gaps), (2, 2, 1));
+        assert_eq!(meter.ages(), "age n/a");
     }
 
     #[test]

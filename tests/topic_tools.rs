@@ -1,6 +1,8 @@
 //! `deeptrack topic list|info|hz|echo|bw` against the real simulator and
-//! filter, their output parsed as a user's script would; and every reader
-//! (`topic echo`, the example consumer, `view --plain`) saying "no
+//! filter, their output parsed as a user's script would; `topic hz` of a
+//! sparse topic with history (weights) reading "n/a" where a rate or an age
+//! does not apply; bad flags refused by message and exit code; and every
+//! reader (`topic echo`, the example consumer, `view --plain`) saying "no
 //! publisher on … yet" within 2 s on an instance where nothing runs.
 //!
 //! Needs `cargo build --release --workspace --examples` first.
@@ -13,9 +15,12 @@ use std::process::{Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use common::ipc::Topic;
-use common::msg::OccupancyMsg;
+use common::ipc::{IpcConfig, Topic};
+use common::msg::{OccupancyMsg, WeightsMsg};
 use deeptrack::stages;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::ipc;
 use serde_json::Value;
 use support::{Child, Pipeline};
 
@@ -307,4 +312,159 @@ fn the_example_consumer_says_when_nothing_publishes() {
 #[test]
 fn view_plain_says_when_nothing_publishes() {
     says_no_publisher("tt_nopub_view", "deeptrack", &["view", "--plain"]);
+}
+
+/// Sends a weights snapshot header (`run_id`, `version`; the tensors
+/// zero) as a trainer would, and wakes the topic's listeners.
+fn send_weights(
+    publisher: &Publisher<ipc::Service, WeightsMsg, ()>,
+    notifier: &iceoryx2::port::notifier::Notifier<ipc::Service>,
+    run_id: u64,
+    version: u64,
+) {
+    let mut sample = publisher.loan_uninit().unwrap();
+    // SAFETY: the slot is ours and sized for a WeightsMsg; all-zero bytes
+    // are a valid WeightsMsg (integers and floats).
+    let msg = unsafe {
+        sample.payload_mut().as_mut_ptr().write_bytes(0, 1);
+        sample.payload_mut().assume_init_mut()
+    };
+    msg.run_id = run_id;
+    msg.version = version;
+    // SAFETY: fully initialised above.
+    unsafe { sample.assume_init() }.send().unwrap();
+    notifier.notify().unwrap();
+}
+
+/// Waits until process `pid` subscribes to `T`'s topic of `ipc`.
+fn wait_for_subscriber<T: common::ipc::TopicPayload>(
+    ipc: &IpcConfig,
+    node: &iceoryx2::node::Node<ipc::Service>,
+    pid: u32,
+) {
+    let deadline = Instant::now() + TIMEOUT;
+    loop {
+        let ports = ipc.topic_ports::<T>(node).unwrap();
+        let subscribed = ports
+            .subscribers
+            .iter()
+            .any(|s| s.process.as_ref().is_some_and(|p| p.pid as u32 == pid));
+        if subscribed {
+            return;
+        }
+        assert!(Instant::now() < deadline, "pid {pid} did not subscribe");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+/// `topic hz weights` over a run that sees the snapshot published before
+/// it started (replayed by the topic's history when it connects) and one
+/// fresh snapshot: both are counted, the replay is said, and neither a rate
+/// (one message published in the run has no interval) nor an age (weights
+/// carry no stamp) is made up: "n/a" for both.
+#[test]
+fn hz_of_sparse_weights_says_n_a_for_rate_and_age() {
+    let pipeline = Pipeline::new("tt_weights_hz");
+    let ipc = &pipeline.ipc;
+    let node = ipc.node("topic_tools_trainer").unwrap();
+    let publisher = ipc.publisher::<WeightsMsg>(&node).unwrap();
+    let notifier = ipc.notifier(&node, Topic::Weights).unwrap();
+    send_weights(&publisher, &notifier, 0xabc, 1);
+    let mut args: Vec<String> = ["topic", "hz", "weights", "--seconds", "3"]
+        .map(String::from)
+        .to_vec();
+    args.extend(pipeline.args());
+    let mut hz = Child::spawn("deeptrack", &args);
+    wait_for_subscriber::<WeightsMsg>(ipc, &node, hz.process.pid());
+    // As the trainer does between iterations: hands the new reader the
+    // history (version 1), then publishes version 2.
+    publisher.update_connections().unwrap();
+    send_weights(&publisher, &notifier, 0xabc, 2);
+    let status = hz
+        .process
+        .wait_timeout(TIMEOUT)
+        .unwrap()
+        .expect("topic hz --seconds 3 ends");
+    assert!(status.success(), "{status:?} {:?}", hz.lines());
+    let out = hz.process.stdout();
+    let line = out.trim_end();
+    assert!(
+        line.starts_with("weights: 2 messages in "),
+        "both snapshots received: {line}"
+    );
+    assert!(line.contains(" s (1 from history), "), "{line}");
+    assert!(
+        line.ends_with(", rate n/a, seq gaps 0, age n/a"),
+        "no rate from one fresh snapshot, no age without a stamp: {line}"
+    );
+}
+
+/// `deeptrack topic ARGS… <pipeline flags>` on an instance where nothing
+/// runs: its exit code, stdout and stderr.
+fn topic_output(pipeline: &Pipeline, args: &[&str]) -> (Option<i32>, String, String) {
+    let program = support::binary("deeptrack");
+    let output = Command::new(&program.path)
+        .args(&program.leading_args)
+        .arg("topic")
+        .args(args)
+        .args(pipeline.args())
+        .stdin(Stdio::null())
+        .output()
+        .expect("deeptrack runs");
+    (
+        output.status.code(),
+        String::from_utf8_lossy(&output.stdout).into_owned(),
+        String::from_utf8_lossy(&output.stderr).into_owned(),
+    )
+}
+
+/// A bad flag value is refused before anything is received: one line
+/// naming the flag, status 1 (2 for what clap refuses, as for every
+/// clap tool), nothing on stdout.
+#[test]
+fn bad_flags_are_refused_by_message_and_exit_code() {
+    let pipeline = Pipeline::new("tt_bad_flags");
+    let cases: [(&[&str], i32, &str); 4] = [
+        (
+            &["echo", "occupancy", "--field", "seq", "--field", "bogus"],
+            1,
+            "deeptrack: error: Unable to select --field bogus since occupancy messages have no such field (they have: run_id, seq, ",
+        ),
+        (
+            &["hz", "occupancy", "--seconds", "0"],
+            1,
+            "deeptrack: error: Unable to measure for --seconds 0 since it must be a positive number",
+        ),
+        (
+            &["bw", "scan", "--window", "1"],
+            1,
+            "deeptrack: error: Unable to measure over --window 1 since a rate needs at least 2 messages",
+        ),
+        (
+            &["info", "bogus"],
+            2,
+            "error: invalid value 'bogus' for '<TOPIC>'",
+        ),
+    ];
+    for (args, code, message) in cases {
+        let (status, stdout, stderr) = topic_output(&pipeline, args);
+        assert_eq!(status, Some(code), "{args:?}: {stderr}");
+        assert!(
+            stderr
+                .lines()
+                .next()
+                .is_some_and(|l| l.starts_with(message)),
+            "{args:?}: {stderr}"
+        );
+        assert_eq!(stdout, "", "{args:?}");
+    }
+    // Nothing runs: `list` lists nothing and says so on stderr, which a
+    // script reading the names does not see.
+    let (status, stdout, stderr) = topic_output(&pipeline, &["list"]);
+    assert_eq!(status, Some(0), "{stderr}");
+    assert_eq!(stdout, "");
+    assert_eq!(
+        stderr.trim_end(),
+        format!("no topics on instance {} yet", pipeline.ipc.instance)
+    );
 }
