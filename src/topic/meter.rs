@@ -23,17 +23,15 @@ pub(super) enum Report {
 /// `--window` in the every-second mode.
 struct Meter {
     capacity: usize,
-    /// When the subscriber connected (`CLOCK_MONOTONIC` ns): on a topic
-    /// with history, what was published before is replayed to it then.
-    since_ns: u64,
-    /// Messages replayed from the topic's history: they arrive when this
-    /// reader connects, not when they were published, so they count for
-    /// neither rate nor age (a rate of the weights topic from its replay
-    /// and one fresh snapshot would be the reader's start-up, not the
-    /// trainer's publishing period).
+    /// Messages replayed from the topic's history: they arrive when the
+    /// writer connects to this reader, not when they were published, so
+    /// they count for neither rate nor age (a rate of the weights topic
+    /// from its replay and one fresh snapshot would be the reader's
+    /// start-up, not the trainer's publishing period).
     replayed: u64,
-    /// Arrival time and age (µs, when the message carries a stamp).
-    arrivals: VecDeque<(Instant, Option<u64>)>,
+    /// Arrival time, age (µs, when the message carries a stamp) and
+    /// writer.
+    arrivals: VecDeque<(Instant, Option<u64>, u64)>,
     /// Messages since the start, and since the last line.
     total: u64,
     fresh: u64,
@@ -43,11 +41,9 @@ struct Meter {
 }
 
 impl Meter {
-    /// Counts from now, the moment before the subscriber is created.
     fn new(capacity: usize) -> Self {
         Self {
             capacity,
-            since_ns: now_ns(),
             replayed: 0,
             arrivals: VecDeque::new(),
             total: 0,
@@ -58,33 +54,30 @@ impl Meter {
     }
 
     fn record<T: Header>(&mut self, m: &T) {
-        let now = now_ns();
         let prev = self.last_seq.insert(m.writer(), m.seq());
         if let Some(prev) = prev
             && m.seq() > prev.saturating_add(1)
         {
             self.gaps += m.seq() - prev - 1;
         }
-        if Self::replayed::<T>(m, prev.is_none(), self.since_ns) {
+        // A writer's first message on a topic with history is its replay:
+        // iceoryx2 hands a new reader the writer's latest when the writer
+        // next updates its connections, which its next send does first, so
+        // even a message stamped after this reader subscribed can come as
+        // history, a period late. Wrong only for a writer that starts
+        // after the reader, which costs the rate one interval.
+        if T::QOS.history > 0 && prev.is_none() {
             self.replayed += 1;
             return;
         }
-        let age_us = m.stamp_ns().map(|s| now.saturating_sub(s) / 1000);
+        let age_us = m.stamp_ns().map(|s| now_ns().saturating_sub(s) / 1000);
         if self.arrivals.len() == self.capacity {
             self.arrivals.pop_front();
         }
-        self.arrivals.push_back((Instant::now(), age_us));
+        self.arrivals
+            .push_back((Instant::now(), age_us, m.writer()));
         self.total += 1;
         self.fresh += 1;
-    }
-
-    /// Whether `m` is its writer's history replayed to this reader rather
-    /// than a message published since `since_ns`: a stamp says so exactly;
-    /// without one (weights), a writer's `first` message is taken as its
-    /// replay, which costs one interval of the rate when the writer
-    /// started after the reader.
-    fn replayed<T: Header>(m: &T, first: bool, since_ns: u64) -> bool {
-        T::QOS.history > 0 && m.stamp_ns().map_or(first, |s| s < since_ns)
     }
 
     /// "2 messages in 2.1 s (1 from history)": what a bounded run saw.
@@ -100,12 +93,26 @@ impl Meter {
         )
     }
 
-    /// Messages per second between the first and the last arrival kept;
-    /// `None` with fewer than two (a rate needs an interval).
+    /// Messages per second: per writer between its first and its last
+    /// arrival kept, summed over the writers (interleaved writers, as on
+    /// status, would otherwise read n/span for n - 1 intervals: 2.2 Hz for
+    /// two at 1 Hz over 3 s). `None` when no writer has two arrivals (a
+    /// rate needs an interval).
     fn rate_hz(&self) -> Option<f64> {
-        let (first, last) = (self.arrivals.front()?.0, self.arrivals.back()?.0);
-        let span = last.duration_since(first).as_secs_f64();
-        (self.arrivals.len() >= 2 && span > 0.0).then(|| (self.arrivals.len() - 1) as f64 / span)
+        let mut spans: HashMap<u64, (Instant, Instant, usize)> = HashMap::new();
+        for &(at, _, writer) in &self.arrivals {
+            let span = spans.entry(writer).or_insert((at, at, 0));
+            span.1 = at;
+            span.2 += 1;
+        }
+        let rates: Vec<f64> = spans
+            .values()
+            .filter_map(|&(first, last, n)| {
+                let span = last.duration_since(first).as_secs_f64();
+                (n >= 2 && span > 0.0).then(|| (n - 1) as f64 / span)
+            })
+            .collect();
+        (!rates.is_empty()).then(|| rates.iter().sum())
     }
 
     /// "age p50 120 us p99 300 us max 900 us" over the arrivals kept, "age
@@ -255,13 +262,18 @@ mod tests {
         );
         assert!(meter.figures(Report::Bandwidth, 8).starts_with("n/a, 8 B"));
         let start = Instant::now();
-        meter.arrivals.push_back((start, None));
+        let at = |ms| start + Duration::from_millis(ms);
+        meter.arrivals.push_back((start, None, 0));
         assert_eq!(meter.rate_hz(), None, "one message has no rate");
-        meter
-            .arrivals
-            .push_back((start + Duration::from_millis(1000), None));
+        meter.arrivals.push_back((at(500), None, 1));
+        assert_eq!(meter.rate_hz(), None, "nor one from each of two writers");
+        meter.arrivals.push_back((at(1000), None, 0));
         let rate = meter.rate_hz().unwrap();
         assert!((rate - 1.0).abs() < 1e-9, "{rate}");
+        meter.arrivals.push_back((at(1500), None, 1));
+        let rate = meter.rate_hz().unwrap();
+        assert!((rate - 2.0).abs() < 1e-9, "two writers at 1 Hz: {rate}");
+        meter.arrivals.pop_back();
         assert_eq!(meter.ages(), "age n/a");
         assert_eq!(
             meter.figures(Report::Bandwidth, 2000),
@@ -272,24 +284,25 @@ mod tests {
     #[test]
     fn history_replays_count_for_neither_rate_nor_age() {
         let mut meter = Meter::new(10);
-        let since = meter.since_ns;
-        // Status is stamped: a stamp from before the reader connected is
-        // the writer's replayed latest, one from after is fresh.
+        // Status: each writer's first is its replayed latest, whatever its
+        // stamp says; the next ones are fresh.
         let status = |run_id, seq, stamp_ns| StatusMsg {
             run_id,
             seq,
             stamp_ns,
             ..StatusMsg::default()
         };
-        meter.record(&status(7, 40, since - 1));
-        meter.record(&status(7, 41, since + 1));
-        assert_eq!((meter.replayed, meter.total, meter.gaps), (1, 1, 0));
+        let now = now_ns();
+        meter.record(&status(7, 40, now));
+        meter.record(&status(8, 3, now));
+        meter.record(&status(7, 41, now));
+        assert_eq!((meter.replayed, meter.total, meter.gaps), (2, 1, 0));
         assert_eq!(meter.rate_hz(), None, "one fresh message has no rate");
         assert_eq!(
             meter.counted(Duration::from_millis(2100)),
-            "2 messages in 2.1 s (1 from history)"
+            "3 messages in 2.1 s (2 from history)"
         );
-        // Weights carry no stamp: each writer's first is its replay.
+        // Weights: the same, per trainer run; gaps counted per run too.
         let mut meter = Meter::new(10);
         // SAFETY: all-zero bytes are a valid WeightsMsg (integers, floats).
         let mut weights = unsafe { test_support::boxed_filled::<WeightsMsg>(0) };
