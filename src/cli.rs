@@ -52,6 +52,8 @@ pub enum Command {
     /// (LaserScan, OccupancyGrid, deeptrack_msgs), until --seconds or
     /// Ctrl-C; a killed recording is readable up to its last flushed chunk.
     Record(record::RecordArgs),
+    /// List the running pipelines (instances) and the roles running on each.
+    List(crate::list::ListArgs),
 }
 
 #[cfg(test)]

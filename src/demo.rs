@@ -7,7 +7,12 @@
 //! `sim_process` publishing scans. On a terminal it shows the live view
 //! (observation | prediction | truth, see [`crate::view`]) with the
 //! children's log lines (and the launcher's own) going to a file; otherwise
-//! (or with `--plain`) it prints them. `--world people-indoor` runs the
+//! (or with `--plain`) it prints them, and the view's status line (with the
+//! live occluded-cell F1) on stdout every `--status-every`. The instance is
+//! registered by name ([`common::instances`]) so that `deeptrack view
+//! --instance NAME`, `topic list --instance NAME` and `deeptrack list` find
+//! it from another terminal, and a second demo on a running instance is
+//! refused, naming the process that runs it. `--world people-indoor` runs the
 //! simulator's rooms-and-people world instead of the paper's, at its own
 //! scan rate, on the built-in people-indoor weights and their 80x80 grid
 //! (the filter, the trainer and the simulator all on the weights' grid). On Ctrl-C or `--seconds` it stops
@@ -169,6 +174,10 @@ pub fn run(args: DemoArgs) -> Result<()> {
             .unwrap_or_else(|| format!("demo-{pid}")),
         prefix: Some(prefix.clone()),
     };
+    // Registered before anything starts: refused while another launcher
+    // runs the instance; found by its name from other terminals until the
+    // claim drops at the end of `run`.
+    let _claim = common::instances::claim(&ipc.instance, &prefix)?;
     let weights = args.weights.clone().or_else(|| world_weights(args.world));
     let weights = weights.as_deref();
     let grid = pipeline_grid(args.world, weights)?;
@@ -231,11 +240,8 @@ pub fn run(args: DemoArgs) -> Result<()> {
             Arc::new(|line: &str| runtime::log_line!("deeptrack demo: {line}")),
         )
     };
-    runtime::log_line!(
-        "deeptrack demo: instance {}; watch it with `deeptrack view --instance {} --iox2-prefix {prefix}`",
-        ipc.instance,
-        ipc.instance
-    );
+    let found_as = found_as(&ipc.instance);
+    runtime::log_line!("deeptrack demo: {found_as}");
     let deadline = args
         .seconds
         .map(|s| Instant::now() + Duration::from_secs_f64(s));
@@ -256,17 +262,11 @@ pub fn run(args: DemoArgs) -> Result<()> {
             }
             supervisor.tick(Instant::now()).map(|()| true)
         };
-        let watched = if view {
-            crate::view::watch(&ViewArgs::for_pipeline(&ipc), &mut keep_going)
-        } else {
-            loop {
-                match keep_going() {
-                    Ok(true) => std::thread::sleep(Duration::from_millis(50)),
-                    Ok(false) => break Ok(()),
-                    Err(e) => break Err(e),
-                }
-            }
-        };
+        let mut watch = ViewArgs::for_pipeline(&ipc);
+        watch.plain = !view;
+        watch.status_every = args.status_every;
+        watch.header = format!("deeptrack demo: {found_as}");
+        let watched = crate::view::watch(&watch, &mut keep_going);
         supervisor.stop();
         watched
     });
@@ -296,7 +296,18 @@ pub fn run(args: DemoArgs) -> Result<()> {
     result
 }
 
-/// The iceoryx2 prefix of the demo run by process `pid`.
+/// How another terminal finds the demo's instance: printed before the
+/// pipeline starts and in the live view's header.
+fn found_as(instance: &str) -> String {
+    format!(
+        "found as instance {instance}: `deeptrack view --instance {instance}`, `deeptrack topic list --instance {instance}`, `deeptrack list`"
+    )
+}
+
+/// The iceoryx2 prefix of the demo run by process `pid`: private, so that
+/// the demo can remove every shared-memory file of its own (and a killed
+/// demo's, by pid) without touching anybody else's; others find it through
+/// the instance registry ([`common::instances`]).
 fn demo_prefix(pid: u32) -> String {
     format!("dt_demo_{pid}_")
 }

@@ -3,6 +3,7 @@
 //!
 //! * [`cli`] — the launcher's command line; [`demo`] — the live pipeline;
 //!   [`topic`] — inspecting its topics
+//! * [`list`] — the running pipelines and their roles
 //! * [`procs`] — starting, watching and stopping the pipeline's processes
 //! * [`stages`] — the flags that make each stage of the pipeline
 //! * [`supervise`] — the launcher's policy: restart what ends or freezes
@@ -17,6 +18,7 @@
 pub mod cli;
 pub mod demo;
 pub mod eval;
+pub mod list;
 pub mod loadtest;
 pub mod panels;
 pub mod picture;

@@ -32,6 +32,7 @@ fn launch() -> Result<ExitCode> {
         Command::Loadtest(args) => loadtest::cli::run(args),
         Command::Replay(args) => replay::run(args),
         Command::Record(args) => record::run(args),
+        Command::List(args) => deeptrack::list::run(args),
     }?;
     Ok(ExitCode::SUCCESS)
 }

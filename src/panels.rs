@@ -23,9 +23,34 @@ pub const NO_DATA: Rgb = [60, 60, 60];
 /// Accent for "the input is dropped".
 pub const DROPPED: Rgb = [230, 60, 50];
 
+/// The robot's marker on every panel: a colour no cell takes.
+pub const ROBOT: Rgb = [255, 60, 220];
+
 /// Every non-grey colour the panels and labels use (greys come from
 /// probabilities and the truth).
-pub const NAMED_COLOURS: [Rgb; 5] = [UNSEEN, SEEN_FREE, SEEN_OCCUPIED, NO_DATA, DROPPED];
+pub const NAMED_COLOURS: [Rgb; 6] = [UNSEEN, SEEN_FREE, SEEN_OCCUPIED, NO_DATA, DROPPED, ROBOT];
+
+/// The legend of every picture: each colour and what it means, in order.
+pub const LEGEND: [(Rgb, &str); 5] = [
+    (UNSEEN, "unseen"),
+    (SEEN_FREE, "seen free"),
+    (SEEN_OCCUPIED, "seen hit"),
+    ([255; 3], "black free…white occupied"),
+    (ROBOT, "robot"),
+];
+
+/// The pixel `(row, col)` the robot's cell falls on in a panel of `width`
+/// × `height` pixels showing `grid`.
+pub fn robot_pixel(
+    grid: &common::geometry::GridSpec,
+    width: usize,
+    height: usize,
+) -> (usize, usize) {
+    (
+        grid.robot_row * height / grid.height,
+        grid.robot_col * width / grid.width,
+    )
+}
 
 /// The colour of an observation cell.
 #[inline]
@@ -82,6 +107,25 @@ impl Panel<'_> {
     }
 }
 
+/// The metre scale of a picture of `pixels_per_metre`: the first round
+/// length (0.1, 0.2, 0.5, 1, 2, 5 … m) at least `min_pixels` long, and that
+/// length in pixels.
+pub fn scale_bar(pixels_per_metre: f64, min_pixels: usize) -> (f64, usize) {
+    const ROUND: [f64; 13] = [
+        0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0, 1000.0,
+    ];
+    let metres = ROUND
+        .into_iter()
+        .find(|m| m * pixels_per_metre >= min_pixels as f64)
+        .unwrap_or(ROUND[ROUND.len() - 1]);
+    (metres, (metres * pixels_per_metre).round() as usize)
+}
+
+/// A length in metres as a scale bar labels it ("0.5 m", "2 m").
+pub fn metres_label(metres: f64) -> String {
+    format!("{metres} m")
+}
+
 /// The panel titles, in order.
 pub const TITLES: [&str; 3] = ["observation", "prediction", "truth"];
 
@@ -114,5 +158,23 @@ mod tests {
         assert_eq!(Panel::Truth(&[0, 1]).colour(1), Some([255; 3]));
         assert_eq!(Panel::Missing("no truth").colour(0), None);
         assert_eq!(probability_colour(f32::NAN), [0; 3]);
+    }
+
+    #[test]
+    fn the_scale_bar_is_a_round_length_of_a_few_pixels() {
+        assert_eq!(scale_bar(1.0, 4), (5.0, 5));
+        assert_eq!(scale_bar(5.0, 4), (1.0, 5));
+        assert_eq!(scale_bar(10.0, 4), (0.5, 5));
+        assert_eq!(scale_bar(0.5, 4), (10.0, 5));
+        assert_eq!(scale_bar(6.0, 40), (10.0, 60));
+        assert_eq!(metres_label(0.5), "0.5 m");
+    }
+
+    #[test]
+    fn the_robot_pixel_scales_with_the_panel() {
+        let grid = GridSpec::default();
+        assert_eq!(robot_pixel(&grid, 50, 50), (45, 25));
+        assert_eq!(robot_pixel(&grid, 25, 25), (22, 12));
+        assert_eq!(robot_pixel(&grid, 300, 300), (270, 150));
     }
 }

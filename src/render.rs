@@ -17,7 +17,9 @@ use plotters::prelude::*;
 use simulator::EVAL_SEED_BASE;
 
 use crate::eval::{Episode, ModelPredictor, Predictor};
-use crate::panels::{DROPPED, NAMED_COLOURS, NO_DATA, Panel, Rgb, TITLES};
+use crate::panels::{
+    DROPPED, LEGEND, NAMED_COLOURS, NO_DATA, Panel, ROBOT, Rgb, TITLES, metres_label, scale_bar,
+};
 use crate::picture::{
     FONT, GifWriter, PictureError, draw_error, png_bytes, register_font, write_file,
 };
@@ -50,36 +52,87 @@ pub struct RenderArgs {
     pub out: PathBuf,
 }
 
-/// Pixel geometry of one frame: a caption line, a title line, then the
-/// three panels side by side.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// Pixel geometry of one frame: a caption line, a title line, the three
+/// panels side by side, then the legend (as many rows as its items need
+/// at the frame's width).
+#[derive(Debug, Clone, PartialEq)]
 pub struct FrameLayout {
     /// Side of a cell, pixels.
     pub scale: u32,
     /// Panel size, pixels.
     pub panel: (u32, u32),
+    /// Each legend item's top-left pixel (the colours of
+    /// [`panels::LEGEND`](crate::panels::LEGEND), then the scale bar); its
+    /// swatch is [`SWATCH`] pixels square there.
+    pub legend: Vec<(u32, u32)>,
+    /// The scale bar: its length in metres and in pixels.
+    pub scale_bar: (f64, u32),
 }
 
 const MARGIN: u32 = 8;
 const GAP: u32 = 8;
 const CAPTION_HEIGHT: u32 = 28;
 const TITLE_HEIGHT: u32 = 22;
+/// Height of one legend row, pixels.
+const LEGEND_ROW: u32 = 20;
+/// Side of a legend swatch, pixels.
+pub const SWATCH: u32 = 12;
+/// Text height of the legend, pixels.
+const LEGEND_FONT: u32 = 14;
 /// Dark grey, so that the black (free) cells of the panels show their edges.
 const BACKGROUND: Rgb = [48, 48, 48];
+/// The scale bar's colour.
+const SCALE_BAR: Rgb = [220, 220, 220];
 
 impl FrameLayout {
-    pub fn new(grid: &GridSpec, scale: u32) -> Self {
-        Self {
-            scale,
-            panel: (grid.width as u32 * scale, grid.height as u32 * scale),
+    /// The layout of `grid` at `scale` pixels a cell (the legend's words
+    /// measured in the embedded font).
+    pub fn new(grid: &GridSpec, scale: u32) -> Result<Self, PictureError> {
+        register_font()?;
+        let panel = (grid.width as u32 * scale, grid.height as u32 * scale);
+        let width = 2 * MARGIN + 3 * panel.0 + 2 * GAP;
+        let font = (FONT, LEGEND_FONT).into_font();
+        let text = |t: &str| font.box_size(t).map(|(w, _)| w).map_err(draw_error);
+        let (metres, bar) = scale_bar(f64::from(scale) / f64::from(grid.resolution), 40);
+        let bar = bar as u32;
+        let mut widths = Vec::new();
+        for (_, words) in LEGEND {
+            widths.push(SWATCH + 4 + text(words)?);
         }
+        widths.push(bar + 6 + text(&metres_label(metres))?);
+        // Items flow left to right, onto a new row when one would overflow.
+        let (mut x, mut row, mut legend) = (MARGIN, 0, Vec::new());
+        for w in widths {
+            if x > MARGIN && x + w > width - MARGIN {
+                (x, row) = (MARGIN, row + 1);
+            }
+            legend.push((x, row));
+            x += w + 14;
+        }
+        let top = CAPTION_HEIGHT + TITLE_HEIGHT + panel.1 + MARGIN;
+        Ok(Self {
+            scale,
+            panel,
+            legend: legend
+                .into_iter()
+                .map(|(x, row)| (x, top + row * LEGEND_ROW))
+                .collect(),
+            scale_bar: (metres, bar),
+        })
     }
 
     /// Width and height of a frame, pixels.
     pub fn size(&self) -> (u32, u32) {
+        let last = self.legend.last().map_or(0, |&(_, y)| y + LEGEND_ROW);
+        (2 * MARGIN + 3 * self.panel.0 + 2 * GAP, last + MARGIN / 2)
+    }
+
+    /// The centre pixel of the robot's cell in panel `i`, where its marker is.
+    pub fn robot_centre(&self, grid: &GridSpec, i: u32) -> (u32, u32) {
+        let (x0, y0) = self.panel_origin(i);
         (
-            2 * MARGIN + 3 * self.panel.0 + 2 * GAP,
-            CAPTION_HEIGHT + TITLE_HEIGHT + self.panel.1 + MARGIN,
+            x0 + grid.robot_col as u32 * self.scale + self.scale / 2,
+            y0 + grid.robot_row as u32 * self.scale + self.scale / 2,
         )
     }
 
@@ -113,21 +166,44 @@ pub fn draw_frame(
     for px in rgb.chunks_exact_mut(3) {
         px.copy_from_slice(&BACKGROUND);
     }
+    let mut fill = |x: u32, y: u32, w: u32, h: u32, colour: Rgb| {
+        for y in y..(y + h).min(height) {
+            let start = (y as usize * width as usize + x as usize) * 3;
+            let end = (y as usize * width as usize + (x + w).min(width) as usize) * 3;
+            for px in rgb[start..end].chunks_exact_mut(3) {
+                px.copy_from_slice(&colour);
+            }
+        }
+    };
+    let s = layout.scale;
     for (i, panel) in panels.iter().enumerate() {
         let (x0, y0) = layout.panel_origin(i as u32);
         for row in 0..grid.height {
             for col in 0..grid.width {
                 let colour = panel.colour(grid.index(row, col)).unwrap_or(NO_DATA);
-                for dy in 0..layout.scale {
-                    let y = y0 + row as u32 * layout.scale + dy;
-                    let x = x0 + col as u32 * layout.scale;
-                    let start = (y as usize * width as usize + x as usize) * 3;
-                    for px in rgb[start..start + layout.scale as usize * 3].chunks_exact_mut(3) {
-                        px.copy_from_slice(&colour);
-                    }
-                }
+                fill(x0 + col as u32 * s, y0 + row as u32 * s, s, s, colour);
             }
         }
+        // The robot: a square of at least 5 pixels centred on its cell.
+        let (cx, cy) = layout.robot_centre(grid, i as u32);
+        let r = (s / 2).max(2);
+        fill(
+            cx.saturating_sub(r),
+            cy.saturating_sub(r),
+            2 * r + 1,
+            2 * r + 1,
+            ROBOT,
+        );
+    }
+    // The legend's swatches and the scale bar (their words come below).
+    for ((colour, _), &(x, y)) in LEGEND.iter().zip(&layout.legend) {
+        fill(x, y + 3, SWATCH, SWATCH, *colour);
+    }
+    let &(bar_x, bar_y) = layout.legend.last().expect("the legend has the scale bar");
+    let bar = layout.scale_bar.1;
+    fill(bar_x, bar_y + 9, bar, 2, SCALE_BAR);
+    for x in [bar_x, bar_x + bar.saturating_sub(2)] {
+        fill(x, bar_y + 5, 2, 10, SCALE_BAR);
     }
     {
         let root = BitMapBackend::with_buffer(&mut rgb, (width, height)).into_drawing_area();
@@ -172,6 +248,22 @@ pub fn draw_frame(
                 .map_err(draw_error)?;
             }
         }
+        let legend = (FONT, LEGEND_FONT)
+            .into_font()
+            .color(&RGBColor(220, 220, 220));
+        let label = metres_label(layout.scale_bar.0);
+        let words = LEGEND
+            .iter()
+            .map(|(_, words)| (*words, SWATCH + 4))
+            .chain([(label.as_str(), bar + 6)]);
+        for ((text, dx), &(x, y)) in words.zip(&layout.legend) {
+            root.draw(&Text::new(
+                text,
+                ((x + dx) as i32, y as i32 + 1),
+                legend.clone(),
+            ))
+            .map_err(draw_error)?;
+        }
         root.present().map_err(draw_error)?;
     }
     Ok(rgb)
@@ -199,7 +291,7 @@ pub fn run(args: RenderArgs) -> Result<()> {
         .sim_config(grid)
         .map_err(|e| anyhow!("Unable to set up the scenario since {e}"))?;
     let schedule = args.scenario.schedule()?;
-    let layout = FrameLayout::new(&grid, args.scale);
+    let layout = FrameLayout::new(&grid, args.scale)?;
     let (width, height) = layout.size();
     let (gif_w, gif_h) = (u16::try_from(width).ok(), u16::try_from(height).ok());
     let (Some(gif_w), Some(gif_h)) = (gif_w, gif_h) else {
@@ -278,9 +370,19 @@ mod tests {
             robot_row: 2,
             robot_col: 2,
         };
-        let layout = FrameLayout::new(&grid, 5);
+        let layout = FrameLayout::new(&grid, 5).unwrap();
         let (w, h) = layout.size();
-        assert_eq!((w, h), (2 * 8 + 3 * 20 + 2 * 8, 28 + 22 + 15 + 8));
+        // A narrow frame: the legend takes one row per item or so.
+        let rows = {
+            let mut ys: Vec<u32> = layout.legend.iter().map(|&(_, y)| y).collect();
+            ys.dedup();
+            ys.len() as u32
+        };
+        assert!(rows >= 3, "{layout:?}");
+        assert_eq!(
+            (w, h),
+            (2 * 8 + 3 * 20 + 2 * 8, 28 + 22 + 15 + 8 + rows * 20 + 4)
+        );
         let mut obs = Observation::empty(&grid);
         obs.visible_mut().fill(1.0);
         let p = vec![0.5; 12];
@@ -309,6 +411,25 @@ mod tests {
             // Bottom-right cell of each panel (away from any text).
             assert_eq!(at(x0 + 19, y0 + 14), *expected, "panel {i}");
         }
+        // The robot's marker at its cell's centre in every panel.
+        for i in 0..3 {
+            let (x, y) = layout.robot_centre(&grid, i);
+            assert_eq!(
+                (x, y),
+                (layout.panel_origin(i).0 + 12, layout.panel_origin(i).1 + 12)
+            );
+            assert_eq!(at(x, y), panels::ROBOT, "panel {i}");
+        }
+        // Each legend swatch in its colour, and every item inside the frame.
+        for ((colour, _), &(x, y)) in panels::LEGEND.iter().zip(&layout.legend) {
+            assert_eq!(at(x + SWATCH / 2, y + 3 + SWATCH / 2), *colour);
+        }
+        assert!(
+            layout
+                .legend
+                .iter()
+                .all(|&(x, y)| x < w && y + LEGEND_ROW <= h)
+        );
         // The caption drew some text pixels into the caption line.
         assert!((0..w).any(|x| (0..CAPTION_HEIGHT).any(|y| at(x, y) != BACKGROUND)));
     }

@@ -8,8 +8,8 @@ use std::process::{Command, Output};
 use common::geometry::GridSpec;
 use deeptrack::eval::plot::PLOT_SIZE;
 use deeptrack::eval::{EvalConfig, Protocol, evaluate_weights};
-use deeptrack::panels::UNSEEN;
-use deeptrack::render::{FrameLayout, GIF_FILE, frame_file};
+use deeptrack::panels::{LEGEND, ROBOT, UNSEEN};
+use deeptrack::render::{FrameLayout, GIF_FILE, SWATCH, frame_file};
 use serde_json::Value;
 use simulator::EVAL_SEED_BASE;
 use support::{ScratchDir, write_untrained_weights};
@@ -202,7 +202,7 @@ fn render_writes_decodable_frames_and_a_gif_of_the_layouts_size() {
         out_dir.to_str().unwrap(),
     ]);
     assert!(out.status.success(), "{}", stderr(&out));
-    let layout = FrameLayout::new(&grid, 3);
+    let layout = FrameLayout::new(&grid, 3).unwrap();
     let size = layout.size();
 
     let frames: Vec<image::RgbImage> = (0..steps)
@@ -224,8 +224,48 @@ fn render_writes_decodable_frames_and_a_gif_of_the_layouts_size() {
             .map(|(x, y)| f.get_pixel(x0 + x, y0 + y).0)
             .collect::<Vec<_>>()
     };
-    assert!(observation(&frames[10]).iter().all(|&px| px == UNSEEN));
-    assert!(observation(&frames[9]).iter().any(|&px| px != UNSEEN));
+    // (The robot's marker aside.)
+    assert!(
+        observation(&frames[10])
+            .iter()
+            .all(|&px| px == UNSEEN || px == ROBOT)
+    );
+    assert!(
+        observation(&frames[9])
+            .iter()
+            .any(|&px| px != UNSEEN && px != ROBOT)
+    );
+    // Every frame marks the robot on each panel and has the legend: a
+    // swatch of each colour, the words beside it (text pixels) and the
+    // scale bar.
+    for f in [&frames[0], &frames[10]] {
+        for i in 0..3 {
+            let (x, y) = layout.robot_centre(&grid, i);
+            assert_eq!(f.get_pixel(x, y).0, ROBOT, "panel {i}");
+            // Its cell's neighbours three cells away are not the marker.
+            assert_ne!(f.get_pixel(x + 9, y).0, ROBOT, "panel {i}");
+        }
+        for ((colour, words), &(x, y)) in LEGEND.iter().zip(&layout.legend) {
+            assert_eq!(
+                f.get_pixel(x + SWATCH / 2, y + 3 + SWATCH / 2).0,
+                *colour,
+                "{words}"
+            );
+            let text = (x + SWATCH + 4..x + SWATCH + 40)
+                .flat_map(|x| (y..y + 18).map(move |y| (x, y)))
+                .filter(|&(x, y)| f.get_pixel(x, y).0[0] > 150)
+                .count();
+            assert!(text > 10, "no words beside the {words} swatch");
+        }
+        let &(bar_x, bar_y) = layout.legend.last().unwrap();
+        let bar = layout.scale_bar.1;
+        // Paper grid of 1 m cells at 3 px a cell: a 20 m bar of 60 px.
+        assert_eq!(layout.scale_bar, (20.0, 60));
+        let lit = (bar_x..bar_x + bar)
+            .filter(|&x| f.get_pixel(x, bar_y + 9).0 == [220; 3])
+            .count();
+        assert_eq!(lit as u32, bar);
+    }
 
     use image::AnimationDecoder;
     let gif = std::fs::File::open(out_dir.join(GIF_FILE)).unwrap();

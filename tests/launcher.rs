@@ -235,3 +235,161 @@ fn demo_in_the_people_indoor_world_answers_on_its_grid_with_the_trainer() {
     let left = shm_files(&demo_prefix(&launcher)).unwrap();
     assert!(left.is_empty(), "shared memory left behind: {left:?}");
 }
+
+/// `deeptrack CMD…` as another terminal runs it: default flags, none of the
+/// test's environment saying which pipeline (instance or prefix).
+fn from_another_terminal(args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_deeptrack"))
+        .args(args)
+        .env_remove("DEEPTRACK_IOX2_PREFIX")
+        .env_remove("DEEPTRACK_INSTANCE")
+        .output()
+        .expect("deeptrack runs")
+}
+
+/// A demo on `--instance NAME` is found by that name alone from other
+/// processes (`view`, `topic list`, `list`), refuses a second demo on the
+/// instance while it runs (naming itself), and once killed with SIGKILL is
+/// no longer listed nor blocks the name.
+#[test]
+fn a_demo_is_found_by_its_instance_name_and_a_second_one_is_refused() {
+    let name = support::Pipeline::new("found").ipc.instance.clone();
+    let mut launcher = Child::spawn(
+        "deeptrack",
+        &["demo", "--instance", &name, "--plain", "--no-trainer"].map(String::from),
+    );
+    let found =
+        launcher.wait_for_line("deeptrack demo: found as instance", Duration::from_secs(60));
+    assert!(
+        found.contains(&format!("`deeptrack view --instance {name}`")),
+        "{found}"
+    );
+    launcher.wait_for_line("started sim_process", Duration::from_secs(60));
+    let children = started_children(&launcher.lines());
+
+    let view = from_another_terminal(&["view", "--instance", &name, "--plain", "--frames", "5"]);
+    let out = String::from_utf8_lossy(&view.stdout);
+    assert!(
+        view.status.success(),
+        "{out}{}",
+        String::from_utf8_lossy(&view.stderr)
+    );
+    let last = out.lines().last().unwrap_or_default();
+    assert!(
+        last.contains("frames=5") && last.contains("truth=yes"),
+        "{out}"
+    );
+
+    let topics = from_another_terminal(&["topic", "list", "--instance", &name]);
+    let topics = String::from_utf8_lossy(&topics.stdout);
+    for topic in ["scan", "occupancy", "truth", "status"] {
+        assert!(
+            topics.contains(&format!("deeptrack/{name}/{topic}\n")),
+            "{topics}"
+        );
+    }
+
+    let listed = from_another_terminal(&["list"]);
+    let listed = String::from_utf8_lossy(&listed.stdout).into_owned();
+    let ours: Vec<&str> = listed
+        .lines()
+        .skip_while(|l| !l.starts_with(&format!("{name}  ")))
+        .take_while(|l| l.starts_with(&name) || l.starts_with("  "))
+        .collect();
+    let launcher_pid = launcher.process.pid();
+    assert!(
+        ours.first()
+            .is_some_and(|l| l.contains(&format!("launcher pid {launcher_pid},"))),
+        "{listed}"
+    );
+    for (role, pid) in &children {
+        assert!(
+            ours.iter()
+                .any(|l| l.starts_with(&format!("  {role}  pid {pid}  nodes "))),
+            "{role} (pid {pid}) not listed: {listed}"
+        );
+    }
+
+    let second = from_another_terminal(&["demo", "--instance", &name, "--plain", "--seconds", "1"]);
+    let stderr = String::from_utf8_lossy(&second.stderr);
+    assert_eq!(second.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains(&format!(
+            "Unable to start the instance \"{name}\" since it is running: pid {launcher_pid} started it"
+        )),
+        "{stderr}"
+    );
+    assert!(!stderr.contains("started filter_process"), "{stderr}");
+
+    // Killed without any cleanup: its registration and nodes are dead.
+    launcher.process.signal(libc::SIGKILL).unwrap();
+    launcher
+        .process
+        .wait_timeout(Duration::from_secs(30))
+        .unwrap()
+        .expect("the launcher dies");
+    let deadline = std::time::Instant::now() + Duration::from_secs(30);
+    while children.iter().any(|(_, pid)| alive(*pid)) {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "children outlived the launcher"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let listed = from_another_terminal(&["list"]);
+    let listed = String::from_utf8_lossy(&listed.stdout);
+    assert!(!listed.contains(&name), "{listed}");
+    let next = from_another_terminal(&[
+        "demo",
+        "--instance",
+        &name,
+        "--plain",
+        "--seconds",
+        "1",
+        "--no-trainer",
+    ]);
+    assert!(
+        next.status.success(),
+        "{}",
+        String::from_utf8_lossy(&next.stderr)
+    );
+}
+
+/// `demo --plain` prints the view's status line, with the live occluded
+/// F1, on stdout every `--status-every`.
+#[test]
+fn the_plain_demo_prints_the_live_f1() {
+    let mut launcher = Child::spawn(
+        "deeptrack",
+        &[
+            "demo",
+            "--seconds",
+            "3",
+            "--plain",
+            "--no-trainer",
+            "--status-every",
+            "0.5",
+        ]
+        .map(String::from),
+    );
+    let status = launcher
+        .process
+        .wait_timeout(Duration::from_secs(120))
+        .unwrap()
+        .expect("the demo ends by itself after --seconds 3");
+    assert!(status.success(), "{:#?}", launcher.lines());
+    let stdout = launcher.process.stdout();
+    let figures: Vec<&str> = stdout
+        .lines()
+        .filter(|l| l.starts_with("view: ") && l.contains("truth=yes"))
+        .collect();
+    assert!(figures.len() >= 2, "{stdout}");
+    let f1 = figures
+        .last()
+        .unwrap()
+        .split_whitespace()
+        .find_map(|kv| kv.strip_prefix("occluded_f1="))
+        .and_then(|v| v.parse::<f64>().ok())
+        .unwrap_or_else(|| panic!("no F1: {stdout}"));
+    assert!((0.0..=1.0).contains(&f1), "{stdout}");
+}

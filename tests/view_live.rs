@@ -195,3 +195,86 @@ fn ctrl_c_restores_the_terminal() {
     let (_, last) = rest.rsplit_once(LEAVE).expect("the terminal is restored");
     assert!(last.trim_start().starts_with("view: "), "{last:?}");
 }
+
+/// The frames of a drawn view's output as the terminal shows them: split
+/// where each frame homes the cursor, escape codes dropped, lines split.
+fn visible_frames(out: &str) -> Vec<Vec<String>> {
+    let mut text = String::new();
+    let mut chars = out.chars();
+    while let Some(c) = chars.next() {
+        if c != '\x1b' {
+            text.push(c);
+            continue;
+        }
+        // CSI: ESC [ parameters… final byte (@..~); "ESC [ H" homes the cursor.
+        chars.next();
+        let mut sequence = String::new();
+        for c in chars.by_ref() {
+            sequence.push(c);
+            if ('@'..='~').contains(&c) {
+                break;
+            }
+        }
+        if sequence == "H" {
+            text.push('\u{c}');
+        }
+    }
+    text.split('\u{c}')
+        .skip(1)
+        .map(|frame| frame.split("\r\n").map(str::to_string).collect())
+        .collect()
+}
+
+/// The drawn view against the real simulator and filter fits the terminal
+/// it is given (here through `$COLUMNS` × `$LINES`: stdout is a pipe): at
+/// 80×24 the panels are scaled down, at 200×60 shown whole; every frame has
+/// the legend, the robot's marker on each panel and the status.
+#[test]
+fn the_drawn_view_fits_80x24_and_200x60() {
+    use deeptrack::view::term::ROBOT_MARK;
+    let pipeline = Pipeline::new("view_fits");
+    let filter = Child::spawn("filter_process", &support::filter_args(&pipeline, &[]));
+    filter.wait_for_line(filter_process::READY_LINE, Duration::from_secs(30));
+    let mut args = pipeline.args();
+    args.extend(["--rate-hz", "100", "--steps", "0"].map(String::from));
+    let _sim = Child::spawn("sim_process", &args);
+    for (cols, rows) in [(80usize, 24usize), (200, 60)] {
+        let child = Command::new(env!("CARGO_BIN_EXE_deeptrack"))
+            .arg("view")
+            .args(pipeline.args())
+            .args(["--frames", "20"])
+            .env("COLUMNS", cols.to_string())
+            .env("LINES", rows.to_string())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("deeptrack view starts");
+        let (status, out) = View { child }.finish(Duration::from_secs(60));
+        assert!(status.success(), "{status:?}");
+        let frames = visible_frames(&out);
+        assert!(!frames.is_empty(), "{out:?}");
+        for frame in &frames {
+            assert!(frame.len() <= rows, "{cols}x{rows}: {frame:#?}");
+            for line in frame {
+                assert!(line.chars().count() <= cols, "{cols}x{rows}: {line:?}");
+            }
+            assert!(frame[0].contains(&pipeline.ipc.instance), "{frame:#?}");
+            assert!(frame[1].starts_with("observation"), "{frame:#?}");
+            let legend = frame.iter().find(|l| l.contains("seen free"));
+            assert!(
+                legend.is_some_and(|l| l.contains("robot") && l.contains(" m")),
+                "{frame:#?}"
+            );
+            let marks: usize = frame.iter().map(|l| l.matches(ROBOT_MARK).count()).sum();
+            assert_eq!(marks, 3 + 1, "{frame:#?}");
+        }
+        // The panels' rows: fewer than a full 50-row grid's 25 at 80×24.
+        let last = frames.last().unwrap();
+        let block_rows = last.iter().filter(|l| l.contains('▀')).count();
+        if cols == 80 {
+            assert!(block_rows < 25, "{block_rows}");
+        } else {
+            assert_eq!(block_rows, 25);
+        }
+    }
+}

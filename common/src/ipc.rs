@@ -156,7 +156,8 @@ pub struct IpcArgs {
     #[allow(rustdoc::invalid_html_tags)]
     #[arg(long, default_value = "default", env = "DEEPTRACK_INSTANCE")]
     pub instance: String,
-    /// iceoryx2 shared-memory file prefix (isolates whole test runs; default: iceoryx2's own).
+    /// iceoryx2 shared-memory file prefix (isolates whole test runs; default: that of the
+    /// launcher running the instance, else iceoryx2's own).
     #[arg(long, env = "DEEPTRACK_IOX2_PREFIX")]
     pub iox2_prefix: Option<String>,
 }
@@ -165,7 +166,11 @@ impl From<&IpcArgs> for IpcConfig {
     fn from(a: &IpcArgs) -> Self {
         Self {
             instance: a.instance.clone(),
-            prefix: a.iox2_prefix.clone(),
+            // Without a prefix, the one of a launcher running the instance.
+            prefix: a
+                .iox2_prefix
+                .clone()
+                .or_else(|| crate::instances::lookup(&a.instance).map(|r| r.prefix)),
         }
     }
 }

@@ -9,11 +9,13 @@
 //! * [`msg`] — the iceoryx2 payload types; [`ipc`] — nodes, services, naming, QoS;
 //!   [`status`] — publishing each role's health on the `status` topic
 //! * [`cli`] — the grid flags every process spells the same way
+//! * [`instances`] — running pipelines found by their instance name
 //! * [`summary`] — the JSON a process prints for another program (run
 //!   summaries, bench and load-test output)
 pub mod cli;
 pub mod geometry;
 pub mod grid;
+pub mod instances;
 pub mod ipc;
 pub mod msg;
 pub mod scan;

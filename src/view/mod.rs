@@ -45,15 +45,24 @@ pub struct ViewArgs {
     /// Exit after this many occupancy messages (0 = until Ctrl-C).
     #[arg(long, default_value_t = 0)]
     pub frames: u64,
-    /// Don't draw: print one status line per second (and one at exit) to stdout.
+    /// Don't draw: print one status line every --status-every (and one at
+    /// exit) to stdout, the live occluded-cell F1 included.
     #[arg(long)]
     pub plain: bool,
+    /// Seconds between --plain status lines.
+    #[arg(long, default_value_t = 1.0)]
+    pub status_every: f64,
     /// Most redraws per second.
     #[arg(long, default_value_t = 20.0)]
     pub max_fps: f64,
     /// Frames the live occluded-cell F1 is computed over.
     #[arg(long, default_value_t = 100)]
     pub f1_window: usize,
+    /// The drawn view's first line: what is watched (the demo says how to
+    /// find it from another terminal there, since the view hides its
+    /// stderr).
+    #[arg(skip)]
+    pub header: String,
 }
 
 /// Puts the terminal back (colours, cursor, main screen) however the view
@@ -124,6 +133,15 @@ impl ViewArgs {
         }
         <Wrapper as clap::Parser>::parse_from(argv).args
     }
+
+    /// The header: as given, else the instance watched.
+    fn header(&self) -> String {
+        if self.header.is_empty() {
+            format!("deeptrack view: instance {}", self.ipc.instance)
+        } else {
+            self.header.clone()
+        }
+    }
 }
 
 /// `deeptrack view`: until Ctrl-C or `--frames`.
@@ -136,11 +154,16 @@ pub fn run(args: ViewArgs) -> Result<()> {
 /// 50 ms): `Ok(false)` ends the view, an error ends it and is returned
 /// (the terminal is restored either way).
 pub fn watch(args: &ViewArgs, keep_going: &mut dyn FnMut() -> Result<bool>) -> Result<()> {
-    anyhow::ensure!(
-        args.max_fps.is_finite() && args.max_fps > 0.0,
-        "Unable to redraw at --max-fps {} since it must be a positive number",
-        args.max_fps
-    );
+    for (flag, value) in [
+        ("--max-fps", args.max_fps),
+        ("--status-every", args.status_every),
+    ] {
+        anyhow::ensure!(
+            value.is_finite() && value > 0.0,
+            "Unable to run the view with {flag} {value} since it must be a positive number"
+        );
+    }
+    let header = args.header();
     let grid = args.grid.spec()?;
     let cfg = IpcConfig::from(&args.ipc);
     let node = cfg.node("deeptrack_view")?;
@@ -161,7 +184,7 @@ pub fn watch(args: &ViewArgs, keep_going: &mut dyn FnMut() -> Result<bool>) -> R
         bad: 0,
     };
     let redraw_every = Duration::from_secs_f64(1.0 / args.max_fps);
-    let status_every = Duration::from_secs(1);
+    let status_every = Duration::from_secs_f64(args.status_every);
     let mut last_draw = Instant::now() - redraw_every;
     let mut last_status = Instant::now();
     let mut screen = String::new();
@@ -214,7 +237,15 @@ pub fn watch(args: &ViewArgs, keep_going: &mut dyn FnMut() -> Result<bool>) -> R
                 state.status(now),
                 decoder.bad
             );
-            term::draw(state.grid(), &shown.panels, &status, &mut screen);
+            let size = term::TermSize::of_stdout();
+            term::draw(
+                state.grid(),
+                &shown.panels,
+                &header,
+                &status,
+                size,
+                &mut screen,
+            );
             runtime::log::write_stdout(format_args!("{screen}"))?;
             last_draw = now;
         }
