@@ -79,7 +79,9 @@ pub struct DemoArgs {
     /// Simulator seed.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Instance name (default: a fresh `demo-<pid>`).
+    /// Instance name (default: a fresh `demo-<pid>`): other terminals find
+    /// the demo by it (`deeptrack view --instance NAME`); refused while
+    /// another demo runs it.
     #[arg(long)]
     pub instance: Option<String>,
     /// Print the children's status lines even on a terminal (default: the
