@@ -162,7 +162,8 @@ pub fn run(args: DemoArgs) -> Result<()> {
     }
     let shutdown = Shutdown::install().context("Unable to install the signal handlers")?;
     let pid = std::process::id();
-    let removed = remove_leftovers_of_dead_demos(Path::new("/dev/shm"), &std::env::temp_dir());
+    let removed = remove_leftovers_of_dead_demos(Path::new("/dev/shm"), &std::env::temp_dir())
+        + common::instances::remove_dead();
     if removed > 0 {
         runtime::log_line!(
             "deeptrack demo: removed {removed} files and directories left by demos that were killed"

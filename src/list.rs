@@ -119,7 +119,7 @@ fn describe(
             "{instance}  (launcher pid {}, iceoryx2 prefix {})",
             r.pid, r.prefix
         ),
-        None => format!("{instance}"),
+        None => instance.to_string(),
     });
     if processes.is_empty() {
         out.push("  no role running yet".into());

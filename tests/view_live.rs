@@ -231,7 +231,7 @@ fn visible_frames(out: &str) -> Vec<Vec<String>> {
 /// the legend, the robot's marker on each panel and the status.
 #[test]
 fn the_drawn_view_fits_80x24_and_200x60() {
-    use deeptrack::view::term::ROBOT_MARK;
+    use deeptrack::view::term::{LEAVE, ROBOT_MARK};
     let pipeline = Pipeline::new("view_fits");
     let filter = Child::spawn("filter_process", &support::filter_args(&pipeline, &[]));
     filter.wait_for_line(filter_process::READY_LINE, Duration::from_secs(30));
@@ -249,9 +249,20 @@ fn the_drawn_view_fits_80x24_and_200x60() {
             .stderr(Stdio::inherit())
             .spawn()
             .expect("deeptrack view starts");
-        let (status, out) = View { child }.finish(Duration::from_secs(60));
+        let mut view = View { child };
+        // Read while it draws: frames fill a pipe's buffer in a few redraws.
+        let mut stdout = view.child.stdout.take().unwrap();
+        let reader = std::thread::spawn(move || {
+            let mut out = String::new();
+            stdout.read_to_string(&mut out).map(|_| out)
+        });
+        let (status, _) = view.finish(Duration::from_secs(60));
         assert!(status.success(), "{status:?}");
-        let frames = visible_frames(&out);
+        let out = reader.join().unwrap().unwrap();
+        // What comes after leaving the alternate screen (the final status
+        // line) is on the terminal's own screen, not in a frame.
+        let (drawn, _) = out.split_once(LEAVE).expect("the terminal is restored");
+        let frames = visible_frames(drawn);
         assert!(!frames.is_empty(), "{out:?}");
         for frame in &frames {
             assert!(frame.len() <= rows, "{cols}x{rows}: {frame:#?}");

@@ -124,6 +124,24 @@ pub fn running() -> Vec<Registration> {
     running_in(&registry_dir())
 }
 
+/// Removes the entries in `dir` whose process is gone (killed launchers
+/// never remove their own); returns how many went. Best effort.
+pub fn remove_dead_in(dir: &Path) -> usize {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return 0;
+    };
+    entries
+        .flatten()
+        .filter(|e| read_entry(&e.path()).is_some_and(|r| !r.alive()))
+        .filter(|e| std::fs::remove_file(e.path()).is_ok())
+        .count()
+}
+
+/// [`remove_dead_in`] the registry directory.
+pub fn remove_dead() -> usize {
+    remove_dead_in(&registry_dir())
+}
+
 /// This process's hold on an instance name; removes its entry when dropped.
 #[derive(Debug)]
 pub struct Claim {
@@ -231,6 +249,9 @@ mod tests {
         assert_eq!(lookup_in(&dir, "robot"), None);
         assert!(running_in(&dir).is_empty());
         let claim = claim_in(&dir, "robot", "new_").unwrap();
+        std::fs::write(dir.join("gone"), serde_json::to_vec(&stale).unwrap()).unwrap();
+        assert_eq!(remove_dead_in(&dir), 1);
+        assert!(!dir.join("gone").exists() && dir.join("robot").exists());
         assert_eq!(lookup_in(&dir, "robot").unwrap().prefix, "new_");
         drop(claim);
         assert!(matches!(
