@@ -1,6 +1,8 @@
 //! The forward step on the paper's 50×50 grid: the encoder, tracker and
 //! decoder alone and the whole step, for every kernel path this CPU runs
-//! (`<layer>/<simd>`, simd = `KernelPath`'s name) and the plain reference.
+//! (`<layer>/<simd>`, simd = `KernelPath`'s name) and the plain reference;
+//! and the ego-motion warp of the belief on the 50×50 and 80×80 grids
+//! (`warp/...`: the per-step plan, the warp and its adjoint, per path).
 //!
 //! Measured in this thread's CPU time (`CLOCK_THREAD_CPUTIME_ID`), not wall
 //! time: the development machine has 2 cores shared by several busy
@@ -18,9 +20,10 @@ use criterion::measurement::{Measurement, ValueFormatter};
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use ndarray::{Axis, concatenate};
 use network::forward::{Belief, Network, Workspace};
-use network::kernels::{KernelPath, PaddedHwc};
+use network::kernels::{KernelPath, Kernels, PaddedHwc};
 use network::model::Params;
 use network::reference::{self, conv2d_same, sigmoid};
+use network::warp::{OdometryPose, SensorMotion, WarpPlan};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 
@@ -172,9 +175,66 @@ fn bench(c: &mut Criterion<ThreadCpuTime>) {
     g.finish();
 }
 
+/// The warp of a 16-channel belief for a typical step's motion (0.3 m
+/// forward, 3° left: every cell blends four sources, a row enters).
+fn bench_warp(c: &mut Criterion<ThreadCpuTime>) {
+    let mut g = c.benchmark_group("warp");
+    for side in [50, 80] {
+        let grid = GridSpec {
+            width: side,
+            height: side,
+            resolution: 1.0,
+            robot_row: side - 5,
+            robot_col: side / 2,
+        };
+        let size = format!("{side}x{side}");
+        let prev = OdometryPose::default();
+        let now = OdometryPose {
+            x: 0.3,
+            y: 0.0,
+            yaw: 3f64.to_radians(),
+        };
+        let motion = SensorMotion::from_poses(&grid, &prev, &now).expect("valid poses");
+        let mut rng = Pcg64Mcg::seed_from_u64(3);
+        let mut belief = || {
+            PaddedHwc::from_chw(
+                ndarray::Array3::from_shape_simple_fn((16, side, side), || {
+                    rng.random_range(0.0..1.0)
+                })
+                .view(),
+            )
+        };
+        let (src, initial) = (belief(), belief());
+        let mut dst = PaddedHwc::zeros(side, side, 16);
+        let mut grad_src = PaddedHwc::zeros(side, side, 16);
+        let mut grad_initial = PaddedHwc::zeros(side, side, 16);
+        let mut plan = WarpPlan::new(side, side);
+        g.bench_function(BenchmarkId::new("plan", &size), |b| {
+            b.iter(|| plan.set(black_box(&motion)))
+        });
+        for path in KernelPath::available() {
+            let kernels = Kernels::new(path).expect("available path");
+            g.bench_function(BenchmarkId::new(format!("forward/{path}"), &size), |b| {
+                b.iter(|| plan.warp(kernels, black_box(&src), &initial, &mut dst))
+            });
+            g.bench_function(BenchmarkId::new(format!("adjoint/{path}"), &size), |b| {
+                b.iter(|| {
+                    plan.warp_adjoint(
+                        kernels,
+                        black_box(&dst),
+                        &mut grad_src,
+                        Some(&mut grad_initial),
+                    )
+                })
+            });
+        }
+    }
+    g.finish();
+}
+
 criterion_group! {
     name = benches;
     config = Criterion::default().with_measurement(ThreadCpuTime);
-    targets = bench
+    targets = bench, bench_warp
 }
 criterion_main!(benches);

@@ -3,7 +3,8 @@
 //! ([`kernels`]), the fast, allocation-free forward step ([`forward`]), the
 //! training objective ([`loss`]), weight files ([`weight_file`],
 //! [`metadata`]), weight snapshots ([`snapshot`]), the scoring of a filter on
-//! recorded scans and beside baselines ([`score`]) and, with the `backward` feature (the trainer's),
+//! recorded scans and beside baselines ([`score`]), the ego-motion resampling
+//! of the belief ([`warp`]) and, with the `backward` feature (the trainer's),
 //! back-propagation through time ([`backward`]).
 #[cfg(feature = "backward")]
 pub mod backward;
@@ -15,4 +16,5 @@ pub mod model;
 pub mod reference;
 pub mod score;
 pub mod snapshot;
+pub mod warp;
 pub mod weight_file;
