@@ -214,7 +214,7 @@ pub(crate) struct CellWarp {
     pub(crate) pixel: u32,
     /// Padded pixel indices of the bilinear corners, in the order
     /// `(r0, c0), (r0, c0 + 1), (r0 + 1, c0), (r0 + 1, c0 + 1)`; a corner
-    /// outside the grid (or of zero weight) points at `pixel` with weight 0.
+    /// outside the grid has weight 0 and points at `pixel` (or, on the grid, a neighbour).
     pub(crate) taps: [u32; 4],
     pub(crate) weights: [f32; 4],
     /// Weight of `b_0` at `pixel`: the weight of the corners outside the grid.
@@ -287,58 +287,18 @@ impl WarpPlan {
     /// Recomputes the plan for `motion`, without allocating.
     pub fn set(&mut self, motion: &SensorMotion) {
         let t = motion.cell_prev_from_cell_now();
-        let (h, w) = (self.height as f64, self.width as f64);
-        let padded_width = self.width + 2 * PAD;
+        let grid = PlanGrid {
+            height: self.height as i64,
+            width: self.width as i64,
+            padded_width: (self.width + 2 * PAD) as i64,
+        };
         let mut identity = true;
-        for (i, cell) in self.cells.iter_mut().enumerate() {
-            let (row, col) = (i / self.width, i % self.width);
-            let p = t.transform_point2(DVec2::new(row as f64, col as f64));
-            let (r, c) = (snap(p.x), snap(p.y));
-            let (r0, c0) = (r.floor(), c.floor());
-            cell.taps = [cell.pixel; 4];
-            cell.weights = [0.0; 4];
-            // Far outside (or beyond `f64`): no corner can be on the grid.
-            if !(r0 >= -1.0 && r0 < h && c0 >= -1.0 && c0 < w) {
-                cell.initial = 1.0;
-                cell.kind = CellKind::Initial;
-                identity = false;
-                continue;
+        for (row, cells) in self.cells.chunks_exact_mut(self.width).enumerate() {
+            let row_start = t.translation + t.matrix2.x_axis * row as f64;
+            for (col, cell) in cells.iter_mut().enumerate() {
+                grid.plan_cell(cell, row_start + t.matrix2.y_axis * col as f64);
+                identity &= cell.kind == CellKind::Copy && cell.taps[0] == cell.pixel;
             }
-            let (fr, fc) = (r - r0, c - c0);
-            let corners = [
-                (0.0, 0.0, (1.0 - fr) * (1.0 - fc)),
-                (0.0, 1.0, (1.0 - fr) * fc),
-                (1.0, 0.0, fr * (1.0 - fc)),
-                (1.0, 1.0, fr * fc),
-            ];
-            let (mut inside, mut outside, mut taps) = (0.0f64, 0.0f64, 0);
-            for (k, (dr, dc, weight)) in corners.into_iter().enumerate() {
-                if weight == 0.0 {
-                    continue;
-                }
-                let (tr, tc) = (r0 + dr, c0 + dc);
-                if tr >= 0.0 && tr < h && tc >= 0.0 && tc < w {
-                    let pixel = (tr as usize + PAD) * padded_width + tc as usize + PAD;
-                    cell.taps[k] = pixel as u32;
-                    cell.weights[k] = weight as f32;
-                    inside += weight;
-                    taps += 1;
-                } else {
-                    outside += weight;
-                }
-            }
-            cell.initial = outside as f32;
-            cell.kind = if inside == 0.0 {
-                cell.initial = 1.0;
-                CellKind::Initial
-            } else if taps == 1 && outside == 0.0 {
-                // A whole-cell source (`fr = fc = 0` after the snap): the
-                // only nonzero weight is corner 0's, exactly 1.
-                CellKind::Copy
-            } else {
-                CellKind::Blend
-            };
-            identity &= cell.kind == CellKind::Copy && cell.taps[0] == cell.pixel;
         }
         self.identity = identity;
     }
@@ -446,11 +406,112 @@ impl WarpPlan {
     }
 }
 
-/// `v` rounded to the nearest whole number if within [`SNAP`] of it.
+/// The grid geometry [`WarpPlan::set`] plans on, in the integers it
+/// computes with.
+struct PlanGrid {
+    height: i64,
+    width: i64,
+    padded_width: i64,
+}
+
+impl PlanGrid {
+    /// Plans `cell` to read the previous belief at `p`, fractional
+    /// `(row, col)`.
+    #[inline]
+    fn plan_cell(&self, cell: &mut CellWarp, p: DVec2) {
+        let (h, w) = (self.height, self.width);
+        // Far outside (or not finite): no corner can be on the grid.
+        if !(p.x > -2.0 && p.x < (h + 1) as f64 && p.y > -2.0 && p.y < (w + 1) as f64) {
+            *cell = CellWarp {
+                taps: [cell.pixel; 4],
+                weights: [0.0; 4],
+                initial: 1.0,
+                kind: CellKind::Initial,
+                ..*cell
+            };
+            return;
+        }
+        let ((r0, fr), (c0, fc)) = (split(p.x), split(p.y));
+        let weights = [
+            (1.0 - fr) * (1.0 - fc),
+            (1.0 - fr) * fc,
+            fr * (1.0 - fc),
+            fr * fc,
+        ];
+        let pixel =
+            |row: i64, col: i64| ((row + PAD as i64) * self.padded_width + col + PAD as i64) as u32;
+        if (0..h - 1).contains(&r0) && (0..w - 1).contains(&c0) {
+            // The whole square on the grid (almost every cell): no corner
+            // reads `b_0`, and a zero-weight corner may read its neighbour.
+            let base = pixel(r0, c0);
+            let pw = self.padded_width as u32;
+            *cell = CellWarp {
+                taps: [base, base + 1, base + pw, base + pw + 1],
+                weights: weights.map(|w| w as f32),
+                initial: 0.0,
+                kind: if fr == 0.0 && fc == 0.0 {
+                    CellKind::Copy
+                } else {
+                    CellKind::Blend
+                },
+                ..*cell
+            };
+            return;
+        }
+        // At the edge: each corner on the grid, or its weight to `b_0`.
+        cell.taps = [cell.pixel; 4];
+        cell.weights = [0.0; 4];
+        let (mut inside, mut outside, mut taps) = (0.0f64, 0.0f64, 0);
+        for (k, ((dr, dc), weight)) in [(0, 0), (0, 1), (1, 0), (1, 1)]
+            .into_iter()
+            .zip(weights)
+            .enumerate()
+        {
+            if weight == 0.0 {
+                continue;
+            }
+            let (tr, tc) = (r0 + dr, c0 + dc);
+            if (0..h).contains(&tr) && (0..w).contains(&tc) {
+                cell.taps[k] = pixel(tr, tc);
+                cell.weights[k] = weight as f32;
+                inside += weight;
+                taps += 1;
+            } else {
+                outside += weight;
+            }
+        }
+        (cell.initial, cell.kind) = if inside == 0.0 {
+            (1.0, CellKind::Initial)
+        } else if taps == 1 && outside == 0.0 {
+            // A whole-cell source (`fr = fc = 0` after the snap): the only
+            // nonzero weight is corner 0's, exactly 1.
+            (0.0, CellKind::Copy)
+        } else {
+            (outside as f32, CellKind::Blend)
+        };
+    }
+}
+
+/// `(⌊v⌋, v − ⌊v⌋)` of `v` snapped to a whole number within [`SNAP`], for
+/// `-2 < v < 2⁵²`: one floor of `v + SNAP`, then a fraction of at most
+/// `SNAP` either way is zero.
+///
+/// The floor is a cast: `f64::floor` is a library call on baseline x86-64
+/// (no SSE4.1), and those calls made the plan slower than the warp. The
+/// sum's rounding can only move the floor for `v` within ~1e-15 of
+/// `k − SNAP`, where both answers are the same bilinear interpolation.
 #[inline]
-fn snap(v: f64) -> f64 {
-    let whole = v.round();
-    if (v - whole).abs() <= SNAP { whole } else { v }
+fn split(v: f64) -> (i64, f64) {
+    let whole = (v + SNAP + 3.0) as i64 - 3;
+    let fraction = v - whole as f64;
+    (
+        whole,
+        if fraction.abs() <= SNAP {
+            0.0
+        } else {
+            fraction
+        },
+    )
 }
 
 /// Zeroes the interior of `buf` (its border is zero already).
