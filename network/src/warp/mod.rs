@@ -29,8 +29,8 @@
 //! previous value: a cell that enters the grid (every corner outside) takes
 //! exactly `b_0`'s values, and a cell at the edge blends continuously into
 //! them. The map is linear in the previous belief and in `b_0`, so its
-//! adjoint ([`WarpPlan::warp_adjoint`], the trainer's) gives the gradient of
-//! both.
+//! adjoint (`WarpPlan::warp_adjoint`, the trainer's, behind the `backward`
+//! feature) gives the gradient of both.
 //!
 //! Source coordinates within [`SNAP`] of a whole cell are rounded to it: the
 //! composed transform of a whole-cell shift or a quarter turn is only whole
@@ -42,7 +42,7 @@
 //! # Plan and kernels
 //! [`WarpPlan::set`] computes, once per step and without allocating, each
 //! output cell's four source pixels and weights and the weight of `b_0`;
-//! [`WarpPlan::warp`] and [`WarpPlan::warp_adjoint`] then apply it to every
+//! [`WarpPlan::warp`] and `WarpPlan::warp_adjoint` then apply it to every
 //! channel. Beliefs are [`PaddedHwc`] (channels-last), so one output cell is
 //! 16 contiguous floats — one zmm or two ymm — and the kernels vectorise
 //! along the channels: the grid's width plays no part. The paths follow
@@ -53,6 +53,14 @@
 //! the `f64` oracle on `[C, H, W]` tensors, computed from the transform
 //! alone. The SIMD paths fuse the multiply-adds, the portable one does not;
 //! otherwise every path sums in the same order.
+//!
+//! # Cost
+//! Per step of a 16-channel belief (`cargo bench -p network --bench net --
+//! warp/`, thread CPU time, medians, AVX2 on a 2-core EPYC shared with a
+//! training run): the plan 23.5 µs at 50×50 and 58 µs at 80×80, the warp
+//! 9.4 and 23.7 µs (portable 25 and 63 µs), the adjoint 16.9 and 45 µs —
+//! beside a 50×50 forward step of 387 µs on the same machine. The plan is
+//! scalar `f64` (≈ 9 ns a cell); the warp is bound by its loads.
 
 #[cfg(target_arch = "x86_64")]
 mod x86;
