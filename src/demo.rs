@@ -8,7 +8,7 @@
 //! (observation | prediction | truth, see [`crate::view`]) with the
 //! children's log lines (and the launcher's own) going to a file; otherwise
 //! (or with `--plain`) it prints them, and the view's status line (with the
-//! live occluded-cell F1) on stdout every `--status-every`. The instance is
+//! live occluded-cell F1) on stdout every `--status-interval`. The instance is
 //! registered by name ([`common::instances`]) so that `deeptrack view
 //! --instance NAME`, `topic list --instance NAME` and `deeptrack list` find
 //! it from another terminal, and a second demo on a running instance is
@@ -268,7 +268,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         };
         let mut watch = ViewArgs::for_pipeline(&ipc);
         watch.plain = !view;
-        watch.status_every = args.status_every;
+        watch.status_interval = args.status_interval;
         watch.header = format!("deeptrack demo: {found_as}");
         let watched = crate::view::watch(&watch, &mut keep_going);
         supervisor.stop();

@@ -356,7 +356,7 @@ fn a_demo_is_found_by_its_instance_name_and_a_second_one_is_refused() {
 }
 
 /// `demo --plain` prints the view's status line, with the live occluded
-/// F1, on stdout every `--status-every`.
+/// F1, on stdout every `--status-interval`.
 #[test]
 fn the_plain_demo_prints_the_live_f1() {
     let mut launcher = Child::spawn(
@@ -367,7 +367,7 @@ fn the_plain_demo_prints_the_live_f1() {
             "3",
             "--plain",
             "--no-trainer",
-            "--status-every",
+            "--status-interval",
             "0.5",
         ]
         .map(String::from),

@@ -45,13 +45,13 @@ pub struct ViewArgs {
     /// Exit after this many occupancy messages (0 = until Ctrl-C).
     #[arg(long, default_value_t = 0)]
     pub frames: u64,
-    /// Don't draw: print one status line every --status-every (and one at
+    /// Don't draw: print one status line every --status-interval (and one at
     /// exit) to stdout, the live occluded-cell F1 included.
     #[arg(long)]
     pub plain: bool,
     /// Seconds between --plain status lines.
     #[arg(long, default_value_t = 1.0)]
-    pub status_every: f64,
+    pub status_interval: f64,
     /// Most redraws per second.
     #[arg(long, default_value_t = 20.0)]
     pub max_fps: f64,
@@ -156,7 +156,7 @@ pub fn run(args: ViewArgs) -> Result<()> {
 pub fn watch(args: &ViewArgs, keep_going: &mut dyn FnMut() -> Result<bool>) -> Result<()> {
     for (flag, value) in [
         ("--max-fps", args.max_fps),
-        ("--status-every", args.status_every),
+        ("--status-interval", args.status_interval),
     ] {
         anyhow::ensure!(
             value.is_finite() && value > 0.0,
@@ -184,7 +184,7 @@ pub fn watch(args: &ViewArgs, keep_going: &mut dyn FnMut() -> Result<bool>) -> R
         bad: 0,
     };
     let redraw_every = Duration::from_secs_f64(1.0 / args.max_fps);
-    let status_every = Duration::from_secs_f64(args.status_every);
+    let status_interval = Duration::from_secs_f64(args.status_interval);
     let mut last_draw = Instant::now() - redraw_every;
     let mut last_status = Instant::now();
     let mut screen = String::new();
@@ -226,7 +226,7 @@ pub fn watch(args: &ViewArgs, keep_going: &mut dyn FnMut() -> Result<bool>) -> R
         }
         let now = Instant::now();
         if args.plain {
-            if now.duration_since(last_status) >= status_every {
+            if now.duration_since(last_status) >= status_interval {
                 runtime::out_line!("view: {}", state.status(now))?;
                 last_status = now;
             }
