@@ -33,15 +33,17 @@ use glam::Vec2;
 use runtime::clock::now_ns;
 use runtime::shutdown::Shutdown;
 
+/// A consumer of the filter's answers: reads each occupancy answer in place
+/// and prints its seq, age, weights version, occupied cells and the nearest.
 #[derive(Debug, Parser)]
 struct Args {
     #[command(flatten)]
     ipc: IpcArgs,
     /// Probability at which a cell counts as occupied.
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 0.5)]
     threshold: f32,
     /// Stop after this many answers (0 = until Ctrl-C).
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 0)]
     count: u64,
 }
 

@@ -30,15 +30,18 @@ use glam::Vec2;
 use runtime::clock::now_ns;
 use runtime::shutdown::Shutdown;
 
+/// A scanner publisher in place of sim_process: publishes a stand-in 2D
+/// laser scanner's scans on the instance's scan topic, as a real scanner's
+/// driver would.
 #[derive(Debug, Parser)]
 struct Args {
     #[command(flatten)]
     ipc: IpcArgs,
     /// Scans per second.
-    #[arg(long, default_value_t = 10.0)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 10.0)]
     rate_hz: f64,
     /// Stop after this many scans (0 = until Ctrl-C).
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 0)]
     scans: u64,
 }
 

@@ -50,8 +50,10 @@ use crate::weights_source;
 
 #[derive(Debug, Parser)]
 pub struct DemoArgs {
+    #[command(flatten)]
+    pub config: common::config::ConfigArgs,
     /// Stop after this many seconds (default: run until Ctrl-C).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub seconds: Option<f64>,
     /// The simulated world: `paper` (the paper's scenario) or
     /// `people-indoor` (rooms, boxes and people seen by the legtracker
@@ -60,7 +62,7 @@ pub struct DemoArgs {
     pub world: WorldPreset,
     /// Scanner rate, Hz [default: the world's: 10 for paper, 7.5 (its scan
     /// rate) for people-indoor].
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub rate_hz: Option<f64>,
     /// Weights for the filter and the trainer's starting point: a built-in
     /// name or a safetensors file, on whose grid the whole pipeline runs
@@ -72,7 +74,7 @@ pub struct DemoArgs {
     #[arg(long)]
     pub no_trainer: bool,
     /// Simulator seed.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 1)]
     pub seed: u64,
     /// Instance name (default: a fresh `demo-<pid>`).
     #[arg(long)]
@@ -83,16 +85,16 @@ pub struct DemoArgs {
     pub plain: bool,
     /// Seconds scans may go unanswered before the filter counts as frozen
     /// and is killed and restarted.
-    #[arg(long, default_value_t = 2.0)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 2.0)]
     pub answer_timeout: f64,
     /// Restarts of one child in a row (without a stable 30 s between) after
     /// which it is given up: the demo then fails for the filter or the
     /// scanner and runs on without the trainer.
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 5)]
     pub max_restarts: u32,
     /// Seconds before the first restart of a child; each further restart in
     /// a row waits twice as long, at most 10 s.
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 0.5)]
     pub restart_backoff: f64,
     /// Seconds between the launcher's own status lines (answers per scan,
     /// restarts, and each role's health from the `status` topic).
@@ -182,8 +184,9 @@ pub fn run(args: DemoArgs) -> Result<()> {
         answers: true,
     }];
     if !args.no_trainer {
-        let mut trainer = stages::live_trainer_args(&ipc, weights)
-            .context("Unable to set up the live trainer")?;
+        // The only failure is the weights', which the error names: they are
+        // the whole pipeline's, not the trainer's.
+        let mut trainer = stages::live_trainer_args(&ipc, weights)?;
         trainer.extend(stages::resumable_trainer_args(&checkpoints));
         roles.push(RoleSpec {
             name: "trainer_process",
@@ -202,6 +205,14 @@ pub fn run(args: DemoArgs) -> Result<()> {
         optional: false,
         answers: false,
     });
+    // The deployment file reaches every role; the flags the demo gives
+    // them still win over it.
+    if let Some(file) = &args.config.config {
+        for role in &mut roles {
+            let config = ["--config".to_string(), file.display().to_string()];
+            role.args.splice(0..0, config);
+        }
+    }
     let policy = RestartPolicy {
         max_restarts: args.max_restarts,
         first_backoff: Duration::from_secs_f64(args.restart_backoff),

@@ -19,7 +19,7 @@ fn launch() -> Result<ExitCode> {
     if args.nth(1).as_deref() == Some(procs::ROLE_FLAG) {
         return run_role(args);
     }
-    let command = Cli::parse()
+    let command = common::config::parse::<Cli>(std::env::args_os(), common::config::Role::Demo)?
         .command
         .unwrap_or_else(|| Command::Demo(demo::DemoArgs::parse_from(["demo"])));
     match command {

@@ -59,7 +59,7 @@ pub struct EchoArgs {
     #[command(flatten)]
     pub ipc: IpcArgs,
     /// Stop after this many messages (0 = until Ctrl-C).
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 0)]
     pub count: u64,
     /// Print only this header field (repeatable, in the order given).
     #[arg(long = "field", value_name = "NAME")]
@@ -76,10 +76,10 @@ pub struct MeterArgs {
     pub ipc: IpcArgs,
     /// Measure once over this many seconds and print one line (default:
     /// a line every second until Ctrl-C). Keeps every arrival of the run.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub seconds: Option<f64>,
     /// Messages the every-second line is computed over.
-    #[arg(long, default_value_t = 1000)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 1000)]
     pub window: usize,
 }
 

@@ -2,6 +2,8 @@
 //! live with the simulator: `simulator::cli`), and [`named_values!`](crate::named_values), the
 //! one way a choice is spelled on command lines, in metadata and in messages.
 
+use thiserror::Error;
+
 use crate::geometry::{GridSpec, GridSpecError};
 
 /// Grid geometry flags (defaults: the paper's 50×50 grid of 1 m cells, robot
@@ -9,19 +11,19 @@ use crate::geometry::{GridSpec, GridSpecError};
 #[derive(Debug, Clone, clap::Args)]
 pub struct GridArgs {
     /// Grid width in cells.
-    #[arg(long, default_value_t = 50)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 50)]
     pub grid_width: usize,
     /// Grid height in cells.
-    #[arg(long, default_value_t = 50)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 50)]
     pub grid_height: usize,
     /// Cell side in metres.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 1.0)]
     pub resolution: f32,
     /// Row of the robot's cell (rows count from the top; forward is up).
-    #[arg(long, default_value_t = 45)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 45)]
     pub robot_row: usize,
     /// Column of the robot's cell.
-    #[arg(long, default_value_t = 25)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 25)]
     pub robot_col: usize,
 }
 
@@ -46,20 +48,20 @@ impl GridArgs {
 #[derive(Debug, Clone, Default, clap::Args)]
 pub struct GridOverrideArgs {
     /// Grid width in cells [default: the weights' grid].
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub grid_width: Option<usize>,
     /// Grid height in cells [default: the weights' grid].
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub grid_height: Option<usize>,
     /// Cell side in metres [default: the weights' grid].
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub resolution: Option<f32>,
     /// Row of the robot's cell (rows count from the top; forward is up)
     /// [default: the weights' grid].
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub robot_row: Option<usize>,
     /// Column of the robot's cell [default: the weights' grid].
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub robot_col: Option<usize>,
 }
 
@@ -75,6 +77,49 @@ impl GridOverrideArgs {
         };
         g.validate()?;
         Ok(g)
+    }
+}
+
+/// The core a process's hot thread is pinned to. A real-time process asked
+/// for a core it cannot have refuses to start: running unpinned, it would
+/// share a core with whatever else runs and miss deadlines it was deployed
+/// to meet, and a warning in a log is easily missed. `--core-optional` is
+/// the explicit "unpinned is fine" (a laptop, a test machine).
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct CoreArgs {
+    /// Core to pin the hot thread to; a core this machine lacks is an
+    /// error unless --core-optional.
+    #[arg(long, allow_negative_numbers = true)]
+    pub core: Option<usize>,
+    /// Run unpinned, with a warning, when --core names a core this process
+    /// cannot have.
+    #[arg(long)]
+    pub core_optional: bool,
+}
+
+/// Why a `--core` is refused ([`CoreArgs::check`]).
+#[derive(Debug, Error)]
+pub enum CoreError {
+    /// The core is not one this process may run on.
+    #[error(
+        "Unable to pin to --core {core} since this machine has cores {available:?}; pass --core-optional to run unpinned"
+    )]
+    Missing { core: usize, available: Vec<usize> },
+}
+
+impl CoreArgs {
+    /// The core to pin to, refused up front when this process cannot have
+    /// it (unless `--core-optional`: then the pinning itself reports it
+    /// and the thread runs unpinned).
+    pub fn check(&self) -> Result<Option<usize>, CoreError> {
+        let Some(core) = self.core else {
+            return Ok(None);
+        };
+        let available = runtime::rt::core_ids();
+        if self.core_optional || available.contains(&core) {
+            return Ok(Some(core));
+        }
+        Err(CoreError::Missing { core, available })
     }
 }
 

@@ -147,7 +147,10 @@ impl Default for IpcConfig {
     }
 }
 
-/// The command-line flags every process shares for [`IpcConfig`].
+// Not a doc comment: a flattened struct's doc comment becomes the `--help`
+// description of a command that has none of its own, and this one would
+// read as the whole program's. These are the flags every process shares:
+// which pipeline (an [`IpcConfig`]) it joins.
 #[derive(Debug, Clone, clap::Args)]
 pub struct IpcArgs {
     /// Pipeline instance: services are named deeptrack/<INSTANCE>/<topic>.

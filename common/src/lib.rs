@@ -9,9 +9,11 @@
 //! * [`msg`] — the iceoryx2 payload types; [`ipc`] — nodes, services, naming, QoS;
 //!   [`status`] — publishing each role's health on the `status` topic
 //! * [`cli`] — the grid flags every process spells the same way
+//! * [`config`] — the deployment configuration file (`--config FILE`)
 //! * [`summary`] — the JSON a process prints for another program (run
 //!   summaries, bench and load-test output)
 pub mod cli;
+pub mod config;
 pub mod geometry;
 pub mod grid;
 pub mod ipc;

@@ -26,10 +26,10 @@ pub struct BenchArgs {
     #[arg(long)]
     pub json: bool,
     /// Core to pin the benchmark thread to.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub core: Option<usize>,
     /// Timed steps (after 200 warm-up steps).
-    #[arg(long, default_value_t = 5000)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 5000)]
     pub steps: u64,
     /// Kernel path (default: the best this CPU supports).
     #[arg(long)]
@@ -40,10 +40,10 @@ pub struct BenchArgs {
     #[arg(long, value_name = "default|people-indoor|PATH")]
     pub weights: Option<PathBuf>,
     /// Also time an n-step forecast per step.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 0)]
     pub predict_ahead: u32,
     /// Seed of the synthetic input's object layout.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 1)]
     pub seed: u64,
     /// The grid (the weights' unless flags replace parts of it).
     #[command(flatten)]

@@ -4,7 +4,8 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::Result;
-use common::cli::{GridOverrideArgs, grid_flags};
+use common::cli::{CoreArgs, GridOverrideArgs, grid_flags};
+use common::config::ConfigArgs;
 use common::geometry::GridSpec;
 use common::ipc::{IpcArgs, IpcConfig};
 use network::kernels::KernelPath;
@@ -51,6 +52,8 @@ common::named_values! {
 #[derive(Debug, Clone, clap::Args)]
 pub struct RunArgs {
     #[command(flatten)]
+    pub config: ConfigArgs,
+    #[command(flatten)]
     pub ipc: IpcArgs,
     /// The grid: the weights' own unless flags replace parts of it (only
     /// the resolution and the robot's cell can differ from the weights').
@@ -65,27 +68,27 @@ pub struct RunArgs {
     /// Start from the deterministic untrained initialisation instead of weights.
     #[arg(long, conflicts_with = "weights")]
     pub untrained: bool,
-    /// Core to pin the step thread to.
-    #[arg(long)]
-    pub core: Option<usize>,
+    /// The step thread's core.
+    #[command(flatten)]
+    pub core: CoreArgs,
     /// Real-time budget per scan, milliseconds: an answer published later
     /// than this after the scan's stamp is a deadline miss.
-    #[arg(long, default_value_t = 100.0)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 100.0)]
     pub budget_ms: f64,
     /// Also publish the forecast this many steps ahead (0 = none).
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 0)]
     pub predict_ahead: u32,
     /// How the step thread waits for scans.
     #[arg(long, value_enum, default_value_t = WaitMode::Block)]
     pub wait: WaitMode,
     /// SCHED_FIFO priority to request for the step thread (0 = don't ask).
-    #[arg(long, default_value_t = 50)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 50)]
     pub fifo_priority: i32,
     /// Seconds between status lines.
     #[arg(long, default_value_t = 2.0)]
     pub status_every: f64,
     /// Stop after answering this many scans (0 = run until SIGINT/SIGTERM).
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 0)]
     pub steps: u64,
     /// Kernel path to use (default: the best this CPU supports).
     #[arg(long)]
@@ -127,6 +130,7 @@ impl RunArgs {
             "Unable to use --status-every {} since it must be a positive number",
             self.status_every
         );
+        let core = self.core.check()?;
         let path = kernel_path(self.simd)?;
         let (grid, params, weights_source) =
             load_params(self.weights.as_deref(), self.untrained, &self.grid)?;
@@ -139,7 +143,7 @@ impl RunArgs {
             budget_ns: (self.budget_ms * 1e6) as u64,
             predict_ahead: self.predict_ahead,
             wait: self.wait,
-            core: self.core,
+            core,
             fifo_priority: (self.fifo_priority > 0).then_some(self.fifo_priority),
             status_every: Duration::from_secs_f64(self.status_every),
             steps: self.steps,

@@ -30,12 +30,12 @@ use runtime::report::one_line;
 /// binary's `main`, also run by the launcher from its own executable when
 /// the `filter_process` binary is not installed beside it.
 pub fn main_from(args: impl IntoIterator<Item = String>) -> std::process::ExitCode {
-    use clap::Parser;
-    let cli = cli::Cli::parse_from(args);
-    let result = match cli.command {
-        Some(cli::Command::Bench(args)) => bench::run(args),
-        None => cli.run.plan().and_then(run::run),
-    };
+    let result = common::config::parse::<cli::Cli>(args, common::config::Role::Filter)
+        .map_err(anyhow::Error::from)
+        .and_then(|cli| match cli.command {
+            Some(cli::Command::Bench(args)) => bench::run(args),
+            None => cli.run.plan().and_then(run::run),
+        });
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {

@@ -120,8 +120,10 @@ pub enum WeightFileError {
     #[error("Unable to read the weight file {} since {source}", path.display())]
     Read { path: PathBuf, source: ReadError },
     /// The contents of the file at `path` are refused ([`load`]; `source`
-    /// is the reason [`load_bytes`] gives).
-    #[error("Unable to load the weight file {}: {source}", path.display())]
+    /// is the reason [`load_bytes`] gives). The message is one sentence
+    /// naming the file once: "Unable to load the weights from PATH since
+    /// REASON", REASON being `source`'s own "since" clause.
+    #[error("Unable to load the weights from {} since {}", path.display(), reason(source))]
     InFile {
         path: PathBuf,
         source: Box<WeightFileError>,
@@ -171,6 +173,22 @@ pub enum WeightFileError {
     /// The tensors do not fit the model on the metadata's grid.
     #[error(transparent)]
     Params(#[from] ParamsError),
+}
+
+/// What `e` says after its "Unable to … since", for a message that names
+/// the file ([`WeightFileError::InFile`]). Every reason [`load_bytes`] gives
+/// reads "Unable to load (or use) the weights since REASON" on its own
+/// (the [`ParamsError`] ones are shared with snapshots), so the file's
+/// message takes only REASON instead of nesting a second sentence.
+fn reason(e: &WeightFileError) -> String {
+    let text = e.to_string();
+    [
+        "Unable to load the weights since ",
+        "Unable to use the weights since ",
+    ]
+    .iter()
+    .find_map(|lead| text.strip_prefix(lead))
+    .map_or_else(|| text.clone(), str::to_string)
 }
 
 /// Serialises `params` and `meta` to the bytes of a weight file.

@@ -164,7 +164,7 @@ fn a_bad_file_is_named_in_the_error() {
         );
         assert!(
             e.to_string().starts_with(&format!(
-                "Unable to load the weight file {}: Unable to load the weights since the bytes are not a valid safetensors file",
+                "Unable to load the weights from {} since the bytes are not a valid safetensors file",
                 path.display()
             )),
             "{e}"

@@ -62,7 +62,7 @@ pub fn prepare_current_thread(req: RtRequest) -> RtReport {
             )),
             None => report.refusals.push(format!(
                 "Unable to pin to core {core} since this machine has cores {:?}",
-                ids.iter().map(|c| c.id).collect::<Vec<_>>()
+                core_ids()
             )),
         }
     }
@@ -116,6 +116,19 @@ pub fn lock_later_mappings_on_fault() -> std::io::Result<()> {
         0 => Ok(()),
         _ => Err(std::io::Error::last_os_error()),
     }
+}
+
+/// The ids of the cores this process may be pinned to (its affinity
+/// mask's), ascending; what a `--core` is checked against before a process
+/// starts.
+pub fn core_ids() -> Vec<usize> {
+    let mut ids: Vec<usize> = core_affinity::get_core_ids()
+        .unwrap_or_default()
+        .iter()
+        .map(|c| c.id)
+        .collect();
+    ids.sort_unstable();
+    ids
 }
 
 /// Number of cores this process may run on.

@@ -19,6 +19,9 @@ use simulator::{ScannerConfig, ScannerConfigError, SimConfig, SimConfigError};
 #[command(version)]
 pub struct Cli {
     #[command(flatten)]
+    pub config: common::config::ConfigArgs,
+
+    #[command(flatten)]
     pub ipc: IpcArgs,
 
     #[command(flatten)]
@@ -33,24 +36,24 @@ pub struct Cli {
 
     /// Seed of the first episode; episode e > 0 uses a seed derived from it
     /// (see --episode-steps). The same seed gives the same scans and truth.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 0)]
     pub seed: u64,
 
     #[command(flatten)]
     pub world: WorldArgs,
 
     /// Steps to publish before exiting; 0 = until SIGINT/SIGTERM.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 0)]
     pub steps: u64,
 
     /// Steps per episode: every N steps a new world starts (new derived
     /// seed, next episode id, reset flag on its first scan); 0 = one endless
     /// episode.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 0)]
     pub episode_steps: u64,
 
     /// Number of laser beams, 1..=2048.
-    #[arg(long, default_value_t = 720)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 720)]
     pub beams: usize,
 
     /// Field of view, degrees, centred on the robot's forward (+x) axis. 360

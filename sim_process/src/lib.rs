@@ -26,9 +26,12 @@ pub use run::READY_LINE;
 /// binary's `main`, also run by the launcher from its own executable when
 /// the `sim_process` binary is not installed beside it.
 pub fn main_from(args: impl IntoIterator<Item = String>) -> std::process::ExitCode {
-    use clap::Parser;
-    let cli = cli::Cli::parse_from(args);
-    match cli.plan().and_then(|plan| run::run(&plan)) {
+    let cli = common::config::parse::<cli::Cli>(args, common::config::Role::Sim);
+    match cli
+        .map_err(anyhow::Error::from)
+        .and_then(|cli| cli.plan())
+        .and_then(|plan| run::run(&plan))
+    {
         Ok(_summary) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             // One line, the whole cause chain: "Unable to X since Y: Z".

@@ -66,20 +66,20 @@ pub struct WorldArgs {
     pub noise: f32,
     /// Fewest objects in the world; below it, arrivals are forced
     /// [default: 2; people-indoor: 1].
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub min_objects: Option<usize>,
     /// Most objects in the world, at most 32 (a pair counts twice)
     /// [default: 12; people-indoor: 8].
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub max_objects: Option<usize>,
     /// Scans per second of the people-indoor world, which turns its walking
     /// speeds (m/s) into metres per step [default: 7.5, the legtracker
     /// recordings' rate]. `sim_process` publishes at this rate unless its
     /// --rate-hz says otherwise.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub scan_hz: Option<f32>,
     /// Boxes per 100 m² of floor in the people-indoor world [default: 3].
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub clutter: Option<f32>,
     /// Range of a person's radius in the people-indoor world, metres, as
     /// LO,HI [default: 0.15,0.35].

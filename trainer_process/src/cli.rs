@@ -5,7 +5,7 @@ use std::time::Duration;
 
 use anyhow::{Result, anyhow};
 use clap::{Args, Parser, Subcommand};
-use common::cli::{GridArgs, grid_flags};
+use common::cli::{CoreArgs, GridArgs, grid_flags};
 use common::geometry::GridSpec;
 use common::ipc::{IpcArgs, IpcConfig};
 use network::backward::BackwardOptions;
@@ -166,6 +166,9 @@ common::named_values! {
 #[derive(Debug, Args)]
 pub struct TrainArgs {
     #[command(flatten)]
+    pub config: common::config::ConfigArgs,
+
+    #[command(flatten)]
     pub ipc: IpcArgs,
 
     #[command(flatten)]
@@ -182,15 +185,15 @@ pub struct TrainArgs {
     /// Iterations to reach (counted from the start of the run, so a resumed
     /// run stops at the same point as an uninterrupted one); 0 = until
     /// SIGINT/SIGTERM. The paper trained 50,000.
-    #[arg(long, default_value_t = 50_000)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 50_000)]
     pub iterations: u64,
 
     /// Steps per training sequence (back-propagation through time spans all of them).
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 100)]
     pub seq_len: usize,
 
     /// Sequences per iteration; the gradient is their mean.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 1)]
     pub batch: usize,
 
     /// Optimiser.
@@ -211,13 +214,13 @@ pub struct TrainArgs {
     pub lr_final: Option<f32>,
 
     /// The iteration at which --lr-decay starts (the rate is --lr before it).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub lr_decay_from: Option<u64>,
 
     /// Threads sharing each batch's sequences (a workspace of activations
     /// each, ≈ 34 MB per 100 steps); at most --batch are busy. Not with
     /// --core, which would put them all on one core.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 1)]
     pub threads: usize,
 
     /// Clip the gradient to this global L2 norm [default: no clipping].
@@ -233,14 +236,14 @@ pub struct TrainArgs {
     /// paper's loss). The unsupervised loss sees only observed cells, mostly
     /// free space, which leaves the network under-confident where it cannot
     /// see; above 1 moves the output's 0.5 level towards reporting occupancy.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 1.0)]
     pub positive_weight: f32,
 
     /// Weight of the loss on frames whose input was blanked by the dropout
     /// relative to the others (1 = the paper's loss). Those are the frames
     /// where the network is right only by carrying objects through the
     /// dropout; above 1 leans training towards tracking.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 1.0)]
     pub blind_weight: f32,
 
     /// Which cells of a scan the unsupervised loss counts as occupied (the
@@ -256,11 +259,11 @@ pub struct TrainArgs {
     /// shown frame hidden from the input in square patches [default: 0.1].
     /// Patches over seen objects are the one part of the unsupervised loss
     /// that rewards filling in cells the input does not show.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub patch_fraction: Option<f32>,
 
     /// With --dropout random: the side of those patches, cells [default: 3].
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub patch_side: Option<usize>,
 
     /// Whether the initial belief b_0 is learned.
@@ -269,11 +272,11 @@ pub struct TrainArgs {
 
     /// Seed of everything random: the initial weights and, per iteration,
     /// the sequences drawn, their burn-in and the dropout masks.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 0)]
     pub seed: u64,
 
     /// Publish a weights snapshot every N iterations; 0 = never (and no IPC at all with --source sim).
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 100)]
     pub publish_every: u64,
 
     /// Snapshot gate: with `on`, every snapshot due is scored by `eval
@@ -287,21 +290,21 @@ pub struct TrainArgs {
 
     /// Gate: steps scored. Live: the newest N steps of the ring, never
     /// trained on; recording: the first N frames of each held-back span.
-    #[arg(long, default_value_t = GateConfig::DEFAULT_WINDOW)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = GateConfig::DEFAULT_WINDOW)]
     pub gate_window: usize,
 
     /// Gate: blind F1 a snapshot may lose against the weights the filter runs.
-    #[arg(long, default_value_t = GateConfig::DEFAULT_F1_TOLERANCE)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = GateConfig::DEFAULT_F1_TOLERANCE)]
     pub gate_tolerance: f64,
 
     /// Gate: moved-in recall a snapshot may lose against the weights the filter runs.
-    #[arg(long, default_value_t = GateConfig::DEFAULT_MOVED_IN_TOLERANCE)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = GateConfig::DEFAULT_MOVED_IN_TOLERANCE)]
     pub gate_moved_in_tolerance: f64,
 
     /// Gate: the fraction of unseen cells a snapshot may call occupied
     /// (p >= 0.5) regardless of the weights it replaces; above it, at most 3x
     /// theirs.
-    #[arg(long, default_value_t = GateConfig::DEFAULT_MAX_OCCUPIED)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = GateConfig::DEFAULT_MAX_OCCUPIED)]
     pub gate_max_occupied: f64,
 
     /// Directory for checkpoints (created if missing; the newest 3 are kept).
@@ -309,12 +312,22 @@ pub struct TrainArgs {
     pub checkpoint_dir: Option<PathBuf>,
 
     /// Write a checkpoint every N iterations (and always at the end); 0 = only at the end.
-    #[arg(long, default_value_t = 1000, requires = "checkpoint_dir")]
+    #[arg(
+        long,
+        allow_negative_numbers = true,
+        default_value_t = 1000,
+        requires = "checkpoint_dir"
+    )]
     pub checkpoint_every: u64,
 
     /// Never remove the checkpoints at multiples of N (the newest 3 are
     /// always kept): the ones to compare and pick from later; 0 = none.
-    #[arg(long, default_value_t = 0, requires = "checkpoint_dir")]
+    #[arg(
+        long,
+        allow_negative_numbers = true,
+        default_value_t = 0,
+        requires = "checkpoint_dir"
+    )]
     pub keep_every: u64,
 
     /// Continue from the newest checkpoint in --checkpoint-dir (a new run,
@@ -338,9 +351,9 @@ pub struct TrainArgs {
     #[arg(long)]
     pub out: Option<PathBuf>,
 
-    /// Pin the training thread (and the live receiver thread it starts) to this CPU core.
-    #[arg(long)]
-    pub core: Option<usize>,
+    /// The core of the training thread (and of the live receiver thread it starts).
+    #[command(flatten)]
+    pub core: CoreArgs,
 
     /// The simulator's world (`--source sim`).
     #[command(flatten)]
@@ -348,11 +361,11 @@ pub struct TrainArgs {
 
     /// Simulator: sequences in the training data set (episode seeds 0..N;
     /// held-out evaluation uses seeds from 1,000,000,000 on). The paper's: 10,000.
-    #[arg(long, default_value_t = 10_000)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 10_000)]
     pub dataset_size: u64,
 
     /// Live: most recent scan steps kept to draw training windows from (oldest dropped).
-    #[arg(long, default_value_t = 4096)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 4096)]
     pub live_capacity: usize,
 
     /// Recording: the files to train on (`--source recording`), each read
@@ -368,7 +381,7 @@ pub struct TrainArgs {
     /// Recording: the fraction of each recording's frames, at its end, held
     /// back as one whole time span: never trained on, its loss logged at
     /// every checkpoint, for choosing one.
-    #[arg(long, default_value_t = 0.1)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 0.1)]
     pub validation_fraction: f64,
 
     /// Seconds between progress lines when stderr is not a terminal.
@@ -384,23 +397,23 @@ pub struct BenchArgs {
     pub json: bool,
 
     /// Sequences per iteration.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 1)]
     pub batch: usize,
 
     /// Steps per sequence.
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 100)]
     pub seq_len: usize,
 
     /// Timed iterations (after one warm-up iteration).
-    #[arg(long, default_value_t = 20)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 20)]
     pub iterations: usize,
 
     /// Threads sharing the batch (as the training --threads).
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 1)]
     pub threads: usize,
 
     /// Pin to this CPU core first.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub core: Option<usize>,
 }
 
@@ -561,7 +574,7 @@ impl TrainArgs {
         if self.threads == 0 {
             return Err(invalid("--threads", "training needs at least 1 thread"));
         }
-        if self.threads > 1 && self.core.is_some() {
+        if self.threads > 1 && self.core.core.is_some() {
             return Err(invalid(
                 "--threads",
                 "--core pins the trainer to one core, where all its threads would share it",
@@ -782,7 +795,7 @@ impl TrainArgs {
             resume: self.resume,
             init_weights: self.init_weights.clone(),
             out: self.out.clone(),
-            core: self.core,
+            core: self.core.check()?,
             status_interval: Duration::from_secs_f64(self.status_interval),
             recipe: recipe
                 .into_iter()

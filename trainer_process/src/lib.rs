@@ -37,7 +37,6 @@ pub mod train;
 
 use std::process::ExitCode;
 
-use clap::Parser;
 use runtime::report::one_line;
 
 use crate::cli::{Cli, Command, command_line};
@@ -48,12 +47,14 @@ use crate::progress::Log;
 /// the `trainer_process` binary is not installed beside it.
 pub fn main_from(args: impl IntoIterator<Item = String>) -> ExitCode {
     let args: Vec<String> = args.into_iter().collect();
-    let cli = Cli::parse_from(&args);
-    let result = match &cli.command {
-        Some(Command::Bench(bench_args)) => bench::run(bench_args),
-        Some(Command::Export(export_args)) => run::export(export_args),
-        None => run::train(&cli.train, command_line(args)),
-    };
+    let cli = common::config::parse::<Cli>(&args, common::config::Role::Trainer);
+    let result = cli
+        .map_err(anyhow::Error::from)
+        .and_then(|cli| match &cli.command {
+            Some(Command::Bench(bench_args)) => bench::run(bench_args),
+            Some(Command::Export(export_args)) => run::export(export_args),
+            None => run::train(&cli.train, command_line(args)),
+        });
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

@@ -302,9 +302,8 @@ fn start(plan: &Plan, log: &Log) -> Result<(Trainer, RunState)> {
     }
     let params = match &plan.init_weights {
         Some(path) => {
-            let (params, meta) = weight_file::load_arg(path).with_context(|| {
-                format!("Unable to start from --init-weights {}", path.display())
-            })?;
+            // The error names the file (once; no second sentence around it).
+            let (params, meta) = weight_file::load_arg(path)?;
             check_grid(
                 &meta.grid,
                 &plan.grid,
