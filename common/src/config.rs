@@ -13,8 +13,9 @@
 //! | `[filter]` | `core`, `core-optional`, `budget-ms`, `wait`, `fifo-priority`, `predict-ahead` | the filter's flags of those names |
 //! | `[trainer]` | `core`, `core-optional` | the trainer's flags of those names |
 //!
-//! Precedence: a flag given wins over the file, the file over the built-in
-//! default. That is done by making the file's values the command's
+//! Precedence: a flag given wins over the file (an environment variable a
+//! flag reads, `DEEPTRACK_INSTANCE`, counts as the flag), the file over the
+//! built-in default. That is done by making the file's values the command's
 //! defaults before clap parses ([`parse`]), so every value still goes
 //! through the flag's own parser and validation, and `--help` shows the
 //! file's values as the defaults. An unknown section or key, or a value of
