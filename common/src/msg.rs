@@ -60,6 +60,11 @@ pub struct ScanMsg {
     pub scan_time: f32,
     /// Time between two beams, seconds.
     pub time_increment: f32,
+    /// The scanner's pose in an odometry frame at `stamp_ns`, if the
+    /// publisher knows it: the filter keeps its belief attached to the world
+    /// as the scanner moves (docs/ARCHITECTURE.md#ego-motion). All-zero
+    /// bytes (a zeroed sample) are "no pose": a scanner that is not moving.
+    pub pose: ScanPose,
     /// Ranges in metres. REP 117: `+inf` no return, `-inf` too close, NaN error.
     pub ranges: [f32; MAX_BEAMS],
 }
@@ -73,6 +78,52 @@ impl ScanMsg {
 
     pub fn is_reset(&self) -> bool {
         self.flags & SCAN_FLAG_RESET != 0
+    }
+}
+
+/// The scanner's pose in an odometry frame (ROS: `/odom` or tf at the
+/// scan's stamp; CARMEN logs carry it on every laser line): `x`, `y` in
+/// metres, `yaw` in radians counter-clockwise. The frame may drift but must
+/// be continuous between scans; a jump (a relocalisation) resets the
+/// filter's belief. A pose with `valid == 0` is absent, and the filter
+/// treats the scanner as not moving.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("deeptrack::ScanPose")]
+#[repr(C)]
+pub struct ScanPose {
+    pub x: f64,
+    pub y: f64,
+    pub yaw: f64,
+    /// 1: the pose is known; 0: it is not (the other fields mean nothing).
+    pub valid: u32,
+    /// Keeps the layout free of implicit padding (zero).
+    pub _pad: u32,
+}
+
+impl ScanPose {
+    /// No pose: what an all-zero sample holds.
+    pub const NONE: Self = Self {
+        x: 0.0,
+        y: 0.0,
+        yaw: 0.0,
+        valid: 0,
+        _pad: 0,
+    };
+
+    /// A known pose.
+    pub const fn new(x: f64, y: f64, yaw: f64) -> Self {
+        Self {
+            x,
+            y,
+            yaw,
+            valid: 1,
+            _pad: 0,
+        }
+    }
+
+    /// `(x, y, yaw)` if the pose is known.
+    pub fn get(&self) -> Option<(f64, f64, f64)> {
+        (self.valid != 0).then_some((self.x, self.y, self.yaw))
     }
 }
 

@@ -165,6 +165,28 @@ pub struct FilterBench {
     pub steps: u64,
     /// Where the weights came from.
     pub weights: String,
+    /// With `--ego-motion`: the same steps with a moving scanner (the
+    /// fields above are then the stationary ones, the warp's identity path).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ego_motion: Option<EgoMotionBench>,
+}
+
+/// The steps of a [`FilterBench`] timed again with a pose per scan that
+/// moves the scanner, so that every step resamples the belief.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EgoMotionBench {
+    pub max_us: f64,
+    pub mean_us: f64,
+    pub p50_us: f64,
+    pub p999_us: f64,
+    pub p99_us: f64,
+    /// The synthetic scanner's speed forward, m/s.
+    pub speed_m_s: f64,
+    /// Its turn rate, rad/s (counter-clockwise).
+    pub turn_rad_s: f64,
+    /// The scan rate the motion per scan assumes, Hz.
+    pub rate_hz: f64,
 }
 
 /// What timing training iterations measured
@@ -392,6 +414,7 @@ mod tests {
             simd: "avx512".into(),
             steps: 100,
             weights: "the shipped default weights (iteration 1000, loss 0.0347)".into(),
+            ego_motion: None,
         };
         let line = sorted_keys_json(&b).unwrap();
         assert_eq!(
@@ -407,6 +430,32 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("missing field `core`"), "{e}");
+        // With --ego-motion the moving timings come as one more key, sorted too.
+        let moving = FilterBench {
+            ego_motion: Some(EgoMotionBench {
+                max_us: 420.0,
+                mean_us: 320.5,
+                p50_us: 318.0,
+                p999_us: 410.0,
+                p99_us: 400.0,
+                speed_m_s: 1.0,
+                turn_rad_s: 0.5,
+                rate_hz: 10.0,
+            }),
+            ..b
+        };
+        let line = sorted_keys_json(&moving).unwrap();
+        assert!(
+            line.contains(
+                "\"core\":null,\"ego_motion\":{\"max_us\":420.0,\"mean_us\":320.5,\"p50_us\":318.0,"
+            ),
+            "{line}"
+        );
+        assert_eq!(serde_json::from_str::<FilterBench>(&line).unwrap(), moving);
+        let e = serde_json::from_str::<FilterBench>(&line.replace("\"rate_hz\":10.0,", ""))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("missing field `rate_hz`"), "{e}");
     }
 
     #[test]

@@ -6,16 +6,22 @@
 //! simulator: a step's cost depends on the grid and the beam count, never on
 //! the ranges (decoding is a per-cell table lookup, the network is dense), so
 //! the real-time filter need not link a simulator to measure itself.
+//!
+//! `--ego-motion` times the steps a second time with a pose per scan that
+//! moves the scanner ([`MOVING_SPEED_M_S`] forward while turning at
+//! [`MOVING_TURN_RAD_S`], at [`MOVING_RATE_HZ`]): every step then plans and
+//! resamples the belief, where the first run (no poses) takes the warp's
+//! stationary path.
 
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use common::cli::GridOverrideArgs;
-use common::msg::ScanMsg;
-use common::summary::{FilterBench, sorted_keys_json};
+use common::msg::{ScanMsg, ScanPose};
+use common::summary::{EgoMotionBench, FilterBench, sorted_keys_json};
 use network::kernels::KernelPath;
 use runtime::clock::now_ns;
-use runtime::latency::LatencyHistogram;
+use runtime::latency::{LatencyHistogram, Percentiles};
 use runtime::rt::{RtRequest, prepare_current_thread};
 
 use crate::filter::Filter;
@@ -45,12 +51,23 @@ pub struct BenchArgs {
     /// Seed of the synthetic input's object layout.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Also time the steps with a moving scanner (a pose per scan), so that
+    /// every step resamples the belief.
+    #[arg(long)]
+    pub ego_motion: bool,
     /// The grid (the weights' unless flags replace parts of it).
     #[command(flatten)]
     pub grid: GridOverrideArgs,
 }
 
 const WARMUP_STEPS: u64 = 200;
+
+/// The moving scanner of `--ego-motion`: walking pace, a slow turn, a
+/// typical scanner's rate; every scan moves it by a fraction of a cell and
+/// turns it, so no step takes the warp's whole-cell or identity paths.
+pub const MOVING_SPEED_M_S: f64 = 1.0;
+pub const MOVING_TURN_RAD_S: f64 = 0.5;
+pub const MOVING_RATE_HZ: f64 = 10.0;
 
 pub fn run(args: BenchArgs) -> Result<()> {
     anyhow::ensure!(
@@ -68,27 +85,24 @@ pub fn run(args: BenchArgs) -> Result<()> {
     for refusal in &rt.refusals {
         runtime::log_line!("bench: {refusal}; continuing without it");
     }
-    let mut filter = Filter::new(grid, &params, path, args.predict_ahead)?;
     let input = SyntheticScans::new(&grid, args.seed);
-    // A heap scan message, filled in place like a publisher fills its samples.
-    // SAFETY: all-zero bytes are a valid ScanMsg (integers and floats only).
-    let mut scan: Box<ScanMsg> = unsafe { Box::new_zeroed().assume_init() };
-    let mut hist = LatencyHistogram::new();
-    let mut total_ns = 0u64;
-    for i in 0..WARMUP_STEPS + args.steps {
-        input.scan_into(i, &mut scan);
-        let t0 = now_ns();
-        filter
-            .step(&scan)
-            .context("Unable to step on a synthetic scan")?;
-        let dt = now_ns() - t0;
-        if i >= WARMUP_STEPS {
-            hist.record_ns(dt);
-            total_ns += dt;
-        }
-    }
-    let p = hist.percentiles();
-    let mean_us = total_ns as f64 / args.steps as f64 / 1e3;
+    let build = || Filter::new(grid, &params, path, args.predict_ahead);
+    let (p, mean_us) = time_steps(&mut build()?, &input, args.steps, false)?;
+    let moving = if args.ego_motion {
+        let (m, mean_us) = time_steps(&mut build()?, &input, args.steps, true)?;
+        Some(EgoMotionBench {
+            max_us: m.max,
+            mean_us,
+            p50_us: m.p50,
+            p999_us: m.p999,
+            p99_us: m.p99,
+            speed_m_s: MOVING_SPEED_M_S,
+            turn_rad_s: MOVING_TURN_RAD_S,
+            rate_hz: MOVING_RATE_HZ,
+        })
+    } else {
+        None
+    };
     if args.json {
         let bench = FilterBench {
             core: rt.pinned_core,
@@ -102,6 +116,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
             simd: path.to_string(),
             steps: args.steps,
             weights: source,
+            ego_motion: moving,
         };
         let line = sorted_keys_json(&bench).context("Unable to write the benchmark as JSON")?;
         runtime::log::result_line(format_args!("{line}"));
@@ -118,8 +133,51 @@ pub fn run(args: BenchArgs) -> Result<()> {
             grid.height,
             rt.pinned_core
         ));
+        if let Some(m) = moving {
+            runtime::log::result_line(format_args!(
+                "  moving scanner ({MOVING_SPEED_M_S} m/s, {MOVING_TURN_RAD_S} rad/s at {MOVING_RATE_HZ} Hz, belief warped every step): p50 {:.1} us p99 {:.1} us p99.9 {:.1} us max {:.1} us, mean {:.1} us",
+                m.p50_us, m.p99_us, m.p999_us, m.max_us, m.mean_us
+            ));
+        }
     }
     Ok(())
+}
+
+/// Steps `filter` through the warm-up and `steps` timed scans; with
+/// `moving`, each scan carries the pose of the `--ego-motion` scanner.
+/// Returns the timed steps' percentiles and mean, µs.
+fn time_steps(
+    filter: &mut Filter,
+    input: &SyntheticScans,
+    steps: u64,
+    moving: bool,
+) -> Result<(Percentiles, f64)> {
+    // A heap scan message, filled in place like a publisher fills its samples.
+    // SAFETY: all-zero bytes are a valid ScanMsg (integers and floats only).
+    let mut scan: Box<ScanMsg> = unsafe { Box::new_zeroed().assume_init() };
+    let mut hist = LatencyHistogram::new();
+    let mut total_ns = 0u64;
+    let dt = 1.0 / MOVING_RATE_HZ;
+    let (mut x, mut y, mut yaw) = (0.0f64, 0.0f64, 0.0f64);
+    for i in 0..WARMUP_STEPS + steps {
+        input.scan_into(i, &mut scan);
+        if moving {
+            scan.pose = ScanPose::new(x, y, yaw);
+            x += MOVING_SPEED_M_S * dt * yaw.cos();
+            y += MOVING_SPEED_M_S * dt * yaw.sin();
+            yaw += MOVING_TURN_RAD_S * dt;
+        }
+        let t0 = now_ns();
+        filter
+            .step(&scan)
+            .context("Unable to step on a synthetic scan")?;
+        let elapsed = now_ns() - t0;
+        if i >= WARMUP_STEPS {
+            hist.record_ns(elapsed);
+            total_ns += elapsed;
+        }
+    }
+    Ok((hist.percentiles(), total_ns as f64 / steps as f64 / 1e3))
 }
 
 /// A full-circle scanner (720 beams from −π, like the simulator's default)

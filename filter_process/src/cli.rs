@@ -12,6 +12,7 @@ use network::model::Params;
 use network::weight_file;
 
 use crate::bench;
+use crate::ego::EgoConfig;
 
 /// The real-time Deep Tracking filter: subscribes to `scan`, runs one RNN
 /// step per scan on a pinned core, publishes `occupancy`, and swaps in live
@@ -44,6 +45,17 @@ common::named_values! {
         Block => "block",
         /// Busy-poll the subscriber: lowest latency, burns the whole core.
         Spin => "spin",
+    }
+}
+
+common::named_values! {
+    /// Whether the belief follows the scanner's motion (`--ego-motion`).
+    pub enum EgoMotionMode {
+        /// Resample the belief into each posed scan's frame (scans without a
+        /// pose are taken as not moving, so this costs nothing without poses).
+        On => "on",
+        /// Ignore the poses: the belief stays in the sensor frame.
+        Off => "off",
     }
 }
 
@@ -90,6 +102,46 @@ pub struct RunArgs {
     /// Kernel path to use (default: the best this CPU supports).
     #[arg(long)]
     pub simd: Option<KernelPath>,
+    /// Ego-motion compensation: keep the belief attached to the world as
+    /// the scanner moves, from the poses the scans carry.
+    #[arg(long, value_enum, default_value_t = EgoMotionMode::On)]
+    pub ego_motion: EgoMotionMode,
+    #[command(flatten)]
+    pub pose_jump: PoseJumpArgs,
+}
+
+/// The bounds beyond which a pose change is a jump (a relocalisation), not
+/// motion: the belief is reset, one log line says so, and the reset is
+/// counted in the status line's resets.
+#[derive(Debug, Clone, clap::Args)]
+pub struct PoseJumpArgs {
+    /// Largest translation between two posed scans, metres.
+    #[arg(long, default_value_t = 2.0, value_name = "M")]
+    pub max_pose_jump: f64,
+    /// Largest rotation between two posed scans, degrees.
+    #[arg(long, default_value_t = 45.0, value_name = "DEG")]
+    pub max_pose_jump_deg: f64,
+}
+
+impl PoseJumpArgs {
+    /// The ego-motion settings, `enabled` as given.
+    pub fn config(&self, enabled: bool) -> Result<EgoConfig> {
+        anyhow::ensure!(
+            self.max_pose_jump.is_finite() && self.max_pose_jump > 0.0,
+            "Unable to use --max-pose-jump {} since it must be a positive number of metres",
+            self.max_pose_jump
+        );
+        anyhow::ensure!(
+            self.max_pose_jump_deg > 0.0 && self.max_pose_jump_deg <= 180.0,
+            "Unable to use --max-pose-jump-deg {} since it must be in (0, 180] degrees",
+            self.max_pose_jump_deg
+        );
+        Ok(EgoConfig {
+            enabled,
+            max_jump_m: self.max_pose_jump,
+            max_jump_yaw: self.max_pose_jump_deg.to_radians(),
+        })
+    }
 }
 
 /// A validated run of the filter: the flags checked, the weights loaded
@@ -111,6 +163,7 @@ pub struct Plan {
     pub status_every: Duration,
     /// Scans to answer before stopping (0 = until SIGINT/SIGTERM).
     pub steps: u64,
+    pub ego: EgoConfig,
 }
 
 impl RunArgs {
@@ -143,6 +196,9 @@ impl RunArgs {
             fifo_priority: (self.fifo_priority > 0).then_some(self.fifo_priority),
             status_every: Duration::from_secs_f64(self.status_every),
             steps: self.steps,
+            ego: self
+                .pose_jump
+                .config(self.ego_motion == EgoMotionMode::On)?,
         })
     }
 }

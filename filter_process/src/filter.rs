@@ -12,6 +12,8 @@ use network::kernels::KernelPath;
 use network::model::Params;
 use thiserror::Error;
 
+use crate::ego::{EgoConfig, EgoEvent, EgoMotion, PoseJump};
+
 /// Why one scan got no answer. The step thread keeps the first one for the
 /// monitor's log.
 #[derive(Debug, Clone, PartialEq, Error)]
@@ -51,12 +53,16 @@ pub enum FilterBuildError {
 }
 
 /// What happened to the stream at this scan.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct StreamEvents {
     /// Scans missing between the previous one and this one.
     pub gap: u64,
-    /// The belief was reset (reset flag, new episode or seq went backwards).
+    /// The belief was reset (reset flag, new episode, seq went backwards or
+    /// the pose jumped).
     pub reset: bool,
+    /// The reset was the pose's: it moved beyond the `--max-pose-jump`
+    /// bounds since the previous posed scan.
+    pub pose_jump: Option<PoseJump>,
 }
 
 /// A validated weight snapshot travelling from the monitor to the step thread.
@@ -73,6 +79,7 @@ pub struct Filter {
     network: Network,
     workspace: Workspace,
     belief: Belief,
+    ego: EgoMotion,
     observation: Observation,
     occupancy: Occupancy,
     forecast: Occupancy,
@@ -88,6 +95,8 @@ pub struct Filter {
 impl Filter {
     /// A filter for `grid` running `params`; the decoder starts with the
     /// default scanner geometry and adapts to whatever the scans say.
+    /// Ego-motion compensation is on with the default bounds
+    /// ([`Filter::set_ego_motion`] changes them).
     pub fn new(
         grid: GridSpec,
         params: &Params,
@@ -108,6 +117,7 @@ impl Filter {
             network,
             workspace,
             belief,
+            ego: EgoMotion::new(grid, EgoConfig::default()),
             observation: Observation::empty(&grid),
             occupancy: Occupancy::zeros(&grid),
             forecast: Occupancy::zeros(&grid),
@@ -129,6 +139,16 @@ impl Filter {
 
     pub fn kernel_path(&self) -> KernelPath {
         self.network.path()
+    }
+
+    /// Sets the ego-motion compensation (`--ego-motion`, `--max-pose-jump`).
+    pub fn set_ego_motion(&mut self, config: EgoConfig) {
+        self.ego.set_config(config);
+    }
+
+    /// The current belief (tests compare it across filters).
+    pub fn belief(&self) -> &Belief {
+        &self.belief
     }
 
     /// Swaps in new weights between two steps (repacks in place, no
@@ -168,12 +188,22 @@ impl Filter {
         Ok(ev)
     }
 
-    /// Decodes `scan`, runs one step (and the forecast, if configured) and
+    /// Decodes `scan`, brings the belief into its sensor frame
+    /// ([`crate::ego`]), runs one step (and the forecast, if configured) and
     /// returns the stream events. A scan that cannot be decoded leaves the
     /// belief untouched and is reported, never a panic.
     pub fn step(&mut self, scan: &ScanMsg) -> Result<StreamEvents, StepError> {
         self.decoder.decode_msg(scan, &mut self.observation)?;
-        let ev = self.track_stream(scan)?;
+        let mut ev = self.track_stream(scan)?;
+        if ev.reset {
+            self.ego.restart(&scan.pose);
+        } else if let EgoEvent::Jumped(jump) =
+            self.ego
+                .before_step(&scan.pose, &self.network, &mut self.belief)?
+        {
+            ev.reset = true;
+            ev.pose_jump = Some(jump);
+        }
         self.network.step(
             &mut self.workspace,
             &mut self.belief,

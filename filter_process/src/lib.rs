@@ -16,6 +16,7 @@
 pub mod bench;
 pub mod cli;
 pub mod deadline;
+pub mod ego;
 pub mod filter;
 pub mod mailbox;
 pub mod run;

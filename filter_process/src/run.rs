@@ -49,6 +49,7 @@ pub fn run(plan: Plan) -> Result<()> {
         core: plan.core,
         fifo_priority: plan.fifo_priority,
         max_steps: plan.steps,
+        ego: plan.ego,
         board: Arc::clone(&board),
         mailbox: Arc::clone(&mailbox),
         shutdown: shutdown.clone(),
@@ -143,6 +144,7 @@ fn monitor(
     // restart with every trainer run, so the pair names a snapshot.
     let mut last_seen = (0u64, 0u64);
     let mut reasons_logged = [false; common::msg::SCAN_REJECTION_REASONS];
+    let mut pose_jumps_logged = 0u64;
     let mut flagged_stamp_logged = false;
     while !shutdown.requested() && !step_thread.is_finished() {
         // Free (or keep for reuse) snapshots the step thread is done with.
@@ -186,6 +188,7 @@ fn monitor(
                 now.line(&previous, previous_at.elapsed().as_secs_f64())
             );
             log_first_rejections(&now, &mut reasons_logged);
+            crate::ego::log_pose_jumps(&mut pose_jumps_logged);
             if !flagged_stamp_logged
                 && let Some((seq, stamp, at)) = step_loop::first_flagged_stamp()
             {

@@ -33,6 +33,7 @@ pub struct StepConfig {
     pub core: Option<usize>,
     pub fifo_priority: Option<i32>,
     pub max_steps: u64,
+    pub ego: crate::ego::EgoConfig,
     pub board: Arc<StatusBoard>,
     pub mailbox: Arc<Mailbox<Snapshot>>,
     pub shutdown: Shutdown,
@@ -100,6 +101,7 @@ fn run(cfg: StepConfig) -> Result<String> {
         && (cfg.core.is_some() || fifo_priority.is_some());
     cfg.board.realtime.store(u64::from(realtime), Relaxed);
     let mut filter = Filter::new(cfg.grid, &cfg.params, cfg.path, cfg.predict_ahead)?;
+    filter.set_ego_motion(cfg.ego);
     drop(cfg.params);
 
     let node = cfg.ipc.node("filter_step")?;
@@ -168,6 +170,9 @@ fn run(cfg: StepConfig) -> Result<String> {
             Ok(ev) => {
                 StatusBoard::add(&board.gaps, ev.gap);
                 StatusBoard::add(&board.resets, ev.reset as u64);
+                if let Some(jump) = ev.pose_jump {
+                    crate::ego::note_pose_jump(sample.seq, jump);
+                }
             }
             Err(e) => {
                 let reason = e.rejection();

@@ -1,8 +1,9 @@
 //! The filter's per-scan work — decode, network step, forecast, writing the
-//! answer, and a weight swap between steps — allocates nothing once built.
+//! answer, and a weight swap between steps — allocates nothing once built,
+//! the ego-motion warp of a moving scanner included.
 
 use common::geometry::GridSpec;
-use common::msg::{OccupancyMsg, ScanMsg};
+use common::msg::{OccupancyMsg, ScanMsg, ScanPose};
 use filter_process::filter::{Filter, Snapshot};
 use network::kernels::KernelPath;
 use network::model::Params;
@@ -34,6 +35,10 @@ fn the_step_loop_body_allocates_nothing() {
                 sim.scan_into_msg(&mut scan);
                 scan.seq = i;
                 scan.episode = i / 10; // new episodes reset the belief too
+                // A scanner moving by fractions of a cell and turning, so that
+                // ego-motion plans and resamples the belief every step.
+                let t = i as f64;
+                scan.pose = ScanPose::new(0.11 * t, 0.03 * t, 0.05 * t);
                 if swap && i == steps / 2 {
                     filter.swap_weights(&snapshot).unwrap();
                 }

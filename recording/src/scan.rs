@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use common::msg::{MAX_BEAMS, ScanMsg};
+use common::msg::{MAX_BEAMS, ScanMsg, ScanPose};
 use thiserror::Error;
 
 use crate::ros2::{Header, LaserScan, Time};
@@ -205,6 +205,9 @@ impl RecordedScan {
         out.range_max = g.range_max;
         out.scan_time = g.scan_time;
         out.time_increment = g.time_increment;
+        out.pose = self
+            .pose
+            .map_or(ScanPose::NONE, |p| ScanPose::new(p.x, p.y, p.yaw));
         for (slot, r) in out.ranges.iter_mut().zip(&self.ranges) {
             *slot = if r.is_finite() && *r < g.range_min {
                 f32::NAN

@@ -3,10 +3,10 @@
 
 mod support;
 
-use common::msg::{MAX_BEAMS, ScanMsg};
+use common::msg::{MAX_BEAMS, ScanMsg, ScanPose};
 use recording::mcap::{McapWriter, WriterOptions};
 use recording::{
-    Format, ReadEnd, RecordedScan, RecordingError, ScanGeometry, detect, open, topics,
+    Format, Pose2, ReadEnd, RecordedScan, RecordingError, ScanGeometry, detect, open, topics,
 };
 use support::{Conn, Scratch, bag, bits, flaser, scan_msgs, scans};
 
@@ -143,6 +143,17 @@ fn scans_become_scan_msgs_with_rep117_and_beam_limits() {
     );
     assert!(r[6].is_nan());
     assert_eq!(r[7], 20.0, "above range_max stays for the decoder to judge");
+    // The pose travels when the file has one (CARMEN), and is absent otherwise.
+    scan.pose = Some(Pose2 {
+        x: 1.5,
+        y: -2.0,
+        yaw: 0.25,
+    });
+    scan.to_scan_msg(3, 99, &mut msg).unwrap();
+    assert_eq!(msg.pose.get(), Some((1.5, -2.0, 0.25)));
+    scan.pose = None;
+    scan.to_scan_msg(3, 99, &mut msg).unwrap();
+    assert_eq!(msg.pose, ScanPose::NONE);
 
     scan.ranges = vec![1.0; MAX_BEAMS + 1];
     let err = scan.to_scan_msg(17, 0, &mut msg).unwrap_err().to_string();
