@@ -1,7 +1,8 @@
 //! The real filter binary (`filter_process`) against a scan publisher and
 //! an occupancy subscriber in this test: every scan gets exactly one answer with its seq,
 //! weight snapshots are swapped in live, corrupt ones are rejected, and the
-//! belief resets on a new episode.
+//! belief resets on a new episode; a moving scanner's scans are all answered,
+//! and a pose jump resets the belief with a log line and a count.
 
 mod support;
 
@@ -9,7 +10,7 @@ use std::time::{Duration, Instant};
 
 use common::geometry::GridSpec;
 use common::ipc::{IpcConfig, Topic};
-use common::msg::{OccupancyMsg, SCAN_FLAG_RESET, ScanMsg, WeightsMsg};
+use common::msg::{OccupancyMsg, SCAN_FLAG_RESET, ScanMsg, ScanPose, WeightsMsg};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
@@ -49,6 +50,18 @@ fn publish_scan(
     flags: u32,
     hit: f32,
 ) {
+    publish_posed_scan(p, seq, episode, flags, hit, ScanPose::NONE);
+}
+
+/// [`publish_scan`] with the scanner's odometry pose.
+fn publish_posed_scan(
+    p: &Publisher<ipc::Service, ScanMsg, ()>,
+    seq: u64,
+    episode: u64,
+    flags: u32,
+    hit: f32,
+    pose: ScanPose,
+) {
     let mut s = p.loan_uninit().unwrap();
     let m = s.payload_mut().as_mut_ptr();
     // SAFETY: every field is written before the sample is sent.
@@ -64,6 +77,7 @@ fn publish_scan(
         (*m).range_max = 80.0;
         (*m).scan_time = 0.01;
         (*m).time_increment = 0.0;
+        (*m).pose = pose;
         let ranges = &mut *core::ptr::addr_of_mut!((*m).ranges);
         ranges.fill(f32::INFINITY);
         ranges[..100].fill(hit);
@@ -225,4 +239,45 @@ fn belief_resets_on_a_new_episode_and_a_backwards_seq() {
         first,
         "the reset flag resets the belief"
     );
+}
+
+#[test]
+fn a_moving_scanner_is_answered_and_a_pose_jump_resets_the_belief() {
+    let h = Harness::start("filt_ego", &["--wait", "block"]);
+    let ipc = &h.pipeline.ipc;
+    let p = ports(ipc);
+    let notifier = ipc.notifier(&p._node, Topic::Scan).unwrap();
+    let run = |seq: u64, hit: f32, pose: ScanPose| {
+        publish_posed_scan(&p.scans, seq, 1, 0, hit, pose);
+        notifier.notify().unwrap();
+        answer(&p.answers, seq).1
+    };
+    let first = run(1, 5.0, ScanPose::new(0.0, 0.0, 0.0));
+    // Walking pace at 10 Hz while turning: every step resamples the belief,
+    // and every scan is answered, in order.
+    let mut moving = Vec::new();
+    for s in 2..40 {
+        let t = s as f64;
+        moving.push(run(s, 12.0, ScanPose::new(0.1 * t, 0.01 * t, 0.05 * t)));
+    }
+    assert!(
+        moving.iter().flatten().all(|p| p.is_finite()),
+        "a warped belief gives finite probabilities"
+    );
+    // A relocalisation 50 m away: the belief starts over, as for a new
+    // stream, instead of being smeared across the grid.
+    assert_eq!(
+        run(40, 5.0, ScanPose::new(50.0, 0.0, 0.0)),
+        first,
+        "a pose jump resets the belief"
+    );
+    let line = h
+        .filter
+        .wait_for_line("scan pose jumps", Duration::from_secs(10));
+    assert!(
+        line.contains("so far: 1,") && line.contains("seq 40"),
+        "{line}"
+    );
+    // The reset is counted where resets are: the status line.
+    h.filter.wait_for_line("resets 1,", Duration::from_secs(10));
 }

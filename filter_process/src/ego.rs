@@ -183,7 +183,7 @@ pub fn log_pose_jumps(logged: &mut u64) {
     *logged = jumps;
     if let Some((seq, jump)) = FIRST_POSE_JUMP.get() {
         runtime::log_line!(
-            "filter: the scan pose jumped beyond --max-pose-jump {jumps} times so far, each resetting the belief (counted in resets); first at scan seq {seq}: {:.2} m and {:.1} deg since the previous posed scan",
+            "filter: scan pose jumps beyond --max-pose-jump so far: {jumps}, each resetting the belief (counted in resets); the first at scan seq {seq}: {:.2} m and {:.1} deg since the previous posed scan",
             jump.distance_m,
             jump.yaw_rad.to_degrees()
         );
