@@ -93,10 +93,6 @@ impl EgoMotion {
         }
     }
 
-    pub fn config(&self) -> EgoConfig {
-        self.config
-    }
-
     /// Changes the settings between two steps (no allocation).
     pub fn set_config(&mut self, config: EgoConfig) {
         self.config = config;
