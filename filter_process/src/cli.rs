@@ -308,6 +308,45 @@ mod tests {
     }
 
     #[test]
+    fn ego_motion_is_on_by_default_and_bad_jump_bounds_name_their_flag() {
+        let run = |args: &[&str]| {
+            let argv = ["filter_process", "--untrained"]
+                .into_iter()
+                .chain(args.iter().copied());
+            <Cli as clap::Parser>::try_parse_from(argv)
+                .unwrap()
+                .run
+                .plan()
+        };
+        assert_eq!(run(&[]).unwrap().ego, EgoConfig::default());
+        let off = run(&[
+            "--ego-motion",
+            "off",
+            "--max-pose-jump",
+            "0.5",
+            "--max-pose-jump-deg",
+            "90",
+        ])
+        .unwrap()
+        .ego;
+        assert!(!off.enabled);
+        assert_eq!(off.max_jump_m, 0.5);
+        assert!((off.max_jump_yaw - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+        for (flag, value) in [
+            ("--max-pose-jump", "0"),
+            ("--max-pose-jump", "NaN"),
+            ("--max-pose-jump-deg", "181"),
+            ("--max-pose-jump-deg", "-1"),
+        ] {
+            let e = run(&[&format!("{flag}={value}")]).unwrap_err().to_string();
+            assert!(
+                e.starts_with(&format!("Unable to use {flag} {value}")),
+                "{e}"
+            );
+        }
+    }
+
+    #[test]
     fn without_grid_flags_the_filter_runs_the_weights_grid() {
         let (_, meta) = weight_file::load_default().unwrap();
         let (grid, _, source) = load_params(None, false, &flags(&[])).unwrap();
