@@ -12,7 +12,7 @@
 //! **The rule** ([`judge`]). Every snapshot due (every `--publish-every`
 //! iterations) is a candidate. The candidate and the incumbent (the last
 //! snapshot published, or the run's starting weights before any) are each
-//! scored by [`score_recorded`] under the official dropout
+//! scored by [`score_pooled`] under the official dropout
 //! ([`FrameSchedule::OFFICIAL`]) on the same held-back frames. The candidate
 //! is published iff all of
 //!
