@@ -164,7 +164,7 @@ fn view_without_truth_shows_the_stream_and_says_there_is_no_truth() {
     assert_eq!(field(last, "truth"), "none", "{last}");
     assert_eq!(field(last, "occluded_f1"), "-", "{last}");
     assert_eq!(field(last, "weights"), "v4", "{last}");
-    assert_eq!(field(last, "compute_us"), "250", "{last}");
+    assert_eq!(field(last, "compute_ms"), "0.25", "{last}");
     assert_eq!(field(last, "bad_scans"), "0", "{last}");
 }
 

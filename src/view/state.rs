@@ -123,7 +123,7 @@ pub struct Status {
     pub frames: u64,
     pub gaps: u64,
     pub weights_version: Option<u64>,
-    pub compute_us: Option<f64>,
+    pub compute_ms: Option<f64>,
     pub age_ms: Option<f64>,
     /// Live F1 on occluded cells and the frames it covers; `None` without truth.
     pub occluded_f1: Option<(f64, usize)>,
@@ -138,12 +138,12 @@ impl std::fmt::Display for Status {
         }
         write!(
             f,
-            "seq={} frames={} gaps={} weights=v{} compute_us={} age_ms={} ",
+            "seq={} frames={} gaps={} weights=v{} compute_ms={} age_ms={} ",
             opt(self.seq),
             self.frames,
             self.gaps,
             opt(self.weights_version),
-            opt(self.compute_us.map(|v| format!("{v:.0}"))),
+            opt(self.compute_ms.map(|v| format!("{v:.2}"))),
             opt(self.age_ms.map(|v| format!("{v:.2}"))),
         )?;
         match (self.truth, self.occluded_f1) {
@@ -309,7 +309,7 @@ impl LiveState {
             frames: self.frames,
             gaps: self.gaps,
             weights_version: latest.map(|(_, f)| f.weights_version),
-            compute_us: latest.map(|(_, f)| f.compute_ns as f64 / 1e3),
+            compute_ms: latest.map(|(_, f)| f.compute_ns as f64 / 1e6),
             age_ms: latest.map(|(_, f)| f.age_ns as f64 / 1e6),
             occluded_f1: self.occluded_f1(),
             truth: self.has_truth(now),
@@ -366,7 +366,7 @@ mod tests {
         assert_eq!(status.seq, Some(2));
         assert_eq!(status.frames, 2);
         assert_eq!(status.weights_version, Some(2));
-        assert_eq!(status.compute_us, Some(500.0));
+        assert_eq!(status.compute_ms, Some(0.5));
         assert!(
             status
                 .to_string()

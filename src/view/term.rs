@@ -370,7 +370,7 @@ mod tests {
             Panel::Prediction(&p),
             Panel::Truth(&truth),
         ];
-        let status = "seq=12345 frames=12345 gaps=0 weights=v3 compute_us=2345 age_ms=3.21 \
+        let status = "seq=12345 frames=12345 gaps=0 weights=v3 compute_ms=2.35 age_ms=3.21 \
                       occluded_f1=0.512 window=100 truth=yes  bad_scans=0  (Ctrl-C quits)";
         let mut out = String::new();
         draw(
