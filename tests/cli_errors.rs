@@ -130,6 +130,7 @@ fn a_bad_weight_file_is_named_once_by_every_tool_and_the_demo_blames_no_role() {
         let message = line.strip_prefix(lead).unwrap();
         assert!(message.starts_with(&expected), "{name} {args:?}: {line}");
         assert_eq!(line.matches(&file).count(), 1, "{line}");
+        assert_eq!(line.matches("Unable to").count(), 1, "one sentence: {line}");
         assert!(!line.contains("trainer"), "{line}");
     }
 }

@@ -119,14 +119,16 @@ pub enum WeightFileError {
     /// [`MAX_FILE_BYTES`].
     #[error("Unable to read the weight file {} since {source}", path.display())]
     Read { path: PathBuf, source: ReadError },
-    /// The contents of the file at `path` are refused ([`load`]; `source`
+    /// The contents of the file at `path` are refused ([`load`]; `refused`
     /// is the reason [`load_bytes`] gives). The message is one sentence
     /// naming the file once: "Unable to load the weights from PATH since
-    /// REASON", REASON being `source`'s own "since" clause.
-    #[error("Unable to load the weights from {} since {}", path.display(), reason(source))]
+    /// REASON", REASON being `refused`'s own "since" clause. `refused` is
+    /// deliberately not the error's source: a reporter that prints the
+    /// chain would repeat the reason.
+    #[error("Unable to load the weights from {} since {}", path.display(), reason(refused))]
     InFile {
         path: PathBuf,
-        source: Box<WeightFileError>,
+        refused: Box<WeightFileError>,
     },
     /// The file would be larger than [`MAX_FILE_BYTES`], which loading refuses
     /// (a note of about a megabyte).
@@ -247,9 +249,9 @@ pub fn load(path: &Path) -> Result<(Params, WeightFileMeta), WeightFileError> {
             path: path.to_path_buf(),
             source,
         })?;
-    load_bytes(&bytes).map_err(|source| WeightFileError::InFile {
+    load_bytes(&bytes).map_err(|refused| WeightFileError::InFile {
         path: path.to_path_buf(),
-        source: Box::new(source),
+        refused: Box::new(refused),
     })
 }
 

@@ -159,7 +159,7 @@ fn a_bad_file_is_named_in_the_error() {
         std::fs::write(&path, bytes).unwrap();
         let e = weight_file::load(&path).unwrap_err();
         assert!(
-            matches!(&e, WeightFileError::InFile { path: p, source } if *p == path && matches!(**source, WeightFileError::Format(_))),
+            matches!(&e, WeightFileError::InFile { path: p, refused } if *p == path && matches!(**refused, WeightFileError::Format(_))),
             "{e}"
         );
         assert!(
