@@ -52,6 +52,10 @@ impl Header for ScanMsg {
         ("range_min", |m| short(m.range_min)),
         ("range_max", |m| short(m.range_max)),
         ("scan_time", |m| short(m.scan_time)),
+        // `[x, y, yaw]` in the odometry frame (m, m, rad), null without one.
+        ("pose", |m| {
+            json!(m.pose.get().map(|(x, y, yaw)| [x, y, yaw]))
+        }),
     ];
     fn seq(&self) -> u64 {
         self.seq
@@ -179,6 +183,19 @@ impl Header for StatusMsg {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_scan_pose_prints_as_x_y_yaw_and_its_absence_as_null() {
+        let pose = |m: &ScanMsg| {
+            let (_, field) = ScanMsg::FIELDS.iter().find(|(n, _)| *n == "pose").unwrap();
+            field(m)
+        };
+        // SAFETY: all-zero bytes are a valid ScanMsg (integers and floats only).
+        let mut msg: Box<ScanMsg> = unsafe { Box::new_zeroed().assume_init() };
+        assert_eq!(pose(&msg), Value::Null);
+        msg.pose = common::msg::ScanPose::new(1.5, -2.0, 0.25);
+        assert_eq!(pose(&msg), json!([1.5, -2.0, 0.25]));
+    }
 
     #[test]
     fn floats_print_as_written_and_non_finite_ones_as_null() {
