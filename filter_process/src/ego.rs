@@ -16,7 +16,6 @@
 //! a step warps into the spare and swaps the two.
 
 use std::sync::OnceLock;
-use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
 
 use common::geometry::GridSpec;
 use common::msg::ScanPose;
@@ -156,23 +155,20 @@ impl EgoMotion {
     }
 }
 
-/// Pose jumps so far, and the first one with its scan's `seq`: the step
-/// thread notes them (an atomic add and, once, a store of numbers: no
-/// allocation, no I/O); the monitor logs them.
-static POSE_JUMPS: AtomicU64 = AtomicU64::new(0);
+/// The first pose jump with its scan's `seq`: the step thread notes it (a
+/// store of numbers, once: no allocation, no I/O); the monitor logs it. The
+/// count is the status board's `pose_jumps`.
 static FIRST_POSE_JUMP: OnceLock<(u64, PoseJump)> = OnceLock::new();
 
 /// Called by the step thread when the scan `seq` reset the belief on a pose
-/// jump.
-pub fn note_pose_jump(seq: u64, jump: PoseJump) {
-    POSE_JUMPS.fetch_add(1, Relaxed);
+/// jump (after counting it on the status board).
+pub fn note_first_pose_jump(seq: u64, jump: PoseJump) {
     let _ = FIRST_POSE_JUMP.set((seq, jump));
 }
 
-/// Called by the monitor with the count it logged last: one log line when
-/// the pose jumped since.
-pub fn log_pose_jumps(logged: &mut u64) {
-    let jumps = POSE_JUMPS.load(Relaxed);
+/// Called by the monitor with the board's `jumps` so far and the count it
+/// logged last: one log line when the pose jumped since.
+pub fn log_pose_jumps(jumps: u64, logged: &mut u64) {
     if jumps == *logged {
         return;
     }

@@ -192,7 +192,10 @@ fn monitor(
                 now.line(&previous, previous_at.elapsed().as_secs_f64())
             );
             log_first_rejections(&now, &mut reasons_logged);
-            crate::ego::log_pose_jumps(&mut pose_jumps_logged);
+            crate::ego::log_pose_jumps(
+                board.pose_jumps.load(std::sync::atomic::Ordering::Relaxed),
+                &mut pose_jumps_logged,
+            );
             if !flagged_stamp_logged
                 && let Some((seq, stamp, at)) = step_loop::first_flagged_stamp()
             {

@@ -17,6 +17,9 @@ pub struct StatusBoard {
     misses_slow_step: AtomicU64,
     pub gaps: AtomicU64,
     pub resets: AtomicU64,
+    /// Resets of the belief on a scan pose jump (also counted in `resets`;
+    /// the monitor logs when it grows, `crate::ego::log_pose_jumps`).
+    pub pose_jumps: AtomicU64,
     /// Scans rejected, by [`ScanRejection`] index.
     rejections: [AtomicU64; SCAN_REJECTION_REASONS],
     /// Answered scans whose stamp was outside the sane window of this

@@ -176,7 +176,8 @@ fn run(cfg: StepConfig) -> Result<String> {
                 StatusBoard::add(&board.gaps, ev.gap);
                 StatusBoard::add(&board.resets, ev.reset as u64);
                 if let Some(jump) = ev.pose_jump {
-                    crate::ego::note_pose_jump(sample.seq, jump);
+                    StatusBoard::add(&board.pose_jumps, 1);
+                    crate::ego::note_first_pose_jump(sample.seq, jump);
                 }
             }
             Err(e) => {
