@@ -9,6 +9,12 @@
 //!   legtracker scanner (768 beams over 269.6°, 0.03–11 m, "0 = no
 //!   return", dropouts and errors).
 //!
+//! * `--robot-motion drive` (people-indoor only): the scanner drives
+//!   through the world ([`crate::robot`]) at up to `--robot-speed` m/s and
+//!   `--robot-turn-rate` rad/s, and each scan carries its odometry pose,
+//!   optionally with `--odometry-noise` and `--odometry-drift`. The default,
+//!   `off`, is the robot standing still, exactly as before.
+//!
 //! **The grid stays the grid flags'** (or the weights' for `eval`/`render`):
 //! a preset does not change them, since the grid is the contract between
 //! the simulator, the filter and the weights. Instead the people-indoor
@@ -22,7 +28,10 @@ use thiserror::Error;
 
 use common::scan::ScanError;
 
-use crate::{Motion, ScannerConfig, ScannerConfigError, ShapeMode, SimConfig, SimConfigError};
+use crate::{
+    DriveConfig, DriveConfigError, Motion, RobotMotion, ScannerConfig, ScannerConfigError,
+    ShapeMode, SimConfig, SimConfigError,
+};
 
 common::named_values! {
     /// A named world.
@@ -45,6 +54,19 @@ common::named_values! {
         /// The legtracker recordings' device: 768 beams from -135° over 269.6°,
         /// 0.03-11 m, 0 for no return, 5% dropouts, 0.1% NaN errors.
         Legtracker => "legtracker",
+    }
+}
+
+common::named_values! {
+    /// How the robot moves.
+    pub enum RobotMotionPreset {
+        /// The scanner stands still at the grid's robot cell; scans carry
+        /// no pose.
+        Off => "off",
+        /// The scanner drives through the people-indoor world (straight
+        /// runs, turns, stops; never into walls, boxes or people) and each
+        /// scan carries its odometry pose.
+        Drive => "drive",
     }
 }
 
@@ -103,14 +125,38 @@ pub struct WorldArgs {
     /// people-indoor].
     #[arg(long, value_enum)]
     pub scanner: Option<ScannerPreset>,
+    /// How the robot moves: `off` (stands still, scans carry no pose) or
+    /// `drive` (drives through the people-indoor world and publishes its
+    /// odometry pose with each scan; truth stays in the current sensor
+    /// frame).
+    #[arg(long, value_enum, default_value_t = RobotMotionPreset::Off)]
+    pub robot_motion: RobotMotionPreset,
+    /// Top speed of the driving robot, m/s [default: 1].
+    #[arg(long, allow_negative_numbers = true)]
+    pub robot_speed: Option<f32>,
+    /// Top turn rate of the driving robot, rad/s [default: 1].
+    #[arg(long, allow_negative_numbers = true)]
+    pub robot_turn_rate: Option<f32>,
+    /// Odometry noise of the driving robot: relative standard deviation of
+    /// each step's distance and turn in the published pose (the scans and
+    /// truth stay true) [default: 0].
+    #[arg(long, allow_negative_numbers = true)]
+    pub odometry_noise: Option<f32>,
+    /// Odometry drift of the driving robot: heading bias of the published
+    /// pose, rad per metre travelled, its sign drawn per episode
+    /// [default: 0].
+    #[arg(long, allow_negative_numbers = true)]
+    pub odometry_drift: Option<f32>,
 }
 
-/// A flag that the chosen world does not have.
+/// A flag that the chosen world (or robot motion) does not have.
 #[derive(Debug, Clone, PartialEq, Error)]
-#[error("Unable to use {flag} with --world {world} since {why}")]
+#[error("Unable to use {flag} with {setting} since {why}")]
 pub struct WorldFlagError {
     pub flag: &'static str,
-    pub world: String,
+    /// The choice that lacks it, as typed: `--world paper`,
+    /// `--robot-motion off`.
+    pub setting: String,
     pub why: &'static str,
 }
 
@@ -145,6 +191,12 @@ pub fn config_flag(e: &SimConfigError, beams: &'static str) -> &'static str {
         SimConfigError::Scanner(ScannerConfigError::Geometry(_)) => beams,
         SimConfigError::People(_) => "--world/--scan-hz/--person-radius/--person-speed",
         SimConfigError::Structure(_) => "--world/--clutter",
+        SimConfigError::Drive(DriveConfigError::Speed(_)) => "--robot-speed",
+        SimConfigError::Drive(DriveConfigError::TurnRate(_)) => "--robot-turn-rate",
+        SimConfigError::Drive(DriveConfigError::OdometryNoise(_)) => "--odometry-noise",
+        SimConfigError::Drive(DriveConfigError::OdometryDrift(_)) => "--odometry-drift",
+        SimConfigError::Drive(DriveConfigError::Length { .. })
+        | SimConfigError::DriveWithoutPeople => "--world/--robot-motion",
         // The rest are not on the command line: the chosen world's defaults,
         // which cannot fail.
         _ => "--world/--shape",
@@ -176,7 +228,7 @@ impl WorldArgs {
     ) -> Result<SimConfig, WorldFlagError> {
         let refuse = |flag, why| WorldFlagError {
             flag,
-            world: self.world.name().to_string(),
+            setting: format!("--world {}", self.world.name()),
             why,
         };
         let mut config = match self.world {
@@ -194,6 +246,12 @@ impl WorldArgs {
                     return Err(refuse(
                         "--person-radius/--person-speed",
                         "it has no people (its sizes and speeds are in cells)",
+                    ));
+                }
+                if self.robot_motion != RobotMotionPreset::Off {
+                    return Err(refuse(
+                        "--robot-motion drive",
+                        "its objects' straight paths are planned around a robot standing still (drive through --world people-indoor)",
                     ));
                 }
                 SimConfig {
@@ -245,7 +303,39 @@ impl WorldArgs {
         if let Some(p) = self.error_rate {
             config.scanner.error_rate = p;
         }
+        config.robot = self.robot_motion()?;
         Ok(config)
+    }
+
+    /// The robot motion of `--robot-motion` and its flags (refused with
+    /// `off`, where the robot has no speed or odometry).
+    fn robot_motion(&self) -> Result<RobotMotion, WorldFlagError> {
+        let flags = [
+            ("--robot-speed", self.robot_speed),
+            ("--robot-turn-rate", self.robot_turn_rate),
+            ("--odometry-noise", self.odometry_noise),
+            ("--odometry-drift", self.odometry_drift),
+        ];
+        match self.robot_motion {
+            RobotMotionPreset::Off => match flags.iter().find(|(_, v)| v.is_some()) {
+                Some(&(flag, _)) => Err(WorldFlagError {
+                    flag,
+                    setting: "--robot-motion off".to_string(),
+                    why: "the robot stands still and its scans carry no pose (pass --robot-motion drive)",
+                }),
+                None => Ok(RobotMotion::Off),
+            },
+            RobotMotionPreset::Drive => {
+                let d = DriveConfig::default();
+                Ok(RobotMotion::Drive(DriveConfig {
+                    max_speed_mps: self.robot_speed.unwrap_or(d.max_speed_mps),
+                    max_turn_rate: self.robot_turn_rate.unwrap_or(d.max_turn_rate),
+                    odometry_noise: self.odometry_noise.unwrap_or(d.odometry_noise),
+                    odometry_drift: self.odometry_drift.unwrap_or(d.odometry_drift),
+                    ..d
+                }))
+            }
+        }
     }
 
     /// The scan rate the world's motion is defined at: `--scan-hz` or the
@@ -320,6 +410,19 @@ impl WorldArgs {
         }
         if let Some(s) = self.scanner {
             recipe.push(("scanner", s.name().to_string()));
+        }
+        if self.robot_motion != RobotMotionPreset::Off {
+            recipe.push(("robot-motion", self.robot_motion.name().to_string()));
+        }
+        for (flag, value) in [
+            ("robot-speed", self.robot_speed),
+            ("robot-turn-rate", self.robot_turn_rate),
+            ("odometry-noise", self.odometry_noise),
+            ("odometry-drift", self.odometry_drift),
+        ] {
+            if let Some(v) = value {
+                recipe.push((flag, v.to_string()));
+            }
         }
         recipe
     }

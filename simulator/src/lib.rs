@@ -1,5 +1,6 @@
-//! The simulator: a static robot at the robot-frame origin with a 2D laser
-//! scanner, and objects moving around it. Two motion models:
+//! The simulator: a robot with a 2D laser scanner, standing at the
+//! robot-frame origin or driving ([`robot`]), and objects moving around it.
+//! Two motion models:
 //!
 //! * the paper's scenario (§Experimental Results, the default, [`Motion::Crossing`]):
 //!   a varying number of circles and/or axis-aligned squares crossing an
@@ -15,6 +16,8 @@
 //! * [`structure`] — walls and boxes, the scene kinds, exact ray/segment
 //!   intersection and the structure's truth rule;
 //! * [`people`] — the people motion model;
+//! * [`robot`] — the driving robot (`--robot-motion drive`): its profile,
+//!   its collision avoidance and its odometry;
 //! * [`scanner`] — analytic ray casting with REP 117 ranges, noise and
 //!   device quirks;
 //! * [`truth`] — the ground-truth raster (a cell is occupied iff its centre
@@ -29,19 +32,31 @@
 //! often, or with how much noise it is scanned.
 //!
 //! The structure of an episode is drawn from the world stream first, before
-//! any mover.
+//! any mover. A driving robot has two more streams of its own, one for its
+//! manoeuvres and one for its odometry's errors (so noise on the published
+//! pose changes nothing else).
+//!
+//! **Frames.** A robot standing still is the world frame's origin: the
+//! world is simulated in the robot frame, as it always was. A driving
+//! robot's world lives in the odometry frame, and each step the structure
+//! and the people are moved into the current sensor frame before the scan
+//! is cast and the truth rasterised; everything a [`Simulator`] hands out
+//! (scans, truth, objects, structure) is in the current sensor frame, and
+//! [`Simulator::true_pose`] / [`Simulator::odometry_pose`] say where that
+//! frame is.
 //!
 //! **Cost.** Nothing allocates after construction, `reset` included: the
 //! object and structure lists have their room from the start, and scans and
-//! truth are written into caller buffers. The scanner does not move, so the
-//! structure's beam ranges and raster are computed once per episode and each
-//! step only adds the movers.
+//! truth are written into caller buffers. A scanner standing still computes
+//! the structure's beam ranges and raster once per episode and each step
+//! only adds the movers; a driving one recomputes them every step.
 //!
 //! One step of the paper's scenario, in order: every object moves, objects
 //! past the departure margin leave, and at most one new object may arrive.
 
 pub mod cli;
 pub mod people;
+pub mod robot;
 pub mod scanner;
 pub mod structure;
 pub mod truth;
@@ -56,6 +71,7 @@ use common::msg::{MAX_OBJECTS, ObjectState, ScanMsg};
 use common::scan::ScanGeometry;
 
 pub use people::{PeopleConfig, PeopleConfigError};
+pub use robot::{DriveConfig, DriveConfigError, RobotMotion, RobotPose};
 pub use scanner::{NoReturn, Scanner, ScannerConfig, ScannerConfigError};
 pub use structure::{Structure, StructureConfig, StructureConfigError};
 pub use world::{Object, Shape};
@@ -124,6 +140,9 @@ pub struct SimConfig {
     /// Crossing: candidates drawn per attempted spawn before giving up until the next step.
     pub spawn_attempts: u32,
     pub scanner: ScannerConfig,
+    /// Whether the robot stands still (the default) or drives (people
+    /// worlds only).
+    pub robot: RobotMotion,
 }
 
 impl Default for SimConfig {
@@ -142,6 +161,7 @@ impl Default for SimConfig {
             clearance_cells: 0.1,
             spawn_attempts: 32,
             scanner: ScannerConfig::default(),
+            robot: RobotMotion::Off,
         }
     }
 }
@@ -227,6 +247,14 @@ pub enum SimConfigError {
     /// The structure the people walk among is invalid.
     #[error(transparent)]
     Structure(#[from] StructureConfigError),
+    /// The driving robot's profile or odometry is invalid.
+    #[error(transparent)]
+    Drive(#[from] DriveConfigError),
+    /// The robot is to drive through the paper's world.
+    #[error(
+        "Unable to drive the robot through the paper's world since its objects' straight paths are planned around a robot standing at the origin (drive through --world people-indoor)"
+    )]
+    DriveWithoutPeople,
     /// The grid's cells are too coarse for the smallest person.
     #[error(
         "Unable to simulate people of radius {radius} m on cells of {resolution} m since a person must cover a cell centre wherever it stands (cells of at most {max} m; the people-indoor grid is 80x80 cells of 0.2 m with the robot at row 40, column 40)"
@@ -243,6 +271,12 @@ impl SimConfig {
     pub fn validate(&self) -> Result<(), SimConfigError> {
         self.grid.validate()?;
         self.scanner.resolve(&self.grid)?;
+        if let RobotMotion::Drive(drive) = &self.robot {
+            drive.validate()?;
+            if self.motion == Motion::Crossing {
+                return Err(SimConfigError::DriveWithoutPeople);
+            }
+        }
         if let Motion::People(people) = &self.motion {
             return self.validate_people(people);
         }
@@ -351,6 +385,14 @@ impl Movers {
     }
 }
 
+/// What a driving robot sees: the structure and the movers moved into its
+/// current sensor frame (refreshed every step).
+#[derive(Debug, Clone)]
+struct SensorView {
+    structure: Structure,
+    objects: Vec<Object>,
+}
+
 /// The world plus its scanner, stepping one scan period at a time.
 #[derive(Debug, Clone)]
 pub struct Simulator {
@@ -358,18 +400,34 @@ pub struct Simulator {
     scanner: Scanner,
     movers: Movers,
     sensor_rng: Pcg64Mcg,
-    /// Raw beam ranges to the episode's structure (`+inf` where none).
+    /// Raw beam ranges to the structure (`+inf` where none), in the current
+    /// sensor frame.
     structure_ranges: Vec<f32>,
-    /// The structure's truth raster.
+    /// The structure's truth raster, in the current sensor frame.
     structure_cells: Vec<u8>,
+    /// `Some` iff the robot drives.
+    view: Option<Box<SensorView>>,
 }
 
-/// The independent world and sensor streams of a seed.
-fn streams(seed: u64) -> (Pcg64Mcg, Pcg64Mcg) {
+/// The independent streams of a seed.
+struct Streams {
+    world: Pcg64Mcg,
+    sensor: Pcg64Mcg,
+    /// The driving robot's manoeuvres and its odometry's errors (drawn
+    /// after the others, so they are what they always were).
+    robot: (Pcg64Mcg, Pcg64Mcg),
+}
+
+fn streams(seed: u64) -> Streams {
     let mut master = Pcg64Mcg::seed_from_u64(seed);
-    let world = Pcg64Mcg::seed_from_u64(master.next_u64());
-    let sensor = Pcg64Mcg::seed_from_u64(master.next_u64());
-    (world, sensor)
+    let mut next = || Pcg64Mcg::seed_from_u64(master.next_u64());
+    let (world, sensor) = (next(), next());
+    let robot = (next(), next());
+    Streams {
+        world,
+        sensor,
+        robot,
+    }
 }
 
 impl Simulator {
@@ -378,20 +436,30 @@ impl Simulator {
     pub fn new(config: SimConfig, seed: u64) -> Result<Self, SimConfigError> {
         config.validate()?;
         let scanner = Scanner::new(&config.scanner, &config.grid)?;
-        let (world_rng, sensor_rng) = streams(seed);
+        let streams = streams(seed);
         let movers = match &config.motion {
-            Motion::Crossing => Movers::Crossing(world::World::new(&config, world_rng)),
+            Motion::Crossing => Movers::Crossing(world::World::new(&config, streams.world)),
             Motion::People(people) => Movers::People(Box::new(people::PeopleWorld::new(
-                &config, people, world_rng,
+                &config,
+                people,
+                streams.world,
+                streams.robot,
             ))),
         };
+        let view = matches!(config.robot, RobotMotion::Drive(_)).then(|| {
+            Box::new(SensorView {
+                structure: Structure::empty(),
+                objects: Vec::with_capacity(config.max_objects),
+            })
+        });
         let mut sim = Self {
             structure_ranges: vec![f32::INFINITY; scanner.geometry().beam_count],
             structure_cells: vec![0; config.grid.cells()],
             config,
             scanner,
             movers,
-            sensor_rng,
+            sensor_rng: streams.sensor,
+            view,
         };
         sim.bake_structure();
         Ok(sim)
@@ -400,34 +468,50 @@ impl Simulator {
     /// Starts the episode of `seed` at step 0, exactly as [`Simulator::new`]
     /// would, reusing the buffers.
     pub fn reset(&mut self, seed: u64) {
-        let (world_rng, sensor_rng) = streams(seed);
+        let streams = streams(seed);
         match &mut self.movers {
-            Movers::Crossing(w) => w.reset(world_rng),
-            Movers::People(w) => w.reset(world_rng),
+            Movers::Crossing(w) => w.reset(streams.world),
+            Movers::People(w) => w.reset(streams.world, streams.robot),
         }
-        self.sensor_rng = sensor_rng;
+        self.sensor_rng = streams.sensor;
         self.bake_structure();
     }
 
-    /// Computes the episode's structure ranges and raster (once per
-    /// episode: neither the scanner nor the structure moves).
+    /// Computes the structure's ranges and raster: once per episode for a
+    /// robot standing still (neither it nor the structure moves), and of
+    /// every step's sensor frame for a driving one.
     fn bake_structure(&mut self) {
         let Movers::People(w) = &self.movers else {
             // The paper's world never has structure: the buffers stay as built.
             return;
         };
+        let structure = match (&mut self.view, w.robot()) {
+            (Some(view), Some(robot)) => {
+                let frame = robot.robot_from_odom();
+                w.structure().moved_into(frame, &mut view.structure);
+                view.objects.clear();
+                view.objects
+                    .extend(w.objects().iter().map(|o| o.moved(frame)));
+                &view.structure
+            }
+            _ => w.structure(),
+        };
         self.scanner
-            .structure_ranges_into(w.structure(), &mut self.structure_ranges)
+            .structure_ranges_into(structure, &mut self.structure_ranges)
             .expect("sized for the scanner");
         self.structure_cells.fill(0);
-        structure::rasterise_structure(&self.config.grid, w.structure(), &mut self.structure_cells);
+        structure::rasterise_structure(&self.config.grid, structure, &mut self.structure_cells);
     }
 
-    /// Advances one step: move, depart, arrive.
+    /// Advances one step: move (the robot first, if it drives), depart,
+    /// arrive.
     pub fn step(&mut self) {
         match &mut self.movers {
             Movers::Crossing(w) => w.advance(),
             Movers::People(w) => w.advance(),
+        }
+        if self.view.is_some() {
+            self.bake_structure();
         }
     }
 
@@ -439,18 +523,49 @@ impl Simulator {
         }
     }
 
-    /// The objects at the current step, in order of arrival.
+    /// The objects at the current step, in order of arrival, in the
+    /// current sensor frame.
     pub fn objects(&self) -> &[Object] {
-        self.movers.objects()
+        match &self.view {
+            Some(view) => &view.objects,
+            None => self.movers.objects(),
+        }
     }
 
-    /// The static structure of the episode (`None` for the paper's world,
-    /// which has none).
+    /// The static structure of the episode in the current sensor frame
+    /// (`None` for the paper's world, which has none).
     pub fn structure(&self) -> Option<&Structure> {
-        match &self.movers {
-            Movers::Crossing(_) => None,
-            Movers::People(w) => Some(w.structure()),
+        match (&self.movers, &self.view) {
+            (Movers::Crossing(_), _) => None,
+            (Movers::People(_), Some(view)) => Some(&view.structure),
+            (Movers::People(w), None) => Some(w.structure()),
         }
+    }
+
+    /// The driving robot, if it drives.
+    fn robot(&self) -> Option<&robot::Robot> {
+        match &self.movers {
+            Movers::People(w) => w.robot(),
+            Movers::Crossing(_) => None,
+        }
+    }
+
+    /// Where the sensor truly is at the current step, `odom_from_robot`
+    /// (the odometry frame is the sensor frame of the episode's first step):
+    /// what the scans and the truth are taken from. The identity for a
+    /// robot standing still.
+    pub fn true_pose(&self) -> RobotPose {
+        self.robot()
+            .map_or(RobotPose::default(), robot::Robot::pose)
+    }
+
+    /// The pose the robot's odometry reports at the current step (the true
+    /// pose with the configured noise and drift; exactly the true pose
+    /// without them): what [`Self::scan_into_msg`] publishes and a filter
+    /// compensates by. `None` for a robot standing still, whose scans carry
+    /// no pose.
+    pub fn odometry_pose(&self) -> Option<RobotPose> {
+        self.robot().map(robot::Robot::odometry)
     }
 
     pub fn config(&self) -> &SimConfig {
@@ -466,16 +581,18 @@ impl Simulator {
     /// `ranges`, with noise drawn from the sensor stream.
     pub fn scan_into(&mut self, ranges: &mut [f32]) -> Result<(), BufferTooSmall> {
         self.scanner
-            .cast_onto_into(&self.structure_ranges, self.movers.objects(), ranges)?;
+            .cast_onto_into(&self.structure_ranges, self.objects(), ranges)?;
         self.scanner.add_noise(&mut self.sensor_rng, ranges);
         self.scanner.add_quirks(&mut self.sensor_rng, ranges);
         Ok(())
     }
 
     /// Scans the current step into a scan message: the scanner's geometry
-    /// fields and the ranges (a `ScanMsg` always has room for every beam).
-    /// The stream fields (`seq`, `stamp_ns`, `episode`, `flags`,
-    /// `scan_time`) are the publisher's to set.
+    /// fields, the ranges (a `ScanMsg` always has room for every beam) and,
+    /// for a driving robot, its odometry pose ([`Self::odometry_pose`],
+    /// valid); a robot standing still leaves `pose` as it was (a zeroed
+    /// message: no pose). The stream fields (`seq`, `stamp_ns`, `episode`,
+    /// `flags`, `scan_time`) are the publisher's to set.
     pub fn scan_into_msg(&mut self, msg: &mut ScanMsg) {
         let g = *self.scanner.geometry();
         msg.beam_count = g.beam_count as u32;
@@ -488,6 +605,9 @@ impl Simulator {
         self.scan_into(&mut msg.ranges).expect(
             "a ScanMsg holds MAX_BEAMS ranges and the scanner config is validated against it",
         );
+        if let Some(pose) = self.odometry_pose() {
+            msg.pose = pose.scan_pose();
+        }
     }
 
     /// The ground-truth raster of the current step into the first
@@ -497,7 +617,7 @@ impl Simulator {
         truth::rasterise_onto(
             &self.config.grid,
             &self.structure_cells,
-            self.movers.objects(),
+            self.objects(),
             cells,
         )
     }
@@ -506,7 +626,7 @@ impl Simulator {
     /// how many were written (all of them if `out` has `max_objects` room).
     /// Structure is static and not listed: it is in the truth raster only.
     pub fn object_states_into(&self, out: &mut [ObjectState]) -> usize {
-        let objects = self.movers.objects();
+        let objects = self.objects();
         let n = objects.len().min(out.len());
         for (state, object) in out.iter_mut().zip(objects) {
             *state = object.state();

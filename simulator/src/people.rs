@@ -44,9 +44,10 @@ use glam::Vec2;
 use rand::Rng;
 use rand_pcg::Pcg64Mcg;
 
-use super::SimConfig;
+use super::robot::{DriveConfig, Robot};
 use super::structure::{Structure, StructureConfig};
 use super::world::{Object, Rect};
+use super::{RobotMotion, SimConfig};
 
 /// Candidate waypoints or arrival points drawn before giving up for this step.
 const ATTEMPTS: u32 = 16;
@@ -242,14 +243,25 @@ struct Params {
     speed: (f32, f32),
     /// Stops, steps.
     stop: (u32, u32),
+    /// The grid and the world region around it, in the robot frame (the
+    /// current one when the robot drives).
     grid: Rect,
     region: Rect,
+    /// The rectangles the structure is drawn over (the grid and the region
+    /// for a robot standing still; grown by the arena and the scanner's view
+    /// for a driving one).
+    structure_grid: Rect,
+    structure_region: Rect,
 }
 
-/// People and the structure they walk among, driven by the world stream.
+/// People and the structure they walk among, driven by the world stream;
+/// and the robot, when it drives (see [`crate::robot`]: the world is then
+/// in the odometry frame and the people walk around the robot's current
+/// view).
 #[derive(Debug, Clone)]
 pub(crate) struct PeopleWorld {
     params: Params,
+    robot: Option<Robot>,
     structure: Structure,
     walkers: Vec<Walker>,
     objects: Vec<Object>,
@@ -259,10 +271,38 @@ pub(crate) struct PeopleWorld {
 }
 
 impl PeopleWorld {
-    /// A world for a validated `config` with people movers, populated for step 0.
-    pub(crate) fn new(config: &SimConfig, people: &PeopleConfig, rng: Pcg64Mcg) -> Self {
+    /// A world for a validated `config` with people movers, populated for
+    /// step 0; `robot_rngs` drive the robot and its odometry if it drives.
+    pub(crate) fn new(
+        config: &SimConfig,
+        people: &PeopleConfig,
+        rng: Pcg64Mcg,
+        robot_rngs: (Pcg64Mcg, Pcg64Mcg),
+    ) -> Self {
         let grid = Rect::of_grid(&config.grid);
+        let region = grid.grown(people.margin_m);
         let hz = people.scan_hz;
+        let drive = match config.robot {
+            RobotMotion::Off => None,
+            RobotMotion::Drive(drive) => Some(drive),
+        };
+        let (structure_grid, structure_region) = match drive {
+            None => (grid, region),
+            Some(DriveConfig { arena_radius_m, .. }) => {
+                // Wherever the robot is in the arena, its whole view (any
+                // yaw) lies inside.
+                let half = arena_radius_m + config.grid.max_corner_distance();
+                let covered = Rect {
+                    lo: Vec2::splat(-half),
+                    hi: Vec2::splat(half),
+                };
+                (covered, covered.grown(people.margin_m))
+            }
+        };
+        let robot = drive.map(|d| {
+            let reach = people.robot_radius_m + people.clearance_m;
+            Robot::new(&d, hz, reach, robot_rngs.0, robot_rngs.1)
+        });
         let params = Params {
             people: *people,
             min_objects: config.min_objects,
@@ -274,12 +314,15 @@ impl PeopleWorld {
                 (people.stop_s.1 * hz).round() as u32,
             ),
             grid,
-            region: grid.grown(people.margin_m),
+            region,
+            structure_grid,
+            structure_region,
         };
         let mut world = Self {
             walkers: Vec::with_capacity(params.max_objects),
             objects: Vec::with_capacity(params.max_objects),
             params,
+            robot,
             structure: Structure::empty(),
             next_id: 0,
             step: 0,
@@ -289,9 +332,43 @@ impl PeopleWorld {
         world
     }
 
-    pub(crate) fn reset(&mut self, rng: Pcg64Mcg) {
+    pub(crate) fn reset(&mut self, rng: Pcg64Mcg, robot_rngs: (Pcg64Mcg, Pcg64Mcg)) {
         self.rng = rng;
+        if let Some(robot) = &mut self.robot {
+            robot.reset(robot_rngs.0, robot_rngs.1);
+        }
         self.populate();
+    }
+
+    /// The driving robot (`None` when it stands still).
+    pub(crate) fn robot(&self) -> Option<&Robot> {
+        self.robot.as_ref()
+    }
+
+    /// The robot's position (the origin when it stands still).
+    fn robot_position(&self) -> Vec2 {
+        self.robot.as_ref().map_or(Vec2::ZERO, Robot::position)
+    }
+
+    /// `p`, a point of the current robot frame, in the world frame.
+    fn to_world(&self, p: Vec2) -> Vec2 {
+        self.robot
+            .as_ref()
+            .map_or(p, |r| r.odom_from_robot().point(p))
+    }
+
+    /// `p`, a point of the world frame, in the current robot frame.
+    fn to_robot(&self, p: Vec2) -> Vec2 {
+        self.robot
+            .as_ref()
+            .map_or(p, |r| r.robot_from_odom().point(p))
+    }
+
+    /// A uniform point of the grid (in the current robot frame), in the
+    /// world frame.
+    fn grid_point(&mut self) -> Vec2 {
+        let p = self.params.grid.sample(&mut self.rng);
+        self.to_world(p)
     }
 
     pub(crate) fn objects(&self) -> &[Object] {
@@ -312,7 +389,10 @@ impl PeopleWorld {
         self.next_id = 0;
         self.step = 0;
         let p = &self.params;
-        let (grid, region) = ((p.grid.lo, p.grid.hi), (p.region.lo, p.region.hi));
+        let (grid, region) = (
+            (p.structure_grid.lo, p.structure_grid.hi),
+            (p.structure_region.lo, p.structure_region.hi),
+        );
         self.structure
             .generate(&p.people.structure, grid, region, &mut self.rng);
         let lo = self.params.min_objects.max(1).min(self.params.max_objects);
@@ -343,11 +423,24 @@ impl PeopleWorld {
     /// leave, and people may arrive.
     pub(crate) fn advance(&mut self) {
         self.step += 1;
+        if let Some(robot) = &mut self.robot {
+            // First, among the people where they are; they then step clear
+            // of where it went.
+            robot.drive(&self.structure, &self.objects);
+        }
         for i in 0..self.walkers.len() {
             self.walk(i);
         }
+        // A driving robot may have come to see an exit: the walker there
+        // stays (and picks another exit) rather than vanish in view.
+        let (grid, robot) = (&self.params.grid, &self.robot);
+        let hidden = |p: Vec2| {
+            robot
+                .as_ref()
+                .is_none_or(|r| !grid.contains(r.robot_from_odom().point(p)))
+        };
         self.walkers
-            .retain(|w| !(w.leaving && w.position == w.target));
+            .retain(|w| !(w.leaving && w.position == w.target && hidden(w.position)));
         let draw: f64 = self.rng.random();
         self.top_up();
         if draw < self.arrival_probability(self.body_count()) {
@@ -371,6 +464,13 @@ impl PeopleWorld {
     fn walk(&mut self, i: usize) {
         let mut w = self.walkers[i];
         w.velocity = Vec2::ZERO;
+        if w.leaving && w.position == w.target {
+            // At an exit the driving robot sees (a robot standing still
+            // never does: those walkers have left).
+            self.plan(&mut w);
+            self.walkers[i] = w;
+            return;
+        }
         if w.wait > 0 {
             w.wait -= 1;
             self.walkers[i] = w;
@@ -433,15 +533,14 @@ impl PeopleWorld {
     fn path_clear(&self, w: &Walker, to: Vec2) -> bool {
         let c = self.params.people.clearance_m;
         let robot = self.params.people.robot_radius_m;
+        let at = self.robot_position();
         w.bodies().all(|(offset, r)| {
             let (a, b) = (w.position + offset, to + offset);
-            self.params.region.contains(b)
+            self.params.region.contains(self.to_robot(b))
                 && self.structure.disc_is_clear(b, r + c)
                 && self.structure.path_is_clear(a, b, r + c)
-                && crate::structure::point_segment_distance(
-                    Vec2::ZERO,
-                    &crate::structure::Segment { a, b },
-                ) > r + robot
+                && crate::structure::point_segment_distance(at, &crate::structure::Segment { a, b })
+                    > r + robot
         })
     }
 
@@ -449,9 +548,10 @@ impl PeopleWorld {
     /// the robot, the structure, and the bodies of every walker but `skip`.
     fn bodies_clear(&self, w: &Walker, at: Vec2, skip: Option<usize>) -> bool {
         let p = &self.params.people;
+        let robot = self.robot_position();
         w.bodies().all(|(offset, r)| {
             let centre = at + offset;
-            centre.length() > r + p.robot_radius_m
+            (centre - robot).length() > r + p.robot_radius_m
                 && self.structure.disc_is_clear(centre, r + p.clearance_m)
                 && self.walkers.iter().enumerate().all(|(j, o)| {
                     Some(j) == skip
@@ -470,7 +570,7 @@ impl PeopleWorld {
             let side = if self.rng.random::<bool>() { 1.0 } else { -1.0 };
             return d.centre + d.normal * (side * DOOR_STEP_M);
         }
-        self.params.grid.sample(&mut self.rng)
+        self.grid_point()
     }
 
     /// A uniform point of the margin band (the region outside the grid),
@@ -483,7 +583,7 @@ impl PeopleWorld {
             }
             p = self.params.region.sample(&mut self.rng);
         }
-        p
+        self.to_world(p)
     }
 
     /// Tries up to [`ATTEMPTS`] candidates for a new walker (a pair with
@@ -502,7 +602,7 @@ impl PeopleWorld {
             let position = if arriving {
                 self.band_point()
             } else {
-                self.params.grid.sample(&mut self.rng)
+                self.grid_point()
             };
             let mut w = Walker {
                 id: self.next_id,

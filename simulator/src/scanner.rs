@@ -239,19 +239,35 @@ impl Scanner {
 
     /// The raw (unclipped) distance along every beam to the nearest wall or
     /// box side of `structure`, `+inf` where none: what
-    /// [`Self::cast_onto_into`] starts from.
+    /// [`Self::cast_onto_into`] starts from. Each segment is tested only
+    /// against the beams within its bearing arc (as movers are), so a
+    /// driving robot can afford it every step.
     pub fn structure_ranges_into(
         &self,
         structure: &Structure,
         ranges: &mut [f32],
     ) -> Result<(), BufferTooSmall> {
         let out = self.prefix(ranges)?;
-        for (r, &dir) in out.iter_mut().zip(&self.directions) {
-            *r = structure
-                .edges()
-                .iter()
-                .map(|s| ray_segment(dir, s))
-                .fold(f32::INFINITY, f32::min);
+        out.fill(f32::INFINITY);
+        let beams = out.len();
+        for s in structure.edges() {
+            let hit = |i: usize| {
+                let t = ray_segment(self.directions[i], s);
+                if t < out[i] {
+                    out[i] = t;
+                }
+            };
+            // A segment not through the origin is seen within the arc from
+            // one end's bearing to the other's (narrower than π); a beam
+            // hits it only there.
+            let (a, b) = (s.a.as_dvec2(), s.b.as_dvec2());
+            let width = a.perp_dot(b).atan2(a.dot(b));
+            if width.abs() < std::f64::consts::PI - 1e-6 {
+                let start = if width >= 0.0 { a } else { b };
+                for_each_beam_in_arc(&self.geometry, start.y.atan2(start.x), width.abs(), hit);
+            } else {
+                (0..beams).for_each(hit);
+            }
         }
         Ok(())
     }

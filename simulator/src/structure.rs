@@ -287,6 +287,33 @@ impl Structure {
             .all(|s| segment_distance(&path, s) > radius)
     }
 
+    /// `self` seen from another frame (`frame` maps its points there),
+    /// written into `out`'s lists (their capacity is kept: nothing
+    /// allocates). The driving robot's scans and truth see the structure so,
+    /// in the current sensor frame.
+    pub(crate) fn moved_into(&self, frame: &crate::robot::Rigid, out: &mut Structure) {
+        let segment = |s: &Segment| Segment {
+            a: frame.point(s.a),
+            b: frame.point(s.b),
+        };
+        out.kind = self.kind;
+        out.walls.clear();
+        out.walls.extend(self.walls.iter().map(segment));
+        out.blocks.clear();
+        out.blocks.extend(self.blocks.iter().map(|b| Block {
+            centre: frame.point(b.centre),
+            half: b.half,
+            angle: b.angle + frame.angle,
+        }));
+        out.doors.clear();
+        out.doors.extend(self.doors.iter().map(|d| Door {
+            centre: frame.point(d.centre),
+            normal: frame.vector(d.normal),
+        }));
+        out.edges.clear();
+        out.edges.extend(self.edges.iter().map(segment));
+    }
+
     /// Draws the structure of a new episode from `rng`; `region` is the
     /// world's rectangle (lo, hi) a corridor must cross, `grid` the grid's.
     pub(crate) fn generate(

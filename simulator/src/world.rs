@@ -137,6 +137,19 @@ impl Object {
         self.depart_step
     }
 
+    /// The object seen from another frame: `frame` maps its positions (and
+    /// turns its velocity) there. Only circles move between frames whose
+    /// axes differ (a square stays axis-aligned), which is all the people
+    /// world has.
+    pub(crate) fn moved(&self, frame: &crate::robot::Rigid) -> Self {
+        Self {
+            centre: frame.point(self.centre),
+            velocity: frame.vector(self.velocity),
+            origin: frame.point(self.origin),
+            ..*self
+        }
+    }
+
     /// The object as it travels in a `truth` message.
     pub fn state(&self) -> ObjectState {
         ObjectState {

@@ -1,7 +1,23 @@
-//! The moving-robot mode.
+//! The moving-robot mode (`--robot-motion drive`): the pose follows the
+//! profile and is reproducible from the seed, the robot never enters a
+//! wall, a box or a person and keeps structure and people in view, scans
+//! and truth are in the current sensor frame, the published pose is the
+//! true one unless noise or drift is asked for, the robot standing still is
+//! bit-identical to before the mode existed, and bad flags give one-line
+//! errors naming the flag.
 
-use common::msg::ScanMsg;
-use simulator::{PEOPLE_INDOOR_GRID, ScannerConfig, SimConfig, Simulator};
+use clap::Parser;
+use common::geometry::GridSpec;
+use common::msg::{MAX_BEAMS, ScanMsg, ScanPose};
+use glam::{DAffine2, Vec2};
+use simulator::cli::{WorldArgs, WorldError, config_flag};
+use simulator::structure::point_segment_distance;
+use simulator::{
+    DriveConfig, Motion, PEOPLE_INDOOR_GRID, PeopleConfig, RobotMotion, RobotPose, ScannerConfig,
+    SimConfig, Simulator,
+};
+
+test_support::count_allocations!();
 
 /// FNV-1a, 64 bits: a stable hash that needs no dependency.
 struct Fnv(u64);
@@ -53,11 +69,19 @@ fn hash(config: &SimConfig, seeds: &[u64], steps: usize) -> u64 {
     h.0
 }
 
+const SEEDS: [u64; 4] = [0, 3, 77, 1_000_000_001];
+
+/// The stationary people-indoor worlds, hashed by this file's `hash` at the
+/// commit before the moving robot existed (effe2c1): standing still must
+/// stay exactly what it was.
 #[test]
-fn print_people_hashes() {
-    let seeds = [0u64, 3, 77, 1_000_000_001];
+fn a_robot_standing_still_is_bit_identical_to_before_the_moving_robot() {
     let cases = [
-        ("people-indoor", SimConfig::people_indoor(PEOPLE_INDOOR_GRID)),
+        (
+            "people-indoor",
+            SimConfig::people_indoor(PEOPLE_INDOOR_GRID),
+            0xcf35_fb93_74ee_5a58,
+        ),
         (
             "people-indoor, paper scanner, noise",
             SimConfig {
@@ -67,9 +91,542 @@ fn print_people_hashes() {
                 },
                 ..SimConfig::people_indoor(PEOPLE_INDOOR_GRID)
             },
+            0xa534_6ae7_1972_620b,
         ),
     ];
-    for (name, config) in cases {
-        println!("{name}: {:#018x}", hash(&config, &seeds, 400));
+    for (name, config, want) in cases {
+        assert_eq!(config.robot, RobotMotion::Off);
+        let got = hash(&config, &SEEDS, 400);
+        assert_eq!(got, want, "{name}: {got:#018x}");
     }
+    assert_eq!(SimConfig::default().robot, RobotMotion::Off);
+}
+
+#[test]
+fn a_robot_standing_still_publishes_no_pose() {
+    let mut sim = Simulator::new(SimConfig::people_indoor(PEOPLE_INDOOR_GRID), 5).unwrap();
+    let mut msg = zeroed_scan();
+    for _ in 0..20 {
+        sim.step();
+        sim.scan_into_msg(&mut msg);
+        assert_eq!(msg.pose, ScanPose::NONE);
+        assert_eq!(sim.odometry_pose(), None);
+        assert_eq!(sim.true_pose(), RobotPose::default());
+    }
+}
+
+fn people(config: &SimConfig) -> PeopleConfig {
+    match &config.motion {
+        Motion::People(p) => **p,
+        Motion::Crossing => panic!("not a people world"),
+    }
+}
+
+fn driving(drive: DriveConfig) -> SimConfig {
+    SimConfig {
+        robot: RobotMotion::Drive(drive),
+        ..SimConfig::people_indoor(PEOPLE_INDOOR_GRID)
+    }
+}
+
+fn wrap(a: f64) -> f64 {
+    (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
+}
+
+/// The motion from `a` to `b` in `a`'s frame: (forward, left, turn).
+fn increment(a: RobotPose, b: RobotPose) -> (f64, f64, f64) {
+    let d = a.odom_from_robot().inverse() * b.odom_from_robot();
+    (d.translation.x, d.translation.y, wrap(b.yaw - a.yaw))
+}
+
+/// True poses of `steps` steps of `seed`.
+fn trajectory(config: &SimConfig, seed: u64, steps: usize) -> Vec<RobotPose> {
+    let mut sim = Simulator::new(config.clone(), seed).unwrap();
+    (0..steps)
+        .map(|_| {
+            sim.step();
+            sim.true_pose()
+        })
+        .collect()
+}
+
+#[test]
+fn the_pose_follows_the_profile_and_is_reproducible_from_the_seed() {
+    let dt = 1.0 / f64::from(PeopleConfig::default().scan_hz);
+    for (speed, rate) in [(1.0f32, 1.0f32), (0.4, 2.0)] {
+        let config = driving(DriveConfig {
+            max_speed_mps: speed,
+            max_turn_rate: rate,
+            ..DriveConfig::default()
+        });
+        let (mut straight, mut in_place, mut arcs, mut stopped) = (0, 0, 0, 0);
+        let mut travelled = 0.0;
+        for seed in 0..10 {
+            let poses = trajectory(&config, seed, 600);
+            assert_eq!(poses, trajectory(&config, seed, 600), "seed {seed}");
+            assert_ne!(poses, trajectory(&config, seed + 100, 600));
+            let mut last = RobotPose::default();
+            for &pose in &poses {
+                let (forward, left, turn) = increment(last, pose);
+                let distance = forward.hypot(left);
+                travelled += distance;
+                // Never faster than the top speed and turn rate, never
+                // backwards, and along the arc of the turn (the chord
+                // leaves at half the turn).
+                assert!(
+                    distance <= f64::from(speed) * dt * (1.0 + 1e-6),
+                    "{distance}"
+                );
+                assert!(turn.abs() <= f64::from(rate) * dt * (1.0 + 1e-6), "{turn}");
+                assert!(forward >= -1e-9, "{forward}");
+                assert!((left - forward * (turn / 2.0).tan()).abs() < 1e-6, "{left}");
+                match (distance > 1e-9, turn != 0.0) {
+                    (true, false) => straight += 1,
+                    (false, true) => in_place += 1,
+                    (true, true) => arcs += 1,
+                    (false, false) => stopped += 1,
+                }
+                last = pose;
+            }
+        }
+        // Every manoeuvre of the profile happens, and the robot gets about.
+        let total = 6000;
+        for (what, n) in [
+            ("straight", straight),
+            ("turning in place", in_place),
+            ("on an arc", arcs),
+            ("stopped", stopped),
+        ] {
+            assert!(n > total / 50, "{what}: {n} of {total} steps");
+        }
+        let mean_speed = travelled / (total as f64 * dt);
+        assert!(
+            mean_speed > 0.2 * f64::from(speed),
+            "{mean_speed} m/s at a top speed of {speed}"
+        );
+    }
+}
+
+#[test]
+fn the_robot_never_enters_structure_or_people_and_keeps_them_in_view() {
+    let drive = DriveConfig::default();
+    let moving = driving(drive);
+    let p = people(&moving);
+    let grid = PEOPLE_INDOOR_GRID;
+    let steps = 600;
+    let mut structure_seen = 0usize;
+    let mut people_in_view = [0usize; 2];
+    let mut kinds = std::collections::HashSet::new();
+    for seed in 0..40u64 {
+        for (k, config) in [SimConfig::people_indoor(grid), moving.clone()]
+            .iter()
+            .enumerate()
+        {
+            let mut sim = Simulator::new(config.clone(), seed).unwrap();
+            let mut cells = vec![0u8; grid.cells()];
+            for _ in 0..steps {
+                sim.step();
+                people_in_view[k] += sim
+                    .objects()
+                    .iter()
+                    .filter(|o| grid.cell_from_robot(o.centre).is_some())
+                    .count();
+                if k == 0 {
+                    continue;
+                }
+                // In the sensor frame the robot is the origin.
+                let structure = sim.structure().unwrap();
+                kinds.insert(format!("{:?}", structure.kind()));
+                for s in structure.edges() {
+                    let d = point_segment_distance(Vec2::ZERO, s);
+                    assert!(d > p.robot_radius_m, "seed {seed}: {d} m from {s:?}");
+                }
+                assert!(!structure.blocks().iter().any(|b| b.contains(Vec2::ZERO)));
+                for o in sim.objects() {
+                    let d = o.centre.length();
+                    assert!(
+                        d > o.size + p.robot_radius_m,
+                        "seed {seed}: person {d} m away"
+                    );
+                }
+                let pose = sim.true_pose();
+                let from_start = pose.x.hypot(pose.y) as f32;
+                assert!(from_start < drive.arena_radius_m + drive.safety_m + 0.2);
+                // Structure in view: its raster (no people: truth minus
+                // the people's cells) is not empty.
+                sim.truth_into(&mut cells).unwrap();
+                let structure_cells = cells
+                    .iter()
+                    .enumerate()
+                    .filter(|&(i, &c)| {
+                        let at = grid.robot_from_cell(i / grid.width, i % grid.width);
+                        c == 1 && !sim.objects().iter().any(|o| o.contains(at))
+                    })
+                    .count();
+                structure_seen += usize::from(structure_cells > 0);
+            }
+        }
+    }
+    assert_eq!(kinds.len(), 3, "{kinds:?}");
+    let total = 40 * steps;
+    assert!(
+        structure_seen as f64 > 0.98 * total as f64,
+        "structure in view at {structure_seen} of {total} steps"
+    );
+    // People stay around the driving robot about as much as around one
+    // standing still.
+    let [still, driven] = people_in_view.map(|n| n as f64 / total as f64);
+    assert!(
+        driven > 0.7 * still,
+        "{driven} people in view driving, {still} standing"
+    );
+}
+
+/// A world without people and a scanner without noise or quirks: truth and
+/// scans are the structure only.
+fn empty_driving(seed: u64) -> Simulator {
+    let config = SimConfig {
+        min_objects: 0,
+        max_objects: 0,
+        scanner: ScannerConfig {
+            dropout: 0.0,
+            error_rate: 0.0,
+            ..ScannerConfig::legtracker()
+        },
+        ..driving(DriveConfig::default())
+    };
+    Simulator::new(config, seed).unwrap()
+}
+
+/// Of the occupied cells of `from` whose centres `moved` maps onto the
+/// grid, the fraction landing on or beside an occupied cell of `to`.
+fn agreement(grid: &GridSpec, from: &[u8], to: &[u8], moved: DAffine2) -> f64 {
+    let (mut mapped, mut agree) = (0usize, 0usize);
+    for row in 0..grid.height {
+        for col in 0..grid.width {
+            if from[grid.index(row, col)] == 0 {
+                continue;
+            }
+            let p = moved.transform_point2(grid.robot_from_cell(row, col).as_dvec2());
+            let Some((r, c)) = grid.cell_from_robot(p.as_vec2()) else {
+                continue;
+            };
+            if r == 0 || c == 0 || r + 1 == grid.height || c + 1 == grid.width {
+                continue;
+            }
+            mapped += 1;
+            let near =
+                (r - 1..=r + 1).any(|rr| (c - 1..=c + 1).any(|cc| to[grid.index(rr, cc)] == 1));
+            agree += usize::from(near);
+        }
+    }
+    assert!(mapped > 50, "{mapped} cells to compare");
+    agree as f64 / mapped as f64
+}
+
+#[test]
+fn scans_and_truth_are_in_the_current_sensor_frame() {
+    let grid = PEOPLE_INDOOR_GRID;
+    let (mut checked, mut beams_checked) = (0, 0);
+    for seed in 0..12 {
+        let mut sim = empty_driving(seed);
+        let mut before = vec![0u8; grid.cells()];
+        let mut after = vec![0u8; grid.cells()];
+        let mut ranges = vec![0f32; MAX_BEAMS];
+        let g = *sim.scan_geometry();
+        let mut pose_before = sim.true_pose();
+        sim.truth_into(&mut before).unwrap();
+        for _ in 0..400 {
+            sim.step();
+            let pose = sim.true_pose();
+            let motion = pose_before.odom_from_robot().inverse() * pose.odom_from_robot();
+            let (forward, left, turn) = increment(pose_before, pose);
+            // Compare frames a good way apart (≥ 1 m or ≥ 30°), where a
+            // raster that did not move with the robot would disagree.
+            if forward.hypot(left) < 1.0 && turn.abs() < 0.5 {
+                continue;
+            }
+            sim.truth_into(&mut after).unwrap();
+            // A world point at p in the earlier frame is at motion⁻¹·p now.
+            let moved = agreement(&grid, &before, &after, motion.inverse());
+            let unmoved = agreement(&grid, &before, &after, DAffine2::IDENTITY);
+            assert!(
+                moved > 0.97,
+                "seed {seed}: {moved} moved, {unmoved} unmoved"
+            );
+            assert!(
+                unmoved < moved - 0.1,
+                "seed {seed}: {moved} moved, {unmoved} unmoved"
+            );
+            // The scan, cast from the current pose, ends on today's truth.
+            sim.scan_into(&mut ranges).unwrap();
+            let (mut ends, mut on_truth) = (0, 0);
+            for (i, &r) in ranges[..g.beam_count].iter().enumerate() {
+                let bearing = g.angle_min + i as f32 * g.angle_increment;
+                let Some((row, col)) = grid.cell_from_robot(Vec2::from_angle(bearing) * r) else {
+                    continue;
+                };
+                if r <= 0.0 || !r.is_finite() || row == 0 || col == 0 {
+                    continue;
+                }
+                if row + 1 == grid.height || col + 1 == grid.width {
+                    continue;
+                }
+                ends += 1;
+                on_truth += usize::from(
+                    (row - 1..=row + 1)
+                        .any(|rr| (col - 1..=col + 1).any(|cc| after[grid.index(rr, cc)] == 1)),
+                );
+            }
+            if ends > 0 {
+                assert!(on_truth as f64 > 0.99 * ends as f64, "{on_truth} of {ends}");
+                beams_checked += ends;
+            }
+            checked += 1;
+            std::mem::swap(&mut before, &mut after);
+            pose_before = pose;
+        }
+    }
+    assert!(
+        checked > 50 && beams_checked > 10_000,
+        "{checked} {beams_checked}"
+    );
+}
+
+#[test]
+fn the_published_pose_is_the_true_one_unless_noise_or_drift_is_asked_for() {
+    let dt = 1.0 / f64::from(PeopleConfig::default().scan_hz);
+    let run = |drive: DriveConfig| {
+        let mut sim = Simulator::new(driving(drive), 9).unwrap();
+        let mut msg = zeroed_scan();
+        let mut cells = vec![0u8; PEOPLE_INDOOR_GRID.cells()];
+        let mut out = Vec::new();
+        for _ in 0..500 {
+            sim.step();
+            sim.scan_into_msg(&mut msg);
+            sim.truth_into(&mut cells).unwrap();
+            let published = sim.odometry_pose().unwrap();
+            assert_eq!(msg.pose, published.scan_pose());
+            out.push((
+                sim.true_pose(),
+                published,
+                msg.ranges().iter().map(|r| r.to_bits()).collect::<Vec<_>>(),
+                cells.clone(),
+            ));
+        }
+        out
+    };
+    let exact = run(DriveConfig::default());
+    for (truth, published, ..) in &exact {
+        assert_eq!(truth, published);
+    }
+    let noisy = run(DriveConfig {
+        odometry_noise: 0.05,
+        ..DriveConfig::default()
+    });
+    let drifting = run(DriveConfig {
+        odometry_drift: 0.02,
+        ..DriveConfig::default()
+    });
+    for other in [&noisy, &drifting] {
+        // The odometry's errors change the published pose only: the robot
+        // drives, scans and sees exactly as without them.
+        for (a, b) in exact.iter().zip(other) {
+            assert_eq!((&a.0, &a.2, &a.3), (&b.0, &b.2, &b.3));
+        }
+        let (truth, published, ..) = other.last().unwrap();
+        let error = (truth.x - published.x).hypot(truth.y - published.y);
+        assert!(error > 0.01, "{error} m");
+    }
+    // Noise: the per-step increments differ by about the configured
+    // fraction.
+    let mut ratios = Vec::new();
+    for w in noisy.windows(2) {
+        let (t, _, _) = increment(w[0].0, w[1].0);
+        let (m, _, _) = increment(w[0].1, w[1].1);
+        if t > 0.5 * dt {
+            ratios.push(m / t - 1.0);
+        }
+    }
+    let sd = (ratios.iter().map(|r| r * r).sum::<f64>() / ratios.len() as f64).sqrt();
+    assert!(
+        (0.03..0.07).contains(&sd),
+        "{sd} over {} steps",
+        ratios.len()
+    );
+    // Drift alone bends the heading by exactly drift × distance travelled.
+    let mut travelled = 0.0;
+    let mut last = RobotPose::default();
+    for (truth, published, ..) in &drifting {
+        let (forward, left, turn) = increment(last, *truth);
+        // Along the arc: the chord is 2r·sin(θ/2) of an arc of r·θ.
+        let half = turn / 2.0;
+        let arc = if half == 0.0 { 1.0 } else { half / half.sin() };
+        travelled += forward.hypot(left) * arc;
+        last = *truth;
+        let bend = wrap(published.yaw - truth.yaw).abs();
+        let want = 0.02 * travelled;
+        if want < 3.0 {
+            assert!(
+                (bend - want).abs() < 1e-6 * (1.0 + want),
+                "{bend} vs {want}"
+            );
+        }
+    }
+    assert!(travelled > 5.0, "{travelled} m");
+}
+
+#[test]
+fn driving_allocates_nothing_after_construction() {
+    let mut sim = Simulator::new(
+        driving(DriveConfig {
+            odometry_noise: 0.02,
+            odometry_drift: 0.01,
+            ..DriveConfig::default()
+        }),
+        2,
+    )
+    .unwrap();
+    let mut msg = zeroed_scan();
+    let mut cells = vec![0u8; PEOPLE_INDOOR_GRID.cells()];
+    let (allocations, ()) = test_support::allocations_during(|| {
+        for seed in 0..3 {
+            sim.reset(seed);
+            for _ in 0..200 {
+                sim.step();
+                sim.scan_into_msg(&mut msg);
+                sim.truth_into(&mut cells).unwrap();
+            }
+        }
+    });
+    assert_eq!(allocations, 0);
+}
+
+#[derive(Debug, Parser)]
+struct Cli {
+    #[command(flatten)]
+    world: WorldArgs,
+}
+
+fn world(args: &[&str]) -> WorldArgs {
+    Cli::try_parse_from(std::iter::once("sim").chain(args.iter().copied()))
+        .unwrap()
+        .world
+}
+
+const INDOOR: [&str; 2] = ["--world", "people-indoor"];
+
+#[test]
+fn the_flags_set_the_drive_and_its_recipe() {
+    let w = world(
+        &[
+            &INDOOR[..],
+            &[
+                "--robot-motion",
+                "drive",
+                "--robot-speed",
+                "0.8",
+                "--robot-turn-rate",
+                "1.5",
+                "--odometry-noise",
+                "0.02",
+                "--odometry-drift",
+                "0.01",
+            ],
+        ]
+        .concat(),
+    );
+    let config = w
+        .validated_config(PEOPLE_INDOOR_GRID, ScannerConfig::default())
+        .unwrap();
+    assert_eq!(
+        config.robot,
+        RobotMotion::Drive(DriveConfig {
+            max_speed_mps: 0.8,
+            max_turn_rate: 1.5,
+            odometry_noise: 0.02,
+            odometry_drift: 0.01,
+            ..DriveConfig::default()
+        })
+    );
+    let recipe: Vec<_> = w
+        .recipe()
+        .into_iter()
+        .map(|(k, v)| format!("{k}={v}"))
+        .collect();
+    assert_eq!(
+        recipe[recipe.len() - 5..],
+        [
+            "robot-motion=drive",
+            "robot-speed=0.8",
+            "robot-turn-rate=1.5",
+            "odometry-noise=0.02",
+            "odometry-drift=0.01"
+        ]
+    );
+    // Off by default, and then absent from the recipe (old recipes resume).
+    let still = world(&INDOOR);
+    let config = still
+        .validated_config(PEOPLE_INDOOR_GRID, ScannerConfig::default())
+        .unwrap();
+    assert_eq!(config, SimConfig::people_indoor(PEOPLE_INDOOR_GRID));
+    assert!(still.recipe().iter().all(|(k, _)| !k.contains("robot")));
+}
+
+#[test]
+fn bad_robot_flags_give_one_line_errors_naming_the_flag() {
+    let drive = [&INDOOR[..], &["--robot-motion", "drive"]].concat();
+    for (extra, flag) in [
+        (&["--robot-speed", "0"][..], "--robot-speed"),
+        (&["--robot-speed", "-1"][..], "--robot-speed"),
+        (&["--robot-speed", "inf"][..], "--robot-speed"),
+        (&["--robot-turn-rate", "NaN"][..], "--robot-turn-rate"),
+        (&["--robot-turn-rate", "0"][..], "--robot-turn-rate"),
+        (&["--odometry-noise", "-0.1"][..], "--odometry-noise"),
+        (&["--odometry-drift", "-0.01"][..], "--odometry-drift"),
+    ] {
+        let args = [&drive[..], extra].concat();
+        let e = world(&args)
+            .validated_config(PEOPLE_INDOOR_GRID, ScannerConfig::default())
+            .unwrap_err();
+        let WorldError::Config(config) = &e else {
+            panic!("{args:?}: {e:?}")
+        };
+        assert_eq!(config_flag(config, "--beams"), flag, "{args:?}");
+        let message = e.to_string();
+        assert!(
+            message.starts_with("Unable to ") && message.contains(" since "),
+            "{message}"
+        );
+        assert!(!message.contains('\n'), "{message}");
+    }
+    // Flags of a robot that does not drive, and driving through the paper's world.
+    for (args, flag, setting) in [
+        (
+            &["--robot-speed", "1"][..],
+            "--robot-speed",
+            "--robot-motion off",
+        ),
+        (
+            &[&INDOOR[..], &["--odometry-noise", "0.1"]].concat()[..],
+            "--odometry-noise",
+            "--robot-motion off",
+        ),
+        (
+            &["--robot-motion", "drive"][..],
+            "--robot-motion drive",
+            "--world paper",
+        ),
+    ] {
+        let e = world(args)
+            .validated_config(PEOPLE_INDOOR_GRID, ScannerConfig::default())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.starts_with(&format!("Unable to use {flag} with {setting} since ")),
+            "{e}"
+        );
+        assert!(!e.contains('\n'), "{e}");
+    }
+    assert!(Cli::try_parse_from(["sim", "--robot-motion", "fly"]).is_err());
 }
