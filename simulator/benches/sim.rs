@@ -2,7 +2,9 @@
 //! truth raster — the unit the trainer repeats millions of times when
 //! generating sequences in-process: the paper's scenario (720 beams, 50×50
 //! grid) and people-indoor (768 beams with quirks, 80×80 grid of 0.2 m,
-//! structure), plus a people-indoor episode reset (new structure, its beam
+//! structure), the same with the robot driving (`--robot-motion drive`: the
+//! structure's beam ranges and raster recomputed in every step's sensor
+//! frame), plus a people-indoor episode reset (new structure, its beam
 //! ranges and raster).
 
 use std::hint::black_box;
@@ -10,7 +12,9 @@ use std::hint::black_box;
 use common::geometry::MAX_CELLS;
 use common::msg::MAX_BEAMS;
 use criterion::{Criterion, criterion_group, criterion_main};
-use simulator::{PEOPLE_INDOOR_GRID, ScannerConfig, ShapeMode, SimConfig, Simulator};
+use simulator::{
+    DriveConfig, PEOPLE_INDOOR_GRID, RobotMotion, ScannerConfig, ShapeMode, SimConfig, Simulator,
+};
 
 fn bench_step(c: &mut Criterion) {
     let scenarios = [
@@ -29,6 +33,13 @@ fn bench_step(c: &mut Criterion) {
         (
             "people_indoor",
             SimConfig::people_indoor(PEOPLE_INDOOR_GRID),
+        ),
+        (
+            "people_indoor_driving",
+            SimConfig {
+                robot: RobotMotion::Drive(DriveConfig::default()),
+                ..SimConfig::people_indoor(PEOPLE_INDOOR_GRID)
+            },
         ),
     ];
     let mut group = c.benchmark_group("sim_step");

@@ -677,7 +677,10 @@ pub fn rasterise_structure(grid: &GridSpec, structure: &Structure, cells: &mut [
             continue;
         };
         for row in r0..=r1 {
-            for col in c0..=c1 {
+            let Some((lo, hi)) = row_candidates(grid, s, row, h) else {
+                continue;
+            };
+            for col in lo.max(c0)..=hi.min(c1) {
                 if point_segment_distance(grid.robot_from_cell(row, col), s) < h {
                     cells[grid.index(row, col)] = 1;
                 }
@@ -697,6 +700,38 @@ pub fn rasterise_structure(grid: &GridSpec, structure: &Structure, cells: &mut [
             }
         }
     }
+}
+
+/// The columns of `row` whose centres may lie within `h` of `s` (a
+/// superset, widened against rounding; the caller tests each exactly), so a
+/// long wall across the grid costs its band, not its bounding box: a point
+/// of the row within `h` of `s` is within `h` of the part of `s` whose `x`
+/// is within `h` of the row's.
+fn row_candidates(grid: &GridSpec, s: &Segment, row: usize, h: f32) -> Option<(usize, usize)> {
+    let x = (grid.robot_row as f32 - row as f32) * grid.resolution;
+    let w = h * 1.01 + 1e-4;
+    let e = s.b - s.a;
+    let (t0, t1) = if e.x == 0.0 {
+        if (s.a.x - x).abs() > w {
+            return None;
+        }
+        (0.0, 1.0)
+    } else {
+        let (ta, tb) = ((x - w - s.a.x) / e.x, (x + w - s.a.x) / e.x);
+        (ta.min(tb).max(0.0), ta.max(tb).min(1.0))
+    };
+    if t0 > t1 {
+        return None;
+    }
+    let (ya, yb) = (s.a.y + e.y * t0, s.a.y + e.y * t1);
+    let (lo, hi) = (ya.min(yb) - w, ya.max(yb) + w);
+    crate::truth::index_span(
+        grid.robot_col,
+        (lo + hi) / 2.0,
+        (hi - lo) / 2.0,
+        grid.resolution,
+        grid.width,
+    )
 }
 
 #[cfg(test)]
