@@ -625,6 +625,9 @@ impl Simulator {
     /// Writes the current movers as message states into `out`, returning
     /// how many were written (all of them if `out` has `max_objects` room).
     /// Structure is static and not listed: it is in the truth raster only.
+    /// Like the truth, they are in the current sensor frame; a driving
+    /// robot's velocities are the movers' own (in the world) turned into its
+    /// axes, not their motion relative to the robot.
     pub fn object_states_into(&self, out: &mut [ObjectState]) -> usize {
         let objects = self.objects();
         let n = objects.len().min(out.len());

@@ -37,6 +37,16 @@
 //! the end of every step all bodies are pairwise further apart than their
 //! radii plus `clearance_m`.
 //!
+//! **A driving robot** ([`crate::robot`]). The people then live in the
+//! odometry frame, and the grid and the margin band are the robot's
+//! *current* ones: waypoints are drawn on its current grid, arrivals and
+//! exits in the band around it, so people stay around the robot wherever it
+//! drives; a walker whose exit has come into view picks another instead of
+//! vanishing in sight. The robot moves first each step, among the people
+//! where they are; they then keep clear of where it went. With the robot
+//! standing still all of this is the identity, and the arithmetic is what it
+//! always was.
+//!
 //! Nothing allocates after construction: walkers and bodies live in vectors
 //! with room for `max_objects`.
 
@@ -79,7 +89,9 @@ pub struct PeopleConfig {
     pub margin_m: f32,
     /// Gap kept between people, and between people and structure.
     pub clearance_m: f32,
-    /// Radius of the robot (scanner) no one walks into.
+    /// Radius of the robot (scanner) no one walks into; a driving robot
+    /// keeps this disc, grown by `clearance_m`, clear of structure and
+    /// people.
     pub robot_radius_m: f32,
     /// The structure the people walk among.
     pub structure: StructureConfig,

@@ -251,7 +251,7 @@ fn the_robot_never_enters_structure_or_people_and_keeps_them_in_view() {
                 }
                 let pose = sim.true_pose();
                 let from_start = pose.x.hypot(pose.y) as f32;
-                assert!(from_start < drive.arena_radius_m + drive.safety_m + 0.2);
+                assert!(from_start < drive.arena_radius_m + 1e-3, "{pose:?}");
                 // Structure in view: its raster (no people: truth minus
                 // the people's cells) is not empty.
                 sim.truth_into(&mut cells).unwrap();
