@@ -234,21 +234,9 @@ fn the_robot_never_enters_structure_or_people_and_keeps_them_in_view() {
                 if k == 0 {
                     continue;
                 }
-                // In the sensor frame the robot is the origin.
                 let structure = sim.structure().unwrap();
                 kinds.insert(format!("{:?}", structure.kind()));
-                for s in structure.edges() {
-                    let d = point_segment_distance(Vec2::ZERO, s);
-                    assert!(d > p.robot_radius_m, "seed {seed}: {d} m from {s:?}");
-                }
-                assert!(!structure.blocks().iter().any(|b| b.contains(Vec2::ZERO)));
-                for o in sim.objects() {
-                    let d = o.centre.length();
-                    assert!(
-                        d > o.size + p.robot_radius_m,
-                        "seed {seed}: person {d} m away"
-                    );
-                }
+                clearances(&sim, &p, seed);
                 let pose = sim.true_pose();
                 let from_start = pose.x.hypot(pose.y) as f32;
                 assert!(from_start < drive.arena_radius_m + 1e-3, "{pose:?}");
@@ -280,6 +268,52 @@ fn the_robot_never_enters_structure_or_people_and_keeps_them_in_view() {
         driven > 0.7 * still,
         "{driven} people in view driving, {still} standing"
     );
+}
+
+/// Asserts that the robot's disc is clear of the structure and of every
+/// person at the current step, and returns how close each came: the
+/// distance to the nearest wall or box side, and the gap to the nearest
+/// person's disc, metres.
+fn clearances(sim: &Simulator, p: &PeopleConfig, seed: u64) -> (f32, f32) {
+    // In the sensor frame the robot is the origin.
+    let structure = sim.structure().unwrap();
+    let mut wall = f32::INFINITY;
+    for s in structure.edges() {
+        let d = point_segment_distance(Vec2::ZERO, s);
+        assert!(d > p.robot_radius_m, "seed {seed}: {d} m from {s:?}");
+        wall = wall.min(d);
+    }
+    assert!(!structure.blocks().iter().any(|b| b.contains(Vec2::ZERO)));
+    let mut person = f32::INFINITY;
+    for o in sim.objects() {
+        let gap = o.centre.length() - o.size;
+        assert!(gap > p.robot_radius_m, "seed {seed}: a person {gap} m away");
+        person = person.min(gap);
+    }
+    (wall, person)
+}
+
+#[test]
+fn a_fast_robot_never_enters_anything_either_though_it_comes_close() {
+    let config = driving(DriveConfig {
+        max_speed_mps: 2.5,
+        max_turn_rate: 3.0,
+        ..DriveConfig::default()
+    });
+    let p = people(&config);
+    let (mut wall, mut person) = (f32::INFINITY, f32::INFINITY);
+    for seed in 0..30 {
+        let mut sim = Simulator::new(config.clone(), 500 + seed).unwrap();
+        for _ in 0..600 {
+            sim.step();
+            let (w, g) = clearances(&sim, &p, seed);
+            (wall, person) = (wall.min(w), person.min(g));
+        }
+    }
+    // It did drive up to walls and people, so the avoidance was needed.
+    let reach = p.robot_radius_m + p.clearance_m;
+    assert!(wall < reach + 0.3, "nearest wall {wall} m");
+    assert!(person < reach + 0.3, "nearest person {person} m");
 }
 
 /// A world without people and a scanner without noise or quirks: truth and
