@@ -12,6 +12,7 @@
 //! | topic | channel | type |
 //! |---|---|---|
 //! | `scan` | `/scan` | `sensor_msgs/msg/LaserScan`, ranges bit for bit |
+//! | `scan` | `/odom` | `nav_msgs/msg/Odometry`: a posed scan's pose (frame `odom`, child `--frame-id`, at the scan's stamp; `replay --odom-topic /odom` gives it back) |
 //! | `occupancy` | `/occupancy` | `nav_msgs/msg/OccupancyGrid` (percent, the frame [`recording::ros2`] documents) |
 //! | `occupancy` | `/deeptrack/occupancy` | `deeptrack_msgs/msg/Occupancy` (the same answer as `f32`, with seq, ids, timing, forecast) |
 //! | `truth` | `/deeptrack/truth` | `deeptrack_msgs/msg/Truth` |
@@ -60,7 +61,9 @@ use iceoryx2::port::subscriber::{Subscriber, SubscriberCreateError};
 use iceoryx2::prelude::*;
 use recording::RecordedScan;
 use recording::mcap::{McapWriter, WriterOptions};
-use recording::ros2::{CdrMessage, Occupancy, OccupancyGrid, Status, Truth, WeightsVersion};
+use recording::ros2::{
+    CdrMessage, Header, Occupancy, OccupancyGrid, Odometry, Status, Time, Truth, WeightsVersion,
+};
 use runtime::clock::now_ns;
 use runtime::shutdown::Shutdown;
 
@@ -70,6 +73,8 @@ pub const READY_LINE: &str = "record: recording";
 
 /// `sensor_msgs/msg/LaserScan`, the `scan` topic.
 pub const SCAN_CHANNEL: &str = "/scan";
+/// `nav_msgs/msg/Odometry`, the poses of the `scan` topic's posed scans.
+pub const ODOM_CHANNEL: &str = "/odom";
 /// `nav_msgs/msg/OccupancyGrid`, the `occupancy` topic in percent.
 pub const OCCUPANCY_GRID_CHANNEL: &str = "/occupancy";
 /// `deeptrack_msgs/msg/Occupancy`, the `occupancy` topic at full precision.
@@ -89,7 +94,7 @@ pub const WAKE_BOUND: Duration = Duration::from_millis(100);
 /// The channels a topic is recorded on, in the order they are written.
 pub fn channels(topic: Topic) -> &'static [&'static str] {
     match topic {
-        Topic::Scan => &[SCAN_CHANNEL],
+        Topic::Scan => &[SCAN_CHANNEL, ODOM_CHANNEL],
         Topic::Occupancy => &[OCCUPANCY_GRID_CHANNEL, OCCUPANCY_CHANNEL],
         Topic::Truth => &[TRUTH_CHANNEL],
         Topic::Weights => &[WEIGHTS_CHANNEL],
@@ -294,6 +299,14 @@ impl Recorder {
         let scan = RecordedScan::from_scan_msg(msg, &self.frame_id);
         self.writer.write_scan(SCAN_CHANNEL, &scan)?;
         self.counted(SCAN_CHANNEL);
+        if let Some((x, y, yaw)) = msg.pose.get() {
+            let header = Header {
+                stamp: Time::from_ns(msg.stamp_ns),
+                frame_id: "odom".to_owned(),
+            };
+            let odometry = Odometry::planar(header, &self.frame_id, x, y, yaw);
+            self.write(ODOM_CHANNEL, msg.stamp_ns, &odometry)?;
+        }
         Ok(())
     }
 

@@ -68,6 +68,11 @@ pub struct ReplayArgs {
     /// before giving up.
     #[arg(long, default_value_t = 5.0)]
     pub answer_timeout: f64,
+
+    /// Where a ROS recording's scanner poses come from (the filter's
+    /// ego-motion compensation uses them; CARMEN lines carry their own).
+    #[command(flatten)]
+    pub poses: recording::cli::PoseArgs,
 }
 
 /// What a replay did.
@@ -104,6 +109,16 @@ struct Ports {
 }
 
 impl ReplayArgs {
+    /// The recording's scans, with their poses from `--odom-topic` or
+    /// `--tf-frames` when one is given.
+    fn open(&self) -> Result<recording::ScanReader> {
+        Ok(recording::open_with_poses(
+            &self.file,
+            self.topic.as_deref(),
+            self.poses.source().as_ref(),
+        )?)
+    }
+
     fn pace(&self) -> Result<Pace> {
         if let Some(rate) = self.rate_hz {
             if !(rate.is_finite() && rate > 0.0) {
@@ -164,7 +179,7 @@ pub fn replay(args: &ReplayArgs, stop: &dyn Fn() -> bool) -> Result<ReplaySummar
     let pace = args.pace()?;
     args.check_span()?;
     // Open once up front, so a bad file fails before any port exists.
-    let first = recording::open(&args.file, args.topic.as_deref())?;
+    let first = args.open()?;
     let ipc = IpcConfig::from(&args.ipc);
     let node = ipc.node("replay")?;
     let ports = Ports {
@@ -194,6 +209,13 @@ pub fn replay(args: &ReplayArgs, stop: &dyn Fn() -> bool) -> Result<ReplaySummar
         if let ReadEnd::Truncated { .. } = end {
             runtime::log_line!("replay: {}: {end}", args.file.display());
         }
+        if reader.unposed() > 0 {
+            runtime::log_line!(
+                "replay: {} scans had no pose (before or after the odometry, or in a gap of it over {} s): published as not moving",
+                reader.unposed(),
+                recording::poses::MAX_GAP_NS as f64 / 1e9
+            );
+        }
         if !args.repeat || stop() {
             return Ok(ReplaySummary {
                 scans: seq,
@@ -202,7 +224,7 @@ pub fn replay(args: &ReplayArgs, stop: &dyn Fn() -> bool) -> Result<ReplaySummar
                 end,
             });
         }
-        reader = recording::open(&args.file, args.topic.as_deref())?;
+        reader = args.open()?;
     }
 }
 

@@ -198,9 +198,77 @@ fn replay_refuses_bad_flags_and_files_before_publishing() {
         (&["--rate-hz", "0"][..], "--rate-hz"),
         (&["--start", "5", "--end", "1"][..], "--end 1"),
         (&["--topic", "/other"][..], "no such topic"),
+        (
+            &["--odom-topic", "/odom"][..],
+            "has no such topic (its odometry topics: none)",
+        ),
     ] {
         let err = replay(&args(&pipeline, &file, flags), &|| false).unwrap_err();
         assert!(format!("{err:#}").contains(expect), "{flags:?}: {err:#}");
+    }
+    std::fs::remove_file(&file).unwrap();
+}
+
+#[test]
+fn replay_gives_each_scan_its_pose_from_the_odometry_topic() {
+    use recording::ros2::{Header, Odometry, Time};
+    let pipeline = Pipeline::new("replay_odom");
+    let file = std::env::temp_dir().join(format!("{}odom.mcap", pipeline.prefix));
+    let input = recorded(30);
+    // Odometry at twice the scan rate, half a period early: each scan's
+    // pose is interpolated between two samples of a straight, turning path.
+    let path = |ns: u64| {
+        let t = (ns - 4_999_000_000) as f64 * 1e-9;
+        (0.2 * t, -0.1 * t, 0.5 * t)
+    };
+    let mut w = McapWriter::create(&file, &WriterOptions::default()).unwrap();
+    for k in 0..61u64 {
+        let ns = 4_999_500_000 + k * 500_000;
+        let (x, y, yaw) = path(ns);
+        let header = Header {
+            stamp: Time::from_ns(ns),
+            frame_id: "odom".into(),
+        };
+        w.write(
+            "/odom",
+            ns,
+            ns,
+            &Odometry::planar(header, "base_link", x, y, yaw),
+        )
+        .unwrap();
+        if k % 2 == 1 {
+            w.write_scan("/scan", &input[(k / 2) as usize]).unwrap();
+        }
+    }
+    w.finish().unwrap();
+    let a = args(
+        &pipeline,
+        &file,
+        &[
+            "--rate-hz",
+            "2000",
+            "--topic",
+            "/scan",
+            "--odom-topic",
+            "/odom",
+        ],
+    );
+    let (ready_tx, ready_rx) = mpsc::channel();
+    let ipc = pipeline.ipc.clone();
+    let rx = std::thread::spawn(move || receive(&ipc, 30, ready_tx, |_| {}));
+    ready_rx.recv().unwrap();
+    assert_eq!(replay(&a, &|| false).unwrap().scans, 30);
+    let got = rx.join().unwrap();
+    check_scans(&got, &input);
+    for (msg, scan) in got.iter().zip(&input) {
+        let (x, y, yaw) = path(scan.stamp_ns);
+        let p = msg.pose;
+        assert_eq!(p.valid, 1, "scan {}", msg.seq);
+        assert!(
+            (p.x - x).abs() < 1e-9 && (p.y - y).abs() < 1e-9 && (p.yaw - yaw).abs() < 1e-9,
+            "scan {}: {p:?} vs ({x}, {y}, {yaw})",
+            msg.seq
+        );
     }
     std::fs::remove_file(&file).unwrap();
 }

@@ -117,6 +117,12 @@ impl CdrWriter {
         }
     }
 
+    /// Whether this writes ROS 1 serialization (whose `std_msgs/Header`
+    /// also carries a `seq` and unsigned seconds).
+    pub fn is_ros1(&self) -> bool {
+        self.align_base.is_none()
+    }
+
     /// The finished message.
     pub fn into_bytes(self) -> Vec<u8> {
         self.buf
@@ -246,6 +252,12 @@ impl<'a> CdrReader<'a> {
             header_len: 0,
             cdr: false,
         }
+    }
+
+    /// Whether this reads ROS 1 serialization (whose `std_msgs/Header`
+    /// also carries a `seq` and unsigned seconds).
+    pub fn is_ros1(&self) -> bool {
+        !self.cdr
     }
 
     /// Offset of the read position from the start of the message.

@@ -8,6 +8,9 @@
 //! * [`open`] — any of them, detected by content, as one stream of
 //!   [`RecordedScan`]s that each keep their own geometry; [`topics`] lists
 //!   what a file holds; [`decode::GridScans`] decodes them onto a grid.
+//! * [`poses`] — a ROS recording's scanner poses from odometry or tf
+//!   ([`open_with_poses`]; CARMEN lines carry their own), chosen by the
+//!   flags of [`cli::PoseArgs`].
 //!
 //! Every reader streams the file in order, so a file cut short (a recorder
 //! killed, a copy interrupted) yields what is complete and then says where
@@ -16,8 +19,10 @@
 
 pub mod carmen;
 pub mod cdr;
+pub mod cli;
 pub mod decode;
 pub mod mcap;
+pub mod poses;
 pub mod ros2;
 pub mod rosbag1;
 pub mod scan;
@@ -71,6 +76,8 @@ pub enum RecordingError {
     Rosbag1(#[from] rosbag1::BagError),
     #[error(transparent)]
     Carmen(#[from] carmen::CarmenError),
+    #[error(transparent)]
+    Poses(#[from] poses::PoseError),
 }
 
 /// Detects the format of `path`: a `.mcap` or `.bag` extension names it
@@ -117,6 +124,10 @@ enum Inner {
 /// The scans of one topic of a recording, whatever its format.
 pub struct ScanReader {
     inner: Inner,
+    /// Where each scan's pose comes from, when not from the scan itself.
+    poses: Option<poses::PoseLookup>,
+    /// Scans read so far that `poses` had no pose for.
+    unposed: u64,
 }
 
 /// Opens a recording and chooses its scan topic: `topic`, or the file's
@@ -127,7 +138,26 @@ pub fn open(path: &Path, topic: Option<&str>) -> Result<ScanReader, RecordingErr
         Format::Rosbag1 => Inner::Rosbag1(rosbag1::BagScans::open(path, topic)?),
         Format::Carmen => Inner::Carmen(carmen::CarmenScans::open(path, topic)?),
     };
-    Ok(ScanReader { inner })
+    Ok(ScanReader {
+        inner,
+        poses: None,
+        unposed: 0,
+    })
+}
+
+/// [`open`], each scan given its pose from `poses` (read from the file
+/// first; [`poses::PoseLookup::pose_at`] its stamp) when one is named.
+pub fn open_with_poses(
+    path: &Path,
+    topic: Option<&str>,
+    poses: Option<&poses::PoseSource>,
+) -> Result<ScanReader, RecordingError> {
+    let lookup = poses
+        .map(|source| poses::PoseLookup::read(path, source))
+        .transpose()?;
+    let mut reader = open(path, topic)?;
+    reader.poses = lookup;
+    Ok(reader)
 }
 
 /// Lists the topics of a recording and how its read ended.
@@ -159,6 +189,12 @@ impl ScanReader {
         }
     }
 
+    /// How many scans read so far the pose source had no pose for (outside
+    /// its time span or in an outage: [`poses`]); 0 without a source.
+    pub fn unposed(&self) -> u64 {
+        self.unposed
+    }
+
     /// How the read ended, once the iterator has returned `None` without
     /// an error: [`ReadEnd::Truncated`] is worth telling the user.
     pub fn end(&self) -> Option<ReadEnd> {
@@ -175,10 +211,18 @@ impl Iterator for ScanReader {
 
     /// The next scan; after an error, `None`.
     fn next(&mut self) -> Option<Self::Item> {
-        match &mut self.inner {
+        let next = match &mut self.inner {
             Inner::Mcap(r) => r.next().map(|s| s.map_err(Into::into)),
             Inner::Rosbag1(r) => r.next().map(|s| s.map_err(Into::into)),
             Inner::Carmen(r) => r.next().map(|s| s.map(|c| c.scan).map_err(Into::into)),
+        };
+        match (next, &self.poses) {
+            (Some(Ok(mut scan)), Some(lookup)) => {
+                scan.pose = lookup.pose_at(scan.stamp_ns);
+                self.unposed += u64::from(scan.pose.is_none());
+                Some(Ok(scan))
+            }
+            (next, _) => next,
         }
     }
 }

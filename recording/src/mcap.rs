@@ -545,9 +545,27 @@ pub fn topics(path: &Path) -> Result<(Vec<TopicInfo>, ReadEnd), ReadError> {
 /// record` holds its ground truth as `deeptrack_msgs/msg/Truth`), and how
 /// the read ended: a truncated file gives what its complete part holds.
 pub fn messages<M: CdrMessage>(path: &Path) -> Result<(Vec<M>, ReadEnd), ReadError> {
+    let (messages, end) = decode_messages::<M>(path, &mut |_| true)?;
+    Ok((messages.into_iter().map(|(_, m)| m).collect(), end))
+}
+
+/// Every message of type `M` on one of `topics`, with its topic, in the
+/// order of [`messages`] (channels of those topics with another type are
+/// skipped: the caller checks types against [`topics`] first).
+pub fn topic_messages<M: CdrMessage>(
+    path: &Path,
+    topics: &[&str],
+) -> Result<(Vec<(String, M)>, ReadEnd), ReadError> {
+    decode_messages::<M>(path, &mut |c| topics.contains(&c.topic.as_str()))
+}
+
+fn decode_messages<M: CdrMessage>(
+    path: &Path,
+    accept: &mut dyn FnMut(&ChannelInfo) -> bool,
+) -> Result<(Vec<(String, M)>, ReadEnd), ReadError> {
     let mut walker = RecordWalker::open(path)?;
     let mut out = Vec::new();
-    while let Some(batch) = walker.next_batch(&mut |c| c.is::<M>())? {
+    while let Some(batch) = walker.next_batch(&mut |c| c.is::<M>() && accept(c))? {
         for m in batch {
             let decoded = M::decode(&m.data).map_err(|source| ReadError::DecodeMessage {
                 path: walker.path.clone(),
@@ -557,7 +575,7 @@ pub fn messages<M: CdrMessage>(path: &Path) -> Result<(Vec<M>, ReadEnd), ReadErr
                 offset: m.offset,
                 source: Box::new(source),
             })?;
-            out.push(decoded);
+            out.push((m.topic.to_string(), decoded));
         }
     }
     Ok((out, walker.end.unwrap_or(ReadEnd::Complete)))

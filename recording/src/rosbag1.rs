@@ -34,7 +34,7 @@ use std::path::{Path, PathBuf};
 use thiserror::Error;
 
 use crate::cdr::{CdrError, CdrReader};
-use crate::ros2::{Header, LaserScan, Time};
+use crate::ros2::{CdrMessage, LaserScan};
 use crate::scan::{LaserScanError, RecordedScan, TopicError, TopicInfo, choose_scan_topic};
 
 /// The line every bag 2.0 starts with.
@@ -105,6 +105,18 @@ pub enum BagError {
     Decode {
         path: PathBuf,
         topic: String,
+        index: u64,
+        offset: u64,
+        source: Box<CdrError>,
+    },
+    /// A message of another type than a scan does not deserialize.
+    #[error(
+        "Unable to decode message {index} ({type_name}) of topic `{topic}` in {path} (record at byte {offset}) since {source}"
+    )]
+    DecodeMessage {
+        path: PathBuf,
+        topic: String,
+        type_name: String,
         index: u64,
         offset: u64,
         source: Box<CdrError>,
@@ -514,30 +526,50 @@ pub fn topics(path: &Path) -> Result<(Vec<TopicInfo>, ReadEnd), BagError> {
 
 /// Deserializes a ROS 1 `sensor_msgs/LaserScan` (module docs).
 pub fn decode_laser_scan(bytes: &[u8]) -> Result<LaserScan, CdrError> {
-    let mut r = CdrReader::ros1(LASER_SCAN_TYPE, bytes);
-    r.u32("header.seq")?;
-    let header = Header {
-        stamp: Time {
-            // ROS 1 times are unsigned; later than 2038 saturates.
-            sec: i32::try_from(r.u32("header.stamp.secs")?).unwrap_or(i32::MAX),
-            nanosec: r.u32("header.stamp.nsecs")?,
-        },
-        frame_id: r.string("header.frame_id")?,
-    };
-    let scan = LaserScan {
-        header,
-        angle_min: r.f32("angle_min")?,
-        angle_max: r.f32("angle_max")?,
-        angle_increment: r.f32("angle_increment")?,
-        time_increment: r.f32("time_increment")?,
-        scan_time: r.f32("scan_time")?,
-        range_min: r.f32("range_min")?,
-        range_max: r.f32("range_max")?,
-        ranges: r.f32_seq("ranges")?,
-        intensities: r.f32_seq("intensities")?,
-    };
+    decode_ros1(LASER_SCAN_TYPE, bytes)
+}
+
+/// Deserializes a whole ROS 1 message of a type whose fields match `M`'s
+/// ROS 2 definition (the [`CdrMessage`] reads ROS 1's header itself).
+fn decode_ros1<M: CdrMessage>(type_name: &'static str, bytes: &[u8]) -> Result<M, CdrError> {
+    let mut r = CdrReader::ros1(type_name, bytes);
+    let msg = M::read(&mut r)?;
     r.finish()?;
-    Ok(scan)
+    Ok(msg)
+}
+
+/// Every message on one of `topics` whose connection has one of the ROS 1
+/// `types`, decoded as `M` (same fields), with its topic, in file order,
+/// and how the read ended.
+pub fn topic_messages<M: CdrMessage>(
+    path: &Path,
+    topics: &[&str],
+    types: &[&str],
+) -> Result<(Vec<(String, M)>, ReadEnd), BagError> {
+    let mut walker = BagWalker::open(path)?;
+    let mut out = Vec::new();
+    while let Some(batch) = walker.next_batch()? {
+        for m in batch {
+            let Some(c) = walker.connections.get(&m.conn) else {
+                continue;
+            };
+            if !topics.contains(&c.topic.as_str()) || !types.contains(&c.type_name.as_str()) {
+                continue;
+            }
+            let decoded = decode_ros1::<M>(M::TYPE_NAME, &m.data).map_err(|source| {
+                BagError::DecodeMessage {
+                    path: walker.path.clone(),
+                    topic: c.topic.clone(),
+                    type_name: c.type_name.clone(),
+                    index: out.len() as u64,
+                    offset: m.offset,
+                    source: Box::new(source),
+                }
+            })?;
+            out.push((c.topic.clone(), decoded));
+        }
+    }
+    Ok((out, walker.end.unwrap_or(ReadEnd::Complete)))
 }
 
 /// The `sensor_msgs/LaserScan` messages of one topic of a bag, in file order.

@@ -1,7 +1,8 @@
 //! Independent oracle: the Python `mcap` + `mcap-ros2-support` packages
 //! decode our MCAP files, and `rosbags` writes a ROS 1 bag our reader must
-//! read (tests/oracle/oracle.py). Runs when `DEEPTRACK_PYORACLE` names a
-//! Python with those packages (`.ci/run` sets one up); otherwise it says
+//! read and a drive with odometry and tf (a ROS 1 bag and a rosbag2 MCAP)
+//! whose poses our readers must give every scan (tests/oracle/oracle.py).
+//! Runs when `DEEPTRACK_PYORACLE` names a Python with those packages (`.ci/run` sets one up); otherwise it says
 //! it was skipped and passes, so `cargo test` works on a plain clone.
 
 mod support;
@@ -170,5 +171,73 @@ fn our_reader_reads_a_bag_written_by_rosbags() {
         assert_eq!(oracle_bits(s.geometry.range_min), w["range_min"]);
         assert_eq!(oracle_bits(s.geometry.range_max), w["range_max"]);
         assert_eq!(oracle_ranges(&s.ranges), w["ranges"]);
+    }
+}
+
+#[test]
+fn poses_of_a_drive_written_by_rosbags_reach_every_scan() {
+    use recording::poses::PoseSource;
+    let Some(python) = python() else { return };
+    let dir = Scratch::new("drive.bag");
+    let mcap_dir = dir.sibling("drive_mcap");
+    let bag_expect = run(
+        &python,
+        &["write-drive", dir.path().to_str().unwrap(), "bag"],
+    );
+    let mcap_expect = run(
+        &python,
+        &["write-drive", mcap_dir.to_str().unwrap(), "mcap"],
+    );
+    let mcap = mcap_dir.join("drive_mcap.mcap");
+    let sources = [
+        (
+            PoseSource::Odometry {
+                topic: "/odom".into(),
+            },
+            "base",
+        ),
+        (
+            PoseSource::Tf {
+                parent: "odom".into(),
+                child: "base_link".into(),
+            },
+            "base",
+        ),
+        (
+            PoseSource::Tf {
+                parent: "odom".into(),
+                child: "laser".into(),
+            },
+            "laser",
+        ),
+    ];
+    for (path, expect) in [(dir.path(), &bag_expect), (mcap.as_path(), &mcap_expect)] {
+        let expect = expect.as_array().unwrap();
+        for (source, frame) in &sources {
+            let mut reader = recording::open_with_poses(path, Some("/scan"), Some(source)).unwrap();
+            let got: Vec<RecordedScan> = (&mut reader).map(|s| s.unwrap()).collect();
+            assert_eq!(got.len(), expect.len(), "{path:?}");
+            assert_eq!(reader.unposed(), 0);
+            for (s, e) in got.iter().zip(expect) {
+                assert_eq!(s.stamp_ns, e["stamp_ns"].as_u64().unwrap());
+                let p = s.pose.unwrap();
+                let want: Vec<f64> = e[*frame]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|v| v.as_f64().unwrap())
+                    .collect();
+                let dyaw = (p.yaw - want[2] + std::f64::consts::PI)
+                    .rem_euclid(std::f64::consts::TAU)
+                    - std::f64::consts::PI;
+                assert!(
+                    (p.x - want[0]).abs() < 1e-9
+                        && (p.y - want[1]).abs() < 1e-9
+                        && dyaw.abs() < 1e-9,
+                    "{path:?} {source:?} at {}: {p:?} vs {want:?}",
+                    s.stamp_ns
+                );
+            }
+        }
     }
 }

@@ -9,6 +9,7 @@
 use common::geometry::GridSpec;
 use common::grid::Observation;
 use common::scan::{ScanDecoder, ScanError};
+use network::warp::{MotionError, OdometryPose, SensorMotion};
 use simulator::{SimConfig, SimConfigError, Simulator, truth};
 use thiserror::Error;
 
@@ -22,6 +23,10 @@ pub struct Frame {
     /// Row-major truth cells of every object with at least one cell on the
     /// grid (an object's cells are those of the truth raster it alone makes).
     pub objects: Vec<Vec<u32>>,
+    /// How the scanner moved from the previous frame into this one, by the
+    /// poses the scans carry (a driving robot's odometry, noise included);
+    /// `None` standing still and in the first frame.
+    pub motion: Option<SensorMotion>,
 }
 
 /// A sequence of frames on one grid.
@@ -40,6 +45,9 @@ pub enum EpisodeError {
     /// The simulator's scans cannot be decoded onto its grid.
     #[error(transparent)]
     Scan(#[from] ScanError),
+    /// The simulator's poses give no motion (a bug: they are finite).
+    #[error(transparent)]
+    Motion(#[from] MotionError),
     /// A hand-made frame does not fit the grid.
     #[error("Unable to use frame {step} since its {what} does not fit the {width}x{height} grid")]
     FrameShape {
@@ -85,6 +93,7 @@ impl Episode {
         let mut ranges = vec![0.0; sim.scan_geometry().beam_count];
         let mut single = vec![0u8; grid.cells()];
         let mut frames = Vec::with_capacity(steps);
+        let mut last_pose: Option<OdometryPose> = None;
         for _ in 0..steps {
             sim.scan_into(&mut ranges)
                 .expect("the buffer has one entry per beam");
@@ -105,10 +114,21 @@ impl Episode {
                     (!cells.is_empty()).then_some(cells)
                 })
                 .collect();
+            let pose = sim.odometry_pose().map(|p| OdometryPose {
+                x: p.x,
+                y: p.y,
+                yaw: p.yaw,
+            });
+            let motion = match (last_pose, pose) {
+                (Some(prev), Some(now)) => Some(SensorMotion::from_poses(&grid, &prev, &now)?),
+                _ => None,
+            };
+            last_pose = pose;
             frames.push(Frame {
                 observation,
                 truth: truth_cells,
                 objects,
+                motion,
             });
             sim.step();
         }
@@ -176,6 +196,7 @@ mod tests {
             observation: Observation::empty(&grid),
             truth: vec![0; 3],
             objects: vec![vec![2]],
+            motion: None,
         };
         assert!(Episode::new(grid, vec![frame.clone()]).is_ok());
         let mut bad = frame.clone();

@@ -71,7 +71,7 @@ use std::path::Path;
 
 use network::forward::{NetworkError, ShapeError};
 use network::model::Params;
-use simulator::{EVAL_SEED_BASE, SimConfig};
+use simulator::{EVAL_SEED_BASE, RobotMotion, SimConfig};
 use thiserror::Error;
 
 use network::weight_file::WeightFileError;
@@ -80,7 +80,7 @@ use crate::weights_source::{self, WeightsSource};
 
 pub use baselines::{LastSeen, ObservationOnly};
 pub use episode::{Episode, EpisodeError, Frame};
-pub use predictor::{ModelPredictor, Predictor};
+pub use predictor::{ModelPredictor, Predictor, Uncompensated};
 pub use schedule::FrameSchedule;
 pub use score::{Protocol, Scores, Scratch, score_episode};
 
@@ -160,18 +160,26 @@ pub struct EvalReport {
     pub model: Scores,
     pub observation_only: Scores,
     pub last_seen: Scores,
+    /// On a moving robot (`--robot-motion drive`): the same weights with the
+    /// ego-motion compensation off, beside `model` (compensated; the last
+    /// seen memory is moved by the same poses).
+    pub model_uncompensated: Option<Scores>,
     /// Sequences evaluated.
     pub sequences: usize,
 }
 
 impl EvalReport {
     /// The predictors by their JSON key, in report order.
-    pub fn systems(&self) -> [(&'static str, &Scores); 3] {
-        [
+    pub fn systems(&self) -> Vec<(&'static str, &Scores)> {
+        let mut systems = vec![
             ("model", &self.model),
             ("observation_only", &self.observation_only),
             ("last_seen", &self.last_seen),
-        ]
+        ];
+        if let Some(s) = &self.model_uncompensated {
+            systems.insert(1, ("model_no_ego_motion", s));
+        }
+        systems
     }
 }
 
@@ -274,23 +282,26 @@ pub fn evaluate(config: &EvalConfig, params: &Params) -> Result<EvalReport, Eval
         results.extend(worker?);
     }
     results.sort_by_key(|(i, _)| *i);
-    let mut totals: [Scores; 3] = std::array::from_fn(|_| Scores::new(&config.protocol));
+    let mut totals: [Scores; 4] = std::array::from_fn(|_| Scores::new(&config.protocol));
     for (_, scores) in &results {
         for (total, s) in totals.iter_mut().zip(scores) {
             total.merge(s);
         }
     }
-    let [model, observation_only, last_seen] = totals;
+    let [model, observation_only, last_seen, uncompensated] = totals;
     Ok(EvalReport {
         model,
         observation_only,
         last_seen,
+        model_uncompensated: matches!(config.sim.robot, RobotMotion::Drive(_))
+            .then_some(uncompensated),
         sequences,
     })
 }
 
-/// The index of a sequence and the scores of model, observation only, last seen on it.
-type SequenceScores = (usize, [Scores; 3]);
+/// The index of a sequence and the scores of model, observation only, last
+/// seen and — on a moving robot — the model without ego-motion on it.
+type SequenceScores = (usize, Vec<Scores>);
 
 /// One worker's share: sequences `first, first + stride, …` of `count`
 /// (sequence `i` is seed `seeds.start + i`).
@@ -309,11 +320,21 @@ fn evaluate_share(
     let mut out = Vec::new();
     for i in (first..count).step_by(stride) {
         let episode = Episode::simulate(&config.sim, config.seeds.start + i as u64, config.steps)?;
+        let mut scores: Vec<Scores> = (0..4).map(|_| Scores::new(protocol)).collect();
         let predictors: [&mut dyn Predictor; 3] =
             [&mut model, &mut observation_only, &mut last_seen];
-        let mut scores: [Scores; 3] = std::array::from_fn(|_| Scores::new(protocol));
         for (predictor, s) in predictors.into_iter().zip(&mut scores) {
             score_episode(&episode, protocol, predictor, &mut scratch, s)?;
+        }
+        if matches!(config.sim.robot, RobotMotion::Drive(_)) {
+            let mut uncompensated = Uncompensated(&mut model);
+            score_episode(
+                &episode,
+                protocol,
+                &mut uncompensated,
+                &mut scratch,
+                &mut scores[3],
+            )?;
         }
         out.push((i, scores));
     }

@@ -49,6 +49,11 @@ pub struct RecordedArgs {
     /// are fixed by the weights).
     #[arg(long, requires = "recording")]
     pub resolution: Option<f32>,
+    /// Where a ROS recording's scanner poses come from (CARMEN lines carry
+    /// their own): a moving scanner's frames are scored with the belief
+    /// moved by them.
+    #[command(flatten)]
+    pub poses: recording::cli::PoseArgs,
 }
 
 impl RecordedArgs {
@@ -74,8 +79,14 @@ impl RecordedArgs {
         self.recording
             .iter()
             .map(|path| {
-                let mut seq =
-                    load_sequence(path, self.topic.as_deref(), (self.start, self.end), grid)?;
+                let source = self.poses.source();
+                let mut seq = load_sequence(
+                    path,
+                    self.topic.as_deref(),
+                    source.as_ref(),
+                    (self.start, self.end),
+                    grid,
+                )?;
                 if let Some(fraction) = self.held_back {
                     seq.keep_last(fraction);
                 }
@@ -89,6 +100,8 @@ impl RecordedArgs {
 #[derive(Debug)]
 pub struct RecordedSequence {
     pub frames: Vec<Observation>,
+    /// The scanner's pose at each frame, when the recording gives one.
+    pub poses: Vec<Option<recording::Pose2>>,
     /// Scans read in the span that the filter's decoder refused (each
     /// becomes an unobserved frame, as the filter would leave it).
     pub rejected: u64,
@@ -101,17 +114,19 @@ pub struct RecordedSequence {
 }
 
 /// Reads `path`'s scans of `topic` within `[start, end)` seconds from the
-/// first scan and decodes each onto `grid` with the filter's rule.
+/// first scan, with their poses (from `poses`, or the scans' own), and
+/// decodes each onto `grid` with the filter's rule.
 pub fn load_sequence(
     path: &Path,
     topic: Option<&str>,
+    poses: Option<&recording::poses::PoseSource>,
     span: (Option<f64>, Option<f64>),
     grid: &GridSpec,
 ) -> Result<RecordedSequence> {
-    let mut reader = recording::open(path, topic)?;
+    let mut reader = recording::open_with_poses(path, topic, poses)?;
     let (format, topic) = (reader.format().name(), reader.topic().to_string());
     let mut scans = GridScans::new(grid);
-    let mut frames = Vec::new();
+    let (mut frames, mut frame_poses) = (Vec::new(), Vec::new());
     let (mut rejected, mut first_stamp) = (0u64, None);
     let mut rejected_at = Vec::new();
     let mut index = 0u64;
@@ -144,6 +159,7 @@ pub fn load_sequence(
             frame.clear();
         }
         frames.push(frame);
+        frame_poses.push(scan.pose);
     }
     let end = reader.end().unwrap_or(recording::ReadEnd::Complete);
     if let recording::ReadEnd::Truncated { .. } = end {
@@ -151,6 +167,7 @@ pub fn load_sequence(
     }
     Ok(RecordedSequence {
         frames,
+        poses: frame_poses,
         rejected,
         format,
         topic,
@@ -166,6 +183,7 @@ impl RecordedSequence {
         let len = self.frames.len();
         let cut = len - ((len as f64 * fraction).ceil() as usize).min(len);
         self.frames.drain(..cut);
+        self.poses.drain(..cut);
         self.rejected_at.retain(|&i| i >= cut);
         self.rejected_at.iter_mut().for_each(|i| *i -= cut);
         self.rejected = self.rejected_at.len() as u64;
@@ -356,6 +374,7 @@ mod tests {
         };
         let mut seq = RecordedSequence {
             frames: (0..10).map(|_| Observation::empty(&g)).collect(),
+            poses: vec![None; 10],
             rejected: 3,
             rejected_at: vec![1, 7, 9],
             format: "test",
@@ -364,7 +383,7 @@ mod tests {
         };
         // ceil(10 × 0.25) = 3 frames: 7, 8, 9 (the trainer's rule).
         seq.keep_last(0.25);
-        assert_eq!(seq.frames.len(), 3);
+        assert_eq!((seq.frames.len(), seq.poses.len()), (3, 3));
         assert_eq!((seq.rejected, seq.rejected_at.clone()), (2, vec![0, 2]));
     }
 }

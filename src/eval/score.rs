@@ -124,7 +124,9 @@ impl Scratch {
 /// shown frame counts towards `visible`/`occluded` (split by the scanner's
 /// visible channel at `t`), the hidden objects of `t`, `horizon[0]`, and —
 /// through one [`Predictor::forecast`] — `horizon[n]` for every `n` with
-/// `t + n` inside the episode. A scored blanked frame counts towards
+/// `t + n` inside the episode (not on a moving scanner, whose later truth
+/// is in another frame). Each frame's motion goes to the predictor before
+/// its step ([`Predictor::moved`]). A scored blanked frame counts towards
 /// `blind` and `blind_by_k[k − 1]`. Both count towards `all`.
 pub fn score_episode(
     episode: &Episode,
@@ -136,7 +138,13 @@ pub fn score_episode(
     let frames = episode.frames();
     let cells = episode.grid().cells();
     predictor.reset();
+    // A forecast assumes the scanner stands still for its horizon: on a
+    // moving one it is not scored against later frames' truth.
+    let moving = frames.iter().any(|f| f.motion.is_some());
     for (t, frame) in frames.iter().enumerate() {
+        if let Some(motion) = &frame.motion {
+            predictor.moved(motion);
+        }
         let blind = protocol.schedule.blind_step(t);
         let input = if blind.is_some() {
             &scratch.empty
@@ -168,7 +176,10 @@ pub fn score_episode(
             scores.hidden.add_object(object, visible, p);
         }
         scores.horizon[0].add_frame(p, &frame.truth);
-        let reachable = protocol.horizon.min(frames.len() - 1 - t);
+        let reachable = match moving {
+            true => 0,
+            false => protocol.horizon.min(frames.len() - 1 - t),
+        };
         if reachable > 0 {
             let ahead = &mut scratch.ahead[..reachable];
             predictor.forecast(ahead)?;
@@ -217,6 +228,7 @@ mod tests {
             observation: o,
             truth: truth.chars().map(|c| u8::from(c == '#')).collect(),
             objects: objects.iter().map(|c| c.to_vec()).collect(),
+            motion: None,
         }
     }
 

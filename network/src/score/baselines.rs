@@ -5,12 +5,16 @@
 //!   occupied channel where the cell is visible, 0 elsewhere. It predicts
 //!   nothing in a dropped frame or ahead.
 //! * [`LastSeen`] — a memory: each cell keeps the occupied value of the last
-//!   frame that saw it, 0 until one does. Ahead (no new input) it holds.
+//!   frame that saw it, 0 until one does. Ahead (no new input) it holds. On
+//!   a moving scanner the memory moves with the scanner's motion (each cell
+//!   takes the nearest cell of the previous frame, 0 where it entered the
+//!   grid): a fair memory, warped by the same poses as the network.
 //!
 //! Both output exactly 0 or 1, so their cross-entropy is dominated by the
 //! clamp of [`crate::loss::PROBABILITY_EPSILON`]: compare them by F1.
 
 use crate::forward::ShapeError;
+use crate::warp::SensorMotion;
 use common::grid::{Observation, Occupancy};
 
 use super::predictor::Predictor;
@@ -61,6 +65,8 @@ impl Predictor for ObservationOnly {
 #[derive(Debug, Clone)]
 pub struct LastSeen {
     memory: Occupancy,
+    /// The memory being moved into the new frame.
+    spare: Occupancy,
 }
 
 impl LastSeen {
@@ -68,6 +74,7 @@ impl LastSeen {
     pub fn new(grid: &common::geometry::GridSpec) -> Self {
         Self {
             memory: Occupancy::zeros(grid),
+            spare: Occupancy::zeros(grid),
         }
     }
 }
@@ -111,6 +118,24 @@ impl Predictor for LastSeen {
             occupancy.data.assign(&self.memory.data);
         }
         Ok(())
+    }
+
+    /// Each cell takes the nearest cell of the previous frame (values stay
+    /// exactly 0 or 1), or 0 where it entered the grid.
+    fn moved(&mut self, motion: &SensorMotion) {
+        let cell_prev_from_cell_now = motion.cell_prev_from_cell_now();
+        let (h, w) = self.memory.data.dim();
+        for ((r, c), out) in self.spare.data.indexed_iter_mut() {
+            let prev =
+                cell_prev_from_cell_now.transform_point2(glam::DVec2::new(r as f64, c as f64));
+            let (pr, pc) = (prev.x.round(), prev.y.round());
+            *out = if pr >= 0.0 && pc >= 0.0 && (pr as usize) < h && (pc as usize) < w {
+                self.memory.data[[pr as usize, pc as usize]]
+            } else {
+                0.0
+            };
+        }
+        std::mem::swap(&mut self.memory, &mut self.spare);
     }
 }
 
@@ -213,5 +238,30 @@ mod tests {
                 .forecast(&mut [Occupancy::zeros(&other)])
                 .is_err()
         );
+    }
+
+    #[test]
+    fn last_seen_moves_its_memory_with_the_scanner() {
+        let mut last = LastSeen::new(&grid());
+        let outs = run(&mut last, &["oof"]);
+        assert_eq!(outs, [[1.0, 1.0, 0.0]]);
+        // The scanner moved one cell towards column 0: what is now column c
+        // was column c − 1; column 0 entered the grid.
+        let motion = SensorMotion::from_cell_transform(glam::DAffine2::from_translation(
+            glam::DVec2::new(0.0, -1.0),
+        ))
+        .unwrap();
+        last.moved(&motion);
+        let mut out = Occupancy::zeros(&grid());
+        last.step(&obs("..."), &mut out).unwrap();
+        assert_eq!(out.as_slice(), [0.0, 1.0, 1.0]);
+        // A sub-cell motion takes the nearest cell: values stay 0 or 1.
+        let motion = SensorMotion::from_cell_transform(glam::DAffine2::from_translation(
+            glam::DVec2::new(0.0, 0.4),
+        ))
+        .unwrap();
+        last.moved(&motion);
+        last.step(&obs("..."), &mut out).unwrap();
+        assert_eq!(out.as_slice(), [0.0, 1.0, 1.0]);
     }
 }

@@ -8,6 +8,7 @@
 use crate::forward::{Belief, Network, NetworkError, ShapeError, Workspace};
 use crate::kernels::KernelPath;
 use crate::model::Params;
+use crate::warp::{SensorMotion, WarpPlan};
 use common::grid::{Observation, Occupancy};
 
 /// A filter under evaluation.
@@ -24,6 +25,34 @@ pub trait Predictor {
     /// [`Predictor::step`] with empty inputs would give, for every horizon at
     /// once.
     fn forecast(&mut self, out: &mut [Occupancy]) -> Result<(), ShapeError>;
+
+    /// The scanner moved before the next step: `motion` maps the next
+    /// frame's cells into the previous frame's. A predictor whose state is
+    /// a picture of the surroundings moves it along (the filter's ego-motion
+    /// compensation); the default keeps it where it is, which is what a
+    /// predictor that ignores odometry does.
+    fn moved(&mut self, motion: &SensorMotion) {
+        let _ = motion;
+    }
+}
+
+/// A predictor with its ego-motion compensation off: every call but
+/// [`Predictor::moved`] goes to the inner one — the same weights run as if
+/// the scanner stood still, beside the compensated run.
+pub struct Uncompensated<'a>(pub &'a mut dyn Predictor);
+
+impl Predictor for Uncompensated<'_> {
+    fn reset(&mut self) {
+        self.0.reset();
+    }
+
+    fn step(&mut self, input: &Observation, out: &mut Occupancy) -> Result<(), ShapeError> {
+        self.0.step(input, out)
+    }
+
+    fn forecast(&mut self, out: &mut [Occupancy]) -> Result<(), ShapeError> {
+        self.0.forecast(out)
+    }
 }
 
 /// The network as a [`Predictor`]. Forecasts run the tracker on the
@@ -38,16 +67,20 @@ pub struct ModelPredictor {
     belief: Belief,
     /// The running belief of a forecast and the tracker's output buffer.
     ahead: [Belief; 2],
+    /// The ego-motion warp of the belief, as the filter's.
+    plan: WarpPlan,
 }
 
 impl ModelPredictor {
     /// The network of `params` on the fastest kernels this CPU runs.
     pub fn new(params: &Params) -> Result<Self, NetworkError> {
         let network = Network::new(params, KernelPath::detect())?;
+        let (height, width) = params.grid_size();
         Ok(Self {
             workspace: Workspace::new(&network),
             belief: Belief::new(&network),
             ahead: [Belief::new(&network), Belief::new(&network)],
+            plan: WarpPlan::new(height, width),
             network,
         })
     }
@@ -83,6 +116,23 @@ impl Predictor for ModelPredictor {
             std::mem::swap(current, next);
         }
         Ok(())
+    }
+
+    /// Resamples the belief into the new frame (filter_process's
+    /// `EgoMotion`: the same plan and kernels).
+    fn moved(&mut self, motion: &SensorMotion) {
+        self.plan.set(motion);
+        if self.plan.is_identity() {
+            return;
+        }
+        let spare = &mut self.ahead[0];
+        self.plan.warp(
+            self.network.kernels(),
+            self.belief.hwc(),
+            self.network.initial_belief(),
+            spare.hwc_mut(),
+        );
+        std::mem::swap(&mut self.belief, spare);
     }
 }
 
@@ -134,5 +184,48 @@ mod tests {
             .unwrap();
         assert_eq!(reference, out);
         assert_eq!(forecasts[0], out);
+    }
+
+    #[test]
+    fn a_move_resamples_the_belief_and_none_leaves_it() {
+        let grid = GridSpec {
+            width: 24,
+            height: 24,
+            robot_row: 12,
+            robot_col: 12,
+            ..GridSpec::default()
+        };
+        let params = Params::init(&grid, 5);
+        let mut obs = Observation::empty(&grid);
+        obs.visible_mut().fill(1.0);
+        obs.occupied_mut()[[12, 11]] = 1.0;
+        let run = |motion: Option<SensorMotion>| {
+            let mut model = ModelPredictor::new(&params).unwrap();
+            model.reset();
+            let mut out = Occupancy::zeros(&grid);
+            model.step(&obs, &mut out).unwrap();
+            if let Some(m) = motion {
+                model.moved(&m);
+            }
+            model.step(&Observation::empty(&grid), &mut out).unwrap();
+            out
+        };
+        let shift = |rows: f64| {
+            SensorMotion::from_cell_transform(glam::DAffine2::from_translation(glam::DVec2::new(
+                rows, 0.0,
+            )))
+            .unwrap()
+        };
+        assert_eq!(run(None), run(Some(SensorMotion::IDENTITY)));
+        let (still, moved) = (run(None), run(Some(shift(2.0))));
+        assert_ne!(still, moved);
+        // A whole-cell shift moves the belief's picture by two rows (away
+        // from the borders, where the convolutions' padding differs).
+        for c in 8..16 {
+            assert!(
+                (still.data[[12, c]] - moved.data[[10, c]]).abs() < 1e-6,
+                "column {c}"
+            );
+        }
     }
 }

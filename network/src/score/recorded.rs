@@ -29,13 +29,24 @@
 //! that learnt to call the unknown occupied costs the figures above nothing,
 //! so a sanity bound needs this rate.
 //! Ratios with a zero denominator are 0 ([`super::metrics`]).
+//!
+//! # A moving scanner
+//! When the frames come with the scanner's motion between them
+//! ([`score_recorded_moving`]), every predictor is told each motion before
+//! the frame ([`Predictor::moved`]): the odometry keeps running while the
+//! input is blanked, as on a robot whose scanner drops out. The scoring is
+//! unchanged — against frame `t`'s own scan, in frame `t`'s sensor frame. The
+//! moved-in cells are not counted on such a sequence: "free in scan `s`,
+//! occupied in scan `t`" compares two different sensor frames.
 
+use common::geometry::GridSpec;
 use common::grid::{Observation, Occupancy};
 
 use super::metrics::{Confusion, THRESHOLD};
 use super::predictor::Predictor;
 use super::schedule::FrameSchedule;
 use crate::forward::ShapeError;
+use crate::warp::{OdometryPose, SensorMotion};
 
 /// Cells no scan of their frame saw, and how many of them a predictor called
 /// occupied (`p ≥ 0.5`).
@@ -134,6 +145,36 @@ pub fn score_recorded(
     schedule: FrameSchedule,
     out: &mut Occupancy,
 ) -> Result<RecordedScore, ShapeError> {
+    score_recorded_moving(predictor, frames, &[], schedule, out)
+}
+
+/// The motion into each frame from the last one before it with a pose, on
+/// `grid`: `None` for a frame without a pose (not moving, as the filter
+/// takes it), the first posed one, and one that did not move.
+pub fn motions(grid: &GridSpec, poses: &[Option<OdometryPose>]) -> Vec<Option<SensorMotion>> {
+    let mut last = None;
+    poses
+        .iter()
+        .map(|pose| {
+            let now = (*pose)?;
+            let prev = last.replace(now)?;
+            (prev != now)
+                .then(|| SensorMotion::from_poses(grid, &prev, &now).ok())
+                .flatten()
+        })
+        .collect()
+}
+
+/// [`score_recorded`] on a moving scanner: `motions[t]` (from [`motions`];
+/// empty: none) is given to the predictor before frame `t` (module docs).
+pub fn score_recorded_moving(
+    predictor: &mut dyn Predictor,
+    frames: &[Observation],
+    motions: &[Option<SensorMotion>],
+    schedule: FrameSchedule,
+    out: &mut Occupancy,
+) -> Result<RecordedScore, ShapeError> {
+    let stationary = motions.iter().all(Option::is_none);
     let mut score = RecordedScore::new(schedule.blanked());
     let Some(first) = frames.first() else {
         return Ok(score);
@@ -143,6 +184,9 @@ pub fn score_recorded(
     predictor.reset();
     let mut last_shown: Option<&Observation> = None;
     for (t, frame) in frames.iter().enumerate() {
+        if let Some(Some(motion)) = motions.get(t) {
+            predictor.moved(motion);
+        }
         match schedule.blind_step(t) {
             None => {
                 predictor.step(frame, out)?;
@@ -153,13 +197,8 @@ pub fn score_recorded(
                 predictor.step(&empty, out)?;
                 score.unseen.count(out, frame);
                 if let Some(shown) = last_shown {
-                    score_frame(
-                        out,
-                        frame,
-                        shown,
-                        &mut score.by_k[k - 1],
-                        &mut score.moved_in,
-                    );
+                    let moved_in = stationary.then_some(&mut score.moved_in);
+                    score_frame(out, frame, shown, &mut score.by_k[k - 1], moved_in);
                 }
             }
         }
@@ -174,7 +213,7 @@ fn score_frame(
     scan: &Observation,
     shown: &Observation,
     confusion: &mut Confusion,
-    moved_in: &mut Confusion,
+    mut moved_in: Option<&mut Confusion>,
 ) {
     let cells = out.data.len();
     let (visible, occupied) = scan.as_slice().split_at(cells);
@@ -186,7 +225,11 @@ fn score_frame(
         let predicted = p >= THRESHOLD;
         let is_occupied = occupied[i] >= 0.5;
         confusion.add(predicted, is_occupied);
-        if is_occupied && was_visible[i] >= 0.5 && was_occupied[i] < 0.5 {
+        if let Some(moved_in) = moved_in.as_deref_mut()
+            && is_occupied
+            && was_visible[i] >= 0.5
+            && was_occupied[i] < 0.5
+        {
             moved_in.add(predicted, true);
         }
     }
@@ -329,5 +372,56 @@ mod tests {
         );
         assert!((score.unseen.rate() - 1.0 / 3.0).abs() < 1e-12);
         assert_eq!(Unseen::default().rate(), 0.0);
+    }
+
+    #[test]
+    fn a_moving_scanner_moves_the_memory_and_skips_moved_in() {
+        use super::super::predictor::Uncompensated;
+        // A wall at odom (0, 1); the scanner drives 1 m a frame to its left
+        // (+y), so the wall runs from column 0 to column 2.
+        let frames = vec![
+            frame([(1, 1), (1, 0), (1, 0)]),
+            frame([(1, 0), (1, 1), (1, 0)]),
+            frame([(1, 0), (1, 0), (1, 1)]),
+        ];
+        let poses: Vec<Option<OdometryPose>> = (0..3)
+            .map(|t| {
+                Some(OdometryPose {
+                    x: 0.0,
+                    y: t as f64,
+                    yaw: 0.0,
+                })
+            })
+            .collect();
+        let motions = motions(&grid(), &poses);
+        assert!(motions[0].is_none() && motions[1].is_some() && motions[2].is_some());
+        let schedule = FrameSchedule::new(1, 2).unwrap();
+        let mut out = Occupancy::zeros(&grid());
+        let mut last = LastSeen::new(&grid());
+        let warped =
+            score_recorded_moving(&mut last, &frames, &motions, schedule, &mut out).unwrap();
+        let blind = warped.blind();
+        assert_eq!((blind.tp, blind.fp, blind.fn_, blind.tn), (2, 0, 0, 4));
+        assert_eq!(
+            warped.moved_in.cells(),
+            0,
+            "not counted on a moving scanner"
+        );
+        let still = score_recorded_moving(
+            &mut Uncompensated(&mut last),
+            &frames,
+            &motions,
+            schedule,
+            &mut out,
+        )
+        .unwrap();
+        let blind = still.blind();
+        assert_eq!((blind.tp, blind.fp, blind.fn_, blind.tn), (0, 2, 2, 2));
+        // Frames without poses give no motion.
+        assert!(
+            self::motions(&grid(), &[None, None])
+                .iter()
+                .all(Option::is_none)
+        );
     }
 }

@@ -10,6 +10,18 @@
                                serializer) holding N sensor_msgs/LaserScan on
                                /oracle_scan, and print JSON of what it wrote.
 
+  oracle.py write-drive DIR_OR_FILE bag|mcap
+                               write a robot driving a known path with
+                               `rosbags` — a ROS 1 bag, or a rosbag2 with
+                               MCAP storage (its own MCAP writer and CDR
+                               serializer) in the directory DIR — holding
+                               sensor_msgs LaserScan on /scan at 10 Hz,
+                               nav_msgs Odometry on /odom and tf2_msgs
+                               TFMessage on /tf at 50 Hz, and a static
+                               base_link -> laser mount on /tf_static; print
+                               JSON: per scan its stamp and the base's and
+                               the laser's pose at that stamp, from the path.
+
 Floats are printed as the bits of their float32 (NaN as "nan"), so the
 comparison is exact.
 """
@@ -53,6 +65,16 @@ def decode(path):
                     scan_time=f32_bits(msg.scan_time),
                     time_increment=f32_bits(msg.time_increment),
                     ranges=[f32_bits(r) for r in msg.ranges],
+                )
+            elif schema.name == "nav_msgs/msg/Odometry":
+                p = msg.pose.pose
+                item.update(
+                    sec=msg.header.stamp.sec,
+                    nanosec=msg.header.stamp.nanosec,
+                    frame_id=msg.header.frame_id,
+                    child_frame_id=msg.child_frame_id,
+                    pose=[p.position.x, p.position.y, p.position.z,
+                          p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w],
                 )
             elif schema.name == "nav_msgs/msg/OccupancyGrid":
                 o = msg.info.origin
@@ -130,9 +152,98 @@ def write_bag(path, count, beams):
     print(json.dumps(written))
 
 
+def drive_pose(t):
+    """The base's pose t seconds into the drive, and the laser's 0.3 m ahead."""
+    yaw = math.remainder(3.0 + 0.3 * t, 2 * math.pi)
+    x, y = 1.0 + 0.5 * t, -0.25 * t
+    return [x, y, yaw], [x + 0.3 * math.cos(yaw), y + 0.3 * math.sin(yaw), yaw]
+
+
+def write_drive(path, kind):
+    import numpy as np
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS1_NOETIC if kind == "bag" else Stores.ROS2_HUMBLE)
+    if kind == "bag":
+        # Noetic's store lacks tf2_msgs; its definition is one line.
+        from rosbags.typesys import get_types_from_msg
+        store.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"))
+    T = store.types
+    Time = T["builtin_interfaces/msg/Time"]
+    Header = T["std_msgs/msg/Header"]
+    Pose, Point, Quaternion = T["geometry_msgs/msg/Pose"], T["geometry_msgs/msg/Point"], T["geometry_msgs/msg/Quaternion"]
+    Vector3 = T["geometry_msgs/msg/Vector3"]
+
+    def header(ns, frame):
+        stamp = Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+        if kind == "bag":
+            return Header(seq=0, stamp=stamp, frame_id=frame)
+        return Header(stamp=stamp, frame_id=frame)
+
+    def quaternion(yaw):
+        return Quaternion(x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2))
+
+    def transform(ns, parent, child, x, y, yaw):
+        return T["geometry_msgs/msg/TransformStamped"](
+            header=header(ns, parent), child_frame_id=child,
+            transform=T["geometry_msgs/msg/Transform"](
+                translation=Vector3(x=x, y=y, z=0.0), rotation=quaternion(yaw)))
+
+    t0 = 1_650_000_000 * 1_000_000_000
+    scans = [t0 + 50_000_000 + i * 100_000_000 + 3_000_000 for i in range(30)]
+    messages = []  # (stamp, topic, msgtype, msg)
+    messages.append((t0, "/tf_static", "tf2_msgs/msg/TFMessage",
+                     T["tf2_msgs/msg/TFMessage"](transforms=[transform(t0, "base_link", "laser", 0.3, 0.0, 0.0)])))
+    for k in range(0, 156):
+        ns = t0 + k * 20_000_000
+        (x, y, yaw), _ = drive_pose(k * 0.02)
+        covariance = np.zeros(36, dtype=np.float64)
+        odom = T["nav_msgs/msg/Odometry"](
+            header=header(ns, "odom"), child_frame_id="base_link",
+            pose=T["geometry_msgs/msg/PoseWithCovariance"](
+                pose=Pose(position=Point(x=x, y=y, z=0.0), orientation=quaternion(yaw)), covariance=covariance),
+            twist=T["geometry_msgs/msg/TwistWithCovariance"](
+                twist=T["geometry_msgs/msg/Twist"](linear=Vector3(x=0.5, y=0.0, z=0.0), angular=Vector3(x=0.0, y=0.0, z=0.3)),
+                covariance=covariance))
+        messages.append((ns, "/odom", "nav_msgs/msg/Odometry", odom))
+        messages.append((ns, "/tf", "tf2_msgs/msg/TFMessage",
+                         T["tf2_msgs/msg/TFMessage"](transforms=[transform(ns, "odom", "base_link", x, y, yaw)])))
+    for ns in scans:
+        scan = T["sensor_msgs/msg/LaserScan"](
+            header=header(ns, "laser"), angle_min=np.float32(-1.0), angle_max=np.float32(1.0),
+            angle_increment=np.float32(0.5), time_increment=np.float32(0.0), scan_time=np.float32(0.1),
+            range_min=np.float32(0.1), range_max=np.float32(10.0),
+            ranges=np.full(5, 2.0, dtype=np.float32), intensities=np.zeros(0, dtype=np.float32))
+        messages.append((ns, "/scan", "sensor_msgs/msg/LaserScan", scan))
+    messages.sort(key=lambda m: m[0])
+
+    if kind == "bag":
+        from rosbags.rosbag1 import Writer
+        writer = Writer(path)
+        serialize = store.serialize_ros1
+    else:
+        from rosbags.rosbag2 import StoragePlugin, Writer
+        writer = Writer(path, version=8, storage_plugin=StoragePlugin.MCAP)
+        serialize = store.serialize_cdr
+    with writer:
+        conns = {}
+        for _, topic, msgtype, _ in messages:
+            if topic not in conns:
+                conns[topic] = writer.add_connection(topic, msgtype, typestore=store)
+        for ns, topic, msgtype, msg in messages:
+            writer.write(conns[topic], ns, serialize(msg, msgtype))
+    out = []
+    for ns in scans:
+        base, laser = drive_pose((ns - t0) / 1e9)
+        out.append({"stamp_ns": ns, "base": base, "laser": laser})
+    print(json.dumps(out))
+
+
 if __name__ == "__main__":
     if sys.argv[1] == "decode":
         decode(sys.argv[2])
+    elif sys.argv[1] == "write-drive":
+        write_drive(sys.argv[2], sys.argv[3])
     elif sys.argv[1] == "write-bag":
         write_bag(sys.argv[2], int(sys.argv[3]), int(sys.argv[4]))
     else:

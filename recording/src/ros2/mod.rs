@@ -28,8 +28,11 @@
 use common::geometry::GridSpecError;
 use common::msg::{GridGeometry, OccupancyMsg, StatusMsg, TruthMsg, WeightsMsg};
 
+mod pose;
+
 pub use crate::cdr::CdrError;
 use crate::cdr::{CdrReader, CdrWriter};
+pub use pose::{Odometry, TfMessage, TransformStamped};
 
 /// The line that separates a schema's definitions.
 const SEPARATOR: &str =
@@ -151,12 +154,29 @@ pub struct Header {
 }
 
 impl Header {
+    /// In CDR, or — for a ROS 1 writer — as ROS 1's `Header` (`seq` 0 first;
+    /// the seconds, never negative here, have the same bytes as a `u32`).
     fn write(&self, w: &mut CdrWriter) {
+        if w.is_ros1() {
+            w.u32(0);
+        }
         self.stamp.write(w);
         w.string(&self.frame_id);
     }
 
+    /// In CDR, or ROS 1's `Header` (its `seq` skipped, its unsigned seconds
+    /// saturating past 2038) for a ROS 1 reader.
     fn read(r: &mut CdrReader<'_>) -> Result<Self, CdrError> {
+        if r.is_ros1() {
+            r.u32("header.seq")?;
+            return Ok(Self {
+                stamp: Time {
+                    sec: i32::try_from(r.u32("header.stamp.secs")?).unwrap_or(i32::MAX),
+                    nanosec: r.u32("header.stamp.nsecs")?,
+                },
+                frame_id: r.string("header.frame_id")?,
+            });
+        }
         Ok(Self {
             stamp: Time::read(r, "header.stamp.sec", "header.stamp.nanosec")?,
             frame_id: r.string("header.frame_id")?,
