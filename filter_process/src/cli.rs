@@ -148,21 +148,11 @@ pub struct PoseJumpArgs {
 impl PoseJumpArgs {
     /// The ego-motion settings, `enabled` as given.
     pub fn config(&self, enabled: bool) -> Result<EgoConfig> {
-        anyhow::ensure!(
-            self.max_pose_jump.is_finite() && self.max_pose_jump > 0.0,
-            "Unable to use --max-pose-jump {} since it must be a positive number of metres",
-            self.max_pose_jump
-        );
-        anyhow::ensure!(
-            self.max_pose_jump_deg > 0.0 && self.max_pose_jump_deg <= 180.0,
-            "Unable to use --max-pose-jump-deg {} since it must be in (0, 180] degrees",
-            self.max_pose_jump_deg
-        );
-        Ok(EgoConfig {
+        Ok(EgoConfig::from_flags(
             enabled,
-            max_jump_m: self.max_pose_jump,
-            max_jump_yaw: self.max_pose_jump_deg.to_radians(),
-        })
+            self.max_pose_jump,
+            self.max_pose_jump_deg,
+        )?)
     }
 }
 

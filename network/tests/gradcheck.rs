@@ -12,7 +12,9 @@
 use common::geometry::GridSpec;
 use common::grid::{OCCUPIED, Observation, VISIBLE};
 use network::backward::BackwardOptions;
-use network::backward::reference::{sequence_gradient, sequence_loss};
+use glam::{DAffine2, DVec2};
+use network::backward::reference::{moving_sequence_gradient, sequence_gradient, sequence_loss};
+use network::warp::{PoseJump, SensorMotion, StepMotion};
 use network::loss::StepTarget;
 use network::model::{
     BELIEF_CHANNELS, DECODER_KERNEL, ENCODER_KERNEL, INPUT_CHANNELS, Params, TENSOR_NAMES,
@@ -58,15 +60,59 @@ fn sigmoid64(v: f64) -> f64 {
     1.0 / (1.0 + (-v).exp())
 }
 
+/// The belief `prev` (`[C, H, W]`) resampled by `motion`: output cell
+/// `(r, c)` is the bilinear interpolation at `cell_prev_from_cell_now ·
+/// (r, c)`, a corner off the grid reading `b0` at `(r, c)` instead.
+fn warp64(motion: &SensorMotion, prev: &[f64], b0: &[f64]) -> Vec<f64> {
+    let mut out = vec![0.0; prev.len()];
+    let t = motion.cell_prev_from_cell_now();
+    for r in 0..H {
+        for c in 0..W {
+            let p = t.transform_point2(DVec2::new(r as f64, c as f64));
+            let (r0, c0) = (p.x.floor(), p.y.floor());
+            let (fr, fc) = (p.x - r0, p.y - c0);
+            for (dr, dc, weight) in [
+                (0.0, 0.0, (1.0 - fr) * (1.0 - fc)),
+                (0.0, 1.0, (1.0 - fr) * fc),
+                (1.0, 0.0, fr * (1.0 - fc)),
+                (1.0, 1.0, fr * fc),
+            ] {
+                let (sr, sc) = (r0 + dr, c0 + dc);
+                let on_grid = sr >= 0.0 && sc >= 0.0 && sr < H as f64 && sc < W as f64;
+                for ch in 0..BELIEF_CHANNELS {
+                    let v = if on_grid {
+                        prev[(ch * H + sr as usize) * W + sc as usize]
+                    } else {
+                        b0[(ch * H + r) * W + c]
+                    };
+                    out[(ch * H + r) * W + c] += weight * v;
+                }
+            }
+        }
+    }
+    out
+}
+
 /// The sequence loss `Σ_t Σ_cells w·BCE / (T·H·W)` in `f64`; `tensors` in
-/// `TENSOR_NAMES` order, `targets[t] = (y, w)`.
-fn loss64(tensors: &[Vec<f64>], inputs: &[Vec<f64>], targets: &[(Vec<f64>, Vec<f64>)]) -> f64 {
+/// `TENSOR_NAMES` order, `targets[t] = (y, w)`; before step `t` the belief
+/// undergoes `motions[t]` (none: a stationary scanner).
+fn loss64(
+    tensors: &[Vec<f64>],
+    inputs: &[Vec<f64>],
+    targets: &[(Vec<f64>, Vec<f64>)],
+    motions: &[StepMotion],
+) -> f64 {
     let [ew, eb, tw, tb, dw, db, b0] = tensors else {
         panic!("seven tensors")
     };
     let mut belief = b0.clone();
     let mut total = 0.0;
-    for (x, (y, wt)) in inputs.iter().zip(targets) {
+    for (t, (x, (y, wt))) in inputs.iter().zip(targets).enumerate() {
+        match motions.get(t) {
+            None | Some(StepMotion::Still) => {}
+            Some(StepMotion::Moved(m)) => belief = warp64(m, &belief, b0),
+            Some(StepMotion::Jumped(_)) => belief.clone_from(b0),
+        }
         let mut tracker_input: Vec<f64> = conv64(x, INPUT_CHANNELS, ew, eb, ENCODER_KERNEL)
             .into_iter()
             .map(sigmoid64)
@@ -151,26 +197,33 @@ fn to64(s: &[f32]) -> Vec<f64> {
 /// entries, and the number of entries checked.
 fn check(
     problem: &Problem,
+    motions: &[StepMotion],
     options: &BackwardOptions,
     samples_per_group: usize,
 ) -> Vec<(f64, usize)> {
     let targets: Vec<StepTarget> = problem.raw.iter().map(StepTarget::unsupervised).collect();
-    let analytic = sequence_gradient(&problem.params, &problem.inputs, &targets, options);
+    let analytic = if motions.is_empty() {
+        sequence_gradient(&problem.params, &problem.inputs, &targets, options)
+    } else {
+        moving_sequence_gradient(&problem.params, &problem.inputs, motions, &targets, options)
+    };
     let inputs64: Vec<Vec<f64>> = problem.inputs.iter().map(|x| to64(x.as_slice())).collect();
     let targets64: Vec<(Vec<f64>, Vec<f64>)> = targets
         .iter()
         .map(|t| (to64(t.target), to64(t.weight.expect("unsupervised"))))
         .collect();
     let mut tensors: Vec<Vec<f64>> = problem.params.tensors().iter().map(|t| to64(t)).collect();
-    let loss = loss64(&tensors, &inputs64, &targets64);
+    let loss = loss64(&tensors, &inputs64, &targets64, motions);
     assert!(
         (loss - f64::from(analytic.loss)).abs() < 1e-5 * loss,
         "f32 loss {} vs f64 loss {loss}",
         analytic.loss
     );
     // The loss through the plain forward step (from probabilities) agrees.
-    let from_probabilities = sequence_loss(&problem.params, &problem.inputs, &targets);
-    assert!((from_probabilities - loss).abs() < 1e-5 * loss);
+    if motions.is_empty() {
+        let from_probabilities = sequence_loss(&problem.params, &problem.inputs, &targets);
+        assert!((from_probabilities - loss).abs() < 1e-5 * loss);
+    }
     let mut rng = Pcg64Mcg::seed_from_u64(99);
     let h = 1e-5;
     let mut out = Vec::new();
@@ -185,9 +238,9 @@ fn check(
         for &i in &indices {
             let original = tensors[group][i];
             tensors[group][i] = original + h;
-            let plus = loss64(&tensors, &inputs64, &targets64);
+            let plus = loss64(&tensors, &inputs64, &targets64, motions);
             tensors[group][i] = original - h;
-            let minus = loss64(&tensors, &inputs64, &targets64);
+            let minus = loss64(&tensors, &inputs64, &targets64, motions);
             tensors[group][i] = original;
             let fd = if group == 6 && !options.learn_initial_belief {
                 0.0 // b_0 is then a constant, not a parameter.
@@ -213,7 +266,7 @@ fn check(
 fn reference_gradient_matches_finite_differences() {
     let options = BackwardOptions::default();
     for seed in [1, 2] {
-        let errors = check(&problem(seed), &options, 120);
+        let errors = check(&problem(seed), &[], &options, 120);
         for (name, (err, n)) in TENSOR_NAMES.iter().zip(&errors) {
             println!("seed {seed} {name:16} checked {n:4}  max |g - g_fd| / max |g| = {err:.2e}");
         }
@@ -235,7 +288,7 @@ fn fixed_initial_belief_has_zero_gradient_and_the_rest_still_matches() {
         learn_initial_belief: false,
     };
     let p = problem(3);
-    let errors = check(&p, &options, 40);
+    let errors = check(&p, &[], &options, 40);
     for (name, (err, _)) in TENSOR_NAMES.iter().zip(&errors) {
         assert!(*err < 1e-5, "{name} relative error {err:.2e}");
     }
@@ -243,4 +296,63 @@ fn fixed_initial_belief_has_zero_gradient_and_the_rest_still_matches() {
     let g = sequence_gradient(&p.params, &p.inputs, &targets, &options);
     assert!(g.gradient.initial_belief.iter().all(|&v| v == 0.0));
     assert!(g.gradient.tracker_weight.iter().any(|&v| v != 0.0));
+}
+
+/// A turn of `yaw` about the cell `(H − 1, W / 2)` (where the robot sits)
+/// followed by a shift of `(dr, dc)` cells, as `cell_prev_from_cell_now`.
+fn motion(yaw: f64, dr: f64, dc: f64) -> StepMotion {
+    let robot = DVec2::new((H - 1) as f64, (W / 2) as f64);
+    let t = DAffine2::from_translation(robot + DVec2::new(dr, dc))
+        * DAffine2::from_angle(yaw)
+        * DAffine2::from_translation(-robot);
+    StepMotion::Moved(SensorMotion::from_cell_transform(t).unwrap())
+}
+
+#[test]
+fn the_gradient_through_the_ego_motion_warp_matches_finite_differences() {
+    // Rotations and sub-cell translations: every output cell blends four
+    // source cells, and the cells turned in from beyond the grid's edges
+    // read b_0. Step 0 warps b_0 itself (both paths into b_0 at once),
+    // step 2 jumps (the belief restarts from b_0), step 3 turns the other
+    // way. The moving steps must change the loss, or the check says nothing
+    // about them.
+    let motions = [
+        motion(0.21, 0.37, -0.58),
+        motion(-0.33, -0.45, 0.26),
+        StepMotion::Jumped(PoseJump {
+            distance_m: 9.0,
+            yaw_rad: 0.0,
+        }),
+        motion(0.12, 1.3, 0.71),
+    ];
+    let options = BackwardOptions::default();
+    for seed in [4, 5] {
+        let mut p = problem(seed);
+        // Larger than PyTorch's init (as in backward_fast.rs), so that the
+        // sigmoids leave their linear range and the recurrence — what the
+        // warp acts on — carries real signal.
+        for t in p.params.tensors_mut().into_iter().take(6) {
+            t.iter_mut().for_each(|v| *v *= 3.0);
+        }
+        let targets: Vec<StepTarget> = p.raw.iter().map(StepTarget::unsupervised).collect();
+        let still = sequence_gradient(&p.params, &p.inputs, &targets, &options);
+        let moving = moving_sequence_gradient(&p.params, &p.inputs, &motions, &targets, &options);
+        assert!(
+            (still.loss - moving.loss).abs() > 1e-4 * still.loss,
+            "the motions leave the loss at {} ({})",
+            still.loss,
+            moving.loss
+        );
+        let errors = check(&p, &motions, &options, 120);
+        for (name, (err, n)) in TENSOR_NAMES.iter().zip(&errors) {
+            println!(
+                "moving seed {seed} {name:16} checked {n:4}  max |g - g_fd| / max |g| = {err:.2e}"
+            );
+        }
+        for (name, (err, _)) in TENSOR_NAMES.iter().zip(&errors) {
+            // As for the stationary network: the warp adds a four-term f32
+            // blend per cell, well inside the margin.
+            assert!(*err < 1e-5, "moving seed {seed}: {name} relative error {err:.2e}");
+        }
+    }
 }

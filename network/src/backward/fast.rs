@@ -32,6 +32,22 @@
 //!
 //! Gradients accumulate in the kernels' packed `[ky][kx][ic][oc]` order over
 //! every sequence of a batch and are converted to [`Params`] once.
+//!
+//! # A moving scanner
+//! With per-step motions ([`SequenceWorkspace::accumulate_moving`], the
+//! filter's [`StepMotion`]s), the tracker of step `t` reads `b'_{t−1} =
+//! warp_t(b_{t−1}, b_0)` — the filter's plan and kernel — instead of
+//! `b_{t−1}`, or `b_0` itself after a pose jump. The warp is linear in both,
+//! so backward the carry becomes `warp_tᵀ(dL/db'_{t−1})`
+//! ([`WarpPlan::warp_adjoint`]) and the cells that entered the grid add
+//! their gradient to `dL/db_0`. Each step's plan is kept from the forward
+//! pass (≈ 44 B a cell, allocated with the workspace); the warped belief is
+//! not stored but recomputed for the tracker's weight gradient (one warp,
+//! cheaper than 16 more stored channels). Steps without motion take exactly
+//! the stationary path, bit for bit.
+//!
+//! Per training iteration (`trainer_process bench`, see its module docs for
+//! the figures), the warp costs a few percent of the step.
 
 use ndarray::s;
 use thiserror::Error;
@@ -48,6 +64,7 @@ use crate::model::{
     BELIEF_CHANNELS, DECODER_KERNEL, ENCODER_CHANNELS, ENCODER_KERNEL, INPUT_CHANNELS, Params,
     TRACKER_INPUT_CHANNELS,
 };
+use crate::warp::{StepMotion, WarpPlan};
 use common::grid::Observation;
 
 /// Why a sequence could not be run forward and backward.
@@ -62,6 +79,9 @@ pub enum SequenceError {
     /// A sequence without steps.
     #[error("Unable to back-propagate an empty sequence")]
     Empty,
+    /// A motion list that is neither empty nor one per step.
+    #[error("Unable to back-propagate {steps} steps with {motions} step motions (give one per step, or none)")]
+    Motions { steps: usize, motions: usize },
     /// An observation or target of another grid than the workspace's.
     #[error(
         "Unable to back-propagate step {step} since its {what} has {found} cells where the grid has {expected}"
@@ -86,6 +106,31 @@ struct Stored {
     encoded: PaddedHwc,
     /// `dL/dz_t` (1 channel).
     dlogits: PaddedHwc,
+    /// What the tracker of this step read as the previous belief.
+    previous: Previous,
+}
+
+/// The tracker's belief input of one step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Previous {
+    /// `b_{t−1}` itself (no motion, or a motion that maps every cell onto
+    /// itself).
+    Kept,
+    /// `b_{t−1}` resampled by the step's plan ([`SequenceWorkspace::plans`]).
+    Warped,
+    /// `b_0`: the pose jumped, the belief restarted.
+    Initial,
+}
+
+/// Where the gradient of the previous step's belief `dL/db_{t−1}` is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Carry {
+    /// Zero: the last step, or the next step restarted from `b_0`.
+    None,
+    /// Channels 8..24 of `dinput`, the tracker's input gradient.
+    Input,
+    /// `dcarry`, through the adjoint of the next step's warp.
+    Warped,
 }
 
 /// The gradient accumulated over sequences, in the kernels' packed orders.
@@ -209,6 +254,34 @@ fn through_sigmoid<const C: usize>(
     }
 }
 
+/// `acc += src` over the interior, `acc`'s channels from `src.first` on.
+fn add_channels(acc: &mut PaddedHwc, src: Channels) {
+    let (h, w, c) = acc.dim();
+    let sc = src.buffer.channels();
+    for y in 0..h {
+        let o = acc.offset(y, 0);
+        let row = &mut acc.as_mut_slice()[o..o + w * c];
+        for (a, s) in row.chunks_exact_mut(c).zip(src.row(y).chunks_exact(sc)) {
+            for (a, &s) in a.iter_mut().zip(&s[src.first..][..c]) {
+                *a += s;
+            }
+        }
+    }
+}
+
+/// `dst = src` over the interior, `dst`'s channels from `src.first` on.
+fn copy_channels(dst: &mut PaddedHwc, src: Channels) {
+    let (h, w, c) = dst.dim();
+    let sc = src.buffer.channels();
+    for y in 0..h {
+        let o = dst.offset(y, 0);
+        let row = &mut dst.as_mut_slice()[o..o + w * c];
+        for (d, s) in row.chunks_exact_mut(c).zip(src.row(y).chunks_exact(sc)) {
+            d.copy_from_slice(&s[src.first..][..c]);
+        }
+    }
+}
+
 /// Everything one sequence's forward and backward pass needs, allocated
 /// once for a grid and a maximum length: per-step activations, scratch
 /// buffers, repacked weights and the gradient accumulators. Nothing is
@@ -239,6 +312,16 @@ pub struct SequenceWorkspace {
     dtracker: PaddedHwc,
     /// `dL/d(pre-activation of e_t)`.
     dencoded_pre: PaddedHwc,
+    /// Per step, the warp of its previous belief (meaningful where the
+    /// step's [`Previous`] is `Warped`).
+    plans: Vec<WarpPlan>,
+    /// The warped previous belief of the current step (forward: the
+    /// tracker's input; backward: recomputed for its weight gradient).
+    warped: PaddedHwc,
+    /// `dL/db'_{t−1}` copied out of `dinput`, the adjoint's input.
+    dwarped: PaddedHwc,
+    /// `dL/db_{t−1}` through the adjoint of step `t`'s warp.
+    dcarry: PaddedHwc,
     acc: Accumulators,
     options: BackwardOptions,
 }
@@ -276,6 +359,7 @@ impl SequenceWorkspace {
                     input: PaddedHwc::zeros(h, w, INPUT_CHANNELS),
                     encoded: PaddedHwc::zeros(h, w, ENCODER_CHANNELS),
                     dlogits: PaddedHwc::zeros(h, w, 1),
+                    previous: Previous::Kept,
                 })
                 .collect(),
             beliefs: (0..=capacity)
@@ -287,6 +371,10 @@ impl SequenceWorkspace {
             dinput: PaddedHwc::zeros(h, w, TRACKER_INPUT_CHANNELS),
             dtracker: PaddedHwc::zeros(h, w, BELIEF_CHANNELS),
             dencoded_pre: PaddedHwc::zeros(h, w, ENCODER_CHANNELS),
+            plans: (0..capacity).map(|_| WarpPlan::new(h, w)).collect(),
+            warped: PaddedHwc::zeros(h, w, BELIEF_CHANNELS),
+            dwarped: PaddedHwc::zeros(h, w, BELIEF_CHANNELS),
+            dcarry: PaddedHwc::zeros(h, w, BELIEF_CHANNELS),
             acc: Accumulators::new(h, w),
             options,
         };
@@ -304,14 +392,15 @@ impl SequenceWorkspace {
         self.steps.len()
     }
 
-    /// Bytes of the per-step activation store (what grows with the capacity).
+    /// Bytes of the per-step activation store and warp plan (what grows
+    /// with the capacity).
     pub fn stored_bytes_per_step(&self) -> usize {
         let s = &self.steps[0];
         let floats = s.input.as_slice().len()
             + s.encoded.as_slice().len()
             + s.dlogits.as_slice().len()
             + self.beliefs[0].as_slice().len();
-        floats * std::mem::size_of::<f32>()
+        floats * std::mem::size_of::<f32>() + self.plans[0].bytes()
     }
 
     /// Repacks new parameters (same grid) without allocating. The
@@ -343,10 +432,17 @@ impl SequenceWorkspace {
     fn check<'t>(
         &self,
         inputs: &[Observation],
+        motions: &[StepMotion],
         targets: &impl Fn(usize) -> StepTarget<'t>,
     ) -> Result<(), SequenceError> {
         if inputs.is_empty() {
             return Err(SequenceError::Empty);
+        }
+        if !motions.is_empty() && motions.len() != inputs.len() {
+            return Err(SequenceError::Motions {
+                steps: inputs.len(),
+                motions: motions.len(),
+            });
         }
         if inputs.len() > self.capacity() {
             return Err(SequenceError::TooLong {
@@ -392,15 +488,60 @@ impl SequenceWorkspace {
         targets: impl Fn(usize) -> StepTarget<'t>,
         scale: f32,
     ) -> Result<f32, SequenceError> {
-        self.check(inputs, &targets)?;
-        let loss = self.forward(inputs, &targets, scale);
+        self.accumulate_moving(inputs, &[], targets, scale)
+    }
+
+    /// [`SequenceWorkspace::accumulate`] for a moving scanner: before step
+    /// `t`, the belief undergoes `motions[t]` (from step `t − 1`'s sensor
+    /// frame into step `t`'s; at `t = 0` it applies to `b_0`), exactly as
+    /// the filter's ego-motion compensation does — resampled by the same
+    /// plan and kernel path, or restarted from `b_0` on a pose jump.
+    /// `motions` is one per step, or empty for a stationary scanner (the
+    /// same as all [`StepMotion::Still`], bit for bit).
+    pub fn accumulate_moving<'t>(
+        &mut self,
+        inputs: &[Observation],
+        motions: &[StepMotion],
+        targets: impl Fn(usize) -> StepTarget<'t>,
+        scale: f32,
+    ) -> Result<f32, SequenceError> {
+        self.check(inputs, motions, &targets)?;
+        let loss = self.forward(inputs, motions, &targets, scale);
         self.backward(inputs.len());
         Ok(loss)
+    }
+
+    /// Decides step `t`'s previous belief for `motion` (planning the warp
+    /// into `plans[t]`).
+    fn previous_of(&mut self, t: usize, motion: Option<&StepMotion>) -> Previous {
+        match motion {
+            None | Some(StepMotion::Still) => Previous::Kept,
+            Some(StepMotion::Jumped(_)) => Previous::Initial,
+            Some(StepMotion::Moved(m)) => {
+                self.plans[t].set(m);
+                if self.plans[t].is_identity() {
+                    Previous::Kept
+                } else {
+                    Previous::Warped
+                }
+            }
+        }
+    }
+
+    /// Step `t`'s warped previous belief into `warped`.
+    fn warp_previous(&mut self, t: usize) {
+        self.plans[t].warp(
+            self.network.kernels(),
+            &self.beliefs[t],
+            self.network.initial_belief(),
+            &mut self.warped,
+        );
     }
 
     fn forward<'t>(
         &mut self,
         inputs: &[Observation],
+        motions: &[StepMotion],
         targets: &impl Fn(usize) -> StepTarget<'t>,
         scale: f32,
     ) -> f32 {
@@ -408,7 +549,12 @@ impl SequenceWorkspace {
         let w = self.network.width();
         let mut loss = 0.0f32;
         for (t, x) in inputs.iter().enumerate() {
+            let previous = self.previous_of(t, motions.get(t));
+            if previous == Previous::Warped {
+                self.warp_previous(t);
+            }
             let stored = &mut self.steps[t];
+            stored.previous = previous;
             stored.input.fill_from_chw(x.data.view());
             stored.blank = x.as_slice().iter().all(|&v| v == 0.0);
             if stored.blank {
@@ -424,9 +570,15 @@ impl SequenceWorkspace {
                 );
             }
             let (before, after) = self.beliefs.split_at_mut(t + 1);
+            let belief_prev = match previous {
+                Previous::Kept => &before[t],
+                Previous::Warped => &self.warped,
+                // `b_0`, as `set_params` copied it from the network.
+                Previous::Initial => &before[0],
+            };
             kernels.conv5x5_winograd(
                 self.network.tracker_weights(),
-                &[&stored.encoded, &before[t]],
+                &[&stored.encoded, belief_prev],
                 &mut after[0],
                 Activation::Sigmoid,
                 &mut self.tracker_scratch,
@@ -454,9 +606,21 @@ impl SequenceWorkspace {
 
     fn backward(&mut self, steps: usize) {
         let kernels = self.network.kernels();
+        let learn_initial = self.options.learn_initial_belief;
+        // Where `dL/db_t` from step `t + 1` is, for step `t`.
+        let mut carry = Carry::None;
         for t in (0..steps).rev() {
+            let previous = self.steps[t].previous;
+            if previous == Previous::Warped {
+                self.warp_previous(t);
+            }
             let stored = &self.steps[t];
-            let (belief_prev, belief) = (&self.beliefs[t], &self.beliefs[t + 1]);
+            let belief = &self.beliefs[t + 1];
+            let belief_prev = match previous {
+                Previous::Kept => &self.beliefs[t],
+                Previous::Warped => &self.warped,
+                Previous::Initial => &self.beliefs[0],
+            };
             // Decoder: its input gradient and weight gradient.
             kernels.conv(
                 &self.decoder_transposed,
@@ -472,13 +636,17 @@ impl SequenceWorkspace {
                 &mut self.acc.decoder,
             );
             // Tracker: through its sigmoid, then weights and inputs.
-            let carry = (t + 1 < steps).then_some(Channels {
-                buffer: &self.dinput,
-                first: ENCODER_CHANNELS,
-            });
+            let carried = match carry {
+                Carry::None => None,
+                Carry::Input => Some(Channels {
+                    buffer: &self.dinput,
+                    first: ENCODER_CHANNELS,
+                }),
+                Carry::Warped => Some(Channels::all(&self.dcarry)),
+            };
             through_sigmoid::<BELIEF_CHANNELS>(
                 Channels::all(&self.dbelief),
-                carry,
+                carried,
                 belief,
                 &mut self.dtracker,
                 &mut self.acc.tracker_bias,
@@ -511,16 +679,44 @@ impl SequenceWorkspace {
                     &mut self.acc.encoder,
                 );
             }
-        }
-        if self.options.learn_initial_belief {
-            let carry = Channels::all(&self.dinput);
-            for y in 0..self.network.height() {
-                let pixels = carry.row(y).chunks_exact(TRACKER_INPUT_CHANNELS);
-                for (x, c) in pixels.enumerate() {
-                    let acc = self.acc.initial_belief.pixel_mut(y, x);
-                    for (a, &c) in acc.iter_mut().zip(&c[ENCODER_CHANNELS..]) {
-                        *a += c;
+            // `dL/db'_{t−1}` (channels 8..24 of `dinput`) back through the
+            // step's motion.
+            let input_carry = Channels {
+                buffer: &self.dinput,
+                first: ENCODER_CHANNELS,
+            };
+            carry = match previous {
+                Previous::Kept => Carry::Input,
+                Previous::Initial => {
+                    if learn_initial {
+                        add_channels(&mut self.acc.initial_belief, input_carry);
                     }
+                    Carry::None
+                }
+                Previous::Warped => {
+                    copy_channels(&mut self.dwarped, input_carry);
+                    self.plans[t].warp_adjoint(
+                        kernels,
+                        &self.dwarped,
+                        &mut self.dcarry,
+                        learn_initial.then_some(&mut self.acc.initial_belief),
+                    );
+                    Carry::Warped
+                }
+            };
+        }
+        if learn_initial {
+            match carry {
+                Carry::None => {}
+                Carry::Input => add_channels(
+                    &mut self.acc.initial_belief,
+                    Channels {
+                        buffer: &self.dinput,
+                        first: ENCODER_CHANNELS,
+                    },
+                ),
+                Carry::Warped => {
+                    add_channels(&mut self.acc.initial_belief, Channels::all(&self.dcarry));
                 }
             }
         }

@@ -12,6 +12,7 @@ use super::{BackwardOptions, SequenceGradient, zeros_like};
 use crate::loss::{StepTarget, sequence_scale, step_loss_from_logits};
 use crate::model::{ENCODER_CHANNELS, Params};
 use crate::reference::{conv2d_same, sigmoid};
+use crate::warp::{StepMotion, reference as warp_reference};
 use common::grid::Observation;
 
 /// The activations of one step that the backward pass needs. Unlike
@@ -107,17 +108,52 @@ pub fn sequence_gradient(
     targets: &[StepTarget],
     options: &BackwardOptions,
 ) -> SequenceGradient {
+    moving_sequence_gradient(params, inputs, &[], targets, options)
+}
+
+/// The tracker's belief input of a step whose previous belief is
+/// `previous`, after `motion` (see [`moving_sequence_gradient`]).
+fn moved(motion: &StepMotion, previous: ArrayView3<f32>, initial: ArrayView3<f32>) -> Array3<f32> {
+    match motion {
+        StepMotion::Still => previous.to_owned(),
+        StepMotion::Moved(m) => warp_reference::warp(m, previous, initial),
+        StepMotion::Jumped(_) => initial.to_owned(),
+    }
+}
+
+/// [`sequence_gradient`] for a moving scanner: before step `t` the belief
+/// undergoes `motions[t]` (one per step, or none for a stationary
+/// scanner), resampled by the warp's `f64` reference
+/// ([`crate::warp::reference`]) or restarted from `b_0` on a jump, as
+/// [`super::fast::SequenceWorkspace::accumulate_moving`] defines it.
+pub fn moving_sequence_gradient(
+    params: &Params,
+    inputs: &[Observation],
+    motions: &[StepMotion],
+    targets: &[StepTarget],
+    options: &BackwardOptions,
+) -> SequenceGradient {
     assert_eq!(inputs.len(), targets.len(), "one target per input");
+    assert!(
+        motions.is_empty() || motions.len() == inputs.len(),
+        "one motion per input, or none"
+    );
+    let motion = |t: usize| motions.get(t).unwrap_or(&StepMotion::Still);
     let (h, w) = params.grid_size();
     let scale = sequence_scale(inputs.len(), h * w);
 
     // Forward, keeping every step's activations.
     let mut steps: Vec<StoredStep> = Vec::with_capacity(inputs.len());
-    for x in inputs {
+    for (t, x) in inputs.iter().enumerate() {
         assert_eq!((x.height(), x.width()), (h, w), "observation grid size");
-        let previous = steps
-            .last()
-            .map_or(params.initial_belief.view(), |s| s.belief.view());
+        let previous = moved(
+            motion(t),
+            steps
+                .last()
+                .map_or(params.initial_belief.view(), |s| s.belief.view()),
+            params.initial_belief.view(),
+        );
+        let previous = previous.view();
         let mut encoded = conv2d_same(
             x.data.view(),
             params.encoder_weight.view(),
@@ -149,14 +185,21 @@ pub fn sequence_gradient(
     let mut grad = zeros_like(params);
     let mut loss = 0.0f32;
     let mut dbelief = Array3::<f32>::zeros(params.initial_belief.raw_dim());
+    // `dL/db_0` through the cells that entered the grid, and the jumps.
+    let mut dinitial = Array3::<f32>::zeros(params.initial_belief.raw_dim());
     let mut dlogits = Array3::<f32>::zeros((1, h, w));
     for t in (0..steps.len()).rev() {
         let step = &steps[t];
-        let previous = if t == 0 {
-            params.initial_belief.view()
-        } else {
-            steps[t - 1].belief.view()
-        };
+        let previous = moved(
+            motion(t),
+            if t == 0 {
+                params.initial_belief.view()
+            } else {
+                steps[t - 1].belief.view()
+            },
+            params.initial_belief.view(),
+        );
+        let previous = previous.view();
         loss += step_loss_from_logits(
             step.logits.as_slice().expect("contiguous"),
             &targets[t],
@@ -198,10 +241,22 @@ pub fn sequence_gradient(
             grad.encoder_bias.view_mut(),
             None,
         );
-        dbelief.assign(&dtracker_input.slice(s![ENCODER_CHANNELS.., .., ..]));
+        let dprevious = dtracker_input.slice(s![ENCODER_CHANNELS.., .., ..]);
+        match motion(t) {
+            StepMotion::Still => dbelief.assign(&dprevious),
+            StepMotion::Moved(m) => {
+                let (dsrc, dinit) = warp_reference::warp_adjoint(m, dprevious);
+                dbelief.assign(&dsrc);
+                dinitial += &dinit;
+            }
+            StepMotion::Jumped(_) => {
+                dbelief.fill(0.0);
+                dinitial += &dprevious;
+            }
+        }
     }
     if options.learn_initial_belief {
-        grad.initial_belief.assign(&dbelief);
+        grad.initial_belief.assign(&(&dbelief + &dinitial));
     }
     SequenceGradient {
         loss,

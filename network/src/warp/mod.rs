@@ -39,6 +39,12 @@
 //! moving cells exactly. A plan whose cells all copy one source cell copies
 //! bit for bit, and the identity (a stationary scanner) is one buffer copy.
 //!
+//! # From poses to motions
+//! [`PoseFollower`] is the one rule, of the filter and of the trainer alike,
+//! that turns the scans' poses into each step's [`StepMotion`]: still (no
+//! pose, no change), moved, or a jump beyond the [`EgoConfig`] bounds that
+//! restarts the belief from `b_0`.
+//!
 //! # Plan and kernels
 //! [`WarpPlan::set`] computes, once per step and without allocating, each
 //! output cell's four source pixels and weights and the weight of `b_0`;
@@ -66,7 +72,10 @@
 mod x86;
 
 mod portable;
+mod pose;
 pub mod reference;
+
+pub use pose::{EgoConfig, EgoConfigError, PoseFollower, PoseJump, StepMotion};
 
 use glam::{DAffine2, DMat2, DVec2};
 use thiserror::Error;
@@ -283,6 +292,11 @@ impl WarpPlan {
     #[inline]
     pub fn width(&self) -> usize {
         self.width
+    }
+
+    /// Bytes of the plan's per-cell table (what a stored plan costs).
+    pub fn bytes(&self) -> usize {
+        self.cells.len() * std::mem::size_of::<CellWarp>()
     }
 
     /// True if the plan maps every cell onto itself: [`WarpPlan::warp`] is
