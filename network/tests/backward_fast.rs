@@ -10,6 +10,8 @@ use network::backward::{BackwardOptions, reference};
 use network::kernels::KernelPath;
 use network::loss::{StepTarget, sequence_scale};
 use network::model::{Params, TENSOR_NAMES};
+use glam::{DAffine2, DVec2};
+use network::warp::{PoseJump, SensorMotion, StepMotion};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 
@@ -98,12 +100,24 @@ fn group_errors(a: &Params, b: &Params) -> [f64; 7] {
 const TOLERANCE: f64 = 3e-5;
 
 fn check(c: &Case, supervised: bool, options: BackwardOptions, label: &str) {
+    check_moving(c, &[], supervised, options, label);
+}
+
+/// [`check`] with the belief moved by `motions` before each step.
+fn check_moving(
+    c: &Case,
+    motions: &[StepMotion],
+    supervised: bool,
+    options: BackwardOptions,
+    label: &str,
+) {
     let targets: Vec<StepTarget> = if supervised {
         c.truth.iter().map(StepTarget::supervised).collect()
     } else {
         c.raw.iter().map(StepTarget::unsupervised).collect()
     };
-    let expected = reference::sequence_gradient(&c.params, &c.inputs, &targets, &options);
+    let expected =
+        reference::moving_sequence_gradient(&c.params, &c.inputs, motions, &targets, &options);
     let (h, w) = c.params.grid_size();
     let scale = sequence_scale(c.inputs.len(), h * w);
     for path in KernelPath::available() {
@@ -112,7 +126,9 @@ fn check(c: &Case, supervised: bool, options: BackwardOptions, label: &str) {
         // Twice through the same workspace: the second result must not
         // depend on what the first left behind.
         for round in 0..2 {
-            let loss = ws.accumulate(&c.inputs, |t| targets[t], scale).unwrap();
+            let loss = ws
+                .accumulate_moving(&c.inputs, motions, |t| targets[t], scale)
+                .unwrap();
             ws.take_gradient(&mut g);
             assert!(
                 (loss - expected.loss).abs() <= 1e-5 * expected.loss,
@@ -246,4 +262,103 @@ fn bad_sequences_are_refused() {
         ),
         Err(SequenceError::Grid { what: "target", .. })
     ));
+}
+
+/// A turn of `yaw` about the robot cell of a `h × w` case, then a shift of
+/// `(dr, dc)` cells, as `cell_prev_from_cell_now`.
+fn motion(h: usize, w: usize, yaw: f64, dr: f64, dc: f64) -> StepMotion {
+    let robot = DVec2::new((h - 1) as f64, (w / 2) as f64);
+    let t = DAffine2::from_translation(robot + DVec2::new(dr, dc))
+        * DAffine2::from_angle(yaw)
+        * DAffine2::from_translation(-robot);
+    StepMotion::Moved(SensorMotion::from_cell_transform(t).unwrap())
+}
+
+#[test]
+fn fast_matches_reference_on_a_moving_sequence() {
+    for (h, w, seed) in [(13, 29, 10), (50, 50, 11)] {
+        let c = case(h, w, 6, seed);
+        let motions = [
+            motion(h, w, 0.0, 0.0, 0.0),
+            motion(h, w, 0.17, 0.4, -0.3),
+            // A whole-cell shift: the plan's copies.
+            motion(h, w, 0.0, 2.0, -1.0),
+            StepMotion::Jumped(PoseJump {
+                distance_m: 5.0,
+                yaw_rad: 0.1,
+            }),
+            StepMotion::Still,
+            motion(h, w, -0.26, -0.7, 1.6),
+        ];
+        for (supervised, options) in [
+            (false, BackwardOptions::default()),
+            (
+                true,
+                BackwardOptions {
+                    learn_initial_belief: false,
+                },
+            ),
+        ] {
+            check_moving(
+                &c,
+                &motions,
+                supervised,
+                options,
+                &format!("moving {h}x{w} supervised {supervised}"),
+            );
+        }
+    }
+}
+
+#[test]
+fn a_still_scanner_gives_exactly_the_stationary_gradient() {
+    let c = case(11, 12, 5, 12);
+    let targets: Vec<StepTarget> = c.raw.iter().map(StepTarget::unsupervised).collect();
+    let scale = sequence_scale(5, 11 * 12);
+    let identity = StepMotion::Moved(SensorMotion::IDENTITY);
+    let still = [StepMotion::Still, identity, StepMotion::Still, identity, identity];
+    let moving = [StepMotion::Still, motion(11, 12, 0.2, 0.3, 0.1), identity, identity, identity];
+    for path in KernelPath::available() {
+        let mut ws = SequenceWorkspace::new(&c.params, path, 5, BackwardOptions::default()).unwrap();
+        let mut run = |motions: &[StepMotion]| {
+            let loss = ws
+                .accumulate_moving(&c.inputs, motions, |t| targets[t], scale)
+                .unwrap();
+            let mut g = c.params.clone();
+            ws.take_gradient(&mut g);
+            (loss, g)
+        };
+        let (loss, plain) = run(&[]);
+        let (still_loss, still_gradient) = run(&still);
+        assert_eq!(loss.to_bits(), still_loss.to_bits(), "{path}");
+        for (name, (a, b)) in TENSOR_NAMES
+            .iter()
+            .zip(plain.tensors().iter().zip(still_gradient.tensors()))
+        {
+            assert!(
+                a.iter().zip(b.iter()).all(|(x, y)| x.to_bits() == y.to_bits()),
+                "{path}: {name} differs for a still scanner"
+            );
+        }
+        // And a motion does change it (the comparison above is not vacuous).
+        let (moving_loss, _) = run(&moving);
+        assert_ne!(loss, moving_loss, "{path}");
+    }
+}
+
+#[test]
+fn motions_must_be_one_per_step() {
+    use network::backward::fast::SequenceError;
+    let c = case(6, 7, 3, 13);
+    let targets: Vec<StepTarget> = c.raw.iter().map(StepTarget::unsupervised).collect();
+    let mut ws =
+        SequenceWorkspace::new(&c.params, KernelPath::Portable, 3, BackwardOptions::default())
+            .unwrap();
+    assert_eq!(
+        ws.accumulate_moving(&c.inputs, &[StepMotion::Still; 2], |t| targets[t], 1.0),
+        Err(SequenceError::Motions {
+            steps: 3,
+            motions: 2
+        })
+    );
 }
