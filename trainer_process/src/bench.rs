@@ -42,6 +42,7 @@ pub fn random_sequence(grid: &GridSpec, steps: usize, rng: &mut impl Rng) -> Seq
         observations,
         truth: None,
         targets: None,
+        poses: Vec::new(),
     }
 }
 

@@ -11,6 +11,7 @@ use common::ipc::{IpcArgs, IpcConfig};
 use network::backward::BackwardOptions;
 use network::kernels::KernelPath;
 use network::loss::{TargetOccupied, is_loss_weight};
+use network::warp::EgoConfig;
 use simulator::cli::{WorldArgs, config_flag};
 use simulator::{EVAL_SEED_BASE, ScannerConfig, SimConfig};
 
@@ -159,6 +160,19 @@ common::named_values! {
         Learned => "learned",
         /// b_0 stays as initialised, zeros for a new run (the official code).
         Fixed => "fixed",
+    }
+}
+
+common::named_values! {
+    /// Whether the belief follows the scanner's motion (`--ego-motion`), as
+    /// in the filter.
+    pub enum EgoMotionMode {
+        /// Warp the belief by each step's pose, as the filter does (steps
+        /// without a pose are not moving, so this changes nothing for a
+        /// source without poses).
+        On => "on",
+        /// Ignore the poses: train as if the scanner stood still.
+        Off => "off",
     }
 }
 
@@ -383,6 +397,23 @@ pub struct TrainArgs {
     /// every checkpoint, for choosing one.
     #[arg(long, allow_negative_numbers = true, default_value_t = 0.1)]
     pub validation_fraction: f64,
+
+    /// Ego-motion compensation inside back-propagation through time: warp
+    /// the belief by the scans' poses before each recurrent step, exactly
+    /// as the filter does at inference (recordings and live scans carry
+    /// poses; the simulator's scanner stands still).
+    #[arg(long, value_enum, default_value_t = EgoMotionMode::On)]
+    pub ego_motion: EgoMotionMode,
+
+    /// Largest translation between two posed scans, metres; beyond it the
+    /// belief restarts from b_0, as the filter's --max-pose-jump.
+    #[arg(long, default_value_t = EgoConfig::default().max_jump_m, value_name = "M", allow_negative_numbers = true)]
+    pub max_pose_jump: f64,
+
+    /// Largest rotation between two posed scans, degrees (the filter's
+    /// --max-pose-jump-deg).
+    #[arg(long, default_value_t = EgoConfig::default().max_jump_yaw.to_degrees(), value_name = "DEG", allow_negative_numbers = true)]
+    pub max_pose_jump_deg: f64,
 
     /// Seconds between progress lines when stderr is not a terminal.
     #[arg(long, default_value_t = 5.0, allow_negative_numbers = true)]
@@ -740,6 +771,23 @@ impl TrainArgs {
             // Recorded only when set, so older checkpoints still resume.
             recipe.push(("target-occupied", self.target_occupied.name().to_string()));
         }
+        let ego_motion = EgoConfig::from_flags(
+            self.ego_motion == EgoMotionMode::On,
+            self.max_pose_jump,
+            self.max_pose_jump_deg,
+        )?;
+        // Recorded only when not the default, so that checkpoints written
+        // before the flags existed still resume.
+        if !ego_motion.enabled {
+            recipe.push(("ego-motion", self.ego_motion.name().to_string()));
+        }
+        let defaults = EgoConfig::default();
+        if ego_motion.max_jump_m != defaults.max_jump_m {
+            recipe.push(("max-pose-jump", self.max_pose_jump.to_string()));
+        }
+        if ego_motion.max_jump_yaw != defaults.max_jump_yaw {
+            recipe.push(("max-pose-jump-deg", self.max_pose_jump_deg.to_string()));
+        }
         let trainer = TrainerConfig {
             optimizer: self.optimizer.config(lr),
             clip_norm: self.clip_norm,
@@ -759,6 +807,8 @@ impl TrainArgs {
             seed: self.seed,
             path: KernelPath::detect(),
             threads: self.threads,
+            ego_motion,
+            grid: Some(grid),
         };
         Ok(Plan {
             ipc: IpcConfig::from(&self.ipc),

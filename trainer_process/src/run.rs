@@ -145,6 +145,7 @@ fn held_back_loss(
                 &mut sequence.observations,
                 sequence.targets.as_deref_mut(),
                 sequence.truth.as_deref_mut(),
+                Some(&mut sequence.poses),
             );
         }
         let loss = trainer
@@ -338,6 +339,8 @@ fn batch_buffers(plan: &Plan) -> Vec<Sequence> {
                 .target_occupied
                 .separate_targets()
                 .then(|| vec![Observation::empty(&plan.grid); plan.seq_len]),
+            // Every source fills them (`None` where a scan has no pose).
+            poses: vec![None; plan.seq_len],
         })
         .collect()
 }
@@ -616,6 +619,7 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
                         &mut sequence.observations,
                         sequence.targets.as_deref_mut(),
                         sequence.truth.as_deref_mut(),
+                        Some(&mut sequence.poses),
                     );
                 }
             }
@@ -642,6 +646,7 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
                         &mut sequence.observations,
                         sequence.targets.as_deref_mut(),
                         sequence.truth.as_deref_mut(),
+                        Some(&mut sequence.poses),
                     );
                 }
             }
@@ -765,7 +770,7 @@ pub fn sim_sequence_time(grid: GridSpec, steps: usize, count: usize) -> Result<D
         .map(|_| {
             let draw = source.draw(&mut rng);
             let t = Instant::now();
-            source.generate(draw, &mut observations, None, None);
+            source.generate(draw, &mut observations, None, None, None);
             t.elapsed()
         })
         .collect();

@@ -8,9 +8,18 @@
 //! one RNG, and the per-thread gradients are summed in thread order, so a
 //! run is deterministic for a given thread count (across thread counts it
 //! differs by float rounding only).
+//!
+//! **A moving scanner.** A sequence may carry each step's sensor pose
+//! ([`Sequence::poses`]); with [`TrainerConfig::ego_motion`] on, they become
+//! per-step motions by the filter's own rule ([`PoseFollower`]: a step
+//! without a pose is not moving, a jump beyond the bounds restarts from
+//! `b_0`), and back-propagation through time warps the belief as the filter
+//! does ([`SequenceWorkspace::accumulate_moving`]). A sequence starts from
+//! `b_0` in its first step's frame, as the filter's stream after a reset.
 
 use common::geometry::GridSpec;
 use common::grid::{Observation, Occupancy};
+use network::warp::{EgoConfig, OdometryPose, PoseFollower, StepMotion};
 use network::backward::BackwardOptions;
 use network::backward::fast::{SequenceError, SequenceWorkspace};
 use network::kernels::KernelPath;
@@ -35,6 +44,10 @@ pub struct Sequence {
     /// behind`, [`common::scan::ScanDecoder::decode_behind`]); `None`: the
     /// observations themselves, the paper's target.
     pub targets: Option<Vec<Observation>>,
+    /// The sensor's odometry pose at each step (`None`: no valid pose, not
+    /// moving, as in the filter); empty for a source without poses. Only the
+    /// first `observations.len()` are read.
+    pub poses: Vec<Option<OdometryPose>>,
 }
 
 /// What `p_t` is trained to match.
@@ -75,6 +88,14 @@ pub struct TrainerConfig {
     /// Threads that share a batch's sequences (≥ 1; each has its own
     /// workspace of activations).
     pub threads: usize,
+    /// Whether the belief follows the poses of [`Sequence::poses`]
+    /// (`--ego-motion`), and the jump bounds (`--max-pose-jump*`), as in the
+    /// filter.
+    pub ego_motion: EgoConfig,
+    /// The training grid's full geometry (resolution, robot cell), which
+    /// turns poses in metres into cell motions; `None` (tests of stationary
+    /// data) refuses sequences with poses while ego-motion is on.
+    pub grid: Option<GridSpec>,
 }
 
 impl TrainerConfig {
@@ -95,6 +116,8 @@ impl TrainerConfig {
             seed,
             path: KernelPath::detect(),
             threads: 1,
+            ego_motion: EgoConfig::default(),
+            grid: None,
         }
     }
 }
@@ -132,6 +155,28 @@ pub enum TrainerError {
         steps: usize,
         found: usize,
     },
+    /// A sequence with poses has fewer of them than steps.
+    #[error("Unable to train on sequence {index} since it has {found} poses for {steps} steps")]
+    MissingPoses {
+        index: usize,
+        steps: usize,
+        found: usize,
+    },
+    /// Poses to follow, but no grid geometry to follow them on.
+    #[error(
+        "Unable to follow the poses of sequence {index} since the trainer was not given the grid's resolution and robot cell"
+    )]
+    NoGeometry { index: usize },
+    /// The grid geometry is not the parameters' grid.
+    #[error(
+        "Unable to train a {height}x{width} network on a {grid_height}x{grid_width} grid geometry"
+    )]
+    Geometry {
+        height: usize,
+        width: usize,
+        grid_height: usize,
+        grid_width: usize,
+    },
     /// Supervised training on a sequence without (enough) ground truth.
     #[error(
         "Unable to train supervised on sequence {index} since it has {found} truth grids for {steps} steps"
@@ -161,6 +206,11 @@ struct Worker {
     /// Per step of the current sequence, the gain on its loss
     /// ([`TrainerConfig::blind_weight`] where the input was blanked, else 1).
     gains: Vec<f32>,
+    /// Per step of the current sequence, the belief's motion before it.
+    motions: Vec<StepMotion>,
+    /// The current sequence follows [`Worker::motions`] (else it is
+    /// stationary: no poses, or ego-motion off).
+    moving: bool,
 }
 
 /// The target of each step of one sequence, borrowed from the batch.
@@ -181,13 +231,19 @@ impl Worker {
         scale: f32,
     ) -> Result<f32, SequenceError> {
         let inputs = &self.inputs[..steps];
+        let motions = if self.moving {
+            &self.motions[..steps]
+        } else {
+            &[]
+        };
         let gains = &self.gains;
         let target = |t| match targets {
             Targets::Unsupervised(raw) => StepTarget::unsupervised(&raw[t]),
             Targets::Supervised(truth) => StepTarget::supervised(&truth[t]),
         };
-        self.workspace.accumulate(
+        self.workspace.accumulate_moving(
             inputs,
+            motions,
             |t| {
                 target(t)
                     .with_positive_weight(positive_weight)
@@ -210,6 +266,9 @@ pub struct Trainer {
     partial: Params,
     masks: DropoutMasks,
     rng: Pcg64Mcg,
+    /// Turns a sequence's poses into its motions ([`TrainerConfig::grid`]
+    /// given).
+    poses: Option<PoseFollower>,
     config: TrainerConfig,
     iterations: u64,
 }
@@ -256,6 +315,16 @@ impl Trainer {
         )?
         .with_weight_decay(optimizer.weight_decay())?;
         let (height, width) = params.grid_size();
+        if let Some(g) = config.grid
+            && (g.height, g.width) != (height, width)
+        {
+            return Err(TrainerError::Geometry {
+                height,
+                width,
+                grid_height: g.height,
+                grid_width: g.width,
+            });
+        }
         let grid = GridSpec {
             width,
             height,
@@ -274,6 +343,8 @@ impl Trainer {
                         .map(|_| Observation::empty(&grid))
                         .collect(),
                     gains: vec![1.0; config.max_sequence_len],
+                    motions: vec![StepMotion::Still; config.max_sequence_len],
+                    moving: false,
                 })
             })
             .collect::<Result<Vec<_>, SequenceError>>()?;
@@ -288,6 +359,9 @@ impl Trainer {
             gradient,
             masks: DropoutMasks::new(height, width),
             rng: Pcg64Mcg::seed_from_u64(config.seed),
+            poses: config
+                .grid
+                .map(|g| PoseFollower::new(g, config.ego_motion)),
             params,
             config,
             iterations,
@@ -360,6 +434,13 @@ impl Trainer {
                         FrameMask::Shown | FrameMask::Partial => 1.0,
                     };
                 }
+                worker.moving = match &mut self.poses {
+                    Some(poses) if self.config.ego_motion.enabled && !sequence.poses.is_empty() => {
+                        poses.sequence(&sequence.poses[..steps], &mut worker.motions[..steps]);
+                        true
+                    }
+                    _ => false,
+                };
             }
             let run = |worker: &mut Worker, sequence: &Sequence| {
                 let steps = sequence.observations.len();
@@ -442,6 +523,21 @@ impl Trainer {
                             found: other.as_ref().map_or(0, Vec::len),
                         });
                     }
+                }
+            }
+            if !sequence.poses.is_empty() {
+                if sequence.poses.len() < steps {
+                    return Err(TrainerError::MissingPoses {
+                        index,
+                        steps,
+                        found: sequence.poses.len(),
+                    });
+                }
+                if self.config.ego_motion.enabled
+                    && self.poses.is_none()
+                    && sequence.poses[..steps].iter().any(Option::is_some)
+                {
+                    return Err(TrainerError::NoGeometry { index });
                 }
             }
             let targets = sequence.targets.as_deref().unwrap_or(&[]);

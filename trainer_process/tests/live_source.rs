@@ -156,6 +156,7 @@ fn batch(n: usize, supervised: bool) -> Vec<Sequence> {
             observations: vec![Observation::empty(&grid()); STEPS],
             truth: supervised.then(|| vec![Occupancy::zeros(&grid()); STEPS]),
             targets: None,
+            poses: vec![None; STEPS],
         })
         .collect()
 }

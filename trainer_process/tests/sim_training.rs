@@ -49,6 +49,7 @@ fn sequence(config: &SimConfig, seed: u64) -> Sequence {
         observations,
         truth: None,
         targets: None,
+        poses: Vec::new(),
     }
 }
 

@@ -68,6 +68,7 @@ fn blob_sequence(grid: &GridSpec, steps: usize, rng: &mut Pcg64Mcg) -> Sequence 
         observations,
         truth: None,
         targets: None,
+        poses: Vec::new(),
     }
 }
 

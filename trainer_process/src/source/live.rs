@@ -39,6 +39,7 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::ipc;
 use network::loss::TargetOccupied;
+use network::warp::OdometryPose;
 use rand::Rng;
 use runtime::shutdown::Shutdown;
 
@@ -278,6 +279,7 @@ impl LiveSource {
                     .as_deref_mut()
                     .map(|t| &mut t[..self.steps]),
                 sequence.truth.as_deref_mut().map(|t| &mut t[..self.steps]),
+                sequence.poses.get_mut(..self.steps),
             );
             debug_assert!(drawn, "a window exists (checked above)");
         }
@@ -426,6 +428,7 @@ impl Receiver {
             seq: msg.seq,
             episode: msg.episode,
             reset: msg.is_reset(),
+            pose: OdometryPose::from_scan_pose(&msg.pose),
         };
         let lost = match self.last_scan {
             Some(last) if last.episode == id.episode && id.seq > last.seq + 1 && !id.reset => {

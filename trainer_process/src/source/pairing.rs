@@ -132,6 +132,7 @@ mod tests {
             seq,
             episode: 0,
             reset: false,
+            pose: None,
         }
     }
 
@@ -150,7 +151,7 @@ mod tests {
         let mut t = vec![Occupancy::zeros(&grid()); steps];
         let mut rng = Pcg64Mcg::seed_from_u64(0);
         for _ in 0..20 {
-            assert!(ring.draw_window(&mut rng, &mut o, None, Some(&mut t)));
+            assert!(ring.draw_window(&mut rng, &mut o, None, Some(&mut t), None));
             for (o, t) in o.iter().zip(&t) {
                 assert_eq!(&o.as_slice()[..CELLS], t.as_slice());
             }

@@ -26,6 +26,7 @@ use std::path::{Path, PathBuf};
 use common::geometry::GridSpec;
 use common::grid::{OCCUPIED, Observation, Occupancy, VISIBLE};
 use network::loss::TargetOccupied;
+use network::warp::OdometryPose;
 use rand::Rng;
 use recording::RecordingError;
 use recording::decode::GridScans;
@@ -76,6 +77,11 @@ struct Decoded {
     path: PathBuf,
     /// `grid.cells()` bytes per frame, frames in recorded order.
     frames: Vec<u8>,
+    /// The scanner's pose of every frame, as recorded (CARMEN logs carry
+    /// one on every laser line); `None` where the recording has none or
+    /// the decoder refused the scan (not moving, as the filter, which
+    /// never steps on a refused scan).
+    poses: Vec<Option<OdometryPose>>,
     len: usize,
     /// Frames before the held-back span.
     train_len: usize,
@@ -250,7 +256,7 @@ impl RecordingSource {
                 recording,
                 start: r.train_len,
             };
-            self.fill(draw, &mut held.frames[start..], None, None);
+            self.fill(draw, &mut held.frames[start..], None, None, None);
             held.pieces.push(start..start + len);
         }
         held
@@ -258,16 +264,20 @@ impl RecordingSource {
 
     /// Expands window `draw` into `observations` (one per frame, as many as
     /// given) and, if given, the targets (decoded by the rule `load` was
-    /// given; only meaningful when it sets them apart) and the truth (only
-    /// meaningful when `load` was `supervised`).
+    /// given; only meaningful when it sets them apart), the truth (only
+    /// meaningful when `load` was `supervised`) and the scanner's poses.
     pub fn fill(
         &self,
         draw: WindowDraw,
         observations: &mut [Observation],
         mut targets: Option<&mut [Observation]>,
         mut truth: Option<&mut [Occupancy]>,
+        poses: Option<&mut [Option<OdometryPose>]>,
     ) {
         let r = &self.recordings[draw.recording];
+        if let Some(poses) = poses {
+            poses.copy_from_slice(&r.poses[draw.start..][..poses.len()]);
+        }
         let cells = self.grid.cells();
         for (t, observation) in observations.iter_mut().enumerate() {
             let frame = &r.frames[(draw.start + t) * cells..][..cells];
@@ -364,6 +374,7 @@ fn decode(
     let (mut input, mut target) = (Observation::empty(grid), Observation::empty(grid));
     let cells = grid.cells();
     let mut frames = Vec::new();
+    let mut poses = Vec::new();
     let mut refused = 0u64;
     for (index, scan) in (0u64..).zip(reader.by_ref()) {
         let scan = scan?;
@@ -396,6 +407,14 @@ fn decode(
                 }
                 Ok(())
             });
+        poses.push(match (&decoded, scan.pose) {
+            (Ok(()), Some(p)) => Some(OdometryPose {
+                x: p.x,
+                y: p.y,
+                yaw: p.yaw,
+            }),
+            _ => None,
+        });
         match decoded {
             Ok(()) => {
                 let frame = &mut frames[start..];
@@ -424,6 +443,7 @@ fn decode(
         Decoded {
             path: path.to_owned(),
             frames,
+            poses,
             len,
             train_len: len - held.min(len),
         },
@@ -541,6 +561,7 @@ mod tests {
             },
             &mut observations,
             Some(&mut targets),
+            None,
             None,
         );
         // Frame 7 + t is scan 7 + t, decoded directly.
@@ -672,6 +693,7 @@ mod tests {
             &mut observations,
             None,
             Some(&mut truth),
+            None,
         );
         for (t, frame) in truth.iter().enumerate() {
             let occupied: Vec<usize> = (0..g.cells())

@@ -22,15 +22,19 @@
 use std::collections::VecDeque;
 
 use common::grid::{Observation, Occupancy};
+use network::warp::OdometryPose;
 use rand::Rng;
 
-/// Where a step sits in the stream.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// Where a step sits in the stream, and where the scanner was.
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StepId {
     pub seq: u64,
     pub episode: u64,
     /// The publisher flagged this step as the start of a new sequence.
     pub reset: bool,
+    /// The scan's odometry pose, if it carried a valid one
+    /// ([`OdometryPose::from_scan_pose`]).
+    pub pose: Option<OdometryPose>,
 }
 
 impl StepId {
@@ -283,13 +287,15 @@ impl Ring {
     /// Draws a window of `steps` consecutive steps uniformly among all
     /// windows and copies it out; false (and nothing written) if there is
     /// none. `targets` is filled in a ring with behind targets only (the
-    /// visible plane and the behind plane), `truth` in a supervised ring only.
+    /// visible plane and the behind plane), `truth` in a supervised ring
+    /// only, `poses` (each step's scan pose) in any.
     pub fn draw_window<R: Rng>(
         &self,
         rng: &mut R,
         observations: &mut [Observation],
         targets: Option<&mut [Observation]>,
         truth: Option<&mut [Occupancy]>,
+        poses: Option<&mut [Option<OdometryPose>]>,
     ) -> bool {
         let steps = observations.len();
         let total = self.window_count(steps);
@@ -308,6 +314,12 @@ impl Ring {
         }
         let start = (start.expect("pick < total") - self.dropped) as usize;
         self.copy_out(start, observations, targets, truth);
+        if let Some(poses) = poses {
+            for (t, pose) in poses.iter_mut().enumerate() {
+                let (id, _) = self.steps.get(start + t).expect("window inside the ring");
+                *pose = id.pose;
+            }
+        }
         true
     }
 
@@ -408,6 +420,7 @@ mod tests {
             seq,
             episode: 0,
             reset: false,
+            pose: None,
         }
     }
 
@@ -416,7 +429,7 @@ mod tests {
         let mut out = vec![Observation::empty(&grid()); steps];
         let mut windows = Vec::new();
         for _ in 0..draws {
-            assert!(ring.draw_window(&mut rng, &mut out, None, None));
+            assert!(ring.draw_window(&mut rng, &mut out, None, None, None));
             windows.push(out.iter().map(tag_of).collect());
         }
         windows
@@ -522,7 +535,13 @@ mod tests {
         }
         let mut o = vec![Observation::empty(&grid()); 3];
         let mut t = vec![Observation::empty(&grid()); 3];
-        assert!(ring.draw_window(&mut Pcg64Mcg::seed_from_u64(0), &mut o, Some(&mut t), None));
+        assert!(ring.draw_window(
+            &mut Pcg64Mcg::seed_from_u64(0),
+            &mut o,
+            Some(&mut t),
+            None,
+            None
+        ));
         for s in 0..3 {
             let hot = |x: &Observation| -> Vec<usize> {
                 (0..cells)
@@ -546,7 +565,13 @@ mod tests {
         }
         let mut o = vec![Observation::empty(&grid()); 3];
         let mut t = vec![Occupancy::zeros(&grid()); 3];
-        assert!(ring.draw_window(&mut Pcg64Mcg::seed_from_u64(0), &mut o, None, Some(&mut t)));
+        assert!(ring.draw_window(
+            &mut Pcg64Mcg::seed_from_u64(0),
+            &mut o,
+            None,
+            Some(&mut t),
+            None
+        ));
         for s in 0..3 {
             assert_eq!(tag_of(&o[s]), s as u64);
             let hot: Vec<usize> = (0..cells).filter(|&c| t[s].as_slice()[c] == 1.0).collect();
@@ -558,7 +583,13 @@ mod tests {
     fn no_window_no_draw() {
         let ring = Ring::new(8, grid().cells(), false);
         let mut o = vec![Observation::empty(&grid()); 2];
-        assert!(!ring.draw_window(&mut Pcg64Mcg::seed_from_u64(0), &mut o, None, None));
+        assert!(!ring.draw_window(
+            &mut Pcg64Mcg::seed_from_u64(0),
+            &mut o,
+            None,
+            None,
+            None
+        ));
     }
 
     #[test]
@@ -600,5 +631,29 @@ mod tests {
             Ring::new(4, grid().cells(), false).copy_held_back(&mut frames),
             None
         );
+    }
+
+    #[test]
+    fn windows_carry_each_steps_pose() {
+        let mut ring = Ring::new(8, grid().cells(), false);
+        for s in 0..4 {
+            let pose = (s != 2).then_some(OdometryPose {
+                x: s as f64,
+                y: -(s as f64),
+                yaw: 0.1 * s as f64,
+            });
+            ring.push(StepId { pose, ..id(s) }, &obs(s), None);
+        }
+        let mut o = vec![Observation::empty(&grid()); 4];
+        let mut poses = vec![None; 4];
+        assert!(ring.draw_window(
+            &mut Pcg64Mcg::seed_from_u64(0),
+            &mut o,
+            None,
+            None,
+            Some(&mut poses)
+        ));
+        let xs: Vec<Option<f64>> = poses.iter().map(|p| p.map(|p| p.x)).collect();
+        assert_eq!(xs, [Some(0.0), Some(1.0), None, Some(3.0)]);
     }
 }

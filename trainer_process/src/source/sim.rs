@@ -19,6 +19,7 @@
 use common::grid::{Observation, Occupancy};
 use common::scan::{ScanDecoder, ScanError};
 use network::loss::TargetOccupied;
+use network::warp::OdometryPose;
 use rand::Rng;
 use simulator::{EVAL_SEED_BASE, SimConfig, SimConfigError, Simulator};
 use thiserror::Error;
@@ -103,8 +104,8 @@ impl SimSource {
 
     /// Generates the sequence `draw` into `observations` (one per step) and,
     /// if given, the same scans decoded by the source's target rule into
-    /// `targets` ([`TargetOccupied::decode`]) and its ground truth into `truth`
-    /// (each as long).
+    /// `targets` ([`TargetOccupied::decode`]), its ground truth into `truth`
+    /// and the scanner's odometry pose into `poses` (each as long).
     ///
     /// Step `t` is the scan and truth of episode step `burn_in + t`; the
     /// world advances after each, as `sim_process` does.
@@ -114,7 +115,11 @@ impl SimSource {
         observations: &mut [Observation],
         mut targets: Option<&mut [Observation]>,
         mut truth: Option<&mut [Occupancy]>,
+        mut poses: Option<&mut [Option<OdometryPose>]>,
     ) {
+        if let Some(p) = &poses {
+            assert_eq!(p.len(), observations.len(), "one pose per step");
+        }
         if let Some(t) = &truth {
             assert_eq!(t.len(), observations.len(), "one truth grid per step");
         }
@@ -136,6 +141,12 @@ impl SimSource {
                 self.target_occupied
                     .decode(&self.decoder, &self.ranges, &mut targets[t])
                     .expect("buffers are sized for the decoder's grid and scanner");
+            }
+            if let Some(poses) = poses.as_deref_mut() {
+                // The simulated scanner stands still: no pose, as the filter
+                // sees it. A moving robot's odometry pose of this step goes
+                // here (one line: `poses[t] = Some(the simulator's pose)`).
+                poses[t] = None;
             }
             if let Some(truth) = truth.as_deref_mut() {
                 self.sim
@@ -178,7 +189,7 @@ mod tests {
         let grid = source.config().grid;
         let mut obs = vec![Observation::empty(&grid); steps];
         let mut truth = vec![Occupancy::zeros(&grid); steps];
-        source.generate(draw, &mut obs, None, Some(&mut truth));
+        source.generate(draw, &mut obs, None, Some(&mut truth), None);
         (obs, truth)
     }
 
@@ -227,7 +238,7 @@ mod tests {
         let grid = small().grid;
         let mut obs = vec![Observation::empty(&grid); 6];
         let mut targets = vec![Observation::empty(&grid); 6];
-        source.generate(draw, &mut obs, Some(&mut targets), None);
+        source.generate(draw, &mut obs, Some(&mut targets), None, None);
         // The inputs are unchanged by asking for targets.
         let (plain, _) = sequence(&mut source, draw, 6);
         assert_eq!(obs, plain);
