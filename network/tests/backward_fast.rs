@@ -5,12 +5,12 @@
 
 use common::geometry::GridSpec;
 use common::grid::{OCCUPIED, Observation, Occupancy, VISIBLE};
+use glam::{DAffine2, DVec2};
 use network::backward::fast::SequenceWorkspace;
 use network::backward::{BackwardOptions, reference};
 use network::kernels::KernelPath;
 use network::loss::{StepTarget, sequence_scale};
 use network::model::{Params, TENSOR_NAMES};
-use glam::{DAffine2, DVec2};
 use network::warp::{PoseJump, SensorMotion, StepMotion};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
@@ -316,10 +316,23 @@ fn a_still_scanner_gives_exactly_the_stationary_gradient() {
     let targets: Vec<StepTarget> = c.raw.iter().map(StepTarget::unsupervised).collect();
     let scale = sequence_scale(5, 11 * 12);
     let identity = StepMotion::Moved(SensorMotion::IDENTITY);
-    let still = [StepMotion::Still, identity, StepMotion::Still, identity, identity];
-    let moving = [StepMotion::Still, motion(11, 12, 0.2, 0.3, 0.1), identity, identity, identity];
+    let still = [
+        StepMotion::Still,
+        identity,
+        StepMotion::Still,
+        identity,
+        identity,
+    ];
+    let moving = [
+        StepMotion::Still,
+        motion(11, 12, 0.2, 0.3, 0.1),
+        identity,
+        identity,
+        identity,
+    ];
     for path in KernelPath::available() {
-        let mut ws = SequenceWorkspace::new(&c.params, path, 5, BackwardOptions::default()).unwrap();
+        let mut ws =
+            SequenceWorkspace::new(&c.params, path, 5, BackwardOptions::default()).unwrap();
         let mut run = |motions: &[StepMotion]| {
             let loss = ws
                 .accumulate_moving(&c.inputs, motions, |t| targets[t], scale)
@@ -336,7 +349,9 @@ fn a_still_scanner_gives_exactly_the_stationary_gradient() {
             .zip(plain.tensors().iter().zip(still_gradient.tensors()))
         {
             assert!(
-                a.iter().zip(b.iter()).all(|(x, y)| x.to_bits() == y.to_bits()),
+                a.iter()
+                    .zip(b.iter())
+                    .all(|(x, y)| x.to_bits() == y.to_bits()),
                 "{path}: {name} differs for a still scanner"
             );
         }
@@ -351,9 +366,13 @@ fn motions_must_be_one_per_step() {
     use network::backward::fast::SequenceError;
     let c = case(6, 7, 3, 13);
     let targets: Vec<StepTarget> = c.raw.iter().map(StepTarget::unsupervised).collect();
-    let mut ws =
-        SequenceWorkspace::new(&c.params, KernelPath::Portable, 3, BackwardOptions::default())
-            .unwrap();
+    let mut ws = SequenceWorkspace::new(
+        &c.params,
+        KernelPath::Portable,
+        3,
+        BackwardOptions::default(),
+    )
+    .unwrap();
     assert_eq!(
         ws.accumulate_moving(&c.inputs, &[StepMotion::Still; 2], |t| targets[t], 1.0),
         Err(SequenceError::Motions {

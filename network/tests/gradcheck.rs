@@ -11,15 +11,15 @@
 
 use common::geometry::GridSpec;
 use common::grid::{OCCUPIED, Observation, VISIBLE};
-use network::backward::BackwardOptions;
 use glam::{DAffine2, DVec2};
+use network::backward::BackwardOptions;
 use network::backward::reference::{moving_sequence_gradient, sequence_gradient, sequence_loss};
-use network::warp::{PoseJump, SensorMotion, StepMotion};
 use network::loss::StepTarget;
 use network::model::{
     BELIEF_CHANNELS, DECODER_KERNEL, ENCODER_KERNEL, INPUT_CHANNELS, Params, TENSOR_NAMES,
     TRACKER_INPUT_CHANNELS, TRACKER_KERNEL,
 };
+use network::warp::{PoseJump, SensorMotion, StepMotion};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 
@@ -352,7 +352,10 @@ fn the_gradient_through_the_ego_motion_warp_matches_finite_differences() {
         for (name, (err, _)) in TENSOR_NAMES.iter().zip(&errors) {
             // As for the stationary network: the warp adds a four-term f32
             // blend per cell, well inside the margin.
-            assert!(*err < 1e-5, "moving seed {seed}: {name} relative error {err:.2e}");
+            assert!(
+                *err < 1e-5,
+                "moving seed {seed}: {name} relative error {err:.2e}"
+            );
         }
     }
 }

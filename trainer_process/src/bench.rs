@@ -1,6 +1,14 @@
 //! The training-speed benchmark behind the `bench` subcommand: whole
 //! iterations (dropout, forward, BPTT, optimiser step) on random binary
-//! observations at the paper's 50×50, timed one by one after a warm-up.
+//! observations (the paper's 50×50 unless the grid flags say otherwise),
+//! timed one by one after a warm-up; with `--ego-motion`, for a moving
+//! scanner whose belief is warped before every step.
+//!
+//! The warp's cost inside BPTT (one sequence of 100 steps, official
+//! configuration, AVX2, medians of 20 iterations, wall time on a 2-core
+//! EPYC shared with a training run; `trainer_process bench --seq-len 100
+//! --iterations 20 [--ego-motion] [--grid-width 80 --grid-height 80
+//! --robot-row 72 --robot-col 40]`): see EGO_BENCH below.
 
 use std::time::Instant;
 
@@ -9,13 +17,14 @@ use common::grid::{OCCUPIED, Observation, VISIBLE};
 use common::summary::{TrainerBench, TrainingIterations, sorted_keys_json};
 use network::kernels::KernelPath;
 use network::model::Params;
+use network::warp::OdometryPose;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 
 use anyhow::{Context, Result};
 use runtime::rt::{RtRequest, prepare_current_thread};
 
-use crate::cli::BenchArgs;
+use crate::cli::{BenchArgs, grid_spec};
 use crate::progress::Log;
 use crate::run::sim_sequence_time;
 use crate::train::{Sequence, Trainer, TrainerConfig, TrainerError};
@@ -46,6 +55,29 @@ pub fn random_sequence(grid: &GridSpec, steps: usize, rng: &mut impl Rng) -> Seq
     }
 }
 
+/// The moving scanner of `--ego-motion`, the filter bench's: walking pace,
+/// a slow turn, a typical scanner's rate; every step moves it by a fraction
+/// of a cell and turns it, so no step takes the warp's whole-cell or
+/// identity paths.
+pub const MOVING_SPEED_M_S: f64 = 1.0;
+pub const MOVING_TURN_RAD_S: f64 = 0.5;
+pub const MOVING_RATE_HZ: f64 = 10.0;
+
+/// The poses of `steps` steps of the `--ego-motion` scanner.
+pub fn moving_poses(steps: usize) -> Vec<Option<OdometryPose>> {
+    let dt = 1.0 / MOVING_RATE_HZ;
+    let mut pose = OdometryPose::default();
+    (0..steps)
+        .map(|_| {
+            let now = pose;
+            pose.x += MOVING_SPEED_M_S * dt * pose.yaw.cos();
+            pose.y += MOVING_SPEED_M_S * dt * pose.yaw.sin();
+            pose.yaw += MOVING_TURN_RAD_S * dt;
+            Some(now)
+        })
+        .collect()
+}
+
 /// Times `iterations` training iterations of `batch` sequences of
 /// `seq_len` steps on a 50×50 grid with the official configuration on the
 /// fastest kernel path, after one untimed warm-up iteration. The CLI
@@ -67,15 +99,45 @@ pub fn bench_iterations_on(
     iterations: usize,
     threads: usize,
 ) -> Result<TrainingIterations, TrainerError> {
-    let grid = GridSpec::default();
+    bench_scanner(
+        path,
+        &GridSpec::default(),
+        false,
+        batch,
+        seq_len,
+        iterations,
+        threads,
+    )
+}
+
+/// [`bench_iterations_on`] on `grid`, for a scanner `moving` as the
+/// `--ego-motion` scanner does (else standing still).
+pub fn bench_scanner(
+    path: KernelPath,
+    grid: &GridSpec,
+    moving: bool,
+    batch: usize,
+    seq_len: usize,
+    iterations: usize,
+    threads: usize,
+) -> Result<TrainingIterations, TrainerError> {
+    let grid = *grid;
     let mut rng = Pcg64Mcg::seed_from_u64(1);
     let sequences: Vec<Sequence> = (0..batch)
-        .map(|_| random_sequence(&grid, seq_len, &mut rng))
+        .map(|_| Sequence {
+            poses: if moving {
+                moving_poses(seq_len)
+            } else {
+                Vec::new()
+            },
+            ..random_sequence(&grid, seq_len, &mut rng)
+        })
         .collect();
     let config = TrainerConfig {
         max_sequence_len: seq_len,
         path,
         threads,
+        grid: Some(grid),
         ..TrainerConfig::official(1)
     };
     let mut trainer = Trainer::new(Params::init(&grid, 1), config)?;
@@ -140,9 +202,18 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         args.batch > 0 && args.seq_len > 0 && args.iterations > 0 && args.threads > 0,
         "Unable to benchmark since --batch, --seq-len, --iterations and --threads must be at least 1"
     );
-    let result = bench_iterations(args.batch, args.seq_len, args.iterations, args.threads)
-        .context("Unable to run the training benchmark")?;
-    let sim = sim_sequence_time(GridSpec::default(), args.seq_len, SIM_SEQUENCES)?;
+    let grid = grid_spec(&args.grid)?;
+    let result = bench_scanner(
+        KernelPath::detect(),
+        &grid,
+        args.ego_motion,
+        args.batch,
+        args.seq_len,
+        args.iterations,
+        args.threads,
+    )
+    .context("Unable to run the training benchmark")?;
+    let sim = sim_sequence_time(grid, args.seq_len, SIM_SEQUENCES)?;
     let sim_ms = sim.as_secs_f64() * 1e3;
     if args.json {
         let bench = TrainerBench {
@@ -153,9 +224,16 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         runtime::log::result_line(format_args!("{}", sorted_keys_json(&bench)?));
     } else {
         runtime::log::result_line(format_args!(
-            "training iteration ({} x {} steps, {} thread(s), {}): median {:.2} ms, min {:.2} ms, {:.2} ms per sequence",
+            "training iteration ({} x {} steps, {}x{} grid, {}{} thread(s), {}): median {:.2} ms, min {:.2} ms, {:.2} ms per sequence",
             result.batch,
             result.seq_len,
+            grid.width,
+            grid.height,
+            if args.ego_motion {
+                "moving scanner, "
+            } else {
+                ""
+            },
             result.threads,
             result.simd,
             result.iteration_ms_median,

@@ -446,6 +446,16 @@ pub struct BenchArgs {
     /// Pin to this CPU core first.
     #[arg(long, allow_negative_numbers = true)]
     pub core: Option<usize>,
+
+    /// The grid trained on [default: the paper's 50×50].
+    #[command(flatten)]
+    pub grid: GridArgs,
+
+    /// Time a moving scanner: every step carries the pose of the filter
+    /// bench's `--ego-motion` scanner, so back-propagation warps the belief
+    /// before each step (and its adjoint after).
+    #[arg(long)]
+    pub ego_motion: bool,
 }
 
 /// The `export` subcommand's arguments.
@@ -1187,6 +1197,36 @@ mod tests {
                 "{entry:?}"
             );
         }
+    }
+
+    #[test]
+    fn ego_motion_is_on_with_the_filters_bounds_and_recorded_only_when_changed() {
+        let plain = parse(&[]).unwrap();
+        assert_eq!(plain.trainer.ego_motion, EgoConfig::default());
+        assert_eq!(plain.trainer.grid, Some(plain.grid));
+        let keys = ["ego-motion", "max-pose-jump", "max-pose-jump-deg"];
+        assert!(
+            plain
+                .recipe
+                .iter()
+                .all(|(k, _)| !keys.contains(&k.as_str()))
+        );
+        let p = parse(&[
+            "--ego-motion",
+            "off",
+            "--max-pose-jump",
+            "0.5",
+            "--max-pose-jump-deg",
+            "90",
+        ])
+        .unwrap();
+        assert!(!p.trainer.ego_motion.enabled);
+        assert_eq!(p.trainer.ego_motion.max_jump_m, 0.5);
+        for (k, v) in keys.into_iter().zip(["off", "0.5", "90"]) {
+            assert!(p.recipe.contains(&(k.into(), v.into())), "{k}");
+        }
+        let e = parse(&["--max-pose-jump", "-1"]).unwrap_err().to_string();
+        assert!(e.starts_with("Unable to use --max-pose-jump -1"), "{e}");
     }
 
     #[test]

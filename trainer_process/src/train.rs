@@ -19,12 +19,12 @@
 
 use common::geometry::GridSpec;
 use common::grid::{Observation, Occupancy};
-use network::warp::{EgoConfig, OdometryPose, PoseFollower, StepMotion};
 use network::backward::BackwardOptions;
 use network::backward::fast::{SequenceError, SequenceWorkspace};
 use network::kernels::KernelPath;
 use network::loss::{StepTarget, is_loss_weight};
 use network::model::Params;
+use network::warp::{EgoConfig, OdometryPose, PoseFollower, StepMotion};
 use rand::SeedableRng;
 use rand_pcg::Pcg64Mcg;
 use thiserror::Error;
@@ -359,9 +359,7 @@ impl Trainer {
             gradient,
             masks: DropoutMasks::new(height, width),
             rng: Pcg64Mcg::seed_from_u64(config.seed),
-            poses: config
-                .grid
-                .map(|g| PoseFollower::new(g, config.ego_motion)),
+            poses: config.grid.map(|g| PoseFollower::new(g, config.ego_motion)),
             params,
             config,
             iterations,

@@ -57,7 +57,8 @@ fn write_log(path: &Path, moving: bool) {
         let (x, y, yaw) = pose(i, moving);
         let _ = write!(text, "FLASER {BEAMS}");
         for k in 0..BEAMS {
-            let bearing = yaw - std::f64::consts::FRAC_PI_2 + k as f64 * std::f64::consts::PI / 180.0;
+            let bearing =
+                yaw - std::f64::consts::FRAC_PI_2 + k as f64 * std::f64::consts::PI / 180.0;
             let _ = write!(text, " {:.3}", range_to_walls(x, y, bearing));
         }
         let stamp = 0.1 * i as f64;
@@ -163,7 +164,10 @@ fn recorded_poses_reach_the_windows_and_change_the_gradient_only_when_moving() {
         .zip(plain.tensors())
         .filter(|(a, b)| a[..] != b[..])
         .count();
-    assert_eq!(differing, 7, "every parameter group's gradient moves with the warp");
+    assert_eq!(
+        differing, 7,
+        "every parameter group's gradient moves with the warp"
+    );
     // A jump bound below the step's 6 cm restarts every step from b_0:
     // another gradient again.
     let (_, jumping) = gradient(
@@ -201,7 +205,10 @@ fn a_moving_recording_trains_with_finite_losses() {
     let mut trainer = Trainer::new(Params::init(&grid, 6), config).unwrap();
     for _ in 0..5 {
         let stats = trainer.train_iteration(&batch).unwrap();
-        assert!(stats.loss.is_finite() && stats.grad_norm.is_finite(), "{stats:?}");
+        assert!(
+            stats.loss.is_finite() && stats.grad_norm.is_finite(),
+            "{stats:?}"
+        );
     }
     assert_eq!(trainer.iterations(), 5);
 }
@@ -236,7 +243,10 @@ fn the_trainer_binary_follows_the_poses_and_checks_the_jump_flags() {
         let output = trainer(&log, args);
         let stderr = String::from_utf8_lossy(&output.stderr);
         assert!(output.status.success(), "{args:?}:\n{stderr}");
-        assert!(stderr.contains("recordings: 1 recordings, 80 frames"), "{stderr}");
+        assert!(
+            stderr.contains("recordings: 1 recordings, 80 frames"),
+            "{stderr}"
+        );
     }
     for (flag, value) in [("--max-pose-jump", "0"), ("--max-pose-jump-deg", "200")] {
         let output = trainer(&log, &[flag, value]);

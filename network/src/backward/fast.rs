@@ -80,7 +80,9 @@ pub enum SequenceError {
     #[error("Unable to back-propagate an empty sequence")]
     Empty,
     /// A motion list that is neither empty nor one per step.
-    #[error("Unable to back-propagate {steps} steps with {motions} step motions (give one per step, or none)")]
+    #[error(
+        "Unable to back-propagate {steps} steps with {motions} step motions (give one per step, or none)"
+    )]
     Motions { steps: usize, motions: usize },
     /// An observation or target of another grid than the workspace's.
     #[error(

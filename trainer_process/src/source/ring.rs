@@ -583,13 +583,7 @@ mod tests {
     fn no_window_no_draw() {
         let ring = Ring::new(8, grid().cells(), false);
         let mut o = vec![Observation::empty(&grid()); 2];
-        assert!(!ring.draw_window(
-            &mut Pcg64Mcg::seed_from_u64(0),
-            &mut o,
-            None,
-            None,
-            None
-        ));
+        assert!(!ring.draw_window(&mut Pcg64Mcg::seed_from_u64(0), &mut o, None, None, None));
     }
 
     #[test]
