@@ -4,11 +4,14 @@
 //! timed one by one after a warm-up; with `--ego-motion`, for a moving
 //! scanner whose belief is warped before every step.
 //!
-//! The warp's cost inside BPTT (one sequence of 100 steps, official
-//! configuration, AVX2, medians of 20 iterations, wall time on a 2-core
-//! EPYC shared with a training run; `trainer_process bench --seq-len 100
-//! --iterations 20 [--ego-motion] [--grid-width 80 --grid-height 80
-//! --robot-row 72 --robot-col 40]`): see EGO_BENCH below.
+//!
+//! Measured (one 100-step sequence, official configuration, AVX2, release;
+//! `trainer_process bench --json --seq-len 100 --iterations 20
+//! [--ego-motion] [--grid-width 80 --grid-height 80 --robot-row 72
+//! --robot-col 40]`; the iteration's CPU time, median of three runs, on a
+//! 2-core EPYC shared with a training run, whose wall times are 1.5–2× as
+//! long): standing still 114.8 ms at 50×50 and 288.6 ms at 80×80; moving
+//! 122.9 ms (+7%) and 317.0 ms (+10%).
 
 use std::time::Instant;
 

@@ -46,8 +46,16 @@
 //! cheaper than 16 more stored channels). Steps without motion take exactly
 //! the stationary path, bit for bit.
 //!
-//! Per training iteration (`trainer_process bench`, see its module docs for
-//! the figures), the warp costs a few percent of the step.
+//! Cost, per 100-step sequence (`trainer_process bench --json --seq-len 100
+//! --iterations 20 [--ego-motion]`, the filter bench's scanner at 1 m/s and
+//! 0.5 rad/s, 10 Hz: every step a sub-cell move and a turn; CPU time of the
+//! iteration, median of three runs of 20 iterations each, AVX2, release, on
+//! a 2-core EPYC shared with a training run): 114.8 → 122.9 ms at 50×50
+//! (+7%, ≈ 81 µs a step) and 288.6 → 317.0 ms at 80×80 (+10%, ≈ 284 µs a
+//! step) — more than the warp's kernels alone (plan, two warps and the
+//! adjoint: ≈ 60 and 150 µs), the rest being the stored plans and beliefs
+//! read back cold in the backward pass. The plans add 110 KB a step at
+//! 50×50 (45.2 MB per 100 steps in all) and 282 KB at 80×80 (108.4 MB).
 
 use ndarray::s;
 use thiserror::Error;
