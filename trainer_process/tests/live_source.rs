@@ -1,6 +1,7 @@
 //! The live source against real iceoryx2 topics, in one process: the test
 //! publishes simulated scans (and truths) and checks that every training
-//! window is a run of consecutive decoded scans of one segment, that
+//! window is a run of consecutive decoded scans of one segment (each with
+//! its scan's odometry pose, or none where the scan had none), that
 //! supervised windows carry each scan's own truth, that training waits for
 //! fresh data, and that a stop request ends the wait.
 
@@ -9,11 +10,12 @@ use std::time::{Duration, Instant};
 use common::geometry::GridSpec;
 use common::grid::{Observation, Occupancy};
 use common::ipc::{IpcConfig, Topic};
-use common::msg::{GridGeometry, ScanMsg, TruthMsg};
+use common::msg::{GridGeometry, ScanMsg, ScanPose, TruthMsg};
 use common::scan::ScanDecoder;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::*;
+use network::warp::OdometryPose;
 use rand::SeedableRng;
 use rand_pcg::Pcg64Mcg;
 use runtime::shutdown::Shutdown;
@@ -24,6 +26,15 @@ use trainer_process::source::live::{Filled, LiveConfig, LiveSource, LiveStats};
 use trainer_process::train::Sequence;
 
 const STEPS: usize = 5;
+
+/// The pose scan `seq` is published with: moving and turning, with every
+/// fifth scan carrying none.
+fn scan_pose(seq: u64) -> ScanPose {
+    match seq % 5 {
+        3 => ScanPose::NONE,
+        _ => ScanPose::new(0.1 * seq as f64, -0.05 * seq as f64, 0.02 * seq as f64),
+    }
+}
 
 fn grid() -> GridSpec {
     GridSpec {
@@ -87,6 +98,7 @@ impl Stream {
             msg.angle_increment = g.angle_increment;
             msg.range_min = g.range_min;
             msg.range_max = g.range_max;
+            msg.pose = scan_pose(seq);
             self.sim.scan_into(&mut msg.ranges).unwrap();
             let mut observation = Observation::empty(&grid());
             self.decoder.decode(msg.ranges(), &mut observation).unwrap();
@@ -126,6 +138,18 @@ impl Stream {
             self.notifier.notify().unwrap();
             self.sent.push((seq, observation, occupancy));
             self.sim.step();
+        }
+    }
+
+    /// Checks that each step of `sequence` carries the pose its scan was
+    /// published with.
+    fn check_poses(&self, sequence: &Sequence) {
+        for (t, seq) in self.locate(sequence).into_iter().enumerate() {
+            assert_eq!(
+                sequence.poses[t],
+                OdometryPose::from_scan_pose(&scan_pose(seq)),
+                "step {t} (seq {seq})"
+            );
         }
     }
 
@@ -251,6 +275,7 @@ fn windows_are_consecutive_decoded_scans_of_one_segment() {
         );
         for sequence in &b {
             let seqs = stream.locate(sequence);
+            stream.check_poses(sequence);
             assert!(
                 seqs.windows(2).all(|w| w[1] == w[0] + 1),
                 "round {round}: window {seqs:?} is not consecutive"
