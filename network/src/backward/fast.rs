@@ -41,7 +41,9 @@
 //! so backward the carry becomes `warp_tᵀ(dL/db'_{t−1})`
 //! ([`WarpPlan::warp_adjoint`]) and the cells that entered the grid add
 //! their gradient to `dL/db_0`. Each step's plan is kept from the forward
-//! pass (≈ 44 B a cell, allocated with the workspace); the warped belief is
+//! pass (≈ 44 B a cell, for the whole capacity at once by the first
+//! sequence that moves, so that a stationary trainer does not store them);
+//! the warped belief is
 //! not stored but recomputed for the tracker's weight gradient (one warp,
 //! cheaper than 16 more stored channels). Steps without motion take exactly
 //! the stationary path, bit for bit.
@@ -55,7 +57,8 @@
 //! step) — more than the warp's kernels alone (plan, two warps and the
 //! adjoint: ≈ 60 and 150 µs), the rest being the stored plans and beliefs
 //! read back cold in the backward pass. The plans add 110 KB a step at
-//! 50×50 (45.2 MB per 100 steps in all) and 282 KB at 80×80 (108.4 MB).
+//! 50×50 (45.2 MB per 100 steps in all, beside 34.2 MB standing still)
+//! and 282 KB at 80×80 (108.4 MB beside 80.2 MB).
 
 use ndarray::s;
 use thiserror::Error;
@@ -295,7 +298,9 @@ fn copy_channels(dst: &mut PaddedHwc, src: Channels) {
 /// Everything one sequence's forward and backward pass needs, allocated
 /// once for a grid and a maximum length: per-step activations, scratch
 /// buffers, repacked weights and the gradient accumulators. Nothing is
-/// allocated per sequence or per step after [`SequenceWorkspace::new`].
+/// allocated per sequence or per step after [`SequenceWorkspace::new`]
+/// (and, for a moving scanner, after its first moving sequence, which
+/// allocates the per-step warp plans once).
 #[derive(Debug, Clone)]
 pub struct SequenceWorkspace {
     network: Network,
@@ -323,7 +328,7 @@ pub struct SequenceWorkspace {
     /// `dL/d(pre-activation of e_t)`.
     dencoded_pre: PaddedHwc,
     /// Per step, the warp of its previous belief (meaningful where the
-    /// step's [`Previous`] is `Warped`).
+    /// step's [`Previous`] is `Warped`); empty until a sequence moves.
     plans: Vec<WarpPlan>,
     /// The warped previous belief of the current step (forward: the
     /// tracker's input; backward: recomputed for its weight gradient).
@@ -381,7 +386,7 @@ impl SequenceWorkspace {
             dinput: PaddedHwc::zeros(h, w, TRACKER_INPUT_CHANNELS),
             dtracker: PaddedHwc::zeros(h, w, BELIEF_CHANNELS),
             dencoded_pre: PaddedHwc::zeros(h, w, ENCODER_CHANNELS),
-            plans: (0..capacity).map(|_| WarpPlan::new(h, w)).collect(),
+            plans: Vec::new(),
             warped: PaddedHwc::zeros(h, w, BELIEF_CHANNELS),
             dwarped: PaddedHwc::zeros(h, w, BELIEF_CHANNELS),
             dcarry: PaddedHwc::zeros(h, w, BELIEF_CHANNELS),
@@ -402,15 +407,15 @@ impl SequenceWorkspace {
         self.steps.len()
     }
 
-    /// Bytes of the per-step activation store and warp plan (what grows
-    /// with the capacity).
+    /// Bytes of the per-step activation store and, once a sequence has
+    /// moved, warp plan (what grows with the capacity).
     pub fn stored_bytes_per_step(&self) -> usize {
         let s = &self.steps[0];
         let floats = s.input.as_slice().len()
             + s.encoded.as_slice().len()
             + s.dlogits.as_slice().len()
             + self.beliefs[0].as_slice().len();
-        floats * std::mem::size_of::<f32>() + self.plans[0].bytes()
+        floats * std::mem::size_of::<f32>() + self.plans.first().map_or(0, WarpPlan::bytes)
     }
 
     /// Repacks new parameters (same grid) without allocating. The
@@ -508,6 +513,9 @@ impl SequenceWorkspace {
     /// plan and kernel path, or restarted from `b_0` on a pose jump.
     /// `motions` is one per step, or empty for a stationary scanner (the
     /// same as all [`StepMotion::Still`], bit for bit).
+    ///
+    /// The first sequence that moves allocates the warp plans of the
+    /// workspace's whole capacity; nothing is allocated after it.
     pub fn accumulate_moving<'t>(
         &mut self,
         inputs: &[Observation],
@@ -516,6 +524,10 @@ impl SequenceWorkspace {
         scale: f32,
     ) -> Result<f32, SequenceError> {
         self.check(inputs, motions, &targets)?;
+        if self.plans.is_empty() && motions.iter().any(|m| matches!(m, StepMotion::Moved(_))) {
+            let (h, w) = (self.network.height(), self.network.width());
+            self.plans = (0..self.capacity()).map(|_| WarpPlan::new(h, w)).collect();
+        }
         let loss = self.forward(inputs, motions, &targets, scale);
         self.backward(inputs.len());
         Ok(loss)
