@@ -580,6 +580,52 @@ mod tests {
     }
 
     #[test]
+    fn windows_carry_each_scans_pose_and_none_for_a_refused_scan() {
+        let path = temp("poses.log");
+        let mut text = String::from("PARAM robot_front_laser_max 8.0\n");
+        for i in 0..6 {
+            // Scan 3 has more beams than a scan message carries: refused.
+            let beams = if i == 3 { 3000 } else { 180 };
+            let _ = write!(text, "FLASER {beams}");
+            for _ in 0..beams {
+                let _ = write!(text, " 3");
+            }
+            let (x, y, yaw) = (0.5 * f64::from(i), -0.25 * f64::from(i), 0.1 * f64::from(i));
+            let _ = writeln!(text, " {x} {y} {yaw} 0 0 0 {i}.0 host {i}.0");
+        }
+        std::fs::write(&path, text).unwrap();
+        let g = grid();
+        let source = RecordingSource::load(
+            std::slice::from_ref(&path),
+            None,
+            g,
+            6,
+            0.0,
+            TargetOccupied::Official,
+            false,
+            |_| {},
+        )
+        .unwrap();
+        assert_eq!(source.summary().refused_scans, 1);
+        let mut observations = vec![Observation::empty(&g); 5];
+        let mut poses = vec![None; 5];
+        source.fill(
+            WindowDraw {
+                recording: 0,
+                start: 1,
+            },
+            &mut observations,
+            None,
+            None,
+            Some(&mut poses),
+        );
+        let xs: Vec<Option<f64>> = poses.iter().map(|p| p.map(|p| p.x)).collect();
+        assert_eq!(xs, [Some(0.5), Some(1.0), None, Some(2.0), Some(2.5)]);
+        assert_eq!(poses[0].map(|p| (p.y, p.yaw)), Some((-0.25, 0.1)));
+        let _ = std::fs::remove_file(&path);
+    }
+
+    #[test]
     fn bad_fractions_and_short_recordings_are_refused() {
         let path = temp("d.log");
         write_log(&path, 5);
