@@ -4,7 +4,8 @@
 //! training windows; the trainer follows them by default and trains with a
 //! finite loss; `--ego-motion off` changes the gradient of that moving
 //! recording and leaves a stationary one's bit for bit; the jump bound
-//! applies as in the filter.
+//! applies as in the filter; poses without a grid geometry, or too few of
+//! them, are refused by name.
 
 use std::fmt::Write as _;
 use std::path::Path;
@@ -258,4 +259,78 @@ fn the_trainer_binary_follows_the_poses_and_checks_the_jump_flags() {
         );
         assert_eq!(stderr.trim().lines().count(), 1, "{stderr}");
     }
+}
+
+#[test]
+fn poses_without_a_geometry_or_too_few_of_them_are_refused() {
+    use trainer_process::train::TrainerError;
+    let dir = ScratchDir::new("ego-motion-refused");
+    let log = dir.join("moving.log");
+    write_log(&log, true);
+    let mut batch = windows(&log);
+    let grid = tiny_grid();
+    let config = TrainerConfig {
+        max_sequence_len: STEPS,
+        ..TrainerConfig::official(3)
+    };
+    // No grid geometry to turn metres into cells: refused while on ...
+    let mut trainer = Trainer::new(Params::init(&grid, 5), config).unwrap();
+    assert_eq!(
+        trainer.batch_gradient(&batch),
+        Err(TrainerError::NoGeometry { index: 0 })
+    );
+    // ... and ignored when off.
+    let mut off_trainer = Trainer::new(
+        Params::init(&grid, 5),
+        TrainerConfig {
+            ego_motion: off(),
+            ..config
+        },
+    )
+    .unwrap();
+    assert!(off_trainer.batch_gradient(&batch).unwrap().is_finite());
+    // A geometry of another size than the network's.
+    let other = common::geometry::GridSpec { width: 17, ..grid };
+    let e = Trainer::new(
+        Params::init(&grid, 5),
+        TrainerConfig {
+            grid: Some(other),
+            ..config
+        },
+    )
+    .unwrap_err();
+    assert!(
+        matches!(
+            e,
+            TrainerError::Geometry {
+                width: 16,
+                grid_width: 17,
+                ..
+            }
+        ),
+        "{e}"
+    );
+    // Fewer poses than steps.
+    batch[1].poses.truncate(STEPS - 1);
+    let mut trainer = Trainer::new(
+        Params::init(&grid, 5),
+        TrainerConfig {
+            grid: Some(grid),
+            ..config
+        },
+    )
+    .unwrap();
+    let e = trainer.batch_gradient(&batch).unwrap_err();
+    assert_eq!(
+        e,
+        TrainerError::MissingPoses {
+            index: 1,
+            steps: STEPS,
+            found: STEPS - 1
+        }
+    );
+    assert!(
+        e.to_string().starts_with("Unable to train on sequence 1"),
+        "{e}"
+    );
 }
