@@ -26,6 +26,7 @@ use std::path::{Path, PathBuf};
 use common::geometry::GridSpec;
 use common::grid::{OCCUPIED, Observation, Occupancy, VISIBLE};
 use network::loss::TargetOccupied;
+use network::warp::OdometryPose;
 use rand::Rng;
 use recording::RecordingError;
 use recording::decode::GridScans;
@@ -76,6 +77,11 @@ struct Decoded {
     path: PathBuf,
     /// `grid.cells()` bytes per frame, frames in recorded order.
     frames: Vec<u8>,
+    /// The scanner's pose of every frame, as recorded (CARMEN logs carry
+    /// one on every laser line); `None` where the recording has none or
+    /// the decoder refused the scan (not moving, as the filter, which
+    /// never steps on a refused scan).
+    poses: Vec<Option<OdometryPose>>,
     len: usize,
     /// Frames before the held-back span.
     train_len: usize,
@@ -250,7 +256,7 @@ impl RecordingSource {
                 recording,
                 start: r.train_len,
             };
-            self.fill(draw, &mut held.frames[start..], None, None);
+            self.fill(draw, &mut held.frames[start..], None, None, None);
             held.pieces.push(start..start + len);
         }
         held
@@ -258,16 +264,20 @@ impl RecordingSource {
 
     /// Expands window `draw` into `observations` (one per frame, as many as
     /// given) and, if given, the targets (decoded by the rule `load` was
-    /// given; only meaningful when it sets them apart) and the truth (only
-    /// meaningful when `load` was `supervised`).
+    /// given; only meaningful when it sets them apart), the truth (only
+    /// meaningful when `load` was `supervised`) and the scanner's poses.
     pub fn fill(
         &self,
         draw: WindowDraw,
         observations: &mut [Observation],
         mut targets: Option<&mut [Observation]>,
         mut truth: Option<&mut [Occupancy]>,
+        poses: Option<&mut [Option<OdometryPose>]>,
     ) {
         let r = &self.recordings[draw.recording];
+        if let Some(poses) = poses {
+            poses.copy_from_slice(&r.poses[draw.start..][..poses.len()]);
+        }
         let cells = self.grid.cells();
         for (t, observation) in observations.iter_mut().enumerate() {
             let frame = &r.frames[(draw.start + t) * cells..][..cells];
@@ -364,6 +374,7 @@ fn decode(
     let (mut input, mut target) = (Observation::empty(grid), Observation::empty(grid));
     let cells = grid.cells();
     let mut frames = Vec::new();
+    let mut poses = Vec::new();
     let mut refused = 0u64;
     for (index, scan) in (0u64..).zip(reader.by_ref()) {
         let scan = scan?;
@@ -396,6 +407,14 @@ fn decode(
                 }
                 Ok(())
             });
+        poses.push(match (&decoded, scan.pose) {
+            (Ok(()), Some(p)) => Some(OdometryPose {
+                x: p.x,
+                y: p.y,
+                yaw: p.yaw,
+            }),
+            _ => None,
+        });
         match decoded {
             Ok(()) => {
                 let frame = &mut frames[start..];
@@ -424,6 +443,7 @@ fn decode(
         Decoded {
             path: path.to_owned(),
             frames,
+            poses,
             len,
             train_len: len - held.min(len),
         },
@@ -542,6 +562,7 @@ mod tests {
             &mut observations,
             Some(&mut targets),
             None,
+            None,
         );
         // Frame 7 + t is scan 7 + t, decoded directly.
         let mut scans = recording::open(&path, None).unwrap();
@@ -555,6 +576,52 @@ mod tests {
         assert_eq!(targets[1].as_slice(), behind.as_slice());
         // Consecutive frames differ (walls at different ranges).
         assert_ne!(observations[0].as_slice(), observations[1].as_slice());
+        let _ = std::fs::remove_file(&path);
+    }
+
+    #[test]
+    fn windows_carry_each_scans_pose_and_none_for_a_refused_scan() {
+        let path = temp("poses.log");
+        let mut text = String::from("PARAM robot_front_laser_max 8.0\n");
+        for i in 0..6 {
+            // Scan 3 has more beams than a scan message carries: refused.
+            let beams = if i == 3 { 3000 } else { 180 };
+            let _ = write!(text, "FLASER {beams}");
+            for _ in 0..beams {
+                let _ = write!(text, " 3");
+            }
+            let (x, y, yaw) = (0.5 * f64::from(i), -0.25 * f64::from(i), 0.1 * f64::from(i));
+            let _ = writeln!(text, " {x} {y} {yaw} 0 0 0 {i}.0 host {i}.0");
+        }
+        std::fs::write(&path, text).unwrap();
+        let g = grid();
+        let source = RecordingSource::load(
+            std::slice::from_ref(&path),
+            None,
+            g,
+            6,
+            0.0,
+            TargetOccupied::Official,
+            false,
+            |_| {},
+        )
+        .unwrap();
+        assert_eq!(source.summary().refused_scans, 1);
+        let mut observations = vec![Observation::empty(&g); 5];
+        let mut poses = vec![None; 5];
+        source.fill(
+            WindowDraw {
+                recording: 0,
+                start: 1,
+            },
+            &mut observations,
+            None,
+            None,
+            Some(&mut poses),
+        );
+        let xs: Vec<Option<f64>> = poses.iter().map(|p| p.map(|p| p.x)).collect();
+        assert_eq!(xs, [Some(0.5), Some(1.0), None, Some(2.0), Some(2.5)]);
+        assert_eq!(poses[0].map(|p| (p.y, p.yaw)), Some((-0.25, 0.1)));
         let _ = std::fs::remove_file(&path);
     }
 
@@ -672,6 +739,7 @@ mod tests {
             &mut observations,
             None,
             Some(&mut truth),
+            None,
         );
         for (t, frame) in truth.iter().enumerate() {
             let occupied: Vec<usize> = (0..g.cells())
