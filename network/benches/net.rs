@@ -134,6 +134,14 @@ fn bench(c: &mut Criterion<ThreadCpuTime>) {
                     .unwrap()
             })
         });
+        // `filter_process --predict-ahead 10`'s forecast: ten belief-only
+        // tracker steps plus one decode (compare with ten `tracker`s).
+        g.bench_function(BenchmarkId::new("predict10", path), |b| {
+            b.iter(|| {
+                net.predict(&mut ws, black_box(&belief), 10, &mut occ)
+                    .unwrap()
+            })
+        });
     }
 
     let belief = params.initial_belief.clone();

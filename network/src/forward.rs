@@ -13,8 +13,19 @@
 //! the direct tracker alone already needs ~0.43 ms at the measured FMA peak
 //! of the target core (see `kernels/winograd.rs` for the accuracy).
 //!
+//! # Prediction ahead
+//! An all-unobserved frame encodes to the same `e` at every step, so the
+//! tracker's pre-activation splits into the belief's share and a constant
+//! map, `bias + conv5x5(e_empty, W_e)`, computed once per weights
+//! ([`Network::set_params`]). A predicted step convolves the 16 belief
+//! channels only (2/3 of the tracker's products, no encoder, no decoder
+//! until the last step). The split changes the float summation order, so a
+//! prediction matches explicit empty steps to rounding (the tests hold it to
+//! ≤ 1e-5 after 10 steps on every path, and to the reference), not bit for bit.
+//!
 //! Nothing here allocates after construction: [`Network::step`],
-//! [`Network::step_into`], [`Network::predict`] and [`Network::set_params`]
+//! [`Network::step_into`], [`Network::predict`], [`Network::advance_empty`]
+//! and [`Network::set_params`]
 //! only touch buffers made by [`Network::new`], [`Workspace::new`] and
 //! [`Belief::new`] (the `no_alloc` integration test counts). Every output
 //! matches [`crate::reference::step`] to ≤ 1e-5 on every
@@ -172,6 +183,8 @@ pub struct Workspace {
     predicted: PaddedHwc,
     /// The tracker's transformed input rows and products.
     winograd: WinogradScratch,
+    /// The same for the belief-only tracker of a predicted step.
+    winograd_belief: WinogradScratch,
 }
 
 impl Workspace {
@@ -184,6 +197,7 @@ impl Workspace {
             spare: PaddedHwc::zeros(h, w, BELIEF_CHANNELS),
             predicted: PaddedHwc::zeros(h, w, BELIEF_CHANNELS),
             winograd: WinogradScratch::new(&network.tracker, w),
+            winograd_belief: WinogradScratch::new(&network.tracker_belief, w),
         }
     }
 }
@@ -199,12 +213,22 @@ pub struct Network {
     tracker: WinogradWeights,
     decoder: ConvWeights,
     initial_belief: PaddedHwc,
+    /// The tracker's belief channels alone, without the bias: a predicted
+    /// step's convolution.
+    tracker_belief: WinogradWeights,
     /// `e` of an all-unobserved frame (the encoder run on zeros, by the same
-    /// kernel, so a prediction is bit-identical to explicit empty steps).
+    /// kernel as a step's).
     empty_encoded: PaddedHwc,
-    /// The zero observation `empty_encoded` is computed from, kept so that
-    /// [`Network::set_params`] need not allocate.
+    /// The tracker's pre-activation for `empty_encoded` and a zero belief
+    /// (`bias + conv5x5(e_empty, W_e)`): what a predicted step adds to the
+    /// belief's share.
+    empty_preactivation: PaddedHwc,
+    /// The zero inputs the two maps above are computed from and the
+    /// tracker's scratch for it, kept so that [`Network::set_params`] need
+    /// not allocate.
     zero_observation: PaddedHwc,
+    zero_belief: PaddedHwc,
+    refresh_scratch: WinogradScratch,
 }
 
 impl Network {
@@ -213,6 +237,12 @@ impl Network {
         let kernels = Kernels::new(path)?;
         check_params(params)?;
         let (height, width) = params.grid_size();
+        let tracker = WinogradWeights::new(
+            params.tracker_weight.view(),
+            Some(params.tracker_bias.view()),
+            &[ENCODER_CHANNELS, BELIEF_CHANNELS],
+        );
+        let refresh_scratch = WinogradScratch::new(&tracker, width);
         let mut net = Self {
             kernels,
             height,
@@ -222,21 +252,21 @@ impl Network {
                 Some(params.encoder_bias.view()),
                 &[INPUT_CHANNELS],
             ),
-            tracker: WinogradWeights::new(
-                params.tracker_weight.view(),
-                Some(params.tracker_bias.view()),
-                &[ENCODER_CHANNELS, BELIEF_CHANNELS],
-            ),
+            tracker,
             decoder: ConvWeights::new(
                 params.decoder_weight.view(),
                 Some(params.decoder_bias.view()),
                 &[BELIEF_CHANNELS],
             ),
             initial_belief: PaddedHwc::from_chw(params.initial_belief.view()),
+            tracker_belief: WinogradWeights::new(belief_weights(params), None, &[BELIEF_CHANNELS]),
             empty_encoded: PaddedHwc::zeros(height, width, ENCODER_CHANNELS),
+            empty_preactivation: PaddedHwc::zeros(height, width, BELIEF_CHANNELS),
             zero_observation: PaddedHwc::zeros(height, width, INPUT_CHANNELS),
+            zero_belief: PaddedHwc::zeros(height, width, BELIEF_CHANNELS),
+            refresh_scratch,
         };
-        net.refresh_empty_encoded();
+        net.refresh_empty_frame();
         Ok(net)
     }
 
@@ -266,22 +296,35 @@ impl Network {
             params.tracker_weight.view(),
             Some(params.tracker_bias.view()),
         );
+        self.tracker_belief.repack(belief_weights(params), None);
         self.decoder.repack(
             params.decoder_weight.view(),
             Some(params.decoder_bias.view()),
         );
         self.initial_belief
             .fill_from_chw(params.initial_belief.view());
-        self.refresh_empty_encoded();
+        self.refresh_empty_frame();
         Ok(())
     }
 
-    fn refresh_empty_encoded(&mut self) {
+    /// Recomputes the empty frame's `e` and its share of the tracker's
+    /// pre-activation for the current weights. The share is the whole
+    /// tracker run on `[e_empty, 0]` without the sigmoid: the zero belief
+    /// adds exact zeros, so it is `bias + conv5x5(e_empty, W_e)` by the
+    /// step's own kernel.
+    fn refresh_empty_frame(&mut self) {
         self.kernels.conv(
             &self.encoder,
             &[&self.zero_observation],
             &mut self.empty_encoded,
             Activation::Sigmoid,
+        );
+        self.kernels.conv5x5_winograd(
+            &self.tracker,
+            &[&self.empty_encoded, &self.zero_belief],
+            &mut self.empty_preactivation,
+            Activation::Identity,
+            &mut self.refresh_scratch,
         );
     }
 
@@ -377,8 +420,10 @@ impl Network {
     }
 
     /// `p` after `steps` further all-unobserved frames, without changing
-    /// `belief` (`steps = 0` decodes `belief` itself). Bit-identical to
-    /// running [`Network::step`] with [`Observation::empty`] `steps` times.
+    /// `belief` (`steps = 0` decodes `belief` itself). Equal, to rounding
+    /// (see the module's "Prediction ahead"), to running [`Network::step`]
+    /// with [`Observation::empty`] `steps` times; only the last belief is
+    /// decoded.
     pub fn predict(
         &self,
         ws: &mut Workspace,
@@ -393,23 +438,54 @@ impl Network {
             self.decode_unchecked(&belief.state, occupancy);
             return Ok(());
         }
-        self.track_unchecked(
-            &self.empty_encoded,
-            &belief.state,
-            &mut ws.predicted,
-            &mut ws.winograd,
-        );
-        for _ in 1..steps {
-            self.track_unchecked(
-                &self.empty_encoded,
-                &ws.predicted,
-                &mut ws.spare,
-                &mut ws.winograd,
-            );
-            std::mem::swap(&mut ws.predicted, &mut ws.spare);
-        }
+        self.track_empty(&belief.state, steps, ws);
         self.decode_unchecked(&ws.predicted, occupancy);
         Ok(())
+    }
+
+    /// Advances `belief` by `steps` all-unobserved frames in place, without
+    /// decoding (scans a stream missed, run before its next scan): the
+    /// belief [`Network::predict`] would decode.
+    pub fn advance_empty(
+        &self,
+        ws: &mut Workspace,
+        belief: &mut Belief,
+        steps: usize,
+    ) -> Result<(), ShapeError> {
+        self.check_workspace(ws)?;
+        self.check_belief(belief)?;
+        if steps > 0 {
+            self.track_empty(&belief.state, steps, ws);
+            std::mem::swap(&mut belief.state, &mut ws.predicted);
+        }
+        Ok(())
+    }
+
+    /// `steps ≥ 1` predicted tracker steps from `start` into `ws.predicted`
+    /// (double-buffered through `ws.spare`): the belief channels convolved,
+    /// the empty frame's constant share added.
+    fn track_empty(&self, start: &PaddedHwc, steps: usize, ws: &mut Workspace) {
+        self.track_empty_step(start, &mut ws.predicted, &mut ws.winograd_belief);
+        for _ in 1..steps {
+            self.track_empty_step(&ws.predicted, &mut ws.spare, &mut ws.winograd_belief);
+            std::mem::swap(&mut ws.predicted, &mut ws.spare);
+        }
+    }
+
+    fn track_empty_step(
+        &self,
+        prev: &PaddedHwc,
+        next: &mut PaddedHwc,
+        scratch: &mut WinogradScratch,
+    ) {
+        self.kernels.conv5x5_winograd_add(
+            &self.tracker_belief,
+            &[prev],
+            &self.empty_preactivation,
+            next,
+            Activation::Sigmoid,
+            scratch,
+        );
     }
 
     /// The encoder alone: `encoded = σ(conv7x7(x_t))` (8 channels).
@@ -522,6 +598,14 @@ impl Network {
             [h, w, BELIEF_CHANNELS],
         )
     }
+}
+
+/// The tracker's weights on the belief channels (`[16, 8..24, 5, 5]`), a
+/// view: repacking from it does not allocate.
+fn belief_weights(params: &Params) -> ndarray::ArrayView4<'_, f32> {
+    params
+        .tracker_weight
+        .slice(ndarray::s![.., ENCODER_CHANNELS.., .., ..])
 }
 
 fn check(what: &'static str, expected: [usize; 3], found: [usize; 3]) -> Result<(), ShapeError> {

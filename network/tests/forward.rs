@@ -175,44 +175,98 @@ fn a_twenty_step_sequence_matches_reference_run_sequence() {
     }
 }
 
+/// A prediction splits the tracker into the belief's share and the empty
+/// frame's constant share (`network::forward`'s "Prediction ahead"), so it
+/// matches explicit empty steps and the reference to rounding: ≤ 1e-5 after
+/// up to 10 steps, on every path, grid shape and weight scale here.
 #[test]
-fn predict_equals_explicit_empty_steps_and_leaves_the_belief_alone() {
-    let g = grid(50, 50);
-    let p = params(&g, 21, 1.0);
-    for_each_path(&p, |path, net, ws| {
-        let mut belief = Belief::new(net);
-        let mut occ = Occupancy::zeros(&g);
-        for t in 0..3 {
-            net.step(ws, &mut belief, &random_observation(&g, 400 + t), &mut occ)
-                .unwrap();
-        }
-        let before = belief.to_chw();
-        for n in [0, 1, 5] {
-            let mut predicted = Occupancy::zeros(&g);
-            net.predict(ws, &belief, n, &mut predicted).unwrap();
-            assert_eq!(
-                belief.to_chw(),
-                before,
-                "{path}: predict({n}) changed the belief"
-            );
-            let mut explicit = belief.clone();
-            let mut occ_explicit = Occupancy::zeros(&g);
-            net.decode(&explicit, &mut occ_explicit).unwrap();
-            for _ in 0..n {
-                net.step(
-                    ws,
-                    &mut explicit,
-                    &Observation::empty(&g),
-                    &mut occ_explicit,
-                )
-                .unwrap();
+fn predict_matches_explicit_empty_steps_and_the_reference_and_leaves_the_belief_alone() {
+    const SHOWN: u64 = 3;
+    for ((h, w), scale) in [((50, 50), 1.0), ((13, 31), 4.0), ((7, 5), 16.0)] {
+        let g = grid(h, w);
+        let p = params(&g, 21, scale);
+        let shown: Vec<Observation> = (0..SHOWN)
+            .map(|t| random_observation(&g, 400 + t))
+            .collect();
+        for_each_path(&p, |path, net, ws| {
+            let mut belief = Belief::new(net);
+            let mut occ = Occupancy::zeros(&g);
+            for x in &shown {
+                net.step(ws, &mut belief, x, &mut occ).unwrap();
             }
-            assert_eq!(
-                predicted, occ_explicit,
-                "{path}: predict({n}) is not bit-identical"
-            );
-        }
-    });
+            let before = belief.to_chw();
+            for n in [0, 1, 2, 5, 10] {
+                let mut predicted = Occupancy::zeros(&g);
+                net.predict(ws, &belief, n, &mut predicted).unwrap();
+                assert_eq!(
+                    belief.to_chw(),
+                    before,
+                    "{path}: predict({n}) changed the belief"
+                );
+                let mut explicit = belief.clone();
+                let mut occ_explicit = Occupancy::zeros(&g);
+                net.decode(&explicit, &mut occ_explicit).unwrap();
+                for _ in 0..n {
+                    net.step(
+                        ws,
+                        &mut explicit,
+                        &Observation::empty(&g),
+                        &mut occ_explicit,
+                    )
+                    .unwrap();
+                }
+                assert_close(
+                    &format!("{h}x{w} ×{scale}: predict({n}) against explicit empty steps"),
+                    path,
+                    max_abs_diff2(predicted.data.view(), occ_explicit.data.view()),
+                );
+                let mut sequence = shown.clone();
+                sequence.extend((0..n).map(|_| Observation::empty(&g)));
+                let want = reference::run_sequence(&p, &sequence);
+                assert_close(
+                    &format!("{h}x{w} ×{scale}: predict({n}) against the reference"),
+                    path,
+                    max_abs_diff2(predicted.data.view(), want.last().unwrap().data.view()),
+                );
+                // Advancing in place is the belief the prediction decodes.
+                let mut advanced = belief.clone();
+                net.advance_empty(ws, &mut advanced, n).unwrap();
+                let mut occ_advanced = Occupancy::zeros(&g);
+                net.decode(&advanced, &mut occ_advanced).unwrap();
+                assert_eq!(
+                    occ_advanced, predicted,
+                    "{path}: advance_empty({n}) then decode differs from predict({n})"
+                );
+                assert_close(
+                    &format!("{h}x{w} ×{scale}: advance_empty({n}) against explicit empty steps"),
+                    path,
+                    max_abs_diff3(advanced.to_chw().view(), explicit.to_chw().view()),
+                );
+            }
+        });
+    }
+}
+
+/// The empty frame's share follows swapped weights: a prediction after
+/// `set_params` is a fresh network's.
+#[test]
+fn predict_after_set_params_equals_a_fresh_network() {
+    let g = grid(13, 31);
+    let (old, new) = (params(&g, 41, 1.0), params(&g, 42, 3.0));
+    for path in KernelPath::available() {
+        let mut swapped = Network::new(&old, path).unwrap();
+        swapped.set_params(&new).unwrap();
+        let fresh = Network::new(&new, path).unwrap();
+        let belief = Belief::new(&fresh);
+        let (mut a, mut b) = (Occupancy::zeros(&g), Occupancy::zeros(&g));
+        swapped
+            .predict(&mut Workspace::new(&swapped), &belief, 4, &mut a)
+            .unwrap();
+        fresh
+            .predict(&mut Workspace::new(&fresh), &belief, 4, &mut b)
+            .unwrap();
+        assert_eq!(a, b, "{path}");
+    }
 }
 
 #[test]
@@ -433,6 +487,44 @@ fn the_winograd_conv_matches_the_reference_for_every_width() {
     }
 }
 
+/// `conv5x5_winograd_add` adds its map to the pre-activation on every
+/// path, for every width (tiles, partial tiles and strips), before the
+/// activation.
+#[test]
+fn the_winograd_conv_with_an_addend_matches_the_reference() {
+    let (wt, b) = random_conv(16, 16, 5, 90);
+    let packed = WinogradWeights::new(wt.view(), Some(b.view()), &[16]);
+    for w in (1..=70).chain([128]) {
+        let h = 3;
+        let mut rng = Pcg64Mcg::seed_from_u64(500 + w as u64);
+        let x = Array3::from_shape_simple_fn((16, h, w), || rng.random_range(0.0..1.0));
+        let add = Array3::from_shape_simple_fn((16, h, w), || rng.random_range(-3.0..3.0));
+        let want = (conv2d_same(x.view(), wt.view(), b.view()) + &add).mapv(sigmoid);
+        let (input, addend) = (
+            PaddedHwc::from_chw(x.view()),
+            PaddedHwc::from_chw(add.view()),
+        );
+        for path in KernelPath::available() {
+            let mut out = PaddedHwc::zeros(h, w, 16);
+            let mut scratch = WinogradScratch::new(&packed, w);
+            Kernels::new(path).unwrap().conv5x5_winograd_add(
+                &packed,
+                &[&input],
+                &addend,
+                &mut out,
+                Activation::Sigmoid,
+                &mut scratch,
+            );
+            let diff = max_abs_diff3(out.to_chw().view(), want.view());
+            assert!(
+                diff <= TOLERANCE,
+                "{path}: winograd + addend width {w}: {diff}"
+            );
+            assert!(border_is_zero(&out), "{path}: the border was written");
+        }
+    }
+}
+
 #[test]
 fn conv_to_plane_handles_any_input_channel_count() {
     for (c, k) in [(16, 7), (16, 5), (5, 7), (1, 3)] {
@@ -487,6 +579,10 @@ fn mismatched_shapes_are_errors_not_panics() {
     let mut other = Belief::zeros(3, 3);
     assert_eq!(
         net.predict(&mut ws, &other, 2, &mut occ).unwrap_err().what,
+        "belief"
+    );
+    assert_eq!(
+        net.advance_empty(&mut ws, &mut other, 2).unwrap_err().what,
         "belief"
     );
     assert_eq!(other.reset_to_initial(&net).unwrap_err().what, "belief");

@@ -124,11 +124,14 @@ pub(super) unsafe fn conv5x5_winograd(
     weights: &WinogradWeights,
     inputs: &[&PaddedHwc],
     out: &mut PaddedHwc,
+    addend: Option<&PaddedHwc>,
     activation: Activation,
     scratch: &mut WinogradScratch,
 ) {
     // SAFETY: forwarded from the caller.
-    unsafe { winograd::drive::<X86Winograd<Rows>>(weights, inputs, out, scratch, activation) }
+    unsafe {
+        winograd::drive::<X86Winograd<Rows>>(weights, inputs, addend, out, scratch, activation)
+    }
 }
 
 /// This path's M step and activation for [`X86Winograd`].

@@ -363,6 +363,44 @@ impl Kernels {
         activation: Activation,
         scratch: &mut WinogradScratch,
     ) {
+        self.winograd(weights, inputs, None, out, activation, scratch);
+    }
+
+    /// [`Kernels::conv5x5_winograd`] with a per-pixel map added to the
+    /// pre-activation: `out = act(addend + bias + conv(concat(inputs)))`.
+    /// A convolution whose other inputs are constant is this with the
+    /// constant inputs' share computed once into `addend` (the network's
+    /// prediction ahead: the tracker on the belief alone plus the empty
+    /// frame's share). `addend` has `out`'s shape; its border is not read.
+    ///
+    /// # Panics
+    /// On the mismatches [`Kernels::conv5x5_winograd`] rejects, or an
+    /// `addend` of another shape than `out`.
+    pub fn conv5x5_winograd_add(
+        &self,
+        weights: &WinogradWeights,
+        inputs: &[&PaddedHwc],
+        addend: &PaddedHwc,
+        out: &mut PaddedHwc,
+        activation: Activation,
+        scratch: &mut WinogradScratch,
+    ) {
+        assert!(
+            addend.same_shape(out),
+            "conv5x5_winograd_add addend and output shapes differ"
+        );
+        self.winograd(weights, inputs, Some(addend), out, activation, scratch);
+    }
+
+    fn winograd(
+        &self,
+        weights: &WinogradWeights,
+        inputs: &[&PaddedHwc],
+        addend: Option<&PaddedHwc>,
+        out: &mut PaddedHwc,
+        activation: Activation,
+        scratch: &mut WinogradScratch,
+    ) {
         assert_eq!(
             out.channels(),
             weights.out_channels(),
@@ -391,20 +429,22 @@ impl Kernels {
         );
         match self.path {
             KernelPath::Portable => {
-                portable::conv5x5_winograd(weights, inputs, out, activation, scratch)
+                portable::conv5x5_winograd(weights, inputs, out, addend, activation, scratch)
             }
             #[cfg(target_arch = "x86_64")]
             KernelPath::Avx2 => {
                 // SAFETY: `Kernels::new` chooses the AVX2 path only on a CPU with AVX2 + FMA,
                 // and the shapes of `weights`, `inputs`, `out` and `scratch` were checked
                 // above.
-                unsafe { avx2::conv5x5_winograd(weights, inputs, out, activation, scratch) }
+                unsafe { avx2::conv5x5_winograd(weights, inputs, out, addend, activation, scratch) }
             }
             #[cfg(target_arch = "x86_64")]
             KernelPath::Avx512 => {
                 // SAFETY: `Kernels::new` chooses the AVX-512 path only on a CPU that has it,
                 // and the shapes were checked above.
-                unsafe { avx512::conv5x5_winograd(weights, inputs, out, activation, scratch) }
+                unsafe {
+                    avx512::conv5x5_winograd(weights, inputs, out, addend, activation, scratch)
+                }
             }
             #[cfg(not(target_arch = "x86_64"))]
             KernelPath::Avx2 | KernelPath::Avx512 => {

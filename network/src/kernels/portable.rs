@@ -186,11 +186,12 @@ pub(super) fn conv5x5_winograd(
     weights: &WinogradWeights,
     inputs: &[&PaddedHwc],
     out: &mut PaddedHwc,
+    addend: Option<&PaddedHwc>,
     activation: Activation,
     scratch: &mut WinogradScratch,
 ) {
     // SAFETY: shapes checked by the caller; plain Rust needs no CPU features.
-    unsafe { winograd::drive::<Portable>(weights, inputs, out, scratch, activation) }
+    unsafe { winograd::drive::<Portable>(weights, inputs, addend, out, scratch, activation) }
 }
 
 /// The portable [`WinogradPath`].

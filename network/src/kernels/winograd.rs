@@ -373,8 +373,9 @@ unsafe fn input_transform_row<P: WinogradPath>(
 }
 
 /// The whole convolution: per output row, transform the input rows that
-/// entered the window, run the path's M step, transform back and activate.
-/// Inlined into each path's `#[target_feature]` function.
+/// entered the window, run the path's M step, transform back, add the row
+/// of `addend` (if any) and activate. Inlined into each path's
+/// `#[target_feature]` function.
 ///
 /// # Safety
 /// Shapes as checked by [`super::Kernels::conv5x5_winograd`]; `P`'s
@@ -383,6 +384,7 @@ unsafe fn input_transform_row<P: WinogradPath>(
 pub(crate) unsafe fn drive<P: WinogradPath>(
     weights: &WinogradWeights,
     inputs: &[&PaddedHwc],
+    addend: Option<&PaddedHwc>,
     out: &mut PaddedHwc,
     scratch: &mut WinogradScratch,
     activation: Activation,
@@ -442,6 +444,14 @@ pub(crate) unsafe fn drive<P: WinogradPath>(
                     oc,
                     pixels,
                 );
+            }
+            if let Some(addend) = addend {
+                // A plain loop: inlined into the path's `#[target_feature]`
+                // function, it vectorises with the path's instructions.
+                let add = addend.as_slice().as_ptr().add(addend.offset(y, 0));
+                for i in 0..width * oc {
+                    *row.add(i) += *add.add(i);
+                }
             }
             P::activate(row, width * oc, activation);
         }
