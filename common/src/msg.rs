@@ -476,14 +476,21 @@ pub struct StatusMsg {
     pub pinned: u32,
     /// [`RtGrant`] of SCHED_FIFO for the step thread (filter).
     pub sched_fifo: u32,
+    /// Empty steps run for scans the stream missed, before the next one
+    /// (filter, `--gap-fill`).
+    pub gap_steps: u64,
+    /// Belief resets on an outage longer than `--max-gap-steps` (filter;
+    /// also counted in `resets`).
+    pub gap_resets: u64,
 }
 
 /// The layout every `status` publisher and subscriber shares. iceoryx2
 /// refuses to connect ports whose payload sizes differ, so a field added
-/// here (208 bytes before the miss causes and grants) keeps processes
+/// here (208 bytes before the miss causes and grants, 232 before the gap
+/// fill counters) keeps processes
 /// built before it off the topic instead of misreading it: change the size
 /// only together with the fields.
-const _: () = assert!(std::mem::size_of::<StatusMsg>() == 232);
+const _: () = assert!(std::mem::size_of::<StatusMsg>() == 248);
 
 impl StatusMsg {
     pub fn role(&self) -> Option<Role> {

@@ -146,8 +146,13 @@ pub struct FilterSummary {
     pub misses_slow_step: u64,
     /// Scans missing between answered ones (`seq` jumps).
     pub gaps: u64,
-    /// Belief resets (reset flag, new episode, `seq` going back or jumping far).
+    /// Belief resets (reset flag, new episode, `seq` going back or jumping
+    /// far, an outage beyond `--max-gap-steps`, a pose jump).
     pub resets: u64,
+    /// Empty steps run for missed scans before the next one (`--gap-fill`).
+    pub gap_steps: u64,
+    /// Resets on an outage beyond `--max-gap-steps` (also in `resets`).
+    pub gap_resets: u64,
     /// Scans rejected for any reason: the sum of `rejections`.
     pub bad_scans: u64,
     pub rejections: RejectionCounts,
@@ -173,6 +178,10 @@ pub struct FilterSummary {
     pub e2e_us: LatencyUs,
 }
 
+fn is_zero(n: &u64) -> bool {
+    *n == 0
+}
+
 /// `filter_process bench --json`: whole-step timings on synthetic scans.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -189,6 +198,10 @@ pub struct FilterBench {
     pub p99_us: f64,
     /// Forecast steps timed with each step (0 = none).
     pub predict_ahead: u32,
+    /// With `--gap-steps`: scans missed before every timed one, run as
+    /// empty steps within it (absent: none).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub gap_steps: u64,
     /// The kernel path that ran.
     pub simd: String,
     /// Timed steps (after the warm-up).
@@ -360,6 +373,8 @@ mod tests {
             misses_slow_step: 1,
             gaps: 1,
             resets: 1,
+            gap_steps: 1,
+            gap_resets: 0,
             bad_scans: rejections.total(),
             rejections,
             stamps_flagged: 5,
@@ -392,7 +407,7 @@ mod tests {
         let line = serde_json::to_string(&s).unwrap();
         assert_eq!(
             line,
-            "{\"steps\":3000,\"misses\":2,\"misses_late_input\":1,\"misses_slow_step\":1,\"gaps\":1,\"resets\":1,\"bad_scans\":4,\"rejections\":{\"beam_count\":1,\"angle_min\":0,\"angle_increment\":3,\"arc_too_wide\":0,\"range_limits\":0,\"range_count\":0,\"internal\":0},\"stamps_flagged\":5,\"log_lines_dropped\":0,\"rejected_snapshots\":1,\"weights_version\":7,\"pinned\":\"granted\",\"sched_fifo\":\"refused\",\"simd\":\"avx2\",\"step_us\":{\"p50\":300.5,\"p99\":400.0,\"p999\":450.0,\"max\":500.0},\"e2e_us\":{\"p50\":320.1,\"p99\":420.0,\"p999\":470.3,\"max\":0.1}}"
+            "{\"steps\":3000,\"misses\":2,\"misses_late_input\":1,\"misses_slow_step\":1,\"gaps\":1,\"resets\":1,\"gap_steps\":1,\"gap_resets\":0,\"bad_scans\":4,\"rejections\":{\"beam_count\":1,\"angle_min\":0,\"angle_increment\":3,\"arc_too_wide\":0,\"range_limits\":0,\"range_count\":0,\"internal\":0},\"stamps_flagged\":5,\"log_lines_dropped\":0,\"rejected_snapshots\":1,\"weights_version\":7,\"pinned\":\"granted\",\"sched_fifo\":\"refused\",\"simd\":\"avx2\",\"step_us\":{\"p50\":300.5,\"p99\":400.0,\"p999\":450.0,\"max\":500.0},\"e2e_us\":{\"p50\":320.1,\"p99\":420.0,\"p999\":470.3,\"max\":0.1}}"
         );
         assert_eq!(serde_json::from_str::<FilterSummary>(&line).unwrap(), s);
     }
@@ -479,6 +494,7 @@ mod tests {
             p999_us: 388.1,
             p99_us: 368.3,
             predict_ahead: 0,
+            gap_steps: 0,
             simd: "avx512".into(),
             steps: 100,
             weights: "the shipped default weights (iteration 1000, loss 0.0347)".into(),
@@ -520,6 +536,13 @@ mod tests {
             "{line}"
         );
         assert_eq!(serde_json::from_str::<FilterBench>(&line).unwrap(), moving);
+        let gaps = FilterBench {
+            gap_steps: 2,
+            ..b.clone()
+        };
+        let line = sorted_keys_json(&gaps).unwrap();
+        assert!(line.contains("\"gap_steps\":2,\"grid\""), "{line}");
+        assert_eq!(serde_json::from_str::<FilterBench>(&line).unwrap(), gaps);
         let e = serde_json::from_str::<FilterBench>(&line.replace("\"rate_hz\":10.0,", ""))
             .unwrap_err()
             .to_string();

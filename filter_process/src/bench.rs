@@ -48,6 +48,11 @@ pub struct BenchArgs {
     /// Also time an n-step forecast per step.
     #[arg(long, allow_negative_numbers = true, default_value_t = 0)]
     pub predict_ahead: u32,
+    /// Scans missed before every timed one (its `seq` jumps by N + 1), so
+    /// each timed answer runs N empty steps first (`--gap-fill`); at most
+    /// the filter's default --max-gap-steps.
+    #[arg(long, default_value_t = 0, value_name = "N")]
+    pub gap_steps: u64,
     /// Seed of the synthetic input's object layout.
     #[arg(long, allow_negative_numbers = true, default_value_t = 1)]
     pub seed: u64,
@@ -74,6 +79,12 @@ pub fn run(args: BenchArgs) -> Result<()> {
         args.steps > 0,
         "Unable to benchmark --steps 0 since at least one step must be timed"
     );
+    let max_gap = crate::gaps::GapConfig::default().max_steps;
+    anyhow::ensure!(
+        args.gap_steps <= max_gap,
+        "Unable to benchmark --gap-steps {} since more than {max_gap} missed scans (the filter's --max-gap-steps) reset the belief instead",
+        args.gap_steps
+    );
     let path = crate::cli::kernel_path(args.simd)?;
     let (grid, params, source) =
         crate::cli::load_params(args.weights.as_deref(), false, &args.grid)?;
@@ -87,9 +98,9 @@ pub fn run(args: BenchArgs) -> Result<()> {
     }
     let input = SyntheticScans::new(&grid, args.seed);
     let build = || Filter::new(grid, &params, path, args.predict_ahead);
-    let (p, mean_us) = time_steps(&mut build()?, &input, args.steps, false)?;
+    let (p, mean_us) = time_steps(&mut build()?, &input, args.steps, args.gap_steps, false)?;
     let moving = if args.ego_motion {
-        let (m, mean_us) = time_steps(&mut build()?, &input, args.steps, true)?;
+        let (m, mean_us) = time_steps(&mut build()?, &input, args.steps, args.gap_steps, true)?;
         Some(EgoMotionBench {
             max_us: m.max,
             mean_us,
@@ -113,6 +124,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
             p999_us: p.p999,
             p99_us: p.p99,
             predict_ahead: args.predict_ahead,
+            gap_steps: args.gap_steps,
             simd: path.to_string(),
             steps: args.steps,
             weights: source,
@@ -122,9 +134,14 @@ pub fn run(args: BenchArgs) -> Result<()> {
         runtime::log::result_line(format_args!("{line}"));
     } else {
         runtime::log::result_line(format_args!(
-            "whole step (decode + network{}), {} steps, {}x{} grid, kernels {path}, core {:?}:\n  {p}, mean {mean_us:.1} us",
+            "whole step (decode + network{}{}), {} steps, {}x{} grid, kernels {path}, core {:?}:\n  {p}, mean {mean_us:.1} us",
             if args.predict_ahead > 0 {
                 format!(" + {}-step forecast", args.predict_ahead)
+            } else {
+                String::new()
+            },
+            if args.gap_steps > 0 {
+                format!(" after {} missed scans run empty", args.gap_steps)
             } else {
                 String::new()
             },
@@ -143,13 +160,15 @@ pub fn run(args: BenchArgs) -> Result<()> {
     Ok(())
 }
 
-/// Steps `filter` through the warm-up and `steps` timed scans; with
-/// `moving`, each scan carries the pose of the `--ego-motion` scanner.
+/// Steps `filter` through the warm-up and `steps` timed scans, each
+/// `gap_steps` seqs after the previous one missed; with `moving`, each scan
+/// carries the pose of the `--ego-motion` scanner.
 /// Returns the timed steps' percentiles and mean, µs.
 fn time_steps(
     filter: &mut Filter,
     input: &SyntheticScans,
     steps: u64,
+    gap_steps: u64,
     moving: bool,
 ) -> Result<(Percentiles, f64)> {
     // A heap scan message, filled in place like a publisher fills its samples.
@@ -161,6 +180,7 @@ fn time_steps(
     let (mut x, mut y, mut yaw) = (0.0f64, 0.0f64, 0.0f64);
     for i in 0..WARMUP_STEPS + steps {
         input.scan_into(i, &mut scan);
+        scan.seq = i * (gap_steps + 1);
         if moving {
             scan.pose = ScanPose::new(x, y, yaw);
             x += MOVING_SPEED_M_S * dt * yaw.cos();

@@ -14,6 +14,7 @@ use network::weight_file;
 
 use crate::bench;
 use crate::ego::EgoConfig;
+use crate::gaps::GapConfig;
 
 /// The real-time Deep Tracking filter: subscribes to `scan`, runs one RNN
 /// step per scan on a pinned core, publishes `occupancy`, and swaps in live
@@ -130,6 +131,58 @@ pub struct RunArgs {
     pub ego_motion: EgoMotionMode,
     #[command(flatten)]
     pub pose_jump: PoseJumpArgs,
+    #[command(flatten)]
+    pub gap_fill: GapFillArgs,
+}
+
+/// Scans the stream missed (a `seq` jump, or stamps more than 1.5 scan
+/// periods apart) are run as empty observations before the next scan, so
+/// the belief keeps the world's pace; an outage of more than
+/// --max-gap-steps scans resets the belief instead (one log line). The
+/// status line counts both (gap fill). A regular stream, jitter included,
+/// steps exactly as with --gap-fill off.
+#[derive(Debug, Clone, clap::Args)]
+pub struct GapFillArgs {
+    /// Fill missed scans with empty steps (off: only count them as gaps).
+    #[arg(long, value_enum, default_value_t = GapFillMode::On)]
+    pub gap_fill: GapFillMode,
+    /// Most missed scans filled; a longer outage resets the belief.
+    #[arg(long, default_value_t = 10, value_name = "N")]
+    pub max_gap_steps: u64,
+    /// The scanner's period, milliseconds (default: the median interval of
+    /// the scans' stamps).
+    #[arg(long, value_name = "MS")]
+    pub scan_period_ms: Option<f64>,
+}
+
+common::named_values! {
+    /// Whether missed scans are run as empty steps (`--gap-fill`).
+    pub enum GapFillMode {
+        /// Run them (at most --max-gap-steps; a longer outage resets).
+        On => "on",
+        /// Only count them as gaps.
+        Off => "off",
+    }
+}
+
+impl GapFillArgs {
+    pub fn config(&self) -> Result<GapConfig> {
+        let period_ns = match self.scan_period_ms {
+            None => None,
+            Some(ms) => {
+                anyhow::ensure!(
+                    ms.is_finite() && ms > 0.0 && ms * 1e6 >= 1.0,
+                    "Unable to use --scan-period-ms {ms} since it must be a positive number of milliseconds"
+                );
+                Some((ms * 1e6).round() as u64)
+            }
+        };
+        Ok(GapConfig {
+            enabled: self.gap_fill == GapFillMode::On,
+            max_steps: self.max_gap_steps,
+            period_ns,
+        })
+    }
 }
 
 /// The bounds beyond which a pose change is a jump (a relocalisation), not
@@ -186,6 +239,7 @@ pub struct Plan {
     /// Scans to answer before stopping (0 = until SIGINT/SIGTERM).
     pub steps: u64,
     pub ego: EgoConfig,
+    pub gap_fill: GapConfig,
 }
 
 impl RunArgs {
@@ -222,6 +276,7 @@ impl RunArgs {
             ego: self
                 .pose_jump
                 .config(self.ego_motion == EgoMotionMode::On)?,
+            gap_fill: self.gap_fill.config()?,
         })
     }
 }

@@ -13,6 +13,7 @@ use network::model::Params;
 use thiserror::Error;
 
 use crate::ego::{EgoConfig, EgoEvent, EgoMotion, PoseJump};
+use crate::gaps::{GapAction, GapConfig, GapDetector};
 
 /// Why one scan got no answer. The step thread keeps the first one for the
 /// monitor's log.
@@ -55,11 +56,16 @@ pub enum FilterBuildError {
 /// What happened to the stream at this scan.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct StreamEvents {
-    /// Scans missing between the previous one and this one.
+    /// Scans missing between the previous one and this one (by `seq`).
     pub gap: u64,
-    /// The belief was reset (reset flag, new episode, seq went backwards or
-    /// the pose jumped).
+    /// Empty steps run for missed scans before this one ([`crate::gaps`]).
+    pub filled: u64,
+    /// The belief was reset (reset flag, new episode, seq went backwards,
+    /// an outage beyond `--max-gap-steps` or the pose jumped).
     pub reset: bool,
+    /// The reset was an outage's: this many scans were missed, more than
+    /// `--max-gap-steps`.
+    pub gap_reset: Option<u64>,
     /// The reset was the pose's: it moved beyond the `--max-pose-jump`
     /// bounds since the previous posed scan.
     pub pose_jump: Option<PoseJump>,
@@ -80,6 +86,7 @@ pub struct Filter {
     workspace: Workspace,
     belief: Belief,
     ego: EgoMotion,
+    gaps: GapDetector,
     observation: Observation,
     occupancy: Occupancy,
     forecast: Occupancy,
@@ -96,7 +103,8 @@ impl Filter {
     /// A filter for `grid` running `params`; the decoder starts with the
     /// default scanner geometry and adapts to whatever the scans say.
     /// Ego-motion compensation is on with the default bounds
-    /// ([`Filter::set_ego_motion`] changes them).
+    /// ([`Filter::set_ego_motion`] changes them), and so is filling missed
+    /// scans ([`Filter::set_gap_fill`]).
     pub fn new(
         grid: GridSpec,
         params: &Params,
@@ -118,6 +126,7 @@ impl Filter {
             workspace,
             belief,
             ego: EgoMotion::new(grid, EgoConfig::default()),
+            gaps: GapDetector::new(GapConfig::default()),
             observation: Observation::empty(&grid),
             occupancy: Occupancy::zeros(&grid),
             forecast: Occupancy::zeros(&grid),
@@ -146,6 +155,12 @@ impl Filter {
         self.ego.set_config(config);
     }
 
+    /// Sets the filling of missed scans (`--gap-fill`, `--max-gap-steps`,
+    /// `--scan-period-ms`).
+    pub fn set_gap_fill(&mut self, config: GapConfig) {
+        self.gaps.set_config(config);
+    }
+
     /// The current belief (tests compare it across filters).
     pub fn belief(&self) -> &Belief {
         &self.belief
@@ -162,8 +177,12 @@ impl Filter {
         Ok(())
     }
 
-    /// Bookkeeping of seq/episode: gaps and belief resets. A jump forward
-    /// by more than [`MAX_SEQ_GAP`] is a reset, not a gap.
+    /// Bookkeeping of seq/episode and stamps: gaps and belief resets. A
+    /// jump forward by more than [`MAX_SEQ_GAP`] is a reset, not a gap.
+    /// Missed scans ([`crate::gaps`]) are run as empty steps here, in the
+    /// frame of the last posed scan: the belief is warped to this scan's
+    /// pose afterwards, once, as after a regular interval (the missed scans
+    /// carried no pose; the motion is the posed scans' difference either way).
     fn track_stream(&mut self, scan: &ScanMsg) -> Result<StreamEvents, ShapeError> {
         let mut ev = StreamEvents::default();
         match self.last {
@@ -180,6 +199,25 @@ impl Filter {
         }
         if scan.is_reset() {
             ev.reset = true;
+        }
+        if self.last.is_none() || ev.reset {
+            self.gaps.restart(scan.stamp_ns);
+        } else {
+            match self.gaps.judge(ev.gap, scan.stamp_ns) {
+                GapAction::None => {}
+                GapAction::Fill(n) => {
+                    self.network.advance_empty(
+                        &mut self.workspace,
+                        &mut self.belief,
+                        n as usize,
+                    )?;
+                    ev.filled = n;
+                }
+                GapAction::Reset(n) => {
+                    ev.reset = true;
+                    ev.gap_reset = Some(n);
+                }
+            }
         }
         if ev.reset {
             self.belief.reset_to_initial(&self.network)?;

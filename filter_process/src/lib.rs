@@ -18,6 +18,7 @@ pub mod cli;
 pub mod deadline;
 pub mod ego;
 pub mod filter;
+pub mod gaps;
 pub mod mailbox;
 pub mod run;
 pub mod status;

@@ -50,6 +50,7 @@ pub fn run(plan: Plan) -> Result<()> {
         fifo_priority: plan.fifo_priority,
         max_steps: plan.steps,
         ego: plan.ego,
+        gap_fill: plan.gap_fill,
         board: Arc::clone(&board),
         mailbox: Arc::clone(&mailbox),
         shutdown: shutdown.clone(),
@@ -117,6 +118,8 @@ fn status_msg(now: &status::StatusSnapshot, waiting: bool) -> StatusMsg {
         misses_slow_step: now.misses_slow_step,
         gaps: now.gaps,
         resets: now.resets,
+        gap_steps: now.gap_steps,
+        gap_resets: now.gap_resets,
         rejections: now.rejections,
         stamps_flagged: now.stamps_flagged,
         rejected_snapshots: now.rejected_snapshots,
@@ -149,6 +152,7 @@ fn monitor(
     let mut last_seen = (0u64, 0u64);
     let mut reasons_logged = [false; common::msg::SCAN_REJECTION_REASONS];
     let mut pose_jumps_logged = 0u64;
+    let mut gap_resets_logged = 0u64;
     let mut flagged_stamp_logged = false;
     while !shutdown.requested() && !step_thread.is_finished() {
         // Free (or keep for reuse) snapshots the step thread is done with.
@@ -195,6 +199,10 @@ fn monitor(
             crate::ego::log_pose_jumps(
                 board.pose_jumps.load(std::sync::atomic::Ordering::Relaxed),
                 &mut pose_jumps_logged,
+            );
+            crate::gaps::log_gap_resets(
+                board.gap_resets.load(std::sync::atomic::Ordering::Relaxed),
+                &mut gap_resets_logged,
             );
             if !flagged_stamp_logged
                 && let Some((seq, stamp, at)) = step_loop::first_flagged_stamp()

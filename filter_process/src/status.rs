@@ -20,6 +20,12 @@ pub struct StatusBoard {
     /// Resets of the belief on a scan pose jump (also counted in `resets`;
     /// the monitor logs when it grows, `crate::ego::log_pose_jumps`).
     pub pose_jumps: AtomicU64,
+    /// Empty steps run for missed scans (`crate::gaps`).
+    pub gap_steps: AtomicU64,
+    /// Resets of the belief on an outage beyond `--max-gap-steps` (also
+    /// counted in `resets`; the monitor logs when it grows,
+    /// `crate::gaps::log_gap_resets`).
+    pub gap_resets: AtomicU64,
     /// Scans rejected, by [`ScanRejection`] index.
     rejections: [AtomicU64; SCAN_REJECTION_REASONS],
     /// Answered scans whose stamp was outside the sane window of this
@@ -48,6 +54,8 @@ pub struct StatusSnapshot {
     pub misses_slow_step: u64,
     pub gaps: u64,
     pub resets: u64,
+    pub gap_steps: u64,
+    pub gap_resets: u64,
     pub rejections: [u64; SCAN_REJECTION_REASONS],
     pub stamps_flagged: u64,
     pub rejected_snapshots: u64,
@@ -109,6 +117,8 @@ impl StatusBoard {
             misses_slow_step: slow_step,
             gaps: self.gaps.load(Relaxed),
             resets: self.resets.load(Relaxed),
+            gap_steps: self.gap_steps.load(Relaxed),
+            gap_resets: self.gap_resets.load(Relaxed),
             rejections: std::array::from_fn(|i| self.rejections[i].load(Relaxed)),
             stamps_flagged: self.stamps_flagged.load(Relaxed),
             rejected_snapshots: self.rejected_snapshots.load(Relaxed),
@@ -161,7 +171,7 @@ impl StatusSnapshot {
             String::new()
         };
         format!(
-            "filter: {rate:.1} Hz, steps {}, step p50 {:.0} us p99 {:.0} us max {:.0} us, misses {} (late input {}, slow step {}), gaps {}, resets {}, bad scans {rejected}{by_reason}, stamps flagged {}, weights v{} (rejected {})",
+            "filter: {rate:.1} Hz, steps {}, step p50 {:.0} us p99 {:.0} us max {:.0} us, misses {} (late input {}, slow step {}), gaps {}, resets {}, gap fill {} empty steps ({} outage resets), bad scans {rejected}{by_reason}, stamps flagged {}, weights v{} (rejected {})",
             self.steps,
             self.p50_us,
             self.p99_us,
@@ -171,6 +181,8 @@ impl StatusSnapshot {
             self.misses_slow_step,
             self.gaps,
             self.resets,
+            self.gap_steps,
+            self.gap_resets,
             self.stamps_flagged,
             self.weights_version,
             self.rejected_snapshots

@@ -34,6 +34,7 @@ pub struct StepConfig {
     pub fifo_priority: Option<i32>,
     pub max_steps: u64,
     pub ego: crate::ego::EgoConfig,
+    pub gap_fill: crate::gaps::GapConfig,
     pub board: Arc<StatusBoard>,
     pub mailbox: Arc<Mailbox<Snapshot>>,
     pub shutdown: Shutdown,
@@ -107,6 +108,7 @@ fn run(cfg: StepConfig) -> Result<String> {
     cfg.board.set_grants(pinned, sched_fifo);
     let mut filter = Filter::new(cfg.grid, &cfg.params, cfg.path, cfg.predict_ahead)?;
     filter.set_ego_motion(cfg.ego);
+    filter.set_gap_fill(cfg.gap_fill);
     drop(cfg.params);
 
     let node = cfg.ipc.node("filter_step")?;
@@ -175,6 +177,11 @@ fn run(cfg: StepConfig) -> Result<String> {
             Ok(ev) => {
                 StatusBoard::add(&board.gaps, ev.gap);
                 StatusBoard::add(&board.resets, ev.reset as u64);
+                StatusBoard::add(&board.gap_steps, ev.filled);
+                if let Some(missed) = ev.gap_reset {
+                    StatusBoard::add(&board.gap_resets, 1);
+                    crate::gaps::note_first_gap_reset(sample.seq, missed);
+                }
                 if let Some(jump) = ev.pose_jump {
                     StatusBoard::add(&board.pose_jumps, 1);
                     crate::ego::note_first_pose_jump(sample.seq, jump);
@@ -242,6 +249,8 @@ fn run(cfg: StepConfig) -> Result<String> {
         misses_slow_step: s.misses_slow_step,
         gaps: s.gaps,
         resets: s.resets,
+        gap_steps: s.gap_steps,
+        gap_resets: s.gap_resets,
         bad_scans: s.rejected(),
         rejections: RejectionCounts(s.rejections),
         stamps_flagged: s.stamps_flagged,
