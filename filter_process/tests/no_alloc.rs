@@ -1,6 +1,7 @@
 //! The filter's per-scan work — decode, network step, forecast, writing the
 //! answer, and a weight swap between steps — allocates nothing once built,
-//! the ego-motion warp of a moving scanner included.
+//! the ego-motion warp of a moving scanner and the empty steps run for
+//! missed scans (and the reset on a long outage) included.
 
 use common::geometry::GridSpec;
 use common::msg::{OccupancyMsg, ScanMsg, ScanPose};
@@ -29,11 +30,16 @@ fn the_step_loop_body_allocates_nothing() {
         // SAFETY: `OccupancyMsg` too holds only integers, floats (its geometry
         // included) and float arrays, for which all-zero bytes are valid values.
         let mut answer: Box<OccupancyMsg> = unsafe { Box::new_zeroed().assume_init() };
+        let (mut filled, mut gap_resets) = (0u64, 0u64);
         let mut run = |steps: u64, swap: bool| {
             for i in 0..steps {
                 sim.step();
                 sim.scan_into_msg(&mut scan);
-                scan.seq = i;
+                // The second half of each episode misses two scans of every
+                // three (filled), after an outage (a reset); stamped at
+                // 10 Hz, so the stamps say it too once the period is learned.
+                scan.seq = if i % 10 < 5 { i } else { i * 3 };
+                scan.stamp_ns = scan.seq * 100_000_000;
                 scan.episode = i / 10; // new episodes reset the belief too
                 // A scanner moving by fractions of a cell and turning, so that
                 // ego-motion plans and resamples the belief every step.
@@ -42,7 +48,9 @@ fn the_step_loop_body_allocates_nothing() {
                 if swap && i == steps / 2 {
                     filter.swap_weights(&snapshot).unwrap();
                 }
-                filter.step(&scan).unwrap();
+                let ev = filter.step(&scan).unwrap();
+                filled += ev.filled;
+                gap_resets += u64::from(ev.gap_reset.is_some());
                 // SAFETY: `answer` is a valid, writable OccupancyMsg.
                 unsafe { filter.write_answer(&scan, 1, &mut *answer) };
             }
@@ -54,5 +62,9 @@ fn the_step_loop_body_allocates_nothing() {
             "{path}: the step loop called the allocator {allocations} times"
         );
         assert_eq!(filter.weights_version(), 3);
+        assert!(
+            filled > 0 && gap_resets > 0,
+            "{path}: the gaps must be filled ({filled}) and reset ({gap_resets}) for this to mean anything"
+        );
     }
 }
