@@ -1,5 +1,6 @@
 //! The step loop never calls the allocator: a counting global allocator
-//! sees no allocation or free during 100 steps, a prediction and a weight swap on every
+//! sees no allocation or free during 100 steps, a prediction, advancing by
+//! empty frames and a weight swap (its empty-frame maps included) on every
 //! kernel path, after the network, workspace and belief were built.
 
 mod net_support;
@@ -37,6 +38,7 @@ fn steps_predictions_and_weight_swaps_do_not_allocate() {
                     .unwrap();
             }
             net.predict(&mut ws, &belief, 10, &mut predicted).unwrap();
+            net.advance_empty(&mut ws, &mut belief, 3).unwrap();
             net.set_params(&p1).unwrap();
             net.step(&mut ws, &mut belief, &observations[1], &mut occ)
                 .unwrap();

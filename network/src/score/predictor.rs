@@ -26,9 +26,10 @@ pub trait Predictor {
     fn forecast(&mut self, out: &mut [Occupancy]) -> Result<(), ShapeError>;
 }
 
-/// The network as a [`Predictor`]. Forecasts run the tracker on the
-/// precomputed empty-frame encoding from a copy of the belief and decode
-/// every intermediate belief, so horizons `1..=H` cost `H` tracker and
+/// The network as a [`Predictor`]. Forecasts advance a copy of the belief
+/// by empty frames ([`Network::advance_empty`]: the belief channels
+/// convolved, the empty frame's constant share added) and decode every
+/// intermediate belief, so horizons `1..=H` cost `H` belief-only tracker and
 /// decoder passes in total (not `H·(H+1)/2`), and each is bit-identical to
 /// [`Network::predict`] with that many steps.
 #[derive(Debug, Clone)]
@@ -36,8 +37,8 @@ pub struct ModelPredictor {
     network: Network,
     workspace: Workspace,
     belief: Belief,
-    /// The running belief of a forecast and the tracker's output buffer.
-    ahead: [Belief; 2],
+    /// The running belief of a forecast.
+    ahead: Belief,
 }
 
 impl ModelPredictor {
@@ -47,7 +48,7 @@ impl ModelPredictor {
         Ok(Self {
             workspace: Workspace::new(&network),
             belief: Belief::new(&network),
-            ahead: [Belief::new(&network), Belief::new(&network)],
+            ahead: Belief::new(&network),
             network,
         })
     }
@@ -70,17 +71,11 @@ impl Predictor for ModelPredictor {
     }
 
     fn forecast(&mut self, out: &mut [Occupancy]) -> Result<(), ShapeError> {
-        let [current, next] = &mut self.ahead;
-        current.copy_from(&self.belief)?;
+        self.ahead.copy_from(&self.belief)?;
         for occupancy in out {
-            self.network.track(
-                &mut self.workspace,
-                self.network.empty_encoded(),
-                current,
-                next,
-            )?;
-            self.network.decode(next, occupancy)?;
-            std::mem::swap(current, next);
+            self.network
+                .advance_empty(&mut self.workspace, &mut self.ahead, 1)?;
+            self.network.decode(&self.ahead, occupancy)?;
         }
         Ok(())
     }
@@ -126,13 +121,17 @@ mod tests {
             assert_eq!(&reference, f, "horizon {}", n + 1);
         }
         // The forecast did not advance the filter: its next step equals the
-        // reference's.
+        // reference's (and the first forecast, to the prediction's rounding:
+        // `network::forward`'s "Prediction ahead").
         let empty = Observation::empty(&grid);
         model.step(&empty, &mut out).unwrap();
         network
             .step(&mut ws, &mut belief, &empty, &mut reference)
             .unwrap();
         assert_eq!(reference, out);
-        assert_eq!(forecasts[0], out);
+        let diff = (&forecasts[0].data - &out.data)
+            .iter()
+            .fold(0.0f32, |m, d| m.max(d.abs()));
+        assert!(diff <= 1e-5, "first forecast vs an empty step: {diff}");
     }
 }
