@@ -3,7 +3,8 @@
 //! weight snapshots are swapped in live, corrupt ones are rejected, the
 //! belief resets on a new episode, misses are told apart by cause; a moving
 //! scanner's scans are all answered, and a pose jump resets the belief with
-//! a log line and a count.
+//! a log line and a count; missed scans are filled with empty steps and an
+//! outage resets, both counted on the status line and in the summary.
 
 mod support;
 
@@ -358,4 +359,69 @@ fn a_moving_scanner_is_answered_and_a_pose_jump_resets_the_belief() {
     );
     // The reset is counted where resets are: the status line.
     h.filter.wait_for_line("resets 1,", Duration::from_secs(10));
+}
+
+#[test]
+fn missed_scans_are_filled_and_an_outage_resets_both_counted() {
+    let mut h = Harness::start("filt_gaps", &["--wait", "block"]);
+    let ipc = &h.pipeline.ipc;
+    let p = ports(ipc);
+    let notifier = ipc.notifier(&p._node, Topic::Scan).unwrap();
+    // Stamped as a 10 Hz scanner 5 s ago (trusted: within the 60 s window),
+    // published as fast as answered.
+    let base = now_ns() - 5_000_000_000;
+    let run = |seq: u64, hit: f32| {
+        publish_scan_with(
+            &p.scans,
+            seq,
+            1,
+            0,
+            hit,
+            base + seq * 100_000_000,
+            ScanPose::NONE,
+        );
+        notifier.notify().unwrap();
+        answer(&p.answers, seq).1
+    };
+    let first = run(1, 5.0);
+    for seq in 2..=20 {
+        run(seq, 12.0);
+    }
+    // Scans 21 and 22 missed (seq and stamps say so): two empty steps.
+    run(23, 12.0);
+    run(24, 12.0);
+    // 15 missed, beyond --max-gap-steps 10: a fresh belief.
+    assert_eq!(run(40, 5.0), first, "an outage resets the belief");
+    let line = h.filter.wait_for_line(
+        "outages longer than --max-gap-steps",
+        Duration::from_secs(10),
+    );
+    assert!(
+        line.contains("so far: 1,") && line.contains("seq 40: 15 scans missed"),
+        "{line}"
+    );
+    h.filter.wait_for_line(
+        "resets 1, gap fill 2 empty steps (1 outage resets)",
+        Duration::from_secs(10),
+    );
+    drop(p);
+    let exit = h.filter.process.stop(Duration::from_secs(10)).unwrap();
+    assert!(exit.success(), "the filter exits cleanly: {exit:?}");
+    let stdout = h.filter.process.stdout();
+    let line = stdout
+        .lines()
+        .rev()
+        .find(|l| l.starts_with('{'))
+        .unwrap_or_else(|| panic!("no summary JSON in {stdout:?}"));
+    let summary: FilterSummary = serde_json::from_str(line).unwrap();
+    assert_eq!(
+        (
+            summary.gaps,
+            summary.gap_steps,
+            summary.gap_resets,
+            summary.resets
+        ),
+        (2 + 15, 2, 1, 1),
+        "{summary:?}"
+    );
 }
