@@ -526,7 +526,7 @@ mod tests {
                 turn_rad_s: 0.5,
                 rate_hz: 10.0,
             }),
-            ..b
+            ..b.clone()
         };
         let line = sorted_keys_json(&moving).unwrap();
         assert!(
@@ -536,17 +536,15 @@ mod tests {
             "{line}"
         );
         assert_eq!(serde_json::from_str::<FilterBench>(&line).unwrap(), moving);
-        let gaps = FilterBench {
-            gap_steps: 2,
-            ..b.clone()
-        };
-        let line = sorted_keys_json(&gaps).unwrap();
-        assert!(line.contains("\"gap_steps\":2,\"grid\""), "{line}");
-        assert_eq!(serde_json::from_str::<FilterBench>(&line).unwrap(), gaps);
         let e = serde_json::from_str::<FilterBench>(&line.replace("\"rate_hz\":10.0,", ""))
             .unwrap_err()
             .to_string();
         assert!(e.contains("missing field `rate_hz`"), "{e}");
+        // With --gap-steps the missed scans per timed one come as one more key.
+        let gaps = FilterBench { gap_steps: 2, ..b };
+        let line = sorted_keys_json(&gaps).unwrap();
+        assert!(line.contains("\"gap_steps\":2,\"grid\""), "{line}");
+        assert_eq!(serde_json::from_str::<FilterBench>(&line).unwrap(), gaps);
     }
 
     #[test]
