@@ -112,8 +112,11 @@ pub struct RunArgs {
     /// publisher says), a scan of another episode id, a seq that did not
     /// move forward (repeated or went back: a restarted publisher), or a
     /// seq jump of more than 1,000,000 scans (a restarted or foreign
-    /// stream), or a scan pose that jumped beyond --max-pose-jump (a
-    /// relocalisation). Rejected scans and weight swaps do not reset it. The ready
+    /// stream), a scan pose that jumped beyond --max-pose-jump (a
+    /// relocalisation), or an outage of more than --max-gap-steps missed
+    /// scans; gap fill, the empty steps run for missed scans (--gap-fill)
+    /// and the outages that reset instead. Rejected scans and weight swaps
+    /// do not reset it. The ready
     /// line and the summary say whether the --core pinning and the
     /// SCHED_FIFO priority were granted.
     // `--status-every`: the old spelling, still accepted (hidden).
@@ -458,6 +461,47 @@ mod tests {
             let e = run(&[&format!("{flag}={value}")]).unwrap_err().to_string();
             assert!(
                 e.starts_with(&format!("Unable to use {flag} {value}")),
+                "{e}"
+            );
+        }
+    }
+
+    #[test]
+    fn gap_fill_is_on_by_default_and_a_bad_period_names_its_flag() {
+        let run = |args: &[&str]| {
+            let argv = ["filter_process", "--untrained"]
+                .into_iter()
+                .chain(args.iter().copied());
+            <Cli as clap::Parser>::try_parse_from(argv)
+                .unwrap()
+                .run
+                .plan()
+        };
+        assert_eq!(run(&[]).unwrap().gap_fill, GapConfig::default());
+        let set = run(&[
+            "--gap-fill",
+            "off",
+            "--max-gap-steps",
+            "3",
+            "--scan-period-ms",
+            "25",
+        ])
+        .unwrap()
+        .gap_fill;
+        assert_eq!(
+            set,
+            GapConfig {
+                enabled: false,
+                max_steps: 3,
+                period_ns: Some(25_000_000),
+            }
+        );
+        for value in ["0", "-1", "NaN", "inf"] {
+            let e = run(&[&format!("--scan-period-ms={value}")])
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.starts_with(&format!("Unable to use --scan-period-ms {value}")),
                 "{e}"
             );
         }
