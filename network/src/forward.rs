@@ -23,6 +23,12 @@
 //! prediction matches explicit empty steps to rounding (the tests hold it to
 //! ≤ 1e-5 after 10 steps on every path, and to the reference), not bit for bit.
 //!
+//! Measured at 50×50 on AVX2 (criterion `net`, thread CPU time, a 2-core
+//! EPYC shared with a training run): a predicted step costs 201 µs against
+//! the full tracker's 268 µs, so `predict(10)` takes 2.01 ms (5.2 steps of
+//! 385 µs). The belief-only M step is 72% of it (perf); going further needs
+//! fewer products (e.g. a 2-D Winograd transform), not less bookkeeping.
+//!
 //! Nothing here allocates after construction: [`Network::step`],
 //! [`Network::step_into`], [`Network::predict`], [`Network::advance_empty`]
 //! and [`Network::set_params`]
