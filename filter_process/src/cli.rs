@@ -14,6 +14,7 @@ use network::weight_file;
 
 use crate::bench;
 use crate::ego::EgoConfig;
+use crate::gaps::GapConfig;
 
 /// The real-time Deep Tracking filter: subscribes to `scan`, runs one RNN
 /// step per scan on a pinned core, publishes `occupancy`, and swaps in live
@@ -111,8 +112,11 @@ pub struct RunArgs {
     /// publisher says), a scan of another episode id, a seq that did not
     /// move forward (repeated or went back: a restarted publisher), or a
     /// seq jump of more than 1,000,000 scans (a restarted or foreign
-    /// stream), or a scan pose that jumped beyond --max-pose-jump (a
-    /// relocalisation). Rejected scans and weight swaps do not reset it. The ready
+    /// stream), a scan pose that jumped beyond --max-pose-jump (a
+    /// relocalisation), or an outage of more than --max-gap-steps missed
+    /// scans; gap fill, the empty steps run for missed scans (--gap-fill)
+    /// and the outages that reset instead. Rejected scans and weight swaps
+    /// do not reset it. The ready
     /// line and the summary say whether the --core pinning and the
     /// SCHED_FIFO priority were granted.
     // `--status-every`: the old spelling, still accepted (hidden).
@@ -130,6 +134,58 @@ pub struct RunArgs {
     pub ego_motion: EgoMotionMode,
     #[command(flatten)]
     pub pose_jump: PoseJumpArgs,
+    #[command(flatten)]
+    pub gap_fill: GapFillArgs,
+}
+
+/// Scans the stream missed (a `seq` jump, or stamps more than 1.5 scan
+/// periods apart) are run as empty observations before the next scan, so
+/// the belief keeps the world's pace; an outage of more than
+/// --max-gap-steps scans resets the belief instead (one log line). The
+/// status line counts both (gap fill). A regular stream, jitter included,
+/// steps exactly as with --gap-fill off.
+#[derive(Debug, Clone, clap::Args)]
+pub struct GapFillArgs {
+    /// Fill missed scans with empty steps (off: only count them as gaps).
+    #[arg(long, value_enum, default_value_t = GapFillMode::On)]
+    pub gap_fill: GapFillMode,
+    /// Most missed scans filled; a longer outage resets the belief.
+    #[arg(long, default_value_t = 10, value_name = "N")]
+    pub max_gap_steps: u64,
+    /// The scanner's period, milliseconds (default: the median interval of
+    /// the scans' stamps).
+    #[arg(long, value_name = "MS")]
+    pub scan_period_ms: Option<f64>,
+}
+
+common::named_values! {
+    /// Whether missed scans are run as empty steps (`--gap-fill`).
+    pub enum GapFillMode {
+        /// Run them (at most --max-gap-steps; a longer outage resets).
+        On => "on",
+        /// Only count them as gaps.
+        Off => "off",
+    }
+}
+
+impl GapFillArgs {
+    pub fn config(&self) -> Result<GapConfig> {
+        let period_ns = match self.scan_period_ms {
+            None => None,
+            Some(ms) => {
+                anyhow::ensure!(
+                    ms.is_finite() && ms > 0.0 && ms * 1e6 >= 1.0,
+                    "Unable to use --scan-period-ms {ms} since it must be a positive number of milliseconds"
+                );
+                Some((ms * 1e6).round() as u64)
+            }
+        };
+        Ok(GapConfig {
+            enabled: self.gap_fill == GapFillMode::On,
+            max_steps: self.max_gap_steps,
+            period_ns,
+        })
+    }
 }
 
 /// The bounds beyond which a pose change is a jump (a relocalisation), not
@@ -176,6 +232,7 @@ pub struct Plan {
     /// Scans to answer before stopping (0 = until SIGINT/SIGTERM).
     pub steps: u64,
     pub ego: EgoConfig,
+    pub gap_fill: GapConfig,
 }
 
 impl RunArgs {
@@ -212,6 +269,7 @@ impl RunArgs {
             ego: self
                 .pose_jump
                 .config(self.ego_motion == EgoMotionMode::On)?,
+            gap_fill: self.gap_fill.config()?,
         })
     }
 }
@@ -393,6 +451,47 @@ mod tests {
             let e = run(&[&format!("{flag}={value}")]).unwrap_err().to_string();
             assert!(
                 e.starts_with(&format!("Unable to use {flag} {value}")),
+                "{e}"
+            );
+        }
+    }
+
+    #[test]
+    fn gap_fill_is_on_by_default_and_a_bad_period_names_its_flag() {
+        let run = |args: &[&str]| {
+            let argv = ["filter_process", "--untrained"]
+                .into_iter()
+                .chain(args.iter().copied());
+            <Cli as clap::Parser>::try_parse_from(argv)
+                .unwrap()
+                .run
+                .plan()
+        };
+        assert_eq!(run(&[]).unwrap().gap_fill, GapConfig::default());
+        let set = run(&[
+            "--gap-fill",
+            "off",
+            "--max-gap-steps",
+            "3",
+            "--scan-period-ms",
+            "25",
+        ])
+        .unwrap()
+        .gap_fill;
+        assert_eq!(
+            set,
+            GapConfig {
+                enabled: false,
+                max_steps: 3,
+                period_ns: Some(25_000_000),
+            }
+        );
+        for value in ["0", "-1", "NaN", "inf"] {
+            let e = run(&[&format!("--scan-period-ms={value}")])
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.starts_with(&format!("Unable to use --scan-period-ms {value}")),
                 "{e}"
             );
         }

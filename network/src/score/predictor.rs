@@ -55,9 +55,10 @@ impl Predictor for Uncompensated<'_> {
     }
 }
 
-/// The network as a [`Predictor`]. Forecasts run the tracker on the
-/// precomputed empty-frame encoding from a copy of the belief and decode
-/// every intermediate belief, so horizons `1..=H` cost `H` tracker and
+/// The network as a [`Predictor`]. Forecasts advance a copy of the belief
+/// by empty frames ([`Network::advance_empty`]: the belief channels
+/// convolved, the empty frame's constant share added) and decode every
+/// intermediate belief, so horizons `1..=H` cost `H` belief-only tracker and
 /// decoder passes in total (not `H·(H+1)/2`), and each is bit-identical to
 /// [`Network::predict`] with that many steps.
 #[derive(Debug, Clone)]
@@ -65,8 +66,8 @@ pub struct ModelPredictor {
     network: Network,
     workspace: Workspace,
     belief: Belief,
-    /// The running belief of a forecast and the tracker's output buffer.
-    ahead: [Belief; 2],
+    /// The running belief of a forecast, and the spare of the warp.
+    ahead: Belief,
     /// The ego-motion warp of the belief, as the filter's.
     plan: WarpPlan,
 }
@@ -79,7 +80,7 @@ impl ModelPredictor {
         Ok(Self {
             workspace: Workspace::new(&network),
             belief: Belief::new(&network),
-            ahead: [Belief::new(&network), Belief::new(&network)],
+            ahead: Belief::new(&network),
             plan: WarpPlan::new(height, width),
             network,
         })
@@ -103,17 +104,11 @@ impl Predictor for ModelPredictor {
     }
 
     fn forecast(&mut self, out: &mut [Occupancy]) -> Result<(), ShapeError> {
-        let [current, next] = &mut self.ahead;
-        current.copy_from(&self.belief)?;
+        self.ahead.copy_from(&self.belief)?;
         for occupancy in out {
-            self.network.track(
-                &mut self.workspace,
-                self.network.empty_encoded(),
-                current,
-                next,
-            )?;
-            self.network.decode(next, occupancy)?;
-            std::mem::swap(current, next);
+            self.network
+                .advance_empty(&mut self.workspace, &mut self.ahead, 1)?;
+            self.network.decode(&self.ahead, occupancy)?;
         }
         Ok(())
     }
@@ -125,7 +120,7 @@ impl Predictor for ModelPredictor {
         if self.plan.is_identity() {
             return;
         }
-        let spare = &mut self.ahead[0];
+        let spare = &mut self.ahead;
         self.plan.warp(
             self.network.kernels(),
             self.belief.hwc(),
@@ -176,14 +171,18 @@ mod tests {
             assert_eq!(&reference, f, "horizon {}", n + 1);
         }
         // The forecast did not advance the filter: its next step equals the
-        // reference's.
+        // reference's (and the first forecast, to the prediction's rounding:
+        // `network::forward`'s "Prediction ahead").
         let empty = Observation::empty(&grid);
         model.step(&empty, &mut out).unwrap();
         network
             .step(&mut ws, &mut belief, &empty, &mut reference)
             .unwrap();
         assert_eq!(reference, out);
-        assert_eq!(forecasts[0], out);
+        let diff = (&forecasts[0].data - &out.data)
+            .iter()
+            .fold(0.0f32, |m, d| m.max(d.abs()));
+        assert!(diff <= 1e-5, "first forecast vs an empty step: {diff}");
     }
 
     #[test]
