@@ -9,7 +9,7 @@
 use common::geometry::GridSpec;
 use common::grid::Observation;
 use common::scan::{ScanDecoder, ScanError};
-use network::warp::{MotionError, OdometryPose, SensorMotion};
+use network::warp::{EgoConfig, OdometryPose, PoseFollower, SensorMotion, StepMotion};
 use simulator::{SimConfig, SimConfigError, Simulator, truth};
 use thiserror::Error;
 
@@ -24,8 +24,9 @@ pub struct Frame {
     /// grid (an object's cells are those of the truth raster it alone makes).
     pub objects: Vec<Vec<u32>>,
     /// How the scanner moved from the previous frame into this one, by the
-    /// poses the scans carry (a driving robot's odometry, noise included);
-    /// `None` standing still and in the first frame.
+    /// poses the scans carry (a driving robot's odometry, noise included)
+    /// and the filter's rule ([`PoseFollower`]); `None` standing still and
+    /// in the first frame.
     pub motion: Option<SensorMotion>,
 }
 
@@ -45,9 +46,6 @@ pub enum EpisodeError {
     /// The simulator's scans cannot be decoded onto its grid.
     #[error(transparent)]
     Scan(#[from] ScanError),
-    /// The simulator's poses give no motion (a bug: they are finite).
-    #[error(transparent)]
-    Motion(#[from] MotionError),
     /// A hand-made frame does not fit the grid.
     #[error("Unable to use frame {step} since its {what} does not fit the {width}x{height} grid")]
     FrameShape {
@@ -93,8 +91,8 @@ impl Episode {
         let mut ranges = vec![0.0; sim.scan_geometry().beam_count];
         let mut single = vec![0u8; grid.cells()];
         let mut frames = Vec::with_capacity(steps);
-        let mut last_pose: Option<OdometryPose> = None;
-        for _ in 0..steps {
+        let mut follower = PoseFollower::new(grid, EgoConfig::default());
+        for step in 0..steps {
             sim.scan_into(&mut ranges)
                 .expect("the buffer has one entry per beam");
             let mut observation = Observation::empty(&grid);
@@ -119,11 +117,18 @@ impl Episode {
                 y: p.y,
                 yaw: p.yaw,
             });
-            let motion = match (last_pose, pose) {
-                (Some(prev), Some(now)) => Some(SensorMotion::from_poses(&grid, &prev, &now)?),
-                _ => None,
+            let motion = match step {
+                0 => {
+                    follower.restart(pose);
+                    None
+                }
+                _ => match follower.next(pose) {
+                    StepMotion::Moved(motion) => Some(motion),
+                    // A simulated robot never jumps (its odometry noise is
+                    // per step): nothing to reset.
+                    StepMotion::Still | StepMotion::Jumped(_) => None,
+                },
             };
-            last_pose = pose;
             frames.push(Frame {
                 observation,
                 truth: truth_cells,

@@ -9,13 +9,16 @@ use anyhow::{Context, Result, bail};
 use common::geometry::GridSpec;
 use common::grid::{Observation, Occupancy};
 use network::model::Params;
-pub use network::score::recorded::{RecordedScore, score_pooled, score_recorded};
+pub use network::score::recorded::{
+    RecordedScore, score_pooled, score_recorded, score_recorded_moving,
+};
+use network::warp::{OdometryPose, StepMotion};
 use recording::decode::GridScans;
 use serde::{Deserialize, Serialize};
 
 use super::baselines::{LastSeen, ObservationOnly};
 use super::metrics::Confusion;
-use super::predictor::ModelPredictor;
+use super::predictor::{ModelPredictor, Uncompensated};
 use super::schedule::FrameSchedule;
 use crate::weights_source::WeightsSource;
 
@@ -177,6 +180,23 @@ pub fn load_sequence(
 }
 
 impl RecordedSequence {
+    /// The motion into each frame by its pose (the filter's rule:
+    /// [`network::score::recorded::motions`]).
+    pub fn motions(&self, grid: &GridSpec) -> Vec<StepMotion> {
+        let poses: Vec<Option<OdometryPose>> = self
+            .poses
+            .iter()
+            .map(|p| {
+                p.map(|p| OdometryPose {
+                    x: p.x,
+                    y: p.y,
+                    yaw: p.yaw,
+                })
+            })
+            .collect();
+        network::score::recorded::motions(grid, &poses)
+    }
+
     /// Keeps only the last `ceil(frames × fraction)` frames: the trainer's
     /// held-back span (`trainer_process::source::recording`).
     pub fn keep_last(&mut self, fraction: f64) {
@@ -226,6 +246,10 @@ impl From<&RecordedScore> for RecordedFigures {
 #[serde(deny_unknown_fields)]
 pub struct RecordedSystems {
     pub network: RecordedFigures,
+    /// On a recording with motion: the same weights without ego-motion
+    /// compensation (`network` and `last_seen` are moved by the poses).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub network_no_ego_motion: Option<RecordedFigures>,
     pub last_seen: RecordedFigures,
     pub observation_only: RecordedFigures,
 }
@@ -268,13 +292,35 @@ pub fn run(args: &RecordedArgs, json: bool, params: &Params, source: &WeightsSou
     let mut files = Vec::new();
     let mut totals: [RecordedScore; 3] =
         std::array::from_fn(|_| RecordedScore::new(schedule.blanked()));
+    let mut uncompensated_total: Option<RecordedScore> = None;
     for (path, seq) in args.load(&grid)? {
+        let motions = seq.motions(&grid);
         let scores = [
-            score_recorded(&mut network, &seq.frames, schedule, &mut out)?,
-            score_recorded(&mut last_seen, &seq.frames, schedule, &mut out)?,
-            score_recorded(&mut ObservationOnly, &seq.frames, schedule, &mut out)?,
+            score_recorded_moving(&mut network, &seq.frames, &motions, schedule, &mut out)?,
+            score_recorded_moving(&mut last_seen, &seq.frames, &motions, schedule, &mut out)?,
+            score_recorded_moving(
+                &mut ObservationOnly,
+                &seq.frames,
+                &motions,
+                schedule,
+                &mut out,
+            )?,
         ];
         totals.iter_mut().zip(&scores).for_each(|(t, s)| t.merge(s));
+        let uncompensated = match motions.iter().any(|m| *m != StepMotion::Still) {
+            true => Some(score_recorded(
+                &mut Uncompensated(&mut network),
+                &seq.frames,
+                schedule,
+                &mut out,
+            )?),
+            false => None,
+        };
+        if let Some(u) = &uncompensated {
+            uncompensated_total
+                .get_or_insert_with(|| RecordedScore::new(schedule.blanked()))
+                .merge(u);
+        }
         files.push(RecordedFile {
             path: path.display().to_string(),
             format: seq.format.to_string(),
@@ -282,7 +328,7 @@ pub fn run(args: &RecordedArgs, json: bool, params: &Params, source: &WeightsSou
             frames: seq.frames.len() as u64,
             rejected: seq.rejected,
             read_end: seq.end.to_string(),
-            scores: systems(&scores),
+            scores: systems(&scores, uncompensated.as_ref()),
         });
     }
     let report = RecordedReport {
@@ -291,7 +337,7 @@ pub fn run(args: &RecordedArgs, json: bool, params: &Params, source: &WeightsSou
         shown: schedule.shown(),
         blanked: schedule.blanked(),
         files,
-        all: systems(&totals),
+        all: systems(&totals, uncompensated_total.as_ref()),
     };
     if json {
         runtime::out_line!("{}", serde_json::to_string(&report)?)?;
@@ -301,9 +347,10 @@ pub fn run(args: &RecordedArgs, json: bool, params: &Params, source: &WeightsSou
     Ok(())
 }
 
-fn systems(scores: &[RecordedScore; 3]) -> RecordedSystems {
+fn systems(scores: &[RecordedScore; 3], uncompensated: Option<&RecordedScore>) -> RecordedSystems {
     RecordedSystems {
         network: (&scores[0]).into(),
+        network_no_ego_motion: uncompensated.map(Into::into),
         last_seen: (&scores[1]).into(),
         observation_only: (&scores[2]).into(),
     }
@@ -335,11 +382,15 @@ fn table(report: &RecordedReport) -> String {
         })
         .chain(std::iter::once(("all".to_string(), &report.all)));
     for (name, s) in rows {
-        for (system, fig) in [
-            ("network", &s.network),
-            ("last seen", &s.last_seen),
-            ("observation only", &s.observation_only),
-        ] {
+        let systems = [
+            Some(("network", &s.network)),
+            s.network_no_ego_motion
+                .as_ref()
+                .map(|f| ("network, no ego", f)),
+            Some(("last seen", &s.last_seen)),
+            Some(("observation only", &s.observation_only)),
+        ];
+        for (system, fig) in systems.into_iter().flatten() {
             let at = |k: usize| fig.f1_by_k.get(k - 1).copied().unwrap_or(0.0);
             let _ = writeln!(
                 out,

@@ -398,6 +398,11 @@ pub struct TrainArgs {
     #[arg(long, allow_negative_numbers = true, default_value_t = 0.1)]
     pub validation_fraction: f64,
 
+    /// Recording: where a ROS recording's scanner poses come from (CARMEN
+    /// lines carry their own), for the ego-motion compensation.
+    #[command(flatten)]
+    pub poses: recording::cli::PoseArgs,
+
     /// Ego-motion compensation inside back-propagation through time: warp
     /// the belief by the scans' poses before each recurrent step, exactly
     /// as the filter does at inference (recordings and live scans carry
@@ -482,6 +487,7 @@ pub enum SourcePlan {
     Recording {
         paths: Vec<PathBuf>,
         topic: Option<String>,
+        poses: Option<recording::poses::PoseSource>,
         validation_fraction: f64,
     },
 }
@@ -755,9 +761,16 @@ impl TrainArgs {
                     recipe.push(("topic", topic.clone()));
                 }
                 recipe.push(("validation-fraction", self.validation_fraction.to_string()));
+                if let Some(topic) = &self.poses.odom_topic {
+                    recipe.push(("odom-topic", topic.clone()));
+                }
+                if let Some((parent, child)) = &self.poses.tf_frames {
+                    recipe.push(("tf-frames", format!("{parent}:{child}")));
+                }
                 SourcePlan::Recording {
                     paths: self.recording.clone(),
                     topic: self.topic.clone(),
+                    poses: self.poses.source(),
                     validation_fraction: self.validation_fraction,
                 }
             }

@@ -534,11 +534,13 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
         SourcePlan::Recording {
             paths,
             topic,
+            poses,
             validation_fraction,
         } => {
-            let source = RecordingSource::load(
+            let source = RecordingSource::load_with_poses(
                 paths,
                 topic.as_deref(),
+                poses.as_ref(),
                 plan.grid,
                 plan.seq_len,
                 *validation_fraction,

@@ -46,7 +46,7 @@ use super::metrics::{Confusion, THRESHOLD};
 use super::predictor::Predictor;
 use super::schedule::FrameSchedule;
 use crate::forward::ShapeError;
-use crate::warp::{OdometryPose, SensorMotion};
+use crate::warp::{EgoConfig, OdometryPose, PoseFollower, StepMotion};
 
 /// Cells no scan of their frame saw, and how many of them a predictor called
 /// occupied (`p ≥ 0.5`).
@@ -148,33 +148,26 @@ pub fn score_recorded(
     score_recorded_moving(predictor, frames, &[], schedule, out)
 }
 
-/// The motion into each frame from the last one before it with a pose, on
-/// `grid`: `None` for a frame without a pose (not moving, as the filter
-/// takes it), the first posed one, and one that did not move.
-pub fn motions(grid: &GridSpec, poses: &[Option<OdometryPose>]) -> Vec<Option<SensorMotion>> {
-    let mut last = None;
-    poses
-        .iter()
-        .map(|pose| {
-            let now = (*pose)?;
-            let prev = last.replace(now)?;
-            (prev != now)
-                .then(|| SensorMotion::from_poses(grid, &prev, &now).ok())
-                .flatten()
-        })
-        .collect()
+/// The motion into each frame of a sequence posed at `poses`, on `grid`, by
+/// the filter's rule ([`PoseFollower`] with the default jump bounds): a
+/// frame without a pose does not move, a jump restarts the predictors.
+pub fn motions(grid: &GridSpec, poses: &[Option<OdometryPose>]) -> Vec<StepMotion> {
+    let mut motions = vec![StepMotion::Still; poses.len()];
+    PoseFollower::new(*grid, EgoConfig::default()).sequence(poses, &mut motions);
+    motions
 }
 
 /// [`score_recorded`] on a moving scanner: `motions[t]` (from [`motions`];
-/// empty: none) is given to the predictor before frame `t` (module docs).
+/// empty: none) is given to the predictor before frame `t` (module docs); a
+/// jump resets it, as the filter resets its belief.
 pub fn score_recorded_moving(
     predictor: &mut dyn Predictor,
     frames: &[Observation],
-    motions: &[Option<SensorMotion>],
+    motions: &[StepMotion],
     schedule: FrameSchedule,
     out: &mut Occupancy,
 ) -> Result<RecordedScore, ShapeError> {
-    let stationary = motions.iter().all(Option::is_none);
+    let stationary = motions.iter().all(|m| *m == StepMotion::Still);
     let mut score = RecordedScore::new(schedule.blanked());
     let Some(first) = frames.first() else {
         return Ok(score);
@@ -184,8 +177,10 @@ pub fn score_recorded_moving(
     predictor.reset();
     let mut last_shown: Option<&Observation> = None;
     for (t, frame) in frames.iter().enumerate() {
-        if let Some(Some(motion)) = motions.get(t) {
-            predictor.moved(motion);
+        match motions.get(t) {
+            Some(StepMotion::Moved(motion)) => predictor.moved(motion),
+            Some(StepMotion::Jumped(_)) => predictor.reset(),
+            _ => {}
         }
         match schedule.blind_step(t) {
             None => {
@@ -394,7 +389,11 @@ mod tests {
             })
             .collect();
         let motions = motions(&grid(), &poses);
-        assert!(motions[0].is_none() && motions[1].is_some() && motions[2].is_some());
+        assert_eq!(motions[0], StepMotion::Still);
+        assert!(matches!(
+            motions[1..],
+            [StepMotion::Moved(_), StepMotion::Moved(_)]
+        ));
         let schedule = FrameSchedule::new(1, 2).unwrap();
         let mut out = Occupancy::zeros(&grid());
         let mut last = LastSeen::new(&grid());
@@ -418,10 +417,9 @@ mod tests {
         let blind = still.blind();
         assert_eq!((blind.tp, blind.fp, blind.fn_, blind.tn), (0, 2, 2, 2));
         // Frames without poses give no motion.
-        assert!(
-            self::motions(&grid(), &[None, None])
-                .iter()
-                .all(Option::is_none)
+        assert_eq!(
+            self::motions(&grid(), &[None, None]),
+            [StepMotion::Still; 2]
         );
     }
 }

@@ -30,6 +30,7 @@ use network::warp::OdometryPose;
 use rand::Rng;
 use recording::RecordingError;
 use recording::decode::GridScans;
+use recording::poses::PoseSource;
 use recording::ros2::Truth;
 use thiserror::Error;
 
@@ -150,6 +151,33 @@ impl RecordingSource {
         validation_fraction: f64,
         target_occupied: TargetOccupied,
         supervised: bool,
+        log: impl FnMut(String),
+    ) -> Result<Self, RecordingSourceError> {
+        Self::load_with_poses(
+            paths,
+            topic,
+            None,
+            grid,
+            seq_len,
+            validation_fraction,
+            target_occupied,
+            supervised,
+            log,
+        )
+    }
+
+    /// [`RecordingSource::load`] with each scan's pose from `poses`
+    /// (`--odom-topic`, `--tf-frames`) instead of the scans' own.
+    #[allow(clippy::too_many_arguments)]
+    pub fn load_with_poses(
+        paths: &[PathBuf],
+        topic: Option<&str>,
+        poses: Option<&PoseSource>,
+        grid: GridSpec,
+        seq_len: usize,
+        validation_fraction: f64,
+        target_occupied: TargetOccupied,
+        supervised: bool,
         mut log: impl FnMut(String),
     ) -> Result<Self, RecordingSourceError> {
         if !(0.0..1.0).contains(&validation_fraction) {
@@ -164,6 +192,7 @@ impl RecordingSource {
             let (decoded, refused) = decode(
                 path,
                 topic,
+                poses,
                 &grid,
                 validation_fraction,
                 target_occupied,
@@ -363,13 +392,14 @@ fn describe(g: &GridSpec) -> String {
 fn decode(
     path: &Path,
     topic: Option<&str>,
+    poses: Option<&PoseSource>,
     grid: &GridSpec,
     validation_fraction: f64,
     target_occupied: TargetOccupied,
     truth: Option<&HashMap<u64, Vec<u8>>>,
     log: &mut impl FnMut(String),
 ) -> Result<(Decoded, u64), RecordingSourceError> {
-    let mut reader = recording::open(path, topic)?;
+    let mut reader = recording::open_with_poses(path, topic, poses)?;
     let mut scans = GridScans::new(grid);
     let (mut input, mut target) = (Observation::empty(grid), Observation::empty(grid));
     let cells = grid.cells();

@@ -143,10 +143,13 @@ impl SimSource {
                     .expect("buffers are sized for the decoder's grid and scanner");
             }
             if let Some(poses) = poses.as_deref_mut() {
-                // The simulated scanner stands still: no pose, as the filter
-                // sees it. A moving robot's odometry pose of this step goes
-                // here (one line: `poses[t] = Some(the simulator's pose)`).
-                poses[t] = None;
+                // The published odometry of a driving robot (noise and drift
+                // included, as a filter gets it); none standing still.
+                poses[t] = self.sim.odometry_pose().map(|p| OdometryPose {
+                    x: p.x,
+                    y: p.y,
+                    yaw: p.yaw,
+                });
             }
             if let Some(truth) = truth.as_deref_mut() {
                 self.sim
