@@ -435,4 +435,46 @@ mod tests {
             Err(EvalError::GridMismatch { weights_w: 40, .. })
         ));
     }
+
+    #[test]
+    fn a_driving_robot_is_scored_with_and_without_its_motion() {
+        let grid = GridSpec {
+            width: 40,
+            height: 40,
+            resolution: 0.2,
+            robot_row: 20,
+            robot_col: 20,
+        };
+        let mut sim = SimConfig::people_indoor(grid);
+        let still = EvalConfig {
+            sim: sim.clone(),
+            seeds: EVAL_SEED_BASE..EVAL_SEED_BASE + 2,
+            steps: 60,
+            ..EvalConfig::default()
+        };
+        sim.robot = RobotMotion::Drive(simulator::DriveConfig::default());
+        let driving = EvalConfig {
+            sim,
+            ..still.clone()
+        };
+        let params = Params::init(&grid, 9);
+        let report = evaluate(&driving, &params).unwrap();
+        let uncompensated = report.model_uncompensated.as_ref().expect("a moving robot");
+        let names: Vec<&str> = report.systems().iter().map(|(n, _)| *n).collect();
+        assert_eq!(
+            names,
+            [
+                "model",
+                "model_no_ego_motion",
+                "observation_only",
+                "last_seen"
+            ]
+        );
+        assert_ne!(uncompensated.all.bce(), report.model.all.bce());
+        // Forecasts are not scored on a moving robot.
+        assert_eq!(report.model.horizon[1].cells(), 0);
+        let report = evaluate(&still, &params).unwrap();
+        assert!(report.model_uncompensated.is_none());
+        assert!(report.model.horizon[1].cells() > 0);
+    }
 }

@@ -308,9 +308,10 @@ pub fn run(args: &RecordedArgs, json: bool, params: &Params, source: &WeightsSou
         ];
         totals.iter_mut().zip(&scores).for_each(|(t, s)| t.merge(s));
         let uncompensated = match motions.iter().any(|m| *m != StepMotion::Still) {
-            true => Some(score_recorded(
+            true => Some(score_recorded_moving(
                 &mut Uncompensated(&mut network),
                 &seq.frames,
+                &motions,
                 schedule,
                 &mut out,
             )?),
@@ -392,16 +393,20 @@ fn table(report: &RecordedReport) -> String {
         ];
         for (system, fig) in systems.into_iter().flatten() {
             let at = |k: usize| fig.f1_by_k.get(k - 1).copied().unwrap_or(0.0);
+            // No moved-in cells: none counted (a moving scanner's frames).
+            let moved_in = match fig.moved_in_cells {
+                0 => "n/a".to_owned(),
+                _ => format!("{:.3}", fig.moved_in_recall),
+            };
             let _ = writeln!(
                 out,
-                "{name:<28} {system:<17} {:>6.3} {:>6.3} {:>6.3} {:>6.3} {:>6.3} {:>6.3} {:>8.3}",
+                "{name:<28} {system:<17} {:>6.3} {:>6.3} {:>6.3} {:>6.3} {:>6.3} {:>6.3} {moved_in:>8}",
                 fig.blind_precision,
                 fig.blind_recall,
                 fig.blind_f1,
                 at(1),
                 at(5),
                 at(10),
-                fig.moved_in_recall
             );
         }
     }

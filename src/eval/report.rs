@@ -148,6 +148,13 @@ pub fn to_table(report: &EvalReport, config: &EvalConfig, weights: &WeightsSourc
         }
         out.push('\n');
     }
+    if report.model_uncompensated.is_some() {
+        let _ = writeln!(
+            out,
+            "(horizon F1 not scored: a forecast assumes the scanner stands still, and this one drives)"
+        );
+        return out;
+    }
     let _ = write!(out, "{:<18}", "horizon F1, n =");
     for n in 0..=p.horizon {
         let _ = write!(out, " {n:>5}");
