@@ -723,3 +723,74 @@ fn an_answer_whose_geometry_no_consumer_can_use_is_skipped_and_counted() {
         "{summary}"
     );
 }
+
+/// A scan's stamp and pose, as the filter gets it.
+fn live_pose(m: &ScanMsg) -> (u64, common::msg::ScanPose) {
+    (m.stamp_ns, m.pose)
+}
+
+#[test]
+fn a_driving_robots_poses_are_recorded_as_odometry_that_replay_reads_back() {
+    use deeptrack::record::ODOM_CHANNEL;
+    use recording::poses::PoseSource;
+    const N: usize = 40;
+    let pipeline = Pipeline::new("rec_odom");
+    let dir = ScratchDir::new("rec_odom");
+    let out = dir.join("drive.mcap");
+    let recorder = start_recorder(&pipeline, &out, &["--topics", "scan"]);
+    let stop = Arc::new(AtomicBool::new(false));
+    let live = collect(&pipeline.ipc, live_pose, |got: &[_]| got.len() >= N, stop);
+    let mut args = pipeline.args();
+    args.extend(
+        [
+            "--world",
+            "people-indoor",
+            "--resolution",
+            "0.2",
+            "--grid-width",
+            "40",
+            "--grid-height",
+            "40",
+            "--robot-row",
+            "20",
+            "--robot-col",
+            "20",
+            "--robot-motion",
+            "drive",
+            "--rate-hz",
+            "200",
+            "--steps",
+            &N.to_string(),
+            "--seed",
+            "3",
+        ]
+        .map(String::from),
+    );
+    let sim = Child::spawn("sim_process", &args);
+    sim.wait_for_line("sim_process: done", LONG);
+    let live = live.join().unwrap();
+    let summary = stop_recorder(recorder, libc::SIGINT);
+    assert!(
+        summary.contains(&format!("{ODOM_CHANNEL}={N} ")),
+        "{summary}"
+    );
+    let source = PoseSource::Odometry {
+        topic: ODOM_CHANNEL.into(),
+    };
+    let mut reader = recording::open_with_poses(&out, None, Some(&source)).unwrap();
+    let replayed: Vec<RecordedScan> = (&mut reader).map(|s| s.unwrap()).collect();
+    assert_eq!(replayed.len(), N);
+    assert_eq!(reader.unposed(), 0);
+    let mut moved = 0.0f64;
+    for (scan, (stamp, pose)) in replayed.iter().zip(&live) {
+        assert_eq!(scan.stamp_ns, *stamp);
+        let (x, y, yaw) = pose.get().expect("a driving robot's scans carry a pose");
+        let p = scan.pose.unwrap();
+        // The same stamp hits the odometry sample itself: exact but for the
+        // quaternion's yaw round trip.
+        assert_eq!((p.x, p.y), (x, y));
+        assert!((p.yaw - yaw).abs() < 1e-12, "{} vs {yaw}", p.yaw);
+        moved = moved.max(x.hypot(y));
+    }
+    assert!(moved > 0.05, "the robot drove {moved} m");
+}
