@@ -11,6 +11,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, anyhow};
 use clap::Args;
+use common::cli::EgoMotionMode;
 use common::geometry::GridSpec;
 use common::grid::{Observation, Occupancy};
 use plotters::prelude::*;
@@ -50,6 +51,11 @@ pub struct RenderArgs {
     /// Output directory (created if missing): frame_NNNN.png per step and sequence.gif.
     #[arg(long)]
     pub out: PathBuf,
+    /// On a driving robot (`--robot-motion drive`): whether the network's
+    /// belief follows the robot's odometry, as the filter's; `off` renders
+    /// the same weights as if the robot stood still.
+    #[arg(long, value_enum, default_value_t = EgoMotionMode::On)]
+    pub ego_motion: EgoMotionMode,
 }
 
 /// Pixel geometry of one frame: a caption line, a title line, the three
@@ -320,6 +326,9 @@ pub fn run(args: RenderArgs) -> Result<()> {
         } else {
             &frame.observation
         };
+        if let (Some(motion), EgoMotionMode::On) = (&frame.motion, args.ego_motion) {
+            model.moved(motion);
+        }
         model.step(input, &mut prediction)?;
         let caption = Caption {
             step: t,

@@ -285,6 +285,49 @@ fn render_writes_decodable_frames_and_a_gif_of_the_layouts_size() {
     }
 }
 
+#[test]
+fn render_of_a_driving_robot_moves_the_belief_unless_ego_motion_is_off() {
+    let dir = ScratchDir::new("render_drive");
+    let steps = 40;
+    let render = |name: &str, extra: &[&str]| {
+        let out_dir = dir.join(name);
+        let out = deeptrack(
+            &[
+                &[
+                    "render",
+                    "--weights",
+                    "people-indoor",
+                    "--world",
+                    "people-indoor",
+                    "--steps",
+                    &steps.to_string(),
+                    "--scale",
+                    "1",
+                    "--out",
+                    out_dir.to_str().unwrap(),
+                ][..],
+                extra,
+            ]
+            .concat(),
+        );
+        assert!(out.status.success(), "{}", stderr(&out));
+        (0..steps)
+            .map(|t| std::fs::read(out_dir.join(frame_file(t))).unwrap())
+            .collect::<Vec<_>>()
+    };
+    let drive = ["--robot-motion", "drive"];
+    let on = render("on", &drive);
+    let off = render("off", &[&drive[..], &["--ego-motion", "off"]].concat());
+    // The first frame has no motion yet; later ones differ by the warp.
+    assert_eq!(on[0], off[0]);
+    assert!(on[1..].iter().zip(&off[1..]).any(|(a, b)| a != b));
+    // Standing still, the flag changes nothing.
+    assert_eq!(
+        render("still_on", &[]),
+        render("still_off", &["--ego-motion", "off"])
+    );
+}
+
 /// `deeptrack validate` over a run directory as the trainer leaves it: the
 /// shipped checkpoint beside one the trainer writes after 3 iterations.
 #[test]

@@ -225,3 +225,17 @@ macro_rules! named_values {
         }
     };
 }
+
+crate::named_values! {
+    /// Whether a belief follows the scanner's motion (`--ego-motion`): the
+    /// filter's step, the trainer's back-propagation and `render` alike.
+    pub enum EgoMotionMode {
+        /// Resample the belief into each posed scan's frame (scans without a
+        /// pose are taken as not moving, so this changes nothing without
+        /// poses).
+        On => "on",
+        /// Ignore the poses: the belief stays in the sensor frame, as if
+        /// the scanner stood still.
+        Off => "off",
+    }
+}

@@ -50,16 +50,7 @@ common::named_values! {
     }
 }
 
-common::named_values! {
-    /// Whether the belief follows the scanner's motion (`--ego-motion`).
-    pub enum EgoMotionMode {
-        /// Resample the belief into each posed scan's frame (scans without a
-        /// pose are taken as not moving, so this costs nothing without poses).
-        On => "on",
-        /// Ignore the poses: the belief stays in the sensor frame.
-        Off => "off",
-    }
-}
+pub use common::cli::EgoMotionMode;
 
 /// Flags of the filter's main job.
 #[derive(Debug, Clone, clap::Args)]

@@ -163,18 +163,7 @@ common::named_values! {
     }
 }
 
-common::named_values! {
-    /// Whether the belief follows the scanner's motion (`--ego-motion`), as
-    /// in the filter.
-    pub enum EgoMotionMode {
-        /// Warp the belief by each step's pose, as the filter does (steps
-        /// without a pose are not moving, so this changes nothing for a
-        /// source without poses).
-        On => "on",
-        /// Ignore the poses: train as if the scanner stood still.
-        Off => "off",
-    }
-}
+pub use common::cli::EgoMotionMode;
 
 /// The training run's flags.
 #[derive(Debug, Args)]
