@@ -408,17 +408,19 @@ mod tests {
         );
     }
 
+    /// The plan of `filter_process --untrained ARGS`.
+    fn run(args: &[&str]) -> Result<Plan> {
+        let argv = ["filter_process", "--untrained"]
+            .into_iter()
+            .chain(args.iter().copied());
+        <Cli as clap::Parser>::try_parse_from(argv)
+            .unwrap()
+            .run
+            .plan()
+    }
+
     #[test]
     fn ego_motion_is_on_by_default_and_bad_jump_bounds_name_their_flag() {
-        let run = |args: &[&str]| {
-            let argv = ["filter_process", "--untrained"]
-                .into_iter()
-                .chain(args.iter().copied());
-            <Cli as clap::Parser>::try_parse_from(argv)
-                .unwrap()
-                .run
-                .plan()
-        };
         assert_eq!(run(&[]).unwrap().ego, EgoConfig::default());
         let off = run(&[
             "--ego-motion",
@@ -449,15 +451,6 @@ mod tests {
 
     #[test]
     fn gap_fill_is_on_by_default_and_a_bad_period_names_its_flag() {
-        let run = |args: &[&str]| {
-            let argv = ["filter_process", "--untrained"]
-                .into_iter()
-                .chain(args.iter().copied());
-            <Cli as clap::Parser>::try_parse_from(argv)
-                .unwrap()
-                .run
-                .plan()
-        };
         assert_eq!(run(&[]).unwrap().gap_fill, GapConfig::default());
         let set = run(&[
             "--gap-fill",
