@@ -6,6 +6,12 @@
 //! The observation panel shows what the network was fed: on a dropped
 //! frame that is nothing (all unseen), which is the point of the picture —
 //! the prediction panel then shows what the network still believes.
+//!
+//! With `--recording FILE` the sequence is a recording's real scans (the
+//! filter's decoding, each scan's pose from the file or `--odom-topic` /
+//! `--tf-frames`) and the third panel is the real scan of the frame, which
+//! the network was not shown when the frame is dropped: on a driving robot,
+//! whether the walls stay put in the prediction while it turns.
 
 use std::path::PathBuf;
 
@@ -17,6 +23,7 @@ use common::grid::{Observation, Occupancy};
 use plotters::prelude::*;
 use simulator::EVAL_SEED_BASE;
 
+use crate::eval::recorded::load_sequence;
 use crate::eval::{Episode, ModelPredictor, Predictor};
 use crate::panels::{
     DROPPED, LEGEND, NAMED_COLOURS, NO_DATA, Panel, ROBOT, Rgb, TITLES, metres_label, scale_bar,
@@ -26,6 +33,7 @@ use crate::picture::{
 };
 use crate::scenario::ScenarioArgs;
 use crate::weights_source;
+use network::warp::{SensorMotion, StepMotion};
 
 /// Flags of `deeptrack render`.
 #[derive(Debug, Clone, Args)]
@@ -51,11 +59,32 @@ pub struct RenderArgs {
     /// Output directory (created if missing): frame_NNNN.png per step and sequence.gif.
     #[arg(long)]
     pub out: PathBuf,
-    /// On a driving robot (`--robot-motion drive`): whether the network's
-    /// belief follows the robot's odometry, as the filter's; `off` renders
-    /// the same weights as if the robot stood still.
+    /// On a driving robot (`--robot-motion drive`, or a recording with
+    /// poses): whether the network's belief follows the robot's odometry, as
+    /// the filter's; `off` renders the same weights as if it stood still.
     #[arg(long, value_enum, default_value_t = EgoMotionMode::On)]
     pub ego_motion: EgoMotionMode,
+    /// Render a recording's real scans instead of a simulated sequence (MCAP,
+    /// ROS 1 bag or CARMEN log); the third panel is each frame's real scan.
+    #[arg(long, value_name = "FILE")]
+    pub recording: Option<PathBuf>,
+    /// With --recording: its LaserScan topic (default: its only one).
+    #[arg(long, requires = "recording")]
+    pub topic: Option<String>,
+    /// With --recording: start this many seconds after its first scan.
+    #[arg(long, requires = "recording", default_value_t = 0.0)]
+    pub start: f64,
+    /// With --recording: where a ROS recording's poses come from.
+    #[command(flatten)]
+    pub poses: recording::cli::PoseArgs,
+}
+
+/// One frame to draw: what the scanner saw, the third panel, the motion
+/// into it.
+struct RenderFrame<'a> {
+    observation: &'a Observation,
+    third: Panel<'a>,
+    motion: Option<&'a SensorMotion>,
 }
 
 /// Pixel geometry of one frame: a caption line, a title line, the three
@@ -157,6 +186,9 @@ pub struct Caption {
     pub step: usize,
     /// `Some((k, blanked))`: the k-th dropped frame of `blanked`.
     pub dropped: Option<(usize, usize)>,
+    /// The third panel's title: [`TITLES`]' "truth", or what stands in
+    /// for it.
+    pub third_title: &'static str,
 }
 
 /// Draws one frame: returns row-major RGB pixels of [`FrameLayout::size`].
@@ -234,7 +266,8 @@ pub fn draw_frame(
         ))
         .map_err(draw_error)?;
         let title = (FONT, 15).into_font().color(&RGBColor(200, 200, 200));
-        for (i, (text, panel)) in TITLES.iter().zip(&panels).enumerate() {
+        let titles = [TITLES[0], TITLES[1], caption.third_title];
+        for (i, (text, panel)) in titles.iter().zip(&panels).enumerate() {
             let (x0, y0) = layout.panel_origin(i as u32);
             root.draw(&Text::new(
                 *text,
@@ -312,27 +345,76 @@ pub fn run(args: RenderArgs) -> Result<()> {
         )
     })?;
 
-    let episode = Episode::simulate(&sim, args.seed, args.steps)?;
+    let episode;
+    let recorded;
+    let (frames, third_title): (Vec<RenderFrame>, &'static str) = match &args.recording {
+        None => {
+            episode = Episode::simulate(&sim, args.seed, args.steps)?;
+            let frames = episode
+                .frames()
+                .iter()
+                .map(|f| RenderFrame {
+                    observation: &f.observation,
+                    third: Panel::Truth(&f.truth),
+                    motion: f.motion.as_ref(),
+                })
+                .collect();
+            (frames, TITLES[2])
+        }
+        Some(path) => {
+            let source = args.poses.source();
+            let seq = load_sequence(
+                path,
+                args.topic.as_deref(),
+                source.as_ref(),
+                (Some(args.start), None),
+                &grid,
+            )?;
+            let motions = seq.motions(&grid);
+            recorded = (seq, motions);
+            let frames = recorded
+                .0
+                .frames
+                .iter()
+                .zip(&recorded.1)
+                .take(args.steps)
+                .map(|(f, m)| RenderFrame {
+                    observation: f,
+                    third: Panel::Observation(f),
+                    motion: match m {
+                        StepMotion::Moved(motion) => Some(motion),
+                        StepMotion::Still | StepMotion::Jumped(_) => None,
+                    },
+                })
+                .collect();
+            (frames, "real scan")
+        }
+    };
+    anyhow::ensure!(
+        !frames.is_empty(),
+        "Unable to render since the recording has no scan after --start"
+    );
     let mut model = ModelPredictor::new(&params)?;
     model.reset();
     let empty = Observation::empty(&grid);
     let mut prediction = Occupancy::zeros(&grid);
     let mut gif = GifWriter::new(gif_w, gif_h, &NAMED_COLOURS)?;
     let delay_cs = u16::try_from(args.frame_ms.div_ceil(10)).unwrap_or(u16::MAX);
-    for (t, frame) in episode.frames().iter().enumerate() {
+    for (t, frame) in frames.iter().enumerate() {
         let blind = schedule.blind_step(t);
         let input = if blind.is_some() {
             &empty
         } else {
-            &frame.observation
+            frame.observation
         };
-        if let (Some(motion), EgoMotionMode::On) = (&frame.motion, args.ego_motion) {
+        if let (Some(motion), EgoMotionMode::On) = (frame.motion, args.ego_motion) {
             model.moved(motion);
         }
         model.step(input, &mut prediction)?;
         let caption = Caption {
             step: t,
             dropped: blind.map(|k| (k, schedule.blanked())),
+            third_title,
         };
         let rgb = draw_frame(
             &layout,
@@ -340,7 +422,7 @@ pub fn run(args: RenderArgs) -> Result<()> {
             [
                 Panel::Observation(input),
                 Panel::Prediction(prediction.as_slice()),
-                Panel::Truth(&frame.truth),
+                frame.third,
             ],
             &caption,
         )?;
@@ -353,13 +435,16 @@ pub fn run(args: RenderArgs) -> Result<()> {
     let gif_path = args.out.join(GIF_FILE);
     write_file(&gif_path, &gif.finish()?)?;
     runtime::log_line!(
-        "render: {} frames of {width}x{height} px (seed {}, weights {}) in {}: {}..{} and {}",
-        args.steps,
-        args.seed,
+        "render: {} frames of {width}x{height} px ({}, weights {}) in {}: {}..{} and {}",
+        frames.len(),
+        match &args.recording {
+            Some(path) => path.display().to_string(),
+            None => format!("seed {}", args.seed),
+        },
         source.name(),
         args.out.display(),
         frame_file(0),
-        frame_file(args.steps - 1),
+        frame_file(frames.len() - 1),
         GIF_FILE
     );
     Ok(())
@@ -407,6 +492,7 @@ mod tests {
             &Caption {
                 step: 3,
                 dropped: Some((2, 10)),
+                third_title: TITLES[2],
             },
         )
         .unwrap();

@@ -251,40 +251,11 @@ fn validate_scores_each_checkpoint_on_the_held_back_span() {
     );
 }
 
-/// A CARMEN log of a robot driving 0.1 m a scan down a static corridor
-/// (walls 2 m to either side, an end wall at 12 m), its pose on every line.
-fn corridor_text(scans: usize) -> String {
-    let mut text =
-        String::from("# written by tests/eval_recording.rs\nPARAM robot_front_laser_max 8.0\n");
-    for i in 0..scans {
-        let x = i as f64 * 0.1;
-        let _ = write!(text, "FLASER {BEAMS}");
-        for b in 0..BEAMS {
-            let bearing = (b as f64 - 90.0).to_radians();
-            let (s, c) = bearing.sin_cos();
-            let side = if s.abs() > 1e-9 {
-                2.0 / s.abs()
-            } else {
-                f64::INFINITY
-            };
-            let ahead = if c > 1e-9 {
-                (12.0 - x) / c
-            } else {
-                f64::INFINITY
-            };
-            let _ = write!(text, " {:.3}", side.min(ahead).min(8.0));
-        }
-        let t = i as f64 * 0.1;
-        let _ = writeln!(text, " {x:.3} 0 0 {x:.3} 0 0 {t:.3} testhost {t:.3}");
-    }
-    text
-}
-
 #[test]
 fn a_driving_robot_is_scored_with_its_motion_beside_the_network_without_it() {
     let dir = ScratchDir::new("eval-recording-drive");
     let log = dir.join("corridor.log");
-    std::fs::write(&log, corridor_text(SCANS)).unwrap();
+    std::fs::write(&log, support::carmen_corridor(SCANS)).unwrap();
     let args = ["eval", "--weights", "people-indoor", "--recording"];
     let report = eval_json(&[&args[..], &[log.to_str().unwrap(), "--json"]].concat());
     let all = &report.all;

@@ -110,3 +110,34 @@ pub fn filter_args(pipeline: &Pipeline, extra: &[&str]) -> Vec<String> {
     );
     args
 }
+
+/// A CARMEN log of a robot driving 0.1 m a scan down a static corridor
+/// (walls 2 m to either side, an end wall at 12 m; a 180° front laser at
+/// 1°), its pose on every line.
+pub fn carmen_corridor(scans: usize) -> String {
+    use std::fmt::Write as _;
+    const BEAMS: usize = 180;
+    let mut text = String::from("# written by tests/support\nPARAM robot_front_laser_max 8.0\n");
+    for i in 0..scans {
+        let x = i as f64 * 0.1;
+        let _ = write!(text, "FLASER {BEAMS}");
+        for b in 0..BEAMS {
+            let bearing = (b as f64 - 90.0).to_radians();
+            let (s, c) = bearing.sin_cos();
+            let side = if s.abs() > 1e-9 {
+                2.0 / s.abs()
+            } else {
+                f64::INFINITY
+            };
+            let ahead = if c > 1e-9 {
+                (12.0 - x) / c
+            } else {
+                f64::INFINITY
+            };
+            let _ = write!(text, " {:.3}", side.min(ahead).min(8.0));
+        }
+        let t = i as f64 * 0.1;
+        let _ = writeln!(text, " {x:.3} 0 0 {x:.3} 0 0 {t:.3} testhost {t:.3}");
+    }
+    text
+}
