@@ -202,6 +202,10 @@ pub struct FilterBench {
     /// empty steps within it (absent: none).
     #[serde(default, skip_serializing_if = "is_zero")]
     pub gap_steps: u64,
+    /// With `--rate-hz`: the steps were paced like a scanner at this rate
+    /// (the thread sleeps between them); absent: back to back.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rate_hz: Option<f64>,
     /// The kernel path that ran.
     pub simd: String,
     /// Timed steps (after the warm-up).
@@ -495,6 +499,7 @@ mod tests {
             p99_us: 368.3,
             predict_ahead: 0,
             gap_steps: 0,
+            rate_hz: None,
             simd: "avx512".into(),
             steps: 100,
             weights: "the shipped default weights (iteration 1000, loss 0.0347)".into(),
@@ -541,10 +546,24 @@ mod tests {
             .to_string();
         assert!(e.contains("missing field `rate_hz`"), "{e}");
         // With --gap-steps the missed scans per timed one come as one more key.
-        let gaps = FilterBench { gap_steps: 2, ..b };
+        let gaps = FilterBench {
+            gap_steps: 2,
+            ..b.clone()
+        };
         let line = sorted_keys_json(&gaps).unwrap();
         assert!(line.contains("\"gap_steps\":2,\"grid\""), "{line}");
         assert_eq!(serde_json::from_str::<FilterBench>(&line).unwrap(), gaps);
+        // With --rate-hz the pacing comes as one more key.
+        let paced = FilterBench {
+            rate_hz: Some(100.0),
+            ..b
+        };
+        let line = sorted_keys_json(&paced).unwrap();
+        assert!(
+            line.contains("\"p99_us\":368.3,\"predict_ahead\":0,\"rate_hz\":100.0,\"simd\""),
+            "{line}"
+        );
+        assert_eq!(serde_json::from_str::<FilterBench>(&line).unwrap(), paced);
     }
 
     #[test]

@@ -60,6 +60,11 @@ pub struct BenchArgs {
     /// every step resamples the belief.
     #[arg(long)]
     pub ego_motion: bool,
+    /// Pace the steps like a scanner at N Hz (the thread sleeps until each
+    /// scan is due, as a deployed filter waits for its next scan) instead of
+    /// back to back: the step as deployed, caches and idle states included.
+    #[arg(long, value_name = "N")]
+    pub rate_hz: Option<f64>,
     /// The grid (the weights' unless flags replace parts of it).
     #[command(flatten)]
     pub grid: GridOverrideArgs,
@@ -85,6 +90,15 @@ pub fn run(args: BenchArgs) -> Result<()> {
         "Unable to benchmark --gap-steps {} since more than {max_gap} missed scans (the filter's --max-gap-steps) reset the belief instead",
         args.gap_steps
     );
+    let period = match args.rate_hz {
+        None => None,
+        Some(hz) if hz.is_finite() && hz > 0.0 && hz <= 1e6 => {
+            Some(std::time::Duration::from_secs_f64(1.0 / hz))
+        }
+        Some(hz) => anyhow::bail!(
+            "Unable to benchmark at --rate-hz {hz} since a scanner's rate is a positive number of Hz (at most 1e6)"
+        ),
+    };
     let path = crate::cli::kernel_path(args.simd)?;
     let (grid, params, source) =
         crate::cli::load_params(args.weights.as_deref(), false, &args.grid)?;
@@ -98,9 +112,13 @@ pub fn run(args: BenchArgs) -> Result<()> {
     }
     let input = SyntheticScans::new(&grid, args.seed);
     let build = || Filter::new(grid, &params, path, args.predict_ahead);
-    let (p, mean_us) = time_steps(&mut build()?, &input, args.steps, args.gap_steps, false)?;
+    let pace = Pace {
+        gap_steps: args.gap_steps,
+        period,
+    };
+    let (p, mean_us) = time_steps(&mut build()?, &input, args.steps, pace, false)?;
     let moving = if args.ego_motion {
-        let (m, mean_us) = time_steps(&mut build()?, &input, args.steps, args.gap_steps, true)?;
+        let (m, mean_us) = time_steps(&mut build()?, &input, args.steps, pace, true)?;
         Some(EgoMotionBench {
             max_us: m.max,
             mean_us,
@@ -125,6 +143,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
             p99_us: p.p99,
             predict_ahead: args.predict_ahead,
             gap_steps: args.gap_steps,
+            rate_hz: args.rate_hz,
             simd: path.to_string(),
             steps: args.steps,
             weights: source,
@@ -134,7 +153,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
         runtime::log::result_line(format_args!("{line}"));
     } else {
         runtime::log::result_line(format_args!(
-            "whole step (decode + network{}{}), {} steps, {}x{} grid, kernels {path}, core {:?}:\n  {p}, mean {mean_us:.1} us",
+            "whole step (decode + network{}{}), {} steps{}, {}x{} grid, kernels {path}, core {:?}:\n  {p}, mean {mean_us:.1} us",
             if args.predict_ahead > 0 {
                 format!(" + {}-step forecast", args.predict_ahead)
             } else {
@@ -146,6 +165,10 @@ pub fn run(args: BenchArgs) -> Result<()> {
                 String::new()
             },
             args.steps,
+            match args.rate_hz {
+                Some(hz) => format!(" paced at {hz} Hz"),
+                None => String::new(),
+            },
             grid.width,
             grid.height,
             rt.pinned_core
@@ -160,17 +183,29 @@ pub fn run(args: BenchArgs) -> Result<()> {
     Ok(())
 }
 
+/// How the timed scans arrive.
+#[derive(Debug, Clone, Copy)]
+struct Pace {
+    /// Scans missed before each one (its seq jumps by this + 1).
+    gap_steps: u64,
+    /// A scanner's period between two scans; `None`: back to back.
+    period: Option<std::time::Duration>,
+}
+
 /// Steps `filter` through the warm-up and `steps` timed scans, each
-/// `gap_steps` seqs after the previous one missed; with `moving`, each scan
-/// carries the pose of the `--ego-motion` scanner.
+/// `pace.gap_steps` seqs after the previous one and, with a period, due one
+/// period after it (the thread sleeps until then); with `moving`, each scan
+/// carries the pose of the `--ego-motion` scanner. Only the step is timed.
 /// Returns the timed steps' percentiles and mean, µs.
 fn time_steps(
     filter: &mut Filter,
     input: &SyntheticScans,
     steps: u64,
-    gap_steps: u64,
+    pace: Pace,
     moving: bool,
 ) -> Result<(Percentiles, f64)> {
+    let gap_steps = pace.gap_steps;
+    let mut due = std::time::Instant::now();
     // A heap scan message, filled in place like a publisher fills its samples.
     // SAFETY: all-zero bytes are a valid ScanMsg (integers and floats only).
     let mut scan: Box<ScanMsg> = unsafe { Box::new_zeroed().assume_init() };
@@ -186,6 +221,13 @@ fn time_steps(
             x += MOVING_SPEED_M_S * dt * yaw.cos();
             y += MOVING_SPEED_M_S * dt * yaw.sin();
             yaw += MOVING_TURN_RAD_S * dt;
+        }
+        if let Some(period) = pace.period {
+            // A scanner's next scan is one period after the last one was due.
+            due += period;
+            if let Some(wait) = due.checked_duration_since(std::time::Instant::now()) {
+                std::thread::sleep(wait);
+            }
         }
         let t0 = now_ns();
         filter
