@@ -65,6 +65,11 @@ pub struct BenchArgs {
     /// back to back: the step as deployed, caches and idle states included.
     #[arg(long, value_name = "N")]
     pub rate_hz: Option<f64>,
+    /// With --rate-hz: sleep only until this many microseconds before each
+    /// scan is due and spin the rest (a hybrid wait), to measure what the
+    /// sleep itself costs the step.
+    #[arg(long, value_name = "US", requires = "rate_hz", default_value_t = 0)]
+    pub spin_us: u64,
     /// The grid (the weights' unless flags replace parts of it).
     #[command(flatten)]
     pub grid: GridOverrideArgs,
@@ -115,6 +120,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
     let pace = Pace {
         gap_steps: args.gap_steps,
         period,
+        spin: std::time::Duration::from_micros(args.spin_us),
     };
     let (p, mean_us) = time_steps(&mut build()?, &input, args.steps, pace, false)?;
     let moving = if args.ego_motion {
@@ -190,6 +196,8 @@ struct Pace {
     gap_steps: u64,
     /// A scanner's period between two scans; `None`: back to back.
     period: Option<std::time::Duration>,
+    /// The end of each wait that is spun instead of slept.
+    spin: std::time::Duration,
 }
 
 /// Steps `filter` through the warm-up and `steps` timed scans, each
@@ -225,8 +233,12 @@ fn time_steps(
         if let Some(period) = pace.period {
             // A scanner's next scan is one period after the last one was due.
             due += period;
-            if let Some(wait) = due.checked_duration_since(std::time::Instant::now()) {
+            let wake = due.checked_sub(pace.spin).unwrap_or(due);
+            if let Some(wait) = wake.checked_duration_since(std::time::Instant::now()) {
                 std::thread::sleep(wait);
+            }
+            while std::time::Instant::now() < due {
+                std::hint::spin_loop();
             }
         }
         let t0 = now_ns();

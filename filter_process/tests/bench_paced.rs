@@ -30,6 +30,23 @@ fn paced_steps_wait_for_each_scans_period_and_say_their_rate() {
     assert_eq!((b.rate_hz, b.steps), (Some(400.0), 20));
     // 200 warm-up and 20 timed scans, each due 2.5 ms after the one before.
     assert!(wall >= 220.0 / 400.0, "{wall} s");
+    // A hybrid wait (sleep, then spin the last 1 ms) paces the same.
+    let started = Instant::now();
+    let out = bench(&[
+        "--json",
+        "--steps",
+        "20",
+        "--rate-hz",
+        "400",
+        "--spin-us",
+        "1000",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(started.elapsed().as_secs_f64() >= 220.0 / 400.0);
     // Back to back, no rate is reported.
     let out = bench(&["--json", "--steps", "20"]);
     let b: FilterBench = serde_json::from_str(String::from_utf8_lossy(&out.stdout).trim()).unwrap();
