@@ -367,6 +367,17 @@ pub struct TrainArgs {
     #[arg(long, allow_negative_numbers = true, default_value_t = 10_000)]
     pub dataset_size: u64,
 
+    /// Simulator, with --robot-motion drive: the fraction of the data set's
+    /// episodes in which the robot stands still instead (seeds below
+    /// FRACTION × --dataset-size), so that one model learns both.
+    #[arg(
+        long,
+        allow_negative_numbers = true,
+        default_value_t = 0.0,
+        value_name = "FRACTION"
+    )]
+    pub stationary_share: f64,
+
     /// Live: most recent scan steps kept to draw training windows from (oldest dropped).
     #[arg(long, allow_negative_numbers = true, default_value_t = 4096)]
     pub live_capacity: usize,
@@ -469,6 +480,8 @@ pub enum SourcePlan {
     Sim {
         config: SimConfig,
         dataset_size: u64,
+        /// Episodes of seeds below this stand still (`--stationary-share`).
+        stationary_below: u64,
     },
     Live {
         capacity: usize,
@@ -700,11 +713,28 @@ impl TrainArgs {
                         e,
                     )
                 })?;
+                let share = self.stationary_share;
+                if !(0.0..=1.0).contains(&share) {
+                    return Err(invalid(
+                        "--stationary-share",
+                        format!("{share} is not a fraction within [0, 1]"),
+                    ));
+                }
+                if share > 0.0 && !matches!(config.robot, simulator::RobotMotion::Drive(_)) {
+                    return Err(invalid(
+                        "--stationary-share",
+                        "it mixes stationary episodes into a driving robot's: it needs --robot-motion drive",
+                    ));
+                }
                 recipe.push(("dataset-size", self.dataset_size.to_string()));
                 recipe.extend(self.world.recipe());
+                if share > 0.0 {
+                    recipe.push(("stationary-share", share.to_string()));
+                }
                 SourcePlan::Sim {
                     config,
                     dataset_size: self.dataset_size,
+                    stationary_below: (share * self.dataset_size as f64).round() as u64,
                 }
             }
             SourceKind::Live => {
@@ -958,6 +988,46 @@ mod tests {
     }
 
     #[test]
+    fn a_stationary_share_needs_a_driving_robot_and_a_fraction() {
+        let drive = [
+            "--world",
+            "people-indoor",
+            "--robot-motion",
+            "drive",
+            "--dataset-size",
+            "100",
+            "--resolution",
+            "0.2",
+        ];
+        let p = parse(&[&drive[..], &["--stationary-share", "0.25"]].concat()).unwrap();
+        assert!(matches!(
+            p.source,
+            SourcePlan::Sim {
+                stationary_below: 25,
+                ..
+            }
+        ));
+        assert!(
+            p.recipe
+                .iter()
+                .any(|(k, v)| k == "stationary-share" && v == "0.25")
+        );
+        for (args, why) in [
+            (
+                &["--stationary-share", "0.5"][..],
+                "needs --robot-motion drive",
+            ),
+            (
+                &[&drive[..], &["--stationary-share", "1.5"]].concat()[..],
+                "not a fraction",
+            ),
+        ] {
+            let e = parse(args).unwrap_err().to_string();
+            assert!(e.contains("--stationary-share") && e.contains(why), "{e}");
+        }
+    }
+
+    #[test]
     fn the_help_lists_the_built_in_init_weights() {
         let help = <Cli as clap::CommandFactory>::command()
             .render_long_help()
@@ -982,9 +1052,10 @@ mod tests {
             SourcePlan::Sim {
                 config,
                 dataset_size,
+                stationary_below,
             } => {
                 assert_eq!(config, SimConfig::default());
-                assert_eq!(dataset_size, 10_000);
+                assert_eq!((dataset_size, stationary_below), (10_000, 0));
             }
             SourcePlan::Live { .. } | SourcePlan::Recording { .. } => {
                 panic!("default source is sim")

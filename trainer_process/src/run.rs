@@ -514,11 +514,11 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
         SourcePlan::Sim {
             config,
             dataset_size,
-        } => Source::Sim(Box::new(SimSource::new(
-            config.clone(),
-            *dataset_size,
-            plan.target_occupied,
-        )?)),
+            stationary_below,
+        } => Source::Sim(Box::new(
+            SimSource::new(config.clone(), *dataset_size, plan.target_occupied)?
+                .with_stationary_below(*stationary_below)?,
+        )),
         SourcePlan::Live { capacity } => Source::Live(LiveSource::start(
             LiveConfig {
                 ipc: plan.ipc.clone(),

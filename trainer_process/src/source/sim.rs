@@ -56,6 +56,10 @@ pub struct SequenceDraw {
 #[derive(Debug)]
 pub struct SimSource {
     sim: Simulator,
+    /// With `--stationary-share`: the same world with the robot standing
+    /// still, for the episodes of seeds below `stationary_below`.
+    still: Option<Simulator>,
+    stationary_below: u64,
     decoder: ScanDecoder,
     ranges: Vec<f32>,
     cells: Vec<u8>,
@@ -83,9 +87,29 @@ impl SimSource {
             ranges: vec![0.0; geometry.beam_count],
             cells: vec![0; grid.cells()],
             sim,
+            still: None,
+            stationary_below: 0,
             dataset_size,
             target_occupied,
         })
+    }
+
+    /// Episodes of seeds below `seeds` stand still (a driving robot's data
+    /// set mixed with a stationary one: the same world, the scanner at the
+    /// grid's robot cell); 0 keeps every episode as configured.
+    pub fn with_stationary_below(mut self, seeds: u64) -> Result<Self, SimSourceError> {
+        self.stationary_below = seeds;
+        self.still = match seeds {
+            0 => None,
+            _ => Some(Simulator::new(
+                SimConfig {
+                    robot: simulator::RobotMotion::Off,
+                    ..self.sim.config().clone()
+                },
+                0,
+            )?),
+        };
+        Ok(self)
     }
 
     pub fn config(&self) -> &SimConfig {
@@ -126,13 +150,16 @@ impl SimSource {
         if let Some(t) = &targets {
             assert_eq!(t.len(), observations.len(), "one target grid per step");
         }
-        self.sim.reset(draw.seed);
+        let sim = match &mut self.still {
+            Some(still) if draw.seed < self.stationary_below => still,
+            _ => &mut self.sim,
+        };
+        sim.reset(draw.seed);
         for _ in 0..draw.burn_in {
-            self.sim.step();
+            sim.step();
         }
         for (t, observation) in observations.iter_mut().enumerate() {
-            self.sim
-                .scan_into(&mut self.ranges)
+            sim.scan_into(&mut self.ranges)
                 .expect("the range buffer holds every beam");
             self.decoder
                 .decode(&self.ranges, observation)
@@ -145,21 +172,20 @@ impl SimSource {
             if let Some(poses) = poses.as_deref_mut() {
                 // The published odometry of a driving robot (noise and drift
                 // included, as a filter gets it); none standing still.
-                poses[t] = self.sim.odometry_pose().map(|p| OdometryPose {
+                poses[t] = sim.odometry_pose().map(|p| OdometryPose {
                     x: p.x,
                     y: p.y,
                     yaw: p.yaw,
                 });
             }
             if let Some(truth) = truth.as_deref_mut() {
-                self.sim
-                    .truth_into(&mut self.cells)
+                sim.truth_into(&mut self.cells)
                     .expect("the cell buffer holds the grid");
                 for (p, &c) in truth[t].as_slice_mut().iter_mut().zip(&self.cells) {
                     *p = f32::from(c);
                 }
             }
-            self.sim.step();
+            sim.step();
         }
     }
 }
@@ -317,5 +343,53 @@ mod tests {
             assert!(matches!(e, SimSourceError::DatasetSize(m) if m == n));
         }
         SimSource::new(small(), EVAL_SEED_BASE, TargetOccupied::Official).unwrap();
+    }
+
+    #[test]
+    fn a_stationary_share_keeps_the_low_seeds_still_and_drives_the_rest() {
+        let grid = GridSpec {
+            width: 40,
+            height: 40,
+            resolution: 0.2,
+            robot_row: 20,
+            robot_col: 20,
+        };
+        let config = SimConfig {
+            robot: simulator::RobotMotion::Drive(simulator::DriveConfig::default()),
+            ..SimConfig::people_indoor(grid)
+        };
+        let mut mixed = SimSource::new(config.clone(), 10, TargetOccupied::Official)
+            .unwrap()
+            .with_stationary_below(5)
+            .unwrap();
+        let mut still = SimSource::new(
+            SimConfig {
+                robot: simulator::RobotMotion::Off,
+                ..config
+            },
+            10,
+            TargetOccupied::Official,
+        )
+        .unwrap();
+        let run = |source: &mut SimSource, seed: u64| {
+            let mut obs = vec![Observation::empty(&grid); 40];
+            let mut poses = vec![None; 40];
+            let draw = SequenceDraw { seed, burn_in: 3 };
+            source.generate(draw, &mut obs, None, None, Some(&mut poses));
+            (obs, poses)
+        };
+        // Seed 4 stands still: exactly the stationary world's sequence.
+        let (obs, poses) = run(&mut mixed, 4);
+        assert!(poses.iter().all(Option::is_none));
+        assert_eq!(obs, run(&mut still, 4).0);
+        // Seeds 5.. drive: every step posed, and the robot gets somewhere
+        // (it may start with a stop).
+        let mut moved = false;
+        for seed in 5..10 {
+            let (_, poses) = run(&mut mixed, seed);
+            assert!(poses.iter().all(Option::is_some));
+            moved |= poses[0] != poses[39];
+        }
+        assert!(moved);
     }
 }
