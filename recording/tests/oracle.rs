@@ -1,5 +1,5 @@
 //! Independent oracle: the Python `mcap` + `mcap-ros2-support` packages
-//! decode our MCAP files, and `rosbags` writes a ROS 1 bag our reader must
+//! decode our MCAP files (odometry included), and `rosbags` writes a ROS 1 bag our reader must
 //! read and a drive with odometry and tf (a ROS 1 bag and a rosbag2 MCAP)
 //! whose poses our readers must give every scan (tests/oracle/oracle.py).
 //! Runs when `DEEPTRACK_PYORACLE` names a Python with those packages (`.ci/run` sets one up); otherwise it says
@@ -95,11 +95,17 @@ fn python_mcap_ros2_decodes_our_scans_and_grids() {
         &Occupancy::from_msg(&occ, "laser").unwrap(),
     )
     .unwrap();
+    let odom_header = recording::ros2::Header {
+        stamp: recording::ros2::Time::from_ns(input[0].stamp_ns),
+        frame_id: "odom".into(),
+    };
+    let odometry = recording::ros2::Odometry::planar(odom_header, "laser", 1.5, -0.25, 2.0);
+    w.write("/odom", 2, 2, &odometry).unwrap();
     w.finish().unwrap();
 
     let decoded = run(&python, &["decode", file.path().to_str().unwrap()]);
     let items = decoded.as_array().unwrap();
-    assert_eq!(items.len(), 32);
+    assert_eq!(items.len(), 33);
     let scans: Vec<&Value> = items.iter().filter(|m| m["topic"] == "/scan").collect();
     assert_eq!(scans.len(), input.len());
     for (a, m) in input.iter().zip(scans) {
@@ -142,6 +148,15 @@ fn python_mcap_ros2_decodes_our_scans_and_grids() {
     assert_eq!(f["schema"], "deeptrack_msgs/msg/Occupancy");
     assert_eq!(f["seq"], 77);
     assert_eq!(f["probabilities"], oracle_ranges(&occ.probabilities[..15]));
+    let o = items.iter().find(|m| m["topic"] == "/odom").unwrap();
+    assert_eq!(o["schema"], "nav_msgs/msg/Odometry");
+    assert_eq!(
+        (&o["frame_id"], &o["child_frame_id"]),
+        (&"odom".into(), &"laser".into())
+    );
+    let p = &odometry.pose;
+    let expect: Vec<f64> = p.position.iter().chain(&p.orientation).copied().collect();
+    assert_eq!(o["pose"], serde_json::json!(expect));
 }
 
 #[test]
