@@ -1,9 +1,10 @@
-//! Independent oracle: the Python `mcap` + `mcap-ros2-support` packages
-//! decode our MCAP files (odometry included), and `rosbags` writes a ROS 1 bag our reader must
-//! read and a drive with odometry and tf (a ROS 1 bag and a rosbag2 MCAP)
-//! whose poses our readers must give every scan (tests/oracle/oracle.py).
-//! Runs when `DEEPTRACK_PYORACLE` names a Python with those packages (`.ci/run` sets one up); otherwise it says
-//! it was skipped and passes, so `cargo test` works on a plain clone.
+//! Independent oracle: the Python `mcap` + `mcap-ros2-support` packages decode
+//! our MCAP files (odometry included), and `rosbags` writes a ROS 1 bag our
+//! reader must read and a drive with odometry and tf (a ROS 1 bag and a rosbag2
+//! MCAP) whose poses our readers must give every scan (tests/oracle/oracle.py).
+//! Runs when `DEEPTRACK_PYORACLE` names a Python with those packages (`.ci/run`
+//! sets one up); otherwise it says it was skipped and passes, so `cargo test`
+//! works on a plain clone.
 
 mod support;
 
