@@ -389,6 +389,7 @@ fn describe(g: &GridSpec) -> String {
 }
 
 /// Reads and decodes one recording; returns it and the scans refused.
+#[allow(clippy::too_many_arguments)]
 fn decode(
     path: &Path,
     topic: Option<&str>,
