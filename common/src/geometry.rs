@@ -16,6 +16,13 @@
 use glam::Vec2;
 use thiserror::Error;
 
+/// `angle` (radians) in `(−π, π]`: the rotation between two headings, the
+/// short way round.
+pub fn wrap_angle(angle: f64) -> f64 {
+    use std::f64::consts::{PI, TAU};
+    PI - (PI - angle).rem_euclid(TAU)
+}
+
 /// Largest grid side any message can carry (see [`crate::msg`]).
 pub const MAX_GRID_SIDE: usize = 128;
 /// Largest number of cells any message can carry.

@@ -28,6 +28,7 @@
 use std::collections::{BTreeSet, HashMap};
 use std::path::{Path, PathBuf};
 
+use common::geometry::wrap_angle;
 use thiserror::Error;
 
 use crate::mcap;
@@ -163,13 +164,6 @@ impl PoseTrack {
             yaw: wrap_angle(a.yaw + u * turn),
         })
     }
-}
-
-/// `angle` in `(−π, π]`.
-fn wrap_angle(angle: f64) -> f64 {
-    use std::f64::consts::{PI, TAU};
-    let a = angle.rem_euclid(TAU);
-    if a > PI { a - TAU } else { a }
 }
 
 /// `parent_from_mid · mid_from_child`.

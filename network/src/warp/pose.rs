@@ -11,7 +11,7 @@
 //! odometry: the belief restarts from the initial one instead of being
 //! smeared across the grid.
 
-use common::geometry::GridSpec;
+use common::geometry::{GridSpec, wrap_angle};
 use common::msg::ScanPose;
 use thiserror::Error;
 
@@ -194,12 +194,6 @@ impl PoseFollower {
             *motion = self.next(*pose);
         }
     }
-}
-
-/// `angle` in `(−π, π]`.
-fn wrap_angle(angle: f64) -> f64 {
-    use std::f64::consts::{PI, TAU};
-    PI - (PI - angle).rem_euclid(TAU)
 }
 
 #[cfg(test)]
