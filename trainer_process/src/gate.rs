@@ -29,6 +29,14 @@
 //! A rejected candidate is not sent; training goes on from it (the next
 //! candidate may recover), and the incumbent stays what it was.
 //!
+//! **A moving scanner.** The held-back frames carry their scans' poses, and
+//! both networks are scored as the filter runs them: each piece's motions
+//! come from the trainer's own pose rule ([`PoseFollower`] with the run's
+//! `--ego-motion` and jump bounds), so a snapshot trained with compensation
+//! is judged with it. Moved-in cells are not counted while the scanner
+//! moves (`network::score::recorded`), so on a driving piece the moved-in
+//! test falls away below [`MIN_MOVED_IN_CELLS`] on its own.
+//!
 //! **Held-back data.** With `--source live`, the newest `--gate-window`
 //! steps of the live ring are never drawn for training
 //! (`source::ring::Ring::holding_back`): training draws only from steps
@@ -46,8 +54,9 @@ use common::geometry::GridSpec;
 use common::grid::{Observation, Occupancy};
 use network::model::Params;
 use network::score::predictor::ModelPredictor;
-use network::score::recorded::{RecordedScore, score_pooled};
+use network::score::recorded::{RecordedScore, score_recorded_moving};
 use network::score::schedule::FrameSchedule;
+use network::warp::{EgoConfig, OdometryPose, PoseFollower, StepMotion};
 
 /// The incumbent's unseen-occupied rate times this is the candidate's
 /// ceiling when it is above `--gate-max-occupied`: the network may call
@@ -167,6 +176,8 @@ pub fn judge(
 #[derive(Debug)]
 pub struct HeldBack {
     pub frames: Vec<Observation>,
+    /// Each frame's scan pose (as long as `frames`; `None`: not moving).
+    pub poses: Vec<Option<OdometryPose>>,
     pub pieces: Vec<Range<usize>>,
     /// Changes whenever the frames do, so that the incumbent's score on
     /// unchanged frames (a recording's span) is computed once.
@@ -178,6 +189,7 @@ impl HeldBack {
     pub fn new(grid: &GridSpec, window: usize) -> Self {
         Self {
             frames: vec![Observation::empty(grid); window],
+            poses: vec![None; window],
             pieces: Vec::new(),
             generation: 0,
         }
@@ -188,10 +200,10 @@ impl HeldBack {
 #[derive(Debug)]
 pub struct Gate {
     config: GateConfig,
+    scorer: Scorer,
     incumbent: ModelPredictor,
     /// The incumbent's figures on the held-back frames of a generation.
     incumbent_figures: Option<(u64, Figures)>,
-    out: Occupancy,
     /// Candidates rejected so far, and the last one's reason.
     rejected: u64,
     last_reason: Option<String>,
@@ -209,13 +221,23 @@ pub enum Verdict {
 
 impl Gate {
     /// A gate whose incumbent is `initial` (the weights the filter runs
-    /// before this run publishes anything).
-    pub fn new(config: GateConfig, initial: &Params, grid: &GridSpec) -> Result<Self> {
+    /// before this run publishes anything), scoring moving pieces with the
+    /// run's `ego` settings.
+    pub fn new(
+        config: GateConfig,
+        initial: &Params,
+        grid: &GridSpec,
+        ego: EgoConfig,
+    ) -> Result<Self> {
         Ok(Self {
             config,
+            scorer: Scorer {
+                poses: PoseFollower::new(*grid, ego),
+                motions: Vec::new(),
+                out: Occupancy::zeros(grid),
+            },
             incumbent: predictor(initial)?,
             incumbent_figures: None,
-            out: Occupancy::zeros(grid),
             rejected: 0,
             last_reason: None,
             last_logged: None,
@@ -241,10 +263,10 @@ impl Gate {
     /// published candidate becomes the incumbent.
     pub fn check(&mut self, candidate: &Params, held_back: &HeldBack) -> Result<Verdict> {
         let mut model = predictor(candidate)?;
-        let theirs = Figures::from(&score(&mut model, held_back, &mut self.out)?);
+        let theirs = Figures::from(&self.scorer.score(&mut model, held_back)?);
         let ours = match self.incumbent_figures {
             Some((generation, figures)) if generation == held_back.generation => figures,
-            _ => Figures::from(&score(&mut self.incumbent, held_back, &mut self.out)?),
+            _ => Figures::from(&self.scorer.score(&mut self.incumbent, held_back)?),
         };
         self.incumbent_figures = Some((held_back.generation, ours));
         match judge(&self.config, &theirs, &ours) {
@@ -287,18 +309,38 @@ impl Gate {
     }
 }
 
-/// `model`'s score over every piece of `held_back`, pieces merged.
-fn score(
-    model: &mut ModelPredictor,
-    held_back: &HeldBack,
-    out: &mut Occupancy,
-) -> Result<RecordedScore> {
-    let pieces = held_back
-        .pieces
-        .iter()
-        .map(|piece| &held_back.frames[piece.clone()]);
-    score_pooled(model, pieces, FrameSchedule::OFFICIAL, out)
-        .context("Unable to score a snapshot on the held-back frames")
+/// Scores networks on held-back frames as the filter would run them.
+#[derive(Debug)]
+struct Scorer {
+    /// The run's pose rule, which turns held-back poses into motions.
+    poses: PoseFollower,
+    /// One piece's motions (reused).
+    motions: Vec<StepMotion>,
+    out: Occupancy,
+}
+
+impl Scorer {
+    /// `model`'s score over every piece of `held_back`, pieces merged, each
+    /// moved by its poses under the run's pose rule.
+    fn score(&mut self, model: &mut ModelPredictor, held_back: &HeldBack) -> Result<RecordedScore> {
+        let mut total = RecordedScore::new(FrameSchedule::OFFICIAL.blanked());
+        for piece in &held_back.pieces {
+            let poses = &held_back.poses[piece.clone()];
+            self.motions.clear();
+            self.motions.resize(poses.len(), StepMotion::Still);
+            self.poses.sequence(poses, &mut self.motions);
+            let score = score_recorded_moving(
+                model,
+                &held_back.frames[piece.clone()],
+                &self.motions,
+                FrameSchedule::OFFICIAL,
+                &mut self.out,
+            )
+            .context("Unable to score a snapshot on the held-back frames")?;
+            total.merge(&score);
+        }
+        Ok(total)
+    }
 }
 
 fn predictor(params: &Params) -> Result<ModelPredictor> {
@@ -407,7 +449,8 @@ mod tests {
             robot_col: 2,
             ..GridSpec::default()
         };
-        let mut gate = Gate::new(CONFIG, &Params::init(&grid, 0), &grid).unwrap();
+        let mut gate =
+            Gate::new(CONFIG, &Params::init(&grid, 0), &grid, EgoConfig::default()).unwrap();
         let why = Rejection {
             reasons: vec!["blind F1 0.610 < incumbent 0.700 - 0.02".into()],
         };
@@ -465,7 +508,7 @@ mod tests {
         // A decoder bias of -50 makes p ≈ 0 in every cell: blind F1 0.
         let mut initial = Params::init(&grid, 1);
         initial.decoder_bias.fill(-50.0);
-        let mut gate = Gate::new(CONFIG, &initial, &grid).unwrap();
+        let mut gate = Gate::new(CONFIG, &initial, &grid, EgoConfig::default()).unwrap();
         let h = held_back(&grid, 80);
         // The same weights pass.
         assert_eq!(gate.check(&initial, &h).unwrap(), Verdict::Publish);
@@ -485,5 +528,72 @@ mod tests {
         assert_eq!(gate.last_reason(), Some(why.to_string().as_str()));
         // The incumbent is still the initial weights: they pass again.
         assert_eq!(gate.check(&initial, &h).unwrap(), Verdict::Publish);
+    }
+
+    #[test]
+    fn moving_held_back_frames_are_scored_with_the_runs_pose_rule() {
+        let grid = GridSpec {
+            width: 8,
+            height: 8,
+            robot_row: 7,
+            robot_col: 4,
+            ..GridSpec::default()
+        };
+        let (w, cells) = (grid.width, grid.cells());
+        // The scanner drives 0.3 m a frame and sees every cell; a wall
+        // crosses its view at a row that changes every frame, so cells
+        // the last shown scan saw free fill up while the input is blank.
+        let mut h = HeldBack::new(&grid, 80);
+        for (t, (frame, pose)) in h.frames.iter_mut().zip(&mut h.poses).enumerate() {
+            let data = frame.as_slice_mut();
+            for c in 0..cells {
+                data[c] = 1.0;
+                data[cells + c] = f32::from(u8::from(c / w == 1 + t % 6));
+            }
+            *pose = Some(OdometryPose {
+                x: 0.3 * t as f64,
+                y: 0.0,
+                yaw: 0.0,
+            });
+        }
+        h.pieces = vec![0..40, 40..80];
+        let initial = Params::init(&grid, 1);
+        let incumbent_figures = |ego: EgoConfig| {
+            let mut gate = Gate::new(CONFIG, &initial, &grid, ego).unwrap();
+            assert_eq!(gate.check(&initial, &h).unwrap(), Verdict::Publish);
+            gate.incumbent_figures.unwrap().1
+        };
+        // Compensated: each piece as `eval --recording` scores a moving
+        // scanner (no moved-in cells are counted while it moves).
+        let mut expected = RecordedScore::new(FrameSchedule::OFFICIAL.blanked());
+        let mut model = ModelPredictor::new(&initial).unwrap();
+        let mut out = Occupancy::zeros(&grid);
+        for piece in &h.pieces {
+            let motions = network::score::recorded::motions(&grid, &h.poses[piece.clone()]);
+            assert!(
+                motions[1..]
+                    .iter()
+                    .all(|m| matches!(m, StepMotion::Moved(_)))
+            );
+            let score = score_recorded_moving(
+                &mut model,
+                &h.frames[piece.clone()],
+                &motions,
+                FrameSchedule::OFFICIAL,
+                &mut out,
+            )
+            .unwrap();
+            expected.merge(&score);
+        }
+        let on = incumbent_figures(EgoConfig::default());
+        assert_eq!(on, Figures::from(&expected));
+        assert_eq!(on.moved_in_cells, 0);
+        // With --ego-motion off the same frames are a scanner standing
+        // still, whose moved-in cells count.
+        let off = incumbent_figures(EgoConfig {
+            enabled: false,
+            ..EgoConfig::default()
+        });
+        assert!(off.moved_in_cells > 0, "{off:?}");
     }
 }

@@ -567,7 +567,8 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
                 crate::gate::OCCUPIED_FACTOR
             ));
             let incumbent = first_incumbent(plan, &trainer, outputs.resumed_at.is_some(), &log);
-            Some((Gate::new(config, &incumbent, &plan.grid)?, held_back))
+            let gate = Gate::new(config, &incumbent, &plan.grid, plan.trainer.ego_motion)?;
+            Some((gate, held_back))
         }
         None => None,
     };

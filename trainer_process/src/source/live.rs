@@ -225,7 +225,12 @@ impl LiveSource {
     /// Copies the held-back steps (the newest `held_back` of the ring) into
     /// `held`; false (nothing changed) until the ring holds that many.
     pub fn copy_held_back(&self, held: &mut HeldBack) -> bool {
-        match self.shared.lock().ring.copy_held_back(&mut held.frames) {
+        let held_back = self
+            .shared
+            .lock()
+            .ring
+            .copy_held_back(&mut held.frames, &mut held.poses);
+        match held_back {
             Some(pieces) => {
                 held.pieces = pieces;
                 held.generation += 1;

@@ -270,6 +270,7 @@ impl RecordingSource {
     pub fn held_back_frames(&self, window: usize) -> HeldBack {
         let mut held = HeldBack {
             frames: Vec::new(),
+            poses: Vec::new(),
             pieces: Vec::new(),
             generation: 0,
         };
@@ -281,11 +282,18 @@ impl RecordingSource {
             }
             held.frames
                 .resize(start + len, Observation::empty(&self.grid));
+            held.poses.resize(start + len, None);
             let draw = WindowDraw {
                 recording,
                 start: r.train_len,
             };
-            self.fill(draw, &mut held.frames[start..], None, None, None);
+            self.fill(
+                draw,
+                &mut held.frames[start..],
+                None,
+                None,
+                Some(&mut held.poses[start..]),
+            );
             held.pieces.push(start..start + len);
         }
         held

@@ -315,21 +315,28 @@ impl Ring {
         let start = (start.expect("pick < total") - self.dropped) as usize;
         self.copy_out(start, observations, targets, truth);
         if let Some(poses) = poses {
-            for (t, pose) in poses.iter_mut().enumerate() {
-                let (id, _) = self.steps.get(start + t).expect("window inside the ring");
-                *pose = id.pose;
-            }
+            self.copy_poses(start, poses);
         }
         true
     }
 
+    /// Copies the poses of the steps from position `start` out.
+    fn copy_poses(&self, start: usize, poses: &mut [Option<OdometryPose>]) {
+        for (t, pose) in poses.iter_mut().enumerate() {
+            let (id, _) = self.steps.get(start + t).expect("window inside the ring");
+            *pose = id.pose;
+        }
+    }
+
     /// Copies the held-back steps, oldest first, into `frames[..W]` and
-    /// returns the runs of them that are consecutive (split at segment
-    /// boundaries), as ranges of `frames`; `None` (nothing written) until
-    /// the ring holds `W` steps. `frames` holds at least `W`.
+    /// their scan poses into `poses[..W]`, and returns the runs of them that
+    /// are consecutive (split at segment boundaries), as ranges of `frames`;
+    /// `None` (nothing written) until the ring holds `W` steps. `frames` and
+    /// `poses` hold at least `W`.
     pub fn copy_held_back(
         &self,
         frames: &mut [Observation],
+        poses: &mut [Option<OdometryPose>],
     ) -> Option<Vec<std::ops::Range<usize>>> {
         let w = self.held_back;
         if w == 0 || self.steps.len() < w {
@@ -337,6 +344,7 @@ impl Ring {
         }
         let start = self.steps.len() - w;
         self.copy_out(start, &mut frames[..w], None, None);
+        self.copy_poses(start, &mut poses[..w]);
         let first = self.drawable_end();
         let pieces = self
             .segments
@@ -590,11 +598,12 @@ mod tests {
     fn held_back_steps_are_never_drawn_and_come_out_in_consecutive_pieces() {
         let mut ring = Ring::new(10, grid().cells(), false).holding_back(4);
         let mut frames = vec![Observation::empty(&grid()); 4];
+        let mut poses = vec![None; 4];
         for s in 0..5 {
             ring.push(id(s), &obs(s), None);
         }
         // One piece: all four frames.
-        let pieces = ring.copy_held_back(&mut frames).unwrap();
+        let pieces = ring.copy_held_back(&mut frames, &mut poses).unwrap();
         assert_eq!((pieces.len(), pieces[0].clone()), (1, 0..4));
         assert_eq!(
             frames.iter().map(tag_of).collect::<Vec<_>>(),
@@ -604,15 +613,34 @@ mod tests {
         assert_eq!(ring.window_count(2), 0);
         // A reset at seq 7 and 11, then the ring overflows: steps 3..=12 stored,
         // 9..=12 held back, windows only within 3..9 (segments 3..7 and 7..9).
+        // Every step but 10 carries a pose at x = its seq.
         for s in 5..13 {
             let reset = s == 7 || s == 11;
-            ring.push(StepId { reset, ..id(s) }, &obs(s), None);
+            let pose = (s != 10).then_some(OdometryPose {
+                x: s as f64,
+                y: 0.0,
+                yaw: 0.0,
+            });
+            ring.push(
+                StepId {
+                    reset,
+                    pose,
+                    ..id(s)
+                },
+                &obs(s),
+                None,
+            );
         }
-        assert_eq!(ring.copy_held_back(&mut frames), Some(vec![0..2, 2..4]));
+        assert_eq!(
+            ring.copy_held_back(&mut frames, &mut poses),
+            Some(vec![0..2, 2..4])
+        );
         assert_eq!(
             frames.iter().map(tag_of).collect::<Vec<_>>(),
             vec![9, 10, 11, 12]
         );
+        let xs: Vec<Option<f64>> = poses.iter().map(|p| p.map(|p| p.x)).collect();
+        assert_eq!(xs, [Some(9.0), None, Some(11.0), Some(12.0)]);
         assert_eq!(ring.window_count(2), 3 + 1);
         for w in draw_all(&ring, 2, 300) {
             assert!(
@@ -622,7 +650,7 @@ mod tests {
         }
         // A ring not holding back has nothing to copy.
         assert_eq!(
-            Ring::new(4, grid().cells(), false).copy_held_back(&mut frames),
+            Ring::new(4, grid().cells(), false).copy_held_back(&mut frames, &mut poses),
             None
         );
     }
