@@ -424,4 +424,65 @@ fn missed_scans_are_filled_and_an_outage_resets_both_counted() {
         (2 + 15, 2, 1, 1),
         "{summary:?}"
     );
+    assert_eq!(summary.warm_up_us, 0, "--wait block never warms up");
+}
+
+#[test]
+fn the_hybrid_wait_answers_every_scan_early_on_time_or_after_a_pause_and_counts_its_warm_up() {
+    // A 1 ms scanner with a 0.9 ms window: after each answer the filter is
+    // inside the window of the next scan, which this test sends only once
+    // it has the answer, so it warms up between every two scans.
+    let mut h = Harness::start(
+        "filt_hybrid",
+        &[
+            "--wait",
+            "hybrid",
+            "--warm-up-us",
+            "900",
+            "--scan-period-ms",
+            "1",
+        ],
+    );
+    let ipc = &h.pipeline.ipc;
+    let p = ports(ipc);
+    let notifier = ipc.notifier(&p._node, Topic::Scan).unwrap();
+    let base = now_ns() - 1_000_000_000;
+    let mut seq = 0;
+    let mut run = |hit: f32| {
+        seq += 1;
+        publish_scan_with(
+            &p.scans,
+            seq,
+            1,
+            0,
+            hit,
+            base + seq * 1_000_000,
+            ScanPose::NONE,
+        );
+        notifier.notify().unwrap();
+        answer(&p.answers, seq);
+    };
+    for _ in 0..50 {
+        run(5.0);
+    }
+    // The scenario, not a synchronisation: the scanner pauses for 20
+    // periods, past MAX_MISSED_PERIODS, so the filter is back to sleeping on
+    // the event; the next scan still wakes it.
+    std::thread::sleep(Duration::from_millis(20));
+    run(7.0);
+    drop(p);
+    let exit = h.filter.process.stop(Duration::from_secs(10)).unwrap();
+    assert!(exit.success(), "the filter exits cleanly: {exit:?}");
+    let stdout = h.filter.process.stdout();
+    let line = stdout
+        .lines()
+        .rev()
+        .find(|l| l.starts_with('{'))
+        .unwrap_or_else(|| panic!("no summary JSON in {stdout:?}"));
+    let summary: FilterSummary = serde_json::from_str(line).unwrap();
+    assert_eq!((summary.steps, summary.bad_scans), (51, 0), "{summary:?}");
+    assert!(
+        summary.warm_up_us > 0,
+        "it warmed up between scans: {summary:?}"
+    );
 }

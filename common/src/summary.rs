@@ -153,6 +153,10 @@ pub struct FilterSummary {
     pub gap_steps: u64,
     /// Resets on an outage beyond `--max-gap-steps` (also in `resets`).
     pub gap_resets: u64,
+    /// Time the step thread spent warming the core up before expected scans
+    /// (`--wait hybrid`), µs: its CPU cost (absent: none).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub warm_up_us: u64,
     /// Scans rejected for any reason: the sum of `rejections`.
     pub bad_scans: u64,
     pub rejections: RejectionCounts,
@@ -210,6 +214,11 @@ pub struct FilterBench {
     pub simd: String,
     /// Timed steps (after the warm-up).
     pub steps: u64,
+    /// With `--warm-up-us`: each scan was waited for as `--wait hybrid`
+    /// waits, warming the core up this many µs before it was due (absent:
+    /// a plain sleep, or back to back).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub warm_up_us: Option<u64>,
     /// Where the weights came from.
     pub weights: String,
     /// With `--ego-motion`: the same steps with a moving scanner (the
@@ -379,6 +388,7 @@ mod tests {
             resets: 1,
             gap_steps: 1,
             gap_resets: 0,
+            warm_up_us: 0,
             bad_scans: rejections.total(),
             rejections,
             stamps_flagged: 5,
@@ -500,6 +510,7 @@ mod tests {
             predict_ahead: 0,
             gap_steps: 0,
             rate_hz: None,
+            warm_up_us: None,
             simd: "avx512".into(),
             steps: 100,
             weights: "the shipped default weights (iteration 1000, loss 0.0347)".into(),
@@ -556,7 +567,7 @@ mod tests {
         // With --rate-hz the pacing comes as one more key.
         let paced = FilterBench {
             rate_hz: Some(100.0),
-            ..b
+            ..b.clone()
         };
         let line = sorted_keys_json(&paced).unwrap();
         assert!(
@@ -564,6 +575,18 @@ mod tests {
             "{line}"
         );
         assert_eq!(serde_json::from_str::<FilterBench>(&line).unwrap(), paced);
+        // With --warm-up-us the hybrid wait's window comes as one more key.
+        let hybrid = FilterBench {
+            rate_hz: Some(100.0),
+            warm_up_us: Some(1500),
+            ..b
+        };
+        let line = sorted_keys_json(&hybrid).unwrap();
+        assert!(
+            line.contains("\"steps\":100,\"warm_up_us\":1500,\"weights\""),
+            "{line}"
+        );
+        assert_eq!(serde_json::from_str::<FilterBench>(&line).unwrap(), hybrid);
     }
 
     #[test]

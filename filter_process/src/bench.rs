@@ -70,6 +70,16 @@ pub struct BenchArgs {
     /// sleep itself costs the step.
     #[arg(long, value_name = "US", requires = "rate_hz", default_value_t = 0)]
     pub spin_us: u64,
+    /// With --rate-hz: wait as `--wait hybrid` does, sleeping until this
+    /// many microseconds before each scan is due and running the filter's
+    /// warm-up bursts from then until it comes.
+    #[arg(
+        long,
+        value_name = "US",
+        requires = "rate_hz",
+        conflicts_with = "spin_us"
+    )]
+    pub warm_up_us: Option<u64>,
     /// The grid (the weights' unless flags replace parts of it).
     #[command(flatten)]
     pub grid: GridOverrideArgs,
@@ -117,10 +127,15 @@ pub fn run(args: BenchArgs) -> Result<()> {
     }
     let input = SyntheticScans::new(&grid, args.seed);
     let build = || Filter::new(grid, &params, path, args.predict_ahead);
+    let warm_up = match args.warm_up_us {
+        Some(us) => crate::cli::warm_up(crate::cli::WaitMode::Hybrid, Some(us))?,
+        None => std::time::Duration::ZERO,
+    };
     let pace = Pace {
         gap_steps: args.gap_steps,
         period,
         spin: std::time::Duration::from_micros(args.spin_us),
+        warm_up,
     };
     let (p, mean_us) = time_steps(&mut build()?, &input, args.steps, pace, false)?;
     let moving = if args.ego_motion {
@@ -150,6 +165,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
             predict_ahead: args.predict_ahead,
             gap_steps: args.gap_steps,
             rate_hz: args.rate_hz,
+            warm_up_us: args.warm_up_us,
             simd: path.to_string(),
             steps: args.steps,
             weights: source,
@@ -198,6 +214,8 @@ struct Pace {
     period: Option<std::time::Duration>,
     /// The end of each wait that is spun instead of slept.
     spin: std::time::Duration,
+    /// `--wait hybrid`'s window: zero for a plain sleep.
+    warm_up: std::time::Duration,
 }
 
 /// Steps `filter` through the warm-up and `steps` timed scans, each
@@ -233,12 +251,16 @@ fn time_steps(
         if let Some(period) = pace.period {
             // A scanner's next scan is one period after the last one was due.
             due += period;
-            let wake = due.checked_sub(pace.spin).unwrap_or(due);
-            if let Some(wait) = wake.checked_duration_since(std::time::Instant::now()) {
-                std::thread::sleep(wait);
-            }
-            while std::time::Instant::now() < due {
-                std::hint::spin_loop();
+            if pace.warm_up.is_zero() {
+                let wake = due.checked_sub(pace.spin).unwrap_or(due);
+                if let Some(wait) = wake.checked_duration_since(std::time::Instant::now()) {
+                    std::thread::sleep(wait);
+                }
+                while std::time::Instant::now() < due {
+                    std::hint::spin_loop();
+                }
+            } else {
+                wait_hybrid(filter, due, period, pace.warm_up);
             }
         }
         let t0 = now_ns();
@@ -252,6 +274,31 @@ fn time_steps(
         }
     }
     Ok((hist.percentiles(), total_ns as f64 / steps as f64 / 1e3))
+}
+
+/// Waits for a scan due at `due` as `--wait hybrid` waits for one
+/// expected a `period` after the last: the same [`crate::wake::plan`], the
+/// scan's arrival being `due` itself.
+fn wait_hybrid(
+    filter: &mut Filter,
+    due: std::time::Instant,
+    period: std::time::Duration,
+    warm_up: std::time::Duration,
+) {
+    let ns = |d: std::time::Duration| d.as_nanos() as u64;
+    let last = ns(period);
+    loop {
+        let now = std::time::Instant::now();
+        let Some(left) = due.checked_duration_since(now).filter(|d| !d.is_zero()) else {
+            return;
+        };
+        // Time measured from one period before `due` (the last scan).
+        let now_ns = last - ns(left).min(last);
+        match crate::wake::plan(now_ns, Some(0), Some(last), ns(warm_up)) {
+            crate::wake::WaitPlan::WarmUp => filter.warm_up(),
+            crate::wake::WaitPlan::Sleep(t) => std::thread::sleep(t.min(left)),
+        }
+    }
 }
 
 /// A full-circle scanner (720 beams from −π, like the simulator's default)

@@ -47,6 +47,12 @@ common::named_values! {
         Block => "block",
         /// Busy-poll the subscriber: lowest latency, burns the whole core.
         Spin => "spin",
+        /// Sleep on the event until --warm-up-us before the next scan is due
+        /// (the scanner's period: --scan-period-ms or learned from the
+        /// stamps), then keep the core's vector units busy until it comes:
+        /// the step as fast as in a hot loop, for up to 2 x --warm-up-us of
+        /// the core per scan.
+        Hybrid => "hybrid",
     }
 }
 
@@ -85,6 +91,10 @@ pub struct RunArgs {
     /// How the step thread waits for scans.
     #[arg(long, value_enum, default_value_t = WaitMode::Block)]
     pub wait: WaitMode,
+    /// With --wait hybrid: how long before (and after) each expected scan
+    /// the core is kept warm, microseconds [default: 1500].
+    #[arg(long, value_name = "US")]
+    pub warm_up_us: Option<u64>,
     /// SCHED_FIFO priority to request for the step thread (0 = don't ask).
     #[arg(long, allow_negative_numbers = true, default_value_t = 50)]
     pub fifo_priority: i32,
@@ -216,6 +226,8 @@ pub struct Plan {
     pub budget_ns: u64,
     pub predict_ahead: u32,
     pub wait: WaitMode,
+    /// `--wait hybrid`'s warm-up window on either side of an expected scan.
+    pub warm_up: Duration,
     pub core: Option<usize>,
     /// SCHED_FIFO priority to request; `None`: don't ask.
     pub fifo_priority: Option<i32>,
@@ -240,6 +252,7 @@ impl RunArgs {
             "Unable to use --status-interval {} since it must be a positive number",
             self.status_interval
         );
+        let warm_up = warm_up(self.wait, self.warm_up_us)?;
         let core = self.core.check()?;
         let path = kernel_path(self.simd)?;
         let (grid, params, weights_source) =
@@ -253,6 +266,7 @@ impl RunArgs {
             budget_ns: (self.budget_ms * 1e6) as u64,
             predict_ahead: self.predict_ahead,
             wait: self.wait,
+            warm_up,
             core,
             fifo_priority: (self.fifo_priority > 0).then_some(self.fifo_priority),
             status_interval: Duration::from_secs_f64(self.status_interval),
@@ -262,6 +276,30 @@ impl RunArgs {
                 .config(self.ego_motion == EgoMotionMode::On)?,
             gap_fill: self.gap_fill.config()?,
         })
+    }
+}
+
+/// The longest `--warm-up-us`: a tenth of a second, beyond any scanner's
+/// need (the measured need is 1.5–2 ms).
+pub const MAX_WARM_UP_US: u64 = 100_000;
+
+/// `--wait hybrid`'s warm-up window from `--warm-up-us`, which only that
+/// mode takes.
+pub fn warm_up(wait: WaitMode, warm_up_us: Option<u64>) -> Result<Duration> {
+    match (wait, warm_up_us) {
+        (WaitMode::Hybrid, None) => Ok(Duration::from_micros(crate::wake::DEFAULT_WARM_UP_US)),
+        (WaitMode::Hybrid, Some(us)) => {
+            anyhow::ensure!(
+                (1..=MAX_WARM_UP_US).contains(&us),
+                "Unable to use --warm-up-us {us} since it must be between 1 and {MAX_WARM_UP_US} microseconds"
+            );
+            Ok(Duration::from_micros(us))
+        }
+        (_, None) => Ok(Duration::ZERO),
+        (other, Some(_)) => anyhow::bail!(
+            "Unable to use --warm-up-us with --wait {} since only --wait hybrid warms the core up before a scan",
+            other.name()
+        ),
     }
 }
 
@@ -351,6 +389,34 @@ mod tests {
         }
         let argv = std::iter::once("filter_process").chain(args.iter().copied());
         <Cli as clap::Parser>::try_parse_from(argv).unwrap().grid
+    }
+
+    #[test]
+    fn the_warm_up_window_is_hybrids_own_and_bounded() {
+        let us = |d: Duration| d.as_micros() as u64;
+        assert_eq!(
+            us(warm_up(WaitMode::Hybrid, None).unwrap()),
+            crate::wake::DEFAULT_WARM_UP_US
+        );
+        assert_eq!(us(warm_up(WaitMode::Hybrid, Some(700)).unwrap()), 700);
+        assert_eq!(warm_up(WaitMode::Block, None).unwrap(), Duration::ZERO);
+        for (wait, given, needle) in [
+            (WaitMode::Hybrid, 0, "between 1 and 100000"),
+            (WaitMode::Hybrid, MAX_WARM_UP_US + 1, "between 1 and 100000"),
+            (
+                WaitMode::Block,
+                500,
+                "with --wait block since only --wait hybrid",
+            ),
+            (
+                WaitMode::Spin,
+                500,
+                "with --wait spin since only --wait hybrid",
+            ),
+        ] {
+            let e = warm_up(wait, Some(given)).unwrap_err().to_string();
+            assert!(e.contains(needle), "{e}");
+        }
     }
 
     #[test]

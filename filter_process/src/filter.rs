@@ -8,7 +8,7 @@ use common::grid::{Observation, Occupancy};
 use common::msg::{GridGeometry, OccupancyMsg, ScanMsg, ScanRejection};
 use common::scan::{ScanDecoder, ScanError, ScanGeometry};
 use network::forward::{Belief, Network, NetworkError, ShapeError, Workspace};
-use network::kernels::KernelPath;
+use network::kernels::{KernelPath, WarmUp};
 use network::model::Params;
 use thiserror::Error;
 
@@ -97,6 +97,8 @@ pub struct Filter {
     /// time: the first draw allocates, the step must not).
     run_id: u64,
     last: Option<(u64, u64)>,
+    /// The lanes of `--wait hybrid`'s warm-up bursts ([`Filter::warm_up`]).
+    warm: WarmUp,
 }
 
 impl Filter {
@@ -135,6 +137,7 @@ impl Filter {
             weights_run_id: 0,
             run_id: runtime::run::run_id(),
             last: None,
+            warm: WarmUp::new(),
         })
     }
 
@@ -159,6 +162,22 @@ impl Filter {
     /// `--scan-period-ms`).
     pub fn set_gap_fill(&mut self, config: GapConfig) {
         self.gaps.set_config(config);
+    }
+
+    /// The scanner's period, ns, once known (`--scan-period-ms`, or learned
+    /// from the stamps): when `--wait hybrid` expects the next scan.
+    pub fn scan_period_ns(&self) -> Option<u64> {
+        self.gaps.period_ns()
+    }
+
+    /// One warm-up burst on the network's kernel path
+    /// ([`crate::wake::BURST_ROUNDS`] rounds): `--wait hybrid` runs these
+    /// while a scan is due, so the step runs at the hot loop's speed. Does
+    /// not allocate or touch the belief.
+    pub fn warm_up(&mut self) {
+        self.network
+            .kernels()
+            .warm_up(&mut self.warm, crate::wake::BURST_ROUNDS);
     }
 
     /// The current belief (tests compare it across filters).

@@ -23,6 +23,7 @@ pub mod mailbox;
 pub mod run;
 pub mod status;
 mod step_loop;
+pub mod wake;
 
 pub use step_loop::READY_LINE;
 

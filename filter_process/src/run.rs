@@ -46,6 +46,7 @@ pub fn run(plan: Plan) -> Result<()> {
         predict_ahead: plan.predict_ahead,
         budget_ns: plan.budget_ns,
         wait: plan.wait,
+        warm_up_ns: plan.warm_up.as_nanos() as u64,
         core: plan.core,
         fifo_priority: plan.fifo_priority,
         max_steps: plan.steps,

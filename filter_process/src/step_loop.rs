@@ -2,7 +2,6 @@
 
 use std::sync::atomic::Ordering::Relaxed;
 use std::sync::{Arc, OnceLock};
-use std::time::Duration;
 
 use anyhow::{Context, Result};
 use common::geometry::GridSpec;
@@ -21,6 +20,7 @@ use crate::deadline::{Deadline, Verdict};
 use crate::filter::{Filter, Snapshot, StepError};
 use crate::mailbox::Mailbox;
 use crate::status::StatusBoard;
+use crate::wake::{self, WaitPlan};
 
 pub struct StepConfig {
     pub ipc: IpcConfig,
@@ -30,6 +30,8 @@ pub struct StepConfig {
     pub predict_ahead: u32,
     pub budget_ns: u64,
     pub wait: WaitMode,
+    /// `--wait hybrid`'s warm-up window, ns.
+    pub warm_up_ns: u64,
     pub core: Option<usize>,
     pub fifo_priority: Option<i32>,
     pub max_steps: u64,
@@ -125,6 +127,10 @@ fn run(cfg: StepConfig) -> Result<String> {
     let mut window_end = now_ns() + STATUS_WINDOW_NS;
     let mut held_back: Option<Box<Snapshot>> = None;
     let mut answered = 0u64;
+    // When the last scan was received (`--wait hybrid` expects the next
+    // one a period later).
+    let mut last_received_ns: Option<u64> = None;
+    let mut warm_up_ns = 0u64;
     // Everything the loop itself touches is mapped now, and prefaulted
     // (mlockall's MCL_FUTURE applied to it); what the process maps from here
     // on is other processes' segments, locked page by page as touched.
@@ -165,14 +171,29 @@ fn run(cfg: StepConfig) -> Result<String> {
                 // The timeout bounds how late a stop request or a weight
                 // snapshot is noticed when no scans come.
                 WaitMode::Block => {
-                    common::ipc::wait_for_notification(&scan_listener, Duration::from_millis(20))
+                    common::ipc::wait_for_notification(&scan_listener, wake::MAX_SLEEP)
                         .context("Unable to wait for scans")?;
+                }
+                WaitMode::Hybrid => {
+                    let period = filter.scan_period_ns();
+                    match wake::plan(now_ns(), last_received_ns, period, cfg.warm_up_ns) {
+                        WaitPlan::WarmUp => {
+                            let start = now_ns();
+                            filter.warm_up();
+                            warm_up_ns += now_ns() - start;
+                        }
+                        WaitPlan::Sleep(timeout) => {
+                            common::ipc::wait_for_notification(&scan_listener, timeout)
+                                .context("Unable to wait for scans")?;
+                        }
+                    }
                 }
             }
             continue;
         };
         // The stamps of crate::deadline: received (the step starts) ...
         let received_ns = now_ns();
+        last_received_ns = Some(received_ns);
         match filter.step(&sample) {
             Ok(ev) => {
                 StatusBoard::add(&board.gaps, ev.gap);
@@ -251,6 +272,7 @@ fn run(cfg: StepConfig) -> Result<String> {
         resets: s.resets,
         gap_steps: s.gap_steps,
         gap_resets: s.gap_resets,
+        warm_up_us: warm_up_ns / 1_000,
         bad_scans: s.rejected(),
         rejections: RejectionCounts(s.rejections),
         stamps_flagged: s.stamps_flagged,

@@ -30,7 +30,7 @@ fn paced_steps_wait_for_each_scans_period_and_say_their_rate() {
     assert_eq!((b.rate_hz, b.steps), (Some(400.0), 20));
     // 200 warm-up and 20 timed scans, each due 2.5 ms after the one before.
     assert!(wall >= 220.0 / 400.0, "{wall} s");
-    // A hybrid wait (sleep, then spin the last 1 ms) paces the same.
+    // Sleeping, then spinning the last 1 ms, paces the same.
     let started = Instant::now();
     let out = bench(&[
         "--json",
@@ -47,10 +47,45 @@ fn paced_steps_wait_for_each_scans_period_and_say_their_rate() {
         String::from_utf8_lossy(&out.stderr)
     );
     assert!(started.elapsed().as_secs_f64() >= 220.0 / 400.0);
+    // So does the filter's own hybrid wait (warm-up bursts the last 1 ms),
+    // and the JSON says its window.
+    let started = Instant::now();
+    let out = bench(&[
+        "--json",
+        "--steps",
+        "20",
+        "--rate-hz",
+        "400",
+        "--warm-up-us",
+        "1000",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(started.elapsed().as_secs_f64() >= 220.0 / 400.0);
+    let b: FilterBench = serde_json::from_str(String::from_utf8_lossy(&out.stdout).trim()).unwrap();
+    assert_eq!((b.rate_hz, b.warm_up_us), (Some(400.0), Some(1000)));
     // Back to back, no rate is reported.
     let out = bench(&["--json", "--steps", "20"]);
     let b: FilterBench = serde_json::from_str(String::from_utf8_lossy(&out.stdout).trim()).unwrap();
-    assert_eq!(b.rate_hz, None);
+    assert_eq!((b.rate_hz, b.warm_up_us), (None, None));
+    // A warm-up window needs a rate, and not a spin as well.
+    for args in [
+        &["--warm-up-us", "500"][..],
+        &[
+            "--rate-hz",
+            "100",
+            "--warm-up-us",
+            "500",
+            "--spin-us",
+            "100",
+        ][..],
+    ] {
+        let out = bench(&[&["--steps", "5"][..], args].concat());
+        assert!(!out.status.success(), "{args:?}");
+    }
 }
 
 #[test]

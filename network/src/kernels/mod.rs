@@ -89,6 +89,7 @@ mod packed;
 mod portable;
 #[cfg(target_arch = "x86_64")]
 pub(crate) mod vector;
+mod warm;
 mod winograd;
 #[cfg(target_arch = "x86_64")]
 mod x86;
@@ -100,6 +101,7 @@ use thiserror::Error;
 
 pub use buffer::{MAX_KERNEL, PAD, PaddedHwc, SLACK_PIXELS};
 pub use packed::{ConvWeights, Segment};
+pub use warm::WarmUp;
 pub use winograd::{WINOGRAD_KERNEL, WinogradScratch, WinogradWeights};
 
 /// One implementation of every kernel.
@@ -222,6 +224,27 @@ impl Kernels {
     #[inline]
     pub fn path(&self) -> KernelPath {
         self.path
+    }
+
+    /// Runs `rounds` rounds of the warm-up burst on `state`'s lanes in
+    /// this path's widest vectors (the [`warm`] module says why): a filter
+    /// waiting for a scan it expects soon keeps the core's vector units at
+    /// speed with it. About 2.5 ns a round on AVX2 (16 FMAs of 8 lanes).
+    pub fn warm_up(&self, state: &mut WarmUp, rounds: u32) {
+        let lanes = state.lanes_mut();
+        match self.path {
+            KernelPath::Portable => warm::portable(lanes, rounds),
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: `Kernels::new` chooses the AVX2 path only on a CPU with AVX2 + FMA.
+            KernelPath::Avx2 => unsafe { warm::avx2(lanes, rounds) },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: the AVX-512 path only on a CPU with AVX-512F.
+            KernelPath::Avx512 => unsafe { warm::avx512(lanes, rounds) },
+            #[cfg(not(target_arch = "x86_64"))]
+            KernelPath::Avx2 | KernelPath::Avx512 => {
+                unreachable!("Kernels::new refuses x86 paths elsewhere")
+            }
+        }
     }
 
     /// `out = act(bias + conv(concat(inputs), weights))`: a `k × k`, stride
