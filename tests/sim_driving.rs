@@ -1,6 +1,7 @@
-//! sim_process with the robot driving (`--robot-motion drive`): every scan
-//! carries a valid odometry pose, the one the simulator run in-process from
-//! the same seed reports, and the robot gets somewhere.
+//! sim_process with the robot driving (`--robot-motion drive`), through
+//! the people-indoor world and the paper's: every scan carries a valid
+//! odometry pose, the one the simulator run in-process from the same seed
+//! reports, and the robot gets somewhere.
 
 mod support;
 
@@ -16,7 +17,43 @@ const SEED: u64 = 4;
 
 #[test]
 fn a_driving_robot_publishes_its_odometry_pose_with_every_scan() {
-    let pipeline = Pipeline::new("sim_driving");
+    let config = SimConfig {
+        robot: RobotMotion::Drive(DriveConfig::default()),
+        ..SimConfig::people_indoor(PEOPLE_INDOOR_GRID)
+    };
+    publishes_the_poses_of(
+        "sim_driving",
+        &[
+            "--world",
+            "people-indoor",
+            "--resolution",
+            "0.2",
+            "--grid-width",
+            "80",
+            "--grid-height",
+            "80",
+            "--robot-row",
+            "40",
+            "--robot-col",
+            "40",
+        ],
+        config,
+    );
+}
+
+#[test]
+fn a_robot_driving_through_the_papers_world_publishes_its_pose_too() {
+    let config = SimConfig {
+        robot: RobotMotion::Drive(DriveConfig::paper(1.0)),
+        ..SimConfig::default()
+    };
+    publishes_the_poses_of("sim_driving_paper", &[], config);
+}
+
+/// Runs sim_process with `world` flags and `--robot-motion drive`, and
+/// checks its scans and poses against `config` simulated in-process.
+fn publishes_the_poses_of(name: &str, world: &[&str], config: SimConfig) {
+    let pipeline = Pipeline::new(name);
     let mut got: Vec<(ScanPose, Vec<u32>)> = Vec::new();
     {
         // Subscribe before the publisher exists, so nothing is missed.
@@ -24,20 +61,9 @@ fn a_driving_robot_publishes_its_odometry_pose_with_every_scan() {
         let scan_sub = pipeline.ipc.subscriber::<ScanMsg>(&node).unwrap();
         let listener = pipeline.ipc.listener(&node, Topic::Scan).unwrap();
         let mut args = pipeline.args();
+        args.extend(world.iter().map(|s| s.to_string()));
         args.extend(
             [
-                "--world",
-                "people-indoor",
-                "--resolution",
-                "0.2",
-                "--grid-width",
-                "80",
-                "--grid-height",
-                "80",
-                "--robot-row",
-                "40",
-                "--robot-col",
-                "40",
                 "--robot-motion",
                 "drive",
                 "--rate-hz",
@@ -77,10 +103,6 @@ fn a_driving_robot_publishes_its_odometry_pose_with_every_scan() {
     }
     assert_eq!(got.len(), STEPS, "scans received");
 
-    let config = SimConfig {
-        robot: RobotMotion::Drive(DriveConfig::default()),
-        ..SimConfig::people_indoor(PEOPLE_INDOOR_GRID)
-    };
     let mut reference = Simulator::new(config, SEED).unwrap();
     let mut ranges = vec![0.0f32; reference.scan_geometry().beam_count];
     for (k, (pose, bits)) in got.iter().enumerate() {

@@ -9,11 +9,16 @@
 //!   legtracker scanner (768 beams over 269.6°, 0.03–11 m, "0 = no
 //!   return", dropouts and errors).
 //!
-//! * `--robot-motion drive` (people-indoor only): the scanner drives
-//!   through the world ([`crate::robot`]) at up to `--robot-speed` m/s and
-//!   `--robot-turn-rate` rad/s, and each scan carries its odometry pose,
-//!   optionally with `--odometry-noise` and `--odometry-drift`. The default,
-//!   `off`, is the robot standing still, exactly as before.
+//! * `--robot-motion drive`: the scanner drives through the world
+//!   ([`crate::robot`]) at up to `--robot-speed` m/s and `--robot-turn-rate`
+//!   rad/s, and each scan carries its odometry pose, optionally with
+//!   `--odometry-noise` and `--odometry-drift`. The paper's world is in
+//!   cells and steps: a step lasts a nominal 0.1 s
+//!   ([`crate::robot::PAPER_STEP_HZ`]), so on its 1 m cells 1 m/s is 0.1
+//!   cells per step and 1 rad/s is 5.7° per step; its defaults
+//!   ([`DriveConfig::paper`]) are 5 cells/s (0.5 cells per step) and
+//!   1 rad/s. The default, `off`, is the robot standing still, exactly as
+//!   before.
 //!
 //! **The grid stays the grid flags'** (or the weights' for `eval`/`render`):
 //! a preset does not change them, since the grid is the contract between
@@ -63,9 +68,9 @@ common::named_values! {
         /// The scanner stands still at the grid's robot cell; scans carry
         /// no pose.
         Off => "off",
-        /// The scanner drives through the people-indoor world (straight
-        /// runs, turns, stops; never into walls, boxes or people) and each
-        /// scan carries its odometry pose.
+        /// The scanner drives through the world (straight runs, turns,
+        /// stops; never into walls, boxes, people or the paper's objects)
+        /// and each scan carries its odometry pose.
         Drive => "drive",
     }
 }
@@ -126,15 +131,18 @@ pub struct WorldArgs {
     #[arg(long, value_enum)]
     pub scanner: Option<ScannerPreset>,
     /// How the robot moves: `off` (stands still, scans carry no pose) or
-    /// `drive` (drives through the people-indoor world and publishes its
-    /// odometry pose with each scan; truth stays in the current sensor
-    /// frame).
+    /// `drive` (drives through the world and publishes its odometry pose
+    /// with each scan; truth stays in the current sensor frame).
     #[arg(long, value_enum, default_value_t = RobotMotionPreset::Off)]
     pub robot_motion: RobotMotionPreset,
-    /// Top speed of the driving robot, m/s [default: 1].
+    /// Top speed of the driving robot, m/s [default: 1; paper: 5 cells/s,
+    /// i.e. 0.5 cells per step, since a step of the paper's world lasts a
+    /// nominal 0.1 s (5 m/s on its 1 m cells)].
     #[arg(long, allow_negative_numbers = true)]
     pub robot_speed: Option<f32>,
-    /// Top turn rate of the driving robot, rad/s [default: 1].
+    /// Top turn rate of the driving robot, rad/s [default: 1, which is
+    /// 7.6° per step at 7.5 Hz and 5.7° per step in the paper's world's
+    /// nominal 0.1 s step].
     #[arg(long, allow_negative_numbers = true)]
     pub robot_turn_rate: Option<f32>,
     /// Odometry noise of the driving robot: relative standard deviation of
@@ -195,8 +203,7 @@ pub fn config_flag(e: &SimConfigError, beams: &'static str) -> &'static str {
         SimConfigError::Drive(DriveConfigError::TurnRate(_)) => "--robot-turn-rate",
         SimConfigError::Drive(DriveConfigError::OdometryNoise(_)) => "--odometry-noise",
         SimConfigError::Drive(DriveConfigError::OdometryDrift(_)) => "--odometry-drift",
-        SimConfigError::Drive(DriveConfigError::Length { .. })
-        | SimConfigError::DriveWithoutPeople => "--world/--robot-motion",
+        SimConfigError::Drive(DriveConfigError::Length { .. }) => "--world/--robot-motion",
         // The rest are not on the command line: the chosen world's defaults,
         // which cannot fail.
         _ => "--world/--shape",
@@ -248,12 +255,6 @@ impl WorldArgs {
                         "it has no people (its sizes and speeds are in cells)",
                     ));
                 }
-                if self.robot_motion != RobotMotionPreset::Off {
-                    return Err(refuse(
-                        "--robot-motion drive",
-                        "its objects' straight paths are planned around a robot standing still (drive through --world people-indoor)",
-                    ));
-                }
                 SimConfig {
                     grid,
                     shape: self.shape.unwrap_or(ShapeMode::Circle),
@@ -303,13 +304,15 @@ impl WorldArgs {
         if let Some(p) = self.error_rate {
             config.scanner.error_rate = p;
         }
-        config.robot = self.robot_motion()?;
+        config.robot = self.robot_motion(&grid)?;
         Ok(config)
     }
 
     /// The robot motion of `--robot-motion` and its flags (refused with
-    /// `off`, where the robot has no speed or odometry).
-    fn robot_motion(&self) -> Result<RobotMotion, WorldFlagError> {
+    /// `off`, where the robot has no speed or odometry), on the defaults of
+    /// the world ([`DriveConfig::paper`] scaled to `grid`'s cells, or
+    /// [`DriveConfig::default`]).
+    fn robot_motion(&self, grid: &GridSpec) -> Result<RobotMotion, WorldFlagError> {
         let flags = [
             ("--robot-speed", self.robot_speed),
             ("--robot-turn-rate", self.robot_turn_rate),
@@ -326,7 +329,10 @@ impl WorldArgs {
                 None => Ok(RobotMotion::Off),
             },
             RobotMotionPreset::Drive => {
-                let d = DriveConfig::default();
+                let d = match self.world {
+                    WorldPreset::Paper => DriveConfig::paper(grid.resolution),
+                    WorldPreset::PeopleIndoor => DriveConfig::default(),
+                };
                 Ok(RobotMotion::Drive(DriveConfig {
                     max_speed_mps: self.robot_speed.unwrap_or(d.max_speed_mps),
                     max_turn_rate: self.robot_turn_rate.unwrap_or(d.max_turn_rate),

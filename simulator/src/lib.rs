@@ -1,5 +1,6 @@
 //! The simulator: a robot with a 2D laser scanner, standing at the
-//! robot-frame origin or driving ([`robot`]), and objects moving around it.
+//! robot-frame origin or driving ([`robot`]) through either world, and
+//! objects moving around it.
 //! Two motion models:
 //!
 //! * the paper's scenario (§Experimental Results, the default, [`Motion::Crossing`]):
@@ -12,7 +13,8 @@
 //! Modules:
 //!
 //! * [`world`] — the paper's objects, arrivals, departures and the
-//!   collision-free look-ahead;
+//!   collision-free look-ahead (around the driving robot's planned path when
+//!   it drives);
 //! * [`structure`] — walls and boxes, the scene kinds, exact ray/segment
 //!   intersection and the structure's truth rule;
 //! * [`people`] — the people motion model;
@@ -39,7 +41,7 @@
 //! **Frames.** A robot standing still is the world frame's origin: the
 //! world is simulated in the robot frame, as it always was. A driving
 //! robot's world lives in the odometry frame, and each step the structure
-//! and the people are moved into the current sensor frame before the scan
+//! and the movers are moved into the current sensor frame before the scan
 //! is cast and the truth rasterised; everything a [`Simulator`] hands out
 //! (scans, truth, objects, structure) is in the current sensor frame, and
 //! [`Simulator::true_pose`] / [`Simulator::odometry_pose`] say where that
@@ -140,8 +142,7 @@ pub struct SimConfig {
     /// Crossing: candidates drawn per attempted spawn before giving up until the next step.
     pub spawn_attempts: u32,
     pub scanner: ScannerConfig,
-    /// Whether the robot stands still (the default) or drives (people
-    /// worlds only).
+    /// Whether the robot stands still (the default) or drives.
     pub robot: RobotMotion,
 }
 
@@ -250,11 +251,6 @@ pub enum SimConfigError {
     /// The driving robot's profile or odometry is invalid.
     #[error(transparent)]
     Drive(#[from] DriveConfigError),
-    /// The robot is to drive through the paper's world.
-    #[error(
-        "Unable to drive the robot through the paper's world since its objects' straight paths are planned around a robot standing at the origin (drive through --world people-indoor)"
-    )]
-    DriveWithoutPeople,
     /// The grid's cells are too coarse for the smallest person.
     #[error(
         "Unable to simulate people of radius {radius} m on cells of {resolution} m since a person must cover a cell centre wherever it stands (cells of at most {max} m; the people-indoor grid is 80x80 cells of 0.2 m with the robot at row 40, column 40)"
@@ -273,9 +269,6 @@ impl SimConfig {
         self.scanner.resolve(&self.grid)?;
         if let RobotMotion::Drive(drive) = &self.robot {
             drive.validate()?;
-            if self.motion == Motion::Crossing {
-                return Err(SimConfigError::DriveWithoutPeople);
-            }
         }
         if let Motion::People(people) = &self.motion {
             return self.validate_people(people);
@@ -438,7 +431,9 @@ impl Simulator {
         let scanner = Scanner::new(&config.scanner, &config.grid)?;
         let streams = streams(seed);
         let movers = match &config.motion {
-            Motion::Crossing => Movers::Crossing(world::World::new(&config, streams.world)),
+            Motion::Crossing => {
+                Movers::Crossing(world::World::new(&config, streams.world, streams.robot))
+            }
             Motion::People(people) => Movers::People(Box::new(people::PeopleWorld::new(
                 &config,
                 people,
@@ -470,7 +465,7 @@ impl Simulator {
     pub fn reset(&mut self, seed: u64) {
         let streams = streams(seed);
         match &mut self.movers {
-            Movers::Crossing(w) => w.reset(streams.world),
+            Movers::Crossing(w) => w.reset(streams.world, streams.robot),
             Movers::People(w) => w.reset(streams.world, streams.robot),
         }
         self.sensor_rng = streams.sensor;
@@ -479,11 +474,22 @@ impl Simulator {
 
     /// Computes the structure's ranges and raster: once per episode for a
     /// robot standing still (neither it nor the structure moves), and of
-    /// every step's sensor frame for a driving one.
+    /// every step's sensor frame for a driving one, whose view of the
+    /// movers it refreshes too.
     fn bake_structure(&mut self) {
-        let Movers::People(w) = &self.movers else {
-            // The paper's world never has structure: the buffers stay as built.
-            return;
+        let w = match &self.movers {
+            Movers::People(w) => w,
+            Movers::Crossing(w) => {
+                // The paper's world never has structure: the buffers stay as
+                // built, and only the objects move into the sensor frame.
+                if let (Some(view), Some(robot)) = (&mut self.view, w.robot()) {
+                    let frame = &robot.robot_from_odom;
+                    view.objects.clear();
+                    view.objects
+                        .extend(w.objects().iter().map(|o| o.moved(frame)));
+                }
+                return;
+            }
         };
         let structure = match (&mut self.view, w.robot()) {
             (Some(view), Some(robot)) => {
@@ -542,11 +548,12 @@ impl Simulator {
         }
     }
 
-    /// The driving robot, if it drives.
-    fn robot(&self) -> Option<&robot::Robot> {
+    /// The driving robot's true and reported poses at the current step, if
+    /// it drives.
+    fn robot_poses(&self) -> Option<(RobotPose, RobotPose)> {
         match &self.movers {
-            Movers::People(w) => w.robot(),
-            Movers::Crossing(_) => None,
+            Movers::People(w) => w.robot().map(|r| (r.pose(), r.odometry())),
+            Movers::Crossing(w) => w.robot().map(|r| (r.pose, r.odometry)),
         }
     }
 
@@ -555,8 +562,8 @@ impl Simulator {
     /// what the scans and the truth are taken from. The identity for a
     /// robot standing still.
     pub fn true_pose(&self) -> RobotPose {
-        self.robot()
-            .map_or(RobotPose::default(), robot::Robot::pose)
+        self.robot_poses()
+            .map_or(RobotPose::default(), |(pose, _)| pose)
     }
 
     /// The pose the robot's odometry reports at the current step (the true
@@ -565,7 +572,7 @@ impl Simulator {
     /// compensates by. `None` for a robot standing still, whose scans carry
     /// no pose.
     pub fn odometry_pose(&self) -> Option<RobotPose> {
-        self.robot().map(robot::Robot::odometry)
+        self.robot_poses().map(|(_, odometry)| odometry)
     }
 
     pub fn config(&self) -> &SimConfig {

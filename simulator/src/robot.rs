@@ -1,7 +1,10 @@
 //! The moving robot (`--robot-motion drive`): the scanner drives through the
 //! people-indoor world on a seeded profile of straight runs, turns and
 //! stops, never into a wall, a box or a person, and reports its pose as a
-//! wheel odometry would (optionally noisy and drifting).
+//! wheel odometry would (optionally noisy and drifting). It drives through
+//! the paper's world too, on the same profile: there it meets nothing (the
+//! objects are planned around its future path, see [`crate::world`]), and a
+//! step lasts a nominal [`PAPER_STEP_HZ`]⁻¹ s ([`DriveConfig::paper`]).
 //!
 //! **Frames.** The world (structure and people) lives in the odometry frame
 //! `odom`, which is the robot frame at the episode's first step: the robot
@@ -58,6 +61,13 @@ use common::msg::ScanPose;
 /// Candidate headings tried when the way ahead is blocked.
 const HEADINGS: usize = 16;
 
+/// Nominal steps per second of the paper's world, whose objects move in
+/// cells per step: it turns the driving robot's speeds (m/s, rad/s) and its
+/// profile's durations (seconds) into steps. At 10 Hz the profile's straight
+/// runs last 15–60 steps and its stops 5–30, long enough to be seen as
+/// manoeuvres, and a turn rate of 1 rad/s is 5.7° per step.
+pub const PAPER_STEP_HZ: f32 = 10.0;
+
 /// The pose of the robot in the odometry frame, `odom_from_robot`: metres,
 /// yaw in radians counter-clockwise from the odometry frame's `+x`.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -109,12 +119,13 @@ pub enum RobotMotion {
     /// The scanner stands at the grid's robot cell; scans carry no pose.
     #[default]
     Off,
-    /// The scanner drives through the world (people worlds only).
+    /// The scanner drives through the world.
     Drive(DriveConfig),
 }
 
 /// The driving profile and odometry, in metres, seconds and radians (the
-/// step lasts `1 / scan_hz` of the people model).
+/// step lasts `1 / scan_hz` of the people model, or `1 / PAPER_STEP_HZ` in
+/// the paper's world).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DriveConfig {
     /// Top speed, m/s (`--robot-speed`).
@@ -144,6 +155,24 @@ impl Default for DriveConfig {
             odometry_drift: 0.0,
             safety_m: 0.6,
             arena_radius_m: 5.0,
+        }
+    }
+}
+
+impl DriveConfig {
+    /// The paper's world's robot on cells of `resolution` metres, scaled
+    /// with the cells as the world's objects are: up to 0.5 cells per step
+    /// (5 cells/s at [`PAPER_STEP_HZ`]; the objects move 0.3–1.5 cells per
+    /// step), up to 1 rad/s (5.7° per step), exact odometry, a look-ahead of
+    /// 2 cells and an arena of 50 cells (the world has no walls: the arena
+    /// only keeps the odometry frame's coordinates small over long runs).
+    pub fn paper(resolution: f32) -> Self {
+        Self {
+            max_speed_mps: 5.0 * resolution,
+            max_turn_rate: 1.0,
+            safety_m: 2.0 * resolution,
+            arena_radius_m: 50.0 * resolution,
+            ..Self::default()
         }
     }
 }
@@ -224,7 +253,7 @@ impl Rigid {
     }
 
     /// `odom_from_robot` of `pose`, and its inverse.
-    fn of(pose: &RobotPose) -> (Self, Self) {
+    pub(crate) fn of(pose: &RobotPose) -> (Self, Self) {
         let angle = pose.yaw as f32;
         let rotation = Vec2::new(pose.yaw.cos() as f32, pose.yaw.sin() as f32);
         let translation = Vec2::new(pose.x as f32, pose.y as f32);

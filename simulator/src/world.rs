@@ -30,12 +30,36 @@
 //! shared interval is computed in closed form (in `f64`), not sampled.
 //! Squares use their circumscribed radius, so the test is conservative for
 //! them.
+//!
+//! **A driving robot** (`--robot-motion drive`, [`crate::robot`]). The
+//! objects then move in straight lines in the odometry frame, and the robot
+//! drives its seeded profile among them without reacting to anything (the
+//! world has no walls; it keeps to its arena). Its profile is driven
+//! [`Plan`]'s horizon ahead of the world, so when an object is created the
+//! robot's poses over the object's whole life are known: a candidate is
+//! accepted only if, at every step and along every step's chord, its
+//! bounding circle stays further than its bounding radius + the robot
+//! radius + the clearance from the robot's centre (the closest approach of
+//! the two straight motions within each step, in closed form), and from the
+//! other objects as before (both are straight lines in the odometry frame).
+//! Its life is decided per step against the robot's planned poses: it
+//! departs at the first step its centre is outside the departure region
+//! around the robot's pose *at that step*, so objects the grid leaves behind
+//! go, out of sight; a candidate that would not leave within the horizon is
+//! rejected, which bounds every life. Initial objects and arrivals are drawn
+//! as before in the current robot frame (on the grid, and just outside its
+//! border heading for a point of it) and mapped into the odometry frame.
+//! Squares stay axis-aligned in the sensor frame: the scanner and the truth
+//! know only axis-aligned squares, so a square turns with the robot (its
+//! orientation is not part of what is tracked).
 
 use glam::{DVec2, Vec2};
 use rand::Rng;
 use rand_pcg::Pcg64Mcg;
 
-use super::{ShapeMode, SimConfig};
+use super::robot::{PAPER_STEP_HZ, Rigid, Robot, RobotPose};
+use super::structure::Structure;
+use super::{RobotMotion, ShapeMode, SimConfig};
 use common::geometry::GridSpec;
 use common::msg::{ObjectState, SHAPE_CIRCLE, SHAPE_SQUARE};
 
@@ -251,7 +275,98 @@ struct Draw {
     velocity: Vec2,
 }
 
-/// The set of objects and their evolution, driven by its own RNG stream.
+/// Where the driving robot is at one step.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct PlannedPose {
+    /// The true pose, `odom_from_robot`.
+    pub(crate) pose: RobotPose,
+    /// What the odometry reports.
+    pub(crate) odometry: RobotPose,
+    pub(crate) odom_from_robot: Rigid,
+    pub(crate) robot_from_odom: Rigid,
+}
+
+impl PlannedPose {
+    fn of(robot: &Robot) -> Self {
+        Self {
+            pose: robot.pose(),
+            odometry: robot.odometry(),
+            odom_from_robot: *robot.odom_from_robot(),
+            robot_from_odom: *robot.robot_from_odom(),
+        }
+    }
+
+    fn position(&self) -> Vec2 {
+        self.odom_from_robot.translation
+    }
+}
+
+/// The driving robot's profile, driven `horizon` steps ahead of the world:
+/// `poses[k]` is its pose at step `world.step + k`, for `k` in
+/// `0..=horizon`.
+#[derive(Debug, Clone)]
+struct Plan {
+    /// The robot at the last planned step.
+    robot: Robot,
+    poses: std::collections::VecDeque<PlannedPose>,
+    horizon: u64,
+    /// What the robot drives among: nothing (the objects keep clear of it).
+    nothing: Structure,
+}
+
+impl Plan {
+    /// A robot at the origin for `drive`, planned `horizon` steps ahead.
+    fn new(
+        drive: &crate::DriveConfig,
+        reach: f32,
+        horizon: u64,
+        rngs: (Pcg64Mcg, Pcg64Mcg),
+    ) -> Self {
+        let mut plan = Self {
+            robot: Robot::new(drive, PAPER_STEP_HZ, reach, rngs.0, rngs.1),
+            poses: std::collections::VecDeque::with_capacity(horizon as usize + 1),
+            horizon,
+            nothing: Structure::empty(),
+        };
+        plan.fill();
+        plan
+    }
+
+    fn reset(&mut self, rngs: (Pcg64Mcg, Pcg64Mcg)) {
+        self.robot.reset(rngs.0, rngs.1);
+        self.fill();
+    }
+
+    /// Plans steps 0 to `horizon` from the robot at its start.
+    fn fill(&mut self) {
+        self.poses.clear();
+        self.poses.push_back(PlannedPose::of(&self.robot));
+        for _ in 0..self.horizon {
+            self.drive_one();
+        }
+    }
+
+    /// Drops the current step and plans one more (the length stays
+    /// `horizon + 1`: the deque never grows).
+    fn advance(&mut self) {
+        self.poses.pop_front();
+        self.drive_one();
+    }
+
+    fn drive_one(&mut self) {
+        self.robot.drive(&self.nothing, &[]);
+        self.poses.push_back(PlannedPose::of(&self.robot));
+    }
+
+    /// The pose at the current step.
+    fn current(&self) -> &PlannedPose {
+        &self.poses[0]
+    }
+}
+
+/// The set of objects and their evolution, driven by its own RNG stream;
+/// and the driving robot's plan when it drives (the objects are then in
+/// the odometry frame).
 #[derive(Debug, Clone)]
 pub(crate) struct World {
     params: Params,
@@ -259,11 +374,13 @@ pub(crate) struct World {
     next_id: u32,
     step: u64,
     rng: Pcg64Mcg,
+    plan: Option<Box<Plan>>,
 }
 
 impl World {
-    /// A world for a validated `config`, populated for step 0.
-    pub(crate) fn new(config: &SimConfig, rng: Pcg64Mcg) -> Self {
+    /// A world for a validated `config`, populated for step 0; `robot_rngs`
+    /// drive the robot and its odometry if it drives.
+    pub(crate) fn new(config: &SimConfig, rng: Pcg64Mcg, robot_rngs: (Pcg64Mcg, Pcg64Mcg)) -> Self {
         let res = config.grid.resolution;
         let grid = Rect::of_grid(&config.grid);
         let params = Params {
@@ -285,21 +402,47 @@ impl World {
             clearance: f64::from(config.clearance_cells * res),
             spawn_attempts: config.spawn_attempts,
         };
+        let plan = match &config.robot {
+            RobotMotion::Off => None,
+            RobotMotion::Drive(drive) => {
+                // Twice the time the slowest object takes to cross the
+                // departure region's diagonal: only an object that keeps
+                // pace with the robot for that long is refused.
+                let extent = params.departure.hi - params.departure.lo;
+                let horizon = (2.0 * extent.length() / params.speed.0).ceil() as u64;
+                Some(Box::new(Plan::new(
+                    drive,
+                    params.robot_radius as f32,
+                    horizon,
+                    robot_rngs,
+                )))
+            }
+        };
         let mut world = Self {
             objects: Vec::with_capacity(params.max_objects),
             params,
             next_id: 0,
             step: 0,
             rng,
+            plan,
         };
         world.populate();
         world
     }
 
-    /// Starts a new episode at step 0 with a fresh RNG stream.
-    pub(crate) fn reset(&mut self, rng: Pcg64Mcg) {
+    /// Starts a new episode at step 0 with fresh RNG streams.
+    pub(crate) fn reset(&mut self, rng: Pcg64Mcg, robot_rngs: (Pcg64Mcg, Pcg64Mcg)) {
         self.rng = rng;
+        if let Some(plan) = &mut self.plan {
+            plan.reset(robot_rngs);
+        }
         self.populate();
+    }
+
+    /// Where the driving robot is at the current step (`None` when it
+    /// stands still).
+    pub(crate) fn robot(&self) -> Option<&PlannedPose> {
+        self.plan.as_deref().map(Plan::current)
     }
 
     pub(crate) fn objects(&self) -> &[Object] {
@@ -331,6 +474,9 @@ impl World {
     /// One step: move, let departed objects go, maybe admit an arrival.
     pub(crate) fn advance(&mut self) {
         self.step += 1;
+        if let Some(plan) = &mut self.plan {
+            plan.advance();
+        }
         let step = self.step;
         for o in &mut self.objects {
             o.centre = o.origin + o.velocity * (step - o.birth_step) as f32;
@@ -376,12 +522,16 @@ impl World {
                 centre,
                 velocity,
             } = draw(self);
-            let exit = self.params.departure.exit_time(centre, velocity);
-            // `exit` is finite: speeds are positive, so one axis moves.
-            if !(exit >= 0.0 && exit.is_finite()) {
+            let (centre, velocity) = match self.robot() {
+                None => (centre, velocity),
+                Some(at) => (
+                    at.odom_from_robot.point(centre),
+                    at.odom_from_robot.vector(velocity),
+                ),
+            };
+            let Some(life) = self.life(centre, velocity) else {
                 continue;
-            }
-            let life = exit.floor() as u64;
+            };
             let candidate = Object {
                 id: self.next_id,
                 shape,
@@ -401,6 +551,28 @@ impl World {
         false
     }
 
+    /// The last step (after now) at which an object born now at `centre`
+    /// with `velocity` still exists, or `None` if it would never leave (a
+    /// robot standing still) or not within the plan's horizon (a driving
+    /// one).
+    fn life(&self, centre: Vec2, velocity: Vec2) -> Option<u64> {
+        let Some(plan) = &self.plan else {
+            let exit = self.params.departure.exit_time(centre, velocity);
+            // `exit` is finite: speeds are positive, so one axis moves.
+            return (exit >= 0.0 && exit.is_finite()).then(|| exit.floor() as u64);
+        };
+        // It departs at the first step its centre is outside the departure
+        // region around the robot's pose at that step.
+        (1..=plan.horizon)
+            .find(|&k| {
+                let at = plan.poses[k as usize]
+                    .robot_from_odom
+                    .point(centre + velocity * k as f32);
+                !self.params.departure.contains(at)
+            })
+            .map(|k| k - 1)
+    }
+
     /// Whether `c` (born now) stays clear of the robot and of every object
     /// for as long as both exist.
     fn is_clear(&self, c: &Object) -> bool {
@@ -410,7 +582,11 @@ impl World {
         let c_vel = c.velocity.as_dvec2();
         let c_radius = f64::from(c.bounding_radius());
 
-        if closest_approach(c_pos, c_vel, c_life) <= c_radius + self.params.robot_radius {
+        let robot_clear = match &self.plan {
+            None => closest_approach(c_pos, c_vel, c_life) > c_radius + self.params.robot_radius,
+            Some(plan) => self.clear_of_plan(c, plan),
+        };
+        if !robot_clear {
             return false;
         }
         self.objects.iter().all(|o| {
@@ -422,6 +598,30 @@ impl World {
                 shared,
             );
             gap > c_radius + f64::from(o.bounding_radius()) + self.params.clearance
+        })
+    }
+
+    /// Whether `c` (born now) keeps its bounding radius plus the robot
+    /// radius plus the clearance from the driving robot's centre over its
+    /// whole life:
+    /// at every step and along every step's chord (both move straight within
+    /// a step, so each step's closest approach is in closed form).
+    fn clear_of_plan(&self, c: &Object, plan: &Plan) -> bool {
+        let p = &self.params;
+        let reach = f64::from(c.bounding_radius()) + p.robot_radius + p.clearance;
+        let last = c.depart_step - 1 - self.step;
+        let apart = |k: u64| {
+            (c.centre + c.velocity * k as f32 - plan.poses[k as usize].position()).as_dvec2()
+        };
+        let mut before = apart(0);
+        if before.length() <= reach {
+            return false;
+        }
+        (1..=last).all(|k| {
+            let now = apart(k);
+            let gap = closest_approach(before, now - before, 1.0);
+            before = now;
+            gap > reach
         })
     }
 

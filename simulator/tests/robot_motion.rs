@@ -4,7 +4,10 @@
 //! and truth are in the current sensor frame, the published pose is the
 //! true one unless noise or drift is asked for, the robot standing still is
 //! bit-identical to before the mode existed, and bad flags give one-line
-//! errors naming the flag.
+//! errors naming the flag. In the paper's world: no object ever comes near
+//! the driving robot or another object, objects move in straight lines in
+//! the odometry frame and arrive and leave out of sight, counts stay within
+//! bounds, and the robot gets about.
 
 use clap::Parser;
 use common::geometry::GridSpec;
@@ -14,7 +17,7 @@ use simulator::cli::{WorldArgs, WorldError, config_flag};
 use simulator::structure::point_segment_distance;
 use simulator::{
     DriveConfig, Motion, PEOPLE_INDOOR_GRID, PeopleConfig, RobotMotion, RobotPose, ScannerConfig,
-    SimConfig, Simulator,
+    ShapeMode, SimConfig, Simulator,
 };
 
 test_support::count_allocations!();
@@ -512,28 +515,231 @@ fn the_published_pose_is_the_true_one_unless_noise_or_drift_is_asked_for() {
 
 #[test]
 fn driving_allocates_nothing_after_construction() {
-    let mut sim = Simulator::new(
-        driving(DriveConfig {
-            odometry_noise: 0.02,
-            odometry_drift: 0.01,
-            ..DriveConfig::default()
-        }),
-        2,
-    )
-    .unwrap();
-    let mut msg = zeroed_scan();
-    let mut cells = vec![0u8; PEOPLE_INDOOR_GRID.cells()];
-    let (allocations, ()) = test_support::allocations_during(|| {
-        for seed in 0..3 {
-            sim.reset(seed);
-            for _ in 0..200 {
-                sim.step();
-                sim.scan_into_msg(&mut msg);
+    let noisy = |d: DriveConfig| DriveConfig {
+        odometry_noise: 0.02,
+        odometry_drift: 0.01,
+        ..d
+    };
+    for config in [
+        driving(noisy(DriveConfig::default())),
+        paper_driving(ShapeMode::Mixed, noisy(DriveConfig::paper(1.0))),
+    ] {
+        let mut sim = Simulator::new(config.clone(), 2).unwrap();
+        let mut msg = zeroed_scan();
+        let mut cells = vec![0u8; config.grid.cells()];
+        let (allocations, ()) = test_support::allocations_during(|| {
+            for seed in 0..3 {
+                sim.reset(seed);
+                for _ in 0..200 {
+                    sim.step();
+                    sim.scan_into_msg(&mut msg);
+                    sim.truth_into(&mut cells).unwrap();
+                }
+            }
+        });
+        assert_eq!(allocations, 0);
+    }
+}
+
+// ------------------------------------------------------ the paper's world
+
+fn paper_driving(shape: ShapeMode, drive: DriveConfig) -> SimConfig {
+    SimConfig {
+        shape,
+        robot: RobotMotion::Drive(drive),
+        ..SimConfig::default()
+    }
+}
+
+/// Distance from `p` to the rectangle `grid` covers (0 inside).
+fn outside_grid(grid: &GridSpec, p: Vec2) -> f32 {
+    let res = grid.resolution;
+    let hi = Vec2::new(
+        (grid.robot_row as f32 + 0.5) * res,
+        (grid.robot_col as f32 + 0.5) * res,
+    );
+    let lo = hi - Vec2::new(grid.height as f32 * res, grid.width as f32 * res);
+    (lo - p).max(p - hi).max(Vec2::ZERO).length()
+}
+
+/// An object's straight line in the odometry frame: where and when it was
+/// first seen, its velocity, and where it was last seen.
+struct Track {
+    first_step: u64,
+    origin: Vec2,
+    velocity: Vec2,
+    last: Vec2,
+}
+
+#[test]
+fn the_papers_objects_never_come_near_the_driving_robot_or_each_other() {
+    let mut closest = f32::INFINITY;
+    let mut departures = 0usize;
+    for (shape, drive) in [
+        (ShapeMode::Circle, DriveConfig::paper(1.0)),
+        (ShapeMode::Mixed, DriveConfig::paper(1.0)),
+        // A fast robot, to put the look-ahead to work.
+        (
+            ShapeMode::Circle,
+            DriveConfig {
+                max_speed_mps: 12.0,
+                max_turn_rate: 2.0,
+                ..DriveConfig::paper(1.0)
+            },
+        ),
+    ] {
+        let config = paper_driving(shape, drive);
+        let grid = config.grid;
+        let res = grid.resolution;
+        let margin = config.departure_margin_cells * res;
+        for seed in 0..24u64 {
+            let mut sim = Simulator::new(config.clone(), seed).unwrap();
+            let mut tracks = std::collections::HashMap::<u32, Track>::new();
+            let mut cells = vec![0u8; grid.cells()];
+            for _ in 0..600 {
+                let step = sim.step_index();
+                let n = sim.objects().len();
+                assert!(
+                    (config.min_objects..=config.max_objects).contains(&n),
+                    "seed {seed} step {step}: {n} objects"
+                );
+                let odom = sim.true_pose().odom_from_robot();
+                let to_odom = |p: Vec2| odom.transform_point2(p.as_dvec2()).as_vec2();
+                let objects = sim.objects();
+                for (i, a) in objects.iter().enumerate() {
+                    // In the sensor frame the robot is the origin.
+                    let gap = a.centre.length() - a.bounding_radius();
+                    assert!(
+                        gap > (config.robot_radius_cells + config.clearance_cells) * res - 1e-3,
+                        "seed {seed} step {step}: object {} is {gap} m from the robot",
+                        a.id
+                    );
+                    closest = closest.min(gap);
+                    for b in &objects[i + 1..] {
+                        let gap = (a.centre - b.centre).length();
+                        assert!(
+                            gap > a.bounding_radius() + b.bounding_radius(),
+                            "seed {seed} step {step}: objects {} and {} overlap",
+                            a.id,
+                            b.id
+                        );
+                    }
+                    // A straight line at a constant velocity in the odometry
+                    // frame, arriving out of sight.
+                    let at = to_odom(a.centre);
+                    let velocity = odom.transform_vector2(a.velocity.as_dvec2()).as_vec2();
+                    let track = tracks.entry(a.id).or_insert_with(|| {
+                        if step > 0 {
+                            let out = outside_grid(&grid, a.centre);
+                            assert!(
+                                out >= a.bounding_radius() - 1e-3,
+                                "seed {seed}: object {} arrived {out} m from the grid",
+                                a.id
+                            );
+                        }
+                        Track {
+                            first_step: step,
+                            origin: at,
+                            velocity,
+                            last: at,
+                        }
+                    });
+                    let expected = track.origin + track.velocity * (step - track.first_step) as f32;
+                    assert!(
+                        (at - expected).length() < 2e-3
+                            && (velocity - track.velocity).length() < 1e-4,
+                        "seed {seed} step {step}: object {} is at {at}, its line at {expected}",
+                        a.id
+                    );
+                    track.last = at;
+                }
+                // The truth is the objects where they are now.
                 sim.truth_into(&mut cells).unwrap();
+                for (i, &c) in cells.iter().enumerate() {
+                    let p = grid.robot_from_cell(i / grid.width, i % grid.width);
+                    let inside = sim.objects().iter().any(|o| o.contains(p));
+                    assert_eq!(c == 1, inside, "seed {seed} step {step}: cell {i}");
+                }
+                sim.step();
+                // Whoever left was past the margin around the robot's new
+                // pose, its whole shape out of sight.
+                let robot = sim.true_pose().odom_from_robot().inverse();
+                let alive: Vec<u32> = sim.objects().iter().map(|o| o.id).collect();
+                tracks.retain(|id, track| {
+                    if alive.contains(id) {
+                        return true;
+                    }
+                    let next = track.last + track.velocity;
+                    let seen = robot.transform_point2(next.as_dvec2()).as_vec2();
+                    assert!(
+                        outside_grid(&grid, seen) > margin - 1e-2,
+                        "seed {seed}: object {id} left {} m from the grid",
+                        outside_grid(&grid, seen)
+                    );
+                    departures += 1;
+                    false
+                });
             }
         }
-    });
-    assert_eq!(allocations, 0);
+    }
+    assert!(departures > 3 * 24 * 20, "{departures} departures");
+    // The objects did pass close by (the robot's path mattered).
+    assert!(closest < 3.0, "closest approach {closest} m");
+}
+
+#[test]
+fn the_robot_gets_about_the_papers_world_reproducibly() {
+    let drive = DriveConfig::paper(1.0);
+    let config = paper_driving(ShapeMode::Circle, drive);
+    let dt = 1.0 / f64::from(simulator::robot::PAPER_STEP_HZ);
+    let (mut travelled, mut turned, mut far) = (0.0, 0.0, 0.0f64);
+    let seeds = 10;
+    let steps = 600;
+    for seed in 0..seeds {
+        let poses = trajectory(&config, seed, steps);
+        assert_eq!(poses, trajectory(&config, seed, steps), "seed {seed}");
+        assert_ne!(poses, trajectory(&config, seed + 100, steps));
+        let mut last = RobotPose::default();
+        for &pose in &poses {
+            let (forward, left, turn) = increment(last, pose);
+            let distance = forward.hypot(left);
+            // At most 0.5 cells and 5.7° per step.
+            assert!(
+                distance <= f64::from(drive.max_speed_mps) * dt + 1e-6,
+                "{distance}"
+            );
+            assert!(
+                turn.abs() <= f64::from(drive.max_turn_rate) * dt + 1e-6,
+                "{turn}"
+            );
+            travelled += distance;
+            turned += turn.abs();
+            far = far.max(pose.x.hypot(pose.y));
+            last = pose;
+        }
+    }
+    let per_episode = travelled / seeds as f64;
+    assert!(per_episode > 60.0, "{per_episode} cells per episode");
+    let turns = turned / seeds as f64 / std::f64::consts::TAU;
+    assert!(turns > 1.0, "{turns} full turns per episode");
+    assert!(
+        far > 20.0 && far < f64::from(drive.arena_radius_m) + 1.0,
+        "{far}"
+    );
+    // The whole episode replays from the seed, after a reset too.
+    let seeds = [0, 3, 77, 1_000_000_001];
+    let a = hash(&config, &seeds, 300);
+    assert_eq!(a, hash(&config, &seeds, 300));
+    assert_ne!(a, hash(&config, &[1, 4, 78, 1_000_000_002], 300));
+    // Every scan carries the pose the simulator reports.
+    let mut sim = Simulator::new(config, 5).unwrap();
+    let mut msg = zeroed_scan();
+    for _ in 0..50 {
+        sim.step();
+        sim.scan_into_msg(&mut msg);
+        assert_eq!(msg.pose, sim.odometry_pose().unwrap().scan_pose());
+        assert_eq!(sim.true_pose(), sim.odometry_pose().unwrap());
+    }
 }
 
 #[derive(Debug, Parser)]
@@ -634,7 +840,7 @@ fn bad_robot_flags_give_one_line_errors_naming_the_flag() {
         );
         assert!(!message.contains('\n'), "{message}");
     }
-    // Flags of a robot that does not drive, and driving through the paper's world.
+    // Flags of a robot that does not drive.
     for (args, flag, setting) in [
         (
             &["--robot-speed", "1"][..],
@@ -645,11 +851,6 @@ fn bad_robot_flags_give_one_line_errors_naming_the_flag() {
             &[&INDOOR[..], &["--odometry-noise", "0.1"]].concat()[..],
             "--odometry-noise",
             "--robot-motion off",
-        ),
-        (
-            &["--robot-motion", "drive"][..],
-            "--robot-motion drive",
-            "--world paper",
         ),
     ] {
         let e = world(args)
@@ -663,4 +864,30 @@ fn bad_robot_flags_give_one_line_errors_naming_the_flag() {
         assert!(!e.contains('\n'), "{e}");
     }
     assert!(Cli::try_parse_from(["sim", "--robot-motion", "fly"]).is_err());
+}
+
+#[test]
+fn the_papers_world_drives_on_its_own_defaults_scaled_to_its_cells() {
+    for resolution in ["1", "0.5"] {
+        let config = world(&["--robot-motion", "drive"])
+            .validated_config(
+                GridSpec {
+                    resolution: resolution.parse().unwrap(),
+                    ..GridSpec::default()
+                },
+                ScannerConfig::default(),
+            )
+            .unwrap();
+        let res: f32 = resolution.parse().unwrap();
+        assert_eq!(config.robot, RobotMotion::Drive(DriveConfig::paper(res)));
+        assert_eq!(config.motion, Motion::Crossing);
+    }
+    let fast = world(&["--robot-motion", "drive", "--robot-speed", "2"])
+        .validated_config(GridSpec::default(), ScannerConfig::default())
+        .unwrap();
+    let RobotMotion::Drive(d) = fast.robot else {
+        panic!("{:?}", fast.robot)
+    };
+    assert_eq!(d.max_speed_mps, 2.0);
+    assert_eq!(d.max_turn_rate, DriveConfig::paper(1.0).max_turn_rate);
 }
