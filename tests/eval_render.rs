@@ -328,6 +328,85 @@ fn render_of_a_driving_robot_moves_the_belief_unless_ego_motion_is_off() {
     );
 }
 
+/// The robot driving through the paper's world (`--robot-motion drive`
+/// without `--world`): eval scores the shipped weights with and without
+/// ego-motion, as the in-process evaluation does, and render warps the
+/// belief unless ego-motion is off.
+#[test]
+fn eval_and_render_drive_through_the_papers_world() {
+    let seeds = format!("{EVAL_SEED_BASE}..{}", EVAL_SEED_BASE + 2);
+    let drive = ["--robot-motion", "drive"];
+    let out = deeptrack(
+        &[
+            &["eval", "--seeds", &seeds, "--steps", "45", "--json"][..],
+            &drive,
+        ]
+        .concat(),
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
+    let json: Value = serde_json::from_slice(&out.stdout).expect("stdout is one JSON object");
+    let config = EvalConfig {
+        sim: simulator::SimConfig {
+            robot: simulator::RobotMotion::Drive(simulator::DriveConfig::paper(1.0)),
+            ..simulator::SimConfig::default()
+        },
+        seeds: EVAL_SEED_BASE..EVAL_SEED_BASE + 2,
+        steps: 45,
+        ..EvalConfig::default()
+    };
+    let (report, _) = evaluate_weights(None, &config).unwrap();
+    let uncompensated = report.model_uncompensated.as_ref().expect("it drives");
+    for (key, scores) in [
+        ("model", &report.model),
+        ("model_no_ego_motion", uncompensated),
+        ("last_seen", &report.last_seen),
+    ] {
+        assert_eq!(json[key]["blind"]["cells"], 2 * 10 * 2500, "{key}");
+        assert_eq!(
+            json[key]["occluded"]["f1"].as_f64().unwrap(),
+            scores.occluded.f1(),
+            "{key}"
+        );
+    }
+    // Compensating changes what the weights predict.
+    assert_ne!(report.model.occluded.f1(), uncompensated.occluded.f1());
+
+    let dir = ScratchDir::new("render_paper_drive");
+    let steps = 12;
+    // The episode's robot drives off at once (that of the first evaluation
+    // seed stops for its first 42 steps).
+    let seed = (EVAL_SEED_BASE + 1).to_string();
+    let render = |name: &str, extra: &[&str]| {
+        let out_dir = dir.join(name);
+        let out = deeptrack(
+            &[
+                &[
+                    "render",
+                    "--seed",
+                    &seed,
+                    "--steps",
+                    &steps.to_string(),
+                    "--scale",
+                    "1",
+                    "--out",
+                    out_dir.to_str().unwrap(),
+                ][..],
+                &drive,
+                extra,
+            ]
+            .concat(),
+        );
+        assert!(out.status.success(), "{}", stderr(&out));
+        (0..steps)
+            .map(|t| std::fs::read(out_dir.join(frame_file(t))).unwrap())
+            .collect::<Vec<_>>()
+    };
+    let on = render("on", &[]);
+    let off = render("off", &["--ego-motion", "off"]);
+    assert_eq!(on[0], off[0]);
+    assert!(on[1..].iter().zip(&off[1..]).any(|(a, b)| a != b));
+}
+
 /// `deeptrack validate` over a run directory as the trainer leaves it: the
 /// shipped checkpoint beside one the trainer writes after 3 iterations.
 #[test]

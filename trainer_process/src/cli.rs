@@ -1012,6 +1012,29 @@ mod tests {
                 .iter()
                 .any(|(k, v)| k == "stationary-share" && v == "0.25")
         );
+        // The paper's world drives too, on its own defaults.
+        let paper = parse(&[
+            "--robot-motion",
+            "drive",
+            "--dataset-size",
+            "100",
+            "--stationary-share",
+            "0.5",
+        ])
+        .unwrap();
+        let SourcePlan::Sim {
+            config,
+            stationary_below: 50,
+            ..
+        } = &paper.source
+        else {
+            panic!("{:?}", paper.source)
+        };
+        assert_eq!(config.motion, simulator::Motion::Crossing);
+        assert_eq!(
+            config.robot,
+            simulator::RobotMotion::Drive(simulator::DriveConfig::paper(1.0))
+        );
         for (args, why) in [
             (
                 &["--stationary-share", "0.5"][..],
