@@ -3,9 +3,10 @@
 //! generating sequences in-process: the paper's scenario (720 beams, 50×50
 //! grid) and people-indoor (768 beams with quirks, 80×80 grid of 0.2 m,
 //! structure), the same with the robot driving (`--robot-motion drive`: the
-//! structure's beam ranges and raster recomputed in every step's sensor
-//! frame), plus a people-indoor episode reset (new structure, its beam
-//! ranges and raster).
+//! paper's objects moved into every step's sensor frame and each arrival
+//! checked against the robot's planned path; the structure's beam ranges
+//! and raster recomputed in every step's sensor frame), plus a people-indoor
+//! episode reset (new structure, its beam ranges and raster).
 
 use std::hint::black_box;
 
@@ -27,6 +28,13 @@ fn bench_step(c: &mut Criterion) {
                     noise: 0.01,
                     ..ScannerConfig::default()
                 },
+                ..SimConfig::default()
+            },
+        ),
+        (
+            "default_driving",
+            SimConfig {
+                robot: RobotMotion::Drive(DriveConfig::paper(1.0)),
                 ..SimConfig::default()
             },
         ),
