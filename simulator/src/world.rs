@@ -34,8 +34,8 @@
 //! **A driving robot** (`--robot-motion drive`, [`crate::robot`]). The
 //! objects then move in straight lines in the odometry frame, and the robot
 //! drives its seeded profile among them without reacting to anything (the
-//! world has no walls; it keeps to its arena). Its profile is driven
-//! [`Plan`]'s horizon ahead of the world, so when an object is created the
+//! world has no walls; it keeps to its arena). Its profile is planned a
+//! horizon ahead of the world, so when an object is created the
 //! robot's poses over the object's whole life are known: a candidate is
 //! accepted only if, at every step and along every step's chord, its
 //! bounding circle stays further than its bounding radius + the robot
@@ -551,10 +551,10 @@ impl World {
         false
     }
 
-    /// The last step (after now) at which an object born now at `centre`
-    /// with `velocity` still exists, or `None` if it would never leave (a
-    /// robot standing still) or not within the plan's horizon (a driving
-    /// one).
+    /// How many steps after now an object born now at `centre` with
+    /// `velocity` still exists (its last step is now + life), or `None` if
+    /// it would never leave (a robot standing still) or not within the
+    /// plan's horizon (a driving one).
     fn life(&self, centre: Vec2, velocity: Vec2) -> Option<u64> {
         let Some(plan) = &self.plan else {
             let exit = self.params.departure.exit_time(centre, velocity);
@@ -603,9 +603,9 @@ impl World {
 
     /// Whether `c` (born now) keeps its bounding radius plus the robot
     /// radius plus the clearance from the driving robot's centre over its
-    /// whole life:
-    /// at every step and along every step's chord (both move straight within
-    /// a step, so each step's closest approach is in closed form).
+    /// whole life, at every step and along every step's chord (both move
+    /// straight within a step, so each step's closest approach is in closed
+    /// form).
     fn clear_of_plan(&self, c: &Object, plan: &Plan) -> bool {
         let p = &self.params;
         let reach = f64::from(c.bounding_radius()) + p.robot_radius + p.clearance;
