@@ -3,7 +3,9 @@
 //! seeds) they beat the last-seen baseline on occluded-cell F1 — the
 //! network fills in what the scanner cannot see better than memory alone.
 //! Kept short (a few sequences); `deeptrack eval` reports the full figures.
-//! And the demo's live fine-tune recipe keeps what they learned.
+//! And the demo's live fine-tune recipe keeps what they learned. The
+//! weights fine-tuned on a driving robot (`weights/default-moving.safetensors`)
+//! track it better compensated than not, and keep the stationary figures.
 
 mod support;
 
@@ -105,4 +107,58 @@ fn the_live_fine_tune_recipe_keeps_what_the_shipped_weights_learned() {
         tuned_blind > blind - 0.05,
         "blind F1 {blind:.3} -> {tuned_blind:.3}"
     );
+}
+
+/// `weights/default-moving.safetensors` on [`held_out`] sequences: driving
+/// (the paper's world, `--robot-motion drive`) and standing still.
+#[test]
+fn the_moving_weights_track_a_driving_robot_compensated_and_keep_the_stationary_figures() {
+    let path =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/default-moving.safetensors");
+    let driving = EvalConfig {
+        sim: simulator::SimConfig {
+            robot: simulator::RobotMotion::Drive(simulator::DriveConfig::paper(1.0)),
+            ..simulator::SimConfig::default()
+        },
+        ..held_out()
+    };
+    let (moving, source) =
+        evaluate_weights(Some(&path), &driving).unwrap_or_else(|e| panic!("{e:#}"));
+    assert!(source.meta.iteration > 0, "the moving weights are trained");
+    let uncompensated = moving
+        .model_uncompensated
+        .as_ref()
+        .expect("the robot drives");
+    let k5 = |s: &deeptrack::eval::Scores| s.blind_f1_by_k()[4];
+    println!(
+        "moving weights, driving: occluded F1 {:.3} (no ego-motion {:.3}, last seen {:.3}), blind k=5 {:.3} ({:.3}, {:.3})",
+        moving.model.occluded.f1(),
+        uncompensated.occluded.f1(),
+        moving.last_seen.occluded.f1(),
+        k5(&moving.model),
+        k5(uncompensated),
+        k5(&moving.last_seen)
+    );
+    assert!(
+        k5(&moving.model) > k5(uncompensated) + 0.03,
+        "compensation helps blind frames"
+    );
+    assert!(k5(&moving.model) > k5(&moving.last_seen) + 0.2);
+    assert!(moving.model.occluded.f1() > moving.last_seen.occluded.f1() + 0.2);
+    // Standing still, within 0.02 of the default weights' figures.
+    let (still, _) = evaluate_weights(Some(&path), &held_out()).unwrap_or_else(|e| panic!("{e:#}"));
+    let (default, _) = shipped();
+    for (what, ours, theirs) in [
+        (
+            "occluded F1",
+            still.model.occluded.f1(),
+            default.model.occluded.f1(),
+        ),
+        ("blind k=5 F1", k5(&still.model), k5(&default.model)),
+    ] {
+        assert!(
+            ours >= theirs - 0.02,
+            "standing still, {what} {ours:.3} vs the default's {theirs:.3}"
+        );
+    }
 }
