@@ -156,7 +156,8 @@ pub struct Summary {
     pub peers_lost: u64,
     /// LaserScan arrival → OccupancyGrid written (filter included).
     pub scan_to_grid_us: LatencySummary,
-    /// The bridge's own share: arrival → scan published …
+    /// The bridge's own share: arrival → scan written, just before it is
+    /// sent (decode, checks, conversion) …
     pub scan_in_us: LatencySummary,
     /// … and answer received → grid written.
     pub grid_out_us: LatencySummary,
@@ -689,16 +690,19 @@ fn publish_scan(
             .event
             .notify()
             .context("Unable to notify the scan listeners")?;
-        Ok(now_ns())
+        // Not a stamp taken after the notify: the filter it wakes may run
+        // first (a pinned real-time step on a shared core), and its step
+        // would count as the bridge's.
+        Ok(stamp_ns)
     })();
     let mut state = lock(shared);
     match sent {
-        Ok(sent_ns) => {
+        Ok(written_ns) => {
             state.summary.scans_published += 1;
             if pose.is_some_and(|p| p.is_none()) {
                 state.summary.scans_unposed += 1;
             }
-            state.scan_in.record_ns(sent_ns.saturating_sub(arrival_ns));
+            state.scan_in.record_ns(written_ns.saturating_sub(arrival_ns));
         }
         Err(e) => {
             state.summary.send_errors += 1;

@@ -29,6 +29,7 @@ from cyclonedds.core import Policy, Qos, ReadCondition, InstanceState, SampleSta
 from cyclonedds.domain import DomainParticipant
 from cyclonedds.idl import IdlStruct
 from cyclonedds.idl.types import array, float32, float64, int8, int32, sequence, uint32
+from cyclonedds.internal import InvalidSample
 from cyclonedds.pub import DataWriter
 from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
@@ -245,10 +246,15 @@ def main():
     if probs is not None:
         wait_matched(probs.get_subscription_matched_status, "rt/deeptrack/probabilities", deadline)
 
-    out = {"warmup": [], "sent": [], "grids": [], "probabilities": [], "malformed_sent": {}}
+    out = {"warmup": [], "sent": [], "grids": [], "probabilities": [], "malformed_sent": {}, "not_alive": []}
 
     def take_all():
         for sample in grids.take(N=256):
+            if isinstance(sample, InvalidSample):
+                # No data: the writer's instance changed state (the bridge's
+                # writer lost or gone).
+                out["not_alive"].append(f"{sample.sample_info.instance_state} after {len(out['grids'])} grids")
+                continue
             info = sample.info
             o = info.origin
             out["grids"].append(
@@ -268,6 +274,9 @@ def main():
             )
         if probs is not None:
             for sample in probs.take(N=256):
+                if isinstance(sample, InvalidSample):
+                    out["not_alive"].append(f"{sample.sample_info.instance_state} after {len(out['grids'])} grids")
+                    continue
                 out["probabilities"].append(
                     {
                         "dims": [[d.label, d.size, d.stride] for d in sample.layout.dim],
