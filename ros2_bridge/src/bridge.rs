@@ -702,7 +702,9 @@ fn publish_scan(
             if pose.is_some_and(|p| p.is_none()) {
                 state.summary.scans_unposed += 1;
             }
-            state.scan_in.record_ns(written_ns.saturating_sub(arrival_ns));
+            state
+                .scan_in
+                .record_ns(written_ns.saturating_sub(arrival_ns));
         }
         Err(e) => {
             state.summary.send_errors += 1;
@@ -818,9 +820,15 @@ fn answer_one(outputs: &Outputs, shared: &Shared, answer: &OccupancyMsg) {
     grid.info.map_load_time = pending.ros_stamp;
     let grid_sent = outputs.grid.write(RawCdr(grid.encode()), None);
     let probabilities_sent = outputs.probabilities.as_ref().map(|writer| {
-        let array = Float32MultiArray::from_occupancy(answer)
-            .expect("the geometry was validated for the grid");
-        writer.write(RawCdr(array.encode()), None)
+        // The grid above has validated the geometry, so this cannot fail;
+        // were it to, it is one more failed send, not a panic.
+        Float32MultiArray::from_occupancy(answer)
+            .map_err(|e| e.to_string())
+            .and_then(|array| {
+                writer
+                    .write(RawCdr(array.encode()), None)
+                    .map_err(|e| e.to_string())
+            })
     });
     let sent_ns = now_ns();
     let mut state = lock(shared);

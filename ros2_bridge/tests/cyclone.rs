@@ -64,6 +64,13 @@ fn check_grids(report: &Value) -> usize {
     }
     let missing: Vec<_> = sent.difference(&answered).collect();
     assert!(missing.is_empty(), "scans without a grid: {missing:?}");
+    // The bridge's writers stayed alive for the peer throughout.
+    assert_eq!(
+        report["not_alive"],
+        serde_json::json!([]),
+        "{}",
+        report["not_alive"]
+    );
     grids.len()
 }
 

@@ -10,9 +10,9 @@ comes back (both sides have then discovered each other: a best-effort scan
 sent earlier is lost, as it would be to any ROS 2 subscriber); with
 `--malformed`, one sample of each malformed kind, the truncated one from a
 second participant; then `--count` scans at `--rate` Hz; then it waits for
-the grids of the scans it sent. The malformed types carry the LaserScan type name but not its layout (a
-DDS peer that matches types by their names only, as RustDDS does, sees only
-bytes).
+the grids of the scans it sent. The malformed types carry the LaserScan
+type name but not its layout (a DDS peer that matches types by their names
+only, as RustDDS does, sees only bytes).
 
 Every wait has a deadline (`--timeout`); the network is whatever
 CYCLONEDDS_URI configures (the test confines it to loopback).

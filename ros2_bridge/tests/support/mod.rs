@@ -5,7 +5,7 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, ExitStatus};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use serde_json::Value;
 use test_support::{LineLog, Pipeline, ScratchDir, spawn_logged};
@@ -52,23 +52,14 @@ impl Proc {
         Self { child, log }
     }
 
-    /// SIGTERM, then waits for the exit (panics after `timeout`).
+    /// SIGTERM, then waits for the exit: stderr closes when the process
+    /// ends (panics after `timeout`).
     pub fn terminate(&mut self, timeout: Duration) -> ExitStatus {
         let pid = libc::pid_t::try_from(self.child.id()).expect("a pid fits pid_t");
         // SAFETY: signalling our own child, which has not been reaped.
         unsafe { libc::kill(pid, libc::SIGTERM) };
-        let deadline = Instant::now() + timeout;
-        loop {
-            if let Some(status) = self.child.try_wait().expect("the child can be waited on") {
-                return status;
-            }
-            assert!(
-                Instant::now() < deadline,
-                "the child did not stop on SIGTERM"
-            );
-            // Polling an exit status: nothing to block on with a bound.
-            std::thread::sleep(Duration::from_millis(10));
-        }
+        self.log.wait_closed(timeout);
+        self.child.wait().expect("the child can be waited on")
     }
 }
 
