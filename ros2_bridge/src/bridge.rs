@@ -61,7 +61,7 @@ pub struct Ros2Args {
     #[command(flatten)]
     pub ipc: IpcArgs,
 
-    /// ROS 2 LaserScan topic to subscribe (DDS topic rt/<name>).
+    /// ROS 2 LaserScan topic to subscribe (the DDS topic is rt/scan for /scan).
     #[arg(long, default_value = "/scan")]
     pub scan_topic: String,
 
