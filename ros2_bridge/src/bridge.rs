@@ -14,6 +14,8 @@
 //!   uses: interpolated, held for [`recording::poses::HOLD_NS`] past the
 //!   newest sample) becomes [`ScanMsg::pose`]; none (no odometry yet, or
 //!   too old) is an invalid pose, so the filter treats the scanner as still.
+//!   The first scan, and a scan stamped before the previous one (a bag
+//!   played again from its start), carry the reset flag.
 //!   DDS participants appearing and disappearing are logged and counted.
 //! * **out**: the filter's [`OccupancyMsg`] → `nav_msgs/OccupancyGrid`
 //!   (and the probabilities, [`crate::probabilities`]) with the answered
@@ -271,7 +273,12 @@ struct OdometryTrack {
 }
 
 impl OdometryTrack {
+    /// Adds a sample; one stamped before the newest (a bag replayed from
+    /// its start) starts the track over.
     fn push(&mut self, stamp_ns: u64, pose: Pose2) {
+        if self.samples.back().is_some_and(|(t, _)| stamp_ns < *t) {
+            self.samples.clear();
+        }
         if self.samples.len() == ODOMETRY_SAMPLES {
             self.samples.pop_front();
         }
@@ -509,6 +516,8 @@ fn in_direction(
     let mut events = Events::with_capacity(16);
     let mut track = OdometryTrack::default();
     let mut seq = 0u64;
+    // The ROS stamp of the last scan published.
+    let mut last_stamp = None;
     let status_every =
         (args.status_interval > 0.0).then(|| Duration::from_secs_f64(args.status_interval));
     let mut next_status = status_every.map(|d| Instant::now() + d);
@@ -534,7 +543,11 @@ fn in_direction(
                         .odom_topic
                         .as_ref()
                         .map(|_| track.pose_at(scan.stamp_ns));
-                    publish_scan(ports, shared, &scan, pose, seq, arrival_ns);
+                    // The first scan, and one stamped before the last (a
+                    // bag replayed again), start the filter's belief over.
+                    let reset = last_stamp.is_none_or(|t| scan.stamp_ns < t);
+                    last_stamp = Some(scan.stamp_ns);
+                    publish_scan(ports, shared, &scan, (pose, reset), seq, arrival_ns);
                     seq += 1;
                 }
                 Err((reason, why)) => count_malformed(shared, reason, &why),
@@ -639,13 +652,13 @@ fn peer_event(event: &DomainParticipantStatusEvent, shared: &Shared) {
 }
 
 /// Publishes `scan` as `seq` (`pose`: `None` without `--odom-topic`,
-/// `Some(None)` when the odometry has no pose for it) and records it as
-/// pending.
+/// `Some(None)` when the odometry has no pose for it; `reset`: with the
+/// reset flag) and records it as pending.
 fn publish_scan(
     ports: &ScanPorts,
     shared: &Shared,
     scan: &RecordedScan,
-    pose: Option<Option<Pose2>>,
+    (pose, reset): (Option<Option<Pose2>>, bool),
     seq: u64,
     arrival_ns: u64,
 ) {
@@ -666,7 +679,7 @@ fn publish_scan(
             ..scan.clone()
         };
         scan.to_scan_msg(seq, seq, msg)?;
-        msg.flags = if seq == 0 { SCAN_FLAG_RESET } else { 0 };
+        msg.flags = if reset { SCAN_FLAG_RESET } else { 0 };
         let stamp_ns = now_ns();
         msg.stamp_ns = stamp_ns;
         // Recorded before the send, so that the answer cannot come first.
@@ -934,5 +947,16 @@ mod tests {
             track.pose_at(2_990_000_001 + recording::poses::HOLD_NS),
             None
         );
+        // A sample from before the newest starts the track over.
+        track.push(
+            5_000_000,
+            Pose2 {
+                x: -1.0,
+                y: 0.0,
+                yaw: 0.0,
+            },
+        );
+        assert_eq!(track.samples.len(), 1);
+        assert_eq!(track.pose_at(2_985_000_000), None);
     }
 }

@@ -191,11 +191,23 @@ fn malformed_samples_are_counted_by_reason_and_the_bridge_keeps_answering() {
 fn a_peer_that_leaves_is_noticed_and_one_that_comes_back_is_served() {
     let Some(python) = python() else { return };
     let mut rig = Rig::start("ros2_peers", 44, &[]);
+    let ipc = &rig.pipeline.ipc;
+    let node = ipc.node("ros2_test").unwrap();
+    let scans = ipc.subscriber::<ScanMsg>(&node).unwrap();
     let first = check_grids(&rig.peer(&python, &["--count", "5", "--rate", "20"]));
     rig.bridge
         .log
         .wait_for("ros2: peer lost", Duration::from_secs(20));
+    // The second peer stamps its scans from the same start as the first,
+    // as a bag played again does: its first scan resets the belief.
     let second = check_grids(&rig.peer(&python, &["--count", "5", "--rate", "20"]));
+    let mut flags = Vec::new();
+    while let Some(scan) = scans.receive().unwrap() {
+        flags.push(scan.is_reset());
+    }
+    assert_eq!(flags.len(), first + second);
+    assert!(flags[0] && flags[first], "{flags:?}");
+    assert_eq!(flags.iter().filter(|r| **r).count(), 2, "{flags:?}");
     let summary = rig.stop_bridge();
     assert_eq!(
         counter(&summary, "grids_sent"),
