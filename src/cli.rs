@@ -54,6 +54,11 @@ pub enum Command {
     Record(record::RecordArgs),
     /// List the running pipelines (instances) and the roles running on each.
     List(crate::list::ListArgs),
+    /// The ROS 2 bridge (docs/ROS2.md): sensor_msgs/LaserScan in, the
+    /// filter's answers out as nav_msgs/OccupancyGrid; runs the
+    /// `deeptrack-ros2` binary built beside this one (`deeptrack ros2
+    /// --help` for its flags).
+    Ros2(crate::ros2::Ros2Args),
 }
 
 #[cfg(test)]

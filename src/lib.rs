@@ -26,6 +26,7 @@ pub mod procs;
 pub mod record;
 pub mod render;
 pub mod replay;
+pub mod ros2;
 pub mod scenario;
 pub mod stages;
 pub mod supervise;

@@ -33,6 +33,7 @@ fn launch() -> Result<ExitCode> {
         Command::Replay(args) => replay::run(args),
         Command::Record(args) => record::run(args),
         Command::List(args) => deeptrack::list::run(args),
+        Command::Ros2(args) => deeptrack::ros2::run(args),
     }?;
     Ok(ExitCode::SUCCESS)
 }
