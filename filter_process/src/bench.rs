@@ -45,6 +45,11 @@ pub struct BenchArgs {
     /// does not depend on the values; this only makes the run realistic.
     #[arg(long, value_name = "default|people-indoor|PATH")]
     pub weights: Option<PathBuf>,
+    /// Time the deterministic untrained initialisation instead of weights,
+    /// on any grid the flags give (weights fix the cell counts; the step's
+    /// cost does not depend on the values): the cost at other grid sizes.
+    #[arg(long, conflicts_with = "weights")]
+    pub untrained: bool,
     /// Also time an n-step forecast per step.
     #[arg(long, allow_negative_numbers = true, default_value_t = 0)]
     pub predict_ahead: u32,
@@ -116,7 +121,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
     };
     let path = crate::cli::kernel_path(args.simd)?;
     let (grid, params, source) =
-        crate::cli::load_params(args.weights.as_deref(), false, &args.grid)?;
+        crate::cli::load_params(args.weights.as_deref(), args.untrained, &args.grid)?;
     let rt = prepare_current_thread(RtRequest {
         core: args.core,
         fifo_priority: None,
