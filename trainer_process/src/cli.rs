@@ -41,7 +41,8 @@ pub struct Cli {
 #[derive(Debug, Subcommand)]
 pub enum Command {
     /// Times whole training iterations (dropout, forward, BPTT, optimiser
-    /// step) on a 50x50 grid, and the simulator's sequence generation.
+    /// step) on a grid of --grid-width x --grid-height cells (50x50 by
+    /// default), and the simulator's sequence generation.
     Bench(BenchArgs),
     /// Writes the weights of one checkpoint as a weight file (for the
     /// filter, eval, or shipping): any checkpoint of any run, whether its
