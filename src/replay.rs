@@ -318,23 +318,13 @@ fn publish(
     episode: u64,
     reset: bool,
 ) -> Result<usize> {
-    let mut sample = ports
-        .scan
-        .loan_uninit()
-        .context("Unable to loan a scan sample")?;
-    // SAFETY: the slot is exclusively ours, aligned and sized for a
-    // ScanMsg; all-zero bytes are a valid ScanMsg (integers and floats
-    // only), so once zeroed it may be used as one.
-    let msg = unsafe {
-        sample.payload_mut().as_mut_ptr().write_bytes(0, 1);
-        sample.payload_mut().assume_init_mut()
-    };
+    let mut sample =
+        common::ipc::loan_zeroed_scan(&ports.scan).context("Unable to loan a scan sample")?;
+    let msg = sample.payload_mut();
     scan.to_scan_msg(index, seq, msg)?;
     msg.episode = episode;
     msg.flags = if reset { SCAN_FLAG_RESET } else { 0 };
     msg.stamp_ns = now_ns();
-    // SAFETY: fully initialised above (zeroed, then written).
-    let sample = unsafe { sample.assume_init() };
     let receivers = sample.send().context("Unable to send a scan")?;
     ports
         .scan_event

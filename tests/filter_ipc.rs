@@ -40,6 +40,20 @@ impl Harness {
         Self { filter, pipeline }
     }
 
+    /// Stops the filter (SIGTERM), checks that it exited cleanly and
+    /// returns the summary JSON it printed last.
+    fn stop(&mut self) -> FilterSummary {
+        let exit = self.filter.process.stop(Duration::from_secs(10)).unwrap();
+        assert!(exit.success(), "the filter exits cleanly: {exit:?}");
+        let stdout = self.filter.process.stdout();
+        let line = stdout
+            .lines()
+            .rev()
+            .find(|l| l.starts_with('{'))
+            .unwrap_or_else(|| panic!("no summary JSON in {stdout:?}"));
+        serde_json::from_str(line).unwrap()
+    }
+
     /// A line containing `needle` among those printed so far, if any.
     fn try_line(&self, needle: &str) -> Option<String> {
         self.filter.lines().into_iter().find(|l| l.contains(needle))
@@ -279,15 +293,7 @@ fn late_scans_are_late_input_misses_and_the_summary_says_what_was_granted() {
         Duration::from_secs(10),
     );
     drop(p);
-    let exit = h.filter.process.stop(Duration::from_secs(10)).unwrap();
-    assert!(exit.success(), "the filter exits cleanly: {exit:?}");
-    let stdout = h.filter.process.stdout();
-    let line = stdout
-        .lines()
-        .rev()
-        .find(|l| l.starts_with('{'))
-        .unwrap_or_else(|| panic!("no summary JSON in {stdout:?}"));
-    let summary: FilterSummary = serde_json::from_str(line).unwrap();
+    let summary = h.stop();
     assert_eq!(summary.steps, fresh + late, "{summary:?}");
     assert_eq!(
         (
@@ -405,15 +411,7 @@ fn missed_scans_are_filled_and_an_outage_resets_both_counted() {
         Duration::from_secs(10),
     );
     drop(p);
-    let exit = h.filter.process.stop(Duration::from_secs(10)).unwrap();
-    assert!(exit.success(), "the filter exits cleanly: {exit:?}");
-    let stdout = h.filter.process.stdout();
-    let line = stdout
-        .lines()
-        .rev()
-        .find(|l| l.starts_with('{'))
-        .unwrap_or_else(|| panic!("no summary JSON in {stdout:?}"));
-    let summary: FilterSummary = serde_json::from_str(line).unwrap();
+    let summary = h.stop();
     assert_eq!(
         (
             summary.gaps,
@@ -471,15 +469,7 @@ fn the_hybrid_wait_answers_every_scan_early_on_time_or_after_a_pause_and_counts_
     std::thread::sleep(Duration::from_millis(20));
     run(7.0);
     drop(p);
-    let exit = h.filter.process.stop(Duration::from_secs(10)).unwrap();
-    assert!(exit.success(), "the filter exits cleanly: {exit:?}");
-    let stdout = h.filter.process.stdout();
-    let line = stdout
-        .lines()
-        .rev()
-        .find(|l| l.starts_with('{'))
-        .unwrap_or_else(|| panic!("no summary JSON in {stdout:?}"));
-    let summary: FilterSummary = serde_json::from_str(line).unwrap();
+    let summary = h.stop();
     assert_eq!((summary.steps, summary.bad_scans), (51, 0), "{summary:?}");
     assert!(
         summary.warm_up_us > 0,

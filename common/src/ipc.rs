@@ -27,11 +27,13 @@ use core::fmt::Debug;
 
 use iceoryx2::identifiers::UniqueNodeId;
 use iceoryx2::node::NodeView as _;
+use iceoryx2::port::LoanError;
 use iceoryx2::port::listener::{Listener, ListenerCreateError};
 use iceoryx2::port::notifier::{Notifier, NotifierCreateError};
 use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
 use iceoryx2::port::subscriber::{Subscriber, SubscriberCreateError};
 use iceoryx2::prelude::*;
+use iceoryx2::sample_mut::SampleMut;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 use thiserror::Error;
 
@@ -614,6 +616,24 @@ pub fn wait_for_notification(
     match listener.timed_wait(|_| {}, timeout) {
         Ok(_) | Err(ListenerWaitError::InterruptSignal) => Ok(()),
         Err(e) => Err(e),
+    }
+}
+
+/// A scan sample loaned from `publisher` with every byte zeroed — a valid
+/// [`ScanMsg`] (integers and floats only; a zero pose is "no pose") — for
+/// the caller to fill field by field and send. Every scan publisher (the
+/// simulator, replay, the ROS 2 bridge) starts from this, so no field is
+/// ever left holding an older scan's bytes.
+pub fn loan_zeroed_scan(
+    publisher: &Publisher<ipc::Service, ScanMsg, ()>,
+) -> Result<SampleMut<ipc::Service, ScanMsg, ()>, LoanError> {
+    let mut sample = publisher.loan_uninit()?;
+    // SAFETY: the slot is exclusively ours, aligned and sized for a
+    // ScanMsg, and all-zero bytes are a valid ScanMsg, so once zeroed it is
+    // initialised.
+    unsafe {
+        sample.payload_mut().as_mut_ptr().write_bytes(0, 1);
+        Ok(sample.assume_init())
     }
 }
 

@@ -663,17 +663,9 @@ fn publish_scan(
     arrival_ns: u64,
 ) {
     let sent = (|| -> Result<u64> {
-        let mut sample = ports
-            .scan
-            .loan_uninit()
-            .context("Unable to loan a scan sample")?;
-        // SAFETY: the slot is exclusively ours, aligned and sized for a
-        // ScanMsg; all-zero bytes are a valid ScanMsg (integers and floats
-        // only), so once zeroed it may be used as one.
-        let msg = unsafe {
-            sample.payload_mut().as_mut_ptr().write_bytes(0, 1);
-            sample.payload_mut().assume_init_mut()
-        };
+        let mut sample =
+            common::ipc::loan_zeroed_scan(&ports.scan).context("Unable to loan a scan sample")?;
+        let msg = sample.payload_mut();
         let scan = RecordedScan {
             pose: pose.flatten(),
             ..scan.clone()
@@ -696,8 +688,6 @@ fn publish_scan(
                 arrival_ns,
             });
         }
-        // SAFETY: fully initialised above (zeroed, then written).
-        let sample = unsafe { sample.assume_init() };
         sample.send().context("Unable to send a scan")?;
         ports
             .event

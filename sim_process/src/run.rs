@@ -120,17 +120,9 @@ impl Outputs {
     /// Scans `sim` into a loaned sample and sends it; returns the stamp and
     /// how many subscribers it reached.
     fn publish_scan(&self, sim: &mut Simulator, mut header: StepHeader) -> Result<(u64, usize)> {
-        let mut sample = self
-            .scan
-            .loan_uninit()
-            .context("Unable to loan a scan sample")?;
-        // SAFETY: the slot is exclusively ours, aligned and sized for a
-        // ScanMsg; all-zero bytes are a valid ScanMsg (integers and floats
-        // only), so once zeroed it may be used as one.
-        let msg = unsafe {
-            sample.payload_mut().as_mut_ptr().write_bytes(0, 1);
-            sample.payload_mut().assume_init_mut()
-        };
+        let mut sample =
+            common::ipc::loan_zeroed_scan(&self.scan).context("Unable to loan a scan sample")?;
+        let msg = sample.payload_mut();
         msg.seq = header.seq;
         msg.episode = header.episode;
         msg.flags = header.flags;
@@ -138,8 +130,6 @@ impl Outputs {
         header.stamp_ns = now_ns();
         msg.stamp_ns = header.stamp_ns;
         sim.scan_into_msg(msg);
-        // SAFETY: fully initialised above (zeroed, then written).
-        let sample = unsafe { sample.assume_init() };
         let receivers = sample.send().context("Unable to send a scan")?;
         self.scan_event
             .notify()

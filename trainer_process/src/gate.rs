@@ -12,7 +12,7 @@
 //! **The rule** ([`judge`]). Every snapshot due (every `--publish-every`
 //! iterations) is a candidate. The candidate and the incumbent (the last
 //! snapshot published, or the run's starting weights before any) are each
-//! scored by [`score_pooled`] under the official dropout
+//! scored by [`score_recorded_moving`], piece by piece, under the official dropout
 //! ([`FrameSchedule::OFFICIAL`]) on the same held-back frames. The candidate
 //! is published iff all of
 //!
@@ -480,6 +480,17 @@ mod tests {
         );
     }
 
+    /// The 8×8 grid of the scoring tests, the robot at its bottom edge.
+    fn grid8() -> GridSpec {
+        GridSpec {
+            width: 8,
+            height: 8,
+            robot_row: 7,
+            robot_col: 4,
+            ..GridSpec::default()
+        }
+    }
+
     /// Frames of a 8x8 grid: the robot sees the bottom half, a wall across
     /// row 4 occupied, the rest of the seen half free.
     fn held_back(grid: &GridSpec, frames: usize) -> HeldBack {
@@ -498,13 +509,7 @@ mod tests {
 
     #[test]
     fn a_network_that_calls_everything_occupied_is_kept_from_the_filter() {
-        let grid = GridSpec {
-            width: 8,
-            height: 8,
-            robot_row: 7,
-            robot_col: 4,
-            ..GridSpec::default()
-        };
+        let grid = grid8();
         // A decoder bias of -50 makes p ≈ 0 in every cell: blind F1 0.
         let mut initial = Params::init(&grid, 1);
         initial.decoder_bias.fill(-50.0);
@@ -532,13 +537,7 @@ mod tests {
 
     #[test]
     fn moving_held_back_frames_are_scored_with_the_runs_pose_rule() {
-        let grid = GridSpec {
-            width: 8,
-            height: 8,
-            robot_row: 7,
-            robot_col: 4,
-            ..GridSpec::default()
-        };
+        let grid = grid8();
         let (w, cells) = (grid.width, grid.cells());
         // The scanner drives 0.3 m a frame and sees every cell; a wall
         // crosses its view at a row that changes every frame, so cells
