@@ -130,6 +130,9 @@ fn run(cfg: StepConfig) -> Result<String> {
     // When the last scan was received (`--wait hybrid` expects the next
     // one a period later).
     let mut last_received_ns: Option<u64> = None;
+    // The scanner's period as of the last scan (read once per scan, not per
+    // warm-up burst: the learned one is a median).
+    let mut period_ns: Option<u64> = None;
     let mut warm_up_ns = 0u64;
     // Everything the loop itself touches is mapped now, and prefaulted
     // (mlockall's MCL_FUTURE applied to it); what the process maps from here
@@ -175,8 +178,7 @@ fn run(cfg: StepConfig) -> Result<String> {
                         .context("Unable to wait for scans")?;
                 }
                 WaitMode::Hybrid => {
-                    let period = filter.scan_period_ns();
-                    match wake::plan(now_ns(), last_received_ns, period, cfg.warm_up_ns) {
+                    match wake::plan(now_ns(), last_received_ns, period_ns, cfg.warm_up_ns) {
                         WaitPlan::WarmUp => {
                             let start = now_ns();
                             filter.warm_up();
@@ -253,6 +255,7 @@ fn run(cfg: StepConfig) -> Result<String> {
         }
         StatusBoard::add(&board.steps, 1);
         answered += 1;
+        period_ns = filter.scan_period_ns();
         if sent_ns >= window_end {
             board.set_step_percentiles(&window.percentiles());
             window.reset();
