@@ -41,8 +41,8 @@ impl Harness {
     }
 
     /// Stops the filter (SIGTERM), checks that it exited cleanly and
-    /// returns the summary JSON it printed last.
-    fn stop(&mut self) -> FilterSummary {
+    /// returns the summary JSON it printed last, parsed and as printed.
+    fn stop(&mut self) -> (FilterSummary, String) {
         let exit = self.filter.process.stop(Duration::from_secs(10)).unwrap();
         assert!(exit.success(), "the filter exits cleanly: {exit:?}");
         let stdout = self.filter.process.stdout();
@@ -51,7 +51,7 @@ impl Harness {
             .rev()
             .find(|l| l.starts_with('{'))
             .unwrap_or_else(|| panic!("no summary JSON in {stdout:?}"));
-        serde_json::from_str(line).unwrap()
+        (serde_json::from_str(line).unwrap(), line.to_string())
     }
 
     /// A line containing `needle` among those printed so far, if any.
@@ -293,7 +293,7 @@ fn late_scans_are_late_input_misses_and_the_summary_says_what_was_granted() {
         Duration::from_secs(10),
     );
     drop(p);
-    let summary = h.stop();
+    let (summary, line) = h.stop();
     assert_eq!(summary.steps, fresh + late, "{summary:?}");
     assert_eq!(
         (
@@ -309,7 +309,7 @@ fn late_scans_are_late_input_misses_and_the_summary_says_what_was_granted() {
         (RtGrant::Granted, RtGrant::NotAsked),
         "{summary:?}"
     );
-    let json: serde_json::Value = serde_json::from_str(line).unwrap();
+    let json: serde_json::Value = serde_json::from_str(&line).unwrap();
     assert_eq!(json["pinned"], "granted", "{line}");
     assert_eq!(json["sched_fifo"], "not_asked", "{line}");
 }
@@ -411,7 +411,7 @@ fn missed_scans_are_filled_and_an_outage_resets_both_counted() {
         Duration::from_secs(10),
     );
     drop(p);
-    let summary = h.stop();
+    let (summary, _) = h.stop();
     assert_eq!(
         (
             summary.gaps,
@@ -469,7 +469,7 @@ fn the_hybrid_wait_answers_every_scan_early_on_time_or_after_a_pause_and_counts_
     std::thread::sleep(Duration::from_millis(20));
     run(7.0);
     drop(p);
-    let summary = h.stop();
+    let (summary, _) = h.stop();
     assert_eq!((summary.steps, summary.bad_scans), (51, 0), "{summary:?}");
     assert!(
         summary.warm_up_us > 0,
