@@ -5,7 +5,7 @@
 //! costs 1.3–2.2× what it costs in a hot loop, and the cause is not the
 //! caches or the idle states — spinning through the wait does not help, but
 //! a millisecond or so of vector work before the scan does
-//! (`network::kernels::WarmUp` has the measurements). A scanner's period is
+//! (`network::kernels::warm` has the measurements). A scanner's period is
 //! known (`--scan-period-ms`, or learned from the stamps by
 //! [`crate::gaps::GapDetector`]), so the filter knows when to start.
 //!

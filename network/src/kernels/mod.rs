@@ -89,7 +89,7 @@ mod packed;
 mod portable;
 #[cfg(target_arch = "x86_64")]
 pub(crate) mod vector;
-mod warm;
+pub mod warm;
 mod winograd;
 #[cfg(target_arch = "x86_64")]
 mod x86;
