@@ -37,6 +37,10 @@ pub fn run(plan: Plan) -> Result<()> {
     let shutdown = Shutdown::install().context("Unable to install the signal handlers")?;
     let board = Arc::new(StatusBoard::default());
     let mailbox = Arc::new(Mailbox::<Snapshot>::default());
+    // Before the step thread says it is ready: from then on, a snapshot
+    // sent is one this subscriber holds (a publisher that sent before it
+    // connected would deliver its history only at its next send).
+    let ports = MonitorPorts::open(&ipc)?;
 
     let step_thread = step_loop::spawn(step_loop::StepConfig {
         ipc: ipc.clone(),
@@ -58,7 +62,7 @@ pub fn run(plan: Plan) -> Result<()> {
     })?;
 
     let monitor = monitor(
-        &ipc,
+        ports,
         &grid,
         plan.status_interval,
         &board,
@@ -130,9 +134,34 @@ fn status_msg(now: &status::StatusSnapshot, waiting: bool) -> StatusMsg {
     }
 }
 
+/// The monitor thread's ports.
+struct MonitorPorts {
+    // Kept alive for the ports below.
+    _node: iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
+    weights_sub:
+        iceoryx2::port::subscriber::Subscriber<iceoryx2::prelude::ipc::Service, WeightsMsg, ()>,
+    weights_listener: iceoryx2::port::listener::Listener<iceoryx2::prelude::ipc::Service>,
+    status_publisher: StatusPublisher,
+}
+
+impl MonitorPorts {
+    fn open(ipc: &IpcConfig) -> Result<Self> {
+        let node = ipc.node("filter_monitor")?;
+        let weights_sub = ipc.subscriber::<WeightsMsg>(&node)?;
+        let weights_listener = ipc.listener(&node, common::ipc::Topic::Weights)?;
+        let status_publisher = StatusPublisher::open(ipc, &node, Role::Filter)?;
+        Ok(Self {
+            _node: node,
+            weights_sub,
+            weights_listener,
+            status_publisher,
+        })
+    }
+}
+
 /// The main thread's work: weight snapshots, status lines and `status` messages.
 fn monitor(
-    ipc: &IpcConfig,
+    ports: MonitorPorts,
     grid: &GridSpec,
     status_interval: Duration,
     board: &StatusBoard,
@@ -140,10 +169,12 @@ fn monitor(
     shutdown: &Shutdown,
     step_thread: &std::thread::JoinHandle<Result<String>>,
 ) -> Result<()> {
-    let node = ipc.node("filter_monitor")?;
-    let weights_sub = ipc.subscriber::<WeightsMsg>(&node)?;
-    let weights_listener = ipc.listener(&node, common::ipc::Topic::Weights)?;
-    let mut status_publisher = StatusPublisher::open(ipc, &node, Role::Filter)?;
+    let MonitorPorts {
+        _node,
+        weights_sub,
+        weights_listener,
+        mut status_publisher,
+    } = ports;
     let mut next_status = Instant::now() + status_interval;
     let mut previous = board.snapshot();
     let mut previous_at = Instant::now();
