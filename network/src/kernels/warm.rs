@@ -23,6 +23,9 @@
 /// Lanes of the warm-up state: 16 vectors of 8 (`ymm`) or 8 of 16 (`zmm`).
 pub const LANES: usize = 128;
 
+#[cfg(target_arch = "x86_64")]
+use super::vector::Vector;
+
 /// The multiplier and addend of each round: the lanes converge towards
 /// `C / (1 − B)` = 10 and never overflow or go subnormal.
 const B: f32 = 0.999;
@@ -68,6 +71,32 @@ pub(super) fn portable(lanes: &mut [f32; LANES], rounds: u32) {
     }
 }
 
+/// The burst in `V`-wide registers, `N = LANES / V::LANES` of them: the
+/// lanes loaded once, `rounds` FMAs each, stored back.
+///
+/// # Safety
+/// The CPU must support `V`'s instructions (see [`Vector`]).
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn burst<V: Vector, const N: usize>(lanes: &mut [f32; LANES], rounds: u32) {
+    const { assert!(N * V::LANES == LANES) };
+    let p = lanes.as_mut_ptr();
+    // SAFETY: `lanes` holds N × V::LANES floats; unaligned loads and stores,
+    // on a CPU with V's instructions (the caller's promise).
+    unsafe {
+        let mut v: [V; N] = std::array::from_fn(|i| V::load(p.add(V::LANES * i)));
+        let (b, c) = (V::splat(B), V::splat(C));
+        for _ in 0..rounds {
+            for x in &mut v {
+                *x = V::fmadd(*x, b, c);
+            }
+        }
+        for (i, x) in v.iter().enumerate() {
+            V::store(p.add(V::LANES * i), *x);
+        }
+    }
+}
+
 /// AVX2 + FMA: the lanes in 16 `ymm` registers.
 ///
 /// # Safety
@@ -75,20 +104,8 @@ pub(super) fn portable(lanes: &mut [f32; LANES], rounds: u32) {
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 pub(super) unsafe fn avx2(lanes: &mut [f32; LANES], rounds: u32) {
-    use std::arch::x86_64::*;
-    let p = lanes.as_mut_ptr();
-    // SAFETY: `lanes` holds 16 × 8 floats; unaligned loads and stores.
-    let mut v: [__m256; 16] = std::array::from_fn(|i| unsafe { _mm256_loadu_ps(p.add(8 * i)) });
-    let (b, c) = (_mm256_set1_ps(B), _mm256_set1_ps(C));
-    for _ in 0..rounds {
-        for x in &mut v {
-            *x = _mm256_fmadd_ps(*x, b, c);
-        }
-    }
-    for (i, x) in v.iter().enumerate() {
-        // SAFETY: as for the loads.
-        unsafe { _mm256_storeu_ps(p.add(8 * i), *x) };
-    }
+    // SAFETY: this function's features are __m256's.
+    unsafe { burst::<std::arch::x86_64::__m256, 16>(lanes, rounds) }
 }
 
 /// AVX-512F: the lanes in 8 `zmm` registers.
@@ -98,20 +115,8 @@ pub(super) unsafe fn avx2(lanes: &mut [f32; LANES], rounds: u32) {
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 pub(super) unsafe fn avx512(lanes: &mut [f32; LANES], rounds: u32) {
-    use std::arch::x86_64::*;
-    let p = lanes.as_mut_ptr();
-    // SAFETY: `lanes` holds 8 × 16 floats; unaligned loads and stores.
-    let mut v: [__m512; 8] = std::array::from_fn(|i| unsafe { _mm512_loadu_ps(p.add(16 * i)) });
-    let (b, c) = (_mm512_set1_ps(B), _mm512_set1_ps(C));
-    for _ in 0..rounds {
-        for x in &mut v {
-            *x = _mm512_fmadd_ps(*x, b, c);
-        }
-    }
-    for (i, x) in v.iter().enumerate() {
-        // SAFETY: as for the loads.
-        unsafe { _mm512_storeu_ps(p.add(16 * i), *x) };
-    }
+    // SAFETY: this function's features are __m512's.
+    unsafe { burst::<std::arch::x86_64::__m512, 8>(lanes, rounds) }
 }
 
 #[cfg(test)]
