@@ -130,8 +130,9 @@ fn run(cfg: StepConfig) -> Result<String> {
     // When the last scan was received (`--wait hybrid` expects the next
     // one a period later).
     let mut last_received_ns: Option<u64> = None;
-    // The scanner's period as of the last scan (read once per scan, not per
-    // warm-up burst: the learned one is a median).
+    // `--wait hybrid`: the scanner's period as of the last scan (read once
+    // per scan, not per warm-up burst: the learned one is a median; the
+    // other modes never read it).
     let mut period_ns: Option<u64> = None;
     let mut warm_up_ns = 0u64;
     // Everything the loop itself touches is mapped now, and prefaulted
@@ -255,7 +256,9 @@ fn run(cfg: StepConfig) -> Result<String> {
         }
         StatusBoard::add(&board.steps, 1);
         answered += 1;
-        period_ns = filter.scan_period_ns();
+        if cfg.wait == WaitMode::Hybrid {
+            period_ns = filter.scan_period_ns();
+        }
         if sent_ns >= window_end {
             board.set_step_percentiles(&window.percentiles());
             window.reset();
