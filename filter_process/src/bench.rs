@@ -291,15 +291,15 @@ fn wait_hybrid(
     warm_up: std::time::Duration,
 ) {
     let ns = |d: std::time::Duration| d.as_nanos() as u64;
-    let last = ns(period);
+    let period_ns = ns(period);
     loop {
         let now = std::time::Instant::now();
         let Some(left) = due.checked_duration_since(now).filter(|d| !d.is_zero()) else {
             return;
         };
         // Time measured from one period before `due` (the last scan).
-        let now_ns = last - ns(left).min(last);
-        match crate::wake::plan(now_ns, Some(0), Some(last), ns(warm_up)) {
+        let now_ns = period_ns - ns(left).min(period_ns);
+        match crate::wake::plan(now_ns, Some(0), Some(period_ns), ns(warm_up)) {
             crate::wake::WaitPlan::WarmUp => filter.warm_up(),
             crate::wake::WaitPlan::Sleep(t) => std::thread::sleep(t.min(left)),
         }
