@@ -58,7 +58,12 @@ pub enum Command {
     /// filter's answers out as nav_msgs/OccupancyGrid; runs the
     /// `deeptrack-ros2` binary built beside this one (`deeptrack ros2
     /// --help` for its flags).
-    Ros2(crate::ros2::Ros2Args),
+    Ros2(crate::companion::CompanionArgs),
+    /// The Zenoh bridge (docs/BRIDGE.md): an instance's topics to and from
+    /// other hosts as deeptrack/<robot>/<topic>, for remote consumers and
+    /// fleets; runs the `deeptrack-bridge` binary built beside this one
+    /// (`deeptrack bridge --help` for its flags).
+    Bridge(crate::companion::CompanionArgs),
 }
 
 #[cfg(test)]

@@ -13,9 +13,12 @@
 //! * [`view`] — the live terminal view of a running pipeline
 //! * [`replay`] — a recording's scans published on an instance;
 //!   [`record`] — an instance's topics written to MCAP
+//! * [`companion`] — `ros2` and `bridge`, which become their own binaries;
+//!   [`remote`] — the tools' `--zenoh`, through a private bridge
 //! * [`panels`] — the colours those pictures share; [`picture`] — fonts and files
 //! * [`scenario`], [`weights_source`] — the flags and weights the tools share
 pub mod cli;
+pub mod companion;
 pub mod demo;
 pub mod eval;
 pub mod list;
@@ -24,9 +27,9 @@ pub mod panels;
 pub mod picture;
 pub mod procs;
 pub mod record;
+pub mod remote;
 pub mod render;
 pub mod replay;
-pub mod ros2;
 pub mod scenario;
 pub mod stages;
 pub mod supervise;

@@ -33,7 +33,10 @@ fn launch() -> Result<ExitCode> {
         Command::Replay(args) => replay::run(args),
         Command::Record(args) => record::run(args),
         Command::List(args) => deeptrack::list::run(args),
-        Command::Ros2(args) => deeptrack::ros2::run(args),
+        Command::Ros2(args) => deeptrack::companion::exec(deeptrack::companion::ROS2_BINARY, args),
+        Command::Bridge(args) => {
+            deeptrack::companion::exec(deeptrack::companion::BRIDGE_BINARY, args)
+        }
     }?;
     Ok(ExitCode::SUCCESS)
 }

@@ -332,6 +332,9 @@ crate::named_values! {
         Sim = 1 => "sim",
         Filter = 2 => "filter",
         Trainer = 3 => "trainer",
+        /// `deeptrack-bridge`: one status per robot it serves, on that
+        /// robot's instance.
+        Bridge = 4 => "bridge",
     }
 }
 
@@ -482,15 +485,25 @@ pub struct StatusMsg {
     /// Belief resets on an outage longer than `--max-gap-steps` (filter;
     /// also counted in `resets`).
     pub gap_resets: u64,
+    /// Times the writer of a key the bridge reads went away: its link
+    /// dropped or it stopped (bridge).
+    pub links_lost: u64,
+    /// Times a new writer took over a key the bridge reads (bridge).
+    pub peer_restarts: u64,
+    /// Other bridges seen writing a key this bridge writes: two robots
+    /// given one name (bridge).
+    pub duplicate_writers: u64,
+    /// Zenoh samples refused: another build's wire format or layout (bridge).
+    pub refused_samples: u64,
 }
 
 /// The layout every `status` publisher and subscriber shares. iceoryx2
 /// refuses to connect ports whose payload sizes differ, so a field added
 /// here (208 bytes before the miss causes and grants, 232 before the gap
-/// fill counters) keeps processes
+/// fill counters, 248 before the bridge's) keeps processes
 /// built before it off the topic instead of misreading it: change the size
 /// only together with the fields.
-const _: () = assert!(std::mem::size_of::<StatusMsg>() == 248);
+const _: () = assert!(std::mem::size_of::<StatusMsg>() == 280);
 
 impl StatusMsg {
     pub fn role(&self) -> Option<Role> {

@@ -168,6 +168,12 @@ impl Header for StatusMsg {
         ("weights_version", |m| json!(m.weights_version)),
         ("weights_run_id", |m| hex(m.weights_run_id)),
         ("log_lines_dropped", |m| json!(m.log_lines_dropped)),
+        ("gap_steps", |m| json!(m.gap_steps)),
+        ("gap_resets", |m| json!(m.gap_resets)),
+        ("links_lost", |m| json!(m.links_lost)),
+        ("peer_restarts", |m| json!(m.peer_restarts)),
+        ("duplicate_writers", |m| json!(m.duplicate_writers)),
+        ("refused_samples", |m| json!(m.refused_samples)),
     ];
     fn seq(&self) -> u64 {
         self.seq

@@ -5,7 +5,9 @@
 //! whether anything publishes ([`PublisherWatch`]).
 //!
 //! One module per tool: `ports` (`list`, `info`), `echo`, `meter` (`hz`,
-//! `bw`); `header` holds what they know of each message type.
+//! `bw`); `header` holds what they know of each message type. `echo`, `hz`
+//! and `bw` read a robot on another host with `--zenoh ENDPOINT --robot
+//! NAME` ([`crate::remote`]).
 
 mod echo;
 mod header;
@@ -19,6 +21,8 @@ use clap::{Args, Subcommand};
 use common::ipc::{IpcArgs, IpcConfig, PublisherWatch, Topic};
 use common::msg::{OccupancyMsg, ScanMsg, StatusMsg, TruthMsg, WeightsMsg};
 use runtime::shutdown::Shutdown;
+
+use crate::remote::{Mirror, RemoteArgs};
 
 use echo::echo;
 use header::Header;
@@ -66,6 +70,8 @@ pub struct EchoArgs {
     pub topic: Topic,
     #[command(flatten)]
     pub ipc: IpcArgs,
+    #[command(flatten)]
+    pub remote: RemoteArgs,
     /// Stop after this many messages (0 = until Ctrl-C).
     #[arg(long, allow_negative_numbers = true, default_value_t = 0)]
     pub count: u64,
@@ -82,6 +88,8 @@ pub struct MeterArgs {
     pub topic: Topic,
     #[command(flatten)]
     pub ipc: IpcArgs,
+    #[command(flatten)]
+    pub remote: RemoteArgs,
     /// Measure once over this many seconds and print one line (default:
     /// a line every second until Ctrl-C). Keeps every arrival of the run.
     #[arg(long, allow_negative_numbers = true)]
@@ -108,9 +116,18 @@ pub fn run(cmd: TopicCommand) -> Result<()> {
     match cmd {
         TopicCommand::List { ipc, all, types } => list(&IpcConfig::from(&ipc), all, types),
         TopicCommand::Info(a) => for_topic!(a.topic, info(&IpcConfig::from(&a.ipc))),
-        TopicCommand::Echo(a) => for_topic!(a.topic, echo(&a)),
-        TopicCommand::Hz(a) => for_topic!(a.topic, measure(&a, Report::Rate)),
-        TopicCommand::Bw(a) => for_topic!(a.topic, measure(&a, Report::Bandwidth)),
+        TopicCommand::Echo(mut a) => {
+            let _mirror = Mirror::start(&a.remote, &[a.topic], &mut a.ipc)?;
+            for_topic!(a.topic, echo(&a))
+        }
+        TopicCommand::Hz(mut a) => {
+            let _mirror = Mirror::start(&a.remote, &[a.topic], &mut a.ipc)?;
+            for_topic!(a.topic, measure(&a, Report::Rate))
+        }
+        TopicCommand::Bw(mut a) => {
+            let _mirror = Mirror::start(&a.remote, &[a.topic], &mut a.ipc)?;
+            for_topic!(a.topic, measure(&a, Report::Bandwidth))
+        }
     }
 }
 

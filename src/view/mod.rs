@@ -38,6 +38,8 @@ use state::{LiveState, OccupancyFrame};
 pub struct ViewArgs {
     #[command(flatten)]
     pub ipc: IpcArgs,
+    #[command(flatten)]
+    pub remote: crate::remote::RemoteArgs,
     /// The grid scans are decoded onto until an occupancy or truth message
     /// says which grid the pipeline runs.
     #[command(flatten)]
@@ -145,8 +147,17 @@ impl ViewArgs {
 }
 
 /// `deeptrack view`: until Ctrl-C or `--frames`.
-pub fn run(args: ViewArgs) -> Result<()> {
+pub fn run(mut args: ViewArgs) -> Result<()> {
     let shutdown = Shutdown::install().context("Unable to install the signal handlers")?;
+    let topics = [Topic::Scan, Topic::Occupancy, Topic::Truth];
+    let _mirror = crate::remote::Mirror::start(&args.remote, &topics, &mut args.ipc)?;
+    if let (Some(endpoint), Some(robot), true) = (
+        &args.remote.zenoh,
+        &args.remote.robot,
+        args.header.is_empty(),
+    ) {
+        args.header = format!("deeptrack view: robot {robot} through Zenoh at {endpoint}");
+    }
     watch(&args, &mut || Ok(!shutdown.requested()))
 }
 

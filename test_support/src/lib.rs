@@ -3,8 +3,9 @@
 //! large zeroed messages ([`boxed_filled`]), the small grid the fast tests
 //! run on ([`tiny_grid`], [`tiny_trainer_args`]), private pipelines ([`Pipeline`]: a unique
 //! iceoryx2 prefix and instance, its `/dev/shm` files removed on drop),
-//! scratch directories ([`ScratchDir`]) and the stderr lines of a child
-//! process ([`LineLog`], [`spawn_logged`]).
+//! scratch directories ([`ScratchDir`]), the stderr lines of a child
+//! process ([`LineLog`], [`spawn_logged`]) and the workspace's own processes
+//! ([`Proc`], [`workspace_binary`]).
 //!
 //! The counting allocator is installed by the test binaries that count
 //! ([`count_allocations!`]), not by linking this crate, so that a test with
@@ -14,10 +15,12 @@
 mod alloc;
 mod lines;
 mod pipeline;
+mod process;
 
 pub use alloc::{allocations_during, boxed_filled};
 pub use lines::{LineLog, spawn_logged};
 pub use pipeline::{Pipeline, ScratchDir, unique_name};
+pub use process::{Proc, workspace_binary};
 
 #[doc(hidden)]
 pub use assert_no_alloc::AllocDisabler as __AllocDisabler;

@@ -3,12 +3,12 @@
 //! `filter_process` and the bridge — on a private pipeline, killed when
 //! dropped.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, ExitStatus};
+use std::path::Path;
+use std::process::Command;
 use std::time::Duration;
 
 use serde_json::Value;
-use test_support::{LineLog, Pipeline, ScratchDir, spawn_logged};
+use test_support::{Pipeline, Proc, ScratchDir, workspace_binary};
 
 /// The Python with `cyclonedds` installed (`DEEPTRACK_PYORACLE`, which
 /// `.ci/run` sets up), or `None` after saying why the test is skipped.
@@ -39,52 +39,6 @@ const CYCLONE_LOOPBACK: &str = r#"<CycloneDDS><Domain Id="any">
 <Discovery><ParticipantIndex>auto</ParticipantIndex><Peers><Peer Address="127.0.0.1"/></Peers></Discovery>
 </Domain></CycloneDDS>
 "#;
-
-/// A process killed (SIGKILL) when dropped, its stderr lines kept.
-pub struct Proc {
-    child: std::process::Child,
-    pub log: LineLog,
-}
-
-impl Proc {
-    fn spawn(name: &str, path: &Path, args: &[String]) -> Self {
-        let (child, log) = spawn_logged(name, Command::new(path).args(args));
-        Self { child, log }
-    }
-
-    /// SIGTERM, then waits for the exit: stderr closes when the process
-    /// ends (panics after `timeout`).
-    pub fn terminate(&mut self, timeout: Duration) -> ExitStatus {
-        let pid = libc::pid_t::try_from(self.child.id()).expect("a pid fits pid_t");
-        // SAFETY: signalling our own child, which has not been reaped.
-        unsafe { libc::kill(pid, libc::SIGTERM) };
-        self.log.wait_closed(timeout);
-        self.child.wait().expect("the child can be waited on")
-    }
-}
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-/// A workspace binary next to this test's executable (`target/release`).
-fn workspace_binary(name: &str) -> PathBuf {
-    let exe = std::env::current_exe().expect("the test executable's path");
-    let dir = exe
-        .parent()
-        .and_then(Path::parent)
-        .expect("target/<profile>/deps");
-    let path = dir.join(name);
-    assert!(
-        path.is_file(),
-        "{} is missing (for this test: cargo build --release -p {name}, then rerun it)",
-        path.display()
-    );
-    path
-}
 
 /// A filter on the tiny grid and untrained weights, and the bridge in front
 /// of it on DDS domain `domain` (loopback only), both ready.

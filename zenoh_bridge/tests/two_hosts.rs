@@ -1,0 +1,315 @@
+//! Two hosts on one machine: each is an iceoryx2 prefix of its own (nothing
+//! crosses between them but Zenoh), and their bridges talk over TCP on
+//! 127.0.0.1 only, multicast scouting off. Host A has the scanner (a real
+//! `sim_process`), host B the filter (a real `filter_process`): scans go
+//! A → B, answers and status B → A.
+
+use std::net::TcpListener;
+use std::time::{Duration, Instant};
+
+use common::ipc::{IpcConfig, Topic};
+use common::msg::{OccupancyMsg, Role, StatusMsg};
+use iceoryx2::prelude::*;
+use serde_json::Value;
+use test_support::{Pipeline, Proc, workspace_binary};
+
+const READY: Duration = Duration::from_secs(30);
+
+/// A TCP port on 127.0.0.1 that was free a moment ago.
+fn free_port() -> u16 {
+    TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .expect("a free port on 127.0.0.1")
+        .port()
+}
+
+fn bridge(pipeline: &Pipeline, flags: &[&str]) -> Proc {
+    let mut args = pipeline.args();
+    args.extend(
+        ["--status-interval", "0"]
+            .iter()
+            .chain(flags)
+            .map(|s| s.to_string()),
+    );
+    Proc::spawn(
+        "deeptrack-bridge",
+        std::path::Path::new(env!("CARGO_BIN_EXE_deeptrack-bridge")),
+        &args,
+    )
+}
+
+fn ready(p: Proc) -> Proc {
+    p.log.wait_for(zenoh_bridge::bridge::READY_LINE, READY);
+    p
+}
+
+/// The JSON summary a bridge logs when it stops.
+fn summary(p: &mut Proc) -> Value {
+    let status = p.terminate(READY);
+    assert!(status.success(), "the bridge exits cleanly: {status}");
+    let line = p
+        .log
+        .lines()
+        .into_iter()
+        .find_map(|l| l.strip_prefix("bridge: stopped: ").map(String::from))
+        .expect("a summary line");
+    serde_json::from_str(&line).expect("the summary is JSON")
+}
+
+/// The counter `name` of the route `topic`/`direction` in a summary.
+fn counter(summary: &Value, topic: &str, direction: &str, name: &str) -> u64 {
+    summary["routes"]
+        .as_array()
+        .expect("routes")
+        .iter()
+        .find(|r| r["topic"] == topic && r["direction"] == direction)
+        .unwrap_or_else(|| panic!("a {direction} route of {topic}: {summary}"))[name]
+        .as_u64()
+        .expect("a count")
+}
+
+/// Subscribers on one host's instance, and the listeners they sleep on.
+struct Watch {
+    _node: Node<ipc::Service>,
+    occupancy: iceoryx2::port::subscriber::Subscriber<ipc::Service, OccupancyMsg, ()>,
+    occupancy_event: iceoryx2::port::listener::Listener<ipc::Service>,
+    status: iceoryx2::port::subscriber::Subscriber<ipc::Service, StatusMsg, ()>,
+    status_event: iceoryx2::port::listener::Listener<ipc::Service>,
+}
+
+/// Sleeps until `listener` is notified, at most 100 ms.
+fn nap(listener: &iceoryx2::port::listener::Listener<ipc::Service>) {
+    common::ipc::wait_for_notification(listener, Duration::from_millis(100)).expect("a wait");
+}
+
+impl Watch {
+    fn new(ipc: &IpcConfig) -> Self {
+        let node = ipc.node("test_watch").expect("a node");
+        Self {
+            occupancy: ipc.subscriber::<OccupancyMsg>(&node).expect("occupancy"),
+            occupancy_event: ipc.listener(&node, Topic::Occupancy).expect("a listener"),
+            status: ipc.subscriber::<StatusMsg>(&node).expect("status"),
+            status_event: ipc.listener(&node, Topic::Status).expect("a listener"),
+            _node: node,
+        }
+    }
+
+    /// Waits (bounded) until `n` answers have arrived; returns their seqs.
+    fn answers(&self, n: usize, timeout: Duration) -> Vec<u64> {
+        let deadline = Instant::now() + timeout;
+        let mut seqs = Vec::new();
+        while seqs.len() < n {
+            assert!(
+                Instant::now() < deadline,
+                "{n} answers within {timeout:?}; got {seqs:?}"
+            );
+            while let Some(s) = self.occupancy.receive().expect("receive") {
+                assert_eq!(
+                    s.geometry.spec().expect("a valid geometry"),
+                    test_support::tiny_grid()
+                );
+                assert!(s.run_id != 0, "a filter's answer carries its run id");
+                seqs.push(s.seq);
+            }
+            nap(&self.occupancy_event);
+        }
+        seqs
+    }
+
+    /// Waits (bounded) for a status of `role` that `wanted` accepts.
+    fn status(&self, role: Role, wanted: impl Fn(&StatusMsg) -> bool) -> StatusMsg {
+        let deadline = Instant::now() + READY;
+        loop {
+            while let Some(s) = self.status.receive().expect("receive") {
+                if s.role() == Some(role) && wanted(&s) {
+                    return *s;
+                }
+            }
+            assert!(
+                Instant::now() < deadline,
+                "a {role} status as wanted within {READY:?}"
+            );
+            nap(&self.status_event);
+        }
+    }
+}
+
+#[test]
+fn a_remote_filter_answers_and_outlives_its_bridge_restarting() {
+    let (host_a, host_b, host_c) = (
+        Pipeline::new("zb_a"),
+        Pipeline::new("zb_b"),
+        Pipeline::new("zb_c"),
+    );
+    let port = free_port();
+    let listen = format!("tcp/127.0.0.1:{port}");
+    let robot = "r1";
+
+    let mut filter_args = host_b.args();
+    filter_args.extend(test_support::tiny_grid_args());
+    filter_args.extend(
+        [
+            "--untrained",
+            "--budget-ms",
+            "100",
+            "--status-interval",
+            "0.2",
+        ]
+        .map(String::from),
+    );
+    let filter = Proc::spawn(
+        "filter_process",
+        &workspace_binary("filter_process"),
+        &filter_args,
+    );
+    filter.log.wait_for(filter_process::READY_LINE, READY);
+    let b_flags = [
+        "--robot",
+        robot,
+        "--in",
+        "scan",
+        "--out",
+        "occupancy,status",
+        "--listen",
+        &listen,
+    ];
+    let mut bridge_b = ready(bridge(&host_b, &b_flags));
+    let mut bridge_a = ready(bridge(
+        &host_a,
+        &[
+            "--robot",
+            robot,
+            "--out",
+            "scan",
+            "--in",
+            "occupancy,status",
+            "--connect",
+            &listen,
+        ],
+    ));
+    let watch_a = Watch::new(&host_a.ipc);
+    let watch_b = Watch::new(&host_b.ipc);
+    let mut sim_args = host_a.args();
+    sim_args.extend(test_support::tiny_grid_args());
+    sim_args.extend(["--rate-hz", "50"].map(String::from));
+    let _sim = Proc::spawn("sim_process", &workspace_binary("sim_process"), &sim_args);
+
+    // Scans from A reach the filter on B, and its answers come back to A.
+    let first = watch_a.answers(20, READY);
+    assert!(
+        first.windows(2).all(|w| w[0] < w[1]),
+        "answers in order: {first:?}"
+    );
+
+    // Another host that takes the same robot name for its answers is refused.
+    let mut twin = bridge(
+        &host_c,
+        &["--robot", robot, "--out", "occupancy", "--connect", &listen],
+    );
+    let exit = twin.wait_exit(READY);
+    assert!(!exit.success());
+    twin.log.wait_for(
+        "Unable to bridge deeptrack/r1/occupancy since another bridge",
+        READY,
+    );
+
+    // B's bridge dies (a crash: no goodbye) and comes back.
+    bridge_b.kill();
+    bridge_a
+        .log
+        .wait_for("lost the writer of deeptrack/r1/occupancy", READY);
+    let mut bridge_b = ready(bridge(&host_b, &b_flags));
+    bridge_a
+        .log
+        .wait_for("deeptrack/r1/occupancy has a new writer", READY);
+    let after = watch_a.answers(20, READY);
+    assert!(
+        after[0] > *first.last().unwrap(),
+        "answers resume: {after:?}"
+    );
+
+    // The remote filter's status reached A, and on B it never missed its deadline.
+    let filter_now = after.last().copied().unwrap_or_default();
+    let remote = watch_a.status(Role::Filter, |s| s.total >= 40);
+    let local = watch_b.status(Role::Filter, |s| s.total >= filter_now);
+    assert_eq!(
+        local.misses, 0,
+        "the filter never waited on the network: {local:?}"
+    );
+    assert_eq!(remote.run_id, local.run_id, "host A hears host B's filter");
+    let own = watch_a.status(Role::Bridge, |s| s.links_lost >= 1);
+    assert_eq!(
+        (own.links_lost, own.peer_restarts),
+        (2, 2),
+        "occupancy and status: {own:?}"
+    );
+
+    let a = summary(&mut bridge_a);
+    assert!(counter(&a, "scan", "out", "forwarded") >= 40, "{a}");
+    assert!(counter(&a, "occupancy", "in", "forwarded") >= 40, "{a}");
+    assert_eq!(counter(&a, "occupancy", "in", "links_lost"), 1, "{a}");
+    assert_eq!(counter(&a, "occupancy", "in", "peer_restarts"), 1, "{a}");
+    assert_eq!(counter(&a, "occupancy", "in", "refused"), 0, "{a}");
+    let b = summary(&mut bridge_b);
+    assert!(counter(&b, "scan", "in", "forwarded") >= 20, "{b}");
+    assert!(
+        counter(&b, "occupancy", "out", "duplicate_writers") <= 1,
+        "{b}"
+    );
+    drop(filter);
+}
+
+#[test]
+fn a_sample_of_another_build_is_refused_and_counted() {
+    use zenoh::Wait as _;
+    let host = Pipeline::new("zb_refuse");
+    let port = free_port();
+    let listen = format!("tcp/127.0.0.1:{port}");
+    let mut bridge = ready(bridge(
+        &host,
+        &["--robot", "r9", "--in", "scan", "--listen", &listen],
+    ));
+    let mut config = zenoh::Config::default();
+    for (k, v) in [
+        ("mode", "\"peer\"".to_string()),
+        ("connect/endpoints", format!("[\"{listen}\"]")),
+        ("scouting/multicast/enabled", "false".into()),
+    ] {
+        config.insert_json5(k, &v).expect("a valid setting");
+    }
+    let session = zenoh::open(config).wait().expect("a session");
+    // Wire version 2 in an otherwise well-formed header.
+    let mut sample = vec![0u8; zenoh_bridge::wire::HEADER_LEN];
+    sample[..4].copy_from_slice(b"DTZB");
+    sample[4] = 2;
+    let publisher = session
+        .declare_publisher("deeptrack/r9/scan")
+        .wait()
+        .expect("a publisher");
+    // Once the bridge's subscription has reached this peer.
+    let matched = publisher
+        .matching_listener()
+        .wait()
+        .expect("a matching listener");
+    if !publisher
+        .matching_status()
+        .wait()
+        .expect("a status")
+        .matching()
+    {
+        let status = matched
+            .recv_timeout(READY)
+            .expect("a listener")
+            .expect("matched in time");
+        assert!(status.matching());
+    }
+    publisher.put(sample).wait().expect("put");
+    let line = bridge.log.wait_for("wire version 2", READY);
+    assert!(
+        line.contains("deeptrack/r9/scan") && line.contains("run bridges of one release"),
+        "{line}"
+    );
+    let s = summary(&mut bridge);
+    assert!(counter(&s, "scan", "in", "refused") >= 1, "{s}");
+    assert_eq!(counter(&s, "scan", "in", "forwarded"), 0, "{s}");
+}
