@@ -36,12 +36,27 @@ impl Pipeline {
 
     /// The flags that put a process into this pipeline.
     pub fn args(&self) -> Vec<String> {
+        self.args_for(&self.ipc.instance)
+    }
+
+    /// The flags that put a process into `instance` on this pipeline's
+    /// prefix: one of several instances (robots) that share the prefix,
+    /// which alone keeps them apart from other tests.
+    pub fn args_for(&self, instance: &str) -> Vec<String> {
         vec![
             "--instance".into(),
-            self.ipc.instance.clone(),
+            instance.to_string(),
             "--iox2-prefix".into(),
             self.prefix.clone(),
         ]
+    }
+
+    /// The configuration of `instance` on this pipeline's prefix ([`Pipeline::args_for`]).
+    pub fn ipc_for(&self, instance: &str) -> IpcConfig {
+        IpcConfig {
+            instance: instance.to_string(),
+            prefix: Some(self.prefix.clone()),
+        }
     }
 
     /// The `/dev/shm` files of this pipeline, except iceoryx2's per-prefix

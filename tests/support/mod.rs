@@ -59,6 +59,17 @@ impl Child {
     pub fn wait_for_line(&self, needle: &str, timeout: Duration) -> String {
         self.lines.wait_for(needle, timeout)
     }
+
+    /// [`Child::wait_for_line`] from the line at index `from` on; returns
+    /// the line's index too, to wait for the next one after it.
+    pub fn wait_for_line_from(
+        &self,
+        from: usize,
+        needle: &str,
+        timeout: Duration,
+    ) -> (usize, String) {
+        self.lines.wait_for_from(from, needle, timeout)
+    }
 }
 
 /// Writes the deterministic untrained weights (`Params::init(grid, seed)`)
@@ -95,7 +106,12 @@ pub fn trainer_args(pipeline: &Pipeline, publish_every: u64, extra: &[&str]) -> 
 /// The flags of a filter in `pipeline` on untrained weights, with a budget
 /// no test scan misses and status lines every 0.2 s, then `extra`.
 pub fn filter_args(pipeline: &Pipeline, extra: &[&str]) -> Vec<String> {
-    let mut args = pipeline.args();
+    filter_args_for(pipeline, &pipeline.ipc.instance, extra)
+}
+
+/// [`filter_args`] for `instance` on the pipeline's prefix ([`Pipeline::args_for`]).
+pub fn filter_args_for(pipeline: &Pipeline, instance: &str, extra: &[&str]) -> Vec<String> {
+    let mut args = pipeline.args_for(instance);
     args.extend(
         [
             "--untrained",

@@ -379,9 +379,20 @@ pub struct TrainArgs {
     )]
     pub stationary_share: f64,
 
-    /// Live: most recent scan steps kept to draw training windows from (oldest dropped).
+    /// Live: most recent scan steps kept to draw training windows from
+    /// (oldest dropped), per instance trained on.
     #[arg(long, allow_negative_numbers = true, default_value_t = 4096)]
     pub live_capacity: usize,
+
+    /// Live: train on the scan (and truth) streams of these pipeline
+    /// instances, one per robot, on this trainer's --iox2-prefix, instead of
+    /// --instance's; repeat the flag or separate names with commas. Each
+    /// keeps its own --live-capacity steps and --gate-window held back; a
+    /// training window comes from one instance, picked uniformly among
+    /// those holding a whole window. Snapshots go to --instance's weights
+    /// topic and to each of these instances'.
+    #[arg(long, value_name = "NAME", value_delimiter = ',')]
+    pub live_instance: Vec<String>,
 
     /// Recording: the files to train on (`--source recording`), each read
     /// once and decoded onto the grid flags' grid.
@@ -485,7 +496,11 @@ pub enum SourcePlan {
         stationary_below: u64,
     },
     Live {
+        /// Steps kept per instance.
         capacity: usize,
+        /// The instances trained on (`--live-instance`, or the trainer's
+        /// own `--instance`), in order, each once.
+        instances: Vec<String>,
     },
     Recording {
         paths: Vec<PathBuf>,
@@ -756,6 +771,7 @@ impl TrainArgs {
                 recipe.push(("live-capacity", self.live_capacity.to_string()));
                 SourcePlan::Live {
                     capacity: self.live_capacity,
+                    instances: self.live_instances()?,
                 }
             }
             SourceKind::Recording => {
@@ -795,6 +811,15 @@ impl TrainArgs {
                 }
             }
         };
+        if self.source != SourceKind::Live && !self.live_instance.is_empty() {
+            return Err(invalid(
+                "--live-instance",
+                format!(
+                    "instances are trained on only with --source live, not --source {}",
+                    self.source.name()
+                ),
+            ));
+        }
         if self.source != SourceKind::Recording && !self.recording.is_empty() {
             return Err(invalid(
                 "--recording",
@@ -887,6 +912,30 @@ impl TrainArgs {
 }
 
 impl TrainArgs {
+    /// The instances a live run trains on: `--live-instance`'s, checked
+    /// (no empty name, none twice), or the trainer's own `--instance`.
+    ///
+    /// Not part of the recipe: a fleet changes (robots join and leave) and
+    /// its data depends on timing anyway, so a resumed fine-tune may train
+    /// on other robots than the run it continues.
+    fn live_instances(&self) -> Result<Vec<String>> {
+        if self.live_instance.is_empty() {
+            return Ok(vec![self.ipc.instance.clone()]);
+        }
+        for (i, name) in self.live_instance.iter().enumerate() {
+            if name.is_empty() {
+                return Err(invalid("--live-instance", "an instance name is empty"));
+            }
+            if self.live_instance[..i].contains(name) {
+                return Err(invalid(
+                    "--live-instance",
+                    format!("{name} is given twice (each instance's stream is trained on once)"),
+                ));
+            }
+        }
+        Ok(self.live_instance.clone())
+    }
+
     /// `--dropout` with `--patch-fraction`/`--patch-side` applied, checked,
     /// and the patch flags given, for the recipe (recorded only when set, so
     /// that checkpoints written before the flags existed still resume).
@@ -974,6 +1023,30 @@ impl TrainArgs {
 impl Plan {
     pub fn supervised(&self) -> bool {
         self.trainer.supervision == Supervision::Supervised
+    }
+
+    /// The pipelines a live run trains on (none for the other sources):
+    /// each instance on the trainer's own iceoryx2 prefix.
+    pub fn live_instances(&self) -> Vec<IpcConfig> {
+        match &self.source {
+            SourcePlan::Live { instances, .. } => instances
+                .iter()
+                .map(|instance| IpcConfig {
+                    instance: instance.clone(),
+                    ..self.ipc.clone()
+                })
+                .collect(),
+            _ => Vec::new(),
+        }
+    }
+
+    /// The pipelines whose filters get this run's snapshots beside the
+    /// trainer's own `--instance`: the instances it trains on, but its own.
+    pub fn snapshot_instances(&self) -> Vec<IpcConfig> {
+        self.live_instances()
+            .into_iter()
+            .filter(|ipc| ipc.instance != self.ipc.instance)
+            .collect()
     }
 }
 
@@ -1151,6 +1224,39 @@ mod tests {
     }
 
     #[test]
+    fn a_live_run_trains_on_its_own_instance_or_on_every_live_instance() {
+        let own = [
+            "--source",
+            "live",
+            "--instance",
+            "fleet",
+            "--iox2-prefix",
+            "p_",
+        ];
+        let plan = parse(&own).unwrap();
+        let names = |ipcs: Vec<IpcConfig>| -> Vec<String> {
+            assert!(ipcs.iter().all(|i| i.prefix.as_deref() == Some("p_")));
+            ipcs.into_iter().map(|i| i.instance).collect()
+        };
+        assert_eq!(names(plan.live_instances()), ["fleet"]);
+        assert!(plan.snapshot_instances().is_empty());
+        // Repeated and comma-separated, in order; snapshots go to each one
+        // but the trainer's own (which gets them anyway).
+        let fleet = [
+            &own[..],
+            &["--live-instance", "r1,fleet", "--live-instance", "r3"],
+        ]
+        .concat();
+        let plan = parse(&fleet).unwrap();
+        assert_eq!(names(plan.live_instances()), ["r1", "fleet", "r3"]);
+        assert_eq!(names(plan.snapshot_instances()), ["r1", "r3"]);
+        // Not part of the recipe: a resumed fine-tune may train on other robots.
+        assert!(!plan.recipe.iter().any(|(k, _)| k.contains("instance")));
+        // The other sources train on no instance.
+        assert!(parse(&[]).unwrap().live_instances().is_empty());
+    }
+
+    #[test]
     fn every_bad_value_names_its_flag() {
         let cases: &[(&[&str], &str)] = &[
             (&["--seq-len", "0"], "--seq-len"),
@@ -1194,6 +1300,22 @@ mod tests {
                 "--live-capacity",
             ),
             (&["--gate-window", "19"], "--gate-window"),
+            (&["--live-instance", "r1"], "--live-instance"),
+            (
+                &["--source", "live", "--live-instance", "r1,,r2"],
+                "--live-instance",
+            ),
+            (
+                &[
+                    "--source",
+                    "live",
+                    "--live-instance",
+                    "r1,r2",
+                    "--live-instance",
+                    "r1",
+                ],
+                "--live-instance",
+            ),
             (&["--gate-tolerance=-0.1"], "--gate-tolerance"),
             (
                 &["--gate-moved-in-tolerance", "2"],

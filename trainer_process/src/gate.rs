@@ -41,7 +41,11 @@
 //! steps of the live ring are never drawn for training
 //! (`source::ring::Ring::holding_back`): training draws only from steps
 //! older than the newest `W`, and since that boundary only moves forward, a
-//! step inside the newest `W` has never been trainable. With `--source
+//! step inside the newest `W` has never been trainable. On a fleet
+//! (`--live-instance`) each instance's ring holds back its own newest `W`,
+//! and the gate scores on those of every instance that holds them, each
+//! instance's its own pieces (`source::fleet`): a snapshot every robot
+//! will run is judged on every robot's recent data. With `--source
 //! recording`, the first `--gate-window` frames of each recording's held-back
 //! span. With `--source sim` there is no gate (held-out episodes would have
 //! to be simulated).

@@ -9,6 +9,8 @@ use std::time::{Duration, Instant};
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
+use crate::source::live::InstanceCounts;
+
 /// Every line starts with this, so that lines from several processes can be told apart.
 const PREFIX: &str = "trainer_process:";
 
@@ -53,6 +55,8 @@ pub struct Status<'a> {
     /// Snapshots the gate did not publish, and the last one's reason.
     pub rejected_snapshots: u64,
     pub last_rejection: Option<&'a str>,
+    /// A live run's scans and windows per instance (empty: not live).
+    pub live: &'a [InstanceCounts],
 }
 
 /// When plain lines are due, and the iteration rate: the clock-driven part
@@ -213,6 +217,13 @@ impl Progress {
         );
         if let Some(lr) = s.scheduled_lr {
             fields.push_str(&format!(" lr {lr:.3e}"));
+        }
+        // Compact: `scans/windows r1 120/40 r2 118/38`.
+        if !s.live.is_empty() {
+            fields.push_str(" scans/windows");
+            for c in s.live {
+                fields.push_str(&format!(" {} {}/{}", c.instance, c.scans, c.windows));
+            }
         }
         if s.rejected_snapshots > 0 {
             fields.push_str(&format!(

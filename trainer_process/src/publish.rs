@@ -17,6 +17,16 @@
 //! second, [`SnapshotPublisher::report_status`]) and stamps every snapshot
 //! with this process's run id, so a filter tells a restarted trainer's
 //! snapshots from ones it has already seen.
+//!
+//! **A fleet.** A live run on several instances (`--live-instance`, one
+//! per robot) sends every snapshot to the `weights` topic of each of them
+//! as well as to its own `--instance`'s: the same snapshot (weights,
+//! version, run id) on every topic, so each robot's filter swaps in what
+//! the others do, and a filter of any instance tells this run's versions
+//! apart from another trainer's. `weights` takes one writer per instance
+//! (`common::ipc`), so opening fails, naming the instance, when another
+//! trainer already publishes to one of them. `status` stays on the
+//! trainer's own instance.
 
 use anyhow::{Context, Result};
 use common::geometry::GridSpec;
@@ -31,11 +41,29 @@ use iceoryx2::prelude::ipc;
 use network::model::Params;
 use network::snapshot;
 
-/// The `weights` publisher of a training run.
-pub struct SnapshotPublisher {
-    _node: Node<ipc::Service>,
+/// The `weights` topic of one instance.
+struct Target {
     publisher: Publisher<ipc::Service, WeightsMsg, ()>,
     notifier: Notifier<ipc::Service>,
+    /// The topic's service name, for errors.
+    service: String,
+}
+
+impl Target {
+    fn open(ipc: &IpcConfig, node: &Node<ipc::Service>) -> Result<Self> {
+        Ok(Self {
+            publisher: ipc.publisher::<WeightsMsg>(node)?,
+            notifier: ipc.notifier(node, Topic::Weights)?,
+            service: ipc.service_path(Topic::Weights),
+        })
+    }
+}
+
+/// The `weights` publishers of a training run.
+pub struct SnapshotPublisher {
+    _node: Node<ipc::Service>,
+    /// The trainer's own instance first, then the others of the fleet.
+    targets: Vec<Target>,
     status: StatusPublisher,
     grid: GridSpec,
     version: u64,
@@ -51,17 +79,29 @@ impl std::fmt::Debug for SnapshotPublisher {
 }
 
 impl SnapshotPublisher {
-    /// Opens the topic of `ipc`; the first snapshot gets version
-    /// `last_version + 1`.
-    pub fn open(ipc: &IpcConfig, grid: GridSpec, last_version: u64) -> Result<Self> {
+    /// Opens the topic of `ipc` and those of `fleet` (the other instances
+    /// the run sends its snapshots to, on `ipc`'s prefix); the first
+    /// snapshot gets version `last_version + 1`.
+    pub fn open(
+        ipc: &IpcConfig,
+        fleet: &[IpcConfig],
+        grid: GridSpec,
+        last_version: u64,
+    ) -> Result<Self> {
         let node = ipc.node("trainer")?;
-        let publisher = ipc.publisher::<WeightsMsg>(&node)?;
-        let notifier = ipc.notifier(&node, Topic::Weights)?;
+        let mut targets = vec![Target::open(ipc, &node)?];
+        for other in fleet {
+            targets.push(Target::open(other, &node).with_context(|| {
+                format!(
+                    "Unable to send snapshots to --live-instance {}",
+                    other.instance
+                )
+            })?);
+        }
         let status = StatusPublisher::open(ipc, &node, Role::Trainer)?;
         Ok(Self {
             _node: node,
-            publisher,
-            notifier,
+            targets,
             status,
             grid,
             version: last_version,
@@ -73,32 +113,39 @@ impl SnapshotPublisher {
         self.version
     }
 
-    /// Publishes `params` as the next version; returns it.
+    /// Publishes `params` as the next version on every instance's topic;
+    /// returns it.
     pub fn publish(&mut self, params: &Params, iteration: u64, loss: f32) -> Result<u64> {
         let version = self.version + 1;
-        let mut sample = self
-            .publisher
-            .loan_uninit()
-            .context("Unable to loan a weights sample")?;
-        snapshot::write_snapshot(
-            sample.payload_mut(),
-            params,
-            &self.grid,
-            version,
-            iteration,
-            loss,
-        )
-        .with_context(|| format!("Unable to write weights snapshot v{version}"))?
-        .run_id = runtime::run::run_id();
-        // SAFETY: write_snapshot initialised every byte of the payload.
-        let sample = unsafe { sample.assume_init() };
-        sample
-            .send()
-            .with_context(|| format!("Unable to send weights snapshot v{version}"))?;
+        for target in &self.targets {
+            let mut sample = target
+                .publisher
+                .loan_uninit()
+                .with_context(|| format!("Unable to loan a sample of {}", target.service))?;
+            snapshot::write_snapshot(
+                sample.payload_mut(),
+                params,
+                &self.grid,
+                version,
+                iteration,
+                loss,
+            )
+            .with_context(|| format!("Unable to write weights snapshot v{version}"))?
+            .run_id = runtime::run::run_id();
+            // SAFETY: write_snapshot initialised every byte of the payload.
+            let sample = unsafe { sample.assume_init() };
+            sample.send().with_context(|| {
+                format!(
+                    "Unable to send weights snapshot v{version} on {}",
+                    target.service
+                )
+            })?;
+            target
+                .notifier
+                .notify()
+                .with_context(|| format!("Unable to notify the listeners of {}", target.service))?;
+        }
         self.version = version;
-        self.notifier
-            .notify()
-            .context("Unable to notify the weights listeners")?;
         Ok(version)
     }
 
@@ -128,10 +175,13 @@ impl SnapshotPublisher {
     }
 
     /// Connects subscribers that appeared since the last call and hands
-    /// them the latest snapshot (the topic's history).
+    /// them the latest snapshot (the topic's history), on every instance.
     pub fn update_connections(&self) -> Result<()> {
-        self.publisher
-            .update_connections()
-            .context("Unable to update the weights publisher's connections")
+        for target in &self.targets {
+            target.publisher.update_connections().with_context(|| {
+                format!("Unable to update the connections of {}", target.service)
+            })?;
+        }
+        Ok(())
     }
 }

@@ -32,7 +32,7 @@ use crate::gate::{Gate, HeldBack, Verdict};
 use crate::optim::Optimizer;
 use crate::progress::{Log, Progress, Status};
 use crate::publish::SnapshotPublisher;
-use crate::source::live::{Filled, LiveConfig, LiveSource};
+use crate::source::live::{Filled, InstanceCounts, LiveConfig, LiveSource};
 use crate::source::recording::RecordingSource;
 use crate::source::sim::SimSource;
 use crate::train::{Sequence, Trainer, TrainerError};
@@ -92,10 +92,13 @@ pub struct Summary {
     pub snapshot_version: u64,
     pub seconds: f64,
     pub reason: StopReason,
+    /// A live run's scans and windows per instance (`None`: not live).
+    pub live: Option<Vec<InstanceCounts>>,
 }
 
 impl std::fmt::Display for Summary {
-    /// One `key=value` line for scripts.
+    /// One `key=value` line for scripts; a live run's ends with
+    /// `live_instances=[{"instance":…,"scans":…,"windows":…},…]`.
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let done = self.iteration - self.start_iteration;
         write!(
@@ -110,7 +113,11 @@ impl std::fmt::Display for Summary {
                 StopReason::Iterations => "iterations",
                 StopReason::Signal => "signal",
             }
-        )
+        )?;
+        if let Some(live) = &self.live {
+            write!(f, " live_instances={}", InstanceCounts::json(live))?;
+        }
+        Ok(())
     }
 }
 
@@ -506,6 +513,7 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
         0 => None,
         _ => Some(SnapshotPublisher::open(
             &plan.ipc,
+            &plan.snapshot_instances(),
             plan.grid,
             state.snapshot_version,
         )?),
@@ -519,9 +527,9 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
             SimSource::new(config.clone(), *dataset_size, plan.target_occupied)?
                 .with_stationary_below(*stationary_below)?,
         )),
-        SourcePlan::Live { capacity } => Source::Live(LiveSource::start(
+        SourcePlan::Live { capacity, .. } => Source::Live(LiveSource::start(
             LiveConfig {
-                ipc: plan.ipc.clone(),
+                instances: plan.live_instances(),
                 grid: plan.grid,
                 capacity: *capacity,
                 held_back: plan.gate.map_or(0, |g| g.window),
@@ -556,7 +564,11 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
         Some(config) => {
             let held_back = match &source {
                 Source::Recording(recordings) => recordings.held_back_frames(config.window),
-                _ => HeldBack::new(&plan.grid, config.window),
+                // Room for the held-back window of every instance.
+                Source::Live(live) => {
+                    HeldBack::new(&plan.grid, config.window * live.instance_count())
+                }
+                Source::Sim(_) => HeldBack::new(&plan.grid, config.window),
             };
             log.line(format_args!(
                 "snapshot gate on: each snapshot is scored on {} held-back steps against the weights the filter runs and published only if blind F1 >= theirs - {}, moved-in recall >= theirs - {}, unseen cells called occupied <= max({}, {} x theirs)",
@@ -675,7 +687,7 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
             {
                 if let Source::Live(live) = &source {
                     // Training drew a window from before the held-back
-                    // steps, so the ring holds them all.
+                    // steps, so that instance's ring holds them all.
                     let copied = live.copy_held_back(held_back);
                     debug_assert!(
                         copied,
@@ -731,6 +743,10 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
                 log.line(runtime::report::one_line(&*e));
             }
         }
+        let live_counts = match &source {
+            Source::Live(live) => live.instance_counts(),
+            _ => Vec::new(),
+        };
         progress.iteration(&Status {
             iteration: state.iteration,
             loss: loss.value,
@@ -741,14 +757,19 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
             grad_norm: stats.grad_norm,
             rejected_snapshots: rejected,
             last_rejection: gated.as_ref().and_then(|(g, _)| g.last_reason()),
+            live: &live_counts,
         });
     };
     progress.finish();
     outputs.checkpoint(&trainer, state)?;
     outputs.final_weights(&trainer, state)?;
-    if let Source::Live(live) = &source {
-        log.line(format_args!("live data: {}", live.stats()));
-    }
+    let live = match &source {
+        Source::Live(live) => {
+            log.line(format_args!("live data: {}", live.stats()));
+            Some(live.instance_counts())
+        }
+        _ => None,
+    };
     Ok(Summary {
         start_iteration,
         iteration: state.iteration,
@@ -756,6 +777,7 @@ pub fn run(plan: &Plan, shutdown: &Shutdown) -> Result<Summary> {
         snapshot_version: state.snapshot_version,
         seconds: started.elapsed().as_secs_f64(),
         reason,
+        live,
     })
 }
 

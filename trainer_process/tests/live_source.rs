@@ -3,7 +3,9 @@
 //! window is a run of consecutive decoded scans of one segment (each with
 //! its scan's odometry pose, or none where the scan had none), that
 //! supervised windows carry each scan's own truth, that training waits for
-//! fresh data, and that a stop request ends the wait.
+//! fresh data, that a stop request ends the wait, and that several
+//! instances (robots with scanners of their own geometry) are decoded each
+//! by its own decoder and never mixed in one window.
 
 use std::time::{Duration, Instant};
 
@@ -19,10 +21,10 @@ use network::warp::OdometryPose;
 use rand::SeedableRng;
 use rand_pcg::Pcg64Mcg;
 use runtime::shutdown::Shutdown;
-use simulator::{SimConfig, Simulator};
+use simulator::{ScannerConfig, SimConfig, Simulator};
 use test_support::Pipeline;
 use trainer_process::progress::Log;
-use trainer_process::source::live::{Filled, LiveConfig, LiveSource, LiveStats};
+use trainer_process::source::live::{Filled, InstanceCounts, LiveConfig, LiveSource, LiveStats};
 use trainer_process::train::Sequence;
 
 const STEPS: usize = 5;
@@ -62,12 +64,23 @@ struct Stream {
 
 impl Stream {
     fn new(ipc: &IpcConfig, node: &Node<ipc::Service>) -> Self {
+        Self::with_scanner(ipc, node, ScannerConfig::default(), 11)
+    }
+
+    /// A stream of a world of its own (`seed`) seen by `scanner`.
+    fn with_scanner(
+        ipc: &IpcConfig,
+        node: &Node<ipc::Service>,
+        scanner: ScannerConfig,
+        seed: u64,
+    ) -> Self {
         let sim = Simulator::new(
             SimConfig {
                 grid: grid(),
+                scanner,
                 ..SimConfig::default()
             },
-            11,
+            seed,
         )
         .unwrap();
         Self {
@@ -191,7 +204,7 @@ fn behind_targets_are_each_steps_scan_decoded_by_the_behind_rule() {
     let node = pipeline.ipc.node("live_behind_test").unwrap();
     let live = LiveSource::start(
         LiveConfig {
-            ipc: pipeline.ipc.clone(),
+            instances: vec![pipeline.ipc.clone()],
             grid: grid(),
             capacity: 64,
             held_back: 0,
@@ -240,7 +253,7 @@ fn wait_stats(live: &LiveSource, done: impl Fn(&LiveStats) -> bool) -> LiveStats
 fn start(ipc: &IpcConfig, supervised: bool) -> LiveSource {
     LiveSource::start(
         LiveConfig {
-            ipc: ipc.clone(),
+            instances: vec![ipc.clone()],
             grid: grid(),
             capacity: 64,
             held_back: 0,
@@ -353,5 +366,96 @@ fn training_waits_for_fresh_data_and_stops_on_request() {
         live.fill_batch(&mut rng, &mut b, &shutdown, |_| {})
             .unwrap(),
         Filled::Stopped
+    );
+}
+
+#[test]
+fn each_instance_is_decoded_by_its_own_scanner_and_windows_never_mix_them() {
+    let pipeline = Pipeline::new("live_fleet");
+    // Two robots on the pipeline's prefix: a 360° scanner of 720 beams and
+    // a 270° one of 181, each in a world of its own.
+    let robot = |name: &str| IpcConfig {
+        instance: format!("{}_{name}", pipeline.ipc.instance),
+        ..pipeline.ipc.clone()
+    };
+    let (a, b) = (robot("a"), robot("b"));
+    let node = pipeline.ipc.node("live_fleet_test").unwrap();
+    let live = LiveSource::start(
+        LiveConfig {
+            instances: vec![a.clone(), b.clone()],
+            grid: grid(),
+            capacity: 64,
+            held_back: 0,
+            supervised: false,
+            target_occupied: network::loss::TargetOccupied::Official,
+        },
+        STEPS,
+        Log::plain(),
+    )
+    .unwrap();
+    let mut streams = [
+        Stream::with_scanner(&a, &node, ScannerConfig::default(), 11),
+        Stream::with_scanner(
+            &b,
+            &node,
+            ScannerConfig::field_of_view(181, 270f32.to_radians()),
+            12,
+        ),
+    ];
+    // Robot a sends twice as fast as robot b.
+    streams[0].publish(0..12, false, false);
+    streams[1].publish(0..6, false, false);
+    wait_stats(&live, |s| s.scans == 18);
+    let shutdown = Shutdown::default();
+    let mut rng = Pcg64Mcg::seed_from_u64(4);
+    let mut sequences = batch(4, false);
+    let mut from = [0u64; 2];
+    for round in 0..10u64 {
+        assert_eq!(
+            live.fill_batch(&mut rng, &mut sequences, &shutdown, |_| {})
+                .unwrap(),
+            Filled::Batch
+        );
+        for sequence in &sequences {
+            // Every step of the window is a scan of one robot (its own
+            // decoder's output), consecutive in that robot's stream.
+            let owner = streams
+                .iter()
+                .position(|s| {
+                    s.sent
+                        .iter()
+                        .any(|(_, o, _)| o == &sequence.observations[0])
+                })
+                .expect("the first step is a published scan");
+            let seqs = streams[owner].locate(sequence);
+            assert!(
+                seqs.windows(2).all(|w| w[1] == w[0] + 1),
+                "round {round}: window {seqs:?} of robot {owner} is not consecutive"
+            );
+            streams[owner].check_poses(sequence);
+            from[owner] += 1;
+        }
+        // Fresh data from either robot lets the next batch through.
+        let robot = (round % 2) as usize;
+        let next = streams[robot].sent.len() as u64;
+        streams[robot].publish(next..next + 1, false, false);
+    }
+    assert!(from.iter().all(|&n| n > 0), "windows from both: {from:?}");
+    let stats = wait_stats(&live, |s| s.scans == 28);
+    assert_eq!(stats.bad_scans, 0, "each geometry has its decoder");
+    assert_eq!(
+        live.instance_counts(),
+        vec![
+            InstanceCounts {
+                instance: a.instance.clone(),
+                scans: 17,
+                windows: from[0],
+            },
+            InstanceCounts {
+                instance: b.instance.clone(),
+                scans: 11,
+                windows: from[1],
+            },
+        ]
     );
 }

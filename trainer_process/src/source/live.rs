@@ -2,20 +2,28 @@
 //! training): the paper's point is that a long enough record of raw sensor
 //! data is all the method needs.
 //!
-//! A receiver thread subscribes to the topics, decodes each scan with
-//! [`ScanDecoder`] (adopting whatever geometry the scanner publishes) and
-//! stores the steps in a bounded ring of the most recent ones (oldest
-//! dropped), cut into segments at episode changes, resets and `seq` gaps. It
+//! The source trains on the streams of one or more pipeline instances: the
+//! trainer's own `--instance`, or each `--live-instance` (a fleet of
+//! robots, each on an instance of its own, on the trainer's iceoryx2
+//! prefix). Per instance, a receiver thread subscribes to the topics,
+//! decodes each scan with a [`ScanDecoder`] of its own (adopting whatever
+//! geometry that robot's scanner publishes; the trainer's grid is one) and
+//! stores the steps in a bounded ring of that instance's most recent ones
+//! (oldest dropped), cut into segments at episode changes, resets and `seq`
+//! gaps ([`Fleet`]: a window never mixes two robots' steps). Each receiver
 //! sleeps on the scan topic's event between scans (with a short timeout, to
 //! notice the stop request and late truths), so it never spins, and it keeps
 //! draining the subscribers while the trainer computes, so long iterations
 //! do not lose scans.
 //!
 //! The trainer draws random windows of `seq_len` consecutive steps from the
-//! ring, never from its newest `--gate-window` steps: those are held back
-//! for the snapshot gate ([`LiveSource::copy_held_back`], `crate::gate`).
-//! It trains only while the stream runs: an iteration needs at least one
-//! step received since the previous one, so a stalled sensor pauses
+//! rings — an instance uniformly among those holding a window, then one of
+//! its windows ([`Fleet`]'s rule, so a fast robot does not drown a slow
+//! one) — never from a ring's newest `--gate-window` steps: those are held
+//! back for the snapshot gate ([`LiveSource::copy_held_back`],
+//! `crate::gate`). It trains only while the stream runs: an iteration
+//! needs at least one step received (from any instance) since the previous
+//! one, so a stalled sensor (or a whole stalled fleet) pauses
 //! training instead of over-fitting the last minutes of data. While it waits
 //! it blocks on a condition variable with a timeout — no busy-spinning.
 //!
@@ -43,6 +51,7 @@ use network::warp::OdometryPose;
 use rand::Rng;
 use runtime::shutdown::Shutdown;
 
+use super::fleet::Fleet;
 use super::pairing::Pairing;
 use super::ring::{Ring, StepId, binary_bytes};
 use crate::gate::HeldBack;
@@ -59,11 +68,14 @@ const WAIT_SLICE: Duration = Duration::from_millis(100);
 /// What the live source is to do.
 #[derive(Debug, Clone)]
 pub struct LiveConfig {
-    pub ipc: IpcConfig,
+    /// The instances whose streams are trained on (at least one), each
+    /// with its iceoryx2 prefix.
+    pub instances: Vec<IpcConfig>,
     pub grid: GridSpec,
-    /// Steps kept in the ring.
+    /// Steps kept in each instance's ring.
     pub capacity: usize,
-    /// The newest steps never trained on, for the snapshot gate (0 = none).
+    /// The newest steps of each instance never trained on, for the
+    /// snapshot gate (0 = none).
     pub held_back: usize,
     /// Pair every scan with its `truth`.
     pub supervised: bool,
@@ -91,6 +103,51 @@ pub struct LiveStats {
     pub segments: usize,
 }
 
+impl std::ops::AddAssign<&LiveStats> for LiveStats {
+    fn add_assign(&mut self, o: &LiveStats) {
+        self.scans += o.scans;
+        self.truths += o.truths;
+        self.lost_scans += o.lost_scans;
+        self.bad_scans += o.bad_scans;
+        self.bad_truths += o.bad_truths;
+        self.unpaired += o.unpaired;
+        self.stored += o.stored;
+        self.segments += o.segments;
+    }
+}
+
+/// One instance's share of a live run, for the operator: a robot whose
+/// windows stay at 0 while others' grow sends nothing usable.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct InstanceCounts {
+    pub instance: String,
+    /// Scans received from it.
+    pub scans: u64,
+    /// Training windows drawn from its steps.
+    pub windows: u64,
+}
+
+impl InstanceCounts {
+    /// `[{"instance": …, "scans": …, "windows": …}, …]`, the summary's
+    /// `live_instances` (compact JSON: no spaces, so it stays one
+    /// `key=value` field).
+    pub fn json(counts: &[InstanceCounts]) -> String {
+        serde_json::Value::Array(
+            counts
+                .iter()
+                .map(|c| {
+                    serde_json::json!({
+                        "instance": c.instance,
+                        "scans": c.scans,
+                        "windows": c.windows,
+                    })
+                })
+                .collect(),
+        )
+        .to_string()
+    }
+}
+
 impl std::fmt::Display for LiveStats {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
@@ -108,11 +165,12 @@ impl std::fmt::Display for LiveStats {
     }
 }
 
-/// What the receiver and the trainer share.
+/// What the receivers and the trainer share.
 #[derive(Debug)]
 struct State {
-    ring: Ring,
-    stats: LiveStats,
+    fleet: Fleet,
+    /// Each instance's counters, in the instances' order.
+    stats: Vec<LiveStats>,
     /// Why the receiver stopped, if it failed.
     failure: Option<String>,
 }
@@ -137,28 +195,33 @@ impl Shared {
     }
 }
 
-/// Records a failure if the receiver thread ends without being asked to
+/// Records a failure if a receiver thread ends without being asked to
 /// (an error or a panic), so the trainer does not wait for data forever.
 struct ExitGuard<'a> {
     shared: &'a Shared,
     stop: &'a Shutdown,
+    instance: &'a str,
 }
 
 impl Drop for ExitGuard<'_> {
     fn drop(&mut self) {
         if !self.stop.requested() {
-            self.shared
-                .fail("the live receiver thread stopped unexpectedly".into());
+            self.shared.fail(format!(
+                "the live receiver thread of instance {} stopped unexpectedly",
+                self.instance
+            ));
         }
     }
 }
 
-/// The live source: the receiver thread and its ring.
+/// The live source: a receiver thread per instance and the rings.
 #[derive(Debug)]
 pub struct LiveSource {
     shared: Arc<Shared>,
     stop: Shutdown,
-    receiver: Option<JoinHandle<()>>,
+    receivers: Vec<JoinHandle<()>>,
+    /// The instances' names, in the rings' order.
+    instances: Vec<String>,
     steps: usize,
 }
 
@@ -172,63 +235,101 @@ pub enum Filled {
 }
 
 impl LiveSource {
-    /// Subscribes and starts the receiver; fails if the topics cannot be
-    /// opened. Windows will be `steps` long.
+    /// Subscribes to every instance's topics and starts their receivers;
+    /// fails if a topic cannot be opened. Windows will be `steps` long.
     pub fn start(config: LiveConfig, steps: usize, log: Log) -> Result<Self> {
         let cells = config.grid.cells();
+        let ring = match config.target_occupied.separate_targets() {
+            true => Ring::with_behind_targets(config.capacity, cells),
+            false => Ring::new(config.capacity, cells, config.supervised),
+        }
+        .holding_back(config.held_back);
+        let count = config.instances.len();
         let shared = Arc::new(Shared {
             state: Mutex::new(State {
-                ring: match config.target_occupied.separate_targets() {
-                    true => Ring::with_behind_targets(config.capacity, cells),
-                    false => Ring::new(config.capacity, cells, config.supervised),
-                }
-                .holding_back(config.held_back),
-                stats: LiveStats::default(),
+                fleet: Fleet::new(vec![ring; count]),
+                stats: vec![LiveStats::default(); count],
                 failure: None,
             }),
             changed: Condvar::new(),
         });
-        let stop = Shutdown::default();
-        let (ready_tx, ready_rx) = mpsc::channel();
-        let receiver = {
-            let shared = Arc::clone(&shared);
-            let stop = stop.clone();
-            std::thread::Builder::new()
-                .name("live-receiver".into())
-                .spawn(move || receive(config, &shared, &stop, ready_tx, &log))
-                .context("Unable to start the live receiver thread")?
+        let mut source = Self {
+            shared,
+            stop: Shutdown::default(),
+            receivers: Vec::with_capacity(count),
+            instances: config
+                .instances
+                .iter()
+                .map(|ipc| ipc.instance.clone())
+                .collect(),
+            steps,
         };
-        match ready_rx.recv() {
-            Ok(Ok(())) => Ok(Self {
-                shared,
-                stop,
-                receiver: Some(receiver),
-                steps,
-            }),
-            Ok(Err(e)) => {
-                let _ = receiver.join();
-                Err(e)
-            }
-            Err(_) => {
-                let _ = receiver.join();
-                Err(anyhow!(
-                    "Unable to start the live source since its receiver thread died"
-                ))
+        // On an error, dropping `source` stops and joins the receivers
+        // started so far.
+        for index in 0..count {
+            let (ready_tx, ready_rx) = mpsc::channel();
+            let receiver = {
+                let (config, log) = (config.clone(), log.clone());
+                let shared = Arc::clone(&source.shared);
+                let stop = source.stop.clone();
+                std::thread::Builder::new()
+                    .name("live-receiver".into())
+                    .spawn(move || receive(&config, index, &shared, &stop, ready_tx, &log))
+                    .context("Unable to start a live receiver thread")?
+            };
+            source.receivers.push(receiver);
+            match ready_rx.recv() {
+                Ok(Ok(())) => {}
+                Ok(Err(e)) => return Err(e),
+                Err(_) => {
+                    return Err(anyhow!(
+                        "Unable to start the live source since the receiver thread of instance {} died",
+                        source.instances[index]
+                    ));
+                }
             }
         }
+        Ok(source)
     }
 
+    /// The counters of every instance, added up.
     pub fn stats(&self) -> LiveStats {
-        self.shared.lock().stats
+        let mut total = LiveStats::default();
+        for s in &self.shared.lock().stats {
+            total += s;
+        }
+        total
     }
 
-    /// Copies the held-back steps (the newest `held_back` of the ring) into
-    /// `held`; false (nothing changed) until the ring holds that many.
+    /// Each instance's scans and windows drawn, in the instances' order.
+    pub fn instance_counts(&self) -> Vec<InstanceCounts> {
+        let state = self.shared.lock();
+        self.instances
+            .iter()
+            .zip(&state.stats)
+            .zip(state.fleet.drawn())
+            .map(|((instance, stats), &windows)| InstanceCounts {
+                instance: instance.clone(),
+                scans: stats.scans,
+                windows,
+            })
+            .collect()
+    }
+
+    /// How many instances the source trains on.
+    pub fn instance_count(&self) -> usize {
+        self.instances.len()
+    }
+
+    /// Copies the held-back steps (the newest `held_back` of each ring
+    /// holding that many, [`Fleet::copy_held_back`]) into `held`, whose
+    /// frames must have room for every instance's; false (nothing
+    /// changed) until some ring holds that many.
     pub fn copy_held_back(&self, held: &mut HeldBack) -> bool {
         let held_back = self
             .shared
             .lock()
-            .ring
+            .fleet
             .copy_held_back(&mut held.frames, &mut held.poses);
         match held_back {
             Some(pieces) => {
@@ -240,9 +341,9 @@ impl LiveSource {
         }
     }
 
-    /// Fills every sequence of `batch` with a random window, once the ring
-    /// holds at least one window and a step arrived since the previous
-    /// batch. While waiting, calls `idle` with the stream's counters about
+    /// Fills every sequence of `batch` with a random window, once some
+    /// ring holds at least one window and a step arrived (at any instance)
+    /// since the previous batch. While waiting, calls `idle` with the stream's counters about
     /// every 100 ms; returns [`Filled::Stopped`] as soon as `shutdown` is
     /// requested.
     pub fn fill_batch<R: Rng>(
@@ -260,10 +361,13 @@ impl LiveSource {
             if shutdown.requested() {
                 return Ok(Filled::Stopped);
             }
-            if state.ring.fresh() > 0 && state.ring.window_count(self.steps) > 0 {
+            if state.fleet.fresh() > 0 && state.fleet.has_window(self.steps) {
                 break;
             }
-            let stats = state.stats;
+            let mut stats = LiveStats::default();
+            for s in &state.stats {
+                stats += s;
+            }
             drop(state);
             idle(&stats);
             state = self.shared.lock();
@@ -274,9 +378,9 @@ impl LiveSource {
                 .unwrap_or_else(|e| e.into_inner())
                 .0;
         }
-        state.ring.take_fresh();
+        state.fleet.take_fresh();
         for sequence in batch.iter_mut() {
-            let drawn = state.ring.draw_window(
+            let drawn = state.fleet.draw_window(
                 rng,
                 &mut sequence.observations[..self.steps],
                 sequence
@@ -286,7 +390,7 @@ impl LiveSource {
                 sequence.truth.as_deref_mut().map(|t| &mut t[..self.steps]),
                 sequence.poses.get_mut(..self.steps),
             );
-            debug_assert!(drawn, "a window exists (checked above)");
+            debug_assert!(drawn.is_some(), "a window exists (checked above)");
         }
         Ok(Filled::Batch)
     }
@@ -295,23 +399,26 @@ impl LiveSource {
 impl Drop for LiveSource {
     fn drop(&mut self) {
         self.stop.request();
-        if let Some(receiver) = self.receiver.take() {
+        for receiver in self.receivers.drain(..) {
             let _ = receiver.join();
         }
     }
 }
 
-/// The receiver thread: sets up (reporting the outcome on `ready`), then
-/// receives until `stop`. A failure later is stored for the trainer.
+/// The receiver thread of instance `index` of `config`: sets up (reporting
+/// the outcome on `ready`), then receives until `stop`. A failure later is
+/// stored for the trainer.
 fn receive(
-    config: LiveConfig,
+    config: &LiveConfig,
+    index: usize,
     shared: &Shared,
     stop: &Shutdown,
     ready: mpsc::Sender<Result<()>>,
     log: &Log,
 ) {
+    let ipc = &config.instances[index];
     // The ports are created here: iceoryx2's ipc ports must stay on one thread.
-    let ports = match Ports::open(&config) {
+    let ports = match Ports::open(ipc, config.supervised) {
         Ok(p) => {
             let _ = ready.send(Ok(()));
             p
@@ -321,27 +428,32 @@ fn receive(
             return;
         }
     };
-    let _guard = ExitGuard { shared, stop };
-    let mut receiver = Receiver::new(&config, log.clone());
+    let _guard = ExitGuard {
+        shared,
+        stop,
+        instance: &ipc.instance,
+    };
+    let mut receiver = Receiver::new(config, index, log.clone());
     if let Err(e) = receiver.run(&ports, shared, stop) {
         shared.fail(runtime::report::one_line(&*e));
     }
 }
 
-/// The iceoryx2 ports of the receiver.
+/// The iceoryx2 ports of one instance's receiver.
 struct Ports {
     _node: Node<ipc::Service>,
     scans: Subscriber<ipc::Service, ScanMsg, ()>,
     truths: Option<Subscriber<ipc::Service, TruthMsg, ()>>,
     wake: Listener<ipc::Service>,
+    /// The scan topic's service, for errors.
+    service: String,
 }
 
 impl Ports {
-    fn open(config: &LiveConfig) -> Result<Self> {
-        let ipc = &config.ipc;
+    fn open(ipc: &IpcConfig, supervised: bool) -> Result<Self> {
         let node = ipc.node("trainer_live")?;
         let scans = ipc.subscriber::<ScanMsg>(&node)?;
-        let truths = if config.supervised {
+        let truths = if supervised {
             Some(ipc.subscriber::<TruthMsg>(&node)?)
         } else {
             None
@@ -352,12 +464,17 @@ impl Ports {
             scans,
             truths,
             wake,
+            service: ipc.service_path(Topic::Scan),
         })
     }
 }
 
-/// Decoding and pairing state of the receiver thread (everything but the ring).
+/// Decoding and pairing state of one instance's receiver thread
+/// (everything but its ring).
 struct Receiver {
+    /// The instance's place in the fleet, and its name for log lines.
+    index: usize,
+    instance: String,
     grid: GridSpec,
     decoder: Option<ScanDecoder>,
     observation: Observation,
@@ -377,9 +494,11 @@ struct Receiver {
 }
 
 impl Receiver {
-    fn new(config: &LiveConfig, log: Log) -> Self {
+    fn new(config: &LiveConfig, index: usize, log: Log) -> Self {
         let cells = config.grid.cells();
         Self {
+            index,
+            instance: config.instances[index].instance.clone(),
             grid: config.grid,
             decoder: None,
             observation: Observation::empty(&config.grid),
@@ -401,12 +520,18 @@ impl Receiver {
     fn run(&mut self, ports: &Ports, shared: &Shared, stop: &Shutdown) -> Result<()> {
         while !stop.requested() {
             common::ipc::wait_for_notification(&ports.wake, RECEIVE_TIMEOUT)
-                .context("Unable to wait for the scan event")?;
-            while let Some(sample) = ports.scans.receive().context("Unable to receive a scan")? {
+                .with_context(|| format!("Unable to wait for the event of {}", ports.service))?;
+            while let Some(sample) = ports
+                .scans
+                .receive()
+                .with_context(|| format!("Unable to receive a scan from {}", ports.service))?
+            {
                 self.scan(&sample, shared);
             }
             if let Some(truths) = &ports.truths {
-                while let Some(sample) = truths.receive().context("Unable to receive a truth")? {
+                while let Some(sample) = truths.receive().with_context(|| {
+                    format!("Unable to receive a truth of {}'s scans", ports.service)
+                })? {
                     self.truth(&sample, shared);
                 }
             }
@@ -442,9 +567,14 @@ impl Receiver {
             _ => 0,
         };
         self.last_scan = Some(id);
-        let mut state = shared.lock();
-        state.stats.scans += 1;
-        state.stats.lost_scans += lost;
+        let mut guard = shared.lock();
+        let state = &mut *guard;
+        let (ring, stats) = (
+            state.fleet.ring_mut(self.index),
+            &mut state.stats[self.index],
+        );
+        stats.scans += 1;
+        stats.lost_scans += lost;
         match decoded {
             Ok(()) => {
                 let cells = self.grid.cells();
@@ -453,63 +583,67 @@ impl Receiver {
                 if let Some(behind) = &self.behind {
                     binary_bytes(&behind.as_slice()[cells..], behind_plane);
                 }
-                let State { ring, stats, .. } = &mut *state;
                 match &mut self.pairing {
                     Some(p) => stats.unpaired += p.scan(id, &self.bytes, ring),
                     None => ring.push(id, &self.bytes, None),
                 }
             }
             Err(e) => {
-                state.stats.bad_scans += 1;
-                state.ring.break_segment();
+                stats.bad_scans += 1;
+                ring.break_segment();
                 if !std::mem::replace(&mut self.said_bad_scan, true) {
                     self.log.line(format_args!(
-                        "live: skipping scan seq {} (further bad scans are only counted): {e}",
-                        msg.seq
+                        "live {}: skipping scan seq {} (further bad scans are only counted): {e}",
+                        self.instance, msg.seq
                     ));
                 }
             }
         }
-        Self::refresh(&mut state);
-        drop(state);
+        refresh(ring, stats);
+        drop(guard);
         shared.changed.notify_all();
     }
 
     /// Checks the truth's grid and stores it.
     fn truth(&mut self, msg: &TruthMsg, shared: &Shared) {
-        let mut state = shared.lock();
-        state.stats.truths += 1;
+        let mut guard = shared.lock();
+        let state = &mut *guard;
+        let (ring, stats) = (
+            state.fleet.ring_mut(self.index),
+            &mut state.stats[self.index],
+        );
+        stats.truths += 1;
         match msg.geometry.spec() {
             Ok(g) if g == self.grid => {
                 // Any non-zero cell is occupied (the contract says 1).
                 for (b, &c) in self.truth_bytes.iter_mut().zip(&msg.cells) {
                     *b = u8::from(c != 0);
                 }
-                let State { ring, stats, .. } = &mut *state;
                 let pairing = self.pairing.as_mut().expect("truths only when supervised");
                 stats.unpaired += pairing.truth(msg.seq, &self.truth_bytes, ring);
             }
             found => {
-                state.stats.bad_truths += 1;
+                stats.bad_truths += 1;
                 if !std::mem::replace(&mut self.said_bad_truth, true) {
                     let what = match found {
                         Ok(g) => format!("it is for grid {g:?}, not {:?}", self.grid),
                         Err(e) => e.to_string(),
                     };
                     self.log.line(format_args!(
-                        "live: ignoring truth seq {} (further bad truths are only counted) since {what}",
-                        msg.seq
+                        "live {}: ignoring truth seq {} (further bad truths are only counted) since {what}",
+                        self.instance, msg.seq
                     ));
                 }
             }
         }
-        Self::refresh(&mut state);
-        drop(state);
+        refresh(ring, stats);
+        drop(guard);
         shared.changed.notify_all();
     }
+}
 
-    fn refresh(state: &mut State) {
-        state.stats.stored = state.ring.len();
-        state.stats.segments = state.ring.segment_count();
-    }
+/// Updates an instance's stored-step counters from its ring.
+fn refresh(ring: &Ring, stats: &mut LiveStats) {
+    stats.stored = ring.len();
+    stats.segments = ring.segment_count();
 }

@@ -197,6 +197,11 @@ impl Ring {
         }
     }
 
+    /// The newest steps never drawn ([`Ring::holding_back`]).
+    pub fn held_back(&self) -> usize {
+        self.held_back
+    }
+
     /// Absolute index one past the newest step windows may be drawn from.
     fn drawable_end(&self) -> u64 {
         self.dropped + self.steps.len().saturating_sub(self.held_back) as u64
