@@ -5,7 +5,8 @@
 //! its own decoder — and a filter_process. The trainer (`--live-instance
 //! r1,r2,r3`, its own `--instance` elsewhere) draws windows from all three,
 //! and every robot's filter swaps in its snapshots: the trainer's run id on
-//! every filter's `status`.
+//! every filter's `status`. A robot whose `weights` another trainer holds
+//! refuses the fleet trainer, which names the robot.
 //!
 //! Needs `cargo build --release -p trainer_process -p filter_process -p sim_process` first.
 
@@ -19,7 +20,7 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::ipc;
 use serde_json::Value;
-use support::{Child, Pipeline, filter_args_for, trainer_args};
+use support::{Child, Pipeline, filter_args_for, trainer_args, trainer_args_for};
 use test_support::tiny_grid_args;
 
 /// Bound on every wait (against hangs, not a synchronisation delay).
@@ -228,4 +229,41 @@ fn one_trainer_learns_from_three_robots_and_every_robots_filter_runs_its_snapsho
         Vec::<String>::new(),
         "shared memory left behind"
     );
+}
+
+#[test]
+fn a_robot_whose_weights_another_trainer_holds_is_refused_by_name() {
+    let pipeline = Pipeline::new("fleet_refused");
+    {
+        // A trainer of robot r2's own holds r2's weights topic once ready.
+        let holder = Child::spawn(
+            "trainer_process",
+            &trainer_args_for(&pipeline, "r2", 1, &[]),
+        );
+        holder.wait_for_line(trainer_process::run::READY_LINE, TIMEOUT);
+        let mut fleet = Child::spawn(
+            "trainer_process",
+            &trainer_args(
+                &pipeline,
+                1,
+                &["--source", "live", "--live-instance", "r1,r2"],
+            ),
+        );
+        let status = fleet
+            .process
+            .wait_timeout(TIMEOUT)
+            .unwrap()
+            .expect("the refused trainer exits by itself");
+        let last = fleet.process.last_line();
+        assert_eq!(status.code(), Some(1), "{last}");
+        assert!(
+            last.contains(&format!(
+                "error: Unable to send snapshots to --live-instance r2: Unable to publish on {} since pid {} (",
+                pipeline.ipc_for("r2").service_path(Topic::Weights),
+                holder.process.pid()
+            )),
+            "{last}"
+        );
+    }
+    assert_eq!(pipeline.leftover_shm(), Vec::<String>::new());
 }

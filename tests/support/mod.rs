@@ -96,7 +96,17 @@ pub fn write_untrained_weights(
 /// [`test_support::tiny_trainer_args`] setup) publishing a snapshot every
 /// `publish_every` iterations, then `extra`.
 pub fn trainer_args(pipeline: &Pipeline, publish_every: u64, extra: &[&str]) -> Vec<String> {
-    let mut args = pipeline.args();
+    trainer_args_for(pipeline, &pipeline.ipc.instance, publish_every, extra)
+}
+
+/// [`trainer_args`] for `instance` on the pipeline's prefix ([`Pipeline::args_for`]).
+pub fn trainer_args_for(
+    pipeline: &Pipeline,
+    instance: &str,
+    publish_every: u64,
+    extra: &[&str],
+) -> Vec<String> {
+    let mut args = pipeline.args_for(instance);
     args.extend(test_support::tiny_trainer_args(publish_every));
     args.extend(["--iterations".to_string(), "0".to_string()]);
     args.extend(extra.iter().map(|s| s.to_string()));
