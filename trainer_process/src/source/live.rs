@@ -10,22 +10,24 @@
 //! geometry that robot's scanner publishes; the trainer's grid is one) and
 //! stores the steps in a bounded ring of that instance's most recent ones
 //! (oldest dropped), cut into segments at episode changes, resets and `seq`
-//! gaps ([`Fleet`]: a window never mixes two robots' steps). Each receiver
-//! sleeps on the scan topic's event between scans (with a short timeout, to
-//! notice the stop request and late truths), so it never spins, and it keeps
-//! draining the subscribers while the trainer computes, so long iterations
-//! do not lose scans.
+//! gaps (`source::fleet`: a window never mixes two robots' steps). Each
+//! receiver sleeps on the scan topic's event between scans (with a short
+//! timeout, to notice the stop request and late truths), so it never spins,
+//! and it keeps draining the subscribers while the trainer computes, so
+//! long iterations do not lose scans.
 //!
 //! The trainer draws random windows of `seq_len` consecutive steps from the
 //! rings — an instance uniformly among those holding a window, then one of
-//! its windows ([`Fleet`]'s rule, so a fast robot does not drown a slow
-//! one) — never from a ring's newest `--gate-window` steps: those are held
-//! back for the snapshot gate ([`LiveSource::copy_held_back`],
+//! its windows (`source::fleet`'s rule, so a fast robot does not drown a
+//! slow one) — never from a ring's newest `--gate-window` steps: those are
+//! held back for the snapshot gate ([`LiveSource::copy_held_back`],
 //! `crate::gate`). It trains only while the stream runs: an iteration
 //! needs at least one step received (from any instance) since the previous
-//! one, so a stalled sensor (or a whole stalled fleet) pauses
-//! training instead of over-fitting the last minutes of data. While it waits
-//! it blocks on a condition variable with a timeout — no busy-spinning.
+//! one, so a stalled sensor (all of a fleet's) pauses training instead of
+//! over-fitting the last minutes of data. A robot that stalls while others
+//! stream keeps its 1/N share of the windows, drawn from its last steps:
+//! they are not wrong, only not new. While it waits the trainer blocks on a
+//! condition variable with a timeout — no busy-spinning.
 //!
 //! Live training is not reproducible (what the ring holds depends on
 //! timing); resuming continues from the checkpoint's weights and optimiser
@@ -36,7 +38,7 @@ use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-use anyhow::{Context, Result, anyhow};
+use anyhow::{Context, Result, anyhow, bail};
 use common::geometry::GridSpec;
 use common::grid::Observation;
 use common::ipc::{IpcConfig, Topic};
@@ -182,6 +184,17 @@ struct Shared {
     changed: Condvar,
 }
 
+impl State {
+    /// The counters of every instance, added up.
+    fn total(&self) -> LiveStats {
+        let mut total = LiveStats::default();
+        for s in &self.stats {
+            total += s;
+        }
+        total
+    }
+}
+
 impl Shared {
     /// The state, even after a panic of the other thread: the receiver's
     /// exit guard records a failure then, and the trainer stops on it.
@@ -238,6 +251,9 @@ impl LiveSource {
     /// Subscribes to every instance's topics and starts their receivers;
     /// fails if a topic cannot be opened. Windows will be `steps` long.
     pub fn start(config: LiveConfig, steps: usize, log: Log) -> Result<Self> {
+        if config.instances.is_empty() {
+            bail!("Unable to start the live source since it has no instance to receive from");
+        }
         let cells = config.grid.cells();
         let ring = match config.target_occupied.separate_targets() {
             true => Ring::with_behind_targets(config.capacity, cells),
@@ -294,11 +310,7 @@ impl LiveSource {
 
     /// The counters of every instance, added up.
     pub fn stats(&self) -> LiveStats {
-        let mut total = LiveStats::default();
-        for s in &self.shared.lock().stats {
-            total += s;
-        }
-        total
+        self.shared.lock().total()
     }
 
     /// Each instance's scans and windows drawn, in the instances' order.
@@ -322,7 +334,7 @@ impl LiveSource {
     }
 
     /// Copies the held-back steps (the newest `held_back` of each ring
-    /// holding that many, [`Fleet::copy_held_back`]) into `held`, whose
+    /// holding that many, `Fleet::copy_held_back`) into `held`, whose
     /// frames must have room for every instance's; false (nothing
     /// changed) until some ring holds that many.
     pub fn copy_held_back(&self, held: &mut HeldBack) -> bool {
@@ -343,7 +355,8 @@ impl LiveSource {
 
     /// Fills every sequence of `batch` with a random window, once some
     /// ring holds at least one window and a step arrived (at any instance)
-    /// since the previous batch. While waiting, calls `idle` with the stream's counters about
+    /// since the previous batch. While waiting, calls `idle` with the
+    /// stream's counters (every instance's added up) about
     /// every 100 ms; returns [`Filled::Stopped`] as soon as `shutdown` is
     /// requested.
     pub fn fill_batch<R: Rng>(
@@ -364,10 +377,7 @@ impl LiveSource {
             if state.fleet.fresh() > 0 && state.fleet.has_window(self.steps) {
                 break;
             }
-            let mut stats = LiveStats::default();
-            for s in &state.stats {
-                stats += s;
-            }
+            let stats = state.total();
             drop(state);
             idle(&stats);
             state = self.shared.lock();
