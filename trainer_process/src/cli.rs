@@ -389,8 +389,8 @@ pub struct TrainArgs {
     /// --instance's; repeat the flag or separate names with commas. Each
     /// keeps its own --live-capacity steps and --gate-window held back; a
     /// training window comes from one instance, picked uniformly among
-    /// those holding a whole window. Snapshots go to --instance's weights
-    /// topic and to each of these instances'.
+    /// those holding a whole window. Snapshots go to the weights topic of
+    /// --instance and of every instance listed.
     #[arg(long, value_name = "NAME", value_delimiter = ',')]
     pub live_instance: Vec<String>,
 
