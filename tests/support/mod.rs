@@ -59,6 +59,17 @@ impl Child {
     pub fn wait_for_line(&self, needle: &str, timeout: Duration) -> String {
         self.lines.wait_for(needle, timeout)
     }
+
+    /// [`Child::wait_for_line`] from the line at index `from` on; returns
+    /// the line's index too, to wait for the next one after it.
+    pub fn wait_for_line_from(
+        &self,
+        from: usize,
+        needle: &str,
+        timeout: Duration,
+    ) -> (usize, String) {
+        self.lines.wait_for_from(from, needle, timeout)
+    }
 }
 
 /// Writes the deterministic untrained weights (`Params::init(grid, seed)`)
@@ -85,7 +96,17 @@ pub fn write_untrained_weights(
 /// [`test_support::tiny_trainer_args`] setup) publishing a snapshot every
 /// `publish_every` iterations, then `extra`.
 pub fn trainer_args(pipeline: &Pipeline, publish_every: u64, extra: &[&str]) -> Vec<String> {
-    let mut args = pipeline.args();
+    trainer_args_for(pipeline, &pipeline.ipc.instance, publish_every, extra)
+}
+
+/// [`trainer_args`] for `instance` on the pipeline's prefix ([`Pipeline::args_for`]).
+pub fn trainer_args_for(
+    pipeline: &Pipeline,
+    instance: &str,
+    publish_every: u64,
+    extra: &[&str],
+) -> Vec<String> {
+    let mut args = pipeline.args_for(instance);
     args.extend(test_support::tiny_trainer_args(publish_every));
     args.extend(["--iterations".to_string(), "0".to_string()]);
     args.extend(extra.iter().map(|s| s.to_string()));
@@ -95,7 +116,12 @@ pub fn trainer_args(pipeline: &Pipeline, publish_every: u64, extra: &[&str]) -> 
 /// The flags of a filter in `pipeline` on untrained weights, with a budget
 /// no test scan misses and status lines every 0.2 s, then `extra`.
 pub fn filter_args(pipeline: &Pipeline, extra: &[&str]) -> Vec<String> {
-    let mut args = pipeline.args();
+    filter_args_for(pipeline, &pipeline.ipc.instance, extra)
+}
+
+/// [`filter_args`] for `instance` on the pipeline's prefix ([`Pipeline::args_for`]).
+pub fn filter_args_for(pipeline: &Pipeline, instance: &str, extra: &[&str]) -> Vec<String> {
+    let mut args = pipeline.args_for(instance);
     args.extend(
         [
             "--untrained",
