@@ -228,6 +228,33 @@ fn a_remote_filter_answers_and_outlives_its_bridge_restarting() {
         "answers resume: {after:?}"
     );
 
+    // A remote `topic hz` (through its own private bridge, a Zenoh client
+    // of B's) sees every answer: no sequence gaps.
+    let hz = std::process::Command::new(workspace_binary("deeptrack"))
+        .args([
+            "topic",
+            "hz",
+            "occupancy",
+            "--zenoh",
+            &listen,
+            "--robot",
+            robot,
+            "--seconds",
+            "2",
+        ])
+        .output()
+        .expect("deeptrack topic hz runs");
+    let (stdout, stderr) = (
+        String::from_utf8_lossy(&hz.stdout),
+        String::from_utf8_lossy(&hz.stderr),
+    );
+    assert!(hz.status.success(), "{stderr}");
+    assert!(
+        stdout.contains("seq gaps 0,") && stdout.contains(" Hz"),
+        "{stdout}{stderr}"
+    );
+    assert!(!stdout.contains("rate n/a"), "{stdout}{stderr}");
+
     // The remote filter's status reached A, and on B it never missed its deadline.
     let filter_now = after.last().copied().unwrap_or_default();
     let remote = watch_a.status(Role::Filter, |s| s.total >= 40);
@@ -237,7 +264,7 @@ fn a_remote_filter_answers_and_outlives_its_bridge_restarting() {
         "the filter never waited on the network: {local:?}"
     );
     assert_eq!(remote.run_id, local.run_id, "host A hears host B's filter");
-    let own = watch_a.status(Role::Bridge, |s| s.links_lost >= 1);
+    let own = watch_a.status(Role::Bridge, |s| s.peer_restarts >= 2);
     assert_eq!(
         (own.links_lost, own.peer_restarts),
         (2, 2),
