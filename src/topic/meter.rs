@@ -115,7 +115,7 @@ impl Meter {
         (!rates.is_empty()).then(|| rates.iter().sum())
     }
 
-    /// "age p50 120 us p99 300 us max 900 us" over the arrivals kept, "age
+    /// "age p50 120 us p99 300 us p99.9 600 us max 900 us" over the arrivals kept, "age
     /// n/a" for messages without a stamp (weights) or none yet.
     fn ages(&self) -> String {
         let mut ages: Vec<u64> = self.arrivals.iter().filter_map(|a| a.1).collect();
@@ -125,9 +125,10 @@ impl Meter {
         ages.sort_unstable();
         let at = |q: f64| ages[((ages.len() - 1) as f64 * q).round() as usize];
         format!(
-            "age p50 {} us p99 {} us max {} us",
+            "age p50 {} us p99 {} us p99.9 {} us max {} us",
             at(0.5),
             at(0.99),
+            at(0.999),
             ages[ages.len() - 1]
         )
     }
