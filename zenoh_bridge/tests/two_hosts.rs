@@ -111,6 +111,30 @@ fn a_remote_filter_answers_and_outlives_its_bridge_restarting() {
     );
     assert!(!stdout.contains("rate n/a"), "{stdout}{stderr}");
 
+    // `topic echo` and `view` read the remote robot the same way.
+    let deeptrack = |args: &[&str]| {
+        let out = std::process::Command::new(workspace_binary("deeptrack"))
+            .args(args)
+            .args(["--zenoh", &listen, "--robot", robot])
+            .output()
+            .expect("deeptrack runs");
+        let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+        assert!(out.status.success(), "{args:?}: {stderr}");
+        String::from_utf8_lossy(&out.stdout).into_owned()
+    };
+    let echo = deeptrack(&["topic", "echo", "occupancy", "--count", "3", "--json"]);
+    assert_eq!(echo.lines().count(), 3, "{echo}");
+    for line in echo.lines() {
+        let answer: serde_json::Value = serde_json::from_str(line).expect("a JSON line");
+        assert!(answer["seq"].as_u64().is_some(), "{line}");
+    }
+    let view = deeptrack(&["view", "--plain", "--frames", "5"]);
+    let last = view.lines().last().unwrap_or_default();
+    assert!(
+        last.starts_with("view: ") && last.contains(" frames=5 "),
+        "{view}"
+    );
+
     // The remote filter's status reached A, and on B it never missed its deadline.
     let filter_now = after.last().copied().unwrap_or_default();
     let remote = watch_a.status(Role::Filter, |s| s.total >= 40);
