@@ -60,7 +60,7 @@ pub enum Command {
     /// --help` for its flags).
     Ros2(crate::companion::CompanionArgs),
     /// The Zenoh bridge (docs/BRIDGE.md): an instance's topics to and from
-    /// other hosts as deeptrack/<robot>/<topic>, for remote consumers and
+    /// other hosts as deeptrack/ROBOT/TOPIC, for remote consumers and
     /// fleets; runs the `deeptrack-bridge` binary built beside this one
     /// (`deeptrack bridge --help` for its flags).
     Bridge(crate::companion::CompanionArgs),

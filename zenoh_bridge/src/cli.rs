@@ -18,7 +18,7 @@ pub struct BridgeArgs {
     pub ipc: IpcArgs,
 
     /// A robot this bridge serves, as NAME or NAME=INSTANCE (repeatable). Its topics are the
-    /// Zenoh keys deeptrack/NAME/<topic>; its local instance is INSTANCE, or --instance for a
+    /// Zenoh keys deeptrack/NAME/TOPIC; its local instance is INSTANCE, or --instance for a
     /// single robot, or NAME when several are given. Default: one robot named after --instance.
     #[arg(long = "robot", value_name = "NAME[=INSTANCE]")]
     pub robots: Vec<RobotSpec>,
