@@ -124,15 +124,10 @@ fn one_trainer_learns_from_three_robots_and_every_robots_filter_runs_its_snapsho
                     &names,
                     "--live-capacity",
                     "64",
-                    "--gate-window",
-                    "20",
-                    "--gate-tolerance",
-                    "1",
-                    "--gate-moved-in-tolerance",
-                    "1",
-                    "--gate-max-occupied",
-                    "1",
-                ],
+                ]
+                .into_iter()
+                .chain(test_support::GATE_PASSES_ALL)
+                .collect::<Vec<_>>(),
             ),
         );
         trainer.wait_for_line(&format!("{} 0 ", trainer_process::run::READY_LINE), TIMEOUT);

@@ -323,16 +323,7 @@ impl Ports {
 fn the_filter_answers_every_valid_scan_and_counts_every_rejection_by_reason() {
     let pipeline = Pipeline::new("hostile");
     let mut args = pipeline.args();
-    args.extend(
-        [
-            "--untrained",
-            "--budget-ms",
-            "100",
-            "--status-interval",
-            "0.2",
-        ]
-        .map(String::from),
-    );
+    args.extend(test_support::untrained_filter_args(100));
     let mut filter = Child::spawn("filter_process", &args);
     filter.wait_for_line(filter_process::READY_LINE, Duration::from_secs(30));
     let ports = Ports::open(&pipeline.ipc);

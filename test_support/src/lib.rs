@@ -57,6 +57,34 @@ pub fn tiny_grid_args() -> Vec<String> {
 /// Steps per training sequence of the fast trainer runs ([`tiny_trainer_args`]).
 pub const TINY_SEQ_LEN: usize = 10;
 
+/// The snapshot gate of a live trainer set so that every snapshot passes
+/// (its held-back scoring still runs): for tests about where snapshots go,
+/// not whether a few iterations from random weights earned them.
+pub const GATE_PASSES_ALL: [&str; 8] = [
+    "--gate-window",
+    "20",
+    "--gate-tolerance",
+    "1",
+    "--gate-moved-in-tolerance",
+    "1",
+    "--gate-max-occupied",
+    "1",
+];
+
+/// A filter on untrained weights with a step budget of `budget_ms` and
+/// status lines every 0.2 s (the flags after the pipeline's).
+pub fn untrained_filter_args(budget_ms: u32) -> Vec<String> {
+    [
+        "--untrained",
+        "--budget-ms",
+        &budget_ms.to_string(),
+        "--status-interval",
+        "0.2",
+    ]
+    .map(String::from)
+    .to_vec()
+}
+
 /// A small, fast training setup for the real `trainer_process`: the
 /// [`tiny_grid`], [`TINY_SEQ_LEN`]-step sequences, a snapshot every
 /// `publish_every` iterations (0 = none) and progress lines every 50 ms.

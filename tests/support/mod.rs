@@ -122,18 +122,8 @@ pub fn filter_args(pipeline: &Pipeline, extra: &[&str]) -> Vec<String> {
 /// [`filter_args`] for `instance` on the pipeline's prefix ([`Pipeline::args_for`]).
 pub fn filter_args_for(pipeline: &Pipeline, instance: &str, extra: &[&str]) -> Vec<String> {
     let mut args = pipeline.args_for(instance);
-    args.extend(
-        [
-            "--untrained",
-            "--budget-ms",
-            "1000",
-            "--status-interval",
-            "0.2",
-        ]
-        .iter()
-        .chain(extra)
-        .map(|s| s.to_string()),
-    );
+    args.extend(test_support::untrained_filter_args(1000));
+    args.extend(extra.iter().map(|s| s.to_string()));
     args
 }
 

@@ -37,16 +37,10 @@ fn three_robots_feed_one_trainer_whose_snapshots_reach_all_three_filters() {
             &ROBOTS.join(","),
             "--live-capacity",
             "64",
-            // Every snapshot passes the gate: this test is about where they go.
-            "--gate-window",
-            "20",
-            "--gate-tolerance",
-            "1",
-            "--gate-moved-in-tolerance",
-            "1",
-            "--gate-max-occupied",
-            "1",
         ]
+        .into_iter()
+        // Every snapshot passes the gate: this test is about where they go.
+        .chain(test_support::GATE_PASSES_ALL)
         .map(String::from),
     );
     let trainer = Proc::spawn(

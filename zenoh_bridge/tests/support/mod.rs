@@ -140,16 +140,7 @@ impl Watch {
 pub fn filter(host: &Pipeline) -> Proc {
     let mut args = host.args();
     args.extend(test_support::tiny_grid_args());
-    args.extend(
-        [
-            "--untrained",
-            "--budget-ms",
-            "100",
-            "--status-interval",
-            "0.2",
-        ]
-        .map(String::from),
-    );
+    args.extend(test_support::untrained_filter_args(100));
     let filter = Proc::spawn("filter_process", &workspace_binary("filter_process"), &args);
     filter.log.wait_for(filter_process::READY_LINE, READY);
     filter
