@@ -7,15 +7,14 @@
 //! stops the bridge and removes the mirror's shared-memory files when it
 //! is done.
 
-use std::io::{BufRead as _, BufReader};
-use std::process::{Child, Command, Stdio};
-use std::sync::mpsc;
+use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use common::ipc::{IpcArgs, Topic};
 
 use crate::companion::BRIDGE_BINARY;
+use crate::procs::{LineSink, Managed};
 
 /// The line `deeptrack-bridge` prints once its ports exist
 /// (`zenoh_bridge::bridge::READY_LINE`; zenoh_bridge/tests/two_hosts.rs reads a
@@ -23,6 +22,8 @@ use crate::companion::BRIDGE_BINARY;
 pub const BRIDGE_READY_LINE: &str = "bridge: ready";
 /// How long the mirror may take to connect and open its ports.
 const MIRROR_READY: Duration = Duration::from_secs(20);
+/// How long the mirror may take to stop at SIGTERM before it is killed.
+const MIRROR_STOP: Duration = Duration::from_secs(5);
 
 /// The flags of a tool that can read a remote robot.
 #[derive(Debug, Clone, clap::Args)]
@@ -37,9 +38,8 @@ pub struct RemoteArgs {
 }
 
 /// A private bridge receiving a remote robot's topics into a local instance.
-#[derive(Debug)]
 pub struct Mirror {
-    child: Child,
+    bridge: Managed,
     prefix: String,
 }
 
@@ -54,41 +54,40 @@ impl Mirror {
         let instance = format!("remote-{}", std::process::id());
         let prefix = format!("dtz_{}_", std::process::id());
         let topics: Vec<&str> = topics.iter().map(|t| t.name()).collect();
-        let mut child = Command::new(&program.path)
-            .args(&program.leading_args)
-            .args(["--instance", &instance, "--iox2-prefix", &prefix])
-            .args(["--robot", &format!("{robot}={instance}")])
-            .args([
-                "--in",
-                &topics.join(","),
-                "--mode",
-                "client",
-                "--connect",
-                endpoint,
-            ])
-            .args(["--status-interval", "0"])
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .with_context(|| format!("Unable to start {} for --zenoh", program.path.display()))?;
-        // Its stderr: the ready line awaited here, every line passed on.
-        let stderr = child
-            .stderr
-            .take()
-            .context("Unable to read the mirror bridge's stderr")?;
-        let (ready_tx, ready_rx) = mpsc::channel();
-        std::thread::spawn(move || {
-            for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-                if line.contains(BRIDGE_READY_LINE) {
-                    let _ = ready_tx.send(());
-                } else {
-                    runtime::log_line!("{line}");
-                }
+        let args: Vec<String> = [
+            "--instance",
+            &instance,
+            "--iox2-prefix",
+            &prefix,
+            "--robot",
+            &format!("{robot}={instance}"),
+            "--in",
+            &topics.join(","),
+            "--mode",
+            "client",
+            "--connect",
+            endpoint,
+            "--status-interval",
+            "0",
+        ]
+        .map(String::from)
+        .to_vec();
+        // Every line of its stderr but the ready line is passed on.
+        let sink: LineSink = Arc::new(|_, line: &str| {
+            if !line.contains(BRIDGE_READY_LINE) {
+                runtime::log_line!("{line}");
             }
         });
-        let mirror = Self { child, prefix };
-        if ready_rx.recv_timeout(MIRROR_READY).is_err() {
+        let bridge = Managed::spawn_with_ready(
+            BRIDGE_BINARY,
+            &program,
+            &args,
+            sink,
+            Some(BRIDGE_READY_LINE),
+        )
+        .context("Unable to start the bridge for --zenoh")?;
+        let mut mirror = Self { bridge, prefix };
+        if !mirror.bridge.wait_ready(MIRROR_READY)? {
             bail!(
                 "Unable to read robot {robot} through Zenoh at {endpoint} since the bridge did not get ready within {MIRROR_READY:?} (its lines above say why)"
             );
@@ -103,11 +102,7 @@ impl Mirror {
 
 impl Drop for Mirror {
     fn drop(&mut self) {
-        if let Ok(pid) = libc::pid_t::try_from(self.child.id()) {
-            // SAFETY: signalling our own child, which has not been reaped.
-            unsafe { libc::kill(pid, libc::SIGTERM) };
-        }
-        let _ = self.child.wait();
+        let _ = self.bridge.stop(MIRROR_STOP);
         let _ = common::ipc::remove_shm_files(&self.prefix);
     }
 }
