@@ -7,8 +7,6 @@
 //!   and a second writer of one key (two robots given one name) is seen at
 //!   once, without any data flowing.
 
-use std::fmt::Write as _;
-
 use anyhow::{Context, Result};
 use common::ipc::Topic;
 use zenoh::{Config, Session, Wait as _};
@@ -41,19 +39,8 @@ pub fn token_run_id(key: &str, robot: &str, topic: Topic) -> Option<u64> {
 /// asked for (a bridge talks to the hosts it is told about), and a failed
 /// connect retried in the background instead of ending the bridge.
 pub fn config_pairs(args: &BridgeArgs) -> Vec<(&'static str, String)> {
-    let list = |v: &[String]| {
-        let mut s = String::from("[");
-        for (i, e) in v.iter().enumerate() {
-            let _ = write!(
-                s,
-                "{}{}",
-                if i > 0 { "," } else { "" },
-                serde_json::json!(e)
-            );
-        }
-        s.push(']');
-        s
-    };
+    // A list of strings is its JSON array.
+    let list = |v: &[String]| serde_json::Value::from(v.to_vec()).to_string();
     vec![
         ("mode", format!("\"{}\"", args.mode.name())),
         ("listen/endpoints", list(&args.listen)),
