@@ -177,6 +177,13 @@ struct State {
     failure: Option<String>,
 }
 
+impl State {
+    /// Instance `index`'s ring and counters, borrowed together.
+    fn instance_mut(&mut self, index: usize) -> (&mut Ring, &mut LiveStats) {
+        (self.fleet.ring_mut(index), &mut self.stats[index])
+    }
+}
+
 #[derive(Debug)]
 struct Shared {
     state: Mutex<State>,
@@ -578,11 +585,7 @@ impl Receiver {
         };
         self.last_scan = Some(id);
         let mut guard = shared.lock();
-        let state = &mut *guard;
-        let (ring, stats) = (
-            state.fleet.ring_mut(self.index),
-            &mut state.stats[self.index],
-        );
+        let (ring, stats) = guard.instance_mut(self.index);
         stats.scans += 1;
         stats.lost_scans += lost;
         match decoded {
@@ -617,11 +620,7 @@ impl Receiver {
     /// Checks the truth's grid and stores it.
     fn truth(&mut self, msg: &TruthMsg, shared: &Shared) {
         let mut guard = shared.lock();
-        let state = &mut *guard;
-        let (ring, stats) = (
-            state.fleet.ring_mut(self.index),
-            &mut state.stats[self.index],
-        );
+        let (ring, stats) = guard.instance_mut(self.index);
         stats.truths += 1;
         match msg.geometry.spec() {
             Ok(g) if g == self.grid => {
